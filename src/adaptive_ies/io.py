@@ -1,0 +1,46 @@
+"""Atomic file output: a failed run leaves no half-written file behind."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+__all__ = ["atomic_write", "write_json", "write_text"]
+
+
+def atomic_write(path: str | os.PathLike[str], writer: Callable[[str], None]) -> Path:
+    """Call ``writer(tmp_path)`` and move the result onto ``path`` only if it succeeds.
+
+    Parameters
+    ----------
+    path : path-like
+        Final file name; its folder is created if needed.
+    writer : callable
+        Writes the whole file to the temporary path it is given.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        writer(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_text(path: str | os.PathLike[str], text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    return atomic_write(path, lambda p: Path(p).write_text(text, encoding="utf-8"))
+
+
+def write_json(path: str | os.PathLike[str], obj: Any) -> Path:
+    """Write ``obj`` as indented JSON to ``path`` atomically (NaN is refused, not written)."""
+    return write_text(path, json.dumps(obj, indent=2, allow_nan=False) + "\n")
