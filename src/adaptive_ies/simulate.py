@@ -1,0 +1,156 @@
+"""One entry point to simulate plant + reference model + controller over a time grid."""
+
+from __future__ import annotations
+
+import time as _time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from .data import ReferenceTrajectory
+from .dynamics import Loop, build_loop
+from .exceptions import SimulationDivergedError, ValidationError
+from .integrate import SolverOptions, integrate
+from .metrics import MetricAccumulator
+from .mrac import Controller
+from .plant import Plant
+from .results import BatchResult, SimulationResult
+from .signals import as_signal
+from .validation import as_time_grid
+
+__all__ = ["simulate", "simulate_batch"]
+
+
+class _Recorder:
+    """Observer that streams metrics and, if asked, keeps the sampled trajectories."""
+
+    def __init__(self, loop: Loop, t: np.ndarray, target_is_ref: bool, keep: bool):
+        b, n = loop.batch, loop.n
+        self.loop, self.t, self.target_is_ref, self.keep = loop, t, target_is_ref, keep
+        self.acc = MetricAccumulator(b, n)
+        N = t.size
+        if keep:
+            self.x = np.empty((b, N, n))
+            self.xr = np.empty((b, N, n))
+            self.tg = np.empty((b, N, n))
+            self.u = np.empty((b, N, loop.m))
+            self.theta = np.empty((b, N, loop.m, loop.q))
+
+    def __call__(self, k: int, t: float, z: np.ndarray) -> None:
+        loop = self.loop
+        kk = min(k, self.t.size - 2)
+        x, xm, theta = loop.split(z)
+        x_ref, r = loop.command(t, kk)
+        u = np.einsum("bij,bj->bi", theta, loop.regressor(t, x, r))
+        target = np.broadcast_to(x_ref, x.shape) if self.target_is_ref else xm
+        self.acc.add(t, x - target, u)
+        if self.keep:
+            self.x[:, k], self.xr[:, k], self.tg[:, k] = x, xm, target
+            self.u[:, k], self.theta[:, k] = u, theta
+
+
+def _signals(t: Any, reference: ReferenceTrajectory | None, x_ref: Any, u_ref: Any, n: int, m: int):
+    if reference is not None:
+        if not isinstance(reference, ReferenceTrajectory):
+            raise ValidationError(f"reference: expected a ReferenceTrajectory, got {type(reference).__name__}")
+        if t is not None or x_ref is not None or u_ref is not None:
+            raise ValidationError("give either reference= or t=/x_ref=/u_ref=, not both")
+        t, x_ref, u_ref = reference.t, reference.x_ref, reference.u_ref
+    if t is None:
+        raise ValidationError("simulate: give a time grid t [s] or a reference trajectory")
+    t = as_time_grid("t", t)
+    return t, as_signal("x_ref", x_ref, t, n), as_signal("u_ref", u_ref, t, m), x_ref is not None
+
+
+def simulate_batch(
+    plants: Sequence[Plant],
+    controllers: Sequence[Controller],
+    reference: ReferenceTrajectory | None = None,
+    *,
+    t: Any = None,
+    x_ref: Any = None,
+    u_ref: Any = None,
+    x0: Any = None,
+    solver: SolverOptions = SolverOptions(),
+    keep_trajectories: bool = True,
+) -> BatchResult:
+    """Simulate many runs at once (plants and controllers paired, sharing sizes and references).
+
+    Runs that diverge are flagged in the result, not raised; see :func:`simulate` for the
+    arguments. Metrics are streamed, so ``keep_trajectories=False`` keeps memory O(batch).
+    """
+    plants, controllers = list(plants), list(controllers)
+    if not plants:
+        raise ValidationError("simulate_batch: give at least one plant")
+    n, m = plants[0].n_states, plants[0].n_inputs
+    t, xs, us, has_ref = _signals(t, reference, x_ref, u_ref, n, m)
+    loop = build_loop(plants, controllers, xs, us, x0)
+    rec = _Recorder(loop, t, has_ref, keep_trajectories)
+    cpu0 = _time.process_time()
+    div = integrate(loop, t, rec, solver)
+    cpu = _time.process_time() - cpu0
+    b = loop.batch
+    duration = float(t[-1] - t[0])
+    metrics = [rec.acc.result(i, cpu / b, duration) for i in range(b)]
+    runs = None
+    if keep_trajectories:
+        runs = [
+            SimulationResult(
+                t=t, x=rec.x[i], x_r=rec.xr[i], target=rec.tg[i], u=rec.u[i], theta=rec.theta[i],
+                metrics=metrics[i], state_names=plants[i].model.state_names,
+                input_names=plants[i].model.input_names, theta_labels=controllers[i].labels,
+                theta_ideal=controllers[i].theta_ideal, controller=controllers[i].name,
+            )
+            for i in range(b)
+        ]
+    return BatchResult(metrics, div.diverged.copy(), div.time.copy(), list(div.cause), runs, cpu)
+
+
+def simulate(
+    plant: Plant,
+    controller: Controller,
+    reference: ReferenceTrajectory | None = None,
+    *,
+    t: Any = None,
+    x_ref: Any = None,
+    u_ref: Any = None,
+    x0: Any = None,
+    solver: SolverOptions = SolverOptions(),
+) -> SimulationResult:
+    """Simulate one closed loop over a time grid.
+
+    Parameters
+    ----------
+    plant : Plant
+        The true plant.
+    controller : Controller
+        From :func:`~adaptive_ies.mrac.lqr_controller` or :func:`~adaptive_ies.mrac.mrac_controller`.
+    reference : ReferenceTrajectory, optional
+        Sampled ``t``, ``x_ref`` and ``u_ref`` (e.g. ``Experiment.reference()``).
+    t : array_like, optional
+        Time grid [s] (instead of ``reference``); the outputs are sampled on it.
+    x_ref, u_ref : array_like (N, n) / (N, m), callable or constant, optional
+        State reference and feed-forward, or for a directly given reference model, the command
+        ``r(t)`` as ``u_ref``. Arrays are interpolated linearly between samples.
+    x0 : array_like, optional
+        Initial plant and reference-model state; ``x_ref(t0)`` by default.
+    solver : SolverOptions
+        Integration method and tolerances.
+
+    Returns
+    -------
+    SimulationResult
+
+    Raises
+    ------
+    SimulationDivergedError
+        If the run diverges or produces non-finite values (message names the time and likely
+        cause).
+    """
+    res = simulate_batch([plant], [controller], reference, t=t, x_ref=x_ref, u_ref=u_ref, x0=x0, solver=solver)
+    if res.diverged[0]:
+        raise SimulationDivergedError(
+            f"simulation diverged at t = {res.divergence_time[0]:.6g} s: {res.causes[0]}", res.divergence_time[0]
+        )
+    return res.runs[0]

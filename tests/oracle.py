@@ -1,0 +1,69 @@
+"""An independent, straightforward implementation of the closed-loop equations (spec section 4).
+
+Written from the spec with plain numpy and scipy's LSODA, sharing no code with the package's
+simulator, so tests can compare the two.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+
+def oracle_run(A, B, D, Ar, Br, Dr, K, t, x_ref, u_ref, *, theta_lr=None, gamma=0.0, P_l=None,
+               sigma=0.0, theta0=None, explicit_d=False, basis=np.sin, rtol=1e-10, atol=1e-12,
+               A_m=None, B_m=None, d_m=None, K_r=None):
+    """Simulate LQR (gamma=0) or LQR+MRAC with LSODA; returns t, x, x_r, u at the samples."""
+    n, m = B.shape
+    theta_lr = np.zeros((m, n)) if theta_lr is None else np.asarray(theta_lr)
+    A_m = A_m if A_m is not None else Ar - Br @ K
+    B_m = B_m if B_m is not None else Br
+    d_m = d_m if d_m is not None else Dr
+    K_r = K_r if K_r is not None else K
+    p = n
+    q = m + p + n + (1 if explicit_d else 0)
+    if theta0 is None:
+        theta0 = np.hstack([np.eye(m), np.zeros((m, p)), -K] + ([np.zeros((m, 1))] if explicit_d else []))
+
+    def refs(tt):
+        xr = np.array([np.interp(tt, t, x_ref[:, j]) for j in range(n)])
+        ur = np.array([np.interp(tt, t, u_ref[:, j]) for j in range(m)])
+        return xr, ur
+
+    def parts(tt, y):
+        x, xm = y[:n], y[n:2 * n]
+        th = y[2 * n:].reshape(m, q)
+        xr, ur = refs(tt)
+        r = K_r @ xr + ur
+        xi = np.concatenate([r, basis(x), x] + ([np.ones(1)] if explicit_d else []))
+        return x, xm, th, r, xi, th @ xi
+
+    def f(tt, y):
+        x, xm, th, r, xi, u = parts(tt, y)
+        dx = A @ x + B @ u + D + Br @ (theta_lr @ basis(x))
+        dxm = A_m @ xm + B_m @ r + d_m
+        if gamma:
+            dth = -gamma * np.outer(Br.T @ P_l @ (x - xm), xi) - sigma * th
+        else:
+            dth = np.zeros((m, q))
+        return np.concatenate([dx, dxm, dth.ravel()])
+
+    y0 = np.concatenate([x_ref[0], x_ref[0], np.asarray(theta0).ravel()])
+    sol = solve_ivp(f, (t[0], t[-1]), y0, method="LSODA", t_eval=t, rtol=rtol, atol=atol)
+    assert sol.success, sol.message
+    xs, xms, us = [], [], []
+    for k, tt in enumerate(sol.t):
+        x, xm, th, r, xi, u = parts(tt, sol.y[:, k])
+        xs.append(x)
+        xms.append(xm)
+        us.append(u)
+    return sol.t, np.array(xs), np.array(xms), np.array(us), sol.y[2 * n:].T.reshape(-1, m, q)
+
+
+def oracle_metrics(t, x, target, u):
+    """MAE per state, ITAE per state and CE (L1), written out plainly."""
+    e = np.abs(x - target)
+    mae = e.mean(axis=0)
+    itae = np.array([np.trapezoid(t * e[:, j], t) for j in range(e.shape[1])])
+    ce = np.trapezoid(np.abs(u).sum(axis=1), t)
+    return mae, itae, ce
