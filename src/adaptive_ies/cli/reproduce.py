@@ -1,0 +1,53 @@
+"""``adaptive-ies reproduce``: the paper's study, tables, figures, sweep and report."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``reproduce`` sub-command."""
+    p = subparsers.add_parser(
+        "reproduce",
+        help="reproduce the paper's GHX study (tables, figures, sweep, report)",
+        description="Run the paper's study (two cases at mu = 1.5, four controllers, and the sweep of mu "
+                    "from 1.0 to 2.0) and write metrics.json, tables, figures and report.md into DIR. "
+                    "Without --data it uses the embedded SYNTHETIC experiment.",
+    )
+    p.add_argument("--data", metavar="CSV", help="TEDS-format CSV, e.g. ../shared/data/teds/experiment_ghx_formatted.csv "
+                   "(default: the embedded synthetic experiment)")
+    p.add_argument("--preset", default="tuned", help="hyper-parameters: 'tuned' (default) or 'paper'")
+    p.add_argument("--out", metavar="DIR", default="reproduce-out", help="output folder (default: reproduce-out)")
+    p.add_argument("--n-samples", type=int, default=None, metavar="N",
+                   help="simulate only the first N samples (quick looks, tests)")
+    p.add_argument("--sweep-batches", type=int, default=2, metavar="K",
+                   help="split the sweep into K batched integrations (default 2)")
+    p.add_argument("--no-sweep", action="store_true", help="skip the sweep over the multiplier")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Load the data and preset (all validation first), run the study, write DIR atomically."""
+    from ..data import load_teds_csv, synthetic_experiment
+    from ..exceptions import ValidationError
+    from ..reproduce import SWEEP_MULTIPLIERS, run_study, write_study
+    from ..study import load_preset
+
+    start = time.perf_counter()
+    # everything that can fail on bad input fails here, before DIR is touched
+    if args.n_samples is not None and args.n_samples < 2:
+        raise ValidationError(f"--n-samples must be at least 2, got {args.n_samples}")
+    if args.sweep_batches < 1:
+        raise ValidationError(f"--sweep-batches must be at least 1, got {args.sweep_batches}")
+    preset = load_preset(args.preset)
+    experiment = load_teds_csv(args.data) if args.data else synthetic_experiment()
+    result = run_study(experiment, preset, n_samples=args.n_samples,
+                       multipliers=() if args.no_sweep else SWEEP_MULTIPLIERS,
+                       sweep_batches=args.sweep_batches, progress=not args.quiet)
+    files = write_study(result, args.out)
+    print(f"wrote {len(files)} files to {args.out} ({experiment.label()}, preset {preset.name}, "
+          f"{time.perf_counter() - start:.1f} s)", file=sys.stderr)
+    return 0

@@ -1,0 +1,63 @@
+"""``adaptive-ies tune``: the documented search behind the ``tuned`` preset."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    from ..exceptions import ValidationError
+
+    try:
+        return tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ValidationError(f"expected comma-separated numbers, got {text!r}") from None
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``tune`` sub-command."""
+    p = subparsers.add_parser(
+        "tune",
+        help="search Gamma, Q_lyap and sigma for the tuned preset",
+        description="Grid search over Gamma, Q_lyap and sigma minimising the mean normalised MAE of the "
+                    "adaptive controllers subject to normalised CE <= 2.6 (no disturbance) and 4.0 (with). "
+                    "Writes a preset JSON that records the whole search.",
+    )
+    p.add_argument("--data", metavar="CSV", help="TEDS-format CSV (default: the embedded synthetic experiment)")
+    p.add_argument("--out", metavar="FILE", default="tuned.json", help="preset file to write (default: tuned.json)")
+    p.add_argument("--gammas", type=_floats, default=None, help="comma-separated Gamma values")
+    p.add_argument("--q-lyaps", type=_floats, default=None, help="comma-separated Q_lyap values")
+    p.add_argument("--sigmas", type=_floats, default=None, help="comma-separated sigma values [1/s]")
+    p.add_argument("--n-samples", type=int, default=None, metavar="N", help="use only the first N samples")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the search and write the preset (with its record) atomically."""
+    from ..data import load_teds_csv, synthetic_experiment
+    from ..exceptions import ValidationError
+    from ..io import write_json
+    from ..tuning import DEFAULT_GRID, TuneGrid
+
+    if args.n_samples is not None and args.n_samples < 2:
+        raise ValidationError(f"--n-samples must be at least 2, got {args.n_samples}")
+    grid = TuneGrid(gammas=args.gammas or DEFAULT_GRID.gammas, q_lyaps=args.q_lyaps or DEFAULT_GRID.q_lyaps,
+                    sigmas=args.sigmas if args.sigmas is not None else DEFAULT_GRID.sigmas)
+    experiment = load_teds_csv(args.data) if args.data else synthetic_experiment()
+    from ..tuning import tune
+
+    result = tune(experiment, grid, n_samples=args.n_samples, progress=not args.quiet)
+    preset = result.preset("tuned")
+    doc = {"name": "tuned",
+           "description": "Found by `adaptive-ies tune` (see 'search'): lowest mean normalised MAE of the adaptive "
+                          "controllers with normalised CE within the paper's 2.6 / 4.0. The shipped preset comes from "
+                          "`adaptive-ies tune --data ../shared/data/teds/experiment_ghx_formatted.csv "
+                          "--out src/adaptive_ies/presets/tuned.json` (default grid).",
+           **preset.to_dict(), "search": result.to_dict()}
+    write_json(args.out, doc)
+    b = result.best
+    print(f"best: gamma={b['gamma']:g} q_lyap={b['q_lyap']:g} sigma={b['sigma']:g} objective={b['objective']:.4f} "
+          f"worst CE ratio={b['worst_nce_ratio']:.3f}; wrote {args.out}", file=sys.stderr)
+    return 0
