@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python benchmarks/bench_reproduce.py [--preset tuned] [--sweep-batches 2]
+    python benchmarks/bench_reproduce.py [--preset tuned] [--sweep-batches 1]
 
 Prints wall-clock and process CPU seconds of the whole command (data loading, the 8 main runs,
 the sweep, tables, figures and report). Timings depend on the machine and on what else runs on it.
@@ -24,7 +24,7 @@ DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "teds" /
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="tuned")
-    p.add_argument("--sweep-batches", default="2")
+    p.add_argument("--sweep-batches", default="1")
     args = p.parse_args()
     if not DATA.exists():
         print(f"TEDS data not found at {DATA} (see ../shared/data/teds/README.md)", file=sys.stderr)

@@ -144,6 +144,19 @@ def _pair(v: Any) -> str:
     return "diverged" if v is None else f"({_fmt(v[0])}, {_fmt(v[1])})"
 
 
+def _closeness(ours: Any, paper: tuple[float, float], tol: float = 0.25) -> str:
+    """Which raw errors are within ``tol`` (relative) of the paper's, in words."""
+    if ours is None:
+        return ""
+    close = [abs(ours[j] / paper[j] - 1.0) <= tol for j in range(2)]
+    if all(close):
+        return f"both raw errors are within {tol:.0%} of the paper's; "
+    if any(close):
+        return (f"the raw {STATES[close.index(True)]} error is within {tol:.0%} of the paper's, the "
+                f"{STATES[close.index(False)]} error is not; ")
+    return f"neither raw error is within {tol:.0%} of the paper's; "
+
+
 def _findings(doc: dict[str, Any]) -> list[str]:
     """Plain-words comparison with the paper, computed from the numbers."""
     cases = doc["cases"]
@@ -168,7 +181,7 @@ def _findings(doc: dict[str, Any]) -> list[str]:
         lines.append(
             f"- **LQR on the perturbed plant, {CASE_TITLES[case]}.** Raw MAE {_pair(_value(pert, 'mae'))} against "
             f"the paper's ({paper[0]}, {paper[1]}): "
-            + ("the raw errors are close, " if pert.get("mae") and abs(pert["mae"][0] / paper[0] - 1) < 0.25 else "")
+            + _closeness(_value(pert, "mae"), paper)
             + f"normalised {_pair(_value(pert, 'nmae'))} against the paper's "
             f"({PAPER['nmae'][case]['lqr_perturbed'][0]}, {PAPER['nmae'][case]['lqr_perturbed'][1]})."
         )

@@ -5,10 +5,10 @@ writes ``metrics.json``, the tables, the figures and ``report.md`` into a folder
 files are produced in a temporary sibling folder first, so a failure leaves nothing half-written).
 
 Cost, in batched integrations (the batched solver's price is set by its number of steps, and
-barely grows with the batch size): one batch for the 8 main runs (trajectories kept, plus two
-cheap side runs for the report's notes), then the sweep in ``sweep_batches`` batches with
-``keep_trajectories=False``. ``lqr_nominal`` does not depend on mu, and mu = 1.5 is already in
-the main batch, so neither is simulated again.
+barely grows with the batch size): the sweep is split into ``sweep_batches`` batches, and the 8
+main runs (plus two cheap side runs for the report's notes) ride in the first, whose trajectories
+are kept; the others use ``keep_trajectories=False``. ``lqr_nominal`` does not depend on mu, and
+mu = 1.5 is the main runs, so neither is simulated again.
 """
 
 from __future__ import annotations
@@ -119,8 +119,10 @@ def open_loop_response(experiment: Experiment, reference: ReferenceTrajectory) -
 
 
 def _batches(items: list[Any], count: int) -> list[list[Any]]:
+    """Split ``items`` into ``count`` consecutive groups of nearly equal size."""
     count = max(1, min(int(count), len(items)))
-    return [list(chunk) for chunk in np.array_split(np.array(items, dtype=object), count) if len(chunk)]
+    edges = np.linspace(0, len(items), count + 1).round().astype(int)
+    return [items[a:b] for a, b in zip(edges[:-1], edges[1:]) if b > a]
 
 
 def run_study(
@@ -129,7 +131,7 @@ def run_study(
     *,
     n_samples: int | None = None,
     multipliers: Sequence[float] = SWEEP_MULTIPLIERS,
-    sweep_batches: int = 2,
+    sweep_batches: int = 1,
     progress: bool = True,
 ) -> StudyResult:
     """Simulate the paper's study on ``experiment`` with ``preset``.
@@ -158,15 +160,26 @@ def run_study(
         reference = reference.truncate(min(int(n_samples), reference.n_samples))
     n = reference.n_samples
 
-    # Main runs (trajectories kept), with two side runs for the report's notes: the figure
-    # caption's theta_lr = 1.5 with LQR alone, and nothing else that changes the definitions.
+    # The main runs ride in the same batched integration as the first part of the sweep: the
+    # batched solver's cost is set by its step count and barely grows with the batch, so one
+    # batch is far cheaper than two. Two side runs serve the report's notes (the figure
+    # caption's theta_lr = 1.5); they change no definition.
     cases = [ghx_case(c, MAIN_MULTIPLIER, preset) for c in CASES]
     side = ghx_case("matched_disturbance", MAIN_MULTIPLIER, preset, theta_lr=1.5 * np.eye(2),
                     controllers=("lqr_perturbed", "mrac_explicit_d"))
-    index, batch = run_cases([*cases, side], reference, keep_trajectories=True)
+    todo = _sweep_todo(multipliers)
+    groups = _batches(todo, sweep_batches) if todo else []
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=len(todo), desc="sweep", unit="run", disable=not progress or not todo)
+    first = [ghx_case(case, mu, preset, controllers=(name,)) for case, mu, name in (groups[0] if groups else [])]
+    index, batch = run_cases([*cases, side, *first], reference, keep_trajectories=True)
+    main_index = [entry for entry in index if entry[0] in (*cases, side)]
+    sweep_first = [entry for entry in index if entry[0] not in (*cases, side)]
+    bar.update(len(sweep_first))
     runs: dict[tuple[str, str], SimulationResult] = {}
     by_key: dict[tuple[str, str], int] = {}
-    for c, name, i in index:
+    for c, name, i in main_index:
         key = (c.case if c is not side else "matched_disturbance_theta_1.5", name)
         by_key[key] = i
         runs[key] = batch.runs[i]
@@ -198,7 +211,9 @@ def run_study(
                                  batch.divergence_time[by_key[("matched_disturbance_theta_1.5", name)]])
                for name in ("lqr_perturbed", "mrac_explicit_d")}
 
-    sweep = _run_sweep(reference, preset, multipliers, batch, by_key, bases, sweep_batches, progress)
+    first_results = [(batch.metrics[i], batch.diverged[i], batch.divergence_time[i]) for _, _, i in sweep_first]
+    sweep = _run_sweep(reference, preset, multipliers, batch, by_key, bases, groups, first_results, bar)
+    bar.close()
 
     doc = {
         "data": {"source": experiment.label(), "synthetic": bool(experiment.synthetic), "n_samples": int(n),
@@ -211,14 +226,21 @@ def run_study(
         "notes": _finite({
             "error_against_measured_states": vs_measured,
             "theta_lr_1.5": caption,
-            "main_batch_cpu_s": batch.cpu_s,
+            "first_batch_cpu_s": batch.cpu_s,
         }),
     }
     return StudyResult(experiment, reference, preset, runs, doc, open_loop_response(experiment, reference))
 
 
-def _run_sweep(reference, preset, multipliers, main_batch, by_key, bases, sweep_batches, progress):
-    """The sweep records (one per case, multiplier and controller), simulating what is new."""
+def _sweep_todo(multipliers: Sequence[float]) -> list[tuple[str, float, str]]:
+    """The sweep runs that need a simulation of their own: not lqr_nominal (it does not depend on
+    mu) and not mu = 1.5 (the main runs)."""
+    return [(case, float(mu), name) for case in CASES for mu in multipliers for name in CONTROLLERS
+            if name != "lqr_nominal" and not np.isclose(float(mu), MAIN_MULTIPLIER)]
+
+
+def _run_sweep(reference, preset, multipliers, main_batch, by_key, bases, groups, first_results, bar):
+    """The sweep records (one per case, multiplier and controller); simulates groups[1:]."""
     records: dict[tuple[str, float, str], dict[str, Any]] = {}
 
     def record(case: str, mu: float, name: str, m: Metrics, diverged: bool, t_div: float) -> None:
@@ -230,31 +252,22 @@ def _run_sweep(reference, preset, multipliers, main_batch, by_key, bases, sweep_
             rec["divergence_time_s"] = float(t_div)
         records[(case, float(mu), name)] = _finite(rec)
 
-    todo = []
     for case in CASES:
         for mu in multipliers:
-            mu = float(mu)
             for name in CONTROLLERS:
-                if name == "lqr_nominal" or np.isclose(mu, MAIN_MULTIPLIER):
-                    # lqr_nominal does not depend on mu; mu = 1.5 is the main batch
+                if name == "lqr_nominal" or np.isclose(float(mu), MAIN_MULTIPLIER):
                     i = by_key[(case, name)]
                     record(case, mu, name, main_batch.metrics[i], main_batch.diverged[i],
                            main_batch.divergence_time[i])
-                else:
-                    todo.append((case, mu, name))
-    if todo:
-        from tqdm.auto import tqdm
-
-        groups = _batches(todo, sweep_batches)
-        with tqdm(total=len(todo), desc="sweep", unit="run", disable=not progress) as bar:
-            for group in groups:
-                cases = []
-                for case, mu, name in group:
-                    cases.append(ghx_case(case, mu, preset, controllers=(name,)))
-                index, res = run_cases(cases, reference, keep_trajectories=False)
-                for (case, mu, name), (_, _, i) in zip(group, index):
-                    record(case, mu, name, res.metrics[i], res.diverged[i], res.divergence_time[i])
-                bar.update(len(group))
+    if groups:
+        for (case, mu, name), res in zip(groups[0], first_results):
+            record(case, mu, name, *res)
+    for group in groups[1:]:
+        cases = [ghx_case(case, mu, preset, controllers=(name,)) for case, mu, name in group]
+        index, res = run_cases(cases, reference, keep_trajectories=False)
+        for (case, mu, name), (_, _, i) in zip(group, index):
+            record(case, mu, name, res.metrics[i], res.diverged[i], res.divergence_time[i])
+        bar.update(len(group))
     order = {c: k for k, c in enumerate(CONTROLLERS)}
     return [records[k] for k in sorted(records, key=lambda k: (CASES.index(k[0]), k[1], order[k[2]]))]
 

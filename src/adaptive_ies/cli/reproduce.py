@@ -22,8 +22,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--out", metavar="DIR", default="reproduce-out", help="output folder (default: reproduce-out)")
     p.add_argument("--n-samples", type=int, default=None, metavar="N",
                    help="simulate only the first N samples (quick looks, tests)")
-    p.add_argument("--sweep-batches", type=int, default=2, metavar="K",
-                   help="split the sweep into K batched integrations (default 2)")
+    p.add_argument("--sweep-batches", type=int, default=1, metavar="K",
+                   help="split the sweep into K batched integrations, one progress tick each (default 1: fastest)")
     p.add_argument("--no-sweep", action="store_true", help="skip the sweep over the multiplier")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
