@@ -13,7 +13,6 @@ from scipy.linalg import solve_continuous_are
 from adaptive_ies.cli import main
 from adaptive_ies.data import load_teds_csv, synthetic_experiment
 from adaptive_ies.figures import plot_sweep
-from adaptive_ies.reproduce import run_study
 from oracle import oracle_metrics, oracle_run
 
 N_SHORT = 200  # samples of the shortened horizon [s at 1 s]

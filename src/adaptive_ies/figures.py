@@ -35,6 +35,15 @@ def _axes(ax: Any, rows: int, cols: int, size: tuple[float, float]) -> tuple[Any
     return ax[0, 0].figure, ax
 
 
+def _finish(axs: np.ndarray, xlabel: str, title: str) -> np.ndarray:
+    """Bottom x labels, one legend, the figure title."""
+    for a in axs[-1]:
+        a.set_xlabel(xlabel)
+    axs[0, 0].legend(loc="best", fontsize=7)
+    axs[0, 0].figure.suptitle(title, fontsize=9)
+    return axs
+
+
 def plot_open_loop(experiment: Any, reference: Any, open_loop: np.ndarray, ax: Any = None) -> Any:
     """Paper Fig. 2: the SINDyC model driven open-loop, against the raw and filtered experiment.
 
@@ -68,7 +77,7 @@ def plot_open_loop(experiment: Any, reference: Any, open_loop: np.ndarray, ax: A
 
 def plot_trajectories(runs: dict[tuple[str, str], Any], ax: Any = None, title: str = "") -> Any:
     """Paper Fig. 3: both states in both cases, target and the four controllers."""
-    fig, axs = _axes(ax, 2, 2, (12, 6))
+    _, axs = _axes(ax, 2, 2, (12, 6))
     for c, case in enumerate(CASES):
         first = runs[(case, CONTROLLERS[0])]
         for j in range(2):
@@ -78,12 +87,8 @@ def plot_trajectories(runs: dict[tuple[str, str], Any], ax: Any = None, title: s
                 r = runs[(case, name)]
                 a.plot(r.t, r.x[:, j], lw=0.9, label=LABELS[name], **STYLES[name])
             a.set_ylabel(YLABELS[j])
-            if j == 0:
-                a.set_title(CASE_TITLES[case], fontsize=9)
-        axs[-1, c].set_xlabel("time [s]")
-    axs[0, 0].legend(loc="best", fontsize=7)
-    fig.suptitle(f"Closed-loop trajectories, mu = 1.5 — {title}", fontsize=9)
-    return axs
+        axs[0, c].set_title(CASE_TITLES[case], fontsize=9)
+    return _finish(axs, "time [s]", f"Closed-loop trajectories, mu = 1.5 — {title}")
 
 
 def plot_sweep(sweep: list[dict[str, Any]], ax: Any = None, title: str = "") -> Any:
@@ -91,7 +96,7 @@ def plot_sweep(sweep: list[dict[str, Any]], ax: Any = None, title: str = "") -> 
 
     Diverged points are drawn as crosses at the top of their panel.
     """
-    fig, axs = _axes(ax, 3, 2, (11, 8))
+    _, axs = _axes(ax, 3, 2, (11, 8))
     quantities = (("nce", None, "normalised CE"), ("nmae", 0, "normalised MAE m_dot_bypass"),
                   ("nmae", 1, "normalised MAE Q_ghx"))
     for c, case in enumerate(CASES):
@@ -111,12 +116,8 @@ def plot_sweep(sweep: list[dict[str, Any]], ax: Any = None, title: str = "") -> 
                     a.plot(mu[~ok], np.full((~ok).sum(), top * 1.05), "x", ms=7, color=STYLES[name]["color"],
                            label=f"{LABELS[name]} diverged")
             a.set_ylabel(ylabel)
-            if row == 0:
-                a.set_title(CASE_TITLES[case], fontsize=9)
-        axs[-1, c].set_xlabel("multiplier mu")
-    axs[0, 0].legend(loc="best", fontsize=7)
-    fig.suptitle(f"Sweep over the multiplier — {title}", fontsize=9)
-    return axs
+        axs[0, c].set_title(CASE_TITLES[case], fontsize=9)
+    return _finish(axs, "multiplier mu", f"Sweep over the multiplier — {title}")
 
 
 def plot_parameters(runs: dict[tuple[str, str], Any], ax: Any = None, title: str = "") -> Any:
@@ -133,7 +134,7 @@ def plot_parameters(runs: dict[tuple[str, str], Any], ax: Any = None, title: str
 
 def plot_inputs(runs: dict[tuple[str, str], Any], ax: Any = None, title: str = "") -> Any:
     """Control inputs over time for the four controllers, both cases."""
-    fig, axs = _axes(ax, 2, 2, (12, 6))
+    _, axs = _axes(ax, 2, 2, (12, 6))
     for c, case in enumerate(CASES):
         for name in CONTROLLERS:
             r = runs[(case, name)]
@@ -141,10 +142,7 @@ def plot_inputs(runs: dict[tuple[str, str], Any], ax: Any = None, title: str = "
                 axs[j, c].plot(r.t, r.u[:, j], lw=0.8, label=LABELS[name], **STYLES[name])
                 axs[j, c].set_ylabel(r.input_names[j])
         axs[0, c].set_title(CASE_TITLES[case], fontsize=9)
-        axs[-1, c].set_xlabel("time [s]")
-    axs[0, 0].legend(loc="best", fontsize=7)
-    fig.suptitle(f"Control inputs — {title}", fontsize=9)
-    return axs
+    return _finish(axs, "time [s]", f"Control inputs — {title}")
 
 
 def study_figures(result: Any, out_dir: str | PathLike[str]) -> dict[str, str]:

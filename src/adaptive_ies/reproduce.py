@@ -31,7 +31,7 @@ from .models import ghx_model
 from .results import SimulationResult
 from .study import CASES, CONTROLLERS, StudyPreset, ghx_case, run_cases
 
-__all__ = ["SWEEP_MULTIPLIERS", "MAIN_MULTIPLIER", "StudyResult", "run_study", "write_study", "open_loop_response"]
+__all__ = ["SWEEP_MULTIPLIERS", "MAIN_MULTIPLIER", "StudyResult", "run_study", "study_reference", "write_study", "open_loop_response"]
 
 #: The paper's multiplier ("50 % uncertainty").
 MAIN_MULTIPLIER = 1.5
@@ -118,6 +118,17 @@ def open_loop_response(experiment: Experiment, reference: ReferenceTrajectory) -
     return sol.y.T
 
 
+def study_reference(experiment: Experiment, n_samples: int | None = None) -> ReferenceTrajectory:
+    """The Savitzky–Golay reference of the whole experiment, then shortened to ``n_samples``.
+
+    Filtering first keeps a shortened study's reference identical to the start of the full one.
+    """
+    reference = experiment.reference()
+    if n_samples is not None:
+        reference = reference.truncate(min(int(n_samples), reference.n_samples))
+    return reference
+
+
 def _batches(items: list[Any], count: int) -> list[list[Any]]:
     """Split ``items`` into ``count`` consecutive groups of nearly equal size."""
     count = max(1, min(int(count), len(items)))
@@ -155,9 +166,7 @@ def run_study(
     -------
     StudyResult
     """
-    reference = experiment.reference()
-    if n_samples is not None:
-        reference = reference.truncate(min(int(n_samples), reference.n_samples))
+    reference = study_reference(experiment, n_samples)
     n = reference.n_samples
 
     # The main runs ride in the same batched integration as the first part of the sweep: the

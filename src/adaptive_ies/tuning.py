@@ -214,9 +214,9 @@ def tune(experiment: Experiment, grid: TuneGrid = DEFAULT_GRID, *, n_samples: in
     """
     import time
 
-    reference = experiment.reference()
-    if n_samples is not None:
-        reference = reference.truncate(min(int(n_samples), reference.n_samples))
+    from .reproduce import study_reference
+
+    reference = study_reference(experiment, n_samples)
     groups: dict[tuple[float, float], list[tuple[float, float, float]]] = {}
     for g in grid.gammas:
         for q in grid.q_lyaps:
