@@ -110,7 +110,7 @@ class AssumptionCheck:
 
 def _fmt(v: Any) -> str:
     if isinstance(v, np.ndarray):
-        return np.array2string(v, precision=5, separator=", ", suppress_small=False)
+        return np.array2string(v, precision=5, separator=", ", max_line_width=400)
     if isinstance(v, float):
         return f"{v:.6g}"
     return str(v)
