@@ -215,7 +215,7 @@ def check_assumptions(
     A, B, Br = model.A, model.B, nominal.B
     n, m = B.shape
     ctrb = controllability(A, B)
-    poles = np.linalg.eigvals(A_h)
+    poles = np.linalg.eigvals(A_h).astype(complex)
     hurwitz = is_hurwitz(A_h)
 
     # Assumption 1: matched nonlinearity, i.e. span(B_r) inside span(B).
@@ -240,7 +240,7 @@ def check_assumptions(
     else:
         asym = float(np.linalg.norm(Lam - Lam.T) / max(np.linalg.norm(Lam), 1e-300))
         symmetric = asym < 1e-8
-        eig = np.linalg.eigvals(Lam)
+        eig = np.linalg.eigvals(Lam).astype(complex)  # always complex, so reports have one format
         sym_eig = np.linalg.eigvalsh(0.5 * (Lam + Lam.T))
         pd = bool(sym_eig.min() > 0)
         norm = float(np.linalg.norm(Lam, 2))

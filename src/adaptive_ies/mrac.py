@@ -170,8 +170,9 @@ class Controller:
 
 
 def _column_labels(m: int, n: int, basis: Basis) -> tuple[str, ...]:
-    cols = [f"r{j}" for j in range(m)] + list(basis.names) + [f"x{j}" for j in range(n)] + ["1"]
-    return tuple(f"Theta[{i},{c}]" for i in range(m) for c in cols)
+    # CSV-safe labels: "Theta_u<row>_<regressor>", regressors r0.., basis names, x0.., bias
+    cols = [f"r{j}" for j in range(m)] + [b.replace(",", ";") for b in basis.names] + [f"x{j}" for j in range(n)] + ["bias"]
+    return tuple(f"Theta_u{i}_{c}" for i in range(m) for c in cols)
 
 
 def lqr_controller(tracker: LQRTracker, basis: Basis | None = None) -> Controller:

@@ -1,0 +1,78 @@
+"""Scenario files and the check/simulate commands, end to end."""
+
+import json
+
+import numpy as np
+import pytest
+
+from adaptive_ies.cli import main
+from adaptive_ies.exceptions import ScenarioError
+from adaptive_ies.scenario import load_scenario, parse_scenario
+from conftest import REPO
+
+EXAMPLES = REPO / "examples"
+
+
+def test_scalar_example_runs_and_converges_to_ideal_gains(tmp_path, capsys):
+    assert main(["simulate", str(EXAMPLES / "scalar_mrac.toml"), "--out", str(tmp_path)]) == 0
+    doc = json.loads((tmp_path / "metrics.json").read_text())
+    assert doc["controller"] == "mrac" and len(doc["metrics"]["mae"]) == 1
+    data = np.genfromtxt(tmp_path / "trajectories.csv", delimiter=",", names=True)
+    # textbook ideal gains theta_r* = b_m / b = 4/3 and theta_x* = (a_m - a) / b = -5/3
+    assert data["Theta_u0_r0"][-1] == pytest.approx(4 / 3, rel=0.05)
+    assert data["Theta_u0_x0"][-1] == pytest.approx(-5 / 3, rel=0.05)
+    assert (tmp_path / "plot.png").stat().st_size > 1000
+
+
+def test_ghx_example_parses_with_paper_perturbation():
+    sc = load_scenario(EXAMPLES / "ghx_paper.toml")
+    assert sc.synthetic and sc.reference.n_samples == 5251
+    np.testing.assert_allclose(sc.plant.model.A[1, 0], sc.nominal.A[1, 0] / 1.5)
+    np.testing.assert_allclose(sc.plant.model.D[1], sc.nominal.D[1] * 1.5)
+    assert sc.controller.name == "mrac_explicit_d" and sc.baseline is not None
+
+
+@pytest.mark.parametrize(
+    "doc, match",
+    [
+        ({"plant": {"B": [[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]}}, r"plant\.B: expected 2x2, got 2x3"),
+        ({"plant": {"colour": 1}}, r"plant\.colour: unknown key"),
+        ({"gadget": {}}, r"gadget: unknown table"),
+        ({"controller": {"gamma": "fast"}}, r"controller\.gamma: expected a number"),
+        ({"controller": {"explicit_d": 1}}, r"controller\.explicit_d: expected true or false"),
+        ({"controller": {"kind": "pid"}}, r"controller\.kind"),
+        ({"plant": {"basis": ["__import__('os')"]}}, r"plant\.basis"),
+        ({"reference": {"kind": "model", "A_m": [[1.0]], "B_m": [[1.0]], "command": ["1"]},
+          "nominal": {"A": [[0.0]], "B": [[1.0]]}}, r"not Hurwitz"),
+        ({"simulation": {"method": "euler"}}, r"simulation\.method"),
+        ({"plant": {"disturbance": ["x0", "0"]}}, r"plant\.disturbance"),
+    ],
+)
+def test_scenario_errors_name_the_key_path(doc, match):
+    doc.setdefault("reference", {}).setdefault("data", "synthetic") if "kind" not in doc.get("reference", {}) else None
+    with pytest.raises(ScenarioError, match=match):
+        parse_scenario(doc)
+
+
+def test_cli_errors_are_one_line_exit_2(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[plant]\nB = [[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]\n")
+    assert main(["simulate", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "plant.B: expected 2x2, got 2x3" in err
+    assert not (tmp_path / "o").exists()
+    assert main(["simulate", str(tmp_path / "missing.toml")]) == 2
+    with pytest.raises(SystemExit) as exc:
+        main(["simulate"])
+    assert exc.value.code == 2
+
+
+def test_check_reports_assumption_2_failure_for_perturbed_ghx(capsys):
+    assert main(["check", "--json"]) == 0
+    reports = json.loads(capsys.readouterr().out)
+    nominal, perturbed = reports
+    assert nominal["all_passed"]
+    a2 = perturbed["assumptions"][1]
+    assert a2["name"] == "Assumption 2" and not a2["passed"]
+    ev = sorted(a2["details"]["eigenvalues"]["real"])
+    assert ev == pytest.approx([2 / 3, 1.0], rel=1e-9)
