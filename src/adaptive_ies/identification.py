@@ -20,6 +20,7 @@ when a fit runs.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -81,7 +82,8 @@ class SINDyCOptions:
     threshold : float
         STLSQ threshold: coefficients smaller than this in magnitude are set to zero [the
         coefficient's own unit, so it depends on the units of the data]. The default zeroes
-        terms like the GHX's ``A[0,1]`` (about 1e-5 kg/s per kW s) and keeps the rest.
+        terms like the GHX's ``A[0,1]`` on the simulated runs (about 2e-7 kg/s per kW s) and
+        keeps the rest (the smallest, in the ``m_dot_bypass`` row, are about 1e-5).
     alpha : float
         Ridge weight of STLSQ's thresholding steps (pysindy's default); the kept terms are
         refit without it (pysindy's ``unbias``).
@@ -93,7 +95,7 @@ class SINDyCOptions:
         Largest number of STLSQ iterations.
     """
 
-    threshold: float = 1e-5
+    threshold: float = 1e-6
     alpha: float = 0.05
     savgol_window: int = 501
     savgol_polyorder: int = 2
@@ -500,6 +502,7 @@ def fit_ensemble(
     opt = _stlsq(options)
     n, m = reg.template.n_states, reg.template.n_inputs
     coefs = np.empty((int(n_models), n * n + n * m + n))
+    empty_rows = 0
     for k in range(int(n_models)):
         runs = gen.integers(0, R, size=R)
         starts = gen.integers(0, N - L + 1, size=R)
@@ -507,8 +510,12 @@ def fit_ensemble(
         theta = reg.theta[runs[:, None], rows].reshape(-1, p)
         y = reg.x_dot[runs[:, None], rows].reshape(-1, n)
         _check_rank(theta, reg.feature_names, f"ensemble model {k}")
-        opt.fit(theta, y)
+        with warnings.catch_warnings():
+            # an all-zero row is counted and reported in ``data`` instead
+            warnings.filterwarnings("ignore", message="Sparsity parameter is too big")
+            opt.fit(theta, y)
         coef = np.asarray(opt.coef_, dtype=float)
+        empty_rows += int(np.any(np.all(coef == 0.0, axis=1)))
         _check_finite_coef(coef, f"ensemble model {k}")
         coefs[k] = model_to_vector(_coef_to_model(coef, reg.template))
     gaussian = CoefficientGaussian.from_samples(coefs, coefficient_names(n, m))
@@ -532,6 +539,7 @@ def fit_ensemble(
         "method": "MvG-SINDyC: pysindy STLSQ on bootstrap resamples of runs and time windows",
         "pysindy_version": str(getattr(pysindy, "__version__", "unknown")),
         "synthetic": any(e.synthetic for e in exps),
+        "n_models_with_all_zero_row": empty_rows,
     }
     return EnsembleResult(coefs, gaussian, rank_coefficients(gaussian), reg.template, reg.sources, data)
 
