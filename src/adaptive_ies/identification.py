@@ -187,7 +187,7 @@ def _check_runs(exps: tuple[Experiment, ...]) -> None:
             )
 
 
-def _check_rank(theta: np.ndarray, feature_names: Sequence[str], what: str) -> None:
+def _check_rank(theta: np.ndarray, feature_names: Sequence[str], what: str, hint: str = "") -> None:
     """Raise :class:`RankDeficientError` when the library's columns are (nearly) dependent."""
     mean = theta[:, 1:].mean(axis=0)
     centred = theta[:, 1:] - mean
@@ -198,7 +198,7 @@ def _check_rank(theta: np.ndarray, feature_names: Sequence[str], what: str) -> N
         name = feature_names[1 + const[0]]
         raise RankDeficientError(
             f"{what}: {name} is constant, so its effect cannot be told apart from the constant term D "
-            "(rank-deficient regression); use data in which it varies, or leave it out"
+            "(rank-deficient regression); use data in which it varies, or leave it out" + hint
         )
     z = centred / std
     corr = (z.T @ z) / z.shape[0]
@@ -207,7 +207,7 @@ def _check_rank(theta: np.ndarray, feature_names: Sequence[str], what: str) -> N
         involved = [feature_names[1 + j] for j in np.flatnonzero(np.abs(V[:, 0]) > 0.1)]
         raise RankDeficientError(
             f"{what}: the regressors {', '.join(involved)} are linearly dependent (rank-deficient regression, "
-            f"smallest correlation eigenvalue {w[0]:.2g}); use data that excites them independently"
+            f"smallest correlation eigenvalue {w[0]:.2g}); use data that excites them independently" + hint
         )
 
 
@@ -509,7 +509,8 @@ def fit_ensemble(
         rows = starts[:, None] + offsets[None, :]
         theta = reg.theta[runs[:, None], rows].reshape(-1, p)
         y = reg.x_dot[runs[:, None], rows].reshape(-1, n)
-        _check_rank(theta, reg.feature_names, f"ensemble model {k}")
+        _check_rank(theta, reg.feature_names, f"ensemble model {k} (a resample of runs and windows)",
+                    "; or give more runs or longer windows (--window-fraction)")
         with warnings.catch_warnings():
             # an all-zero row is counted and reported in ``data`` instead
             warnings.filterwarnings("ignore", message="Sparsity parameter is too big")
