@@ -141,9 +141,9 @@ def test_threshold_zeroes_the_absent_term():
 def test_ensemble_gaussian_centres_on_the_truth_and_is_deterministic():
     runs = _truth_runs((0.01, 0.2))
     opts = SINDyCOptions(threshold=0.0, savgol_window=WINDOW)
-    a = fit_ensemble(runs, 60, 11, options=opts, window_fraction=0.6, stride=2)
-    b = fit_ensemble(runs, 60, np.random.default_rng(11), options=opts, window_fraction=0.6, stride=2)
-    c = fit_ensemble(runs, 60, 12, options=opts, window_fraction=0.6, stride=2)
+    a = fit_ensemble(runs, 60, 11, options=opts, window_fraction=0.6)
+    b = fit_ensemble(runs, 60, np.random.default_rng(11), options=opts, window_fraction=0.6)
+    c = fit_ensemble(runs, 60, 12, options=opts, window_fraction=0.6)
     np.testing.assert_array_equal(a.coefficients, b.coefficients)
     assert not np.array_equal(a.coefficients, c.coefficients)
     g = a.gaussian
@@ -154,6 +154,19 @@ def test_ensemble_gaussian_centres_on_the_truth_and_is_deterministic():
     cvs = [r.cv for r in a.ranking]
     assert cvs == sorted(cvs, reverse=True)
     assert {r.coefficient for r in a.ranking} == set(coefficient_names(2, 2))
+
+
+def test_ensemble_members_equal_pysindy_on_the_full_rows():
+    """With one run and whole-run windows every resample is the run itself: the square-root
+    form fed to STLSQ must give exactly what pysindy.SINDy gives on all the rows."""
+    run = _truth_runs((0.01, 0.2), n_runs=1)
+    opts = SINDyCOptions(threshold=2e-3, savgol_window=WINDOW)
+    single = fit_sindyc(run, options=opts)
+    assert np.count_nonzero(single.coefficients == 0.0) >= 1  # the threshold did act
+    ens = fit_ensemble(run, 3, 0, options=opts, window_fraction=1.0)
+    for row in ens.coefficients:
+        np.testing.assert_allclose(row, model_to_vector(single.model), rtol=1e-7, atol=1e-12)
+    assert np.all(ens.gaussian.covariance == 0.0) or np.abs(ens.gaussian.covariance).max() < 1e-20
 
 
 def test_open_loop_prediction_matches_scipy_lsim():
@@ -182,8 +195,8 @@ def test_too_few_samples_for_the_window_is_refused():
     with pytest.raises(DataError, match="fewer than the Savitzky"):
         fit_sindyc(runs, options=SINDyCOptions(savgol_window=WINDOW))
     runs = _truth_runs((0.0, 0.0), n_runs=1, n_samples=200)
-    with pytest.raises(DataError, match="regression rows"):
-        fit_ensemble(runs, 5, 0, options=SINDyCOptions(savgol_window=WINDOW), window_fraction=0.02, stride=1)
+    with pytest.raises(DataError, match="too short"):
+        fit_ensemble(runs, 5, 0, options=SINDyCOptions(savgol_window=WINDOW), window_fraction=0.002)
 
 
 def test_rank_deficient_regressions_are_refused():

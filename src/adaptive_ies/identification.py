@@ -187,28 +187,46 @@ def _check_runs(exps: tuple[Experiment, ...]) -> None:
             )
 
 
-def _check_rank(theta: np.ndarray, feature_names: Sequence[str], what: str, hint: str = "") -> None:
-    """Raise :class:`RankDeficientError` when the library's columns are (nearly) dependent."""
-    mean = theta[:, 1:].mean(axis=0)
-    centred = theta[:, 1:] - mean
-    std = np.sqrt((centred**2).mean(axis=0))
+def _check_rank(gram: np.ndarray, feature_names: Sequence[str], what: str, hint: str = "") -> None:
+    """Raise :class:`RankDeficientError` when the library's columns are (nearly) dependent.
+
+    Works on the Gram matrix ``theta^T theta`` of the library ``[1, ...]``: its first row holds
+    the sample count and the column sums, so the columns' covariance follows without the rows.
+    """
+    count = gram[0, 0]
+    mean = gram[0, 1:] / count
+    cov = gram[1:, 1:] / count - np.outer(mean, mean)
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     scale = np.maximum(np.abs(mean), np.finfo(float).tiny)
-    const = np.flatnonzero(std <= 1e-10 * scale + np.finfo(float).tiny)
+    const = np.flatnonzero(std <= 1e-6 * scale + np.finfo(float).tiny)
     if const.size:
         name = feature_names[1 + const[0]]
         raise RankDeficientError(
             f"{what}: {name} is constant, so its effect cannot be told apart from the constant term D "
             "(rank-deficient regression); use data in which it varies, or leave it out" + hint
         )
-    z = centred / std
-    corr = (z.T @ z) / z.shape[0]
-    w, V = np.linalg.eigh(corr)
-    if w[0] < 1e-10:
+    w, V = np.linalg.eigh(cov / np.outer(std, std))
+    if w[0] < 1e-9:
         involved = [feature_names[1 + j] for j in np.flatnonzero(np.abs(V[:, 0]) > 0.1)]
         raise RankDeficientError(
             f"{what}: the regressors {', '.join(involved)} are linearly dependent (rank-deficient regression, "
             f"smallest correlation eigenvalue {w[0]:.2g}); use data that excites them independently" + hint
         )
+
+
+def _square_root_system(gram: np.ndarray, cross: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``(U, z)`` with ``U^T U = gram`` and ``U^T z = cross``.
+
+    Least squares, ridge and thresholded refits on any subset of columns give the same answer on
+    ``(U, z)`` (p rows) as on the full rows, so the ensemble feeds pysindy's STLSQ these instead
+    of hundreds of thousands of rows. Columns are scaled before the Cholesky factorization for
+    accuracy and unscaled after, so the coefficients (and the threshold) keep their units.
+    """
+    d = np.sqrt(np.diag(gram))
+    Us = np.linalg.cholesky(gram / np.outer(d, d)).T
+    U = Us * d
+    z = np.linalg.solve(U.T, cross)
+    return U, z
 
 
 def _prepare(exps: tuple[Experiment, ...], options: SINDyCOptions, name: str) -> _Regression:
@@ -310,7 +328,8 @@ def fit_sindyc(
     """
     exps = _as_experiments(experiments)
     reg = _prepare(exps, options, name)
-    _check_rank(reg.theta.reshape(-1, reg.theta.shape[-1]), reg.feature_names, "the data")
+    theta = reg.theta.reshape(-1, reg.theta.shape[-1])
+    _check_rank(theta.T @ theta, reg.feature_names, "the data")
     ps = _pysindy()
     sindy = ps.SINDy(
         optimizer=_stlsq(options),
@@ -441,7 +460,6 @@ def fit_ensemble(
     *,
     options: SINDyCOptions = SINDyCOptions(),
     window_fraction: float = 0.5,
-    stride: int = 5,
     name: str = "mvg-sindyc",
 ) -> EnsembleResult:
     """Fit an ensemble of SINDyC models on bootstrap resamples (MvG-SINDyC).
@@ -449,7 +467,8 @@ def fit_ensemble(
     Each model draws as many runs as there are, with replacement, and in each drawn run a time
     window of ``window_fraction`` of its length at a random start; it then fits pysindy's STLSQ
     on the ``[1, x, u]`` library of those windows (smoothing and derivatives are computed once
-    on the whole runs). A multivariate Gaussian is fitted to the coefficients and they are
+    on the whole runs; each window's regression is passed to STLSQ in the exactly equivalent
+    square-root form of its normal equations, so a model costs the same for any run length). A multivariate Gaussian is fitted to the coefficients and they are
     ranked by coefficient of variation.
 
     Parameters
@@ -464,10 +483,6 @@ def fit_ensemble(
         Smoothing and regression settings.
     window_fraction : float
         Length of each time window as a fraction of the run, in (0, 1].
-    stride : int
-        Use every ``stride``-th sample of a window in the regression [samples]; the smoothed
-        data are correlated over the Savitzky–Golay window, so a small stride loses little
-        and makes large ensembles fast.
     name : str
         Name of the mean model.
 
@@ -478,43 +493,53 @@ def fit_ensemble(
     Raises
     ------
     DataError, RankDeficientError, IdentificationError
-        As :func:`fit_sindyc`; also when a window holds fewer than ``1 + n + m`` samples, or a
-        resample is rank-deficient.
+        As :func:`fit_sindyc`; also when a window holds fewer than ``2 (1 + n + m)`` samples,
+        or a resample is rank-deficient.
     """
     if isinstance(n_models, bool) or int(n_models) != n_models or n_models < 2:
         raise ValidationError(f"n_models must be an integer >= 2 (a Gaussian needs 2 samples), got {n_models!r}")
     if not (0 < window_fraction <= 1):
         raise ValidationError(f"window_fraction must be in (0, 1], got {window_fraction}")
-    if isinstance(stride, bool) or int(stride) != stride or stride < 1:
-        raise ValidationError(f"stride must be a positive integer, got {stride!r}")
     gen = _seeded(rng)
     exps = _as_experiments(experiments)
     reg = _prepare(exps, options, name)
     R, N, p = reg.theta.shape
-    L = int(round(window_fraction * N))
-    offsets = np.arange(0, L, int(stride))
-    if offsets.size * R < 2 * p:
-        raise DataError(
-            f"windows of {L} samples at stride {stride} give {offsets.size * R} regression rows for {p} unknowns "
-            "per state; use longer runs, a larger --window-fraction or a smaller --stride"
-        )
-    _check_rank(reg.theta.reshape(-1, p), reg.feature_names, "the data")
-    opt = _stlsq(options)
     n, m = reg.template.n_states, reg.template.n_inputs
+    L = int(round(window_fraction * N))
+    if L < 2 * p:
+        raise DataError(
+            f"windows of {L} samples are too short for {p} unknowns per state; "
+            "use longer runs or a larger --window-fraction"
+        )
+    theta_all = reg.theta.reshape(-1, p)
+    _check_rank(theta_all.T @ theta_all, reg.feature_names, "the data")
+    # prefix sums of theta theta^T and theta xdot^T: any window's normal equations in O(p^2)
+    zero = np.zeros((R, 1, p, p))
+    gram_prefix = np.concatenate([zero, np.cumsum(np.einsum("rki,rkj->rkij", reg.theta, reg.theta), axis=1)], axis=1)
+    zero = np.zeros((R, 1, p, n))
+    cross_prefix = np.concatenate([zero, np.cumsum(np.einsum("rki,rkj->rkij", reg.theta, reg.x_dot), axis=1)], axis=1)
+    opt = _stlsq(options)
     coefs = np.empty((int(n_models), n * n + n * m + n))
     empty_rows = 0
+    import sklearn
+
+    def quiet() -> Any:
+        # the p x p systems are checked here (finite, full rank): skip scikit-learn's per-call
+        # validation, which costs more than the fit itself
+        return sklearn.config_context(assume_finite=True, skip_parameter_validation=True)
+
     for k in range(int(n_models)):
         runs = gen.integers(0, R, size=R)
         starts = gen.integers(0, N - L + 1, size=R)
-        rows = starts[:, None] + offsets[None, :]
-        theta = reg.theta[runs[:, None], rows].reshape(-1, p)
-        y = reg.x_dot[runs[:, None], rows].reshape(-1, n)
-        _check_rank(theta, reg.feature_names, f"ensemble model {k} (a resample of runs and windows)",
+        gram = (gram_prefix[runs, starts + L] - gram_prefix[runs, starts]).sum(axis=0)
+        cross = (cross_prefix[runs, starts + L] - cross_prefix[runs, starts]).sum(axis=0)
+        _check_rank(gram, reg.feature_names, f"ensemble model {k} (a resample of runs and windows)",
                     "; or give more runs or longer windows (--window-fraction)")
-        with warnings.catch_warnings():
+        U, z = _square_root_system(gram, cross)
+        with warnings.catch_warnings(), quiet():
             # an all-zero row is counted and reported in ``data`` instead
             warnings.filterwarnings("ignore", message="Sparsity parameter is too big")
-            opt.fit(theta, y)
+            opt.fit(U, z)
         coef = np.asarray(opt.coef_, dtype=float)
         empty_rows += int(np.any(np.all(coef == 0.0, axis=1)))
         _check_finite_coef(coef, f"ensemble model {k}")
@@ -532,7 +557,6 @@ def fit_ensemble(
         "ensemble_size": int(n_models),
         "window_fraction": float(window_fraction),
         "window_samples": L,
-        "stride": int(stride),
         "savgol_window": int(options.savgol_window),
         "savgol_polyorder": int(options.savgol_polyorder),
         "library": list(reg.feature_names),

@@ -47,8 +47,6 @@ def register(subparsers: Any) -> None:
                    help="fraction of the runs held out for validation (default: %(default)s)")
     p.add_argument("--window-fraction", type=float, default=0.5, metavar="F",
                    help="bootstrap time-window length as a fraction of a run (default: %(default)s)")
-    p.add_argument("--stride", type=int, default=5, metavar="K",
-                   help="regress on every K-th sample of a window (default: %(default)s)")
     p.add_argument("--threshold", type=float, default=1e-6, help="STLSQ sparsity threshold (default: %(default)s)")
     p.add_argument("--savgol-window", type=int, default=501, metavar="W",
                    help="Savitzky-Golay window [samples] (default: %(default)s)")
@@ -82,7 +80,7 @@ def _report(doc: dict[str, Any], val: dict[str, Any], agreement: str | None, sta
         "",
         f"Ensemble of {d['ensemble_size']} SINDyC models (pysindy {d['pysindy_version']}, library "
         f"[{', '.join(d['library'])}]) on bootstrap resamples of {d['n_runs']} training runs "
-        f"({d['n_samples']} samples each, windows of {d['window_samples']} samples, stride {d['stride']}), "
+        f"({d['n_samples']} samples each, windows of {d['window_samples']} samples), "
         f"Savitzky-Golay window {d['savgol_window']}, seed {d['seed']}."
         + (" The data are synthetic." if d.get("synthetic") else ""),
         "",
@@ -194,7 +192,7 @@ def run(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
     train, held = _split(len(runs), args.holdout, rng)
     ens = fit_ensemble([runs[i] for i in train], args.ensemble, rng, options=options,
-                       window_fraction=args.window_fraction, stride=args.stride, name="identified")
+                       window_fraction=args.window_fraction, name="identified")
     data = dict(ens.data, seed=args.seed, held_out_runs=[runs[i].label() for i in held],
                 columns={"time": args.time, "states": list(args.states), "inputs": list(args.inputs)},
                 experiment=Path(args.experiment).name if args.experiment else None)
