@@ -8,7 +8,6 @@ block that ``adaptive-ies identify`` writes into ``model.json``.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from os import PathLike
@@ -17,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from .exceptions import ValidationError
+from .io import read_json
 from .models import LinearModel
 from .validation import as_matrix, as_vector
 
@@ -226,13 +226,7 @@ class CoefficientGaussian:
             The file has no ``uncertainty`` block, or it is malformed (names, shapes, a
             covariance that is not symmetric positive semi-definite).
         """
-        try:
-            with open(path, encoding="utf-8") as fh:
-                doc = json.load(fh)
-        except FileNotFoundError:
-            raise UncertaintyError(f"uncertainty file not found: {path}") from None
-        except json.JSONDecodeError as exc:
-            raise UncertaintyError(f"uncertainty file {path} is not valid JSON: {exc}") from None
+        doc = read_json(path, "uncertainty file", UncertaintyError)
         if not isinstance(doc, dict) or "uncertainty" not in doc:
             raise UncertaintyError(
                 f"{path}: no 'uncertainty' block; write one with 'adaptive-ies identify --ensemble N'"

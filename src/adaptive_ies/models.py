@@ -6,7 +6,6 @@ plant really is before any matched nonlinearity is added (see :mod:`adaptive_ies
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from os import PathLike
@@ -144,14 +143,9 @@ class LinearModel:
         Optional keys ``state_names``, ``input_names``, ``state_units``, ``input_units`` and
         ``name`` are used when present. This is the format ``adaptive-ies identify`` writes.
         """
-        try:
-            with open(path, encoding="utf-8") as fh:
-                doc = json.load(fh)
-        except FileNotFoundError:
-            raise ValidationError(f"model file not found: {path}") from None
-        except json.JSONDecodeError as exc:
-            raise ValidationError(f"model file {path} is not valid JSON: {exc}") from None
-        return cls.from_dict(doc, **kwargs)
+        from .io import read_json
+
+        return cls.from_dict(read_json(path, "model file"), **kwargs)
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any], **kwargs: Any) -> "LinearModel":
