@@ -97,3 +97,17 @@ def test_scipy_methods_agree_with_default_solver():
     b = simulate(plant, ctl, t=t, x_ref=x_ref, u_ref=u_ref, solver=SolverOptions("Radau", rtol=1e-10, atol=1e-12))
     np.testing.assert_allclose(a.metrics.mae, b.metrics.mae, rtol=REL)
     assert a.metrics.ce_l1 == pytest.approx(b.metrics.ce_l1, rel=REL)
+
+
+def test_stiff_adaptive_loop_still_matches_lsoda(teds_reference):
+    """Gamma * Q_lyap = 0.1: the loop oscillates fast and a 1 s fixed step would blow up."""
+    ref = teds_reference.truncate(300)
+    gamma = 1e5
+    sc = ghx_case("matched_disturbance", 1.5, StudyPreset("stiff", gamma=gamma, q_lyap=1e-6),
+                  controllers=("mrac_explicit_d",))
+    plant, ctl = sc.plants["mrac_explicit_d"], sc.controllers["mrac_explicit_d"]
+    res = simulate(plant, ctl, ref)
+    t, x, _, u, _ = oracle_run(sc.perturbed.A, sc.perturbed.B, sc.perturbed.D, sc.nominal.A, sc.nominal.B,
+                               sc.nominal.D, sc.tracker.K, ref.t, ref.x_ref, ref.u_ref, theta_lr=plant.theta_nl,
+                               gamma=gamma, P_l=ctl.P_l, theta0=ctl.theta0, explicit_d=True)
+    _assert_metrics_close(res.metrics, *oracle_metrics(t, x, ref.x_ref, u))
