@@ -82,7 +82,7 @@ class StudyPreset:
 def load_preset(name: str) -> StudyPreset:
     """Load a preset shipped with the package (``paper`` or ``tuned``)."""
     try:
-        text = resources.files("adaptive_ies").joinpath("presets", f"{name}.json").read_text(encoding="utf-8")
+        text = resources.files("adaptive_ies").joinpath("presets").joinpath(f"{name}.json").read_text(encoding="utf-8")
     except (FileNotFoundError, OSError):
         raise ValidationError(f"unknown preset {name!r}; use 'paper' or 'tuned'") from None
     return StudyPreset.from_dict(json.loads(text), name=name)
