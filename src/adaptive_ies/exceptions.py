@@ -16,6 +16,7 @@ __all__ = [
     "BasisExpressionError",
     "DesignError",
     "SimulationDivergedError",
+    "CheckpointError",
 ]
 
 
@@ -57,3 +58,7 @@ class SimulationDivergedError(AdaptiveIESError, ArithmeticError):
     def __init__(self, message: str, time: float):
         super().__init__(message)
         self.time = float(time)
+
+
+class CheckpointError(AdaptiveIESError, ValueError):
+    """A controller checkpoint cannot be restored: another format version, plant size or design."""
