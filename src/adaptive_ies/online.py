@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import re
+from operator import mul
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -184,6 +185,7 @@ class OnlineController:
         self.m = m = int(controller.theta0.shape[0])
         self.q = q = int(controller.theta0.shape[1])
         self._lo, self._hi, self._max_age, self._fallback, self._rate = faults.resolved(n, m)
+        self._bounded = any(math.isfinite(v) for v in self._lo + self._hi)
         self._A_m = np.asarray(ref.A_m, dtype=float)
         self._B_m = np.asarray(ref.B_m, dtype=float)
         self._d_m = np.asarray(ref.d_m, dtype=float)
@@ -191,6 +193,7 @@ class OnlineController:
         self._G = np.asarray(controller.G, dtype=float).tolist()
         self._sigma = float(controller.sigma)
         self._mask = [float(v) for v in controller.adapt_mask]
+        self._adapt_cols = [j for j, v in enumerate(self._mask) if v]
         self._adaptive = controller.adaptive
         # nominal law u = r - K_r x over the blocks [r, phi, x, bias]
         nom = np.zeros((m, q))
@@ -259,22 +262,17 @@ class OnlineController:
         """The fault kind of a measurement (None when good) and the measurement as floats."""
         if x is None:
             return "missing", None
-        try:
-            xs = [float(v) for v in (x.tolist() if isinstance(x, np.ndarray) else x)]
-        except (TypeError, ValueError):
-            raise ValidationError(f"step: x must be {self.n} numbers (or None when missing), got {x!r}") from None
-        if len(xs) != self.n:
-            raise ValidationError(f"step: x must have {self.n} entries, got {len(xs)}")
-        for v in xs:
-            if not math.isfinite(v):
-                return "nonfinite", None
+        xs = _float_list("x", x, self.n)
+        if not all(map(math.isfinite, xs)):
+            return "nonfinite", None
         if t_meas is not None:
             tm = float(t_meas)
             if not (tm > self._s.t_meas and tm <= t and t - tm <= self._max_age):
                 return "stale", None
-        for v, lo, hi in zip(xs, self._lo, self._hi):
-            if v < lo or v > hi:
-                return "out_of_range", None
+        if self._bounded:
+            for v, lo, hi in zip(xs, self._lo, self._hi):
+                if v < lo or v > hi:
+                    return "out_of_range", None
         return None, xs
 
     def step(self, t: float, x: Any, x_ref: Any, u_ref: Any, *, t_meas: float | None = None) -> np.ndarray:
@@ -316,8 +314,7 @@ class OnlineController:
             raise ValidationError(f"step: time went backwards ({t} s after {s.t} s); give non-decreasing times")
         xr_ref = _finite_list("x_ref", x_ref, n)
         ur = _finite_list("u_ref", u_ref, m)
-        Kr = self._K_r
-        r = [sum(Kr[i][j] * xr_ref[j] for j in range(n)) + ur[i] for i in range(m)]
+        r = [sum(map(mul, row, xr_ref)) + b for row, b in zip(self._K_r, ur)]
         kind, xs = self._classify(t, x, t_meas)
 
         first = s.t is None
@@ -327,17 +324,17 @@ class OnlineController:
         elif dt > 0.0:
             Phi, G0, G1, gd, a = self._discrete(dt)
             xr0, r0 = s.x_r, s.r
-            s.x_r = [sum(Phi[i][j] * xr0[j] for j in range(n)) + sum(G0[i][j] * r0[j] + G1[i][j] * r[j] for j in range(m))
-                     + gd[i] for i in range(n)]
+            s.x_r = [sum(map(mul, P, xr0)) + sum(map(mul, g0, r0)) + sum(map(mul, g1, r)) + c
+                     for P, g0, g1, c in zip(Phi, G0, G1, gd)]
 
         if kind is None:
-            e = [xs[i] - s.x_r[i] for i in range(n)]
+            e = [a_ - b_ for a_, b_ in zip(xs, s.x_r)]
             xi = r + self._phi(xs, t) + xs + [1.0]
             if self._adaptive and dt > 0.0 and s.e is not None:
                 self._adapt(dt, a, e, xi)
             s.e, s.xi, s.x_good, s.t_meas = e, xi, xs, (t if t_meas is None else float(t_meas))
             th = s.theta
-            u = [sum(th[i * q + j] * xi[j] for j in range(q)) for i in range(m)]
+            u = [sum(map(mul, th[i * q:(i + 1) * q], xi)) for i in range(m)]
         else:
             s.faults[kind] += 1
             s.e = None  # freeze: the next interval does not adapt either
@@ -347,7 +344,7 @@ class OnlineController:
                 xe = s.x_good or xr_ref
                 xi = r + self._phi(xe, t) + xe + [1.0]
                 tn = self._theta_nom
-                u = [sum(tn[i * q + j] * xi[j] for j in range(q)) for i in range(m)]
+                u = [sum(map(mul, tn[i * q:(i + 1) * q], xi)) for i in range(m)]
 
         u = self._limit(u, dt, kind is not None)
         s.u, s.r, s.t = u, r, t
@@ -356,16 +353,15 @@ class OnlineController:
 
     def _adapt(self, dt: float, a: float, e: list[float], xi: list[float]) -> None:
         """Trapezoidal update of ``Theta`` over one interval (exact leakage factor ``a``)."""
-        s, n, m, q, G, mask = self._s, self.n, self.m, self.q, self._G, self._mask
+        s, q = self._s, self.q
         e0, xi0, th = s.e, s.xi, s.theta
         h = 0.5 * dt
-        for i in range(m):
-            g0 = a * sum(G[i][j] * e0[j] for j in range(n))
-            g1 = sum(G[i][j] * e[j] for j in range(n))
+        for i, Gi in enumerate(self._G):
+            g0 = a * h * sum(map(mul, Gi, e0))
+            g1 = h * sum(map(mul, Gi, e))
             base = i * q
-            for j in range(q):
-                if mask[j]:
-                    th[base + j] = a * th[base + j] - h * (g0 * xi0[j] + g1 * xi[j])
+            for j in self._adapt_cols:
+                th[base + j] = a * th[base + j] - (g0 * xi0[j] + g1 * xi[j])
 
     def _limit(self, u: list[float], dt: float, faulted: bool) -> list[float]:
         """Rate-limit the input while faulted or recovering, and track the mode."""
@@ -430,17 +426,23 @@ class OnlineController:
         return ctl
 
 
-def _finite_list(name: str, value: Any, size: int) -> list[float]:
+def _float_list(name: str, value: Any, size: int) -> list[float]:
+    """``value`` as a list of ``size`` floats (ValidationError on the wrong size or type)."""
     try:
         vals = value.tolist() if isinstance(value, np.ndarray) else value
-        out = [float(v) for v in vals] if isinstance(vals, (list, tuple)) else [float(vals)]
+        out = list(map(float, vals)) if isinstance(vals, (list, tuple)) else [float(vals)]
     except (TypeError, ValueError):
         raise ValidationError(f"{name}: expected {size} numbers, got {value!r}") from None
     if len(out) != size:
         raise ValidationError(f"{name}: expected {size} entries, got {len(out)}")
-    for v in out:
-        if not math.isfinite(v):
-            raise ValidationError(f"{name}: contains a non-finite value ({v}); give finite numbers")
+    return out
+
+
+def _finite_list(name: str, value: Any, size: int) -> list[float]:
+    """As :func:`_float_list`, and every entry finite."""
+    out = _float_list(name, value, size)
+    if not all(map(math.isfinite, out)):
+        raise ValidationError(f"{name}: contains a non-finite value ({out}); give finite numbers")
     return out
 
 
