@@ -1,0 +1,213 @@
+"""The online controller: equivalence with the sampled batch, an independent oracle, faults."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.linalg import expm
+
+from adaptive_ies.data import load_teds_csv
+from adaptive_ies.exceptions import ValidationError
+from adaptive_ies.online import FaultSettings, OnlineController
+from adaptive_ies.sampled import PlantStepper, simulate_sampled
+from adaptive_ies.simulate import simulate
+from adaptive_ies.study import CASES, StudyPreset, ghx_case
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "teds"
+
+
+def teds_reference(n_samples: int | None = None):
+    path = DATA / "experiment_ghx_formatted.csv"
+    if not path.exists():
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"TEDS data missing at {path} (CI must provide ../shared/data/teds)")
+        pytest.skip(f"TEDS data not found at {path}; it comes from aims-umich/TEDS_DT_AL (see shared/data/teds/README.md)")
+    ref = load_teds_csv(path).reference()
+    return ref if n_samples is None else ref.truncate(n_samples)
+
+
+PAPER = StudyPreset("paper")
+FAST = StudyPreset("fast", gamma=10.0, q_lyap=1e-6)
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_online_loop_reproduces_sampled_batch_on_ghx(case):
+    ref = teds_reference(1500)
+    study = ghx_case(case, 1.5, FAST, controllers=("mrac", "mrac_explicit_d"))
+    names = list(study.controllers)
+    batch = simulate_sampled([study.plants[k] for k in names], [study.controllers[k] for k in names], ref)
+    for i, name in enumerate(names):
+        ctl = OnlineController(study.controllers[name])
+        stepper = PlantStepper([study.plants[name]])
+        x = ref.x_ref[0].copy()
+        xs, us = [], []
+        for k, tk in enumerate(ref.t):
+            u = ctl.step(tk, x, ref.x_ref[k], ref.u_ref[k])
+            xs.append(x)
+            us.append(u)
+            if k + 1 < ref.n_samples:
+                x = stepper.advance(tk, ref.t[k + 1], x[None], u[None])[0]
+        run = batch.runs[i]
+        for mine, theirs in ((np.array(xs), run.x), (np.array(us), run.u)):
+            scale = np.max(np.abs(theirs), axis=0)
+            assert np.max(np.abs(mine - theirs) / scale) <= 1e-9
+        assert np.max(np.abs(ctl.theta - run.theta[-1])) <= 1e-9 * np.max(np.abs(run.theta[-1]))
+
+
+def _oracle_sampled(plant, design, ref):
+    """The sampled-data definition written out with scipy (expm, trapezoid, LSODA for the plant)."""
+    rm = design.reference
+    n, m = rm.A_m.shape[0], design.theta0.shape[0]
+    theta = design.theta0.copy()
+    x = ref.x_ref[0].copy()
+    xr = x.copy()
+    prev = None
+    xs = []
+    for k, tk in enumerate(ref.t):
+        r = rm.K_r @ ref.x_ref[k] + ref.u_ref[k]
+        if prev is not None:
+            dt = tk - prev["t"]
+            # x_r exact with r linear in time: integrate the augmented linear system
+            f = lambda s, y: rm.A_m @ y + rm.B_m @ (prev["r"] + (s / dt) * (r - prev["r"])) + rm.d_m  # noqa: E731
+            xr = solve_ivp(f, (0, dt), xr, method="LSODA", rtol=1e-12, atol=1e-12).y[:, -1]
+        xi = np.concatenate([r, np.sin(x), x, [1.0]])
+        e = x - xr
+        if prev is not None:
+            a = math.exp(-design.sigma * dt)
+            dth = -(dt / 2) * (a * np.outer(design.G @ prev["e"], prev["xi"]) + np.outer(design.G @ e, xi))
+            theta = np.where(design.adapt_mask[None, :] > 0, a * theta + dth, theta)
+        u = theta @ xi
+        xs.append(x)
+        prev = {"t": tk, "r": r, "e": e, "xi": xi}
+        if k + 1 < ref.n_samples:
+            g = lambda s, y: plant.derivative(y, u, s)  # noqa: E731
+            x = solve_ivp(g, (tk, ref.t[k + 1]), x, method="LSODA", rtol=1e-11, atol=1e-11).y[:, -1]
+    return np.array(xs)
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_sampled_loop_matches_independent_oracle(case):
+    ref = teds_reference(120)
+    study = ghx_case(case, 1.5, FAST, controllers=("mrac_explicit_d",))
+    plant, design = study.plants["mrac_explicit_d"], study.controllers["mrac_explicit_d"]
+    run = simulate_sampled([plant], [design], ref, max_step=0.05).runs[0]
+    want = _oracle_sampled(plant, design, ref)
+    assert np.max(np.abs(run.x - want) / np.max(np.abs(want), axis=0)) < 1e-6
+
+
+def test_sampled_is_close_to_continuous_at_1s_on_ghx():
+    ref = teds_reference(1200)
+    study = ghx_case("no_disturbance", 1.5, PAPER, controllers=("mrac",))
+    plant, design = study.plants["mrac"], study.controllers["mrac"]
+    cont = simulate(plant, design, ref)
+    samp = simulate_sampled([plant], [design], ref).runs[0]
+    rel = np.max(np.abs(samp.x - cont.x), axis=0) / np.max(np.abs(cont.x), axis=0)
+    assert np.all(rel < 1e-2)  # measured about 9e-4 (zero-order hold at 1 s)
+
+
+# ---------------------------------------------------------------- faults
+
+def _ghx_online(faults=FaultSettings()):
+    study = ghx_case("no_disturbance", 1.5, FAST, controllers=("mrac",))
+    return study, OnlineController(study.controllers["mrac"], faults)
+
+
+def _drive(ctl, stepper, ref, faults_at=(), kind="nan"):
+    x = ref.x_ref[0].copy()
+    out = []
+    for k, tk in enumerate(ref.t):
+        meas = x
+        if k in faults_at:
+            meas = {"nan": np.array([np.nan, x[1]]), "none": None, "big": x + 1e6}[kind]
+        theta_before = ctl.theta.copy()
+        u = ctl.step(tk, meas, ref.x_ref[k], ref.u_ref[k])
+        out.append((k, u.copy(), theta_before, ctl.theta.copy(), ctl.mode))
+        if k + 1 < ref.n_samples:
+            x = stepper.advance(tk, ref.t[k + 1], x[None], u[None])[0]
+    return out
+
+
+@pytest.mark.parametrize("kind,name", [("nan", "nonfinite"), ("none", "missing"), ("big", "out_of_range")])
+def test_fault_freezes_adaptation_and_holds_input(kind, name):
+    ref = teds_reference(200)
+    study, ctl = _ghx_online(FaultSettings(lower=[-100, -1000], upper=[100, 5000]))
+    stepper = PlantStepper([study.plants["mrac"]])
+    bad = set(range(50, 60))
+    rows = _drive(ctl, stepper, ref, bad, kind)
+    for k, u, th0, th1, mode in rows:
+        if k in bad or k == 60:  # the fault and the first interval after it do not adapt
+            np.testing.assert_array_equal(th0, th1)
+        if k in bad:
+            np.testing.assert_array_equal(u, rows[49][1])
+            assert mode == "fault"
+    assert ctl.faults[name] == 10 and sum(ctl.faults.values()) == 10
+    assert np.all(np.isfinite(ctl.theta))
+    assert not np.array_equal(rows[61][2], rows[61][3])  # adaptation resumed
+
+
+def test_nominal_fallback_uses_lqr_on_last_good_measurement():
+    ref = teds_reference(100)
+    study, ctl = _ghx_online(FaultSettings(fallback="nominal"))
+    x_good = ref.x_ref[0] + np.array([0.01, 1.0])
+    ctl.step(0.0, x_good, ref.x_ref[0], ref.u_ref[0])
+    u = ctl.step(1.0, None, ref.x_ref[1], ref.u_ref[1])
+    K = study.tracker.K
+    np.testing.assert_allclose(u, -K @ (x_good - ref.x_ref[1]) + ref.u_ref[1], rtol=1e-12)
+
+
+def test_recovery_is_rate_limited():
+    ref = teds_reference(300)
+    rate = 0.02
+    study, ctl = _ghx_online(FaultSettings(fallback="hold", rate_limit=rate))
+    stepper = PlantStepper([study.plants["mrac"]])
+    bad = set(range(100, 160))
+    rows = _drive(ctl, stepper, ref, bad, "nan")
+    jumps = [np.max(np.abs(rows[k][1] - rows[k - 1][1])) for k in range(100, 300)]
+    assert max(jumps[:120]) <= rate * 1.0 + 1e-15
+    assert ctl.mode == "ok"
+
+
+def test_stale_and_backwards_time():
+    _, ctl = _ghx_online(FaultSettings(max_age=5.0))
+    xr, ur = np.array([0.5, 20.0]), np.array([0.5, 0.7])
+    ctl.step(0.0, xr, xr, ur, t_meas=0.0)
+    ctl.step(1.0, xr, xr, ur, t_meas=0.0)  # not newer than the last accepted one
+    ctl.step(10.0, xr, xr, ur, t_meas=2.0)  # 8 s old
+    ctl.step(11.0, xr, xr, ur, t_meas=11.5)  # from the future
+    assert ctl.faults["stale"] == 3
+    with pytest.raises(ValidationError, match="backwards"):
+        ctl.step(5.0, xr, xr, ur)
+    with pytest.raises(ValidationError, match="x_ref"):
+        ctl.step(12.0, xr, [np.nan, 1.0], ur)
+    with pytest.raises(ValidationError, match="entries"):
+        ctl.step(12.0, [1.0, 2.0, 3.0], xr, ur)
+
+
+def test_irregular_sampling_matches_exact_reference_model():
+    # LQR only (no adaptation): x_r must be the exact solution with r linear between calls
+    study = ghx_case("no_disturbance", 1.5, PAPER, controllers=("lqr_perturbed",))
+    design = study.controllers["lqr_perturbed"]
+    ctl = OnlineController(design)
+    rm = design.reference
+    times = [0.0, 0.3, 1.7, 1.71, 4.0]
+    xref = np.array([[0.5, 20.0], [0.52, 21.0], [0.55, 25.0], [0.55, 25.1], [0.6, 30.0]])
+    uref = np.array([[0.5, 0.7]] * 5)
+    xr = xref[0].copy()
+    ctl.step(times[0], xref[0], xref[0], uref[0])
+    for k in range(1, 5):
+        dt = times[k] - times[k - 1]
+        r0, r1 = rm.K_r @ xref[k - 1] + uref[k - 1], rm.K_r @ xref[k] + uref[k]
+        # Van Loan form written independently: [x_r; r0; dr] with dr constant
+        n, m = 2, 2
+        M = np.zeros((n + 2 * m + 1, n + 2 * m + 1))
+        M[:n, :n], M[:n, n:n + m], M[:n, n + m:n + 2 * m], M[:n, -1] = rm.A_m, rm.B_m, rm.B_m, rm.d_m
+        M[n:n + m, n + m:n + 2 * m] = np.eye(m) / dt
+        w = expm(M * dt) @ np.concatenate([xr, r0, r1 - r0, [1.0]])
+        xr = w[:n]
+        ctl.step(times[k], xref[k], xref[k], uref[k])
+        np.testing.assert_allclose(ctl.x_r, xr, rtol=1e-10)
