@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from ..data import load_teds_csv, synthetic_experiment
-from ..exceptions import ValidationError
+from ..exceptions import DataError, ValidationError
 from ..io import write_json
 from ..metrics import compute_metrics
 from ..online import FAULT_KINDS, FaultSettings, OnlineController
@@ -105,8 +105,9 @@ def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str
         lat[k] = (clock() - c0) / 1000.0
         X[k], U[k] = x[0], u
         if k + 1 < N:
-            x = stepper.advance(float(t[k]), float(t[k + 1]), x, u[None, :])
-            if not np.all(np.isfinite(x)):
+            with np.errstate(over="ignore", invalid="ignore"):  # a blow-up is reported just below
+                x = stepper.advance(float(t[k]), float(t[k + 1]), x, u[None, :])
+            if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > 1e12:
                 raise ValidationError(f"the simulated plant diverged at t = {t[k + 1]} s; lower the adaptation gain")
     met = compute_metrics(t, X, ref.x_ref, U)
     return {
@@ -138,6 +139,9 @@ def run(args: argparse.Namespace) -> int:
                         exp.input_names, exp.source, exp.synthetic)
     if exp.n_samples < 5:
         raise ValidationError(f"replay needs at least 5 samples, the data has {exp.n_samples}")
+    big = max(float(np.max(np.abs(exp.x))), float(np.max(np.abs(exp.u))))
+    if big > 1e9:
+        raise DataError(f"the data holds implausibly large values (|value| up to {big:.3g}); check the file's units and cells")
     rep = replay(exp, fault_rate=args.fault_rate, seed=args.seed, case=args.case, controller=args.controller,
                  multiplier=args.multiplier, fallback=args.fallback)
     print(f"data: {rep['data']}")
