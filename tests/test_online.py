@@ -202,10 +202,10 @@ def test_irregular_sampling_matches_exact_reference_model():
     for k in range(1, 5):
         dt = times[k] - times[k - 1]
         r0, r1 = rm.K_r @ xref[k - 1] + uref[k - 1], rm.K_r @ xref[k] + uref[k]
-        # Van Loan form written independently: [x_r; r0; dr] with dr constant
+        # Van Loan form written independently: w = [x_r; r(s); dr; 1], r(s) ramps from r0 by dr/dt
         n, m = 2, 2
         M = np.zeros((n + 2 * m + 1, n + 2 * m + 1))
-        M[:n, :n], M[:n, n:n + m], M[:n, n + m:n + 2 * m], M[:n, -1] = rm.A_m, rm.B_m, rm.B_m, rm.d_m
+        M[:n, :n], M[:n, n:n + m], M[:n, -1] = rm.A_m, rm.B_m, rm.d_m
         M[n:n + m, n + m:n + 2 * m] = np.eye(m) / dt
         w = expm(M * dt) @ np.concatenate([xr, r0, r1 - r0, [1.0]])
         xr = w[:n]
