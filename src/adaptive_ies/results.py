@@ -97,34 +97,28 @@ class SimulationResult:
         list
             The axes used.
         """
-        import matplotlib.pyplot as plt
-
-        n = self.x.shape[1]
-        if ax is None:
-            _, ax = plt.subplots(n, 1, sharex=True, figsize=(8, 2.6 * n), squeeze=False)
-            ax = list(ax[:, 0])
-        ax = list(np.atleast_1d(ax))
-        for j in range(n):
-            if show_target:
-                ax[j].plot(self.t, self.target[:, j], "k--", lw=1.0, label="target")
-            ax[j].plot(self.t, self.x[:, j], lw=1.2, label=label or self.controller or "plant")
-            ax[j].set_ylabel(self.state_names[j])
-            ax[j].legend(loc="best", fontsize=8)
-        ax[-1].set_xlabel("time [s]")
-        return ax
+        return self._plot_columns(ax, self.x, self.state_names, label or self.controller or "plant",
+                                  self.target if show_target else None)
 
     def plot_inputs(self, ax: Any = None, *, label: str | None = None) -> list[Any]:
         """Plot each control input against time; returns the axes."""
+        return self._plot_columns(ax, self.u, self.input_names, label or self.controller, None)
+
+    def _plot_columns(self, ax: Any, values: np.ndarray, names: tuple[str, ...], label: str,
+                      target: np.ndarray | None) -> list[Any]:
+        """One axis per column of ``values`` against time (a new figure when ``ax`` is None)."""
         import matplotlib.pyplot as plt
 
-        m = self.u.shape[1]
+        k = values.shape[1]
         if ax is None:
-            _, ax = plt.subplots(m, 1, sharex=True, figsize=(8, 2.4 * m), squeeze=False)
+            _, ax = plt.subplots(k, 1, sharex=True, figsize=(8, 2.5 * k), squeeze=False)
             ax = list(ax[:, 0])
         ax = list(np.atleast_1d(ax))
-        for j in range(m):
-            ax[j].plot(self.t, self.u[:, j], lw=1.0, label=label or self.controller)
-            ax[j].set_ylabel(self.input_names[j])
+        for j in range(k):
+            if target is not None:
+                ax[j].plot(self.t, target[:, j], "k--", lw=1.0, label="target")
+            ax[j].plot(self.t, values[:, j], lw=1.1, label=label)
+            ax[j].set_ylabel(names[j])
             ax[j].legend(loc="best", fontsize=8)
         ax[-1].set_xlabel("time [s]")
         return ax
