@@ -25,10 +25,14 @@ def oracle_run(A, B, D, Ar, Br, Dr, K, t, x_ref, u_ref, *, theta_lr=None, gamma=
     if theta0 is None:
         theta0 = np.hstack([np.eye(m), np.zeros((m, p)), -K] + ([np.zeros((m, 1))] if explicit_d else []))
 
+    table = np.hstack([x_ref, u_ref])
+
     def refs(tt):
-        xr = np.array([np.interp(tt, t, x_ref[:, j]) for j in range(n)])
-        ur = np.array([np.interp(tt, t, u_ref[:, j]) for j in range(m)])
-        return xr, ur
+        # linear interpolation between samples, written out (clamped at the ends)
+        k = min(max(int(np.searchsorted(t, tt, side="right")) - 1, 0), len(t) - 2)
+        w = min(max((tt - t[k]) / (t[k + 1] - t[k]), 0.0), 1.0)
+        row = (1 - w) * table[k] + w * table[k + 1]
+        return row[:n], row[n:]
 
     def parts(tt, y):
         x, xm = y[:n], y[n:2 * n]
