@@ -1,28 +1,46 @@
-"""Shared test helpers: where the TEDS data lives, and what to do when it is missing."""
+"""Shared fixtures: where the TEDS data lives, and the rule for when it is missing.
+
+The real TEDS experiment and simulated runs are read in place from ``../shared/data/teds`` (beside
+the repository checkout; see that folder's README for their public source). Outside CI a test that
+needs them is skipped with that message; in CI (``CI=true``) their absence is a failure.
+"""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
+import matplotlib
 import pytest
 
-TEDS_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "teds"
+matplotlib.use("Agg")
+
+REPO = Path(__file__).resolve().parents[1]
+TEDS_DIR = REPO.parent / "shared" / "data" / "teds"
+EXPERIMENT_CSV = TEDS_DIR / "experiment_ghx_formatted.csv"
 
 
-def teds_path(name: str = "experiment_ghx_formatted.csv") -> Path:
-    """Path of a TEDS data file; skips the test when it is missing (fails under ``CI=true``)."""
-    path = TEDS_DIR / name
-    if not path.exists():
-        msg = (f"TEDS data not found at {path}: it comes from the public repository aims-umich/TEDS_DT_AL "
-               "(see ../shared/data/teds/README.md) and is read in place, never copied into this repository")
-        if os.environ.get("CI") == "true":
-            pytest.fail(msg)
-        pytest.skip(msg)
-    return path
+def require_teds() -> Path:
+    """Return the TEDS data folder, or skip (fail in CI) when it is not there."""
+    if EXPERIMENT_CSV.is_file():
+        return TEDS_DIR
+    msg = (f"TEDS data not found at {TEDS_DIR}: these tests read the real experiment from ../shared/data/teds "
+           "beside the checkout (source: aims-umich/TEDS_DT_AL, see shared/data/teds/README.md)")
+    if os.environ.get("CI", "").lower() == "true":
+        pytest.fail(msg)
+    pytest.skip(msg)
 
 
-@pytest.fixture
-def teds_csv() -> Path:
-    """The real TEDS GHX experiment CSV."""
-    return teds_path()
+@pytest.fixture(scope="session")
+def teds_dir() -> Path:
+    """The folder with the real TEDS experiment and the simulated runs."""
+    return require_teds()
+
+
+@pytest.fixture(scope="session")
+def teds_reference():
+    """Savitzky–Golay reference of the real TEDS experiment (spec section 3)."""
+    require_teds()
+    from adaptive_ies.data import load_teds_csv
+
+    return load_teds_csv(EXPERIMENT_CSV).reference()

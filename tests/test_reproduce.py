@@ -15,6 +15,15 @@ from adaptive_ies.data import load_teds_csv, synthetic_experiment
 from adaptive_ies.figures import plot_sweep
 from oracle import oracle_metrics, oracle_run
 
+
+def _teds_csv():
+    """The real experiment (skips, or fails under CI=true, when ../shared is missing)."""
+    from conftest import EXPERIMENT_CSV, require_teds
+
+    require_teds()
+    return EXPERIMENT_CSV
+
+
 N_SHORT = 200  # samples of the shortened horizon [s at 1 s]
 CTRLS = ("lqr_nominal", "lqr_perturbed", "mrac", "mrac_explicit_d")
 CASES = ("no_disturbance", "matched_disturbance")
@@ -57,10 +66,8 @@ def _check_metrics_shape(doc: dict) -> None:
 
 @pytest.fixture(scope="module")
 def real_out(tmp_path_factory):
-    from conftest import teds_path
-
     out = tmp_path_factory.mktemp("reproduce") / "out"
-    rc = main(["reproduce", "--data", str(teds_path()), "--preset", "tuned", "--n-samples", str(N_SHORT),
+    rc = main(["reproduce", "--data", str(_teds_csv()), "--preset", "tuned", "--n-samples", str(N_SHORT),
                "--out", str(out), "--quiet"])
     assert rc == 0
     return out
@@ -107,10 +114,8 @@ def test_figures_tables_and_report_are_written(real_out):
 @pytest.mark.parametrize("case", CASES)
 def test_lqr_perturbed_mae_matches_an_independent_solve_ivp(real_out, case):
     """LQR on the perturbed plant, rebuilt from the spec and integrated by scipy's LSODA."""
-    from conftest import teds_path
-
     doc = json.loads((real_out / "metrics.json").read_text())
-    exp = load_teds_csv(teds_path())
+    exp = load_teds_csv(_teds_csv())
     from scipy.signal import savgol_filter
 
     t = exp.t[:N_SHORT]

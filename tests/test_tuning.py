@@ -14,6 +14,15 @@ from adaptive_ies.data import load_teds_csv
 from adaptive_ies.study import StudyPreset, ghx_case, load_preset, run_cases
 from adaptive_ies.tuning import TuneGrid, pareto_front, tune
 
+
+def _teds_csv():
+    """The real experiment (skips, or fails under CI=true, when ../shared is missing)."""
+    from conftest import EXPERIMENT_CSV, require_teds
+
+    require_teds()
+    return EXPERIMENT_CSV
+
+
 CASES = ("no_disturbance", "matched_disturbance")
 ADAPTIVE = ("mrac", "mrac_explicit_d")
 N_SHORT = 150
@@ -27,9 +36,7 @@ PAPER_NCE = {"no_disturbance": 2.6, "matched_disturbance": 4.0}
 
 @pytest.fixture(scope="module")
 def reference():
-    from conftest import teds_path
-
-    return load_teds_csv(teds_path()).reference().truncate(N_SHORT)
+    return load_teds_csv(_teds_csv()).reference().truncate(N_SHORT)
 
 
 def _metrics(reference, gamma, q_lyap, sigma):
@@ -55,10 +62,8 @@ def test_equal_gamma_times_q_lyap_gives_the_same_closed_loop(reference):
 
 
 def test_tune_picks_the_feasible_point_with_lowest_mean_nmae(reference):
-    from conftest import teds_path
-
     grid = TuneGrid(gammas=(1.0, 100.0), q_lyaps=(1e-6,), sigmas=(0.0, 1e-3))
-    res = tune(load_teds_csv(teds_path()), grid, n_samples=N_SHORT, progress=False)
+    res = tune(load_teds_csv(_teds_csv()), grid, n_samples=N_SHORT, progress=False)
     # recompute every point plainly and choose by the documented rule
     scores = {}
     for g in grid.gammas:
