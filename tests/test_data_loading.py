@@ -59,3 +59,10 @@ def test_missing_file_and_short_window(tmp_path):
     p = _write(tmp_path, "".join(f"{k},0,0.7,1,1,0.8,6\n" for k in range(20)))
     with pytest.raises(DataError, match="longer than the data"):
         load_teds_csv(p).reference()
+
+
+def test_short_synthetic_experiment_has_the_asked_length():
+    for n in (2, 50, 101, 300):
+        exp = synthetic_experiment(n)
+        assert exp.x.shape == (n, 2) and exp.u.shape == (n, 2)
+        assert np.all(np.isfinite(exp.x))

@@ -280,7 +280,8 @@ def _synthetic_inputs(t: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     pump += np.where(t >= 2160.0, -0.03 * np.exp(-(t - 2160.0) / 200.0), 0.0)
     # slow pump-speed wander: a seeded random walk, low-pass filtered
     walk = np.cumsum(rng.normal(0.0, 0.0015, t.size))
-    walk = np.convolve(walk - walk.mean(), np.ones(101) / 101, mode="same")
+    width = min(101, t.size)  # "same" keeps the length only for a kernel no longer than the signal
+    walk = np.convolve(walk - walk.mean(), np.ones(width) / width, mode="same")
     return np.column_stack([valve, np.clip(pump + walk, 0.45, 0.85)])
 
 
