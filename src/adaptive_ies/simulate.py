@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-import time as _time
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from .data import ReferenceTrajectory
-from .dynamics import Loop, build_loop
+from .dynamics import build_loop
+from .engine import run_loop
 from .exceptions import SimulationDivergedError, ValidationError
-from .integrate import SolverOptions, integrate
-from .metrics import MetricAccumulator
+from .integrate import SolverOptions
 from .mrac import Controller
 from .plant import Plant
 from .results import BatchResult, SimulationResult
@@ -20,34 +19,6 @@ from .signals import as_signal
 from .validation import as_time_grid
 
 __all__ = ["simulate", "simulate_batch"]
-
-
-class _Recorder:
-    """Observer that streams metrics and, if asked, keeps the sampled trajectories."""
-
-    def __init__(self, loop: Loop, t: np.ndarray, target_is_ref: bool, keep: bool):
-        b, n = loop.batch, loop.n
-        self.loop, self.t, self.target_is_ref, self.keep = loop, t, target_is_ref, keep
-        self.acc = MetricAccumulator(b, n)
-        N = t.size
-        if keep:
-            self.x = np.empty((b, N, n))
-            self.xr = np.empty((b, N, n))
-            self.tg = np.empty((b, N, n))
-            self.u = np.empty((b, N, loop.m))
-            self.theta = np.empty((b, N, loop.m, loop.q))
-
-    def __call__(self, k: int, t: float, z: np.ndarray) -> None:
-        loop = self.loop
-        kk = min(k, self.t.size - 2)
-        x, xm, theta = loop.split(z)
-        x_ref, r = loop.command(t, kk)
-        u = np.einsum("bij,bj->bi", theta, loop.regressor(t, x, r))
-        target = np.broadcast_to(x_ref, x.shape) if self.target_is_ref else xm
-        self.acc.add(t, x - target, u)
-        if self.keep:
-            self.x[:, k], self.xr[:, k], self.tg[:, k] = x, xm, target
-            self.u[:, k], self.theta[:, k] = u, theta
 
 
 def _signals(t: Any, reference: ReferenceTrajectory | None, x_ref: Any, u_ref: Any, n: int, m: int):
@@ -74,11 +45,14 @@ def simulate_batch(
     x0: Any = None,
     solver: SolverOptions = SolverOptions(),
     keep_trajectories: bool = True,
+    engine: str = "auto",
 ) -> BatchResult:
     """Simulate many runs at once (plants and controllers paired, sharing sizes and references).
 
     Runs that diverge are flagged in the result, not raised; see :func:`simulate` for the
     arguments. Metrics are streamed, so ``keep_trajectories=False`` keeps memory O(batch).
+    ``engine`` picks the numpy reference path or the compiled numba path (``"auto"``: numba when
+    installed and applicable; see :mod:`adaptive_ies.engine`).
     """
     plants, controllers = list(plants), list(controllers)
     if not plants:
@@ -86,25 +60,22 @@ def simulate_batch(
     n, m = plants[0].n_states, plants[0].n_inputs
     t, xs, us, has_ref = _signals(t, reference, x_ref, u_ref, n, m)
     loop = build_loop(plants, controllers, xs, us, x0)
-    rec = _Recorder(loop, t, has_ref, keep_trajectories)
-    cpu0 = _time.process_time()
-    div = integrate(loop, t, rec, solver)
-    cpu = _time.process_time() - cpu0
+    out = run_loop(loop, t, target_is_ref=has_ref, keep_trajectories=keep_trajectories, solver=solver, engine=engine)
     b = loop.batch
-    duration = float(t[-1] - t[0])
-    metrics = [rec.acc.result(i, cpu / b, duration) for i in range(b)]
+    metrics = out.metrics(float(t[-1] - t[0]))
     runs = None
     if keep_trajectories:
+        tr = out.trajectories
         runs = [
             SimulationResult(
-                t=t, x=rec.x[i], x_r=rec.xr[i], target=rec.tg[i], u=rec.u[i], theta=rec.theta[i],
+                t=t, x=tr["x"][i], x_r=tr["x_r"][i], target=tr["target"][i], u=tr["u"][i], theta=tr["theta"][i],
                 metrics=metrics[i], state_names=plants[i].model.state_names,
                 input_names=plants[i].model.input_names, theta_labels=controllers[i].labels,
                 theta_ideal=controllers[i].theta_ideal, controller=controllers[i].name,
             )
             for i in range(b)
         ]
-    return BatchResult(metrics, div.diverged.copy(), div.time.copy(), list(div.cause), runs, cpu)
+    return BatchResult(metrics, out.diverged.copy(), out.divergence_time.copy(), list(out.causes), runs, out.cpu_s)
 
 
 def simulate(
@@ -117,6 +88,7 @@ def simulate(
     u_ref: Any = None,
     x0: Any = None,
     solver: SolverOptions = SolverOptions(),
+    engine: str = "auto",
 ) -> SimulationResult:
     """Simulate one closed loop over a time grid.
 
@@ -137,6 +109,8 @@ def simulate(
         Initial plant and reference-model state; ``x_ref(t0)`` by default.
     solver : SolverOptions
         Integration method and tolerances.
+    engine : {"auto", "numba", "numpy"}
+        Compiled or reference path (see :mod:`adaptive_ies.engine`).
 
     Returns
     -------
@@ -148,7 +122,8 @@ def simulate(
         If the run diverges or produces non-finite values (message names the time and likely
         cause).
     """
-    res = simulate_batch([plant], [controller], reference, t=t, x_ref=x_ref, u_ref=u_ref, x0=x0, solver=solver)
+    res = simulate_batch([plant], [controller], reference, t=t, x_ref=x_ref, u_ref=u_ref, x0=x0, solver=solver,
+                         engine=engine)
     if res.diverged[0]:
         raise SimulationDivergedError(
             f"simulation diverged at t = {res.divergence_time[0]:.6g} s: {res.causes[0]}", res.divergence_time[0]
