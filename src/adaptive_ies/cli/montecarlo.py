@@ -1,0 +1,137 @@
+"""``adaptive-ies montecarlo``: robustness of LQR and LQR + MRAC over many perturbed plants."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..data import load_teds_csv, synthetic_experiment
+from ..exceptions import ValidationError
+from ..io import atomic_write, write_json
+from ..models import ghx_model
+from ..montecarlo import (MonteCarloSettings, box_uncertainty, gaussian_uncertainty, load_uncertainty,
+                          run_montecarlo)
+from ..study import StudyPreset, load_preset
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``montecarlo`` sub-command."""
+    p = subparsers.add_parser("montecarlo", help="Monte Carlo robustness over perturbed plants",
+                              description=__doc__)
+    p.add_argument("--data", metavar="CSV", help="TEDS experiment CSV (default: the embedded synthetic experiment)")
+    p.add_argument("--samples", type=int, default=1000, help="number of perturbed plants (default 1000)")
+    p.add_argument("--uncertainty", default="box", metavar="box|gaussian|FILE",
+                   help="box: uniform +-FRACTION around the coefficients; gaussian: normal with REL_STD; "
+                        "FILE: the 'uncertainty' block of a model.json (default box)")
+    p.add_argument("--coefficients", default="A[1,0],B[1,0],B[1,1],D[1]",
+                   help="comma-separated coefficients for box/gaussian (default: the paper's four)")
+    p.add_argument("--fraction", type=float, default=0.5, help="half-width of the box, relative (default 0.5)")
+    p.add_argument("--rel-std", type=float, default=0.2, help="relative std of the gaussian (default 0.2)")
+    p.add_argument("--seed", type=int, default=0, help="seed of all draws (default 0)")
+    p.add_argument("--preset", default="tuned", help="preset name (paper, tuned) or JSON file (default tuned)")
+    p.add_argument("--matched-disturbance", action="store_true", help="add the matched nonlinearity B_r sin(x)")
+    p.add_argument("--horizon", type=int, default=None, metavar="SAMPLES", help="use only the first SAMPLES samples")
+    p.add_argument("--workers", type=int, default=None, help="local processes (default: CPU count)")
+    p.add_argument("--chunk-size", type=int, default=128, help="draws per task (default 128)")
+    p.add_argument("--engine", default="auto", choices=("auto", "numba", "numpy"), help="simulation engine")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="run the chunks on a Dask cluster (tcp://HOST:PORT)")
+    p.add_argument("--out", default="out/montecarlo", metavar="DIR", help="output folder (default out/montecarlo)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    p.set_defaults(func=run)
+
+
+def _preset(name: str) -> StudyPreset:
+    path = Path(name)
+    if path.suffix == ".json" and path.exists():
+        import json
+
+        return StudyPreset.from_dict(json.loads(path.read_text(encoding="utf-8")), name=path.stem)
+    try:
+        return load_preset(name)
+    except ValidationError:
+        if name != "tuned":
+            raise
+        # the tuned preset may not be shipped yet: the stand-in of docs/montecarlo.md
+        print("adaptive-ies: note: no 'tuned' preset shipped; using gamma=10, q_lyap=1e-6, sigma=0", file=sys.stderr)
+        return StudyPreset("tuned-stand-in", gamma=10.0, q_lyap=1e-6, sigma=0.0)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the study and write ``montecarlo.json``, the table of draws and two figures."""
+    nominal = ghx_model()
+    exp = load_teds_csv(args.data) if args.data else synthetic_experiment()
+    ref = exp.reference()
+    if args.horizon:
+        ref = ref.truncate(args.horizon)
+    coeffs = [c.strip() for c in args.coefficients.split(",") if c.strip()]
+    if args.uncertainty == "box":
+        unc = box_uncertainty(nominal, coeffs, args.fraction)
+    elif args.uncertainty == "gaussian":
+        unc = gaussian_uncertainty(nominal, coeffs, rel_std=args.rel_std)
+    else:
+        unc = load_uncertainty(args.uncertainty, nominal)
+    settings = MonteCarloSettings(samples=args.samples, seed=args.seed, preset=_preset(args.preset),
+                                  matched_disturbance=args.matched_disturbance, chunk_size=args.chunk_size,
+                                  engine=args.engine)
+    res = run_montecarlo(ref, unc, settings, nominal=nominal, workers=args.workers, scheduler=args.scheduler,
+                         progress=not args.no_progress and sys.stderr.isatty())
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    doc = {"data": exp.label(),
+           **res.info, "baseline_lqr_nominal": res.baseline, "controllers": res.summary()}
+    write_json(out / "montecarlo.json", doc)
+    table = _write_table(res.columns(), out)
+    _write_figures(res, out)
+    s = res.summary()
+    for name, e in s.items():
+        print(f"{name:16s} nMAE[{res.state_names[0]}] p50={_f(e['nmae'][res.state_names[0]]['p50'])} "
+              f"nCE p50={_f(e['nce']['p50'])} divergent={e['divergent_fraction']:.3f} "
+              f"out-of-bounds={e['out_of_bounds_fraction']:.3f}")
+    print(f"wrote {out / 'montecarlo.json'}, {table} and figures to {out}")
+    return 0
+
+
+def _f(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.4g}"
+
+
+def _write_table(cols: dict[str, np.ndarray], out: Path) -> Path:
+    """Parquet when pandas and pyarrow are installed, CSV otherwise (atomically either way)."""
+    try:
+        import pandas as pd
+        import pyarrow  # noqa: F401
+    except ImportError:
+        path = out / "draws.csv"
+        names = list(cols)
+
+        def write(tmp: str) -> None:
+            with open(tmp, "w", encoding="utf-8") as fh:
+                fh.write(",".join(names) + "\n")
+                for row in zip(*(cols[k] for k in names)):
+                    fh.write(",".join(f"{v:.10g}" if isinstance(v, (float, np.floating)) else str(v) for v in row) + "\n")
+
+        atomic_write(path, write)
+        return path
+    path = out / "draws.parquet"
+    atomic_write(path, lambda tmp: pd.DataFrame(cols).to_parquet(tmp, index=False))
+    return path
+
+
+def _write_figures(res: Any, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = len(res.state_names)
+    for stem, method in (("mae_cdf", res.plot_cdf), ("mae_vs_ce", res.plot_scatter)):
+        fig, axes = plt.subplots(1, n, figsize=(6 * n, 4), squeeze=False)
+        for j in range(n):
+            method(ax=axes[0, j], state=j)
+        fig.tight_layout()
+        atomic_write(out / f"{stem}.png", lambda tmp: fig.savefig(tmp, format="png", dpi=120))
+        plt.close(fig)
