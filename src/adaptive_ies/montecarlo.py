@@ -15,7 +15,6 @@ size, so the result is the same whatever the number of local processes or Dask w
 
 from __future__ import annotations
 
-import json
 import os
 import re
 from collections.abc import Callable, Sequence
@@ -28,11 +27,13 @@ from typing import Any
 import numpy as np
 
 from .basis import named_basis
+from .coefficients import CoefficientGaussian
 from .data import ReferenceTrajectory
 from .dynamics import build_loop
 from .engine import BatchOutput, resolve_engine, run_loop
 from .exceptions import ScenarioError, ValidationError
 from .integrate import SolverOptions
+from .io import read_json
 from .lqr import LQRTracker
 from .models import LinearModel, ghx_model
 from .mrac import MRACSettings, lqr_controller, mrac_controller
@@ -90,15 +91,12 @@ class Uncertainty:
     def sample(self, rng: np.random.Generator, size: int) -> np.ndarray:
         """``size`` draws of the coefficient values, shape ``(size, k)``.
 
-        The Gaussian is sampled through the eigen-decomposition of the covariance (negative
-        round-off eigenvalues clipped to 0), so a singular covariance is fine.
+        The Gaussian is sampled by :meth:`adaptive_ies.coefficients.CoefficientGaussian.sample`
+        (eigen-decomposition of the covariance, so a singular covariance is fine).
         """
-        k = len(self.coefficients)
         if self.kind == "box":
-            return self.low + (self.high - self.low) * rng.random((size, k))
-        w, V = np.linalg.eigh(self.covariance)
-        root = V * np.sqrt(np.clip(w, 0.0, None))
-        return self.mean + rng.standard_normal((size, k)) @ root.T
+            return self.low + (self.high - self.low) * rng.random((size, len(self.coefficients)))
+        return CoefficientGaussian(self.coefficients, self.mean, self.covariance).sample(rng, size)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready description."""
@@ -140,15 +138,10 @@ def gaussian_uncertainty(model: LinearModel, coefficients: Sequence[str] = PAPER
     nominal = _values(model, coefficients)
     mu = nominal if mean is None else np.asarray(mean, dtype=float).reshape(-1)
     cov = np.diag((rel_std * np.abs(nominal)) ** 2) if covariance is None else np.asarray(covariance, dtype=float)
-    if mu.shape != (k,) or cov.shape != (k, k) or not (np.all(np.isfinite(mu)) and np.all(np.isfinite(cov))):
-        raise ValidationError(f"gaussian uncertainty: need a finite mean of {k} and a {k}x{k} covariance, "
-                              f"got {mu.shape} and {cov.shape}")
-    if not np.allclose(cov, cov.T, rtol=1e-8, atol=1e-12 * max(1.0, float(np.abs(cov).max()))):
-        raise ValidationError("gaussian uncertainty: the covariance must be symmetric")
-    w = np.linalg.eigvalsh(cov)
-    if w.min() < -1e-9 * max(1.0, float(w.max())):
-        raise ValidationError(f"gaussian uncertainty: the covariance is not positive semi-definite "
-                              f"(smallest eigenvalue {w.min():.3g})")
+    if mu.shape != (k,):
+        raise ValidationError(f"gaussian uncertainty: need a mean of {k} values, got shape {mu.shape}")
+    g = CoefficientGaussian(tuple(coefficients), mu, cov)  # checks shapes, symmetry and PSD
+    mu, cov = g.mean, g.covariance
     return Uncertainty("gaussian", tuple(coefficients), mean=mu, covariance=cov, source=source)
 
 
@@ -159,30 +152,30 @@ def load_uncertainty(path: str | PathLike[str], model: LinearModel) -> Uncertain
     or ``{"kind": "box", "coefficients": [...], "low": [...], "high": [...]}``.
     """
     p = Path(path)
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ScenarioError(f"uncertainty file {p} not found; give box, gaussian or a model.json path") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ScenarioError(f"cannot read uncertainty file {p}: {exc}") from None
+    doc = read_json(p, "uncertainty file", ScenarioError)
     block = doc.get("uncertainty", doc) if isinstance(doc, dict) else None
-    if not isinstance(block, dict) or "coefficients" not in block or "kind" not in block:
+    if not isinstance(block, dict) or "coefficients" not in block:
         raise ScenarioError(f"{p}: no 'uncertainty' block with 'kind' and 'coefficients'")
+    kind = str(block.get("kind", "gaussian")).lower()
+    if kind == "gaussian":
+        g = CoefficientGaussian.from_dict(block)
+        for c in g.names:
+            parse_coefficient(c, model)
+        return Uncertainty("gaussian", g.names, mean=g.mean, covariance=g.covariance, source=p.name)
+    if kind != "box":
+        raise ScenarioError(f"{p}: unknown uncertainty kind {kind!r}; use 'gaussian' or 'box'")
     coeffs = tuple(str(c) for c in block["coefficients"])
     for c in coeffs:
         parse_coefficient(c, model)
-    kind = str(block["kind"]).lower()
     try:
-        if kind == "gaussian":
-            return gaussian_uncertainty(model, coeffs, block["mean"], block["covariance"], source=str(p.name))
-        if kind == "box":
-            lo, hi = (np.asarray(block[k], dtype=float).reshape(-1) for k in ("low", "high"))
-            if lo.shape != (len(coeffs),) or hi.shape != lo.shape or np.any(hi < lo):
-                raise ValidationError(f"box uncertainty: need low <= high, {len(coeffs)} values each")
-            return Uncertainty("box", coeffs, low=lo, high=hi, source=str(p.name))
+        lo, hi = (np.asarray(block[k], dtype=float).reshape(-1) for k in ("low", "high"))
     except KeyError as exc:
-        raise ScenarioError(f"{p}: the {kind} uncertainty block lacks {exc}") from None
-    raise ScenarioError(f"{p}: unknown uncertainty kind {kind!r}; use 'gaussian' or 'box'")
+        raise ScenarioError(f"{p}: the box uncertainty block lacks {exc}") from None
+    except (TypeError, ValueError):
+        raise ScenarioError(f"{p}: box 'low' and 'high' must be lists of numbers") from None
+    if lo.shape != (len(coeffs),) or hi.shape != lo.shape or not np.all(np.isfinite(lo) & np.isfinite(hi)) or np.any(hi < lo):
+        raise ScenarioError(f"{p}: box uncertainty needs finite low <= high, {len(coeffs)} values each")
+    return Uncertainty("box", coeffs, low=lo, high=hi, source=p.name)
 
 
 @dataclass(frozen=True)
@@ -285,6 +278,8 @@ class MonteCarloResult:
         Normalised control effort (L1).
     diverged, out_of_bounds : ndarray of bool, shape (N, C)
         Divergence, and an input outside the actuator bounds at some sample.
+    bound_excess : ndarray, shape (N, C)
+        The largest excursion of any input beyond its bounds [input units] (0 when inside).
     baseline : dict
         Raw MAE and CE of LQR on the nominal model (the normalisation).
     """
@@ -295,6 +290,7 @@ class MonteCarloResult:
     nce: np.ndarray
     diverged: np.ndarray
     out_of_bounds: np.ndarray
+    bound_excess: np.ndarray
     state_names: tuple[str, ...]
     baseline: dict[str, Any]
     info: dict[str, Any] = field(default_factory=dict)
@@ -311,6 +307,7 @@ class MonteCarloResult:
                            else {f"p{p}": None for p in (5, 50, 95)})
             entry["nmae"] = {s: q(self.nmae[ok, c, j]) for j, s in enumerate(self.state_names)}
             entry["nce"] = q(self.nce[ok, c])
+            entry["bound_excess"] = q(self.bound_excess[ok, c])
             out[name] = entry
         return out
 
@@ -326,6 +323,7 @@ class MonteCarloResult:
         cols["nce"] = self.nce.reshape(-1)
         cols["diverged"] = self.diverged.reshape(-1)
         cols["out_of_bounds"] = self.out_of_bounds.reshape(-1)
+        cols["bound_excess"] = self.bound_excess.reshape(-1)
         return cols
 
     def plot_cdf(self, ax: Any = None, state: int = 0) -> Any:
@@ -415,14 +413,15 @@ def run_montecarlo(
         umin[idx], umax[idx] = p["u_min"].reshape(idx.size, C, m), p["u_max"].reshape(idx.size, C, m)
         div[idx] = p["diverged"].reshape(idx.size, C)
     bounds = default_u_bounds(reference) if settings.u_bounds is None else np.asarray(settings.u_bounds, float)
-    oob = np.any((umin < bounds[:, 0]) | (umax > bounds[:, 1]), axis=2)
+    excess = np.maximum(np.maximum(bounds[:, 0] - umin, umax - bounds[:, 1]), 0.0).max(axis=2)
+    oob = excess > 0
     with np.errstate(divide="ignore", invalid="ignore"):
         nmae, nce = mae / base.mae[0], ce / base.ce_l1[0]
     info = {"samples": N, "seed": settings.seed, "preset": {"name": settings.preset.name, **settings.preset.to_dict()},
             "uncertainty": uncertainty.to_dict(), "engine": engine, "chunk_size": settings.chunk_size,
             "matched_disturbance": settings.matched_disturbance, "u_bounds": bounds.tolist(),
             "n_samples_per_trajectory": int(reference.t.size)}
-    return MonteCarloResult(tuple(uncertainty.coefficients), values, nmae, nce, div, oob, nominal.state_names,
+    return MonteCarloResult(tuple(uncertainty.coefficients), values, nmae, nce, div, oob, excess, nominal.state_names,
                             {"mae": base.mae[0].tolist(), "ce_l1": float(base.ce_l1[0])}, info)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -67,7 +68,8 @@ def run(args: argparse.Namespace) -> int:
     ref = exp.reference()
     if args.horizon:
         ref = ref.truncate(args.horizon)
-    coeffs = [c.strip() for c in args.coefficients.split(",") if c.strip()]
+    # split on the commas outside brackets: "A[1,0],D[1]" -> ["A[1,0]", "D[1]"]
+    coeffs = [c.strip() for c in re.split(r",(?![^\[]*\])", args.coefficients) if c.strip()]
     if args.uncertainty == "box":
         unc = box_uncertainty(nominal, coeffs, args.fraction)
     elif args.uncertainty == "gaussian":
