@@ -1,0 +1,166 @@
+"""The compiled numba engine against the numpy reference path and against LSODA (tests/oracle.py).
+
+Every metric must agree to a relative 1e-6, on batches that mix LQR and MRAC runs, both study
+cases, sigma-modification and stiff settings (Gamma * Q_lyap = 1e-3, where steps shrink a lot).
+"""
+
+import numpy as np
+import pytest
+from oracle import oracle_metrics, oracle_run
+
+from adaptive_ies import engine as engine_mod
+from adaptive_ies.basis import expression_basis
+from adaptive_ies.data import synthetic_experiment
+from adaptive_ies.exceptions import SimulationDivergedError, ValidationError
+from adaptive_ies.lqr import LQRTracker, lyap
+from adaptive_ies.models import LinearModel, ghx_model
+from adaptive_ies.mrac import MRACSettings, lqr_controller, mrac_controller
+from adaptive_ies.plant import Plant, perturb
+from adaptive_ies.simulate import simulate, simulate_batch
+from adaptive_ies.study import CASES, StudyPreset, ghx_case
+
+pytest.importorskip("numba", reason="the fast engine needs numba: pip install 'adaptive-ies[fast]'")
+
+REL = 1e-6
+
+
+def _study_batch(presets):
+    plants, ctrls = [], []
+    for preset in presets:
+        for case in CASES:
+            sc = ghx_case(case, 1.5, preset)
+            for name, c in sc.controllers.items():
+                plants.append(sc.plants[name])
+                ctrls.append(c)
+    return plants, ctrls
+
+
+def _assert_same_metrics(a, b):
+    for ma, mb in zip(a.metrics, b.metrics):
+        np.testing.assert_allclose(ma.mae, mb.mae, rtol=REL)
+        np.testing.assert_allclose(ma.itae, mb.itae, rtol=REL)
+        assert ma.ce_l1 == pytest.approx(mb.ce_l1, rel=REL)
+        assert ma.ce_l2 == pytest.approx(mb.ce_l2, rel=REL)
+
+
+def test_numba_equals_numpy_on_a_mixed_batch_with_stiff_gains():
+    ref = synthetic_experiment().reference().truncate(400)
+    presets = [StudyPreset("mild", gamma=10.0, q_lyap=1e-6),          # Gamma*Q_lyap = 1e-5
+               StudyPreset("stiff", gamma=1000.0, q_lyap=1e-6),       # 1e-3
+               StudyPreset("leaky", gamma=100.0, q_lyap=1e-6, sigma=1e-3)]
+    plants, ctrls = _study_batch(presets)
+    fast = simulate_batch(plants, ctrls, ref, engine="numba", keep_trajectories=False)
+    slow = simulate_batch(plants, ctrls, ref, engine="numpy", keep_trajectories=False)
+    assert not fast.diverged.any() and not slow.diverged.any()
+    _assert_same_metrics(fast, slow)
+
+
+def test_numba_matches_lsoda_oracle_on_the_real_experiment(teds_reference):
+    ref = teds_reference.truncate(1500)
+    sc = ghx_case("matched_disturbance", 1.5, StudyPreset("t", gamma=10.0, q_lyap=1e-6))
+    plant, ctl = sc.plants["mrac_explicit_d"], sc.controllers["mrac_explicit_d"]
+    res = simulate(plant, ctl, ref, engine="numba")
+    nom, pert = sc.nominal, sc.perturbed
+    t, x, _, u, th = oracle_run(pert.A, pert.B, pert.D, nom.A, nom.B, nom.D, sc.tracker.K, ref.t, ref.x_ref,
+                                ref.u_ref, theta_lr=plant.theta_nl, gamma=10.0, P_l=lyap(sc.tracker.A_h, 1e-6),
+                                theta0=ctl.theta0, explicit_d=True)
+    mae, itae, ce = oracle_metrics(t, x, ref.x_ref, u)
+    np.testing.assert_allclose(res.metrics.mae, mae, rtol=REL)
+    np.testing.assert_allclose(res.metrics.itae, itae, rtol=REL)
+    assert res.metrics.ce_l1 == pytest.approx(ce, rel=REL)
+    np.testing.assert_allclose(res.theta[-1], th[-1], rtol=1e-6, atol=1e-9)
+
+
+def test_three_state_plant_with_cos_basis_matches_lsoda():
+    rng = np.random.default_rng(7)
+    n, m = 3, 2
+    Ar = rng.normal(size=(n, n)) - 2.5 * np.eye(n)
+    Br = rng.normal(size=(n, m))
+    Dr = rng.normal(size=n) * 0.1
+    A = Ar + Br @ rng.normal(size=(m, n)) * 0.3
+    B = Br @ (0.8 * np.eye(m))
+    D = Dr + Br @ rng.normal(size=m) * 0.2
+    nominal = LinearModel(Ar, Br, Dr)
+    from adaptive_ies.basis import named_basis
+
+    cos = named_basis("cos", n)
+    theta_nl = rng.normal(size=(m, n)) * 0.5
+    plant = Plant(LinearModel(A, B, D), nominal, theta_nl=theta_nl, basis=cos)
+    tracker = LQRTracker(nominal, 1.0, 1.0)
+    t = np.linspace(0.0, 40.0, 161)
+    x_ref = np.column_stack([np.sin(0.3 * t), np.cos(0.2 * t), 0.5 * np.sin(0.7 * t + 1)])
+    u_ref = np.column_stack([0.2 * np.cos(0.5 * t), 0.1 * np.sin(0.9 * t)])
+    ctl = mrac_controller(plant, MRACSettings(gamma=2.0, q_lyap=1.0, sigma=0.01, explicit_d=True, basis=cos),
+                          tracker=tracker)
+    res = simulate(plant, ctl, t=t, x_ref=x_ref, u_ref=u_ref, engine="numba")
+    to, xo, _, uo, _ = oracle_run(A, B, D, Ar, Br, Dr, tracker.K, t, x_ref, u_ref, theta_lr=theta_nl, gamma=2.0,
+                                  P_l=lyap(tracker.A_h, 1.0), sigma=0.01, theta0=ctl.theta0, explicit_d=True,
+                                  basis=np.cos)
+    mae, itae, ce = oracle_metrics(to, xo, x_ref, uo)
+    np.testing.assert_allclose(res.metrics.mae, mae, rtol=REL)
+    np.testing.assert_allclose(res.metrics.itae, itae, rtol=REL)
+    assert res.metrics.ce_l1 == pytest.approx(ce, rel=REL)
+
+
+def test_kept_trajectories_equal_the_numpy_path():
+    ref = synthetic_experiment().reference().truncate(300)
+    plants, ctrls = _study_batch([StudyPreset("t", gamma=10.0, q_lyap=1e-6)])
+    fast = simulate_batch(plants, ctrls, ref, engine="numba", keep_trajectories=True)
+    slow = simulate_batch(plants, ctrls, ref, engine="numpy", keep_trajectories=True)
+    for a, b in zip(fast.runs, slow.runs):
+        for field in ("x", "x_r", "target", "u", "theta"):
+            np.testing.assert_allclose(getattr(a, field), getattr(b, field), rtol=1e-6, atol=1e-8)
+
+
+def test_streamed_metrics_equal_metrics_of_the_kept_trajectories():
+    ref = synthetic_experiment().reference().truncate(300)
+    plants, ctrls = _study_batch([StudyPreset("t", gamma=10.0, q_lyap=1e-6)])
+    res = simulate_batch(plants, ctrls, ref, engine="numba", keep_trajectories=True)
+    for run, m in zip(res.runs, res.metrics):
+        mae, itae, ce = oracle_metrics(run.t, run.x, run.target, run.u)
+        np.testing.assert_allclose(m.mae, mae, rtol=1e-12)
+        np.testing.assert_allclose(m.itae, itae, rtol=1e-12)
+        assert m.ce_l1 == pytest.approx(ce, rel=1e-12)
+
+
+def _unstable_loop():
+    nominal = LinearModel([[-1.0]], [[1.0]], [0.0])
+    plant = Plant(LinearModel([[30.0]], [[1.0]], [0.0]), nominal)
+    return plant, lqr_controller(LQRTracker(nominal, 1.0, 1.0))
+
+
+def test_divergence_is_flagged_by_both_engines_and_raised_for_one_run():
+    plant, ctl = _unstable_loop()
+    t = np.arange(0.0, 50.0, 1.0)
+    kw = dict(t=t, x_ref=np.ones((t.size, 1)), u_ref=np.zeros((t.size, 1)), keep_trajectories=False)
+    for eng in ("numba", "numpy"):
+        res = simulate_batch([plant], [ctl], engine=eng, **kw)
+        assert res.diverged[0] and 0.0 < res.divergence_time[0] < 50.0
+        assert "unstable" in res.causes[0]
+        assert np.all(np.isfinite(res.metrics[0].mae))
+    with pytest.raises(SimulationDivergedError, match="diverged at t ="):
+        simulate(plant, ctl, t=t, x_ref=np.ones((t.size, 1)), u_ref=np.zeros((t.size, 1)), engine="numba")
+
+
+def test_auto_falls_back_and_explicit_numba_explains_what_it_cannot_do():
+    nom = ghx_model()
+    basis = expression_basis(["sin(x0)*x1", "x1"], 2)
+    plant = Plant(perturb(nom, 1.2), nom, basis=basis)
+    ctl = lqr_controller(LQRTracker(nom), basis)
+    ref = synthetic_experiment().reference().truncate(50)
+    res = simulate_batch([plant], [ctl], ref, engine="auto", keep_trajectories=False)
+    assert not res.diverged[0]
+    with pytest.raises(ValidationError, match="basis"):
+        simulate_batch([plant], [ctl], ref, engine="numba")
+    with pytest.raises(ValidationError, match="engine must be one of"):
+        simulate_batch([plant], [ctl], ref, engine="gpu")
+
+
+def test_missing_numba_gives_an_install_hint(monkeypatch):
+    monkeypatch.setattr(engine_mod, "numba_available", lambda: False)
+    sc = ghx_case("no_disturbance", 1.5, StudyPreset("t", gamma=10.0, q_lyap=1e-6), controllers=("lqr_nominal",))
+    ref = synthetic_experiment().reference().truncate(20)
+    with pytest.raises(ValidationError, match=r"adaptive-ies\[fast\]"):
+        simulate(sc.plants["lqr_nominal"], sc.controllers["lqr_nominal"], ref, engine="numba")
+    # and auto quietly uses numpy
+    assert simulate(sc.plants["lqr_nominal"], sc.controllers["lqr_nominal"], ref).metrics.mae.shape == (2,)
