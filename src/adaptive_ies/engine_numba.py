@@ -222,12 +222,11 @@ def _run_one(t, xv, xs, uv, us, A, B, D, BrTh, Am, Bm, dm, Kr, G, sigma, mask, z
             ok = True
             errn = 0.0
             for i in range(size):
-                acc = 0.0
+                # FSAL: the 5th-order solution is the state of the last stage (B5 == A[6])
+                zn = ztmp[i]
                 acce = 0.0
                 for j in range(7):
-                    acc += _B5[j] * ks[j, i]
                     acce += _E[j] * ks[j, i]
-                zn = z[i] + hs * acc
                 znew[i] = zn
                 if not (abs(zn) <= bound):  # also catches NaN
                     ok = False
