@@ -172,6 +172,7 @@ def _run_one(t, xv, xs, uv, us, A, B, D, BrTh, Am, Bm, dm, Kr, G, sigma, mask, z
     z = z0.copy()
     znew = np.empty(size)
     ztmp = np.empty(size)
+    acc_v = np.empty(size)
     ks = np.empty((7, size))
     xref = np.empty(n)
     r = np.empty(m)
@@ -212,21 +213,29 @@ def _run_one(t, xv, xs, uv, us, A, B, D, BrTh, Am, Bm, dm, Kr, G, sigma, mask, z
             last = tt + h >= t1 - 1e-12 * max(1.0, abs(t1))
             hs = t1 - tt if last else h
             for s in range(1, 7):
+                # stage state; loops ordered so the inner one runs over contiguous memory (SIMD)
                 for i in range(size):
-                    acc = 0.0
-                    for j in range(s):
-                        acc += _A[s, j] * ks[j, i]
-                    ztmp[i] = z[i] + hs * acc
+                    acc_v[i] = 0.0
+                for j in range(s):
+                    a_sj = _A[s, j]
+                    for i in range(size):
+                        acc_v[i] += a_sj * ks[j, i]
+                for i in range(size):
+                    ztmp[i] = z[i] + hs * acc_v[i]
                 _rhs(tt + _C[s] * hs, k, ztmp, ks, s, n, m, p, pp, q, t, xv, xs, uv, us, A, B, D, BrTh, Am, Bm,
                      dm, Kr, G, sigma, mask, kind, pkind, has_nl, adaptive, xref, r, xi, u, phip, e)
             ok = True
             errn = 0.0
             for i in range(size):
+                acc_v[i] = 0.0
+            for j in range(7):
+                e_j = _E[j]
+                for i in range(size):
+                    acc_v[i] += e_j * ks[j, i]
+            for i in range(size):
                 # FSAL: the 5th-order solution is the state of the last stage (B5 == A[6])
                 zn = ztmp[i]
-                acce = 0.0
-                for j in range(7):
-                    acce += _E[j] * ks[j, i]
+                acce = acc_v[i]
                 znew[i] = zn
                 if not (abs(zn) <= bound):  # also catches NaN
                     ok = False
