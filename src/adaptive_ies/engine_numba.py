@@ -38,7 +38,7 @@ _B4 = np.array([5179 / 57600, 0.0, 7571 / 16695, 393 / 640, -92097 / 339200, 187
 _E = _B5 - _B4
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _basis(kind, x, out, o0, p):
     """``out[o0:o0+p] = phi(x[:p])`` for the compiled basis ``kind`` (no slices: they cost)."""
     for j in range(p):
@@ -52,7 +52,7 @@ def _basis(kind, x, out, o0, p):
             out[o0 + j] = 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _regressor(tt, k, z, n, m, p, t, xv, xs, uv, us, Kr, kind, xref, r, xi):
     """Fill ``x_ref(t)``, ``r`` and ``xi = [r; phi(x); x; 1]`` for sample interval ``k``."""
     dtk = tt - t[k]
@@ -70,9 +70,13 @@ def _regressor(tt, k, z, n, m, p, t, xv, xs, uv, us, Kr, kind, xref, r, xi):
     xi[m + p + n] = 1.0
 
 
-@njit(cache=True)
-def _rhs(tt, k, z, out, row, n, m, p, pp, q, t, xv, xs, uv, us, A, B, D, BrTh, Am, Bm, dm, Kr, G, sigma, mask,
-         kind, pkind, has_nl, adaptive, xref, r, xi, u, phip, e):
+@njit(cache=True, inline="always")
+def _rhs(tt, k, z, out, row, n, m, p, pp, q, sig, mats, sigma, kind, pkind, has_nl, adaptive, ws):
+    # Grouped arguments: CPython compiles a call with more than 30 arguments as f(*args), which
+    # numba cannot inline, and a call that is not inlined costs more than the equations here.
+    t, xv, xs, uv, us = sig
+    A, B, D, BrTh, Am, Bm, dm, Kr, G, mask = mats
+    xref, r, xi, u, phip, e = ws
     _regressor(tt, k, z, n, m, p, t, xv, xs, uv, us, Kr, kind, xref, r, xi)
     th0 = 2 * n
     for a in range(m):
@@ -81,7 +85,11 @@ def _rhs(tt, k, z, out, row, n, m, p, pp, q, t, xv, xs, uv, us, A, B, D, BrTh, A
             s += z[th0 + a * q + c] * xi[c]
         u[a] = s
     if has_nl:
-        _basis(pkind, z, phip, 0, pp)
+        if pkind == kind and pp == p:  # the plant's basis is the controller's: reuse phi(x)
+            for c in range(p):
+                phip[c] = xi[m + c]
+        else:
+            _basis(pkind, z, phip, 0, pp)
     for i in range(n):
         s = D[i]
         for j in range(n):
@@ -113,10 +121,13 @@ def _rhs(tt, k, z, out, row, n, m, p, pp, q, t, xv, xs, uv, us, A, B, D, BrTh, A
             out[row, idx] = 0.0
 
 
-@njit(cache=True)
-def _observe(k, tt, z, n, m, p, q, N, t, xv, xs, uv, us, Kr, kind, target_is_ref, xref, r, xi, u,
-             abs_sum, itae, ce, ae_prev, uprev, umin, umax, keep, ox, oxr, otg, ou, oth):
+@njit(cache=True, inline="always")
+def _observe(k, tt, z, n, m, p, q, N, sig, Kr, kind, target_is_ref, ws, acc, keep, outs):
     """Stream the metrics (and store the sample if asked) at sample ``k`` of one run."""
+    t, xv, xs, uv, us = sig
+    xref, r, xi, u, phip, e = ws
+    abs_sum, itae, ce, ae_prev, uprev, umin, umax = acc
+    ox, oxr, otg, ou, oth = outs
     kk = min(k, N - 2)
     _regressor(tt, kk, z, n, m, p, t, xv, xs, uv, us, Kr, kind, xref, r, xi)
     u1 = 0.0
@@ -185,14 +196,17 @@ def _run_one(t, xv, xs, uv, us, A, B, D, BrTh, Am, Bm, dm, Kr, G, sigma, mask, z
     for a in range(m):
         umin[a] = np.inf
         umax[a] = -np.inf
-    _observe(0, t[0], z, n, m, p, q, N, t, xv, xs, uv, us, Kr, kind, target_is_ref, xref, r, xi, u,
-             abs_sum, itae, ce, ae_prev, uprev, umin, umax, keep, ox, oxr, otg, ou, oth)
+    sig = (t, xv, xs, uv, us)
+    mats = (A, B, D, BrTh, Am, Bm, dm, Kr, G, mask)
+    ws = (xref, r, xi, u, phip, e)
+    acc = (abs_sum, itae, ce, ae_prev, uprev, umin, umax)
+    outs = (ox, oxr, otg, ou, oth)
+    _observe(0, t[0], z, n, m, p, q, N, sig, Kr, kind, target_is_ref, ws, acc, keep, outs)
     cause = OK
     tdiv = np.nan
     steps = 0
     tiny = 1e-12 * max(1.0, span)
-    _rhs(t[0], 0, z, ks, 0, n, m, p, pp, q, t, xv, xs, uv, us, A, B, D, BrTh, Am, Bm, dm, Kr, G, sigma, mask,
-         kind, pkind, has_nl, adaptive, xref, r, xi, u, phip, e)
+    _rhs(t[0], 0, z, ks, 0, n, m, p, pp, q, sig, mats, sigma, kind, pkind, has_nl, adaptive, ws)
     # initial step, as integrate._initial_step
     d0 = 0.0
     d1 = 0.0
@@ -222,8 +236,8 @@ def _run_one(t, xv, xs, uv, us, A, B, D, BrTh, Am, Bm, dm, Kr, G, sigma, mask, z
                         acc_v[i] += a_sj * ks[j, i]
                 for i in range(size):
                     ztmp[i] = z[i] + hs * acc_v[i]
-                _rhs(tt + _C[s] * hs, k, ztmp, ks, s, n, m, p, pp, q, t, xv, xs, uv, us, A, B, D, BrTh, Am, Bm,
-                     dm, Kr, G, sigma, mask, kind, pkind, has_nl, adaptive, xref, r, xi, u, phip, e)
+                _rhs(tt + _C[s] * hs, k, ztmp, ks, s, n, m, p, pp, q, sig, mats, sigma, kind, pkind, has_nl, adaptive,
+                     ws)
             ok = True
             errn = 0.0
             for i in range(size):
@@ -263,8 +277,7 @@ def _run_one(t, xv, xs, uv, us, A, B, D, BrTh, Am, Bm, dm, Kr, G, sigma, mask, z
             if h < tiny or steps > max_steps:
                 cause = TINY_STEP if steps <= max_steps else TOO_MANY_STEPS
                 tdiv = tt
-        _observe(k + 1, t1, z, n, m, p, q, N, t, xv, xs, uv, us, Kr, kind, target_is_ref, xref, r, xi, u,
-                 abs_sum, itae, ce, ae_prev, uprev, umin, umax, keep, ox, oxr, otg, ou, oth)
+        _observe(k + 1, t1, z, n, m, p, q, N, sig, Kr, kind, target_is_ref, ws, acc, keep, outs)
     status[0] = cause
     status[1] = steps
     return tdiv
