@@ -41,7 +41,8 @@ def ghx():
     return study.plants["mrac_explicit_d"], study.controllers["mrac_explicit_d"]
 
 
-def test_restore_mid_run_is_bitwise_identical(ghx, tmp_path):
+@pytest.mark.parametrize("stop, mode", [(121, "fault"), (124, "recover"), (300, "ok")])
+def test_restore_mid_run_is_bitwise_identical(ghx, tmp_path, stop, mode):
     plant, design = ghx
     t, xref, uref = _schedule()
     fs = FaultSettings(rate_limit=0.05)
@@ -51,10 +52,11 @@ def test_restore_mid_run_is_bitwise_identical(ghx, tmp_path):
     _, u_full = _run(full, stepper, t, xref, uref, xref[0].copy(), 0, 400, faults)
 
     first = OnlineController(design, fs)
-    x_mid, u_a = _run(first, stepper, t, xref, uref, xref[0].copy(), 0, 121, faults)  # stop inside a fault
+    x_mid, u_a = _run(first, stepper, t, xref, uref, xref[0].copy(), 0, stop, faults)
+    assert first.mode == mode  # inside a fault, blending back after it, and in normal operation
     path = save_checkpoint(tmp_path / "ckpt.json", first)
     resumed = load_checkpoint(path, design, fs)
-    _, u_b = _run(resumed, stepper, t, xref, uref, x_mid, 121, 400, faults)
+    _, u_b = _run(resumed, stepper, t, xref, uref, x_mid, stop, 400, faults)
     u_split = np.vstack([u_a, u_b])
     assert u_split.tobytes() == u_full.tobytes()
     assert resumed.theta.tobytes() == full.theta.tobytes()

@@ -127,12 +127,15 @@ def restore_state(ctl: "OnlineController", doc: Any) -> _State:
         x_good=_floats("state.x_good", st.get("x_good"), n, optional=True),
         t_meas=_float("state.t_meas", st.get("t_meas")),
         mode=mode,
+        offset=_floats("state.offset", st.get("offset"), m, optional=True),
         faults=dict(faults),
         steps=steps,
     )
-    values = out.x_r + out.theta + (out.r or []) + (out.e or []) + (out.xi or []) + (out.u or []) + (out.x_good or [])
+    values = out.x_r + out.theta + (out.r or []) + (out.e or []) + (out.xi or []) + (out.u or []) + (out.x_good or []) + (out.offset or [])
     if not all(math.isfinite(v) for v in values) or (t is not None and not math.isfinite(t)):
         raise CheckpointError("checkpoint state holds non-finite numbers; it is corrupt")
+    if (mode == "recover") != (out.offset is not None):
+        raise CheckpointError("checkpoint state.offset: present exactly when mode is 'recover'")
     if t is not None and out.r is None:
         raise CheckpointError("checkpoint state.r: missing for a started controller")
     return out

@@ -19,7 +19,8 @@ Sampled-data definition (one code path for the live loop and :func:`adaptive_ies
 Measurement faults (missing, non-finite, stale, out of range) never touch the estimates: the
 adaptation freezes (and restarts one clean sample after the fault clears), the input is the last
 applied one (``"hold"``) or the nominal LQR law on the last good measurement (``"nominal"``), and
-while faulted or recovering the input moves at most ``rate_limit * dt`` per call.
+while faulted the input moves at most ``rate_limit * dt`` per call, and after the fault the gap to the
+adaptive command closes at that rate.
 
 The per-call arithmetic is plain Python on floats: for the GHX (n = m = 2) this is faster than
 numpy's per-operation overhead; larger plants still work, only slower.
@@ -150,6 +151,7 @@ class _State:
     x_good: list[float] | None = None  # last good measurement
     t_meas: float = -math.inf  # timestamp of the last accepted measurement
     mode: str = "ok"  # "ok", "fault" or "recover"
+    offset: list[float] | None = None  # recover: applied input minus the adaptive command, decaying to 0
     faults: dict[str, int] = field(default_factory=lambda: {k: 0 for k in FAULT_KINDS})
     steps: int = 0
 
@@ -364,21 +366,28 @@ class OnlineController:
                 th[base + j] = a * th[base + j] - (g0 * xi0[j] + g1 * xi[j])
 
     def _limit(self, u: list[float], dt: float, faulted: bool) -> list[float]:
-        """Rate-limit the input while faulted or recovering, and track the mode."""
+        """Rate-limit the input while faulted, blend back after a fault, and track the mode.
+
+        While faulted the input moves towards the fallback by at most ``rate_limit * dt`` per call.
+        When the fault clears, the gap between the last applied input and the adaptive command
+        becomes an offset added to the command and shrunk by ``rate_limit * dt`` per call: the
+        resumption jumps by no more than the rate limit, while the loop already follows the
+        adaptive command's own motion (clipping the input itself would open a fast adaptive loop).
+        """
         s, rate = self._s, self._rate
-        mode = "fault" if faulted else ("recover" if s.mode != "ok" else "ok")
-        if mode != "ok" and rate is not None and s.u is not None:
-            out, clipped = [], False
-            for ui, u0, rl in zip(u, s.u, rate):
-                v = min(max(ui, u0 - rl * dt), u0 + rl * dt)
-                clipped = clipped or v != ui
-                out.append(v)
-            u = out
-            if mode == "recover" and not clipped:
-                mode = "ok"  # the adaptive command is reached again
-        elif mode == "recover":
-            mode = "ok"  # no rate limit: resume at once
-        s.mode = mode
+        if rate is None or s.u is None:
+            s.mode, s.offset = ("fault" if faulted else "ok"), None
+            return u
+        if faulted:
+            s.mode, s.offset = "fault", None
+            return [min(max(ui, u0 - rl * dt), u0 + rl * dt) for ui, u0, rl in zip(u, s.u, rate)]
+        if s.mode == "fault":  # first good call after a fault: start from the gap
+            s.mode, s.offset = "recover", [u0 - ui for ui, u0 in zip(u, s.u)]
+        if s.mode == "recover":
+            s.offset = [math.copysign(max(abs(d) - rl * dt, 0.0), d) for d, rl in zip(s.offset, rate)]
+            u = [ui + d for ui, d in zip(u, s.offset)]
+            if not any(s.offset):
+                s.mode, s.offset = "ok", None  # the adaptive command is reached again
         return u
 
     # ------------------------------------------------------------------ checkpoints
@@ -402,7 +411,8 @@ class OnlineController:
                 "t": None if s.t is None else float.hex(s.t),
                 "x_r": hx(s.x_r), "theta": hx(s.theta), "r": _hex_or_none(s.r), "e": _hex_or_none(s.e),
                 "xi": _hex_or_none(s.xi), "u": _hex_or_none(s.u), "x_good": _hex_or_none(s.x_good),
-                "t_meas": float.hex(s.t_meas), "mode": s.mode, "faults": dict(s.faults), "steps": s.steps,
+                "t_meas": float.hex(s.t_meas), "mode": s.mode, "offset": _hex_or_none(s.offset),
+                "faults": dict(s.faults), "steps": s.steps,
             },
         }
 

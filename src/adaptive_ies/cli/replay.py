@@ -8,9 +8,7 @@ and reports tracking metrics, the faults the controller saw by kind, and the lat
 from __future__ import annotations
 
 import argparse
-import json
 import time
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +20,7 @@ from ..io import write_json
 from ..metrics import compute_metrics
 from ..online import FAULT_KINDS, FaultSettings, OnlineController
 from ..sampled import PlantStepper
-from ..study import CASES, StudyPreset, ghx_case
+from ..study import CASES, StudyPreset, ghx_case, load_preset
 
 __all__ = ["register", "run", "replay"]
 
@@ -39,24 +37,30 @@ def register(subparsers: Any) -> None:
     p.add_argument("--multiplier", type=float, default=1.5, help="perturbation multiplier mu")
     p.add_argument("--fallback", choices=("hold", "nominal"), default="hold", help="input during a fault")
     p.add_argument("--samples", type=int, default=None, help="use only the first N samples")
+    p.add_argument("--substeps", type=int, default=100,
+                   help="controller calls per data sample (default 100: a 100 Hz loop on 1 s data; the tuned "
+                        "adaptive loop needs about 100 Hz, see docs/online.md)")
+    p.add_argument("--rate-limit", type=float, default=1.0,
+                   help="largest input change per second while faulted and when blending back (default 1.0)")
     p.add_argument("--out", help="folder to write replay.json into")
     p.set_defaults(func=run)
 
 
 def _preset() -> StudyPreset:
     """The tuned preset if the package ships one, else the paper's."""
-    root = resources.files("adaptive_ies") / "presets"
-    for name in ("tuned", "paper"):
-        f = root / f"{name}.json"
-        if f.is_file():
-            return StudyPreset.from_dict(json.loads(f.read_text(encoding="utf-8")), name=name)
-    return StudyPreset("paper")
+    try:
+        return load_preset("tuned")
+    except ValidationError:
+        return load_preset("paper")
 
 
 def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str = "no_disturbance",
            controller: str = "mrac", multiplier: float = 1.5, fallback: str = "hold",
-           preset: StudyPreset | None = None) -> dict[str, Any]:
+           preset: StudyPreset | None = None, substeps: int = 100, rate_limit: float = 1.0) -> dict[str, Any]:
     """Replay ``experiment``'s reference against the simulated perturbed GHX with the online controller.
+
+    The controller runs ``substeps`` times per data sample (references interpolated linearly in
+    between, as the simulator does); metrics are taken at the data samples, latency over every call.
 
     Returns
     -------
@@ -66,6 +70,10 @@ def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str
     """
     if not (0.0 <= fault_rate <= 1.0):
         raise ValidationError(f"--fault-rate: must be between 0 and 1, got {fault_rate}")
+    if not (np.isfinite(rate_limit) and rate_limit > 0):
+        raise ValidationError(f"--rate-limit: must be a positive number, got {rate_limit}")
+    if not (isinstance(substeps, int) and 1 <= substeps <= 1000):
+        raise ValidationError(f"--substeps: must be an integer from 1 to 1000, got {substeps}")
     preset = preset or _preset()
     ref = experiment.reference(window=min(501, _odd_below(experiment.n_samples)))
     study = ghx_case(case, multiplier, preset, controllers=(controller,))
@@ -74,19 +82,24 @@ def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str
     lo, hi = ref.x_ref.min(axis=0), ref.x_ref.max(axis=0)
     span = np.maximum(hi - lo, 1e-6)
     settings = FaultSettings(lower=(lo - 5 * span).tolist(), upper=(hi + 5 * span).tolist(), fallback=fallback,
-                             rate_limit=(0.05, 0.05))
+                             rate_limit=(rate_limit, rate_limit))
     ctl = OnlineController(design, settings)
     stepper = PlantStepper([plant])
     rng = np.random.default_rng(seed)
     t, N = ref.t, ref.n_samples
+    # the controller's time grid: substeps calls per data interval, references linear in between
+    tc = np.concatenate([np.linspace(t[k], t[k + 1], substeps, endpoint=False) for k in range(N - 1)] + [t[-1:]])
+    xr_c = np.column_stack([np.interp(tc, t, ref.x_ref[:, j]) for j in range(ref.x_ref.shape[1])])
+    ur_c = np.column_stack([np.interp(tc, t, ref.u_ref[:, j]) for j in range(ref.u_ref.shape[1])])
+    Nc = tc.size
     x = ref.x_ref[0][None, :].copy()
     X, U = np.empty((N, 2)), np.empty((N, 2))
-    lat = np.empty(N)
+    lat = np.empty(Nc)
     injected = {k: 0 for k in FAULT_KINDS}
-    t_meas = float(t[0])
+    t_meas, x_last = float(tc[0]), x[0].copy()
     clock = time.perf_counter_ns
-    for k in range(N):
-        xm, tm = x[0], float(t[k])
+    for k in range(Nc):
+        xm, tm = x[0], float(tc[k])
         if fault_rate and rng.random() < fault_rate:
             kind = FAULT_KINDS[int(rng.integers(len(FAULT_KINDS)))]
             injected[kind] += 1
@@ -95,27 +108,30 @@ def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str
             elif kind == "nonfinite":
                 xm = np.array([np.nan, xm[1]])
             elif kind == "stale":
-                xm, tm = X[max(k - 1, 0)], t_meas
+                xm, tm = x_last, t_meas
             else:
                 xm = xm + 20.0 * span
         else:
-            t_meas = tm
+            t_meas, x_last = tm, x[0].copy()
         c0 = clock()
-        u = ctl.step(float(t[k]), xm, ref.x_ref[k], ref.u_ref[k], t_meas=tm)
+        u = ctl.step(float(tc[k]), xm, xr_c[k], ur_c[k], t_meas=tm)
         lat[k] = (clock() - c0) / 1000.0
-        X[k], U[k] = x[0], u
-        if k + 1 < N:
+        if k % substeps == 0:
+            X[k // substeps], U[k // substeps] = x[0], u
+        if k + 1 < Nc:
             with np.errstate(over="ignore", invalid="ignore"):  # a blow-up is reported just below
-                x = stepper.advance(float(t[k]), float(t[k + 1]), x, u[None, :])
+                x = stepper.advance(float(tc[k]), float(tc[k + 1]), x, u[None, :])
             if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > 1e12:
-                raise ValidationError(f"the simulated plant diverged at t = {t[k + 1]} s; lower the adaptation gain")
+                raise ValidationError(f"the simulated plant diverged at t = {tc[k + 1]} s; lower the adaptation "
+                                      "gain or raise --substeps")
     met = compute_metrics(t, X, ref.x_ref, U)
     return {
         "data": experiment.label(),
         "synthetic": bool(experiment.synthetic),
         "case": case, "controller": controller, "multiplier": multiplier,
         "preset": {"name": preset.name, **preset.to_dict()},
-        "samples": int(N), "fault_rate": fault_rate, "seed": seed, "fallback": fallback,
+        "samples": int(N), "substeps": substeps, "fault_rate": fault_rate, "seed": seed, "fallback": fallback,
+        "rate_limit": rate_limit,
         "metrics": {"mae": met.mae.tolist(), "itae": met.itae.tolist(), "ce_l1": met.ce_l1, "ce_l2": met.ce_l2},
         "state_names": list(plant.model.state_names),
         "faults_injected": injected,
@@ -143,12 +159,13 @@ def run(args: argparse.Namespace) -> int:
     if big > 1e9:
         raise DataError(f"the data holds implausibly large values (|value| up to {big:.3g}); check the file's units and cells")
     rep = replay(exp, fault_rate=args.fault_rate, seed=args.seed, case=args.case, controller=args.controller,
-                 multiplier=args.multiplier, fallback=args.fallback)
+                 multiplier=args.multiplier, fallback=args.fallback, substeps=args.substeps,
+                 rate_limit=args.rate_limit)
     print(f"data: {rep['data']}")
     p = rep["preset"]
     print(f"preset: {p['name']} (gamma={p['gamma']:g}, q_lyap={p['q_lyap']:g}, Q={p['Q']:g}, R={p['R']:g}, sigma={p['sigma']:g})")
     print(f"plant: perturbed GHX, mu={rep['multiplier']:g}, case {rep['case']}; controller {rep['controller']}; "
-          f"{rep['samples']} samples")
+          f"{rep['samples']} samples, {rep['substeps']} controller calls per sample")
     for j, name in enumerate(rep["state_names"]):
         print(f"  {name}: MAE {rep['metrics']['mae'][j]:.6g}  ITAE {rep['metrics']['itae'][j]:.6g}")
     print(f"  control effort (L1): {rep['metrics']['ce_l1']:.6g}")
