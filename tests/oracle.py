@@ -71,3 +71,29 @@ def oracle_metrics(t, x, target, u):
     itae = np.array([np.trapezoid(t * e[:, j], t) for j in range(e.shape[1])])
     ce = np.trapezoid(np.abs(u).sum(axis=1), t)
     return mae, itae, ce
+
+
+def random_matched_case(rng, n=3, m=2, lam=None):
+    """A random stable nominal model and a plant with matched A, B and D errors, plus test signals.
+
+    Returns (A, B, D, Ar, Br, Dr, theta_nl); ``lam`` is Lambda (B = Br Lambda),
+    a random symmetric matrix near 0.8 I if omitted. Signals are for n = 3, m = 2.
+    """
+    Ar = rng.normal(size=(n, n)) - 2.5 * np.eye(n)
+    Br = rng.normal(size=(n, m))
+    Dr = rng.normal(size=n) * 0.1
+    if lam is None:
+        L = rng.normal(size=(m, m)) * 0.1
+        lam = np.eye(m) * 0.8 + 0.5 * (L + L.T)
+    A = Ar + Br @ rng.normal(size=(m, n)) * 0.3
+    B = Br @ lam
+    D = Dr + Br @ rng.normal(size=m) * 0.2
+    theta_nl = rng.normal(size=(m, n)) * 0.5
+    return A, B, D, Ar, Br, Dr, theta_nl
+
+
+def smooth_signals(t):
+    """x_ref (3 states) and u_ref (2 inputs): a few sinusoids."""
+    x_ref = np.column_stack([np.sin(0.3 * t), np.cos(0.2 * t), 0.5 * np.sin(0.7 * t + 1)])
+    u_ref = np.column_stack([0.2 * np.cos(0.5 * t), 0.1 * np.sin(0.9 * t)])
+    return x_ref, u_ref

@@ -6,7 +6,7 @@ cases, sigma-modification and stiff settings (Gamma * Q_lyap = 1e-3, where steps
 
 import numpy as np
 import pytest
-from oracle import oracle_metrics, oracle_run
+from oracle import oracle_metrics, oracle_run, random_matched_case, smooth_signals
 
 from adaptive_ies import engine as engine_mod
 from adaptive_ies.basis import expression_basis
@@ -72,24 +72,15 @@ def test_numba_matches_lsoda_oracle_on_the_real_experiment(teds_reference):
 
 
 def test_three_state_plant_with_cos_basis_matches_lsoda():
-    rng = np.random.default_rng(7)
-    n, m = 3, 2
-    Ar = rng.normal(size=(n, n)) - 2.5 * np.eye(n)
-    Br = rng.normal(size=(n, m))
-    Dr = rng.normal(size=n) * 0.1
-    A = Ar + Br @ rng.normal(size=(m, n)) * 0.3
-    B = Br @ (0.8 * np.eye(m))
-    D = Dr + Br @ rng.normal(size=m) * 0.2
+    A, B, D, Ar, Br, Dr, theta_nl = random_matched_case(np.random.default_rng(7), lam=0.8 * np.eye(2))
     nominal = LinearModel(Ar, Br, Dr)
     from adaptive_ies.basis import named_basis
 
-    cos = named_basis("cos", n)
-    theta_nl = rng.normal(size=(m, n)) * 0.5
+    cos = named_basis("cos", 3)
     plant = Plant(LinearModel(A, B, D), nominal, theta_nl=theta_nl, basis=cos)
     tracker = LQRTracker(nominal, 1.0, 1.0)
     t = np.linspace(0.0, 40.0, 161)
-    x_ref = np.column_stack([np.sin(0.3 * t), np.cos(0.2 * t), 0.5 * np.sin(0.7 * t + 1)])
-    u_ref = np.column_stack([0.2 * np.cos(0.5 * t), 0.1 * np.sin(0.9 * t)])
+    x_ref, u_ref = smooth_signals(t)
     ctl = mrac_controller(plant, MRACSettings(gamma=2.0, q_lyap=1.0, sigma=0.01, explicit_d=True, basis=cos),
                           tracker=tracker)
     res = simulate(plant, ctl, t=t, x_ref=x_ref, u_ref=u_ref, engine="numba")

@@ -6,7 +6,7 @@ agree to a relative 1e-6.
 
 import numpy as np
 import pytest
-from oracle import oracle_metrics, oracle_run
+from oracle import oracle_metrics, oracle_run, random_matched_case, smooth_signals
 
 from adaptive_ies.lqr import LQRTracker, lyap
 from adaptive_ies.models import LinearModel, ghx_model
@@ -53,23 +53,12 @@ def test_ghx_study_every_mae_matches_lsoda(teds_reference, case):
 
 
 def test_random_stable_three_state_two_input_plant_matches_lsoda():
-    rng = np.random.default_rng(12345)
-    n, m = 3, 2
-    Ar = rng.normal(size=(n, n)) - 2.5 * np.eye(n)
-    Br = rng.normal(size=(n, m))
-    Dr = rng.normal(size=n) * 0.1
-    L = rng.normal(size=(m, m)) * 0.1
-    Lam = np.eye(m) * 0.8 + 0.5 * (L + L.T)
-    A = Ar + Br @ rng.normal(size=(m, n)) * 0.3  # matched state uncertainty
-    B = Br @ Lam
-    D = Dr + Br @ rng.normal(size=m) * 0.2
+    A, B, D, Ar, Br, Dr, theta_nl = random_matched_case(np.random.default_rng(12345))
     nominal = LinearModel(Ar, Br, Dr)
-    theta_nl = rng.normal(size=(m, n)) * 0.5
     plant = Plant(LinearModel(A, B, D), nominal, theta_nl=theta_nl)
     tracker = LQRTracker(nominal, 1.0, 1.0)
     t = np.linspace(0.0, 60.0, 241)
-    x_ref = np.column_stack([np.sin(0.3 * t), np.cos(0.2 * t), 0.5 * np.sin(0.7 * t + 1)])
-    u_ref = np.column_stack([0.2 * np.cos(0.5 * t), 0.1 * np.sin(0.9 * t)])
+    x_ref, u_ref = smooth_signals(t)
     settings = MRACSettings(gamma=2.0, q_lyap=1.0, sigma=0.01, explicit_d=True)
     ctl = mrac_controller(plant, settings, tracker=tracker)
     res = simulate(plant, ctl, t=t, x_ref=x_ref, u_ref=u_ref)
