@@ -438,6 +438,8 @@ class OnlineController:
 
 def _float_list(name: str, value: Any, size: int) -> list[float]:
     """``value`` as a list of ``size`` floats (ValidationError on the wrong size or type)."""
+    if type(value) is np.ndarray and value.shape == (size,) and value.dtype == np.float64:
+        return value.tolist()  # the common case: already Python floats, skip the conversions
     try:
         vals = value.tolist() if isinstance(value, np.ndarray) else value
         out = list(map(float, vals)) if isinstance(vals, (list, tuple)) else [float(vals)]
