@@ -3,8 +3,7 @@ and a straightforward scipy ``solve_ivp`` implementation of the same equations.
 
 Workload: the real TEDS experiment (5,251 samples at 1 s, read from ``../shared/data/teds``; the
 embedded synthetic experiment if that folder is missing), MRAC with explicit D on the paper's
-perturbed plant (mu = 1.5), the tuned preset (a stand-in gamma=10, q_lyap=1e-6, sigma=0 when the
-package does not ship one yet). The batch draws plants uniformly within +-50 % of the paper's
+perturbed plant (mu = 1.5), the shipped tuned preset. The batch draws plants uniformly within +-50 % of the paper's
 four perturbed coefficients (seeded).
 
 Run ``python benchmarks/bench_simulate.py`` (``--quick`` for CI: small batch, short horizon).
@@ -25,13 +24,12 @@ from scipy.integrate import solve_ivp
 
 from adaptive_ies.data import load_teds_csv, synthetic_experiment
 from adaptive_ies.engine import numba_available
-from adaptive_ies.exceptions import ValidationError
 from adaptive_ies.lqr import lyap
 from adaptive_ies.montecarlo import PAPER_COEFFICIENTS, box_uncertainty, parse_coefficient
 from adaptive_ies.mrac import MRACSettings, mrac_controller
 from adaptive_ies.plant import Plant
 from adaptive_ies.simulate import simulate, simulate_batch
-from adaptive_ies.study import StudyPreset, ghx_case, load_preset
+from adaptive_ies.study import ghx_case, load_preset
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "teds" / "experiment_ghx_formatted.csv"
 
@@ -83,10 +81,7 @@ def main(argv=None) -> int:
     ref = exp.reference()
     if args.quick:
         ref = ref.truncate(600)
-    try:
-        preset = load_preset("tuned")
-    except ValidationError:
-        preset = StudyPreset("stand-in", gamma=10.0, q_lyap=1e-6, sigma=0.0)
+    preset = load_preset("tuned")
     print(f"data: {exp.label()} ({ref.n_samples} samples); preset {preset.name}: gamma={preset.gamma:g}, "
           f"q_lyap={preset.q_lyap:g}, sigma={preset.sigma:g}; numba installed: {numba_available()}")
 

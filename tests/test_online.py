@@ -62,7 +62,6 @@ def test_online_loop_reproduces_sampled_batch_on_ghx(case):
 def _oracle_sampled(plant, design, ref):
     """The sampled-data definition written out with scipy (expm, trapezoid, LSODA for the plant)."""
     rm = design.reference
-    n, m = rm.A_m.shape[0], design.theta0.shape[0]
     theta = design.theta0.copy()
     x = ref.x_ref[0].copy()
     xr = x.copy()

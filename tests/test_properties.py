@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from adaptive_ies.lqr import LQRTracker
@@ -56,7 +55,6 @@ def test_lyapunov_non_increasing_and_error_decays(case):
     lam = np.linalg.solve(nominal.B.T @ nominal.B, nominal.B.T @ true.B)
     mask = ctl.adapt_mask > 0
     ideal = np.nan_to_num(ctl.theta_ideal)
-    x0_ref = x0  # reference model starts at x0 and is driven by r = 0 (tracks zero)
     e = res.x - res.x_r
     V = []
     gamma_inv = np.linalg.inv(ctl.gamma)

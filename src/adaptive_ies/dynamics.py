@@ -173,7 +173,7 @@ def build_loop(
             raise ValidationError(f"build_loop: run {i} has other sizes than run 0 (all runs of a batch must share n and m)")
         if c.basis.names != c0.basis.names or pl.basis.names != p0.basis.names:
             raise ValidationError(f"build_loop: run {i} uses another basis than run 0; batch runs must share bases")
-        if (pl.disturbance is None) != (p0.disturbance is None) or (pl.disturbance is not p0.disturbance):
+        if pl.disturbance is not p0.disturbance:
             raise ValidationError(f"build_loop: run {i} has another disturbance than run 0; batch runs must share d(t)")
     q = c0.theta0.shape[1]
     stack = lambda f: np.stack([np.asarray(f(pl, c), dtype=float) for pl, c in zip(plants, controllers)])  # noqa: E731

@@ -7,7 +7,7 @@ the same metric of a baseline run (the paper: LQR on the nominal model).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np

@@ -39,7 +39,7 @@ from .models import LinearModel, ghx_model
 from .mrac import MRACSettings, lqr_controller, mrac_controller
 from .plant import Plant
 from .signals import as_signal
-from .study import StudyPreset
+from .study import StudyPreset, load_preset
 
 __all__ = ["Uncertainty", "box_uncertainty", "gaussian_uncertainty", "load_uncertainty", "parse_coefficient",
            "MonteCarloSettings", "MonteCarloResult", "run_montecarlo", "MC_CONTROLLERS", "PAPER_COEFFICIENTS"]
@@ -202,7 +202,7 @@ class MonteCarloSettings:
 
     samples: int = 1000
     seed: int = 0
-    preset: StudyPreset = field(default_factory=lambda: StudyPreset("tuned-stand-in", gamma=10.0, q_lyap=1e-6))
+    preset: StudyPreset = field(default_factory=lambda: load_preset("tuned"))
     matched_disturbance: bool = False
     chunk_size: int = 128
     u_bounds: np.ndarray | None = None

@@ -221,7 +221,7 @@ def _plant(doc: dict[str, Any], nominal: LinearModel) -> Plant:
     return Plant(model, nominal, theta_nl=theta, basis=basis, disturbance=dist, name="plant")
 
 
-def _reference(doc: dict[str, Any], base: Path, n: int, m: int) -> tuple[str, ReferenceTrajectory, str, bool, Any]:
+def _reference(doc: dict[str, Any], base: Path, n: int, m: int) -> tuple[str, ReferenceTrajectory, str, bool]:
     ref = doc.get("reference", {})
     kind = ref.get("kind", "lqr")
     if kind not in ("lqr", "model"):
@@ -244,7 +244,7 @@ def _reference(doc: dict[str, Any], base: Path, n: int, m: int) -> tuple[str, Re
             raise _err("reference", str(exc)) from None
         if exp.x.shape[1] != n or exp.u.shape[1] != m:
             raise _err("reference.data", f"the data has {exp.x.shape[1]} states and {exp.u.shape[1]} inputs; the model has {n} and {m}")
-        return kind, traj, exp.label(), exp.synthetic, None
+        return kind, traj, exp.label(), exp.synthetic
     t_end = ref.get("t_end", 100.0)
     dt = ref.get("dt", 0.1)
     if not (np.isfinite(t_end) and np.isfinite(dt) and t_end > 0 and dt > 0 and t_end / dt <= 5e6):
@@ -254,11 +254,11 @@ def _reference(doc: dict[str, Any], base: Path, n: int, m: int) -> tuple[str, Re
         if "command" not in ref:
             raise _err("reference.command", "a given reference model needs a command r(t) (a list of expressions in t)")
         cmd = as_signal("command", _time_functions("reference.command", ref["command"], m), t, m).sample(t)
-        return kind, ReferenceTrajectory(t, np.zeros((t.size, n)), cmd), "expressions", False, None
+        return kind, ReferenceTrajectory(t, np.zeros((t.size, n)), cmd), "expressions", False
     xr = _time_functions("reference.x_ref", ref["x_ref"], n) if "x_ref" in ref else (lambda tt: np.zeros(n))
     ur = _time_functions("reference.u_ref", ref["u_ref"], m) if "u_ref" in ref else (lambda tt: np.zeros(m))
     traj = ReferenceTrajectory(t, as_signal("x_ref", xr, t, n).sample(t), as_signal("u_ref", ur, t, m).sample(t))
-    return kind, traj, "expressions", False, None
+    return kind, traj, "expressions", False
 
 
 def _initial(path: str, v: Any) -> Any:
@@ -286,7 +286,7 @@ def parse_scenario(doc: dict[str, Any], base_dir: str | PathLike[str] = ".") -> 
     nominal = _nominal(doc, base)
     n, m = nominal.n_states, nominal.n_inputs
     plant = _plant(doc, nominal)
-    kind, traj, source, synthetic, _ = _reference(doc, base, n, m)
+    kind, traj, source, synthetic = _reference(doc, base, n, m)
     ref = doc.get("reference", {})
     ctl = doc.get("controller", {})
     ckind = ctl.get("kind", "mrac")

@@ -5,7 +5,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
 
 from .data import ReferenceTrajectory
 from .dynamics import build_loop

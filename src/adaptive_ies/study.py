@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -80,11 +81,25 @@ class StudyPreset:
 
 
 def load_preset(name: str) -> StudyPreset:
-    """Load a preset shipped with the package (``paper`` or ``tuned``)."""
+    """Load a preset shipped with the package (``paper`` or ``tuned``) or a preset JSON file.
+
+    Parameters
+    ----------
+    name : str
+        ``"paper"``, ``"tuned"``, or the path of a ``.json`` file such as ``adaptive-ies tune`` writes.
+    """
+    path = Path(name)
+    if path.suffix == ".json":
+        from .io import read_json
+
+        doc = read_json(path, "preset file")
+        if not isinstance(doc, dict):
+            raise ValidationError(f"preset file {path}: expected a JSON object with Q, R, gamma, q_lyap, sigma")
+        return StudyPreset.from_dict(doc, name=path.stem)
     try:
         text = resources.files("adaptive_ies").joinpath("presets").joinpath(f"{name}.json").read_text(encoding="utf-8")
     except (FileNotFoundError, OSError):
-        raise ValidationError(f"unknown preset {name!r}; use 'paper' or 'tuned'") from None
+        raise ValidationError(f"unknown preset {name!r}; use 'paper', 'tuned' or a preset .json file") from None
     return StudyPreset.from_dict(json.loads(text), name=name)
 
 
@@ -168,7 +183,7 @@ def run_cases(
     *,
     solver: SolverOptions = SolverOptions(),
     keep_trajectories: bool = True,
-) -> list[tuple[StudyCase, str, int]] | Any:
+) -> tuple[list[tuple[StudyCase, str, int]], BatchResult]:
     """Simulate every controller of every case in one batch.
 
     Returns

@@ -11,12 +11,11 @@ from typing import Any
 import numpy as np
 
 from ..data import load_teds_csv, synthetic_experiment
-from ..exceptions import ValidationError
 from ..io import atomic_write, write_json
 from ..models import ghx_model
 from ..montecarlo import (MonteCarloSettings, box_uncertainty, gaussian_uncertainty, load_uncertainty,
                           run_montecarlo)
-from ..study import StudyPreset, load_preset
+from ..study import load_preset
 
 
 def register(subparsers: Any) -> None:
@@ -45,22 +44,6 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _preset(name: str) -> StudyPreset:
-    path = Path(name)
-    if path.suffix == ".json" and path.exists():
-        import json
-
-        return StudyPreset.from_dict(json.loads(path.read_text(encoding="utf-8")), name=path.stem)
-    try:
-        return load_preset(name)
-    except ValidationError:
-        if name != "tuned":
-            raise
-        # the tuned preset may not be shipped yet: the stand-in of docs/montecarlo.md
-        print("adaptive-ies: note: no 'tuned' preset shipped; using gamma=10, q_lyap=1e-6, sigma=0", file=sys.stderr)
-        return StudyPreset("tuned-stand-in", gamma=10.0, q_lyap=1e-6, sigma=0.0)
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the study and write ``montecarlo.json``, the table of draws and two figures."""
     nominal = ghx_model()
@@ -76,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         unc = gaussian_uncertainty(nominal, coeffs, rel_std=args.rel_std)
     else:
         unc = load_uncertainty(args.uncertainty, nominal)
-    settings = MonteCarloSettings(samples=args.samples, seed=args.seed, preset=_preset(args.preset),
+    settings = MonteCarloSettings(samples=args.samples, seed=args.seed, preset=load_preset(args.preset),
                                   matched_disturbance=args.matched_disturbance, chunk_size=args.chunk_size,
                                   engine=args.engine)
     res = run_montecarlo(ref, unc, settings, nominal=nominal, workers=args.workers, scheduler=args.scheduler,

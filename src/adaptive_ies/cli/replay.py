@@ -46,14 +46,6 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _preset() -> StudyPreset:
-    """The tuned preset if the package ships one, else the paper's."""
-    try:
-        return load_preset("tuned")
-    except ValidationError:
-        return load_preset("paper")
-
-
 def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str = "no_disturbance",
            controller: str = "mrac", multiplier: float = 1.5, fallback: str = "hold",
            preset: StudyPreset | None = None, substeps: int = 100, rate_limit: float = 1.0) -> dict[str, Any]:
@@ -74,7 +66,7 @@ def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str
         raise ValidationError(f"--rate-limit: must be a positive number, got {rate_limit}")
     if not (isinstance(substeps, int) and 1 <= substeps <= 1000):
         raise ValidationError(f"--substeps: must be an integer from 1 to 1000, got {substeps}")
-    preset = preset or _preset()
+    preset = preset or load_preset("tuned")
     ref = experiment.reference(window=min(501, _odd_below(experiment.n_samples)))
     study = ghx_case(case, multiplier, preset, controllers=(controller,))
     plant, design = study.plants[controller], study.controllers[controller]
