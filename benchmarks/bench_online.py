@@ -1,23 +1,26 @@
 """Step latency of the online controller on the GHX (median and p99, microseconds).
 
-Run: ``python benchmarks/bench_online.py [--steps N]``. Timings depend on the machine and on
+Run: ``python benchmarks/bench_online.py [--steps N] [--engine numba|python ...]``; the last line
+printed is one JSON object. Timings depend on the machine and on
 what else runs on it; report them with that caveat.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
+import json
 import time
 
 import numpy as np
 
-from adaptive_ies.online import FaultSettings, OnlineController
+from adaptive_ies.online import ENGINES, FaultSettings, OnlineController
 from adaptive_ies.study import StudyPreset, ghx_case
 
 
-def bench(steps: int, controller: str, faults: FaultSettings) -> dict[str, float]:
+def bench(steps: int, controller: str, faults: FaultSettings, engine: str) -> dict[str, float]:
     study = ghx_case("matched_disturbance", 1.5, StudyPreset("paper"), controllers=(controller,))
-    ctl = OnlineController(study.controllers[controller], faults)
+    ctl = OnlineController(study.controllers[controller], faults, engine=engine)
     rng = np.random.default_rng(0)
     xs = np.array([0.5, 20.0]) + rng.normal(0, [0.01, 1.0], (steps, 2))
     xr, ur = np.array([0.5, 20.0]), np.array([0.5, 0.7])
@@ -34,11 +37,20 @@ def bench(steps: int, controller: str, faults: FaultSettings) -> dict[str, float
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--steps", type=int, default=20000)
+    ap.add_argument("--engine", action="append", choices=ENGINES,
+                    help="engine(s) to time (default: numba when installed, and python)")
     a = ap.parse_args()
-    for name in ("lqr_perturbed", "mrac", "mrac_explicit_d"):
-        for label, fs in (("no bounds", FaultSettings()), ("bounds+rate", FaultSettings(lower=[-5, -500], upper=[5, 1500], rate_limit=0.05))):
-            r = bench(a.steps, name, fs)
-            print(f"{name:16s} {label:12s} median {r['median_us']:6.1f} us  p99 {r['p99_us']:6.1f} us  max {r['max_us']:7.1f} us")
+    engines = a.engine or (["numba"] if importlib.util.find_spec("numba") else []) + ["python"]
+    results = {}
+    for engine in engines:
+        for name in ("lqr_perturbed", "mrac", "mrac_explicit_d"):
+            for label, fs in (("no bounds", FaultSettings()),
+                              ("bounds+rate", FaultSettings(lower=[-5, -500], upper=[5, 1500], rate_limit=0.05))):
+                r = bench(a.steps, name, fs, engine)
+                results[f"{engine}/{name}/{label}"] = r
+                print(f"{engine:6s} {name:16s} {label:12s} median {r['median_us']:6.1f} us  p99 {r['p99_us']:6.1f} us  "
+                      f"max {r['max_us']:7.1f} us")
+    print(json.dumps(results))
 
 
 if __name__ == "__main__":

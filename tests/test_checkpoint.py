@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 
 import numpy as np
@@ -41,26 +42,47 @@ def ghx():
     return study.plants["mrac_explicit_d"], study.controllers["mrac_explicit_d"]
 
 
+ENGINES = ["python", pytest.param("numba", marks=pytest.mark.skipif(
+    importlib.util.find_spec("numba") is None, reason="the compiled step needs numba: pip install 'adaptive-ies[fast]'"))]
+
+
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("stop, mode", [(121, "fault"), (124, "recover"), (300, "ok")])
-def test_restore_mid_run_is_bitwise_identical(ghx, tmp_path, stop, mode):
+def test_restore_mid_run_is_bitwise_identical(ghx, tmp_path, stop, mode, engine):
     plant, design = ghx
     t, xref, uref = _schedule()
     fs = FaultSettings(rate_limit=0.05)
     faults = {120, 121, 122, 250}
     stepper = PlantStepper([plant])
-    full = OnlineController(design, fs)
+    full = OnlineController(design, fs, engine=engine)
     _, u_full = _run(full, stepper, t, xref, uref, xref[0].copy(), 0, 400, faults)
 
-    first = OnlineController(design, fs)
+    first = OnlineController(design, fs, engine=engine)
     x_mid, u_a = _run(first, stepper, t, xref, uref, xref[0].copy(), 0, stop, faults)
     assert first.mode == mode  # inside a fault, blending back after it, and in normal operation
     path = save_checkpoint(tmp_path / "ckpt.json", first)
-    resumed = load_checkpoint(path, design, fs)
+    resumed = load_checkpoint(path, design, fs, engine=engine)
+    assert resumed.engine == engine
     _, u_b = _run(resumed, stepper, t, xref, uref, x_mid, stop, 400, faults)
     u_split = np.vstack([u_a, u_b])
     assert u_split.tobytes() == u_full.tobytes()
     assert resumed.theta.tobytes() == full.theta.tobytes()
     assert resumed.faults == full.faults
+
+
+def test_checkpoint_moves_between_engines(ghx, tmp_path):
+    pytest.importorskip("numba", reason="the compiled step needs numba: pip install 'adaptive-ies[fast]'")
+    plant, design = ghx
+    t, xref, uref = _schedule()
+    fs = FaultSettings(rate_limit=0.05)
+    stepper = PlantStepper([plant])
+    full = OnlineController(design, fs, engine="numba")
+    _, u_full = _run(full, stepper, t, xref, uref, xref[0].copy(), 0, 400, {120, 121})
+    first = OnlineController(design, fs, engine="numba")
+    x_mid, u_a = _run(first, stepper, t, xref, uref, xref[0].copy(), 0, 200, {120, 121})
+    resumed = load_checkpoint(save_checkpoint(tmp_path / "c.json", first), design, fs, engine="python")
+    _, u_b = _run(resumed, stepper, t, xref, uref, x_mid, 200, 400, {120, 121})
+    np.testing.assert_allclose(np.vstack([u_a, u_b]), u_full, rtol=1e-12)
 
 
 def test_checkpoint_is_plain_json_with_version(ghx, tmp_path):

@@ -212,3 +212,57 @@ def test_irregular_sampling_matches_exact_reference_model():
         xr = w[:n]
         ctl.step(times[k], xref[k], xref[k], uref[k])
         np.testing.assert_allclose(ctl.x_r, xr, rtol=1e-10)
+
+
+# ---------------------------------------------------------------- engines
+
+def _drive_mixed(ctl, stepper, ref, rng):
+    """A loop with every fault kind and irregular timestamps; returns inputs and estimates per call."""
+    x = ref.x_ref[0].copy()
+    rows = []
+    for k, tk in enumerate(ref.t):
+        meas, tm = x, float(tk)
+        roll = rng.random()
+        if roll < 0.05:
+            meas = None
+        elif roll < 0.10:
+            meas = np.array([x[0], np.inf])
+        elif roll < 0.15:
+            meas = x + 1e6
+        elif roll < 0.20:
+            tm = float(tk) - 50.0  # stale
+        u = ctl.step(tk, meas, ref.x_ref[k], ref.u_ref[k], t_meas=tm)
+        rows.append(np.concatenate([u, ctl.theta.ravel(), ctl.x_r, [len(ctl.mode)]]))
+        if k + 1 < ref.n_samples:
+            x = stepper.advance(tk, ref.t[k + 1], x[None], u[None])[0]
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("fallback", ["hold", "nominal"])
+@pytest.mark.parametrize("basis", ["sin", "expression"])
+def test_compiled_and_python_engines_agree(fallback, basis):
+    pytest.importorskip("numba", reason="the compiled step needs numba: pip install 'adaptive-ies[fast]'")
+    from adaptive_ies.basis import expression_basis
+    from adaptive_ies.mrac import MRACSettings, mrac_controller
+
+    ref = teds_reference(400)
+    study = ghx_case("matched_disturbance", 1.5, FAST, controllers=("mrac",))
+    design = study.controllers["mrac"]
+    if basis == "expression":  # not compiled: phi(x) is evaluated in Python and passed to the kernel
+        settings = MRACSettings(gamma=10.0, q_lyap=1e-6, basis=expression_basis(["sin(x0)", "x0*x1/100"], 2))
+        design = mrac_controller(study.plants["mrac"], settings, tracker=study.tracker)
+    faults = FaultSettings(lower=[-100, -1000], upper=[100, 5000], max_age=10.0, fallback=fallback, rate_limit=0.05)
+    runs = []
+    for engine in ("numba", "python"):
+        ctl = OnlineController(design, faults, engine=engine)
+        assert ctl.engine == engine
+        runs.append(_drive_mixed(ctl, PlantStepper([study.plants["mrac"]]), ref, np.random.default_rng(7)))
+        assert sum(ctl.faults.values()) > 40
+    fast, slow = runs
+    np.testing.assert_allclose(fast, slow, rtol=1e-12, atol=1e-12 * np.max(np.abs(slow)))
+
+
+def test_unknown_engine_is_refused():
+    study = ghx_case("no_disturbance", 1.5, FAST, controllers=("mrac",))
+    with pytest.raises(ValidationError, match="engine must be one of"):
+        OnlineController(study.controllers["mrac"], engine="fortran")

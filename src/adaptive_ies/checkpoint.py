@@ -32,8 +32,11 @@ def save_checkpoint(path: str | PathLike[str], controller: "OnlineController") -
 
 
 def load_checkpoint(path: str | PathLike[str], controller: "Controller",
-                    faults: "FaultSettings | None" = None) -> "OnlineController":
+                    faults: "FaultSettings | None" = None, *, engine: str = "auto") -> "OnlineController":
     """Resume an :class:`~adaptive_ies.online.OnlineController` for ``controller`` from a JSON file.
+
+    ``engine`` is the controller's (see :class:`~adaptive_ies.online.OnlineController`); a
+    checkpoint written by one engine resumes in the other.
 
     Raises
     ------
@@ -48,7 +51,7 @@ def load_checkpoint(path: str | PathLike[str], controller: "Controller",
         raise CheckpointError(f"checkpoint not found: {path}") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise CheckpointError(f"{path}: not a readable JSON checkpoint ({exc})") from None
-    return OnlineController.from_state_dict(controller, doc, faults or FaultSettings())
+    return OnlineController.from_state_dict(controller, doc, faults or FaultSettings(), engine=engine)
 
 
 def _floats(where: str, value: Any, size: int | None = None, *, optional: bool = False) -> list[float] | None:
