@@ -18,7 +18,7 @@ from ..data import load_teds_csv, synthetic_experiment
 from ..exceptions import DataError, ValidationError
 from ..io import write_json
 from ..metrics import compute_metrics
-from ..online import FAULT_KINDS, FaultSettings, OnlineController
+from ..online import ENGINES, FAULT_KINDS, FaultSettings, OnlineController
 from ..sampled import PlantStepper
 from ..study import CASES, StudyPreset, ghx_case, load_preset
 
@@ -42,13 +42,16 @@ def register(subparsers: Any) -> None:
                         "adaptive loop needs about 100 Hz, see docs/online.md)")
     p.add_argument("--rate-limit", type=float, default=1.0,
                    help="largest input change per second while faulted and when blending back (default 1.0)")
+    p.add_argument("--engine", choices=ENGINES, default="auto",
+                   help="online step compiled by numba or plain Python (default auto: numba when installed)")
     p.add_argument("--out", help="folder to write replay.json into")
     p.set_defaults(func=run)
 
 
 def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str = "no_disturbance",
            controller: str = "mrac", multiplier: float = 1.5, fallback: str = "hold",
-           preset: StudyPreset | None = None, substeps: int = 100, rate_limit: float = 1.0) -> dict[str, Any]:
+           preset: StudyPreset | None = None, substeps: int = 100, rate_limit: float = 1.0,
+           engine: str = "auto") -> dict[str, Any]:
     """Replay ``experiment``'s reference against the simulated perturbed GHX with the online controller.
 
     The controller runs ``substeps`` times per data sample (references interpolated linearly in
@@ -75,7 +78,7 @@ def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str
     span = np.maximum(hi - lo, 1e-6)
     settings = FaultSettings(lower=(lo - 5 * span).tolist(), upper=(hi + 5 * span).tolist(), fallback=fallback,
                              rate_limit=(rate_limit, rate_limit))
-    ctl = OnlineController(design, settings)
+    ctl = OnlineController(design, settings, engine=engine)
     stepper = PlantStepper([plant])
     rng = np.random.default_rng(seed)
     t, N = ref.t, ref.n_samples
@@ -123,7 +126,7 @@ def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str
         "case": case, "controller": controller, "multiplier": multiplier,
         "preset": {"name": preset.name, **preset.to_dict()},
         "samples": int(N), "substeps": substeps, "fault_rate": fault_rate, "seed": seed, "fallback": fallback,
-        "rate_limit": rate_limit,
+        "rate_limit": rate_limit, "engine": ctl.engine,
         "metrics": {"mae": met.mae.tolist(), "itae": met.itae.tolist(), "ce_l1": met.ce_l1, "ce_l2": met.ce_l2},
         "state_names": list(plant.model.state_names),
         "faults_injected": injected,
@@ -152,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
         raise DataError(f"the data holds implausibly large values (|value| up to {big:.3g}); check the file's units and cells")
     rep = replay(exp, fault_rate=args.fault_rate, seed=args.seed, case=args.case, controller=args.controller,
                  multiplier=args.multiplier, fallback=args.fallback, substeps=args.substeps,
-                 rate_limit=args.rate_limit)
+                 rate_limit=args.rate_limit, engine=args.engine)
     print(f"data: {rep['data']}")
     p = rep["preset"]
     print(f"preset: {p['name']} (gamma={p['gamma']:g}, q_lyap={p['q_lyap']:g}, Q={p['Q']:g}, R={p['R']:g}, sigma={p['sigma']:g})")
@@ -164,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
     seen = ", ".join(f"{k} {v}" for k, v in rep["faults_seen"].items())
     print(f"faults seen: {seen} (fault rate {rep['fault_rate']:g}, seed {rep['seed']}, fallback {rep['fallback']})")
     lat = rep["latency_us"]
-    print(f"step latency: median {lat['median']:.1f} us, p99 {lat['p99']:.1f} us")
+    print(f"step latency ({rep['engine']} engine): median {lat['median']:.1f} us, p99 {lat['p99']:.1f} us")
     if args.out:
         path = write_json(Path(args.out) / "replay.json", rep)
         print(f"wrote {path}")
