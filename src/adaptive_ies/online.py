@@ -306,7 +306,10 @@ class OnlineController:
     def _input(self, name: str, value: Any, size: int) -> Any:
         """``value`` as the kernel's vector type (ValidationError on the wrong size or type)."""
         if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (size,):
-            return value if self.engine == "numba" else value.tolist()
+            if self.engine != "numba":
+                return value.tolist()
+            if value.flags.c_contiguous:  # else numba would compile another specialisation mid-loop
+                return value
         return self._vec(_float_list(name, value, size))
 
     def step(self, t: float, x: Any, x_ref: Any, u_ref: Any, *, t_meas: float | None = None) -> np.ndarray:
