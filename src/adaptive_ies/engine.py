@@ -56,6 +56,9 @@ class BatchOutput:
         ``"numpy"`` or ``"numba"``.
     trajectories : dict of ndarray, optional
         ``x``, ``x_r``, ``target`` (b, N, n), ``u`` (b, N, m), ``theta`` (b, N, m, q).
+    steps : ndarray of int, shape (b,), optional
+        DOPRI5 steps (accepted and rejected) each run took (numba engine; a run shares them with
+        the group it was integrated with).
     """
 
     mae: np.ndarray
@@ -70,6 +73,8 @@ class BatchOutput:
     cpu_s: float
     engine: str
     trajectories: dict[str, np.ndarray] | None = None
+    steps: np.ndarray | None = None
+    rejected: np.ndarray | None = None
 
     def metrics(self, duration_s: float) -> list[Metrics]:
         """One :class:`~adaptive_ies.metrics.Metrics` per run (CPU time shared equally)."""
@@ -193,7 +198,14 @@ def _run_numpy(loop: Loop, t: np.ndarray, target_is_ref: bool, keep: bool, solve
                        rec.traj)
 
 
+def _lanes(b: int, threads: int, lanes: int) -> int:
+    """Group width for a batch of ``b`` runs: one run per group unless every thread gets groups."""
+    return lanes if b >= 2 * threads * lanes else 1
+
+
 def _run_numba(loop: Loop, t: np.ndarray, target_is_ref: bool, keep: bool, solver: SolverOptions) -> BatchOutput:
+    import numba
+
     from . import engine_numba as nb  # lazy: numba is an optional extra
 
     b, n, m, q, N = loop.batch, loop.n, loop.m, loop.q, t.size
@@ -204,19 +216,33 @@ def _run_numba(loop: Loop, t: np.ndarray, target_is_ref: bool, keep: bool, solve
     span = float(t[-1] - t[0])
     bound = np.full(b, solver.divergence_bound * _scale(loop))
     max_steps = int(solver.max_steps_per_second * max(span, 1.0)) + 10 * N
-    abs_sum, itae = np.zeros((b, n)), np.zeros((b, n))
-    ce, umin, umax = np.zeros((b, 2)), np.empty((b, m)), np.empty((b, m))
-    status, tdiv = np.zeros((b, 2), dtype=np.int64), np.full(b, np.nan)
-    shape = (b, N) if keep else (1, 1)
+    # Groups of L runs integrated in lockstep (lane = last index); padding lanes repeat the last run
+    # and report into the extra row b of every per-run output.
+    L = _lanes(b, numba.get_num_threads(), nb.LANES)
+    groups = -(-b // L)
+    run = np.full(groups * L, b, dtype=np.int64)
+    run[:b] = np.arange(b)
+    run = run.reshape(groups, L)
+    nact = np.count_nonzero(run < b, axis=1).astype(np.int64)
+    src = np.minimum(run, b - 1)
+
+    def lanes(a):
+        return np.ascontiguousarray(np.moveaxis(f(a)[src], 1, -1))
+
+    abs_sum, itae = np.zeros((b + 1, n)), np.zeros((b + 1, n))
+    ce, umin, umax = np.zeros((b + 1, 2)), np.empty((b + 1, m)), np.empty((b + 1, m))
+    status, tdiv = np.zeros((b + 1, 3), dtype=np.int64), np.full(b + 1, np.nan)
+    shape = (b + 1, N) if keep else (1, 1)
     ox, oxr, otg = np.zeros(shape + (n,)), np.zeros(shape + (n,)), np.zeros(shape + (n,))
     ou, oth = np.zeros(shape + (m,)), np.zeros(shape + (m, q))
-    code = lambda basis: np.int64(basis_code(basis))  # noqa: E731
+    p, pp = q - m - n - 1, loop.BrTheta.shape[2]
+    drive = nb.kernel(n, m, p, pp, basis_code(loop.basis), basis_code(loop.plant_basis), bool(loop.has_nonlinearity),
+                      bool(loop.adaptive), bool(np.any(loop.sigma != 0.0)), L)
     cpu0 = _time.process_time()
-    nb.drive(f(t), xv, xs, uv, us, f(loop.A), f(loop.B), f(loop.D), f(loop.BrTheta), f(loop.A_m), f(loop.B_m),
-             f(loop.d_m), f(loop.K_r), f(loop.G), f(loop.sigma), f(loop.mask), f(loop.z0), code(loop.basis),
-             code(loop.plant_basis), bool(loop.has_nonlinearity), bool(loop.adaptive), bool(target_is_ref),
-             float(solver.rtol), float(solver.atol), bound, np.int64(max_steps), span, abs_sum, itae, ce, umin, umax,
-             status, tdiv, bool(keep), ox, oxr, otg, ou, oth)
+    drive(f(t), xv, xs, uv, us, lanes(loop.A), lanes(loop.B), lanes(loop.D), lanes(loop.BrTheta), lanes(loop.A_m),
+          lanes(loop.B_m), lanes(loop.d_m), lanes(loop.K_r), lanes(loop.G), lanes(loop.mask), lanes(loop.sigma),
+          lanes(loop.z0), run, nact, lanes(bound), float(solver.rtol), float(solver.atol), np.int64(max_steps), span,
+          bool(target_is_ref), abs_sum, itae, ce, umin, umax, status, tdiv, bool(keep), ox, oxr, otg, ou, oth)
     cpu = _time.process_time() - cpu0
     why = {
         nb.BOUND: f"state left the bound {bound[0] if b else 0:.3g} or became non-finite",
@@ -224,8 +250,12 @@ def _run_numba(loop: Loop, t: np.ndarray, target_is_ref: bool, keep: bool, solve
         nb.TOO_MANY_STEPS: f"more than {solver.max_steps_per_second:g} steps per simulated second "
                            "(the loop is stiff or diverging; try method='LSODA')",
     }
+    status, tdiv = status[:b], tdiv[:b]
     diverged = status[:, 0] != nb.OK
     causes = [_divergence_cause(loop, why[int(c)]) if c != nb.OK else "" for c in status[:, 0]]
-    traj = {"x": ox, "x_r": oxr, "target": otg, "u": ou, "theta": oth} if keep else None
-    return BatchOutput(abs_sum / N, itae, ce[:, 0].copy(), ce[:, 1].copy(), umin, umax, diverged, tdiv, causes,
-                       cpu, "numba", traj)
+    traj = None
+    if keep:
+        traj = {"x": ox[:b], "x_r": oxr[:b], "target": otg[:b], "u": ou[:b], "theta": oth[:b]}
+    return BatchOutput(abs_sum[:b] / N, itae[:b], ce[:b, 0].copy(), ce[:b, 1].copy(), umin[:b], umax[:b], diverged,
+                       tdiv.copy(), causes, cpu, "numba", traj, steps=status[:, 1].copy(),
+                       rejected=status[:, 2].copy())
