@@ -93,6 +93,25 @@ def test_three_state_plant_with_cos_basis_matches_lsoda():
     assert res.metrics.ce_l1 == pytest.approx(ce, rel=REL)
 
 
+def test_lockstep_groups_of_runs_equal_the_numpy_path(monkeypatch):
+    # the kernel can integrate runs in groups of L with one step size (LANES = 1 by default): 22 runs
+    # in groups of 4 leave two padding lanes, and a stiff member sets the group's steps
+    from adaptive_ies import engine_numba
+
+    monkeypatch.setattr(engine_numba, "LANES", 4)
+    monkeypatch.setattr(engine_mod, "_lanes", lambda b, threads, lanes: lanes)
+    ref = synthetic_experiment().reference().truncate(300)
+    plants, ctrls = _study_batch([StudyPreset("mild", gamma=10.0, q_lyap=1e-6),
+                                  StudyPreset("stiff", gamma=1000.0, q_lyap=1e-6)])
+    plants, ctrls = plants[:11] + plants[-11:], ctrls[:11] + ctrls[-11:]
+    fast = simulate_batch(plants, ctrls, ref, engine="numba", keep_trajectories=True)
+    slow = simulate_batch(plants, ctrls, ref, engine="numpy", keep_trajectories=True)
+    assert not fast.diverged.any()
+    _assert_same_metrics(fast, slow)
+    for a, b in zip(fast.runs, slow.runs):
+        np.testing.assert_allclose(a.theta, b.theta, rtol=1e-6, atol=1e-8)
+
+
 def test_kept_trajectories_equal_the_numpy_path():
     ref = synthetic_experiment().reference().truncate(300)
     plants, ctrls = _study_batch([StudyPreset("t", gamma=10.0, q_lyap=1e-6)])

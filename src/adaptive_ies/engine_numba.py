@@ -8,18 +8,21 @@ of :mod:`adaptive_ies.integrate`, written once more as scalar loops that numba c
 * control ``u = Theta xi``, ``xi = [r; phi(x); x; 1]``
 * adaptation ``dTheta/dt = -(G e) (mask * xi)^T - sigma Theta``, ``e = x - x_r``
 
-The step-size control, the divergence checks and the streamed metrics are those of the numpy
-path. The kernel integrates a *group* of ``L`` runs in lockstep with one step size, as the numpy
-path does for its whole batch: every array carries the run ("lane") as its last, contiguous
-index, so the arithmetic of the ``L`` runs sits side by side and LLVM can vectorise it. A single
-run is the group ``L = 1``. Groups are independent, so the driver spreads them over threads
-with ``prange``; the tests hold the two engines equal to 1e-6 in every metric.
+The tolerances, the divergence checks and the streamed metrics are those of the numpy path; the
+step-size controller is Hairer's PI controller (fewer rejected steps where the step is
+stability-limited, as in the fast adaptive loops). The kernel integrates a *group* of ``L`` runs
+in lockstep with one step size, as the numpy path does for its whole batch: every array carries
+the run ("lane") as its last, contiguous index, so the arithmetic of the ``L`` runs sits side by
+side. A single run is the group ``L = 1``, and batches use ``L = LANES = 1`` (groups of 8 were
+measured no faster per run; see docs/performance.md). Groups are independent, so the driver
+spreads them over threads with ``prange``; the tests hold the two engines equal to 1e-6 in every
+metric.
 
 :func:`kernel` compiles one specialisation per problem size (n, m, basis sizes and codes,
-flags, L): the sizes are closure constants, so the small loops have compile-time trip counts
-and LLVM unrolls them. The equations themselves exist once, in the ``inline="always"``
-helpers below. Do not import this module directly: use :mod:`adaptive_ies.engine`, which
-imports it lazily.
+flags, L): the sizes reach the group integrator as literal values, so the small loops have
+compile-time trip counts and LLVM unrolls them. The equations themselves exist once, in the
+``inline="always"`` helpers below. Do not import this module directly: use
+:mod:`adaptive_ies.engine`, which imports it lazily.
 """
 
 from __future__ import annotations
@@ -421,8 +424,9 @@ def kernel(n, m, p, pp, kind, pkind, has_nl, adaptive, leaky, L):
         per-run outputs are indexed through ``run (G, L)``.
     """
     q = m + p + n + 1
-    # The sizes and flags reach the helpers as closure constants of `drive`, so each specialisation
-    # is compiled with literal trip counts (and numba's disk cache keys it by their values).
+    # The sizes and flags are closure constants of `drive` (numba's disk cache keys a closure by
+    # their values) and reach _run_group as literals; it is called, not inlined, from the prange
+    # body: numba's parfor passes over the inlined integrator took minutes to compile.
 
     @njit(cache=True, parallel=True)
     def drive(t, xv, xs, uv, us, A, B, D, BrTh, Am, Bm, dm, Kr, G, mask, sigma, z0, run, nact, bound, rtol, atol,
