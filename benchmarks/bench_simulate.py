@@ -23,11 +23,13 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from adaptive_ies.data import load_teds_csv, synthetic_experiment
-from adaptive_ies.engine import numba_available
+from adaptive_ies.dynamics import build_loop
+from adaptive_ies.engine import numba_available, run_loop
 from adaptive_ies.lqr import lyap
 from adaptive_ies.montecarlo import PAPER_COEFFICIENTS, box_uncertainty, parse_coefficient
 from adaptive_ies.mrac import MRACSettings, mrac_controller
 from adaptive_ies.plant import Plant
+from adaptive_ies.signals import as_signal
 from adaptive_ies.simulate import simulate, simulate_batch
 from adaptive_ies.study import ghx_case, load_preset
 
@@ -92,6 +94,12 @@ def main(argv=None) -> int:
     warm = time.perf_counter() - t0
     single, res = _best(lambda: simulate(plant, ctl, ref, engine=args.engine), 5)
     numpy_single, res_np = _best(lambda: simulate(plant, ctl, ref, engine="numpy"), 1)
+    # step counts of the same trajectory (reported by the numba engine only)
+    loop = build_loop([plant], [ctl], as_signal("x_ref", ref.x_ref, ref.t, plant.n_states),
+                      as_signal("u_ref", ref.u_ref, ref.t, plant.n_inputs), None)
+    out1 = run_loop(loop, ref.t, engine=args.engine, keep_trajectories=False)
+    steps = int(out1.steps[0]) if out1.steps is not None else None
+    rejected = int(out1.rejected[0]) if out1.rejected is not None else None
 
     nom, pert = sc.nominal, sc.perturbed
     P_l = lyap(sc.tracker.A_h, preset.q_lyap)
@@ -130,6 +138,8 @@ def main(argv=None) -> int:
     rows = [
         ("first call (compile or cache load)", f"{warm:.3f} s"),
         (f"single trajectory, engine {args.engine} (best of 5)", f"{single * 1e3:.2f} ms"),
+        ("  DOPRI5 steps (of which rejected)", f"{steps} ({rejected})" if steps else "-"),
+        ("  time per step", f"{single / steps * 1e6:.3f} us" if steps else "-"),
         ("single trajectory, numpy reference path", f"{numpy_single:.3f} s"),
         ("single trajectory, straightforward solve_ivp (LSODA)", f"{ivp_s:.3f} s"),
         ("  speed-up vs solve_ivp", f"{ivp_s / single:.0f}x"),
@@ -155,6 +165,8 @@ def main(argv=None) -> int:
         "speedup_vs_solve_ivp": ivp_s / single,
         "peak_rss_mb": rss_mb,
         "numpy_reference_path_s": numpy_single,
+        "single_steps": steps,
+        "single_rejected": rejected,
         "batch_cpu_s": batch_cpu,
         "batch_build_s": build_s,
         "samples": int(ref.n_samples),
