@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import os
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from os import PathLike
 from pathlib import Path
@@ -257,9 +258,23 @@ def _simulate(plants: list[Plant], ctrls: list[Any], ref: ReferenceTrajectory, e
     return run_loop(loop, ref.t, engine=engine)
 
 
-def _single_thread_numba() -> None:
-    # each local process is one worker: keep numba from spawning threads on top
+@contextmanager
+def _single_thread_numba() -> Iterator[None]:
+    """Each local process is one worker: keep numba in the workers from spawning threads on top.
+
+    Set while the pool lives (spawned workers inherit the environment), then restored: numba reads
+    the variable again at every compilation in this process and refuses a value that differs from
+    its running thread pool, and the engine compiles a kernel per new problem size.
+    """
+    old = os.environ.get("NUMBA_NUM_THREADS")
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop("NUMBA_NUM_THREADS", None)
+        else:
+            os.environ["NUMBA_NUM_THREADS"] = old
 
 
 @dataclass(frozen=True, eq=False)
@@ -454,9 +469,8 @@ def _execute(tasks: list[dict[str, Any]], workers: int | None, scheduler: Any,
         else:
             import multiprocessing as mp
 
-            _single_thread_numba()
-            with ProcessPoolExecutor(max_workers=min(workers or os.cpu_count() or 1, total),
-                                     mp_context=mp.get_context("spawn")) as pool:
+            size = min(workers or os.cpu_count() or 1, total)
+            with _single_thread_numba(), ProcessPoolExecutor(max_workers=size, mp_context=mp.get_context("spawn")) as pool:
                 futures = [pool.submit(_chunk, tk) for tk in tasks]
                 for fut in as_completed(futures):
                     results.append(fut.result())
