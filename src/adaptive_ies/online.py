@@ -44,7 +44,21 @@ from scipy.linalg import expm
 from .basis import Basis
 from .exceptions import ValidationError
 from .mrac import Controller
-from .online_kernel import BAD_X_REF, pack_constants, state_offsets, step_core
+from .online_kernel import (
+    BAD_X_REF,
+    FAULTS,
+    HAS_E,
+    HAS_U,
+    HAS_X_GOOD,
+    MODE,
+    STARTED,
+    STEPS,
+    T_MEAS,
+    T,
+    pack_constants,
+    state_offsets,
+    step_core,
+)
 
 __all__ = ["ENGINES", "FAULT_KINDS", "STATE_FORMAT", "STATE_VERSION", "FaultSettings", "OnlineController"]
 
@@ -254,7 +268,7 @@ class OnlineController:
     @property
     def t(self) -> float | None:
         """Time of the last call [s] (None before the first)."""
-        return float(self._S[0]) if self._S[1] else None
+        return float(self._S[T]) if self._S[STARTED] else None
 
     @property
     def theta(self) -> np.ndarray:
@@ -264,22 +278,22 @@ class OnlineController:
     @property
     def x_r(self) -> np.ndarray:
         """Current reference-model state (n,); empty before the first call."""
-        return np.array(self._block("x_r", self.n) if self._S[1] else [])
+        return np.array(self._block("x_r", self.n) if self._S[STARTED] else [])
 
     @property
     def faults(self) -> dict[str, int]:
         """Faults seen so far, by kind (:data:`FAULT_KINDS`)."""
-        return {k: int(self._S[8 + i]) for i, k in enumerate(FAULT_KINDS)}
+        return {k: int(self._S[FAULTS + i]) for i, k in enumerate(FAULT_KINDS)}
 
     @property
     def mode(self) -> str:
         """``"ok"``, ``"fault"`` or ``"recover"`` (rate-limited return to the adaptive command)."""
-        return _MODES[int(self._S[5])]
+        return _MODES[int(self._S[MODE])]
 
     @property
     def steps(self) -> int:
         """Number of calls to :meth:`step`."""
-        return int(self._S[6])
+        return int(self._S[STEPS])
 
     # ------------------------------------------------------------------ the loop
     def _discrete(self, dt: float) -> Any:
@@ -355,16 +369,16 @@ class OnlineController:
             raise ValidationError(f"step: time must be a number of seconds, got {t!r}") from None
         if not math.isfinite(t):
             raise ValidationError(f"step: time must be a finite number, got {t}")
-        started = bool(S[1])
-        if started and t < S[0]:
-            raise ValidationError(f"step: time went backwards ({t} s after {float(S[0])} s); give non-decreasing times")
+        started = bool(S[STARTED])
+        if started and t < S[T]:
+            raise ValidationError(f"step: time went backwards ({t} s after {float(S[T])} s); give non-decreasing times")
         xr = self._input("x_ref", x_ref, self.n)
         ur = self._input("u_ref", u_ref, self.m)
         has_x = x is not None
         xv = self._input("x", x, self.n) if has_x else self._none_x
         has_tm = t_meas is not None
         tm = float(t_meas) if has_tm else t
-        dt = t - float(S[0]) if started else 0.0
+        dt = t - float(S[T]) if started else 0.0
         interval = self._discrete(dt) if dt > 0.0 else self._no_interval
         phi = self._phi
         if self._basis is not None and has_x and all(map(math.isfinite, xv)):
@@ -379,25 +393,25 @@ class OnlineController:
     def _get_state(self) -> _State:
         """The state vector as a :class:`_State` (Python floats, exactly)."""
         S, n, m, q = self._S, self.n, self.m, self.q
-        started, mode = bool(S[1]), self.mode
+        started, mode = bool(S[STARTED]), self.mode
         blk = self._block
         return _State(
-            t=float(S[0]) if started else None, x_r=blk("x_r", n) if started else [], theta=blk("theta", m * q),
-            r=blk("r", m) if started else None, e=blk("e", n) if S[2] else None,
-            xi=blk("xi", q) if S[2] else None, u=blk("u", m) if S[3] else None,
-            x_good=blk("x_good", n) if S[4] else None, t_meas=float(S[7]), mode=mode,
+            t=float(S[T]) if started else None, x_r=blk("x_r", n) if started else [], theta=blk("theta", m * q),
+            r=blk("r", m) if started else None, e=blk("e", n) if S[HAS_E] else None,
+            xi=blk("xi", q) if S[HAS_E] else None, u=blk("u", m) if S[HAS_U] else None,
+            x_good=blk("x_good", n) if S[HAS_X_GOOD] else None, t_meas=float(S[T_MEAS]), mode=mode,
             offset=blk("offset", m) if mode == "recover" else None, faults=self.faults, steps=self.steps)
 
     def _set_state(self, st: _State) -> None:
         """Load a :class:`_State` into the state vector."""
         off = self._off
         S = [0.0] * off["size"]
-        S[0] = 0.0 if st.t is None else st.t
-        S[1], S[2], S[3], S[4] = (float(v) for v in (st.t is not None, st.e is not None, st.u is not None,
-                                                     st.x_good is not None))
-        S[5], S[6], S[7] = float(_MODES.index(st.mode)), float(st.steps), st.t_meas
+        S[T] = 0.0 if st.t is None else st.t
+        for slot, present in ((STARTED, st.t), (HAS_E, st.e), (HAS_U, st.u), (HAS_X_GOOD, st.x_good)):
+            S[slot] = float(present is not None)
+        S[MODE], S[STEPS], S[T_MEAS] = float(_MODES.index(st.mode)), float(st.steps), st.t_meas
         for i, k in enumerate(FAULT_KINDS):
-            S[8 + i] = float(st.faults[k])
+            S[FAULTS + i] = float(st.faults[k])
         for name, values in (("x_r", st.x_r), ("theta", st.theta), ("r", st.r), ("e", st.e), ("xi", st.xi),
                              ("u", st.u), ("x_good", st.x_good), ("offset", st.offset)):
             if values:

@@ -6,19 +6,20 @@ float64 arrays, which brings a GHX call to a few microseconds; without numba the
 function runs in CPython on lists. There is no second copy of the equations.
 
 Everything the controller remembers lives in one flat state vector ``S`` and everything it was
-designed with in one flat constant vector ``C``. The layouts are below; :func:`state_offsets` and
-:func:`pack_constants` are their only writers on the Python side.
+designed with in one flat constant vector ``C``. The layouts are below. Where each block starts
+is computed once, by :func:`state_offsets` and :func:`pack_constants`, and stored in ``C``'s head,
+so the kernel reads the offsets instead of working them out again.
 
-State ``S`` (``HEAD`` scalars, then blocks)::
+State ``S`` (``HEAD`` scalars at the named slots ``T`` .. ``FAULTS``, then blocks)::
 
     0 t   1 started   2 has_e   3 has_u   4 has_x_good   5 mode (0 ok, 1 fault, 2 recover)
     6 steps   7 t_meas   8..11 fault counts (missing, nonfinite, stale, out_of_range)
     x_r (n) | Theta (m q, row-major) | r (m) | e (n) | xi (q) | u (m) | x_good (n) | offset (m)
 
-Constants ``C`` (``CHEAD`` scalars, then blocks)::
+Constants ``C`` (``CHEAD`` head entries, then blocks)::
 
     0 n  1 m  2 q  3 p  4 adaptive  5 sigma  6 max_age  7 bounded  8 has_rate  9 fallback_nominal
-    10 has_x_r0  11 basis_compiled
+    10 has_x_r0  11 basis_compiled  12..19 start of each block of S  20..27 start of each block of C
     K_r (m n) | G (m n) | mask (q) | lower (n) | upper (n) | rate (m) | x_r0 (n) | basis (2 p)
 
 The basis block holds ``(kind, state index)`` per feature: kind 1 ``sin``, 2 ``cos``,
@@ -34,8 +35,14 @@ from __future__ import annotations
 import math
 from typing import Any
 
-HEAD = 12
-CHEAD = 12
+# scalar slots of S
+T, STARTED, HAS_E, HAS_U, HAS_X_GOOD, MODE, STEPS, T_MEAS, FAULTS = 0, 1, 2, 3, 4, 5, 6, 7, 8
+HEAD = FAULTS + 4
+STATE_BLOCKS = ("x_r", "theta", "r", "e", "xi", "u", "x_good", "offset")
+CONST_BLOCKS = ("K_r", "G", "mask", "lower", "upper", "rate", "x_r0", "basis")
+S_AT = 12  # C[S_AT + i]: start of STATE_BLOCKS[i] in S
+C_AT = S_AT + len(STATE_BLOCKS)  # C[C_AT + i]: start of CONST_BLOCKS[i] in C
+CHEAD = C_AT + len(CONST_BLOCKS)
 MODE_OK, MODE_FAULT, MODE_RECOVER = 0.0, 1.0, 2.0
 # fault kinds, in the order of online.FAULT_KINDS
 MISSING, NONFINITE, STALE, OUT_OF_RANGE = 0, 1, 2, 3
@@ -43,15 +50,19 @@ MISSING, NONFINITE, STALE, OUT_OF_RANGE = 0, 1, 2, 3
 OK, BAD_X_REF, BAD_U_REF = 0, 1, 2
 
 
-def state_offsets(n: int, m: int, q: int) -> dict[str, int]:
-    """Start index of every block of ``S`` (and ``"size"``)."""
-    off, at = {}, HEAD
-    for name, size in (("x_r", n), ("theta", m * q), ("r", m), ("e", n), ("xi", q), ("u", m), ("x_good", n),
-                       ("offset", m)):
+def _starts(names: tuple[str, ...], sizes: tuple[int, ...], at: int) -> dict[str, int]:
+    """Start index of each named block laid out from ``at`` (and ``"size"``, the end)."""
+    off = {}
+    for name, size in zip(names, sizes):
         off[name] = at
         at += size
     off["size"] = at
     return off
+
+
+def state_offsets(n: int, m: int, q: int) -> dict[str, int]:
+    """Start index of every block of ``S`` (and ``"size"``)."""
+    return _starts(STATE_BLOCKS, (n, m * q, m, n, q, m, n, m), HEAD)
 
 
 def pack_constants(n: int, m: int, q: int, p: int, *, adaptive: bool, sigma: float, max_age: float,
@@ -61,6 +72,9 @@ def pack_constants(n: int, m: int, q: int, p: int, *, adaptive: bool, sigma: flo
     """The constant vector ``C`` in the layout of the module docstring."""
     head = [n, m, q, p, adaptive, sigma, max_age, bounded, rate is not None, fallback_nominal, x_r0 is not None,
             basis_plan is not None]
+    s_off = state_offsets(n, m, q)
+    c_off = _starts(CONST_BLOCKS, (m * n, m * n, q, n, n, m, n, 2 * p), CHEAD)
+    head += [s_off[k] for k in STATE_BLOCKS] + [c_off[k] for k in CONST_BLOCKS]
     basis = [float(v) for kind_index in (basis_plan or [(0, 0)] * p) for v in kind_index]
     return ([float(v) for v in head] + list(K_r) + list(G) + list(mask) + list(lower) + list(upper)
             + list(rate or [0.0] * m) + list(x_r0 or [0.0] * n) + basis)
@@ -98,22 +112,11 @@ def step_core(S: Any, C: Any, Dd: Any, t: float, x: Any, has_x: bool, x_ref: Any
     m = int(C[1])
     q = int(C[2])
     p = int(C[3])
-    c_kr = CHEAD
-    c_g = c_kr + m * n
-    c_mask = c_g + m * n
-    c_lo = c_mask + q
-    c_hi = c_lo + n
-    c_rate = c_hi + n
-    c_x0 = c_rate + m
-    c_basis = c_x0 + n
-    s_xr = HEAD
-    s_th = s_xr + n
-    s_r = s_th + m * q
-    s_e = s_r + m
-    s_xi = s_e + n
-    s_u = s_xi + q
-    s_xg = s_u + m
-    s_off = s_xg + n
+    # block starts, in the order of STATE_BLOCKS and CONST_BLOCKS (written by pack_constants)
+    s_xr, s_th, s_r, s_e = int(C[S_AT]), int(C[S_AT + 1]), int(C[S_AT + 2]), int(C[S_AT + 3])
+    s_xi, s_u, s_xg, s_off = int(C[S_AT + 4]), int(C[S_AT + 5]), int(C[S_AT + 6]), int(C[S_AT + 7])
+    c_kr, c_g, c_mask, c_lo = int(C[C_AT]), int(C[C_AT + 1]), int(C[C_AT + 2]), int(C[C_AT + 3])
+    c_hi, c_rate, c_x0, c_basis = int(C[C_AT + 4]), int(C[C_AT + 5]), int(C[C_AT + 6]), int(C[C_AT + 7])
     # scratch: w[0:m] = r, w[m:m+n] = e, w[m+n:m+n+q] = xi
     w_r = 0
     w_e = m
@@ -141,7 +144,7 @@ def step_core(S: Any, C: Any, Dd: Any, t: float, x: Any, has_x: bool, x_ref: Any
             if not math.isfinite(x[j]):
                 kind = NONFINITE
                 break
-        if kind < 0 and has_t_meas and not (t_meas > S[7] and t_meas <= t and t - t_meas <= C[6]):
+        if kind < 0 and has_t_meas and not (t_meas > S[T_MEAS] and t_meas <= t and t - t_meas <= C[6]):
             kind = STALE
         if kind < 0 and C[7] != 0.0:
             for j in range(n):
@@ -150,8 +153,8 @@ def step_core(S: Any, C: Any, Dd: Any, t: float, x: Any, has_x: bool, x_ref: Any
                     break
 
     # reference model: exact over the elapsed interval with r linear between the calls
-    started = S[1] != 0.0
-    dt = t - S[0] if started else 0.0
+    started = S[STARTED] != 0.0
+    dt = t - S[T] if started else 0.0
     a_leak = 1.0
     if not started:
         for j in range(n):
@@ -195,7 +198,7 @@ def step_core(S: Any, C: Any, Dd: Any, t: float, x: Any, has_x: bool, x_ref: Any
             w[w_xi + m + p + j] = x[j]
             w[w_e + j] = x[j] - S[s_xr + j]
         w[w_xi + q - 1] = 1.0
-        if C[4] != 0.0 and dt > 0.0 and S[2] != 0.0:
+        if C[4] != 0.0 and dt > 0.0 and S[HAS_E] != 0.0:
             # trapezoid on the forcing -G e xi^T, exact leakage factor a over the interval
             h = 0.5 * dt
             for a in range(m):
@@ -215,43 +218,43 @@ def step_core(S: Any, C: Any, Dd: Any, t: float, x: Any, has_x: bool, x_ref: Any
             S[s_xg + j] = x[j]
         for c in range(q):
             S[s_xi + c] = w[w_xi + c]
-        S[2] = 1.0
-        S[4] = 1.0
-        S[7] = t_meas if has_t_meas else t
+        S[HAS_E] = 1.0
+        S[HAS_X_GOOD] = 1.0
+        S[T_MEAS] = t_meas if has_t_meas else t
         for a in range(m):
             acc = 0.0
             for c in range(q):
                 acc += S[s_th + a * q + c] * w[w_xi + c]
             out[a] = acc
     else:
-        S[8 + kind] += 1.0
-        S[2] = 0.0  # freeze: the next interval does not adapt either
-        if C[9] == 0.0 and S[3] != 0.0:  # hold the last applied input
+        S[FAULTS + kind] += 1.0
+        S[HAS_E] = 0.0  # freeze: the next interval does not adapt either
+        if C[9] == 0.0 and S[HAS_U] != 0.0:  # hold the last applied input
             for a in range(m):
                 out[a] = S[s_u + a]
         else:  # nominal law u = r - K_r x on the last good measurement (x_ref if none yet)
             for a in range(m):
                 acc = w[w_r + a]
                 for j in range(n):
-                    xe = S[s_xg + j] if S[4] != 0.0 else x_ref[j]
+                    xe = S[s_xg + j] if S[HAS_X_GOOD] != 0.0 else x_ref[j]
                     acc -= C[c_kr + a * n + j] * xe
                 out[a] = acc
 
     # rate limit while faulted, and a decaying offset back to the adaptive command afterwards
     faulted = kind >= 0
-    if C[8] == 0.0 or S[3] == 0.0:
-        S[5] = MODE_FAULT if faulted else MODE_OK
+    if C[8] == 0.0 or S[HAS_U] == 0.0:
+        S[MODE] = MODE_FAULT if faulted else MODE_OK
     elif faulted:
-        S[5] = MODE_FAULT
+        S[MODE] = MODE_FAULT
         for a in range(m):
             step = C[c_rate + a] * dt
             out[a] = min(max(out[a], S[s_u + a] - step), S[s_u + a] + step)
     else:
-        if S[5] == MODE_FAULT:  # first good call after a fault: start from the gap
-            S[5] = MODE_RECOVER
+        if S[MODE] == MODE_FAULT:  # first good call after a fault: start from the gap
+            S[MODE] = MODE_RECOVER
             for a in range(m):
                 S[s_off + a] = S[s_u + a] - out[a]
-        if S[5] == MODE_RECOVER:
+        if S[MODE] == MODE_RECOVER:
             left = False
             for a in range(m):
                 d = S[s_off + a]
@@ -261,16 +264,16 @@ def step_core(S: Any, C: Any, Dd: Any, t: float, x: Any, has_x: bool, x_ref: Any
                 if d != 0.0:
                     left = True
             if not left:
-                S[5] = MODE_OK  # the adaptive command is reached again
-    if S[5] != MODE_RECOVER:
+                S[MODE] = MODE_OK  # the adaptive command is reached again
+    if S[MODE] != MODE_RECOVER:
         for a in range(m):
             S[s_off + a] = 0.0
 
     for a in range(m):
         S[s_u + a] = out[a]
         S[s_r + a] = w[w_r + a]
-    S[0] = t
-    S[1] = 1.0
-    S[3] = 1.0
-    S[6] += 1.0
+    S[T] = t
+    S[STARTED] = 1.0
+    S[HAS_U] = 1.0
+    S[STEPS] += 1.0
     return OK
