@@ -155,3 +155,61 @@ def mrac_saturated_oracle(A, B, D, Br, A_m, B_m, d_m, P_l, t, r_of_t, x0, xm0, t
     res = {k: np.array(v) for k, v in out.items()}
     res.update(t=sol.t, e=res["x"] - res["x_m"], diverged=sol.status == 1)
     return res
+
+
+def mrac_modified_oracle(A, B, Br, A_m, B_m, P_l, t, r_of_t, x0, xm0, theta0, *, gamma=1.0, sigma=0.0, theta_c=None,
+                         mu=0.0, e0=None, radius=None, theta_p=None, eps=0.1, L=None, lower=None, upper=None,
+                         rtol=1e-10, atol=1e-12):
+    """MIMO direct MRAC ``xi = [r, x]`` with the law modifications of issue 11, from their textbook forms.
+
+    ``e = x - x_m``; ``dx_m/dt = A_m x_m + B_m r - L e`` (closed-loop reference model, ``L``
+    optional); ``y = -gamma Br^T P_l e xi^T - (sigma + mu gamma ||Br^T P_l e||) (Theta - theta_c)``;
+    the dead-zone scales ``y`` by ``max(0, 1 - 1/||e / e0||)``; with ``radius`` (a list of
+    ``(columns, theta_max)``) each block of columns is projected by :func:`proj_oracle` around
+    ``theta_p``. Solved by LSODA.
+
+    Returns
+    -------
+    dict
+        ``t, x, x_m, e, theta (N, m, q), u``.
+    """
+    A, B, Br, A_m, B_m, P_l = (np.atleast_2d(np.asarray(v, float)) for v in (A, B, Br, A_m, B_m, P_l))
+    n, m = B.shape
+    q = m + n
+    theta0 = np.asarray(theta0, float).reshape(m, q)
+    theta_c = np.zeros((m, q)) if theta_c is None else np.asarray(theta_c, float).reshape(m, q)
+    theta_p = np.zeros((m, q)) if theta_p is None else np.asarray(theta_p, float).reshape(m, q)
+    L = np.zeros((n, n)) if L is None else np.asarray(L, float)
+    lo = np.full(m, -np.inf) if lower is None else np.broadcast_to(lower, (m,)).astype(float)
+    hi = np.full(m, np.inf) if upper is None else np.broadcast_to(upper, (m,)).astype(float)
+
+    def parts(tt, y):
+        x, xm, th = y[:n], y[n:2 * n], y[2 * n:].reshape(m, q)
+        r = np.asarray(r_of_t(tt), float).reshape(m)
+        xi = np.concatenate([r, x])
+        return x, xm, th, r, xi, np.clip(th @ xi, lo, hi)
+
+    def rhs(tt, y):
+        x, xm, th, r, xi, u = parts(tt, y)
+        e = x - xm
+        dx = A @ x + B @ u
+        dxm = A_m @ xm + B_m @ r - L @ e
+        ge = gamma * (Br.T @ P_l @ e)
+        lam = sigma + mu * np.linalg.norm(ge)
+        dth = -np.outer(ge, xi) - lam * (th - theta_c)
+        if e0 is not None:
+            rho = np.linalg.norm(e / np.asarray(e0, float))
+            dth = dth * max(0.0, 1.0 - 1.0 / rho) if rho > 0 else 0.0 * dth
+        if radius is not None:
+            for cols, tmax in radius:
+                blk = proj_oracle(th[:, cols].ravel(), dth[:, cols].ravel(), theta_p[:, cols].ravel(), tmax, eps)
+                dth[:, cols] = blk.reshape(m, -1)
+        return np.concatenate([dx, dxm, dth.ravel()])
+
+    y0 = np.concatenate([np.asarray(x0, float), np.asarray(xm0, float), theta0.ravel()])
+    sol = solve_ivp(rhs, (float(t[0]), float(t[-1])), y0, method="LSODA", t_eval=t, rtol=rtol, atol=atol)
+    assert sol.status == 0, sol.message
+    Y = sol.y.T
+    u = np.array([parts(tt, y)[5] for tt, y in zip(sol.t, Y)])
+    return dict(t=sol.t, x=Y[:, :n], x_m=Y[:, n:2 * n], e=Y[:, :n] - Y[:, n:2 * n],
+                theta=Y[:, 2 * n:].reshape(-1, m, q), u=u)

@@ -28,6 +28,7 @@ from ..models.plant import Plant
 from ..validation import as_matrix, as_scalar, as_square_weight, as_vector
 from .design import control_effectiveness, matching_gain, pinv_checked
 from .lqr import LQRTracker, is_hurwitz, lyap
+from .modifications import Modifications, crm_gain, resolve_modifications
 
 __all__ = ["MRACSettings", "ReferenceModel", "Controller", "lqr_controller", "mrac_controller", "BLOCKS"]
 
@@ -110,6 +111,29 @@ class MRACSettings:
         The paper's ``Lambda_0 = 0.8 Lambda``.
     initial_fraction : float
         The paper's 0.75 fraction of the ideal ``Theta_phi`` and ``theta_1``.
+    leak_to : {"zero", "initial", "nominal"}
+        Centre ``Theta_c`` of the sigma- and e-modification leakage ``-lambda (Theta - Theta_c)``.
+        The paper leaks towards zero; towards the nominal gains the leakage no longer fights the
+        nominal controller.
+    e_modification : float
+        e-modification gain ``mu`` (leakage rate ``mu ||G e||`` added to ``sigma``); 0 disables it.
+    dead_zone : float or array_like (n,)
+        Error size ``e_0`` per state [state units] below which adaptation stops (continuous
+        dead-zone ``max(0, 1 - 1/||e / e_0||)``); 0 disables it.
+    projection : float or dict, optional
+        Lavretsky's projection per block: the outer radius of each block's ball around the nominal
+        gains (a number for every block, or ``{"x": 2.0, "bias": 0.5, ...}``).
+    projection_eps : float
+        Boundary-layer width of the projection, in (0, 1].
+    crm : float or array_like (n, n), optional
+        ``L`` of the closed-loop reference model ``dx_r/dt = A_m x_r + f - L (x - x_r)`` (a number
+        means ``L I``; ``A_m + L`` must be Hurwitz, so a negative number speeds the error up).
+        ``P_l`` is then solved from ``A_m + L``.
+    augmented_error : bool
+        Drive every law by the augmented error ``e_u = e - e_D`` of Karason & Annaswamy (needs
+        actuator limits to matter: ``du = u - u_cmd``).
+    gamma_d : float or ndarray (m, m)
+        ``Gamma_D`` of the augmented error's gain ``K_D``.
     """
 
     gamma: Any = 1e-4
@@ -121,6 +145,14 @@ class MRACSettings:
     initial: Literal["paper", "nominal"] | dict[str, Any] = "paper"
     lambda0_factor: float = 0.8
     initial_fraction: float = 0.75
+    leak_to: Literal["zero", "initial", "nominal"] = "zero"
+    e_modification: float = 0.0
+    dead_zone: Any = 0.0
+    projection: Any = None
+    projection_eps: float = 0.1
+    crm: Any = None
+    augmented_error: bool = False
+    gamma_d: Any = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -149,6 +181,13 @@ class Controller:
         Gamma (zeros for a fixed controller).
     theta_ideal : ndarray, shape (m, q)
         Ideal values where defined (NaN where not, e.g. the bias block with implicit D).
+    settings : MRACSettings, optional
+        The settings it was resolved from.
+    labels : tuple of str
+        Column labels of ``Theta`` (flattened, row-major).
+    mods : Modifications, optional
+        Leakage centre, e-modification, dead-zone, projection, closed-loop reference model and
+        augmented error (:mod:`adaptive_ies.control.modifications`); None: the plain law.
     """
 
     name: str
@@ -163,6 +202,7 @@ class Controller:
     theta_ideal: np.ndarray
     settings: MRACSettings | None = None
     labels: tuple[str, ...] = field(default=())
+    mods: Modifications | None = None
 
     @property
     def adaptive(self) -> bool:
@@ -173,12 +213,17 @@ class Controller:
     def block_slices(self) -> dict[str, slice]:
         """Column ranges of each block in ``Theta``."""
         m, n, p = self.theta0.shape[0], self.reference.A_m.shape[0], self.basis.size
-        sizes = {"r": m, "phi": p, "x": n, "bias": 1, "w": self.reference.E_m.shape[1]}
-        out, start = {}, 0
-        for b in BLOCKS:
-            out[b] = slice(start, start + sizes[b])
-            start += sizes[b]
-        return out
+        return _block_slices(m, p, n, self.reference.E_m.shape[1])
+
+
+def _block_slices(m: int, p: int, n: int, k: int) -> dict[str, slice]:
+    """Column ranges of the blocks ``r, phi, x, bias, w`` of ``Theta``."""
+    sizes = {"r": m, "phi": p, "x": n, "bias": 1, "w": k}
+    out, start = {}, 0
+    for b in BLOCKS:
+        out[b] = slice(start, start + sizes[b])
+        start += sizes[b]
+    return out
 
 
 def _column_labels(m: int, n: int, basis: Basis, exogenous: tuple[str, ...] = ()) -> tuple[str, ...]:
@@ -267,7 +312,8 @@ def mrac_controller(
     p = basis.size
     gamma = _gamma_matrix(s.gamma, m)
     sigma = as_scalar("sigma", s.sigma, minimum=0.0)
-    P_l = lyap(ref.A_m, s.q_lyap)
+    L = np.zeros((n, n)) if s.crm is None else crm_gain(s.crm, ref.A_m)
+    P_l = lyap(ref.A_m + L, s.q_lyap)  # with a closed-loop reference model the error decays with A_m + L
     G = gamma @ nominal.B.T @ P_l
 
     # Ideal values (spec section 4), over the blocks [r, phi, x, bias].
@@ -295,6 +341,11 @@ def mrac_controller(
 
     theta0 = _initial_estimates(s, plant, ref, Lam, basis, n, m, p)
     theta0[:, mask == 0] = 0.0  # unused blocks stay at zero
+    nominal_theta = _nominal_estimates(plant, ref, m, p)
+    nominal_theta[:, mask == 0] = 0.0
+    blocks = _block_slices(m, p, n, k)
+    mods = resolve_modifications(s, n=n, m=m, theta0=theta0, nominal_theta=nominal_theta, blocks=blocks, P_l=P_l,
+                                 B_r=nominal.B, crm=L)
     return Controller(
         name=name or ("mrac_explicit_d" if s.explicit_d else "mrac"),
         reference=ref,
@@ -308,7 +359,15 @@ def mrac_controller(
         theta_ideal=ideal,
         settings=s,
         labels=_column_labels(m, n, basis, plant.nominal.exogenous),
+        mods=mods,
     )
+
+
+def _nominal_estimates(plant: Plant, ref: ReferenceModel, m: int, p: int) -> np.ndarray:
+    """The nominal controller's ``Theta`` over ``[r, phi, x, bias, w]`` (see :func:`_initial_estimates`)."""
+    Br_inv = pinv_checked("B_r (nominal input matrix)", plant.nominal.B)
+    return np.hstack([Br_inv @ ref.B_m, np.zeros((m, p)), Br_inv @ (ref.A_m - plant.nominal.A), np.zeros((m, 1)),
+                      Br_inv @ (ref.E_m - plant.nominal.E)])
 
 
 def _initial_estimates(
@@ -321,12 +380,8 @@ def _initial_estimates(
     and ``Theta_w = B_r^-1 (E_m - E_r)`` (the LQR's feed-forward). The paper's rule leaves
     ``Theta_w`` at its nominal value.
     """
-    Br_inv = pinv_checked("B_r (nominal input matrix)", plant.nominal.B)
-    theta_r_nom = Br_inv @ ref.B_m
-    theta_x_nom = Br_inv @ (ref.A_m - plant.nominal.A)
-    theta_w_nom = Br_inv @ (ref.E_m - plant.nominal.E)
-    k = theta_w_nom.shape[1]
-    nominal_theta = np.hstack([theta_r_nom, np.zeros((m, p)), theta_x_nom, np.zeros((m, 1)), theta_w_nom])
+    nominal_theta = _nominal_estimates(plant, ref, m, p)
+    k = ref.E_m.shape[1]
     if isinstance(s.initial, dict):
         theta = nominal_theta.copy()
         sizes = {"r": (m, m), "phi": (m, p), "x": (m, n), "bias": (m, 1), "w": (m, k)}
@@ -344,6 +399,9 @@ def _initial_estimates(
     if s.initial != "paper":
         raise ValidationError(f"MRAC initial: expected 'paper', 'nominal' or a dict of blocks, got {s.initial!r}")
     # Paper's Table 2: Lambda_0 = 0.8 Lambda, 75 % of the ideal nonlinearity and D-error terms.
+    Br_inv = pinv_checked("B_r (nominal input matrix)", plant.nominal.B)
+    theta_r_nom, theta_x_nom = nominal_theta[:, :m], nominal_theta[:, m + p:m + p + n]
+    theta_w_nom = nominal_theta[:, m + p + n + 1:]
     lam0_inv = pinv_checked("Lambda_0", s.lambda0_factor * Lam)
     frac = s.initial_fraction
     same_basis = plant.basis.names == basis.names

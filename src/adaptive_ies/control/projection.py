@@ -29,7 +29,7 @@ import math
 
 from ..exceptions import ValidationError
 
-__all__ = ["projection_f", "projection", "projection_range", "check_projection_bounds"]
+__all__ = ["projection_f", "projection", "projection_range", "projection_block", "check_projection_bounds"]
 
 
 def check_projection_bounds(theta_max: float, eps: float) -> None:
@@ -110,18 +110,45 @@ def projection_range(theta, y, theta_c, start, stop, theta_max, eps, out):
     out : ndarray, shape (K,)
         Entries ``[start, stop)`` written with the projected update; may be ``y`` itself.
     """
+    for i in range(start, stop):  # harmless when out is y
+        out[i] = y[i]
+    projection_block(theta, 0, out, 0, theta_c, 0, 1, 0, start, stop, theta_max, eps)
+
+
+@kernel
+def projection_block(theta, tho, y, yo, theta_c, tco, rows, stride, c0, c1, theta_max, eps):
+    """:func:`projection` in place on a block of a row-major matrix of gains held at offsets.
+
+    The block is the entries ``(a, c)``, ``a < rows``, ``c0 <= c < c1`` of matrices stored
+    row-major with ``stride`` columns: the estimate at ``theta[tho + a stride + c]``, the update
+    at ``y[yo + a stride + c]`` (overwritten with the projected update) and the centre at
+    ``theta_c[tco + a stride + c]``. This is how the adaptive laws project one block of ``Theta``
+    (for instance its ``x`` columns, every input's row) on its own ball.
+
+    Parameters
+    ----------
+    theta, y, theta_c : ndarray, 1-D
+        Arrays holding the estimates, updates and centres.
+    tho, yo, tco : int
+        Where each matrix starts in its array.
+    rows, stride : int
+        Rows of the matrices and their row length.
+    c0, c1 : int
+        The block's columns ``[c0, c1)``.
+    theta_max, eps : float
+        The block's outer radius and boundary-layer width.
+    """
     s = 0.0
     dy = 0.0
-    for i in range(start, stop):
-        d = theta[i] - theta_c[i]
-        s += d * d
-        dy += d * y[i]
+    for a in range(rows):
+        for c in range(c0, c1):
+            d = theta[tho + a * stride + c] - theta_c[tco + a * stride + c]
+            s += d * d
+            dy += d * y[yo + a * stride + c]
     tm2 = theta_max * theta_max
     f = ((1.0 + eps) * s - tm2) / (eps * tm2)
     if f > 0.0 and dy > 0.0:
-        c = f * dy / s
-        for i in range(start, stop):
-            out[i] = y[i] - c * (theta[i] - theta_c[i])
-    else:
-        for i in range(start, stop):
-            out[i] = y[i]
+        k = f * dy / s
+        for a in range(rows):
+            for c in range(c0, c1):
+                y[yo + a * stride + c] -= k * (theta[tho + a * stride + c] - theta_c[tco + a * stride + c])

@@ -41,7 +41,8 @@ import numpy as np
 from ..control.mrac import Controller
 from ..validation import as_step_time
 from ..exceptions import ValidationError
-from ..simulation.equations import EXTERNAL, W_SIZE, layout
+from ..control.modifications import none_packed
+from ..simulation.equations import AUG, EXTERNAL, O_LO, W_SIZE, flags, layout
 from ..simulation.loop import basis_plan
 from .kernel import (
     BAD_X_REF,
@@ -201,7 +202,17 @@ class OnlineController:
         self._off = state_offsets(n, m, q, k)
         self._kernel = step_core
         self._I = layout(n, m, p, 1, k)
-        self._W = np.zeros(int(self._I[W_SIZE]) + scratch_size(n, m))
+        self._W = np.zeros(int(self._I[W_SIZE]) + scratch_size(n, m, q))
+        # the law's modifications: run constants of the work vector and flags, as in the continuous loop
+        md = controller.mods
+        packed = none_packed(n, m, q) if md is None else md.packed()
+        self._W[int(self._I[O_LO]):int(self._I[W_SIZE])] = np.concatenate([np.full(m, -np.inf), np.full(m, np.inf),
+                                                                            packed])
+        on = (lambda name: False) if md is None else (lambda name: bool(getattr(md, name)))  # noqa: E731
+        self._F = flags(adaptive=controller.adaptive, leaky=self._sigma != 0.0, emod=on("has_e_mod"),
+                        deadzone=on("has_dead_zone"), proj=on("has_projection"), crm=on("has_crm"),
+                        aug=on("augmented"))
+        self._no_u = np.zeros(m)
         self._out = np.zeros(m)
         self._phi = np.zeros(p)
         self._none_x = np.zeros(n)
@@ -252,7 +263,7 @@ class OnlineController:
         return np.array(_float_list(name, value, size))
 
     def step(self, t: float, x: Any, x_ref: Any, u_ref: Any, *, t_meas: float | None = None,
-             w: Any = None) -> np.ndarray:
+             w: Any = None, u_applied: Any = None) -> np.ndarray:
         """Advance to time ``t`` with measurement ``x`` and return the input to hold.
 
         Parameters
@@ -269,6 +280,10 @@ class OnlineController:
             Timestamp of the measurement [s] (``t`` if omitted); see :class:`FaultSettings`.
         w : array_like (k,), optional
             Measured exogenous inputs at ``t``, when the controller's model has any.
+        u_applied : array_like (m,), optional
+            The input the actuators actually applied since the last call (after their limits);
+            the augmented error adapts on ``u_applied - u_cmd``. Omitted: the last returned input
+            is taken as applied.
 
         Returns
         -------
@@ -281,14 +296,15 @@ class OnlineController:
             Time going backwards, or references of the wrong size or non-finite (operator
             errors, unlike measurement faults, are not ridden through).
         """
-        return self._advance(t, x, x_ref, u_ref, t_meas, w).copy()
+        return self._advance(t, x, x_ref, u_ref, t_meas, w, u_applied).copy()
 
     def step_list(self, t: float, x: Any, x_ref: Any, u_ref: Any, *, t_meas: float | None = None,
-                  w: Any = None) -> list[float]:
+                  w: Any = None, u_applied: Any = None) -> list[float]:
         """:meth:`step` returning a list of floats."""
-        return self._advance(t, x, x_ref, u_ref, t_meas, w).tolist()
+        return self._advance(t, x, x_ref, u_ref, t_meas, w, u_applied).tolist()
 
-    def _advance(self, t: Any, x: Any, x_ref: Any, u_ref: Any, t_meas: Any, w: Any = None) -> Any:
+    def _advance(self, t: Any, x: Any, x_ref: Any, u_ref: Any, t_meas: Any, w: Any = None,
+                 u_applied: Any = None) -> Any:
         S = self._S
         started = bool(S[STARTED])
         t = as_step_time(t, float(S[T]) if started else None)
@@ -309,8 +325,12 @@ class OnlineController:
         phi = self._phi
         if self._basis is not None and has_x and all(map(math.isfinite, xv)):
             phi = np.array(_float_list("phi(x)", self._basis(np.array(xv, dtype=float)[None, :], t)[0], len(phi)))
-        code = self._kernel(S, self._C, self._I, self._W, self._plan, t, xv, has_x, xr, ur, wv, tm, has_tm, phi,
-                            self._out)
+        has_ua = u_applied is not None
+        ua = self._input("u_applied", u_applied, self.m) if has_ua else self._no_u
+        if has_ua and not np.all(np.isfinite(ua)):
+            raise ValidationError(f"u_applied: contains a non-finite value ({list(ua)}); give finite numbers")
+        code = self._kernel(S, self._C, self._I, self._F, self._W, self._plan, t, xv, has_x, xr, ur, wv, tm, has_tm,
+                            phi, ua, has_ua, self._out)
         if code:
             name, value = ("x_ref", x_ref) if code == BAD_X_REF else ("u_ref", u_ref)
             raise ValidationError(f"{name}: contains a non-finite value ({list(np.ravel(value))}); give finite numbers")
@@ -328,7 +348,8 @@ class OnlineController:
             xi=blk("xi", q) if S[HAS_E] else None, u=blk("u", m) if S[HAS_U] else None,
             x_good=blk("x_good", n) if S[HAS_X_GOOD] else None, t_meas=float(S[T_MEAS]), mode=mode,
             offset=blk("offset", m) if mode == "recover" else None, faults=self.faults, steps=self.steps,
-            w=blk("w", self.k) if self.k else None)
+            w=blk("w", self.k) if self.k else None,
+            e_d=blk("e_d", n) if self._F[AUG] else None, k_d=blk("k_d", m * m) if self._F[AUG] else None)
 
     def _set_state(self, st: ControllerState) -> None:
         """Load a :class:`ControllerState` into the state vector."""
@@ -341,7 +362,8 @@ class OnlineController:
         for i, k in enumerate(FAULT_KINDS):
             S[FAULTS + i] = float(st.faults[k])
         for name, values in (("x_r", st.x_r), ("theta", st.theta), ("r", st.r), ("e", st.e), ("xi", st.xi),
-                             ("u", st.u), ("x_good", st.x_good), ("offset", st.offset), ("w", st.w)):
+                             ("u", st.u), ("x_good", st.x_good), ("offset", st.offset), ("w", st.w),
+                             ("e_d", st.e_d), ("k_d", st.k_d)):
             if values:
                 S[off[name]:off[name] + len(values)] = values
         self._S = np.array(S, dtype=float)
@@ -368,6 +390,7 @@ class OnlineController:
                 "xi": _hex_or_none(s.xi), "u": _hex_or_none(s.u), "x_good": _hex_or_none(s.x_good),
                 "t_meas": float.hex(s.t_meas), "mode": s.mode, "offset": _hex_or_none(s.offset),
                 **({"w": _hex_list(s.w)} if s.w is not None else {}),
+                **({"e_d": _hex_list(s.e_d), "k_d": _hex_list(s.k_d)} if s.e_d is not None else {}),
                 "faults": dict(s.faults), "steps": s.steps,
             },
         }

@@ -20,6 +20,7 @@ State ``S`` (``HEAD`` scalars at the named slots ``T`` .. ``FAULTS``, then block
     0 t   1 started   2 has_e   3 has_u   4 has_x_good   5 mode (0 ok, 1 fault, 2 recover)
     6 steps   7 t_meas   8..11 fault counts (missing, nonfinite, stale, out_of_range)
     x_r (n) | Theta (m q, row-major) | r (m) | e (n) | xi (q) | u (m) | x_good (n) | offset (m) | w (k)
+    | e_D (n) | K_D (m m)
 
 Constants ``C`` (``CHEAD`` head entries, then blocks)::
 
@@ -28,7 +29,15 @@ Constants ``C`` (``CHEAD`` head entries, then blocks)::
     K_r (m n) | G (m n) | mask (q) | lower (n) | upper (n) | rate (m) | x_r0 (n) | A_m (n n) | B_m (n m)
     d_m (n) | E_m (n k)
 
-``w`` in ``S`` holds the measured exogenous inputs of the last call.
+``w`` in ``S`` holds the measured exogenous inputs of the last call; ``e`` the adaptation error
+there (``x - x_r``, or ``e_u = x - x_r - e_D`` with the augmented error, whose ``e_D`` and
+``K_D`` follow). The law's modifications (:mod:`adaptive_ies.control.modifications`) are the
+run constants of the work vector ``W`` (from ``O_LO`` on, written once by the controller) and
+the flags ``F`` (:func:`adaptive_ies.simulation.equations.flags`): the leakage, e-modification
+and dead-zone scale the trapezoid's terms, projection acts on the interval's mean rate
+``(Theta_new - Theta) / dt`` and then keeps each block in its ball; the closed-loop reference
+model takes ``x`` linear between the calls; ``e_D`` is integrated with ``du = u_applied - u_cmd``
+held over the interval and ``K_D`` by the trapezoid rule.
 
 The basis is the plan of :func:`adaptive_ies.simulation.loop.basis_plan`; features it does not
 compile are evaluated by the caller and passed in ``phi_in``.
@@ -42,9 +51,25 @@ import numpy as np
 from numba import njit
 
 from ..simulation.equations import (
+    AUG,
+    CRM,
+    M_,
+    N_,
+    O_BR,
+    O_EA,
     O_F0,
+    O_GD,
     O_GE,
     O_FS,
+    O_PB,
+    O_RAD,
+    O_TL,
+    O_TP,
+    O_X0,
+    O_XS,
+    P_,
+    PROJ,
+    Q_,
     O_R,
     O_R0,
     O_RS,
@@ -54,10 +79,14 @@ from ..simulation.equations import (
     O_WS,
     O_XI,
     W_SIZE,
+    adaptation_error,
     command,
     control_input,
+    dead_zone_scale,
     forcing,
     gain_error,
+    leak_rate,
+    project_blocks,
     regressor,
 )
 from ..simulation.kernel import dopri5_reference, first_reference, start_step_control
@@ -65,7 +94,7 @@ from ..simulation.kernel import dopri5_reference, first_reference, start_step_co
 # scalar slots of S
 T, STARTED, HAS_E, HAS_U, HAS_X_GOOD, MODE, STEPS, T_MEAS, FAULTS = 0, 1, 2, 3, 4, 5, 6, 7, 8
 HEAD = FAULTS + 4
-STATE_BLOCKS = ("x_r", "theta", "r", "e", "xi", "u", "x_good", "offset", "w")
+STATE_BLOCKS = ("x_r", "theta", "r", "e", "xi", "u", "x_good", "offset", "w", "e_d", "k_d")
 CONST_BLOCKS = ("K_r", "G", "mask", "lower", "upper", "rate", "x_r0", "A_m", "B_m", "d_m", "E_m")
 S_AT = 12  # C[S_AT + i]: start of STATE_BLOCKS[i] in S
 C_AT = S_AT + len(STATE_BLOCKS)  # C[C_AT + i]: start of CONST_BLOCKS[i] in C
@@ -89,7 +118,7 @@ def _starts(names: tuple[str, ...], sizes: tuple[int, ...], at: int) -> dict[str
 
 def state_offsets(n: int, m: int, q: int, k: int = 0) -> dict[str, int]:
     """Start index of every block of ``S`` (and ``"size"``)."""
-    return _starts(STATE_BLOCKS, (n, m * q, m, n, q, m, n, m, k), HEAD)
+    return _starts(STATE_BLOCKS, (n, m * q, m, n, q, m, n, m, k, n, m * m), HEAD)
 
 
 def pack_constants(n: int, m: int, q: int, p: int, k: int, *, adaptive: bool, sigma: float, max_age: float,
@@ -114,23 +143,47 @@ def _matrix(C, at, rows, cols):
     return C[at:at + rows * cols].reshape(rows, cols)
 
 
-def scratch_size(n: int, m: int) -> int:
+def scratch_size(n: int, m: int, q: int = 0) -> int:
     """Entries :func:`step_core` needs after the equations' work vector (``I[W_SIZE]``)."""
-    return 7 * n + n + 6 + n + m
+    return 7 * n + n + 6 + n + 3 * m + m * q
 
 
 @njit(cache=True)
-def _reference_interval(S, C, I, W, plan, s_xr, dt, w_now, n, m, k):
-    """Advance the reference model ``x_r`` (in ``S``) over ``dt`` with ``r`` linear between the calls.
+def _integrate(z, zo, C, I, F, W, dt, n):
+    """Advance ``z[zo:zo+n]`` over ``dt`` by :data:`dopri5_reference` with the forcing in ``W``.
+
+    Its scratch lies after the work vector (no allocation per call).
+    """
+    c_am = int(C[C_AT + 7])
+    Am = _matrix(C, c_am, n, n)
+    at = I[W_SIZE]
+    K2 = W[at:at + 7 * n].reshape(7, n)
+    ztmp = W[at + 7 * n:at + 8 * n]
+    ctl = W[at + 8 * n:at + 8 * n + 6]
+    zero = W[at + 8 * n + 6:at + 9 * n + 6]
+    for j in range(n):
+        zero[j] = 0.0
+    xr = z[zo:zo + n]
+    none = I[:0].reshape(0, 1)
+    Bm = _matrix(C, c_am, n, 0)
+    P = (Am, Bm, Bm, zero, Bm, Am, Bm, zero, 0.0, none, none)
+    first_reference(xr, K2, P, I, F, W, zero)
+    rtol = C[11]
+    start_step_control(ctl, xr, K2[0], dt, rtol, 1e-2 * rtol)
+    dopri5_reference(xr, K2, ztmp, 0.0, dt, dt, ctl, *P, I, F, W, zero, rtol, 1e-2 * rtol, 1e300, 1e12)
+
+
+@njit(cache=True)
+def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, du, n, m, k):
+    """Advance the reference model ``x_r`` (and ``e_D``) in ``S`` over ``dt``, ``r`` linear between the calls.
 
     ``W[O_R0:]`` holds ``r`` at the last call and ``W[O_R:]`` at this one; the forcing
-    ``f = B_m r + d_m + E_m w`` is linear in between, and :data:`dopri5_reference` integrates
-    ``dx_r/dt = A_m x_r + f`` to the call time. Its scratch lies after the work vector (no
-    allocation per call).
+    ``f = B_m r + d_m + E_m w`` is linear in between, as is ``x`` for a closed-loop reference model
+    (from the last good measurement to ``x`` when this one is ``good``, else held). With the
+    augmented error, ``de_D/dt = A_m e_D + L e_D + B_r K_D^T du`` with ``du`` held.
     """
-    c_am, c_bm, c_dm, c_em = int(C[C_AT + 7]), int(C[C_AT + 8]), int(C[C_AT + 9]), int(C[C_AT + 10])
-    s_w = int(C[S_AT + 8])
-    Am = _matrix(C, c_am, n, n)
+    c_bm, c_dm, c_em = int(C[C_AT + 8]), int(C[C_AT + 9]), int(C[C_AT + 10])
+    s_w, s_xg, s_ed = int(C[S_AT + 8]), int(C[S_AT + 6]), int(C[S_AT + 9])
     Bm = _matrix(C, c_bm, n, m)
     dm = C[c_dm:c_dm + n]
     Em = _matrix(C, c_em, n, k)
@@ -145,34 +198,74 @@ def _reference_interval(S, C, I, W, plan, s_xr, dt, w_now, n, m, k):
     forcing(Bm, dm, Em, W, o_rs, o_ws, o_fs, False)
     for i in range(n):
         W[o_fs + i] = W[o_fs + i] / dt
-    at = I[W_SIZE]
-    K2 = W[at:at + 7 * n].reshape(7, n)
-    ztmp = W[at + 7 * n:at + 8 * n]
-    ctl = W[at + 8 * n:at + 8 * n + 6]
-    zero = W[at + 8 * n + 6:at + 9 * n + 6]
-    for j in range(n):
-        zero[j] = 0.0
-    xr = S[s_xr:s_xr + n]
-    none = plan[:0]
-    P = (Am, Bm, Em, zero, Bm, Am, Bm, zero, 0.0, none, none)
-    first_reference(xr, K2, P, I, I, W, zero)
-    rtol = C[11]
-    start_step_control(ctl, xr, K2[0], dt, rtol, 1e-2 * rtol)
-    dopri5_reference(xr, K2, ztmp, 0.0, dt, dt, ctl, *P, I, I, W, zero, rtol, 1e-2 * rtol, 1e300, 1e12)
+    if F[CRM] != 0:  # x over the interval: from the last good measurement, linear to this one
+        o_x0, o_xs = I[O_X0], I[O_XS]
+        held = S[HAS_X_GOOD] != 0.0
+        for j in range(n):
+            x0 = S[s_xg + j] if held else S[s_xr + j]
+            W[o_x0 + j] = x0
+            W[o_xs + j] = (x[j] - x0) / dt if (good and held) else 0.0
+    _integrate(S, s_xr, C, I, F, W, dt, n)
+    if F[AUG] != 0:
+        o_br, o_f0, s_kd = I[O_BR], I[O_F0], int(C[S_AT + 10])
+        for i in range(n):
+            f = 0.0
+            for a in range(m):
+                kdu = 0.0
+                for c in range(m):
+                    kdu += S[s_kd + c * m + a] * du[c]
+                f += W[o_br + i * m + a] * kdu
+            W[o_f0 + i] = f
+            W[o_fs + i] = 0.0
+            W[I[O_X0] + i] = 0.0  # the closed-loop term becomes + L e_D
+            W[I[O_XS] + i] = 0.0
+        _integrate(S, s_ed, C, I, F, W, dt, n)
 
 
 @njit(cache=True)
-def step_core(S, C, I, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has_t_meas, phi_in, out):
+def keep_in_balls(th, tho, W, I):
+    """Pull each projected block of ``Theta = th[tho:]`` back onto its ball if a sample step left it.
+
+    Proj keeps a continuous-time estimate in the ball of radius ``theta_max``; one step of a
+    sampled law can overshoot it by ``dt`` times the rate, so the sampled law ends with the
+    radial projection onto that ball.
+    """
+    n, m, p, q = I[N_], I[M_], I[P_], I[Q_]
+    o_rad, o_tp = I[O_RAD], I[O_TP]
+    c0 = 0
+    for b in range(5):
+        width = m if b == 0 else (p if b == 1 else (n if b == 2 else (1 if b == 3 else q - m - p - n - 1)))
+        radius = W[o_rad + b]
+        if radius > 0.0 and width > 0:
+            s = 0.0
+            for a in range(m):
+                for c in range(c0, c0 + width):
+                    d = th[tho + a * q + c] - W[o_tp + a * q + c]
+                    s += d * d
+            if s > radius * radius:
+                k = radius / math.sqrt(s)
+                for a in range(m):
+                    for c in range(c0, c0 + width):
+                        idx = a * q + c
+                        th[tho + idx] = W[o_tp + idx] + k * (th[tho + idx] - W[o_tp + idx])
+        c0 += width
+
+
+@njit(cache=True)
+def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has_t_meas, phi_in, u_app, has_u_app,
+              out):
     """One controller call: advance ``S`` to time ``t`` and write the input to hold into ``out``.
 
     Parameters
     ----------
     S, C : ndarray
         State (updated in place) and constants (module docstring).
-    I : ndarray of int
-        Layout of the work vector (:func:`adaptive_ies.simulation.equations.layout`).
+    I, F : ndarray of int
+        Layout of the work vector and the law's flags (:func:`adaptive_ies.simulation.equations.layout`,
+        :func:`~adaptive_ies.simulation.equations.flags`).
     W : ndarray
-        Work vector, with :func:`scratch_size` entries after ``I[W_SIZE]``.
+        Work vector, with its run constants from ``O_LO`` on and :func:`scratch_size` entries
+        after ``I[W_SIZE]``.
     plan : ndarray of int, shape (p, 2)
         The basis plan; EXTERNAL features are taken from ``phi_in``.
     t : float
@@ -185,6 +278,9 @@ def step_core(S, C, I, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has_t_
         Measurement timestamp [s], used when ``has_t_meas``.
     phi_in : ndarray (p,)
         phi(x) computed by the caller for features the plan does not compile.
+    u_app : ndarray (m,)
+        The input the actuators applied since the last call (used when ``has_u_app``; else the
+        last command is taken as applied). Only the augmented error uses it.
     out : ndarray (m,)
         Receives the input [input units].
 
@@ -240,6 +336,7 @@ def step_core(S, C, I, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has_t_
     # reference model over the elapsed interval, r linear between the calls
     started = S[STARTED] != 0.0
     dt = t - S[T] if started else 0.0
+    s_ed, s_kd = int(C[S_AT + 9]), int(C[S_AT + 10])
     if not started:
         for j in range(n):
             if C[10] != 0.0:
@@ -248,8 +345,12 @@ def step_core(S, C, I, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has_t_
                 S[s_xr + j] = x[j]
             else:
                 S[s_xr + j] = x_ref[j]
-    elif dt > 0.0:
-        _reference_interval(S, C, I, W, plan, s_xr, dt, w_now, n, m, k)
+    at = I[W_SIZE] + 9 * n + 6  # scratch after the integrator's: g0 (m), du (m), v0 (m), Y (m q)
+    g0, du, v0 = W[at:at + m], W[at + m:at + 2 * m], W[at + 2 * m:at + 3 * m]
+    for a in range(m):
+        du[a] = (u_app[a] - S[s_u + a]) if (has_u_app and S[HAS_U] != 0.0) else 0.0
+    if started and dt > 0.0:
+        _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, kind < 0, du, n, m, k)
     for j in range(k):
         S[s_w + j] = w_now[j]  # the exogenous inputs of this call, for the next interval
 
@@ -258,28 +359,65 @@ def step_core(S, C, I, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has_t_
         for c in range(p):
             W[o_xi + m + c] = phi_in[c]  # EXTERNAL features; compiled ones are overwritten next
         regressor(W, I, plan, x, 0)
+        o_ea, o_ge = I[O_EA], I[O_GE]
         if C[4] != 0.0 and dt > 0.0 and S[HAS_E] != 0.0:
-            # trapezoid on the forcing -G e xi^T, exact leakage factor a over the interval
+            # trapezoid on the forcing -G e_a xi^T, exact leakage factor a towards Theta_c
             G = _matrix(C, c_g, m, n)
-            a_leak = math.exp(-C[5] * dt)
+            PB = W[I[O_PB]:I[O_PB] + n * m]
+            for i in range(n):  # the error at the last call
+                W[o_ea + i] = S[s_e + i]
+            s0 = dead_zone_scale(W, I, F)
+            gain_error(G, W, o_ea, W, I)
+            lam0 = leak_rate(W, I, F, C[5])
+            for a in range(m):
+                g0[a] = W[o_ge + a]
+                v = 0.0
+                for i in range(n):
+                    v += PB[i * m + a] * W[o_ea + i]
+                v0[a] = v
+            adaptation_error(x, 0, S, s_xr, S, s_ed, W, I, F)  # and now
+            s1 = dead_zone_scale(W, I, F)
+            gain_error(G, W, o_ea, W, I)
+            lam1 = leak_rate(W, I, F, C[5])
+            a_leak = math.exp(-(0.5 * (lam0 * s0 + lam1 * s1)) * dt)
             h = 0.5 * dt
-            at = I[W_SIZE] + 8 * n + 6
-            zero, g0 = W[at:at + n], W[at + n:at + n + m]
-            for j in range(n):
-                zero[j] = 0.0
-            gain_error(G, S, s_e, zero, 0, W, I)  # G e at the last call
+            o_tl = I[O_TL]
+            proj = F[PROJ] != 0
+            Y = W[at + 3 * m:at + 3 * m + m * q]
             for a in range(m):
-                g0[a] = W[I[O_GE] + a]
-            gain_error(G, x, 0, S, s_xr, W, I)  # G e now
-            for a in range(m):
-                g0a = g0[a] * (a_leak * h)
-                g1a = W[I[O_GE] + a] * h
+                g0a = (s0 * g0[a]) * (a_leak * h)
+                g1a = (s1 * W[o_ge + a]) * h
                 for c in range(q):
                     if C[c_mask + c] != 0.0:
                         kk = s_th + a * q + c
-                        S[kk] = a_leak * S[kk] - (g0a * S[s_xi + c] + g1a * W[o_xi + c])
+                        tc = W[o_tl + a * q + c]
+                        new = (tc + a_leak * (S[kk] - tc)) - (g0a * S[s_xi + c] + g1a * W[o_xi + c])
+                        if proj:
+                            Y[a * q + c] = (new - S[kk]) / dt  # the interval's mean rate, projected below
+                        else:
+                            S[kk] = new
+                    elif proj:
+                        Y[a * q + c] = 0.0
+            if proj:
+                project_blocks(S, s_th, Y, 0, W, I)
+                for idx in range(m * q):
+                    S[s_th + idx] += dt * Y[idx]
+                keep_in_balls(S, s_th, W, I)
+            if F[AUG] != 0:  # K_D by the trapezoid rule, du held over the interval
+                GD = W[I[O_GD]:I[O_GD] + m * m]
+                for b in range(m):
+                    v1 = 0.0
+                    for i in range(n):
+                        v1 += PB[i * m + b] * W[o_ea + i]
+                    for a in range(m):
+                        g = 0.0
+                        for c in range(m):
+                            g += GD[a * m + c] * du[c]
+                        S[s_kd + a * m + b] += h * g * (v0[b] + v1)
+        else:
+            adaptation_error(x, 0, S, s_xr, S, s_ed, W, I, F)
         for j in range(n):
-            S[s_e + j] = x[j] - S[s_xr + j]
+            S[s_e + j] = W[o_ea + j]
             S[s_xg + j] = x[j]
         for c in range(q):
             S[s_xi + c] = W[o_xi + c]

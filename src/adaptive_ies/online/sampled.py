@@ -167,6 +167,7 @@ def simulate_sampled(
     x0: Any = None,
     w: Any = None,
     actuators: Any = None,
+    xm0: Any = None,
     max_step: float = 0.25,
     keep_trajectories: bool = True,
     divergence_bound: float = 1e8,
@@ -186,12 +187,15 @@ def simulate_sampled(
     w : array_like (N, k), optional
         Measured exogenous inputs at the samples, when the plants have any (``reference.w`` if
         the reference carries them); linear between samples for the plant.
+    xm0 : array_like (n,), optional
+        Initial reference-model state of every controller (the first measurement if omitted).
     actuators : Actuators, optional
         The inputs' actuators (:class:`~adaptive_ies.models.actuators.Actuators`): at each sample
         the controller's command ``u_cmd`` passes the lag (exact over the sample period), the rate
         limit and the magnitude limits (:func:`~adaptive_ies.models.actuators.actuator_step`), and
         the plant holds the result until the next sample. ``u`` in the results is the applied input,
-        ``extra["u_cmd"]`` the command.
+        ``extra["u_cmd"]`` the command. Each controller is told the applied input at its next call
+        (``u_applied``; the augmented error adapts on it).
     max_step : float
         Kept for compatibility (:class:`PlantStepper` chooses its steps by error control).
     keep_trajectories : bool
@@ -226,7 +230,7 @@ def simulate_sampled(
     w_at = (lambda k: w[k]) if kw else (lambda k: None)  # noqa: E731
     if xref.shape[1] != n or uref.shape[1] != m:
         raise ValidationError(f"reference has {xref.shape[1]} states and {uref.shape[1]} inputs; the plants have {n} and {m}")
-    ctls = [OnlineController(c, faults) for c in controllers]
+    ctls = [OnlineController(c, faults, x_r0=xm0) for c in controllers]
     act = actuators
     if act is not None:
         if not hasattr(act, "kernel_arrays") or np.size(act.lower) != m:
@@ -254,7 +258,9 @@ def simulate_sampled(
         xr_k, ur_k = xref[k], uref[k]
         for i, ctl in enumerate(ctls):
             if not diverged[i]:
-                u[i] = ctl.step_list(tk, x[i], xr_k, ur_k, w=w_at(k))
+                # the controller is told what the actuators applied over the interval just ended
+                applied = u_app[i] if (act is not None and k > 0) else None
+                u[i] = ctl.step_list(tk, x[i], xr_k, ur_k, w=w_at(k), u_applied=applied)
         if act is not None:
             U_cmd[:, k] = u
             for i in range(b):

@@ -38,6 +38,8 @@ class ControllerState:
     mode: str = "ok"  # "ok", "fault" or "recover"
     offset: list[float] | None = None  # recover: applied input minus the adaptive command, decaying to 0
     w: list[float] | None = None  # measured exogenous inputs at the last call (models with E only)
+    e_d: list[float] | None = None  # augmented error's e_D (laws with the augmented error only)
+    k_d: list[float] | None = None  # and its gain K_D, row-major m x m
     faults: dict[str, int] = field(default_factory=lambda: {k: 0 for k in FAULT_KINDS})
     steps: int = 0
 
@@ -123,10 +125,12 @@ def restore_state(ctl: Any, doc: Any) -> ControllerState:
         mode=mode,
         offset=_floats("state.offset", st.get("offset"), m, optional=True),
         w=_floats("state.w", st.get("w"), getattr(ctl, "k", 0), optional=True),
+        e_d=_floats("state.e_d", st.get("e_d"), n, optional=True),
+        k_d=_floats("state.k_d", st.get("k_d"), m * m, optional=True),
         faults=dict(faults),
         steps=steps,
     )
-    values = out.x_r + out.theta + (out.r or []) + (out.e or []) + (out.xi or []) + (out.u or []) + (out.x_good or []) + (out.offset or []) + (out.w or [])
+    values = out.x_r + out.theta + (out.r or []) + (out.e or []) + (out.xi or []) + (out.u or []) + (out.x_good or []) + (out.offset or []) + (out.w or []) + (out.e_d or []) + (out.k_d or [])
     if not all(math.isfinite(v) for v in values) or (t is not None and not math.isfinite(t)):
         raise CheckpointError("checkpoint state holds non-finite numbers; it is corrupt")
     if (mode == "recover") != (out.offset is not None):

@@ -30,7 +30,7 @@ from scipy.integrate import solve_ivp
 from ..exceptions import ValidationError
 from ..models.basis import Basis
 from . import kernel as kn
-from .equations import ACC_SIZE, EXTERNAL, O_HI, O_LO, W_SIZE, acc_layout, flags, layout
+from .equations import ACC_SIZE, EXTERNAL, O_LO, W_SIZE, acc_layout, flags, layout
 from .integrate import SolverOptions, divergence_cause, state_scale
 from .loop import Loop, basis_plan
 from .metrics import Metrics
@@ -61,7 +61,8 @@ class BatchOutput:
     engine : str
         ``"numba"``, ``"python"`` or the scipy method's name.
     trajectories : dict of ndarray, optional
-        ``x``, ``x_r``, ``target`` (b, N, n), ``u`` (b, N, m), ``theta`` (b, N, m, q).
+        ``x``, ``x_r``, ``target`` (b, N, n), ``u`` (b, N, m), ``theta`` (b, N, m, q), and with
+        actuator limits ``u_cmd`` (b, N, m), the command before them.
     steps, rejected : ndarray of int, shape (b,), optional
         DOPRI5 steps (accepted and rejected) and rejected steps of each run.
     """
@@ -169,16 +170,20 @@ class _Run:
         self.status = np.zeros((b, 4))
         shape = (b, N) if keep else (1, 1)
         self.outs = (np.zeros(shape + (n,)), np.zeros(shape + (n,)), np.zeros(shape + (n,)), np.zeros(shape + (m,)),
-                     np.zeros(shape + (m * q,)))
+                     np.zeros(shape + (m * q,)), np.zeros(shape + (m,)))
         self.plan, self.pplan = loop.plan, loop.plant_plan
         has_d = loop.disturbance is not None
         self.clip = limits is not None
         lo, hi = (np.full(m, -np.inf), np.full(m, np.inf)) if limits is None else limits
-        self.lim = np.ascontiguousarray(np.concatenate([np.broadcast_to(lo, (m,)), np.broadcast_to(hi, (m,))]),
-                                        dtype=float)
+        # the run constants of the work vector: limits, then the law's modifications
+        lims = np.concatenate([np.broadcast_to(lo, (m,)), np.broadcast_to(hi, (m,))])
+        self.lim = np.ascontiguousarray(np.hstack([np.tile(lims, (b, 1)), loop.mods]), dtype=float)
         self.I = layout(n, m, loop.basis.size, loop.BrTheta.shape[2], loop.E.shape[2])
+        mf = loop.mod_flags
         self.F = np.stack([flags(has_nl=bool(loop.has_nonlinearity[i]), adaptive=bool(loop.adaptive[i]),
-                                 same_basis=loop.same_basis, has_d=has_d, clip=self.clip) for i in range(b)])
+                                 same_basis=loop.same_basis, has_d=has_d, clip=self.clip, emod=bool(mf[i, 0]),
+                                 deadzone=bool(mf[i, 1]), proj=bool(mf[i, 2]), crm=bool(mf[i, 3]),
+                                 aug=bool(mf[i, 4])) for i in range(b)])
 
     def signals(self) -> tuple[np.ndarray, ...]:
         """``(t, x_ref, slopes, u_ref, slopes, w, slopes)`` on the grid (functions give zeros: hooks evaluate them)."""
@@ -221,7 +226,7 @@ class _Run:
         lp = self.loop
         f = np.ascontiguousarray
         key = (int(lp.same_basis), int(np.any(lp.has_nonlinearity)), int(np.any(np.asarray(lp.sigma) != 0)),
-               int(self.clip))
+               int(self.clip)) + tuple(int(v) for v in lp.mod_flags.any(axis=0))
         plans = (tuple(int(v) for v in self.plan.ravel()), tuple(int(v) for v in self.pplan.ravel()))
         run_one = kn.compiled_driver(tuple(int(v) for v in self.I) + key, plans)
         # the compiled driver adapts every run: a fixed controller's G and sigma are zero there
@@ -237,7 +242,7 @@ class _Run:
             P = (A[i], B[i], E[i], D[i], BrTh[i], Am[i], G[i], mask[i], float(sigma[i]), self.plan, self.pplan)
             run_one(sig, P, Kr[i], Bm[i], dm[i], Em[i], z0[i], self.I, self.F[i], float(self.bound[i]), rtol, atol,
                     self.max_steps, self.span, self.target_is_ref, self.acc[i], self.status[i], self.keep,
-                    self.outs_of(i), np.zeros(lp.n), self.lim)
+                    self.outs_of(i), np.zeros(lp.n), self.lim[i])
 
         threads = min(numba.get_num_threads(), lp.batch)
         if threads > 1:  # the compiled driver releases the GIL: runs go on in parallel threads
@@ -254,7 +259,7 @@ class _Run:
         drv.run(self.signals(), self.constants(i), lp.K_r[i], lp.B_m[i], lp.d_m[i], lp.E_m[i], lp.z0[i].copy(),
                 self.I, self.F[i], float(self.bound[i]), float(self.solver.rtol), float(self.solver.atol), self.max_steps,
                 self.span, self.target_is_ref, self.acc[i], self.status[i], self.keep, self.outs_of(i),
-                np.zeros(lp.n), self.lim)
+                np.zeros(lp.n), self.lim[i])
 
     def _scipy(self, i: int) -> None:
         """Run ``i`` with scipy's ``solve_ivp`` over the same right-hand side, then its samples."""
@@ -263,8 +268,7 @@ class _Run:
         drv = kn.Interpreted(hooks)
         P, sig, I, F = self.constants(i), self.signals(), self.I, self.F[i]
         W = np.zeros(int(I[W_SIZE]))
-        m = lp.m
-        W[I[O_LO]:I[O_LO] + m], W[I[O_HI]:I[O_HI] + m] = self.lim[:m], self.lim[m:]
+        W[int(I[O_LO]):] = self.lim[i]
         size, nt = lp.size, t.size
         Brd, out = np.zeros(lp.n), np.empty((1, size))
         bound = float(self.bound[i])
@@ -308,11 +312,17 @@ class _Run:
         }
         code = self.status[:, 0].astype(int)
         diverged = code != kn.OK
-        causes = [divergence_cause(lp, why[int(c)]) if c != kn.OK else "" for c in code]
+        m = lp.m
+        at_limit = (np.any(acc[:, lay["u_min"]] <= self.lim[:, :m], axis=1)
+                    | np.any(acc[:, lay["u_max"]] >= self.lim[:, m:2 * m], axis=1)) if self.clip else np.zeros(b, bool)
+        causes = [divergence_cause(lp, why[int(c)], bool(at_limit[i])) if c != kn.OK else ""
+                  for i, c in enumerate(code)]
         traj = None
         if self.keep:
-            ox, oxr, otg, ou, oth = self.outs
+            ox, oxr, otg, ou, oth, ouc = self.outs
             traj = {"x": ox, "x_r": oxr, "target": otg, "u": ou, "theta": oth.reshape(b, N, lp.m, lp.q)}
+            if self.clip:
+                traj["u_cmd"] = ouc
         ce = acc[:, lay["ce"]]
         return BatchOutput(acc[:, lay["abs_sum"]] / N, acc[:, lay["itae"]].copy(), ce[:, 0].copy(), ce[:, 1].copy(),
                            acc[:, lay["u_min"]].copy(), acc[:, lay["u_max"]].copy(), diverged,

@@ -7,10 +7,13 @@ Every path of the package evaluates the loop through these functions: the contin
 compiled by numba (``cache=True``); the test oracle (``tests/oracle.py``) is written separately.
 
 * plant ``dx/dt = A x + B u + E w + D + B_r theta_nl phi_p(x) + B_r d``
-* reference model ``dx_r/dt = A_m x_r + f``, ``f = B_m r + d_m + E_m w``, ``r = K_r x_ref + u_ref``
+* reference model ``dx_r/dt = A_m x_r + f [- L (x - x_r)]``, ``f = B_m r + d_m + E_m w``,
+  ``r = K_r x_ref + u_ref`` (the bracket: closed-loop reference model)
 * regressor ``xi = [r; phi(x); x; 1; w]`` and control law ``u = Theta xi`` (clipped to the
   actuators' limits when they are given)
-* adaptation ``dTheta/dt = -(G e) (mask * xi)^T - sigma Theta``, ``G = Gamma B_r^T P_l``, ``e = x - x_r``
+* adaptation ``dTheta/dt = -(G e) (mask * xi)^T - sigma Theta``, ``G = Gamma B_r^T P_l``, ``e = x - x_r``,
+  with the modifications of :mod:`adaptive_ies.control.modifications` (leakage centre,
+  e-modification, dead-zone, projection, augmented error ``e_u = e - e_D``)
 * metrics: ``sum |e|``, trapezoids of ``t |e|``, ``||u||_1`` and ``||u||_2``, and the input range
 
 Matrices are per run (``A (n, n)``), ``Theta`` flat row-major ``(m q)``; vectors are read and
@@ -27,10 +30,13 @@ import math
 import numpy as np
 from numba import njit
 
+from ..control.projection import projection_block
+
 __all__ = [
     "SIN", "COS", "IDENTITY", "CONSTANT", "EXTERNAL", "ACC_SIZE", "layout", "flags", "features", "regressor",
     "control_input", "plant_rhs", "command", "forcing", "reference_rhs", "gain_error", "adaptation_rhs",
-    "loop_rhs", "accumulate", "acc_layout",
+    "loop_rhs", "accumulate", "acc_layout", "actuator_limits", "crm_term", "adaptation_error", "dead_zone_scale",
+    "leak_rate", "project_blocks", "augmented_rhs", "aug_size",
 ]
 
 # feature kinds of a basis plan
@@ -44,23 +50,33 @@ inline = njit(cache=True, forceinline=True)
 
 
 # Layout of the int vector ``I`` (sizes, flags and the work vector's block starts) and of the
-# work vector ``W`` (scratch of one run: r, xi, u, phi_p, ge, w, target, then the interval's
-# command r0, rs, forcing f0, fs and exogenous w0, ws). One float vector and one int vector
+# work vector ``W``: first the scratch of one run (r, xi, u, phi_p, ge, w, target, the interval's
+# command r0, rs, forcing f0, fs and exogenous w0, ws, the command before the actuators u_cmd, the
+# adaptation error e_a, and x at a stage, at the interval's start and its slope for the closed-loop
+# reference model), then the run's constants from ``O_LO`` on (:func:`run_constants`): actuator
+# limits, leakage and projection centres, ``L``, ``B_r``, ``P_l B_r``, ``Gamma_D``, ``1/e_0``, the
+# projection radii and the scalars ``mu`` and ``eps``. One float vector and one int vector
 # instead of tuples of arrays: in the innermost loop every array taken from a tuple costs an
 # atomic reference count (measured: 44 % of the time).
 N_, M_, P_, PP_, K_, Q_ = range(6)
-O_R, O_XI, O_U, O_PHIP, O_GE, O_W, O_TG, O_R0, O_RS, O_F0, O_FS, O_W0, O_WS, O_LO, O_HI, W_SIZE = range(6, 22)
-I_SIZE = 22
+(O_R, O_XI, O_U, O_PHIP, O_GE, O_W, O_TG, O_R0, O_RS, O_F0, O_FS, O_W0, O_WS, O_UC, O_EA, O_XC, O_X0, O_XS,
+ O_LO, O_HI, O_TL, O_TP, O_L, O_BR, O_PB, O_GD, O_E0, O_RAD, O_PAR, W_SIZE) = range(6, 36)
+I_SIZE = 36
+#: the scalars at ``O_PAR``: e-modification gain, projection boundary layer
+MU, EPS = 0, 1
 # the run's flags, a separate int vector F
-HAS_NL, ADAPTIVE, SAME_BASIS, HAS_D, LEAKY, CLIP = range(6)
+HAS_NL, ADAPTIVE, SAME_BASIS, HAS_D, LEAKY, CLIP, EMOD, DEADZONE, PROJ, CRM, AUG = range(11)
 
 
 def flags(*, has_nl: bool = False, adaptive: bool = False, same_basis: bool = False, has_d: bool = False,
-          leaky: bool = True, clip: bool = False) -> np.ndarray:
+          leaky: bool = True, clip: bool = False, emod: bool = False, deadzone: bool = False, proj: bool = False,
+          crm: bool = False, aug: bool = False) -> np.ndarray:
     """The flag vector ``F``: a plant nonlinearity, adaptation, shared bases, a disturbance ``B_r d``,
     sigma-modification (``leaky``: the ``sigma Theta`` term is evaluated), actuator magnitude limits
-    (``clip``: the applied input is ``u = clip(Theta xi, lower, upper)``)."""
-    return np.array([has_nl, adaptive, same_basis, has_d, leaky, clip], dtype=np.int64)
+    (``clip``: the applied input is ``u = clip(Theta xi, lower, upper)``), and the law's
+    modifications (:mod:`adaptive_ies.control.modifications`): e-modification, dead-zone,
+    projection, closed-loop reference model, augmented error."""
+    return np.array([has_nl, adaptive, same_basis, has_d, leaky, clip, emod, deadzone, proj, crm, aug], dtype=np.int64)
 
 
 def layout(n: int, m: int, p: int, pp: int, k: int) -> np.ndarray:
@@ -70,11 +86,18 @@ def layout(n: int, m: int, p: int, pp: int, k: int) -> np.ndarray:
     I[:6] = (n, m, p, pp, k, q)
     at = 0
     for slot, size in ((O_R, m), (O_XI, q), (O_U, m), (O_PHIP, max(pp, 1)), (O_GE, m), (O_W, k), (O_TG, n),
-                       (O_R0, m), (O_RS, m), (O_F0, n), (O_FS, n), (O_W0, k), (O_WS, k), (O_LO, m), (O_HI, m)):
+                       (O_R0, m), (O_RS, m), (O_F0, n), (O_FS, n), (O_W0, k), (O_WS, k), (O_UC, m), (O_EA, n),
+                       (O_XC, n), (O_X0, n), (O_XS, n), (O_LO, m), (O_HI, m), (O_TL, m * q), (O_TP, m * q),
+                       (O_L, n * n), (O_BR, n * m), (O_PB, n * m), (O_GD, m * m), (O_E0, n), (O_RAD, 5), (O_PAR, 2)):
         I[slot] = at
         at += size
     I[W_SIZE] = at
     return I
+
+
+def aug_size(n: int, m: int) -> int:
+    """States the augmented error adds to a loop's state vector: ``e_D`` (n) and ``K_D`` (m m)."""
+    return n + m * m
 
 
 @jit
@@ -124,11 +147,16 @@ def control_input(th, tho, W, I):
 
 @jit
 def actuator_limits(W, I, F):
-    """The applied input: ``u`` in ``W`` clipped to the actuators' ``[lower, upper]`` (when ``F[CLIP]``)."""
+    """The applied input: ``u`` in ``W`` clipped to the actuators' ``[lower, upper]`` (when ``F[CLIP]``).
+
+    The command before the limits is kept at ``O_UC`` (the augmented error's ``du = u - u_cmd``).
+    """
     if F[CLIP] != 0:
-        o_u, o_lo, o_hi = I[O_U], I[O_LO], I[O_HI]
+        o_u, o_uc, o_lo, o_hi = I[O_U], I[O_UC], I[O_LO], I[O_HI]
         for a in range(I[M_]):
-            W[o_u + a] = min(max(W[o_u + a], W[o_lo + a]), W[o_hi + a])
+            v = W[o_u + a]
+            W[o_uc + a] = v
+            W[o_u + a] = min(max(v, W[o_lo + a]), W[o_hi + a])
 
 
 @jit
@@ -195,33 +223,143 @@ def reference_rhs(Am, z, zo, W, I, dtk, out, row, o0):
 
 
 @jit
-def gain_error(G, x, xo, xm, xmo, W, I):
-    """``ge = G (x - x_r)`` into ``W``, ``x = x[xo:]``, ``x_r = xm[xmo:]``: the adaptive laws' error signal."""
+def crm_term(W, I, x, xo, xr, xro, out, row, o0):
+    """The closed-loop reference model's term: ``out[row, o0:o0+n] -= L (x - x_r)`` (``L`` from ``W``)."""
+    n, o_l = I[N_], I[O_L]
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += W[o_l + i * n + j] * (x[xo + j] - xr[xro + j])
+        out[row, o0 + i] -= s
+
+
+@jit
+def adaptation_error(x, xo, xr, xro, ed, edo, W, I, F):
+    """The error the adaptive laws see into ``W[O_EA:]``: ``e = x - x_r``, or ``e_u = e - e_D`` (``F[AUG]``)."""
+    o_ea = I[O_EA]
+    aug = F[AUG] != 0
+    for i in range(I[N_]):
+        v = x[xo + i] - xr[xro + i]
+        if aug:
+            v -= ed[edo + i]
+        W[o_ea + i] = v
+
+
+@jit
+def gain_error(G, e, eo, W, I):
+    """``ge = G e`` into ``W``, ``e = e[eo:eo+n]``: the adaptive laws' error signal."""
     n, m, o_ge = I[N_], I[M_], I[O_GE]
     for a in range(m):
         s = 0.0
         for i in range(n):
-            s += G[a, i] * (x[xo + i] - xm[xmo + i])
+            s += G[a, i] * e[eo + i]
         W[o_ge + a] = s
 
 
 @jit
+def dead_zone_scale(W, I, F):
+    """The dead-zone's factor ``max(0, 1 - 1/||e_a / e_0||)`` on the whole update (1 without a dead-zone)."""
+    if F[DEADZONE] == 0:
+        return 1.0
+    o_ea, o_e0 = I[O_EA], I[O_E0]
+    rho2 = 0.0
+    for i in range(I[N_]):
+        v = W[o_ea + i] * W[o_e0 + i]
+        rho2 += v * v
+    if rho2 <= 1.0:
+        return 0.0
+    return 1.0 - 1.0 / math.sqrt(rho2)
+
+
+@jit
+def leak_rate(W, I, F, sigma):
+    """The leakage rate ``lambda = sigma + mu ||G e_a||`` (sigma- and e-modification; ``G e_a`` read from ``W``)."""
+    lam = sigma if F[LEAKY] != 0 else 0.0
+    if F[EMOD] != 0:
+        o_ge = I[O_GE]
+        g2 = 0.0
+        for a in range(I[M_]):
+            g2 += W[o_ge + a] * W[o_ge + a]
+        lam += W[I[O_PAR] + MU] * math.sqrt(g2)
+    return lam
+
+
+@jit
+def project_blocks(th, tho, y, yo, W, I):
+    """Lavretsky's projection of the update ``y[yo:]`` of ``Theta = th[tho:]``, block by block.
+
+    Each block ``r, phi, x, bias, w`` with a radius > 0 (``W[O_RAD:]``) is projected on its ball
+    around the nominal gains (``W[O_TP:]``) by :func:`~adaptive_ies.control.projection.projection_block`.
+    """
+    n, m, p, q = I[N_], I[M_], I[P_], I[Q_]
+    o_rad, eps = I[O_RAD], W[I[O_PAR] + EPS]
+    c0 = 0
+    for b in range(5):
+        width = m if b == 0 else (p if b == 1 else (n if b == 2 else (1 if b == 3 else q - m - p - n - 1)))
+        radius = W[o_rad + b]
+        if radius > 0.0 and width > 0:
+            projection_block(th, tho, y, yo, W, I[O_TP], m, q, c0, c0 + width, radius, eps)
+        c0 += width
+
+
+@jit
 def adaptation_rhs(W, I, F, mask, sigma, th, tho, out, row, o0):
-    """``out[row, o0:] = dTheta/dt = -ge (mask * xi)^T - sigma Theta`` (flat row-major), ``Theta = th[tho:]``."""
-    m, q, o_ge, o_xi = I[M_], I[Q_], I[O_GE], I[O_XI]
-    leaky = F[LEAKY] != 0 and sigma != 0.0
+    """``out[row, o0:] = dTheta/dt`` (flat row-major), ``Theta = th[tho:]``: the law of
+    :mod:`adaptive_ies.control.modifications`,
+    ``s(e_a) Proj(-ge (mask * xi)^T - lambda mask * (Theta - Theta_c))`` (``ge = G e_a`` in ``W``)."""
+    m, q, o_ge, o_xi, o_tl = I[M_], I[Q_], I[O_GE], I[O_XI], I[O_TL]
+    scale = dead_zone_scale(W, I, F)
+    lam = leak_rate(W, I, F, sigma)
+    leaky = (F[LEAKY] != 0 or F[EMOD] != 0) and lam != 0.0
     for a in range(m):
         for c in range(q):
             idx = a * q + c
             v = W[o_ge + a] * (mask[c] * W[o_xi + c])
             if leaky:
-                v += sigma * th[tho + idx]
-            out[row, o0 + idx] = -v
+                v += lam * (mask[c] * (th[tho + idx] - W[o_tl + idx]))
+            out[row, o0 + idx] = -(scale * v)
+    if F[PROJ] != 0:
+        project_blocks(th, tho, out[row], o0, W, I)
+
+
+@jit
+def augmented_rhs(Am, z, edo, W, I, F, out, row, o0):
+    """``d[e_D; vec(K_D)]/dt`` of the augmented error into ``out[row, o0:]`` (``e_D = z[edo:]``, ``K_D`` after it).
+
+    ``de_D/dt = A_m e_D (+ L e_D with a closed-loop reference model) + B_r K_D^T du`` and
+    ``dK_D/dt = Gamma_D du (B_r^T P_l e_u)^T``, ``du = u - u_cmd`` and ``e_u`` read from ``W``.
+    """
+    n, m = I[N_], I[M_]
+    o_u, o_uc, o_br, o_pb, o_gd, o_ea, o_l = I[O_U], I[O_UC], I[O_BR], I[O_PB], I[O_GD], I[O_EA], I[O_L]
+    kdo = edo + n
+    crm = F[CRM] != 0
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += Am[i, j] * z[edo + j]
+            if crm:
+                s += W[o_l + i * n + j] * z[edo + j]
+        for a in range(m):
+            kdu = 0.0
+            for c in range(m):
+                kdu += z[kdo + c * m + a] * (W[o_u + c] - W[o_uc + c])
+            s += W[o_br + i * m + a] * kdu
+        out[row, o0 + i] = s
+    for b in range(m):
+        v = 0.0
+        for i in range(n):
+            v += W[o_pb + i * m + b] * W[o_ea + i]
+        for a in range(m):
+            g = 0.0
+            for c in range(m):
+                g += W[o_gd + a * m + c] * (W[o_u + c] - W[o_uc + c])
+            out[row, o0 + n + a * m + b] = g * v
 
 
 @inline
 def loop_rhs(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W, Brd, out, row):
-    """``out[row] = dz/dt`` of one closed loop, ``z = [x; x_r; vec(Theta)]``, at ``t_k + dtk``.
+    """``out[row] = dz/dt`` of one closed loop, ``z = [x; x_r; vec(Theta)]`` (then ``[e_D; vec(K_D)]``
+    with the augmented error), at ``t_k + dtk``.
 
     ``r`` and ``w`` are linear over the interval (``r = r0 + dtk rs`` from ``W``), as is the
     reference forcing. On return ``W`` holds ``r``, ``xi`` and the applied ``u`` at that time.
@@ -244,9 +382,15 @@ def loop_rhs(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W,
             features(pplan, z, 0, W, I[O_PHIP])
     plant_rhs(z, 0, W, I, F, A, B, E, D, BrTh, Brd, out, row, 0)
     reference_rhs(Am, z, n, W, I, dtk, out, row, n)
+    if F[CRM] != 0:
+        crm_term(W, I, z, 0, z, n, out, row, n)
     if F[ADAPTIVE] != 0:
-        gain_error(G, z, 0, z, n, W, I)
+        ea = 2 * n + m * I[Q_]  # e_D, when the loop carries the augmented error
+        adaptation_error(z, 0, z, n, z, ea, W, I, F)
+        gain_error(G, W, I[O_EA], W, I)
         adaptation_rhs(W, I, F, mask, sigma, z, 2 * n, out, row, 2 * n)
+        if F[AUG] != 0:
+            augmented_rhs(Am, z, ea, W, I, F, out, row, ea)
     else:
         for idx in range(2 * n, z.shape[0]):
             out[row, idx] = 0.0

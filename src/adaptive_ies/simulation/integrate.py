@@ -64,8 +64,12 @@ def state_scale(loop: Loop) -> float:
     return 1.0 + float(np.max(np.abs(xr))) + float(np.max(np.abs(loop.z0)))
 
 
-def divergence_cause(loop: Loop, what: str) -> str:
-    """``what`` went wrong, and the likely reason for this loop."""
+def divergence_cause(loop: Loop, what: str, saturated: bool = False) -> str:
+    """``what`` went wrong, and the likely reason for this loop (``saturated``: an input reached its limit)."""
+    if saturated:
+        return (f"{what}; an input reached its actuator limit: the plant left the region that inputs within the "
+                "limits can hold (start it closer to the reference, or widen the limits), or the adaptive law wound "
+                "up on the saturated input (try augmented_error or projection)")
     if loop.any_adaptive:
         return (f"{what}; the adaptive loop is likely too fast or unstable for these gains "
                 "(reduce Gamma*Q_lyap, add sigma-modification, or check the matching assumptions)")

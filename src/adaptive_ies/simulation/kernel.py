@@ -43,6 +43,12 @@ from .equations import (
     O_RS,
     O_TG,
     O_U,
+    O_UC,
+    O_X0,
+    O_XC,
+    O_XS,
+    CLIP,
+    CRM,
     O_W,
     O_W0,
     O_WS,
@@ -52,6 +58,7 @@ from .equations import (
     actuator_limits,
     command,
     control_input,
+    crm_term,
     features,
     flags,
     forcing,
@@ -130,8 +137,14 @@ def plant_stage(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F,
 
 @inline
 def reference_stage(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W, Brd, out, row):
-    """``out[row] = dx_r/dt`` of the reference model alone (``REFERENCE``)."""
+    """``out[row] = dx_r/dt`` of the reference model alone (``REFERENCE``); with a closed-loop
+    reference model, ``x`` is linear over the interval: ``x = x0 + dtk xs`` from ``W``."""
     reference_rhs(Am, z, 0, W, I, dtk, out, row, 0)
+    if F[CRM] != 0:
+        o_xc, o_x0, o_xs = I[O_XC], I[O_X0], I[O_XS]
+        for j in range(I[N_]):
+            W[o_xc + j] = W[o_x0 + j] + dtk * W[o_xs + j]
+        crm_term(W, I, W, o_xc, z, 0, out, row, 0)
 
 
 #: The stage right-hand side :func:`dopri5_interval` and :func:`first_rhs` call; each compiled
@@ -301,22 +314,26 @@ def _sample(k, z, sig, Kr, Bm, dm, Em, I, W, target_is_ref):
 
 
 @inline
-def record(k, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth):
+def record(k, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc):
     """The input ``u = Theta xi`` at sample ``k`` (time ``t[k]``; the applied one, within the
-    actuators' limits), the metrics, and the stored sample if ``keep``."""
+    actuators' limits), the metrics, and the stored sample if ``keep`` (``ouc``: the command
+    before the limits, kept when the inputs are clipped)."""
     n, m = I[N_], I[M_]
     regressor(W, I, plan, z, 0)
     control_input(z, 2 * n, W, I)
     actuator_limits(W, I, F)
     accumulate(acc, k, t[k], t[k - 1] if k > 0 else t[k], z, 0, W, I)
     if keep:
-        o_tg, o_u = I[O_TG], I[O_U]
+        o_tg, o_u, o_uc = I[O_TG], I[O_U], I[O_UC]
         for j in range(n):
             ox[k, j] = z[j]
             oxr[k, j] = z[n + j]
             otg[k, j] = W[o_tg + j]
         for a in range(m):
             ou[k, a] = W[o_u + a]
+        if F[CLIP] != 0:
+            for a in range(m):
+                ouc[k, a] = W[o_uc + a]
         for c in range(oth.shape[1]):
             oth[k, c] = z[2 * n + c]
 
@@ -328,24 +345,24 @@ def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_step
 
     Writes ``acc`` (:func:`~adaptive_ies.simulation.equations.accumulate`) and
     ``status = [cause, steps, rejected, divergence time]``; after a divergence the state is frozen
-    and the metrics go on with it, as the numbers of a frozen run. ``lim`` holds the actuators'
-    lower and upper limits (2m).
+    and the metrics go on with it, as the numbers of a frozen run. ``lim`` holds the run's
+    constants of the work vector from ``O_LO`` on (:func:`~adaptive_ies.simulation.equations.layout`):
+    the actuators' lower and upper limits and the law's modifications.
     """
     t = sig[0]
     N = t.shape[0]
     size = z0.shape[0]
     plan = P[9]
-    ox, oxr, otg, ou, oth = outs
+    ox, oxr, otg, ou, oth, ouc = outs
     z = z0.copy()
     ztmp = np.empty(size)
     ks = np.empty((7, size))
     W = np.zeros(I[W_SIZE])
-    m = I[M_]
-    for a in range(m):  # actuator limits: lower, then upper (used when F[CLIP])
-        W[I[O_LO] + a] = lim[a]
-        W[I[O_HI] + a] = lim[m + a]
+    o_lo = I[O_LO]
+    for c in range(lim.shape[0]):  # the run's constants: actuator limits and the law's modifications
+        W[o_lo + c] = lim[c]
     _sample(0, z, sig, Kr, Bm, dm, Em, I, W, target_is_ref)
-    record(0, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth)
+    record(0, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc)
     A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan = P
     first_loop(z, ks, P, I, F, W, Brd)
     ctl = np.empty(6)
@@ -362,9 +379,13 @@ def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_step
                 status[0] = cause
                 status[3] = when
         _sample(k + 1, z, sig, Kr, Bm, dm, Em, I, W, target_is_ref)
-        record(k + 1, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth)
+        record(k + 1, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc)
     status[1] = ctl[STEPS]
     status[2] = ctl[REJECTED]
+
+
+#: The flags a compiled driver is specialised for, in the order they end its ``layout_key``.
+DRIVER_FLAGS = ("same_basis", "has_nl", "leaky", "clip", "emod", "deadzone", "proj", "crm", "aug")
 
 
 @functools.cache
@@ -372,9 +393,11 @@ def compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], t
                     ) -> Callable[..., None]:
     """:func:`run_continuous` compiled for one problem size (releasing the GIL), cached per size.
 
-    ``layout_key`` is the layout ``I`` and, last, four flags: plant and controller share the basis,
-    some plant has a nonlinearity, some controller has sigma-modification, the inputs are clipped
-    to actuator limits. ``plans`` are the
+    ``layout_key`` is the layout ``I`` and, last, the flags of :data:`DRIVER_FLAGS`: plant and
+    controller share the basis, some plant has a nonlinearity, some controller has
+    sigma-modification, the inputs are clipped to actuator limits, and the law's modifications
+    (e-modification, dead-zone, projection, closed-loop reference model, augmented error) some run
+    uses. ``plans`` are the
     controller's and the plant's basis plans, flattened: constants too, so the features fold.
     ``I`` is then a constant of the compiled code: LLVM knows every size and offset, unrolls the
     small loops of the equations and keeps their reference counts out of the innermost loop
@@ -382,12 +405,13 @@ def compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], t
     once with LLVM's ``alwaysinline``; a new size then costs 2.5-3.5 s of compiling on a 2-core
     machine (the first, with those functions, about 18 s), cached on disk afterwards.
     """
-    Ic = np.array(layout_key[:-4], dtype=np.int64)
-    same_basis, has_nl, leaky, clip = (bool(v) for v in layout_key[-4:])
+    nf = len(DRIVER_FLAGS)
+    Ic = np.array(layout_key[:-nf], dtype=np.int64)
+    f = dict(zip(DRIVER_FLAGS, (bool(v) for v in layout_key[-nf:])))
     # every run adapts here (a fixed controller has G = 0 and sigma = 0, so its terms add exact
     # zeros), and the flags are constants: branches on run-time flags cost 4x in the innermost
     # loop (measured)
-    Fc = flags(has_nl=has_nl, adaptive=True, same_basis=same_basis, has_d=False, leaky=leaky, clip=clip)
+    Fc = flags(adaptive=True, has_d=False, **f)
     plan_c = np.array(plans[0], dtype=np.int64).reshape(-1, 2)
     pplan_c = np.array(plans[1], dtype=np.int64).reshape(-1, 2)
 

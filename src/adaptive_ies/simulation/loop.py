@@ -1,6 +1,7 @@
 """A batch of closed loops as stacked arrays: what the integrators of :mod:`adaptive_ies.simulation.kernel` run.
 
-State of one run: ``z = [x (n), x_r (n), vec(Theta) (m*q)]`` (``Theta`` row-major). The equations
+State of one run: ``z = [x (n), x_r (n), vec(Theta) (m*q)]`` (``Theta`` row-major), then
+``[e_D (n), vec(K_D) (m*m)]`` when some run of the batch has the augmented error. The equations
 themselves are in :mod:`adaptive_ies.simulation.equations`; this module only gathers the plants'
 and controllers' matrices, the bases (as plans of compiled features, see :func:`basis_plan`) and
 the signals.
@@ -14,11 +15,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..control.modifications import none_packed
 from ..control.mrac import Controller
 from ..exceptions import ValidationError
 from ..models.basis import Basis
 from ..models.plant import Plant
-from .equations import CONSTANT, COS, EXTERNAL, IDENTITY, SIN
+from .equations import CONSTANT, COS, EXTERNAL, IDENTITY, SIN, aug_size
 from .signals import Signal
 
 __all__ = ["Loop", "build_loop", "basis_plan"]
@@ -79,9 +81,11 @@ class Loop:
     x_ref: Signal
     u_ref: Signal
     w: Signal
-    z0: np.ndarray  # (b, 2n + m q)
+    z0: np.ndarray  # (b, 2n + m q [+ n + m m])
     has_nonlinearity: np.ndarray  # (b,) bool
     adaptive: np.ndarray  # (b,) bool
+    mods: np.ndarray  # (b, R) the law's modifications, packed (Modifications.packed)
+    mod_flags: np.ndarray  # (b, 5) bool: e-modification, dead-zone, projection, CRM, augmented error
 
     @property
     def batch(self) -> int:
@@ -113,10 +117,15 @@ class Loop:
         """True when some run adapts."""
         return bool(np.any(self.adaptive))
 
+    @property
+    def augmented(self) -> bool:
+        """True when the state carries the augmented error's ``e_D`` and ``K_D``."""
+        return self.size > 2 * self.n + self.m * self.q
+
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Views ``x (b, n)``, ``x_r (b, n)``, ``Theta (b, m, q)`` of ``z (b, size)``."""
         n = self.n
-        return z[:, :n], z[:, n:2 * n], z[:, 2 * n:].reshape(z.shape[0], self.m, self.q)
+        return z[:, :n], z[:, n:2 * n], z[:, 2 * n:2 * n + self.m * self.q].reshape(z.shape[0], self.m, self.q)
 
 
 def build_loop(
@@ -126,6 +135,7 @@ def build_loop(
     u_ref: Signal,
     x0: np.ndarray | Sequence[np.ndarray] | None = None,
     w: Signal | None = None,
+    xm0: np.ndarray | Sequence[np.ndarray] | None = None,
 ) -> Loop:
     """Stack plants and controllers (same sizes and bases) into one :class:`Loop`.
 
@@ -136,10 +146,11 @@ def build_loop(
     x_ref, u_ref : Signal
         Shared state reference and feed-forward (or command) signals.
     x0 : array_like, optional
-        Initial plant state per run (or one for all); ``x_ref(t_0)`` if omitted. The reference
-        model starts at the same state.
+        Initial plant state per run (or one for all); ``x_ref(t_0)`` if omitted.
     w : Signal, optional
         Measured exogenous inputs, required when the plants have any.
+    xm0 : array_like, optional
+        Initial reference-model state per run (or one for all); the plant's ``x0`` if omitted.
     """
     if len(plants) != len(controllers) or not plants:
         raise ValidationError(f"build_loop: give one controller per plant ({len(plants)} plants, {len(controllers)} controllers)")
@@ -170,7 +181,20 @@ def build_loop(
         x_init = np.broadcast_to(np.asarray(x0, dtype=float), (len(plants), n)).copy()
     if x_init.shape != (len(plants), n) or not np.all(np.isfinite(x_init)):
         raise ValidationError(f"x0: expected {n} finite numbers per run, got shape {np.shape(x0)}")
+    if xm0 is None:
+        xm_init = x_init
+    else:
+        xm_init = np.broadcast_to(np.asarray(xm0, dtype=float), (len(plants), n)).copy()
+        if not np.all(np.isfinite(xm_init)):
+            raise ValidationError(f"xm0: expected {n} finite numbers per run, got {np.asarray(xm0).tolist()}")
     theta0 = stack(lambda pl, c: c.theta0.reshape(-1))
+    mods = [c.mods for c in controllers]
+    mod_flags = np.array([[False] * 5 if md is None else
+                          [md.has_e_mod, md.has_dead_zone, md.has_projection, md.has_crm, md.augmented] for md in mods])
+    packed = np.stack([none_packed(n, m, q) if md is None else md.packed() for md in mods])
+    parts = [x_init, xm_init, theta0]
+    if mod_flags[:, 4].any():  # e_D and K_D start at zero
+        parts.append(np.zeros((len(plants), aug_size(n, m))))
     return Loop(
         n=n,
         m=m,
@@ -195,7 +219,9 @@ def build_loop(
         x_ref=x_ref,
         u_ref=u_ref,
         w=w,
-        z0=np.concatenate([x_init, x_init, theta0], axis=1),
+        z0=np.concatenate(parts, axis=1),
         has_nonlinearity=np.array([pl.has_nonlinearity for pl in plants]),
         adaptive=np.array([c.adaptive for c in controllers]),
+        mods=packed,
+        mod_flags=mod_flags,
     )

@@ -53,6 +53,7 @@ def simulate_batch(
     keep_trajectories: bool = True,
     engine: str = "auto",
     actuators: Any = None,
+    xm0: Any = None,
 ) -> BatchResult:
     """Simulate many runs at once (plants and controllers paired, sharing sizes and references).
 
@@ -61,14 +62,15 @@ def simulate_batch(
     ``engine`` picks the compiled driver or the same driver interpreted with Python hooks
     (``"auto"``: compiled where it applies; see :mod:`adaptive_ies.simulation.engine`).
     ``actuators`` (:class:`~adaptive_ies.models.actuators.Actuators`, magnitude limits only) clips
-    the applied input ``u = clip(Theta xi, lower, upper)``.
+    the applied input ``u = clip(Theta xi, lower, upper)``; the command before the limits is then in
+    each run's ``extra["u_cmd"]``.
     """
     plants, controllers = list(plants), list(controllers)
     if not plants:
         raise ValidationError("simulate_batch: give at least one plant")
     n, m, k = plants[0].n_states, plants[0].n_inputs, plants[0].n_exogenous
     t, xs, us, ws, has_ref = _signals(t, reference, x_ref, u_ref, w, n, m, k)
-    loop = build_loop(plants, controllers, xs, us, x0, ws)
+    loop = build_loop(plants, controllers, xs, us, x0, ws, xm0)
     limits = None
     if actuators is not None:
         if not hasattr(actuators, "lower") or np.size(actuators.lower) != m:
@@ -91,6 +93,7 @@ def simulate_batch(
                 metrics=metrics[i], state_names=plants[i].model.state_names,
                 input_names=plants[i].model.input_names, theta_labels=controllers[i].labels,
                 theta_ideal=controllers[i].theta_ideal, controller=controllers[i].name,
+                extra={"u_cmd": tr["u_cmd"][i]} if "u_cmd" in tr else {},
             )
             for i in range(b)
         ]
@@ -110,6 +113,7 @@ def simulate(
     solver: SolverOptions = SolverOptions(),
     engine: str = "auto",
     actuators: Any = None,
+    xm0: Any = None,
 ) -> SimulationResult:
     """Simulate one closed loop over a time grid.
 
@@ -130,7 +134,7 @@ def simulate(
         Measured exogenous inputs, when the plant has any (``reference.w`` if the reference
         trajectory carries them).
     x0 : array_like, optional
-        Initial plant and reference-model state; ``x_ref(t0)`` by default.
+        Initial plant state; ``x_ref(t0)`` by default.
     solver : SolverOptions
         Integration method and tolerances.
     engine : {"auto", "numba", "python"}
@@ -138,6 +142,8 @@ def simulate(
     actuators : Actuators, optional
         Magnitude limits of the inputs: the plant receives ``clip(Theta xi, lower, upper)`` (rate
         limits and lags need :func:`~adaptive_ies.online.sampled.simulate_sampled`).
+    xm0 : array_like, optional
+        Initial reference-model state; the plant's ``x0`` by default.
 
     Returns
     -------
@@ -150,7 +156,7 @@ def simulate(
         cause).
     """
     res = simulate_batch([plant], [controller], reference, t=t, x_ref=x_ref, u_ref=u_ref, w=w, x0=x0, solver=solver,
-                         engine=engine, actuators=actuators)
+                         engine=engine, actuators=actuators, xm0=xm0)
     if res.diverged[0]:
         raise SimulationDivergedError(
             f"simulation diverged at t = {res.divergence_time[0]:.6g} s: {res.causes[0]}", res.divergence_time[0]

@@ -52,8 +52,10 @@ SCHEMA: dict[str, dict[str, str]] = {
                   "variant": "str"},
     "controller": {"kind": "str", "Q": "number|vector", "R": "number|vector", "gamma": "number",
                    "q_lyap": "number|vector", "sigma": "number", "explicit_d": "bool", "use_basis": "bool",
-                   "basis": "basis", "initial": "initial", "compare_lqr": "bool"},
-    "simulation": {"method": "str", "rtol": "number", "atol": "number", "x0": "vector"},
+                   "basis": "basis", "initial": "initial", "compare_lqr": "bool", "leak_to": "str",
+                   "e_modification": "number", "dead_zone": "number|vector", "projection": "number|table",
+                   "projection_eps": "number", "crm": "number|vector", "augmented_error": "bool", "gamma_d": "number"},
+    "simulation": {"method": "str", "rtol": "number", "atol": "number", "x0": "vector", "xm0": "vector"},
     "actuators": {"preset": "str", "lower": "number|vector", "upper": "number|vector", "rate": "number|vector",
                   "tau": "number|vector"},
 }
@@ -83,6 +85,8 @@ class Scenario:
         Integration settings.
     x0 : ndarray or None
         Initial state.
+    xm0 : ndarray or None
+        Initial reference-model state (``x0`` when None).
     source : str
         Where the reference came from (data file, "synthetic", or "expressions").
     synthetic : bool
@@ -105,6 +109,7 @@ class Scenario:
     source: str
     synthetic: bool
     actuators: Actuators | None = None
+    xm0: np.ndarray | None = None
 
 
 def _err(path: str, msg: str) -> ScenarioError:
@@ -134,6 +139,9 @@ def _check_types(doc: dict[str, Any]) -> None:
                 raise _err(path, "expected a list of strings")
             if kind in ("matrix", "vector", "number|vector") and not _numeric_nested(v):
                 raise _err(path, "expected numbers (a number, a list, or a list of lists)")
+            if kind == "number|table" and not (_numeric_nested(v) and not isinstance(v, list) or isinstance(v, dict) and all(
+                    _numeric_nested(x) and not isinstance(x, list) for x in v.values())):
+                raise _err(path, "expected a number, or a table of block = number (blocks r, phi, x, bias, w)")
 
 
 def _numeric_nested(v: Any) -> bool:
@@ -406,6 +414,10 @@ def parse_scenario(doc: dict[str, Any], base_dir: str | PathLike[str] = ".") -> 
                 gamma=ctl.get("gamma", 1e-4), q_lyap=ctl.get("q_lyap", 1e-6), sigma=ctl.get("sigma", 0.0),
                 explicit_d=ctl.get("explicit_d", False), use_basis=ctl.get("use_basis", True), basis=basis,
                 initial=_initial("controller.initial", ctl.get("initial")),
+                leak_to=ctl.get("leak_to", "zero"), e_modification=ctl.get("e_modification", 0.0),
+                dead_zone=ctl.get("dead_zone", 0.0), projection=ctl.get("projection"),
+                projection_eps=ctl.get("projection_eps", 0.1), crm=ctl.get("crm"),
+                augmented_error=ctl.get("augmented_error", False), gamma_d=ctl.get("gamma_d", 1.0),
             )
             controller = mrac_controller(plant, settings, tracker=tracker, reference=reference_model)
     except ScenarioError:
@@ -421,6 +433,7 @@ def parse_scenario(doc: dict[str, Any], base_dir: str | PathLike[str] = ".") -> 
     except AdaptiveIESError as exc:
         raise _err("simulation", str(exc)) from None
     x0 = _vector("simulation.x0", sim.get("x0"), n)
+    xm0 = _vector("simulation.xm0", sim.get("xm0"), n)
     meta = doc.get("scenario", {})
     return Scenario(
         name=meta.get("name", "scenario"),
@@ -433,6 +446,7 @@ def parse_scenario(doc: dict[str, Any], base_dir: str | PathLike[str] = ".") -> 
         has_state_reference=(kind == "lqr"),
         solver=solver,
         x0=x0,
+        xm0=xm0,
         source=source,
         synthetic=synthetic,
         actuators=actuators,

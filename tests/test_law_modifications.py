@@ -1,0 +1,245 @@
+"""The MRAC law's modifications (issue 11): each against an independent LSODA oracle written from its
+textbook form (tests/oracle_constraints.py) and against the textbook behaviour it is for.
+
+Continuous loop (compiled, and interpreted where cheap) and the sampled online law (at 1 s and
+finer), from the same settings.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from adaptive_ies import LinearModel, MRACSettings, Plant, mrac_controller, simulate
+from adaptive_ies.control.mrac import ReferenceModel
+from adaptive_ies.exceptions import DesignError, ValidationError
+from adaptive_ies.models.actuators import Actuators
+from adaptive_ies.models.basis import named_basis
+from adaptive_ies.models.data import ReferenceTrajectory
+from adaptive_ies.online.sampled import simulate_sampled
+from adaptive_ies.simulation.integrate import SolverOptions
+from adaptive_ies.simulation.simulate import simulate_batch
+
+TIGHT = SolverOptions(rtol=1e-11, atol=1e-12)
+
+
+def _scalar(a_p=1.0, b_p=1.0, settings=None, theta=(1.1, -2.2)):
+    """The scalar example of issue 11: plant a_p, b_p; model a_m = -1, b_m = 1; u = k r + theta x."""
+    nominal = LinearModel([[1.0]], [[1.0]], [0.0])
+    truth = LinearModel([[a_p]], [[b_p]], [0.0])
+    plant = Plant(truth, nominal, basis=named_basis("none", 1))
+    base = dict(gamma=0.1, q_lyap=2.0, use_basis=False, basis=named_basis("none", 1),
+                initial={"r": [[theta[0]]], "x": [[theta[1]]]})
+    base.update(settings or {})
+    return plant, mrac_controller(plant, MRACSettings(**base), reference=ReferenceModel.given([[-1.0]], [[1.0]]))
+
+
+# ------------------------------------------------------------------------------------ augmented error
+def test_augmented_error_matches_the_oracle_and_the_published_scalar_figures():
+    from oracle_constraints import mrac_saturated_oracle
+
+    plant, ctl = _scalar(settings=dict(augmented_error=True, gamma_d=1.0))
+    t = np.linspace(0.0, 40.0, 4001)
+    r = 5.0 * np.sin(0.5 * t)
+    act = Actuators(lower=[-10.0], upper=[10.0], rate=[np.inf], tau=[0.0])
+    res = simulate(plant, ctl, t=t, u_ref=r[:, None], x0=[-9.99], xm0=[-9.9], actuators=act, solver=TIGHT)
+    want = mrac_saturated_oracle([[1.0]], [[1.0]], [0.0], [[1.0]], [[-1.0]], [[1.0]], [0.0], [[1.0]], t,
+                                 lambda tt: [np.interp(tt, t, r)], [-9.99], [-9.9], [[1.1, -2.2]], lower=-10.0,
+                                 upper=10.0, gamma=0.1, gamma_d=1.0, protected=True)
+    np.testing.assert_allclose(res.x, want["x"], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(res.theta[:, 0, :2], want["theta"][:, 0, :2], rtol=1e-5, atol=1e-5)
+    # the published behaviour (issue 11): bounded command, estimates near the truth, small error
+    u_cmd = res.extra["u_cmd"][:, 0]
+    assert np.max(np.abs(u_cmd)) <= 28.0
+    assert np.max(np.abs(res.u)) <= 10.0 and np.any(np.abs(res.u) == 10.0)
+    k_end, theta_end = res.theta[-1, 0, 0], res.theta[-1, 0, 1]
+    assert theta_end == pytest.approx(-2.03, abs=0.01) and k_end == pytest.approx(1.01, abs=0.01)
+    e = np.abs(res.x[:, 0] - res.x_r[:, 0])
+    assert e[(t >= 10) & (t <= 20)].max() <= 0.24 and e[(t >= 30) & (t <= 40)].max() <= 0.08
+    # unprotected, the same loop winds up (issue 11: |u_cmd| near 520, theta near -57 at 40 s)
+    _, bare = _scalar()
+    wound = simulate(plant, bare, t=t, u_ref=r[:, None], x0=[-9.99], xm0=[-9.9], actuators=act, solver=TIGHT)
+    assert np.max(np.abs(wound.extra["u_cmd"])) > 400 and wound.theta[-1, 0, 1] < -50
+
+
+def test_beyond_the_limit_the_run_is_flagged_with_saturation_as_the_cause():
+    plant, ctl = _scalar(settings=dict(augmented_error=True))
+    t = np.linspace(0.0, 40.0, 401)
+    act = Actuators(lower=[-10.0], upper=[10.0], rate=[np.inf], tau=[0.0])
+    res = simulate_batch([plant], [ctl], t=t, u_ref=(5.0 * np.sin(0.5 * t))[:, None], x0=[-10.5], xm0=[-9.9],
+                         actuators=act)
+    assert res.diverged[0]
+    assert "actuator limit" in res.causes[0]
+
+
+def test_sampled_augmented_error_at_fine_sampling_protects_as_the_continuous_law():
+    from oracle_constraints import karason_scalar
+
+    plant, ctl = _scalar(settings=dict(augmented_error=True, gamma_d=1.0))
+    t = np.arange(0.0, 40.0 + 1e-9, 0.01)
+    r = 5.0 * np.sin(0.5 * t)
+    ref = ReferenceTrajectory(t=t, x_ref=np.zeros((t.size, 1)), u_ref=r[:, None])
+    act = Actuators(lower=[-10.0], upper=[10.0], rate=[np.inf], tau=[0.0])
+    # the reference model starts at -9.9, as in the oracle
+    run = simulate_sampled([plant], [ctl], ref, x0=[-9.99], actuators=act, xm0=[-9.9]).runs[0]
+    want = karason_scalar(True)
+    assert run.theta[-1, 0, 1] == pytest.approx(want["theta"][-1], abs=0.03)
+    assert run.theta[-1, 0, 0] == pytest.approx(want["k"][-1], abs=0.03)
+    assert np.max(np.abs(run.extra["u_cmd"])) <= 30.0
+    # without the applied input the same law is blind to the saturation and winds up
+    _, bare = _scalar()
+    wound = simulate_sampled([plant], [bare], ref, x0=[-9.99], actuators=act, xm0=[-9.9]).runs[0]
+    assert wound.theta[-1, 0, 1] < -20
+
+
+# ------------------------------------------------------------------ leakage, e-modification, dead-zone
+def _mimo():
+    """A 2x2 plant with a 30 % input-gain error and a slower pole; reference model from the nominal."""
+    A = np.array([[-1.0, 0.3], [0.2, -0.8]])
+    B = np.array([[1.0, 0.2], [0.1, 0.8]])
+    A_m = np.array([[-2.0, 0.0], [0.0, -1.5]])
+    nominal = LinearModel(A, B, [0.0, 0.0])
+    truth = LinearModel(A + np.array([[0.4, 0.0], [0.0, 0.3]]), 0.7 * B, [0.0, 0.0])
+    plant = Plant(truth, nominal, basis=named_basis("none", 2))
+    return plant, nominal, A_m, B
+
+
+def _mimo_run(settings, *, t_end=30.0, N=1501, engine="auto"):
+    from oracle_constraints import mrac_modified_oracle
+
+    plant, nominal, A_m, B = _mimo()
+    rm = ReferenceModel.given(A_m, B)
+    base = dict(gamma=2.0, q_lyap=1.0, use_basis=False, basis=named_basis("none", 2), initial="nominal")
+    base.update(settings)
+    ctl = mrac_controller(plant, MRACSettings(**base), reference=rm)
+    t = np.linspace(0.0, t_end, N)
+    r = np.column_stack([np.sin(0.4 * t) + 0.5, np.cos(0.25 * t)])
+    x0 = np.array([0.3, -0.2])
+    res = simulate(plant, ctl, t=t, u_ref=r, x0=x0, solver=TIGHT, engine=engine)
+    m, n = 2, 2
+    cols = np.r_[0:m, m:m + n]  # [r, x] blocks: no basis, no bias, no w
+    theta0 = ctl.theta0[:, cols]
+    mods = ctl.mods
+    kw = dict(gamma=2.0, sigma=float(ctl.sigma), theta_c=mods.leak_centre[:, cols], mu=mods.e_mod,
+              L=mods.crm if mods.has_crm else None, theta_p=mods.proj_centre[:, cols])
+    if mods.has_dead_zone:
+        kw["e0"] = 1.0 / mods.dead_zone_inv
+    if mods.has_projection:
+        kw["radius"] = [(slice(0, m), mods.proj_radius[0]), (slice(m, m + n), mods.proj_radius[2])]
+        kw["radius"] = [(c, rr) for c, rr in kw["radius"] if rr > 0]
+        kw["eps"] = mods.proj_eps
+    want = mrac_modified_oracle(plant.model.A, plant.model.B, nominal.B, A_m, B, ctl.P_l, t,
+                                lambda tt: [np.interp(tt, t, r[:, 0]), np.interp(tt, t, r[:, 1])], x0, x0, theta0,
+                                **kw)
+    return ctl, res, want, cols
+
+
+@pytest.mark.parametrize("settings", [
+    dict(sigma=0.2, leak_to="nominal"),
+    dict(e_modification=0.5, leak_to="initial"),
+    dict(dead_zone=[0.02, 0.03]),
+    dict(projection={"x": 0.15, "r": 0.2}, projection_eps=0.2),
+    dict(crm=-3.0),
+    dict(crm=-1.0, sigma=0.05, leak_to="nominal", e_modification=0.2, projection=0.5),
+], ids=["sigma-to-nominal", "e-mod-to-initial", "dead-zone", "projection", "crm", "combined"])
+def test_each_modification_matches_its_textbook_oracle(settings):
+    ctl, res, want, cols = _mimo_run(settings)
+    np.testing.assert_allclose(res.x, want["x"], rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(res.x_r, want["x_m"], rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(res.theta[:, :, cols], want["theta"], rtol=1e-6, atol=1e-7)
+
+
+def test_the_interpreted_driver_runs_the_same_modified_law():
+    settings = dict(crm=-1.0, sigma=0.05, leak_to="nominal", e_modification=0.2, projection=0.5, dead_zone=0.01)
+    _, res, _, _ = _mimo_run(settings, t_end=5.0, N=251)
+    _, py, _, _ = _mimo_run(settings, t_end=5.0, N=251, engine="python")
+    np.testing.assert_allclose(py.x, res.x, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(py.theta, res.theta, rtol=1e-8, atol=1e-10)
+
+
+def test_projection_keeps_every_block_in_its_ball_where_the_bare_law_leaves_it():
+    ctl, res, _, cols = _mimo_run(dict(projection={"x": 0.08, "r": 0.08}))
+    c = ctl.mods.proj_centre
+    sl = ctl.block_slices
+    for block, radius in (("x", 0.08), ("r", 0.08)):
+        dist = np.linalg.norm((res.theta[:, :, sl[block]] - c[:, sl[block]]).reshape(res.t.size, -1), axis=1)
+        assert dist.max() <= radius * (1 + 1e-9)
+    _, bare, _, _ = _mimo_run({})
+    dist = np.linalg.norm((bare.theta[:, :, sl["x"]] - c[:, sl["x"]]).reshape(bare.t.size, -1), axis=1)
+    assert dist.max() > 0.1  # the radius binds
+
+
+def test_leakage_to_the_nominal_gains_decays_to_them_without_error():
+    # the plant is the nominal model and the loop starts on the reference: e = 0 for all time, so
+    # sigma-modification leaves only dTheta/dt = -sigma (Theta - Theta_nominal): an exact exponential
+    A = np.array([[-1.0, 0.3], [0.2, -0.8]])
+    B = np.array([[1.0, 0.2], [0.1, 0.8]])
+    nominal = LinearModel(A, B, [0.0, 0.0])
+    plant = Plant(nominal, nominal, basis=named_basis("none", 2))
+    rm = ReferenceModel.given(np.diag([-2.0, -1.5]), B)
+    start = {"x": [[0.5, 0.1], [0.0, 0.4]]}
+    t = np.linspace(0.0, 10.0, 101)
+    r = np.zeros((t.size, 2))
+    for leak_to, centre in (("nominal", None), ("zero", 0.0)):
+        ctl = mrac_controller(plant, MRACSettings(gamma=1.0, q_lyap=1.0, use_basis=False, basis=named_basis("none", 2),
+                                                  initial=start, sigma=0.3, leak_to=leak_to), reference=rm)
+        res = simulate(plant, ctl, t=t, u_ref=r, x0=[0.0, 0.0], solver=TIGHT)
+        sl = ctl.block_slices["x"]
+        c = ctl.mods.proj_centre[:, sl] if centre is None else 0.0
+        want = c + np.exp(-0.3 * t)[:, None, None] * (ctl.theta0[:, sl] - c)
+        np.testing.assert_allclose(res.theta[:, :, sl], want, rtol=1e-7, atol=1e-9)
+        # and the sampled law at 1 s: exact leakage factor per sample
+        ref = ReferenceTrajectory(t=t, x_ref=np.zeros((t.size, 2)), u_ref=r)
+        run = simulate_sampled([plant], [ctl], ref, x0=[0.0, 0.0]).runs[0]
+        np.testing.assert_allclose(run.theta[:, :, sl], want, rtol=1e-10, atol=1e-12)
+
+
+def test_e_modification_and_the_dead_zone_leave_the_estimates_alone_without_error():
+    # unlike sigma-modification, e-modification leaks in proportion to the error; a dead-zone stops
+    # adaptation while the error is small: with e = 0 both keep Theta(0)
+    A = np.array([[-1.0, 0.3], [0.2, -0.8]])
+    B = np.array([[1.0, 0.2], [0.1, 0.8]])
+    nominal = LinearModel(A, B, [0.0, 0.0])
+    plant = Plant(nominal, nominal, basis=named_basis("none", 2))
+    rm = ReferenceModel.given(np.diag([-2.0, -1.5]), B)
+    t = np.linspace(0.0, 10.0, 101)
+    r = np.zeros((t.size, 2))
+    for extra in (dict(e_modification=5.0), dict(dead_zone=0.1, sigma=0.3)):
+        ctl = mrac_controller(plant, MRACSettings(gamma=1.0, q_lyap=1.0, use_basis=False, basis=named_basis("none", 2),
+                                                  initial={"x": [[0.5, 0.1], [0.0, 0.4]]}, **extra), reference=rm)
+        res = simulate(plant, ctl, t=t, u_ref=r, x0=[0.0, 0.0], solver=TIGHT)
+        np.testing.assert_allclose(res.theta, np.broadcast_to(ctl.theta0, res.theta.shape), atol=1e-12)
+
+
+def test_sampled_law_with_projection_never_leaves_the_ball_at_one_second():
+    plant, _, A_m, B = _mimo()
+    rm = ReferenceModel.given(A_m, B)
+    ctl = mrac_controller(plant, MRACSettings(gamma=20.0, q_lyap=1.0, use_basis=False, basis=named_basis("none", 2),
+                                              initial="nominal", projection=0.3), reference=rm)
+    t = np.arange(0.0, 60.0 + 1e-9, 1.0)
+    r = np.column_stack([np.sin(0.4 * t) + 0.5, np.cos(0.25 * t)])
+    ref = ReferenceTrajectory(t=t, x_ref=np.zeros((t.size, 2)), u_ref=r)
+    run = simulate_sampled([plant], [ctl], ref, x0=[0.3, -0.2]).runs[0]
+    c = ctl.mods.proj_centre
+    for block in ("r", "x"):
+        sl = ctl.block_slices[block]
+        dist = np.linalg.norm((run.theta[:, :, sl] - c[:, sl]).reshape(t.size, -1), axis=1)
+        assert dist.max() <= 0.3 * (1 + 1e-12)
+
+
+# ------------------------------------------------------------------------------------------ bad input
+@pytest.mark.parametrize("settings, error, match", [
+    (dict(crm=2.0), DesignError, "A_m \\+ L"),
+    (dict(leak_to="centre"), ValidationError, "leak_to"),
+    (dict(dead_zone=[0.1, 0.0]), ValidationError, "dead_zone"),
+    (dict(projection={"y": 1.0}), ValidationError, "unknown block"),
+    (dict(projection=-1.0), ValidationError, "radius"),
+    (dict(projection={"x": 1e-3}), ValidationError, "outside the radius"),
+    (dict(e_modification=-1.0), ValidationError, "e_modification"),
+])
+def test_bad_modifications_are_refused_with_a_clear_message(settings, error, match):
+    plant, _, A_m, B = _mimo()
+    rm = ReferenceModel.given(A_m, B)
+    base = dict(gamma=2.0, q_lyap=1.0, use_basis=False, basis=named_basis("none", 2), initial={"x": [[0.5, 0.0], [0.0, 0.5]]})
+    with pytest.raises(error, match=match):
+        mrac_controller(plant, MRACSettings(**base, **settings), reference=rm)
