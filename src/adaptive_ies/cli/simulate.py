@@ -10,30 +10,54 @@ from pathlib import Path
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``simulate`` sub-command."""
     p = sub.add_parser("simulate", help="simulate a scenario file",
-                       description="Simulate the scenario and write trajectories.csv, metrics.json and plot.png into DIR.")
+                       description="Simulate the scenario and write trajectories.csv, metrics.json and plot.png into DIR. "
+                       "metrics.json flags a diverged run (diverged, divergence_time, cause) and holds the per-input "
+                       "actuator metrics and the feasibility of the task; the exit status is 3 when the loop diverged.")
     p.add_argument("scenario", help="scenario TOML file (see examples/)")
     p.add_argument("--out", default="out/simulate", help="output folder (default out/simulate)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Simulate, then write the outputs atomically."""
+    """Simulate, then write the outputs atomically; exit status 3 when the loop diverged."""
+    import sys
+
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from ..io import atomic_write, write_json
-    from ..simulation.simulate import simulate
+    from ..models.actuators import Actuators
+    from ..simulation.run_report import (
+        DIVERGED_EXIT_STATUS,
+        actuator_block,
+        diverged_line,
+        feasibility_block,
+        json_safe,
+        run_status,
+    )
+    from ..simulation.simulate import simulate_batch
     from ..studies.scenario import load_scenario
 
     sc = load_scenario(args.scenario)
     ref = sc.reference
-    kwargs = dict(t=ref.t, u_ref=ref.u_ref, x0=sc.x0, solver=sc.solver)
+    kwargs = {"t": ref.t, "u_ref": ref.u_ref, "w": ref.w, "x0": sc.x0, "solver": sc.solver}
     if sc.has_state_reference:
         kwargs["x_ref"] = ref.x_ref
-    result = simulate(sc.plant, sc.controller, **kwargs)
-    baseline = simulate(sc.plant, sc.baseline, **kwargs) if sc.baseline is not None else None
+    act = sc.actuators
+    applied = "none (no [actuators] table)"
+    if act is not None:
+        # the continuous simulator applies the magnitude limits; rate limits and lags need the sampled loop
+        kwargs["actuators"] = Actuators(act.lower, act.upper, names=act.names)
+        applied = "magnitude limits" + (" (rate limits and lags are not applied by the continuous simulator)"
+                                        if act.has_rate_limit or act.has_lag else "")
+    res = simulate_batch([sc.plant], [sc.controller], **kwargs)
+    result = res.runs[0]
+    status = run_status(res.diverged[0], res.divergence_time[0], res.causes[0], result.extra)
+    base = simulate_batch([sc.plant], [sc.baseline], **kwargs) if sc.baseline is not None else None
+    baseline = base.runs[0] if base is not None else None
+    limits = act if act is not None else Actuators.unlimited(sc.plant.n_inputs)
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -43,11 +67,19 @@ def run(args: argparse.Namespace) -> int:
         "synthetic": sc.synthetic,
         "controller": sc.controller.name,
         "state_names": list(sc.plant.model.state_names),
+        **status,
         "metrics": result.metrics.to_dict(baseline.metrics if baseline else None),
+        "actuators": {"applied": applied,
+                      **actuator_block(result.t, result.u, limits, "[actuators]" if act is not None else "none",
+                                       result.input_names)},
     }
+    if sc.has_state_reference:
+        metrics["feasibility"] = feasibility_block(sc.plant, ref, limits)
     if baseline is not None:
-        metrics["lqr_baseline"] = baseline.metrics.to_dict()
+        metrics["lqr_baseline"] = {**run_status(base.diverged[0], base.divergence_time[0], base.causes[0]),
+                                   **baseline.metrics.to_dict()}
         metrics["normalised_by"] = "lqr_baseline (LQR alone on the same plant)"
+    metrics = json_safe(metrics)
     n, m = result.x.shape[1], result.u.shape[1]
     fig, axes = plt.subplots(n + m, 1, sharex=True, figsize=(8, 2.2 * (n + m)), squeeze=False)
     axes = list(axes[:, 0])
@@ -66,4 +98,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"{sc.name}: {sc.controller.name}, MAE {', '.join(f'{v:.4g}' for v in m.mae)}, "
           f"CE {m.ce_l1:.4g}, CPU {m.cpu_s:.3g} s -> {out}")
     print(json.dumps(metrics["metrics"]))
+    if status["diverged"]:
+        hint = ("a smaller adaptation gain (gamma, q_lyap) or sigma > 0 under [controller]"
+                if sc.controller.settings is not None else "the plant and the LQR weights Q, R under [controller]")
+        print(diverged_line("simulate", status, f"{hint}; trajectories.csv holds the run up to the divergence"),
+              file=sys.stderr)
+        return DIVERGED_EXIT_STATUS
     return 0
