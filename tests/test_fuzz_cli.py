@@ -1,4 +1,4 @@
-"""Fuzzed CSV and TOML input to the CLI: never a traceback, never a hang, always exit status 0 or 2."""
+"""Fuzzed CSV and TOML input to the CLI: never a traceback, never a hang, always exit status 0, 2 or 3 (a diverged loop)."""
 
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ def fuzzed_csv(draw):
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture], derandomize=True)
 @given(text=fuzzed_csv())
-def test_replay_on_fuzzed_csv_exits_0_or_2(text, tmp_path, capsys):
+def test_replay_on_fuzzed_csv_exits_0_2_or_3(text, tmp_path, capsys):
     from adaptive_ies.cli import main
 
     work = Path(tempfile.mkdtemp(dir=tmp_path))  # tmp_path is shared by the examples
@@ -45,8 +45,10 @@ def test_replay_on_fuzzed_csv_exits_0_or_2(text, tmp_path, capsys):
     out = work / "out"
     code = main(["replay", "--data", str(path), "--samples", "12", "--out", str(out)])
     err = capsys.readouterr().err
-    assert code in (0, 2)
+    assert code in (0, 2, 3)  # 3: the loop diverged on the fuzzed reference, said in one line
     assert "Traceback" not in err
+    if code == 3:
+        assert err.startswith("adaptive-ies replay: the closed loop diverged") and err.count("\n") == 1
     if code == 2:
         assert err.startswith("adaptive-ies: error:") and err.count("\n") == 1
         assert not (out / "replay.json").exists()
@@ -111,8 +113,10 @@ def test_simulate_on_fuzzed_toml_exits_0_or_2(text, tmp_path, capsys):
     out = work / "out"
     code = main(["simulate", str(path), "--out", str(out)])
     err = capsys.readouterr().err
-    assert code in (0, 2)
+    assert code in (0, 2, 3)  # 3: the loop diverged on the fuzzed reference, said in one line
     assert "Traceback" not in err
+    if code == 3:
+        assert err.startswith("adaptive-ies replay: the closed loop diverged") and err.count("\n") == 1
     if code == 2:
         assert err.startswith("adaptive-ies: error:") and err.count("\n") == 1
         assert not (out / "metrics.json").exists()

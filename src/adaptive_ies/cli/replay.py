@@ -1,28 +1,45 @@
 """``adaptive-ies replay``: the online controller against the simulated perturbed GHX, sample by sample.
 
 Optionally injects measurement faults (missing, non-finite, stale, out of range) at a seeded rate,
-and reports tracking metrics, the faults the controller saw by kind, and the latency of each
-``step`` call (median and p99, in microseconds).
+and reports tracking metrics, per-input actuator metrics (against the GHX defaults), the faults the
+controller saw by kind, and the latency of each ``step`` call (median and p99, in microseconds).
+The replay stops where the simulated plant leaves the state envelope (the reference's range widened
+by five of its spans): replay.json then says ``diverged`` (with ``divergence_time`` and ``cause``)
+and the exit status is 3.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ..exceptions import DataError, ValidationError
-from ..io import write_json
+from ..io import atomic_write, write_json
+from ..models.actuators import Actuators, ghx_actuators
 from ..models.data import load_teds_csv, synthetic_experiment
+from ..models.linear import LinearModel
 from ..online.controller import ENGINES, FAULT_KINDS, FaultSettings, OnlineController
 from ..online.sampled import PlantStepper
 from ..simulation.metrics import compute_metrics
+from ..simulation.run_report import (
+    DIVERGED_EXIT_STATUS,
+    ENVELOPE_SPANS,
+    actuator_block,
+    diverged_line,
+    first_exit,
+    json_safe,
+    run_status,
+    state_envelope,
+)
 from ..studies.study import CASES, StudyPreset, ghx_case, load_preset
 
-__all__ = ["register", "run", "replay"]
+__all__ = ["register", "replay", "run"]
 
 
 def register(subparsers: Any) -> None:
@@ -44,24 +61,45 @@ def register(subparsers: Any) -> None:
                    help="largest input change per second while faulted and when blending back (default 1.0)")
     p.add_argument("--engine", choices=ENGINES + ("python",), default="auto",
                    help="online step engine (the step is compiled by numba; python is the former name)")
-    p.add_argument("--out", help="folder to write replay.json into")
+    p.add_argument("--model", metavar="JSON",
+                   help="nominal model file (as `identify` writes); a model with E takes its measured exogenous "
+                        "inputs from the data's columns of the model's exogenous names (default: the GHX model)")
+    p.add_argument("--out", help="folder to write replay.json and trajectory.csv into")
     p.set_defaults(func=run)
 
 
 def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str = "no_disturbance",
            controller: str = "mrac", multiplier: float = 1.5, fallback: str = "hold",
            preset: StudyPreset | None = None, substeps: int = 100, rate_limit: float = 1.0,
-           engine: str = "auto") -> dict[str, Any]:
+           engine: str = "auto", nominal: LinearModel | None = None) -> dict[str, Any]:
     """Replay ``experiment``'s reference against the simulated perturbed GHX with the online controller.
 
-    The controller runs ``substeps`` times per data sample (references interpolated linearly in
-    between, as the simulator does); metrics are taken at the data samples, latency over every call.
+    The controller runs ``substeps`` times per data sample (references and measured exogenous inputs
+    interpolated linearly in between, as the simulator does); metrics are taken at the data samples,
+    latency over every call.
+
+    Divergence (:data:`~adaptive_ies.simulation.run_report.ENVELOPE_SPANS`): the run diverged when
+    the simulated plant's state becomes non-finite or leaves the state envelope, the reference's
+    range widened by five of its spans on each side (a span counted as at least 10 % of
+    ``1 + max |x_ref|``). The controller's plausibility bounds are that
+    same envelope, so from there on every measurement is an ``out_of_range`` fault and the loop is
+    open. The replay stops there; the metrics cover the data samples up to it.
+
+    Parameters
+    ----------
+    nominal : LinearModel, optional
+        The designer's model (the GHX SINDyC model if omitted). A model with measured exogenous
+        inputs (``E``, e.g. from ``identify --exogenous``) takes them from ``experiment.w``, whose
+        columns must be the model's ``exogenous`` names in that order.
 
     Returns
     -------
     dict
-        ``metrics`` (MAE, ITAE per state, control effort), ``faults`` injected and seen by kind,
-        ``latency_us`` (median, p99, max of ``step``), and what was run.
+        ``diverged``, ``divergence_time``, ``cause``, ``supervised``; ``metrics`` (MAE, ITAE per
+        state, control effort), ``actuators`` (per-input metrics against the GHX defaults
+        ``ghx_actuators()``), ``faults`` injected and seen by kind, ``latency_us`` (median, p99,
+        max of ``step``), and what was run; ``trajectory`` holds the arrays ``t``, ``x``,
+        ``x_ref``, ``u`` at the data samples run (not JSON: :func:`run` writes them as CSV).
     """
     if not (0.0 <= fault_rate <= 1.0):
         raise ValidationError(f"--fault-rate: must be between 0 and 1, got {fault_rate}")
@@ -71,12 +109,16 @@ def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str
         raise ValidationError(f"--substeps: must be an integer from 1 to 1000, got {substeps}")
     preset = preset or load_preset("tuned")
     ref = experiment.reference(window=min(501, _odd_below(experiment.n_samples)))
-    study = ghx_case(case, multiplier, preset, controllers=(controller,))
+    study = ghx_case(case, multiplier, preset, controllers=(controller,), nominal=nominal)
     plant, design = study.plants[controller], study.controllers[controller]
-    # plausibility bounds: the reference's range widened by five spans on each side
-    lo, hi = ref.x_ref.min(axis=0), ref.x_ref.max(axis=0)
-    span = np.maximum(hi - lo, 1e-6)
-    settings = FaultSettings(lower=(lo - 5 * span).tolist(), upper=(hi + 5 * span).tolist(), fallback=fallback,
+    kw = plant.n_exogenous
+    if kw and (ref.w is None or ref.w.shape[1] != kw):
+        raise ValidationError(f"the model has {kw} measured exogenous inputs ({', '.join(plant.model.exogenous)}); "
+                              "the data must have those columns")
+    # plausibility bounds of the controller = the divergence envelope (see the docstring)
+    lower, upper = state_envelope(ref.x_ref)
+    span = (upper - lower) / (1 + 2 * ENVELOPE_SPANS)  # the reference's span (with the envelope's floor)
+    settings = FaultSettings(lower=lower.tolist(), upper=upper.tolist(), fallback=fallback,
                              rate_limit=(rate_limit, rate_limit))
     ctl = OnlineController(design, settings, engine=engine)
     stepper = PlantStepper([plant])
@@ -84,15 +126,21 @@ def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str
     t, N = ref.t, ref.n_samples
     # the controller's time grid: substeps calls per data interval, references linear in between
     tc = np.concatenate([np.linspace(t[k], t[k + 1], substeps, endpoint=False) for k in range(N - 1)] + [t[-1:]])
-    xr_c = np.column_stack([np.interp(tc, t, ref.x_ref[:, j]) for j in range(ref.x_ref.shape[1])])
-    ur_c = np.column_stack([np.interp(tc, t, ref.u_ref[:, j]) for j in range(ref.u_ref.shape[1])])
+
+    def on_grid(v: np.ndarray) -> np.ndarray:
+        return np.column_stack([np.interp(tc, t, v[:, j]) for j in range(v.shape[1])])
+
+    xr_c, ur_c = on_grid(ref.x_ref), on_grid(ref.u_ref)
+    w_c = on_grid(ref.w) if kw else None
     Nc = tc.size
     x = ref.x_ref[0][None, :].copy()
-    X, U = np.empty((N, 2)), np.empty((N, 2))
+    n, m = ref.x_ref.shape[1], ref.u_ref.shape[1]
+    X, U = np.empty((N, n)), np.empty((N, m))
     lat = np.empty(Nc)
     injected = {k: 0 for k in FAULT_KINDS}
     t_meas, x_last = float(tc[0]), x[0].copy()
     clock = time.perf_counter_ns
+    diverged, t_div, cause, kept, calls = False, float("nan"), "", 0, Nc
     for k in range(Nc):
         xm, tm = x[0], float(tc[k])
         if fault_rate and rng.random() < fault_rate:
@@ -101,37 +149,55 @@ def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str
             if kind == "missing":
                 xm = None
             elif kind == "nonfinite":
-                xm = np.array([np.nan, xm[1]])
+                xm = np.array([np.nan, *xm[1:]])
             elif kind == "stale":
                 xm, tm = x_last, t_meas
             else:
                 xm = xm + 20.0 * span
         else:
             t_meas, x_last = tm, x[0].copy()
+        wk = w_c[k] if kw else None
         c0 = clock()
-        u = ctl.step(float(tc[k]), xm, xr_c[k], ur_c[k], t_meas=tm)
+        u = ctl.step(float(tc[k]), xm, xr_c[k], ur_c[k], t_meas=tm, w=wk)
         lat[k] = (clock() - c0) / 1000.0
         if k % substeps == 0:
             X[k // substeps], U[k // substeps] = x[0], u
+            kept = k // substeps + 1
         if k + 1 < Nc:
-            with np.errstate(over="ignore", invalid="ignore"):  # a blow-up is reported just below
-                x = stepper.advance(float(tc[k]), float(tc[k + 1]), x, u[None, :])
-            if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > 1e12:
-                raise ValidationError(f"the simulated plant diverged at t = {tc[k + 1]} s; lower the adaptation "
-                                      "gain or raise --substeps")
-    met = compute_metrics(t, X, ref.x_ref, U)
+            with np.errstate(over="ignore", invalid="ignore"):  # a blow-up is caught just below
+                x = stepper.advance(float(tc[k]), float(tc[k + 1]), x, u[None, :], wk, w_c[k + 1] if kw else None)
+            out = first_exit(x[0], lower, upper)
+            if out is not None:
+                diverged, t_div, calls = True, float(tc[k + 1]), k + 1
+                cause = (f"{out[1].replace(f'state {out[0]}', plant.model.state_names[out[0]])} "
+                         f"({ENVELOPE_SPANS:g} spans of its reference beyond the reference's range): every "
+                         "measurement from there on is out of range for the controller, so the loop is open")
+                break
+    met = compute_metrics(t[:kept], X[:kept], ref.x_ref[:kept], U[:kept])
+    actuators = ghx_actuators() if m == 2 else Actuators.unlimited(m)
+    supervisor = getattr(ctl, "supervisor", None)  # the online supervisor's record, once the controller has one
+    extra = {} if supervisor is None else {"supervisor": supervisor.to_dict() if hasattr(supervisor, "to_dict")
+                                           else supervisor}
+    lat = lat[:calls]
     return {
+        **run_status(diverged, t_div, cause, extra),
         "data": experiment.label(),
         "synthetic": bool(experiment.synthetic),
         "case": case, "controller": controller, "multiplier": multiplier,
         "preset": {"name": preset.name, **preset.to_dict()},
-        "samples": int(N), "substeps": substeps, "fault_rate": fault_rate, "seed": seed, "fallback": fallback,
-        "rate_limit": rate_limit, "engine": ctl.engine,
+        "samples": int(N), "samples_run": int(kept), "substeps": substeps, "fault_rate": fault_rate, "seed": seed,
+        "fallback": fallback, "rate_limit": rate_limit, "engine": ctl.engine,
+        "exogenous": list(plant.model.exogenous),
+        "divergence_envelope": {"lower": lower.tolist(), "upper": upper.tolist(), "spans": ENVELOPE_SPANS},
         "metrics": {"mae": met.mae.tolist(), "itae": met.itae.tolist(), "ce_l1": met.ce_l1, "ce_l2": met.ce_l2},
+        "actuators": (actuator_block(t[:kept], U[:kept], actuators, "ghx_actuators()" if m == 2 else "none",
+                                     plant.model.input_names) if kept >= 2 else None),
         "state_names": list(plant.model.state_names),
+        "input_names": list(plant.model.input_names),
         "faults_injected": injected,
         "faults_seen": ctl.faults,
         "latency_us": {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max())},
+        "trajectory": {"t": t[:kept], "x": X[:kept], "x_ref": ref.x_ref[:kept], "u": U[:kept]},
     }
 
 
@@ -140,35 +206,71 @@ def _odd_below(n: int) -> int:
     return max(w, 3)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the replay and print its report."""
-    exp = load_teds_csv(args.data) if args.data else synthetic_experiment()
-    if args.samples is not None:
-        if args.samples < 5:
-            raise ValidationError(f"--samples: need at least 5, got {args.samples}")
-        exp = type(exp)(exp.t[:args.samples], exp.x[:args.samples], exp.u[:args.samples], exp.state_names,
-                        exp.input_names, exp.source, exp.synthetic)
+def _experiment(data: str | None, nominal: LinearModel | None, samples: int | None) -> Any:
+    """The data, with the model's measured exogenous columns (if any), shortened to ``samples``."""
+    exo = tuple(nominal.exogenous) if nominal is not None else ()
+    if data:
+        exp = load_teds_csv(data, exogenous=exo)
+    else:
+        exp = synthetic_experiment()
+        missing = [c for c in exo if c not in exp.exogenous_names]
+        if missing:
+            raise ValidationError(f"--model: the synthetic experiment has no column {', '.join(missing)}; "
+                                  f"it has {', '.join(exp.exogenous_names)}")
+        exp = replace(exp, w=exp.w[:, [exp.exogenous_names.index(c) for c in exo]], exogenous_names=exo)
+    if samples is not None:
+        if samples < 5:
+            raise ValidationError(f"--samples: need at least 5, got {samples}")
+        exp = replace(exp, t=exp.t[:samples], x=exp.x[:samples], u=exp.u[:samples], w=exp.w[:samples])
     if exp.n_samples < 5:
         raise ValidationError(f"replay needs at least 5 samples, the data has {exp.n_samples}")
     big = max(float(np.max(np.abs(exp.x))), float(np.max(np.abs(exp.u))))
     if big > 1e9:
         raise DataError(f"the data holds implausibly large values (|value| up to {big:.3g}); check the file's units and cells")
+    return exp
+
+
+def _write_trajectory(path: Path, rep: dict[str, Any]) -> None:
+    """``trajectory.csv``: time, states, their references and inputs at the data samples run."""
+    tr = rep["trajectory"]
+    names = ["t", *rep["state_names"], *(f"{s}_ref" for s in rep["state_names"]), *rep["input_names"]]
+    data = np.column_stack([tr["t"], tr["x"], tr["x_ref"], tr["u"]])
+    atomic_write(path, lambda tmp: np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="",
+                                              fmt="%.10g"))
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the replay and print its report; exit status 3 when the loop diverged."""
+    nominal = LinearModel.from_json(args.model) if args.model else None
+    exp = _experiment(args.data, nominal, args.samples)
     rep = replay(exp, fault_rate=args.fault_rate, seed=args.seed, case=args.case, controller=args.controller,
                  multiplier=args.multiplier, fallback=args.fallback, substeps=args.substeps,
-                 rate_limit=args.rate_limit, engine=args.engine)
+                 rate_limit=args.rate_limit, engine=args.engine, nominal=nominal)
     print(f"data: {rep['data']}")
     p = rep["preset"]
     print(f"preset: {p['name']} (gamma={p['gamma']:g}, q_lyap={p['q_lyap']:g}, Q={p['Q']:g}, R={p['R']:g}, sigma={p['sigma']:g})")
+    exo = f"; measured exogenous inputs {', '.join(rep['exogenous'])}" if rep["exogenous"] else ""
     print(f"plant: perturbed GHX, mu={rep['multiplier']:g}, case {rep['case']}; controller {rep['controller']}; "
-          f"{rep['samples']} samples, {rep['substeps']} controller calls per sample")
+          f"{rep['samples']} samples, {rep['substeps']} controller calls per sample{exo}")
+    upto = f" (up to the divergence, {rep['samples_run']} samples)" if rep["diverged"] else ""
     for j, name in enumerate(rep["state_names"]):
-        print(f"  {name}: MAE {rep['metrics']['mae'][j]:.6g}  ITAE {rep['metrics']['itae'][j]:.6g}")
+        print(f"  {name}: MAE {rep['metrics']['mae'][j]:.6g}  ITAE {rep['metrics']['itae'][j]:.6g}{upto}")
     print(f"  control effort (L1): {rep['metrics']['ce_l1']:.6g}")
     seen = ", ".join(f"{k} {v}" for k, v in rep["faults_seen"].items())
     print(f"faults seen: {seen} (fault rate {rep['fault_rate']:g}, seed {rep['seed']}, fallback {rep['fallback']})")
     lat = rep["latency_us"]
     print(f"step latency ({rep['engine']} engine): median {lat['median']:.1f} us, p99 {lat['p99']:.1f} us")
+    if rep["supervised"]:
+        print("the online supervisor took over (see 'supervisor' in replay.json)")
     if args.out:
-        path = write_json(Path(args.out) / "replay.json", rep)
-        print(f"wrote {path}")
+        out = Path(args.out)
+        doc = json_safe({k: v for k, v in rep.items() if k != "trajectory"})
+        path = write_json(out / "replay.json", doc)
+        _write_trajectory(out / "trajectory.csv", rep)
+        print(f"wrote {path} and {out / 'trajectory.csv'}")
+    if rep["diverged"]:
+        hint = ("raise --substeps (the tuned preset needs about a 100 Hz loop) or lower the adaptation gain"
+                if rep["controller"] != "lqr_perturbed" else "a smaller --multiplier")
+        print(diverged_line("replay", rep, hint), file=sys.stderr)
+        return DIVERGED_EXIT_STATUS
     return 0

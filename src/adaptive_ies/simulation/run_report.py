@@ -30,6 +30,7 @@ from .actuator_metrics import actuator_metrics
 
 __all__ = [
     "DIVERGED_EXIT_STATUS",
+    "ENVELOPE_FLOOR",
     "ENVELOPE_SPANS",
     "actuator_block",
     "diverged_line",
@@ -48,6 +49,8 @@ DIVERGED_EXIT_STATUS = 3
 #: bounds, so a plant state outside it makes every measurement an ``out_of_range`` fault: the
 #: controller holds or falls back from then on and the loop is open. That is when the run diverged.
 ENVELOPE_SPANS = 5.0
+#: Smallest span of a state's reference, as a share of ``1 + max |x_ref|`` (see :func:`state_envelope`).
+ENVELOPE_FLOOR = 0.1
 
 
 def _num(v: float) -> float | None:
@@ -113,16 +116,19 @@ def diverged_line(command: str, status: dict[str, Any], hint: str) -> str:
     return f"adaptive-ies {command}: the closed loop diverged{when}: {cause}. Try: {hint}"
 
 
-def state_envelope(x_ref: Any, spans: float = ENVELOPE_SPANS) -> tuple[np.ndarray, np.ndarray]:
-    """The state envelope: the reference's range per state widened by ``spans`` of that range on each side.
+def state_envelope(x_ref: Any, spans: float = ENVELOPE_SPANS,
+                   floor: float = ENVELOPE_FLOOR) -> tuple[np.ndarray, np.ndarray]:
+    """The state envelope: the reference's range per state widened by ``spans`` of its span on each side.
 
     Parameters
     ----------
     x_ref : array_like, shape (N, n)
         State reference [state units].
     spans : float
-        Widening, in spans ``max - min`` of each state's reference (a flat reference counts as a
-        span of 1e-6).
+        Widening, in spans of each state's reference.
+    floor : float
+        The span counts as at least ``floor * (1 + max |x_ref|)`` per state, so a short or flat
+        reference does not give a needle-thin envelope.
 
     Returns
     -------
@@ -130,7 +136,7 @@ def state_envelope(x_ref: Any, spans: float = ENVELOPE_SPANS) -> tuple[np.ndarra
     """
     x_ref = np.asarray(x_ref, float)
     lo, hi = x_ref.min(axis=0), x_ref.max(axis=0)
-    span = np.maximum(hi - lo, 1e-6)
+    span = np.maximum(hi - lo, floor * (1.0 + np.abs(x_ref).max(axis=0)))
     return lo - spans * span, hi + spans * span
 
 
