@@ -29,7 +29,14 @@ from ..models.data import Experiment, ReferenceTrajectory
 from ..models.linear import ghx_model
 from ..simulation.metrics import Metrics, compute_metrics
 from ..simulation.results import SimulationResult
-from .study import CASES, CONTROLLERS, StudyPreset, ghx_case, run_cases
+from .study import (
+    CASES,
+    CONTROLLERS,
+    StudyPreset,
+    deployment_metrics,
+    ghx_case,
+    run_cases,
+)
 
 __all__ = ["SWEEP_MULTIPLIERS", "MAIN_MULTIPLIER", "StudyResult", "run_study", "study_reference", "write_study", "open_loop_response"]
 
@@ -202,6 +209,7 @@ def run_study(
         for name in CONTROLLERS:
             i = by_key[(case, name)]
             ctrls[name] = _metric_doc(batch.metrics[i], bases[case], batch.diverged[i], batch.divergence_time[i])
+            ctrls[name].update(deployment_metrics(batch.runs[i], cases[CASES.index(case)].plants[name], reference))
         doc_cases[case] = {"controllers": ctrls}
 
     # Notes: the same runs measured against the raw measured states instead of the filtered

@@ -22,15 +22,18 @@ import numpy as np
 from ..control.lqr import LQRTracker
 from ..control.mrac import Controller, MRACSettings, lqr_controller, mrac_controller
 from ..exceptions import ValidationError
+from ..models.actuators import Actuators, ghx_actuators
 from ..models.basis import named_basis
 from ..models.data import ReferenceTrajectory
 from ..models.linear import LinearModel, ghx_model
 from ..models.plant import GHX_PAPER_SCALINGS, EntryScaling, Plant, perturb
 from ..simulation.integrate import SolverOptions
-from ..simulation.results import BatchResult
+from ..simulation.results import BatchResult, SimulationResult
+from ..simulation.run_report import actuator_block, feasibility_block, json_safe
 from ..simulation.simulate import simulate_batch
 
-__all__ = ["StudyPreset", "load_preset", "CASES", "CONTROLLERS", "StudyCase", "ghx_case", "run_cases"]
+__all__ = ["StudyPreset", "load_preset", "CASES", "CONTROLLERS", "StudyCase", "ghx_case", "run_cases",
+           "deployment_metrics"]
 
 CASES = ("no_disturbance", "matched_disturbance")
 CONTROLLERS = ("lqr_nominal", "lqr_perturbed", "mrac", "mrac_explicit_d")
@@ -201,3 +204,31 @@ def run_cases(
             ctrls.append(ctrl)
     result: BatchResult = simulate_batch(plants, ctrls, reference, solver=solver, keep_trajectories=keep_trajectories)
     return index, result
+
+
+def deployment_metrics(run: SimulationResult, plant: Plant, reference: ReferenceTrajectory,
+                       actuators: Actuators | None = None) -> dict[str, Any]:
+    """What one controller's run asks of the actuators, and whether its task fits them at all.
+
+    Parameters
+    ----------
+    run : SimulationResult
+        The run (its inputs ``u`` at the samples; the study does not clip them, so
+        ``time_at_limit`` is the share of the samples at or beyond a limit).
+    plant : Plant
+        The plant it ran on (for the exact-tracking input).
+    reference : ReferenceTrajectory
+        The reference it tracked.
+    actuators : Actuators, optional
+        The limits; the GHX defaults :func:`~adaptive_ies.models.actuators.ghx_actuators` if omitted.
+
+    Returns
+    -------
+    dict
+        ``actuators`` (per input ``travel``, ``time_at_limit``, ``peak_rate``, ``hf_share``, ``u_min``,
+        ``u_max`` and the limits) and ``feasibility`` (``feasible_fraction``, the exact-tracking
+        input's range per input).
+    """
+    act, source = (ghx_actuators(), "ghx_actuators()") if actuators is None else (actuators, "given")
+    return json_safe({"actuators": actuator_block(run.t, run.u, act, source, run.input_names),
+                      "feasibility": feasibility_block(plant, reference, act)})
