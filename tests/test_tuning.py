@@ -12,7 +12,7 @@ import pytest
 from adaptive_ies.cli import main
 from adaptive_ies.models.data import load_teds_csv
 from adaptive_ies.studies.study import StudyPreset, ghx_case, load_preset, run_cases
-from adaptive_ies.studies.tuning import TuneGrid, pareto_front, tune
+from adaptive_ies.studies.tuning import EffortLimits, TuneGrid, pareto_front, tune
 
 
 def _teds_csv():
@@ -128,3 +128,53 @@ def test_tune_cli_bad_input_is_one_line(argv, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert rc == 2 and len(err.splitlines()) == 1 and err.startswith("adaptive-ies:")
     assert not out.exists()
+
+
+def _travel_and_peak(reference, gamma, q_lyap, sigma):
+    """Per adaptive run: travel and peak rate of each input, by hand from the simulated inputs."""
+    preset = StudyPreset("t", gamma=gamma, q_lyap=q_lyap, sigma=sigma)
+    idx, res = run_cases([ghx_case(c, 1.5, preset, controllers=ADAPTIVE) for c in CASES], reference)
+    out = {}
+    for c, name, i in idx:
+        u, t = res.runs[i].u, res.runs[i].t
+        du = np.abs(u[1:] - u[:-1])
+        out[(c.case, name)] = (du.sum(axis=0), (du / (t[1:] - t[:-1])[:, None]).max(axis=0))
+    return out
+
+
+def test_tune_refuses_a_candidate_over_the_travel_limit(reference):
+    grid = TuneGrid(gammas=(1.0, 100.0), q_lyaps=(1e-6,), sigmas=(0.0, 1e-3))
+    data = load_teds_csv(_teds_csv())
+    free = tune(data, grid, n_samples=N_SHORT, progress=False)
+    hand = {(g, s): _travel_and_peak(reference, g, 1e-6, s) for g in grid.gammas for s in grid.sigmas}
+    key = (free.best["gamma"], free.best["sigma"])
+    cap = 0.99 * max(tr.max() for tr, _ in hand[key].values())  # the unconstrained choice travels further
+    res = tune(data, grid, n_samples=N_SHORT, progress=False, limits=EffortLimits(max_travel=cap))
+    by_key = {(c["gamma"], c["sigma"]): c for c in res.candidates}
+    assert not by_key[key]["feasible"] and any("travel" in v for v in by_key[key]["violations"])
+    for k, cand in by_key.items():
+        within = all(tr.max() <= cap for tr, _ in hand[k].values())
+        assert cand["feasible"] == (free_feasible(free, k) and within)
+    feasible = {k: c["objective"] for k, c in by_key.items() if c["feasible"]}
+    if feasible:
+        assert (res.best["gamma"], res.best["sigma"]) == min(feasible, key=feasible.get)
+    else:
+        assert res.best is None
+    assert res.to_dict()["constraint"]["max_travel"] == [cap]
+    # a per-input peak-rate limit below the hand-computed PV006 peak rate of every run refuses every point
+    low = 0.5 * min(pk[0] for runs in hand.values() for _, pk in runs.values())
+    res = tune(data, grid, n_samples=N_SHORT, progress=False, limits=EffortLimits(max_peak_rate=[low, np.inf]))
+    assert res.best is None and all("peak rate" in c["violations"][0] for c in res.candidates)
+
+
+def free_feasible(result, key):
+    """Whether the unconstrained search found ``key`` feasible (CE within the paper's bound)."""
+    return next(c["feasible"] for c in result.candidates if (c["gamma"], c["sigma"]) == key)
+
+
+def test_effort_limits_refuse_bad_values():
+    from adaptive_ies.exceptions import ValidationError
+
+    for bad in (0.0, -1.0, [1.0, float("nan")], []):
+        with pytest.raises(ValidationError, match="positive number"):
+            EffortLimits(max_travel=bad)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+import numpy as np
+
 
 def _floats(text: str) -> tuple[float, ...]:
     from ..exceptions import ValidationError
@@ -21,7 +23,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "tune",
         help="search Gamma, Q_lyap and sigma for the tuned preset",
         description="Grid search over Gamma, Q_lyap and sigma minimising the mean normalised MAE of the "
-                    "adaptive controllers subject to normalised CE <= 2.6 (no disturbance) and 4.0 (with). "
+                    "adaptive controllers subject to normalised CE <= 2.6 (no disturbance) and 4.0 (with), and "
+                    "optionally to a largest actuator travel and peak rate per input. "
                     "Writes a preset JSON that records the whole search.",
     )
     p.add_argument("--data", metavar="CSV", help="TEDS-format CSV (default: the embedded synthetic experiment)")
@@ -29,6 +32,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--gammas", type=_floats, default=None, help="comma-separated Gamma values")
     p.add_argument("--q-lyaps", type=_floats, default=None, help="comma-separated Q_lyap values")
     p.add_argument("--sigmas", type=_floats, default=None, help="comma-separated sigma values [1/s]")
+    p.add_argument("--max-travel", type=_floats, default=None, metavar="T",
+                   help="largest travel (total variation) of each input of every adaptive run [input units]: one "
+                        "number, or comma-separated per input (inf: none); candidates over it are infeasible")
+    p.add_argument("--max-peak-rate", type=_floats, default=None, metavar="R",
+                   help="largest peak rate of each input of every adaptive run [input units / s], likewise")
     p.add_argument("--n-samples", type=int, default=None, metavar="N", help="use only the first N samples")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -39,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     from ..exceptions import ValidationError
     from ..io import write_json
     from ..models.data import load_teds_csv, synthetic_experiment
-    from ..studies.tuning import DEFAULT_GRID, TuneGrid
+    from ..studies.tuning import DEFAULT_GRID, EffortLimits, TuneGrid
 
     if args.n_samples is not None and args.n_samples < 2:
         raise ValidationError(f"--n-samples must be at least 2, got {args.n_samples}")
@@ -48,7 +56,8 @@ def run(args: argparse.Namespace) -> int:
     experiment = load_teds_csv(args.data) if args.data else synthetic_experiment()
     from ..studies.tuning import tune
 
-    result = tune(experiment, grid, n_samples=args.n_samples, progress=not args.quiet)
+    limits = EffortLimits(max_travel=args.max_travel, max_peak_rate=args.max_peak_rate)
+    result = tune(experiment, grid, n_samples=args.n_samples, progress=not args.quiet, limits=limits)
     preset = result.preset("tuned")
     doc = {"name": "tuned",
            "description": "Found by `adaptive-ies tune` (see 'search'): lowest mean normalised MAE of the adaptive "
@@ -58,6 +67,9 @@ def run(args: argparse.Namespace) -> int:
            **preset.to_dict(), "search": result.to_dict()}
     write_json(args.out, doc)
     b = result.best
+    refused = sum(1 for c in result.candidates if c["violations"] and np.isfinite(c["objective"]))
+    if limits.active:
+        print(f"{refused} of {len(result.candidates)} candidates exceed the travel / peak-rate limits", file=sys.stderr)
     print(f"best: gamma={b['gamma']:g} q_lyap={b['q_lyap']:g} sigma={b['sigma']:g} objective={b['objective']:.4f} "
           f"worst CE ratio={b['worst_nce_ratio']:.3f}; wrote {args.out}", file=sys.stderr)
     return 0

@@ -5,7 +5,12 @@ Objective and constraint (on the experiment, both cases of the study, mu = 1.5):
 * minimise the mean normalised MAE over both states, both cases and both MRAC variants
   (``mrac``, ``mrac_explicit_d``);
 * subject to a normalised CE of each MRAC run of at most ``ce_bounds[case]`` (the paper's
-  trade-off: 2.6 without and 4.0 with the matched disturbance).
+  trade-off: 2.6 without and 4.0 with the matched disturbance);
+* and, optionally (:class:`EffortLimits`), to a largest actuator travel and peak rate per input of
+  each MRAC run, measured on its inputs at the data samples
+  (:mod:`~adaptive_ies.simulation.actuator_metrics`): CE, an integral of ``||u||_1``, cannot tell a
+  chattering valve from a still one; travel and peak rate can. A candidate over a limit is
+  infeasible (its ``violations`` say where) and never chosen.
 
 Why the grid collapses: with scalar weights, ``P_l`` is linear in ``Q_lyap`` and the adaptive law
 uses only ``G = Gamma B_r^T P_l``, so two points with the same product ``Gamma * Q_lyap`` give the
@@ -24,9 +29,10 @@ import numpy as np
 
 from ..exceptions import ValidationError
 from ..models.data import Experiment
+from ..simulation.actuator_metrics import peak_rate, travel
 from .study import CASES, StudyPreset, ghx_case, run_cases
 
-__all__ = ["TuneGrid", "TuneResult", "DEFAULT_GRID", "CE_BOUNDS", "PAPER_NMAE", "tune", "pareto_front"]
+__all__ = ["CE_BOUNDS", "DEFAULT_GRID", "PAPER_NMAE", "EffortLimits", "TuneGrid", "TuneResult", "pareto_front", "tune"]
 
 ADAPTIVE = ("mrac", "mrac_explicit_d")
 #: The paper's trade-off: normalised CE of the adaptive controllers.
@@ -79,6 +85,62 @@ class TuneGrid:
 DEFAULT_GRID = TuneGrid()
 
 
+def _limit(name: str, v: Any) -> tuple[float, ...] | None:
+    if v is None:
+        return None
+    a = np.atleast_1d(np.asarray(v, dtype=float))
+    if a.ndim != 1 or a.size == 0 or not np.all(a > 0) or np.any(np.isnan(a)):
+        raise ValidationError(f"tune {name}: give one positive number, or one per input (inf for none); got {v!r}")
+    return tuple(float(x) for x in a)
+
+
+@dataclass(frozen=True)
+class EffortLimits:
+    """Limits on what each adaptive run of the search may ask of the actuators.
+
+    Parameters
+    ----------
+    max_travel : float or sequence of float, optional
+        Largest total variation ``sum |u[k+1] - u[k]|`` of each input over the run [input units]; one
+        number for every input or one per input (``inf``: no limit).
+    max_peak_rate : float or sequence of float, optional
+        Largest ``max |u[k+1] - u[k]| / dt`` of each input [input units / s], likewise.
+    """
+
+    max_travel: Any = None
+    max_peak_rate: Any = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "max_travel", _limit("max_travel", self.max_travel))
+        object.__setattr__(self, "max_peak_rate", _limit("max_peak_rate", self.max_peak_rate))
+
+    @property
+    def active(self) -> bool:
+        """True when a limit is given."""
+        return self.max_travel is not None or self.max_peak_rate is not None
+
+    def violations(self, run: dict[str, Any], names: Sequence[str]) -> list[str]:
+        """Where ``run`` (with ``travel`` and ``peak_rate`` per input) exceeds a limit, in words."""
+        out = []
+        for key, lim, unit in (("travel", self.max_travel, ""), ("peak_rate", self.max_peak_rate, " per s")):
+            if lim is None:
+                continue
+            values = run[key]
+            if len(lim) not in (1, len(values)):
+                raise ValidationError(f"tune max_{key}: {len(lim)} limits for {len(values)} inputs; give one or one per input")
+            for j, v in enumerate(values):
+                cap = lim[0] if len(lim) == 1 else lim[j]
+                if v > cap:
+                    out.append(f"{names[j]} {key.replace('_', ' ')} {v:.4g}{unit} > {cap:g}")
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready mapping (None: no limit; infinite limits as null)."""
+        def enc(v):
+            return None if v is None else [x if np.isfinite(x) else None for x in v]
+        return {"max_travel": enc(self.max_travel), "max_peak_rate": enc(self.max_peak_rate)}
+
+
 @dataclass(frozen=True)
 class TuneResult:
     """Outcome of :func:`tune`.
@@ -108,7 +170,8 @@ class TuneResult:
     def preset(self, name: str = "tuned") -> StudyPreset:
         """The best point as a :class:`~adaptive_ies.studies.study.StudyPreset` (the search stored in ``extra``)."""
         if self.best is None:
-            raise ValidationError("no grid point met the CE bound; widen the grid or relax the bound")
+            raise ValidationError("no grid point met the CE bound and the travel / peak-rate limits; widen the grid "
+                                  "or relax the bounds")
         b = self.best
         return StudyPreset(name, Q=self.grid.Q, R=self.grid.R, gamma=b["gamma"], q_lyap=b["q_lyap"],
                            sigma=b["sigma"], extra={"search": self.to_dict()})
@@ -118,7 +181,7 @@ class TuneResult:
         return {
             "method": "exhaustive log-grid search; points with equal Gamma*Q_lyap share one simulation",
             "objective": "minimise the mean normalised MAE over both states, both cases, mrac and mrac_explicit_d",
-            "constraint": {"nce_at_most": dict(CE_BOUNDS)},
+            "constraint": {"nce_at_most": dict(CE_BOUNDS), **self.extra.get("effort_limits", {})},
             "target_nmae_at_most": {c: {k: list(v) for k, v in d.items()} for c, d in PAPER_NMAE.items()},
             "data": self.data,
             "grid": self.grid.to_dict(),
@@ -151,34 +214,39 @@ def _evaluate(groups: dict[tuple[float, float], list[tuple[float, float, float]]
             # one lqr_nominal per case normalises the whole batch (it does not depend on the preset)
             nominal = StudyPreset("nominal", Q=grid.Q, R=grid.R)
             base_cases = [ghx_case(case, 1.5, nominal, controllers=("lqr_nominal",)) for case in CASES]
-            index, res = run_cases([*base_cases, *cases], reference, keep_trajectories=False)
+            # trajectories kept for the inputs' travel and peak rate (EffortLimits)
+            index, res = run_cases([*base_cases, *cases], reference, keep_trajectories=True)
             base = {c.case: res.metrics[i] for c, _, i in index[:len(CASES)]}
             for c, name, i in index[len(CASES):]:
                 sigma = keys[cases.index(c)][0]
                 entry = out.setdefault((product, sigma), {})
                 m = res.metrics[i]
                 nm = m.normalised(base[c.case])
+                run = res.runs[i]
                 entry.setdefault(c.case, {})[name] = {
                     "nmae": None if res.diverged[i] else [float(v) for v in nm["nmae"]],
                     "nce": None if res.diverged[i] else float(nm["nce"]),
                     "diverged": bool(res.diverged[i]),
+                    "travel": None if res.diverged[i] else travel(run.u).tolist(),
+                    "peak_rate": None if res.diverged[i] else peak_rate(run.t, run.u).tolist(),
                 }
             bar.update(len(sigmas))
     return out
 
 
-def _score(entry: dict[str, Any]) -> tuple[float, float, bool]:
-    """(objective, worst CE ratio, feasible) of one candidate's runs."""
-    maes, ratios = [], []
+def _score(entry: dict[str, Any], limits: EffortLimits, names: Sequence[str]) -> tuple[float, float, bool, list[str]]:
+    """(objective, worst CE ratio, feasible, violations of ``limits``) of one candidate's runs."""
+    maes, ratios, violations = [], [], []
     for case in CASES:
         for name in ADAPTIVE:
             r = entry[case][name]
             if r["diverged"]:
-                return float("inf"), float("inf"), False
+                return float("inf"), float("inf"), False, [f"{case}/{name} diverged"]
             maes += r["nmae"]
             ratios.append(r["nce"] / CE_BOUNDS[case])
+            violations += [f"{case}/{name}: {v}" for v in limits.violations(r, names)]
     worst = max(ratios)
-    return float(np.mean(maes)), float(worst), bool(worst <= 1.0)
+    return float(np.mean(maes)), float(worst), bool(worst <= 1.0 and not violations), violations
 
 
 def pareto_front(points: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -194,8 +262,8 @@ def pareto_front(points: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def tune(experiment: Experiment, grid: TuneGrid = DEFAULT_GRID, *, n_samples: int | None = None,
-         progress: bool = True) -> TuneResult:
-    """Search ``grid`` on ``experiment`` for the best MAE under the paper's CE bound.
+         progress: bool = True, limits: EffortLimits | None = None) -> TuneResult:
+    """Search ``grid`` on ``experiment`` for the best MAE under the paper's CE bound (and ``limits``).
 
     Parameters
     ----------
@@ -207,6 +275,9 @@ def tune(experiment: Experiment, grid: TuneGrid = DEFAULT_GRID, *, n_samples: in
         Use only the first ``n_samples`` samples (quick searches, tests).
     progress : bool
         Show a tqdm bar (one tick per grid point simulated).
+    limits : EffortLimits, optional
+        Largest actuator travel and peak rate per input of each adaptive run; a candidate over
+        one is infeasible.
 
     Returns
     -------
@@ -216,6 +287,9 @@ def tune(experiment: Experiment, grid: TuneGrid = DEFAULT_GRID, *, n_samples: in
 
     from .reproduce import study_reference
 
+    limits = EffortLimits() if limits is None else limits
+    if not isinstance(limits, EffortLimits):
+        raise ValidationError(f"tune limits: expected EffortLimits, got {type(limits).__name__}")
     reference = study_reference(experiment, n_samples)
     groups: dict[tuple[float, float], list[tuple[float, float, float]]] = {}
     for g in grid.gammas:
@@ -230,10 +304,11 @@ def tune(experiment: Experiment, grid: TuneGrid = DEFAULT_GRID, *, n_samples: in
     candidates = []
     for key, members in groups.items():
         entry = results[key]
-        objective, worst, feasible = _score(entry)
+        objective, worst, feasible, violations = _score(entry, limits, experiment.input_names)
         for g, q, s in members:
             candidates.append({"gamma": g, "q_lyap": q, "sigma": s, "product": key[0], "objective": objective,
-                               "worst_nce_ratio": worst, "feasible": feasible, "runs": entry})
+                               "worst_nce_ratio": worst, "feasible": feasible, "violations": violations,
+                               "runs": entry})
     candidates.sort(key=lambda c: (c["product"], c["sigma"], c["gamma"]))
     feasible = [c for c in candidates if c["feasible"]]
     # ties (same product) go to the smallest Gamma, for a reproducible choice
@@ -249,4 +324,5 @@ def tune(experiment: Experiment, grid: TuneGrid = DEFAULT_GRID, *, n_samples: in
                 }
     unique = {(c["product"], c["sigma"]): c for c in candidates}
     data = {"source": experiment.label(), "synthetic": bool(experiment.synthetic), "n_samples": int(reference.n_samples)}
-    return TuneResult(candidates, best, pareto_front(list(unique.values())), meets, grid, data, float(cpu))
+    extra = {"effort_limits": limits.to_dict()} if limits.active else {}
+    return TuneResult(candidates, best, pareto_front(list(unique.values())), meets, grid, data, float(cpu), extra)
