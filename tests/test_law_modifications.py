@@ -243,3 +243,64 @@ def test_bad_modifications_are_refused_with_a_clear_message(settings, error, mat
     base = dict(gamma=2.0, q_lyap=1.0, use_basis=False, basis=named_basis("none", 2), initial={"x": [[0.5, 0.0], [0.0, 0.5]]})
     with pytest.raises(error, match=match):
         mrac_controller(plant, MRACSettings(**base, **settings), reference=rm)
+
+
+# ------------------------------------------------------------------------------------------ supervisor
+def test_supervisor_hands_a_diverging_sampled_loop_to_the_nominal_controller():
+    from scipy.linalg import expm
+
+    from adaptive_ies.online.supervisor import SupervisorSettings
+
+    plant, _, A_m, B = _mimo()
+    rm = ReferenceModel.given(A_m, B)
+    ctl = mrac_controller(plant, MRACSettings(gamma=400.0, q_lyap=1.0, use_basis=False, basis=named_basis("none", 2),
+                                              initial="nominal"), reference=rm)
+    t = np.arange(0.0, 120.0 + 1e-9, 1.0)
+    r = np.column_stack([np.sin(0.4 * t) + 0.5, np.cos(0.25 * t)])
+    ref = ReferenceTrajectory(t=t, x_ref=np.zeros((t.size, 2)), u_ref=r)
+    bare = simulate_sampled([plant], [ctl], ref, x0=[0.3, -0.2], divergence_bound=1e3)
+    assert bare.diverged[0]  # far too fast an adaptation for a 1 s sample
+    res = simulate_sampled([plant], [ctl], ref, x0=[0.3, -0.2], divergence_bound=1e3,
+                           supervisor=SupervisorSettings(max_error=1.0))
+    assert not res.diverged[0]
+    run = res.runs[0]
+    record = run.extra["supervisor"]
+    assert record["tripped"] and len(record["events"]) == 1 and "tracking error" in record["events"][0]["reason"]
+    k = int(np.searchsorted(t, record["events"][0]["t"]))
+    theta_nom = ctl.mods.proj_centre
+    np.testing.assert_allclose(run.theta[k:], np.broadcast_to(theta_nom, run.theta[k:].shape))  # frozen, nominal
+    # from the trip on, the loop is the nominal controller held over each second: x+ = Phi x + Gam u
+    A, Bt = plant.model.A, plant.model.B
+    M = expm(np.block([[A, Bt], [np.zeros((2, 4))]]))
+    Phi, Gam = M[:2, :2], M[:2, 2:]
+    x = run.x[k].copy()
+    for j in range(k, t.size - 1):
+        xi = np.concatenate([r[j], x, [1.0]])
+        u = theta_nom @ xi
+        np.testing.assert_allclose(run.u[j], u, rtol=1e-9, atol=1e-9)
+        x = Phi @ x + Gam @ u
+        np.testing.assert_allclose(run.x[j + 1], x, rtol=1e-6, atol=1e-8)
+
+
+def test_scenario_keys_reach_the_law(tmp_path):
+    from pathlib import Path
+
+    from adaptive_ies import load_scenario
+    from adaptive_ies.exceptions import ScenarioError
+
+    text = (Path(__file__).parents[1] / "examples" / "scalar_mrac.toml").read_text()
+    extra = ('leak_to = "nominal"\nsigma = 0.1\ne_modification = 0.5\ndead_zone = 0.01\nprojection = { x = 3.0 }\n'
+             'crm = -2.0\naugmented_error = true\ngamma_d = 2.0\n')
+    doc = text.replace('initial = "nominal"\n', 'initial = "nominal"\n' + extra) + "xm0 = [0.5]\n"
+    path = tmp_path / "s.toml"
+    path.write_text(doc)
+    sc = load_scenario(path)
+    md = sc.controller.mods
+    assert md.has_e_mod and md.has_dead_zone and md.augmented and md.gamma_d[0, 0] == 2.0
+    assert md.crm[0, 0] == -2.0 and md.proj_radius.tolist() == [0.0, 0.0, 3.0, 0.0, 0.0]
+    assert sc.xm0.tolist() == [0.5]
+    # P_l is solved from A_m + L: (-4 - 2) P + P (-4 - 2) = -1
+    assert sc.controller.P_l[0, 0] == pytest.approx(1.0 / 12.0)
+    path.write_text(text.replace('initial = "nominal"\n', 'initial = "nominal"\nprojection = "big"\n'))
+    with pytest.raises(ScenarioError, match="controller.projection"):
+        load_scenario(path)

@@ -42,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
 
     sc = load_scenario(args.scenario)
     ref = sc.reference
-    kwargs = {"t": ref.t, "u_ref": ref.u_ref, "w": ref.w, "x0": sc.x0, "solver": sc.solver}
+    kwargs = {"t": ref.t, "u_ref": ref.u_ref, "w": ref.w, "x0": sc.x0, "xm0": sc.xm0, "solver": sc.solver}
     if sc.has_state_reference:
         kwargs["x_ref"] = ref.x_ref
     act = sc.actuators

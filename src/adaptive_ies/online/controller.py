@@ -60,6 +60,7 @@ from .kernel import (
     state_offsets,
     step_core,
 )
+from .supervisor import SupervisorRecord, SupervisorSettings
 from .state import (
     FAULT_KINDS,
     MODES,
@@ -169,7 +170,7 @@ class OnlineController:
     """
 
     def __init__(self, controller: Controller, faults: FaultSettings = FaultSettings(), *, x_r0: Any = None,
-                 engine: str = "auto", rtol: float = 1e-8):
+                 engine: str = "auto", rtol: float = 1e-8, supervisor: SupervisorSettings | None = None):
         if not isinstance(controller, Controller):
             raise ValidationError(f"OnlineController: expected a Controller, got {type(controller).__name__}")
         if not isinstance(faults, FaultSettings):
@@ -213,6 +214,14 @@ class OnlineController:
                         deadzone=on("has_dead_zone"), proj=on("has_projection"), crm=on("has_crm"),
                         aug=on("augmented"))
         self._no_u = np.zeros(m)
+        if supervisor is not None and not isinstance(supervisor, SupervisorSettings):
+            raise ValidationError(f"supervisor: expected SupervisorSettings, got {type(supervisor).__name__}")
+        self._sup = None if supervisor is None else supervisor.resolved(n)
+        #: The supervisor's record (None without a supervisor); see :mod:`adaptive_ies.online.supervisor`.
+        self.supervisor = None if supervisor is None else SupervisorRecord()
+        md = controller.mods
+        self._theta_nominal = (md.proj_centre if md is not None else np.asarray(controller.theta0, float)).reshape(-1)
+        self._adapted = np.tile(np.asarray(controller.adapt_mask) != 0, m)
         self._out = np.zeros(m)
         self._phi = np.zeros(p)
         self._none_x = np.zeros(n)
@@ -334,7 +343,39 @@ class OnlineController:
         if code:
             name, value = ("x_ref", x_ref) if code == BAD_X_REF else ("u_ref", u_ref)
             raise ValidationError(f"{name}: contains a non-finite value ({list(np.ravel(value))}); give finite numbers")
+        if self._sup is not None and not self.supervisor.tripped and S[HAS_E] and S[MODE] == 0.0:
+            self._supervise(t)
         return self._out
+
+    def _supervise(self, t: float) -> None:
+        """Leave the adaptive law for the nominal controller when this call left the safe set."""
+        S, off, n = self._S, self._off, self.n
+        max_error, max_theta = self._sup
+        e = S[off["x_good"]:off["x_good"] + n] - S[off["x_r"]:off["x_r"] + n]
+        th = S[off["theta"]:off["theta"] + self.m * self.q]
+        dist = float(np.linalg.norm((th - self._theta_nominal)[self._adapted]))
+        reason = ""
+        if np.any(~(np.abs(e) <= max_error)):
+            i = int(np.argmax(np.abs(e) / max_error))
+            reason = f"tracking error of state {i} is {e[i]:.4g}, beyond the safe bound {max_error[i]:.4g}"
+        elif not dist <= max_theta:
+            reason = f"||Theta - Theta_nominal|| = {dist:.4g}, beyond the safe bound {max_theta:.4g}"
+        if not reason:
+            return
+        # the nominal controller from now on: nominal gains, adaptation frozen
+        th[:] = self._theta_nominal
+        self._C[4] = 0.0
+        xi = S[off["xi"]:off["xi"] + self.q]
+        self._out[:] = self._theta_nominal.reshape(self.m, self.q) @ xi
+        S[off["u"]:off["u"] + self.m] = self._out
+        self.supervisor.tripped = True
+        self.supervisor.events.append({"t": float(t), "reason": reason, "action": "nominal controller, adaptation frozen"})
+
+    def rearm(self) -> None:
+        """Resume adaptation after the supervisor took over (from the nominal gains)."""
+        if self.supervisor is not None and self.supervisor.tripped:
+            self.supervisor.tripped = False
+            self._C[4] = float(self.controller.adaptive)
 
     # ------------------------------------------------------------------ checkpoints
     def _get_state(self) -> ControllerState:

@@ -168,6 +168,7 @@ def simulate_sampled(
     w: Any = None,
     actuators: Any = None,
     xm0: Any = None,
+    supervisor: Any = None,
     max_step: float = 0.25,
     keep_trajectories: bool = True,
     divergence_bound: float = 1e8,
@@ -189,6 +190,9 @@ def simulate_sampled(
         the reference carries them); linear between samples for the plant.
     xm0 : array_like (n,), optional
         Initial reference-model state of every controller (the first measurement if omitted).
+    supervisor : SupervisorSettings, optional
+        The controllers' safe set (:mod:`adaptive_ies.online.supervisor`); each run's record is in
+        ``extra["supervisor"]``.
     actuators : Actuators, optional
         The inputs' actuators (:class:`~adaptive_ies.models.actuators.Actuators`): at each sample
         the controller's command ``u_cmd`` passes the lag (exact over the sample period), the rate
@@ -230,7 +234,7 @@ def simulate_sampled(
     w_at = (lambda k: w[k]) if kw else (lambda k: None)  # noqa: E731
     if xref.shape[1] != n or uref.shape[1] != m:
         raise ValidationError(f"reference has {xref.shape[1]} states and {uref.shape[1]} inputs; the plants have {n} and {m}")
-    ctls = [OnlineController(c, faults, x_r0=xm0) for c in controllers]
+    ctls = [OnlineController(c, faults, x_r0=xm0, supervisor=supervisor) for c in controllers]
     act = actuators
     if act is not None:
         if not hasattr(act, "kernel_arrays") or np.size(act.lower) != m:
@@ -294,7 +298,8 @@ def simulate_sampled(
                 state_names=plants[i].model.state_names, input_names=plants[i].model.input_names,
                 theta_labels=controllers[i].labels, theta_ideal=controllers[i].theta_ideal,
                 controller=controllers[i].name,
-                extra={"faults": ctls[i].faults, "sampled": True, **({"u_cmd": U_cmd[i]} if act is not None else {})},
+                extra={"faults": ctls[i].faults, "sampled": True, **({"u_cmd": U_cmd[i]} if act is not None else {}),
+                       **({"supervisor": ctls[i].supervisor.to_dict()} if ctls[i].supervisor is not None else {})},
             )
             for i in range(b)
         ]
