@@ -304,3 +304,41 @@ def test_scenario_keys_reach_the_law(tmp_path):
     path.write_text(text.replace('initial = "nominal"\n', 'initial = "nominal"\nprojection = "big"\n'))
     with pytest.raises(ScenarioError, match="controller.projection"):
         load_scenario(path)
+
+
+# ------------------------------------------------------------------------------- lagged actuators
+def test_lagged_rate_limited_actuators_match_a_hand_written_loop():
+    # a stable scalar plant (a_p = -0.5) with the augmented error and u through a lag tau = 0.5 s,
+    # rate 2 /s, |u| <= 3: the actuator is a state du/dt = clamp((u_cmd - u)/tau, -rate, rate), held
+    # in the limits; the oracle is written out by hand (DOP853: explicit steps take the kinks)
+    from scipy.integrate import solve_ivp
+
+    plant, ctl = _scalar(a_p=-0.5, settings=dict(augmented_error=True, gamma_d=1.0), theta=(1.0, 0.0))
+    t = np.linspace(0.0, 30.0, 3001)
+    r = 5.0 * np.sin(0.5 * t)
+    act = Actuators(lower=[-3.0], upper=[3.0], rate=[2.0], tau=[0.5])
+
+    def rhs(tt, y):
+        x, xm, k, th, ed, kd, u = y
+        rr = np.interp(tt, t, r)
+        u_cmd = k * rr + th * x
+        du = u - u_cmd
+        e_u = (x - xm) - ed
+        d = min(max((u_cmd - u) / 0.5, -2.0), 2.0)
+        if (u >= 3.0 and d > 0) or (u <= -3.0 and d < 0):
+            d = 0.0
+        return [-0.5 * x + u, -xm + rr, -0.1 * e_u * rr, -0.1 * e_u * x, -ed + kd * du, du * e_u, d]
+
+    sol = solve_ivp(rhs, (0.0, 30.0), [0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0], method="DOP853", t_eval=t, rtol=1e-10,
+                    atol=1e-12)
+    res = simulate(plant, ctl, t=t, u_ref=r[:, None], x0=[0.0], actuators=act, solver=TIGHT)
+    np.testing.assert_allclose(res.u[:, 0], sol.y[6], atol=2e-6)
+    np.testing.assert_allclose(res.x[:, 0], sol.y[0], atol=2e-6)
+    np.testing.assert_allclose(res.theta[:, 0, 0], sol.y[2], atol=2e-6)
+    np.testing.assert_allclose(res.extra["u_cmd"][:, 0], sol.y[2] * r + sol.y[3] * sol.y[0], atol=2e-5)
+    rate = np.abs(np.diff(res.u[:, 0]) / np.diff(t))
+    assert rate.max() <= 2.0 * (1 + 1e-6) and np.max(np.abs(res.u)) <= 3.0 + 1e-6
+    assert rate.max() > 1.99 and np.max(np.abs(res.extra["u_cmd"])) > 4.0  # rate and magnitude limits active
+    # a rate limit without a lag has no continuous-time meaning here: refused, with the way out
+    with pytest.raises(ValidationError, match="rate limit without a lag"):
+        simulate(plant, ctl, t=t, u_ref=r[:, None], actuators=Actuators(lower=[-10.0], upper=[10.0], rate=[4.0]))

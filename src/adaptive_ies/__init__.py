@@ -4,6 +4,7 @@ The names below are the public API; submodules hold the rest (``adaptive_ies.con
 ``adaptive_ies.studies.study``, ``adaptive_ies.models.identification``, ...).
 """
 
+from . import _jit_cache  # noqa: F401  (first: it clears a stale numba cache before anything loads from it)
 from .control.design import check_assumptions, controllability
 from .control.lqr import LQRTracker, lqr, lyap
 from .control.mrac import (

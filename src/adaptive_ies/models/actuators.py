@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba.extending import register_jitable
 
 from ..exceptions import ValidationError
 
@@ -325,17 +326,24 @@ def actuator_rate(u, u_cmd, lower, upper, rate, tau, out):
         Written with ``du/dt`` [input units / s].
     """
     for i in range(u.shape[0]):
-        if tau[i] > 0.0:
-            d = (u_cmd[i] - u[i]) / tau[i]
-            if d > rate[i]:
-                d = rate[i]
-            elif d < -rate[i]:
-                d = -rate[i]
-            if (u[i] >= upper[i] and d > 0.0) or (u[i] <= lower[i] and d < 0.0):
-                d = 0.0
-            out[i] = d
-        else:
-            out[i] = 0.0
+        out[i] = lag_rate(u[i], u_cmd[i], lower[i], upper[i], rate[i], tau[i])
+
+
+@register_jitable
+def lag_rate(u, u_cmd, lower, upper, rate, tau):
+    """``du/dt`` of one lagged input: ``(u_cmd - u) / tau`` within ``+- rate``, 0 where it would
+    push ``u`` past a limit it has reached (0 for ``tau == 0``: no dynamics). Scalars; the one
+    definition :func:`actuator_rate` and the closed loop's equations use."""
+    if tau <= 0.0:
+        return 0.0
+    d = (u_cmd - u) / tau
+    if d > rate:
+        d = rate
+    elif d < -rate:
+        d = -rate
+    if (u >= upper and d > 0.0) or (u <= lower and d < 0.0):
+        d = 0.0
+    return d
 
 
 def apply_actuators(actuators: Actuators, t: Any, u_cmd: Any, u0: Any | None = None) -> np.ndarray:

@@ -42,7 +42,7 @@ from ..control.mrac import Controller
 from ..validation import as_step_time
 from ..exceptions import ValidationError
 from ..control.modifications import none_packed
-from ..simulation.equations import AUG, EXTERNAL, O_LO, W_SIZE, flags, layout
+from ..simulation.equations import AUG, EXTERNAL, O_LO, W_SIZE, flags, layout, run_constants
 from ..simulation.loop import basis_plan
 from .kernel import (
     BAD_X_REF,
@@ -207,8 +207,8 @@ class OnlineController:
         # the law's modifications: run constants of the work vector and flags, as in the continuous loop
         md = controller.mods
         packed = none_packed(n, m, q) if md is None else md.packed()
-        self._W[int(self._I[O_LO]):int(self._I[W_SIZE])] = np.concatenate([np.full(m, -np.inf), np.full(m, np.inf),
-                                                                            packed])
+        self._W[int(self._I[O_LO]):int(self._I[W_SIZE])] = run_constants(np.full(m, -np.inf), np.full(m, np.inf),
+                                                                           np.full(m, np.inf), np.zeros(m), packed)
         on = (lambda name: False) if md is None else (lambda name: bool(getattr(md, name)))  # noqa: E731
         self._F = flags(adaptive=controller.adaptive, leaky=self._sigma != 0.0, emod=on("has_e_mod"),
                         deadzone=on("has_dead_zone"), proj=on("has_projection"), crm=on("has_crm"),

@@ -30,7 +30,7 @@ from scipy.integrate import solve_ivp
 from ..exceptions import ValidationError
 from ..models.basis import Basis
 from . import kernel as kn
-from .equations import ACC_SIZE, EXTERNAL, O_LO, W_SIZE, acc_layout, flags, layout
+from .equations import ACC_SIZE, EXTERNAL, O_LO, W_SIZE, acc_layout, flags, layout, run_constants
 from .integrate import SolverOptions, divergence_cause, state_scale
 from .loop import Loop, basis_plan
 from .metrics import Metrics
@@ -147,9 +147,10 @@ def run_loop(loop: Loop, t: np.ndarray, *, target_is_ref: bool = True, keep_traj
         Method and tolerances.
     engine : {"auto", "numba", "python"}
         See the module docstring.
-    limits : tuple of two arrays (m,), optional
-        Actuator magnitude limits ``(lower, upper)``: the applied input is
-        ``clip(Theta xi, lower, upper)`` in the plant, the metrics and the stored ``u``.
+    limits : tuple of two or four arrays (m,), optional
+        Actuators ``(lower, upper[, rate, tau])``: the applied input is ``clip(Theta xi, lower, upper)``
+        in the plant, the metrics and the stored ``u``, or for inputs with a lag ``tau > 0`` the
+        actuator's state, ``du/dt = clamp((u_cmd - u) / tau, -rate, rate)`` within the limits.
     """
     which = resolve_engine(engine, loop, solver)
     return _Run(loop, t, target_is_ref, keep_trajectories, solver, limits).go(which)
@@ -174,16 +175,21 @@ class _Run:
         self.plan, self.pplan = loop.plan, loop.plant_plan
         has_d = loop.disturbance is not None
         self.clip = limits is not None
-        lo, hi = (np.full(m, -np.inf), np.full(m, np.inf)) if limits is None else limits
-        # the run constants of the work vector: limits, then the law's modifications
-        lims = np.concatenate([np.broadcast_to(lo, (m,)), np.broadcast_to(hi, (m,))])
-        self.lim = np.ascontiguousarray(np.hstack([np.tile(lims, (b, 1)), loop.mods]), dtype=float)
+        if limits is None:
+            limits = (np.full(m, -np.inf), np.full(m, np.inf))
+        lo, hi = (np.broadcast_to(np.asarray(v, dtype=float), (m,)) for v in limits[:2])
+        rate, tau = ((np.broadcast_to(np.asarray(v, dtype=float), (m,)) for v in limits[2:]) if len(limits) > 2
+                     else (np.full(m, np.inf), np.zeros(m)))
+        self.lag = bool(np.any(tau > 0))
+        # the run constants of the work vector: actuators, then the law's modifications
+        self.lim = np.stack([run_constants(lo, hi, rate, tau, loop.mods[i]) for i in range(b)])
+        self.z0 = np.hstack([loop.z0, np.zeros((b, m))]) if self.lag else loop.z0  # lagged actuators' states
         self.I = layout(n, m, loop.basis.size, loop.BrTheta.shape[2], loop.E.shape[2])
         mf = loop.mod_flags
         self.F = np.stack([flags(has_nl=bool(loop.has_nonlinearity[i]), adaptive=bool(loop.adaptive[i]),
                                  same_basis=loop.same_basis, has_d=has_d, clip=self.clip, emod=bool(mf[i, 0]),
                                  deadzone=bool(mf[i, 1]), proj=bool(mf[i, 2]), crm=bool(mf[i, 3]),
-                                 aug=bool(mf[i, 4])) for i in range(b)])
+                                 aug=loop.augmented, lag=self.lag) for i in range(b)])
 
     def signals(self) -> tuple[np.ndarray, ...]:
         """``(t, x_ref, slopes, u_ref, slopes, w, slopes)`` on the grid (functions give zeros: hooks evaluate them)."""
@@ -226,7 +232,7 @@ class _Run:
         lp = self.loop
         f = np.ascontiguousarray
         key = (int(lp.same_basis), int(np.any(lp.has_nonlinearity)), int(np.any(np.asarray(lp.sigma) != 0)),
-               int(self.clip)) + tuple(int(v) for v in lp.mod_flags.any(axis=0))
+               int(self.clip)) + tuple(int(v) for v in lp.mod_flags.any(axis=0)) + (int(self.lag),)
         plans = (tuple(int(v) for v in self.plan.ravel()), tuple(int(v) for v in self.pplan.ravel()))
         run_one = kn.compiled_driver(tuple(int(v) for v in self.I) + key, plans)
         # the compiled driver adapts every run: a fixed controller's G and sigma are zero there
@@ -235,7 +241,7 @@ class _Run:
         sigma = np.where(fixed, 0.0, np.asarray(lp.sigma, dtype=float))
         sig = self.signals()
         A, B, E, D, BrTh, Am = f(lp.A), f(lp.B), f(lp.E), f(lp.D), f(lp.BrTheta), f(lp.A_m)
-        mask, Kr, Bm, dm, Em, z0 = f(lp.mask), f(lp.K_r), f(lp.B_m), f(lp.d_m), f(lp.E_m), f(lp.z0)
+        mask, Kr, Bm, dm, Em, z0 = f(lp.mask), f(lp.K_r), f(lp.B_m), f(lp.d_m), f(lp.E_m), f(self.z0)
         rtol, atol = float(self.solver.rtol), float(self.solver.atol)
 
         def one(i: int) -> None:
@@ -256,7 +262,7 @@ class _Run:
         lp = self.loop
         hooks = self.hooks(i)
         drv = kn.Interpreted(hooks)
-        drv.run(self.signals(), self.constants(i), lp.K_r[i], lp.B_m[i], lp.d_m[i], lp.E_m[i], lp.z0[i].copy(),
+        drv.run(self.signals(), self.constants(i), lp.K_r[i], lp.B_m[i], lp.d_m[i], lp.E_m[i], self.z0[i].copy(),
                 self.I, self.F[i], float(self.bound[i]), float(self.solver.rtol), float(self.solver.atol), self.max_steps,
                 self.span, self.target_is_ref, self.acc[i], self.status[i], self.keep, self.outs_of(i),
                 np.zeros(lp.n), self.lim[i])
@@ -269,7 +275,7 @@ class _Run:
         P, sig, I, F = self.constants(i), self.signals(), self.I, self.F[i]
         W = np.zeros(int(I[W_SIZE]))
         W[int(I[O_LO]):] = self.lim[i]
-        size, nt = lp.size, t.size
+        size, nt = self.z0.shape[1], t.size
         Brd, out = np.zeros(lp.n), np.empty((1, size))
         bound = float(self.bound[i])
 
@@ -284,7 +290,7 @@ class _Run:
 
         blowup.terminal = True  # type: ignore[attr-defined]
         with np.errstate(all="ignore"):
-            sol = solve_ivp(fun, (float(t[0]), float(t[-1])), lp.z0[i], method=opt.method, t_eval=t, rtol=opt.rtol,
+            sol = solve_ivp(fun, (float(t[0]), float(t[-1])), self.z0[i], method=opt.method, t_eval=t, rtol=opt.rtol,
                             atol=opt.atol, events=blowup)
         got = sol.y.shape[1] if sol.y.size else 0
         Z = np.empty((nt, size))
@@ -292,7 +298,7 @@ class _Run:
         if got < nt or sol.status != 0:
             self.status[i, 0], self.status[i, 3] = -1, float(sol.t[-1]) if sol.t.size else float(t[0])
             self._scipy_message = f"{opt.method} stopped ({sol.message})"
-            Z[got:] = Z[got - 1] if got else lp.z0[i]
+            Z[got:] = Z[got - 1] if got else self.z0[i]
         outs = self.outs_of(i)
         for k in range(nt):
             z = np.ascontiguousarray(Z[k])
@@ -321,7 +327,7 @@ class _Run:
         if self.keep:
             ox, oxr, otg, ou, oth, ouc = self.outs
             traj = {"x": ox, "x_r": oxr, "target": otg, "u": ou, "theta": oth.reshape(b, N, lp.m, lp.q)}
-            if self.clip:
+            if self.clip or self.lag:
                 traj["u_cmd"] = ouc
         ce = acc[:, lay["ce"]]
         return BatchOutput(acc[:, lay["abs_sum"]] / N, acc[:, lay["itae"]].copy(), ce[:, 0].copy(), ce[:, 1].copy(),

@@ -9,8 +9,9 @@ compiled by numba (``cache=True``); the test oracle (``tests/oracle.py``) is wri
 * plant ``dx/dt = A x + B u + E w + D + B_r theta_nl phi_p(x) + B_r d``
 * reference model ``dx_r/dt = A_m x_r + f [- L (x - x_r)]``, ``f = B_m r + d_m + E_m w``,
   ``r = K_r x_ref + u_ref`` (the bracket: closed-loop reference model)
-* regressor ``xi = [r; phi(x); x; 1; w]`` and control law ``u = Theta xi`` (clipped to the
-  actuators' limits when they are given)
+* regressor ``xi = [r; phi(x); x; 1; w]`` and control law ``u_cmd = Theta xi``; the applied ``u``
+  is ``u_cmd`` clipped to the actuators' limits, or, for an actuator with a lag, its state with
+  ``du/dt = clamp((u_cmd - u) / tau, -rate, rate)`` held in ``[lower, upper]``
 * adaptation ``dTheta/dt = -(G e) (mask * xi)^T - sigma Theta``, ``G = Gamma B_r^T P_l``, ``e = x - x_r``,
   with the modifications of :mod:`adaptive_ies.control.modifications` (leakage centre,
   e-modification, dead-zone, projection, augmented error ``e_u = e - e_D``)
@@ -26,17 +27,19 @@ int array ``(p, 2)`` of ``(kind, state index)`` per feature (kinds below); a fea
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
 
 from ..control.projection import projection_block
+from ..models.actuators import lag_rate
 
 __all__ = [
     "SIN", "COS", "IDENTITY", "CONSTANT", "EXTERNAL", "ACC_SIZE", "layout", "flags", "features", "regressor",
     "control_input", "plant_rhs", "command", "forcing", "reference_rhs", "gain_error", "adaptation_rhs",
     "loop_rhs", "accumulate", "acc_layout", "actuator_limits", "crm_term", "adaptation_error", "dead_zone_scale",
-    "leak_rate", "project_blocks", "augmented_rhs", "aug_size",
+    "leak_rate", "project_blocks", "augmented_rhs", "aug_size", "lag_rhs", "run_constants",
 ]
 
 # feature kinds of a basis plan
@@ -60,23 +63,36 @@ inline = njit(cache=True, forceinline=True)
 # atomic reference count (measured: 44 % of the time).
 N_, M_, P_, PP_, K_, Q_ = range(6)
 (O_R, O_XI, O_U, O_PHIP, O_GE, O_W, O_TG, O_R0, O_RS, O_F0, O_FS, O_W0, O_WS, O_UC, O_EA, O_XC, O_X0, O_XS,
- O_LO, O_HI, O_TL, O_TP, O_L, O_BR, O_PB, O_GD, O_E0, O_RAD, O_PAR, W_SIZE) = range(6, 36)
-I_SIZE = 36
+ O_LO, O_HI, O_RATE, O_TAU, O_TL, O_TP, O_L, O_BR, O_PB, O_GD, O_E0, O_RAD, O_PAR, W_SIZE) = range(6, 38)
+I_SIZE = 38
 #: the scalars at ``O_PAR``: e-modification gain, projection boundary layer
 MU, EPS = 0, 1
 # the run's flags, a separate int vector F
-HAS_NL, ADAPTIVE, SAME_BASIS, HAS_D, LEAKY, CLIP, EMOD, DEADZONE, PROJ, CRM, AUG = range(11)
+HAS_NL, ADAPTIVE, SAME_BASIS, HAS_D, LEAKY, CLIP, EMOD, DEADZONE, PROJ, CRM, AUG, LAG = range(12)
 
 
 def flags(*, has_nl: bool = False, adaptive: bool = False, same_basis: bool = False, has_d: bool = False,
           leaky: bool = True, clip: bool = False, emod: bool = False, deadzone: bool = False, proj: bool = False,
-          crm: bool = False, aug: bool = False) -> np.ndarray:
+          crm: bool = False, aug: bool = False, lag: bool = False) -> np.ndarray:
     """The flag vector ``F``: a plant nonlinearity, adaptation, shared bases, a disturbance ``B_r d``,
     sigma-modification (``leaky``: the ``sigma Theta`` term is evaluated), actuator magnitude limits
     (``clip``: the applied input is ``u = clip(Theta xi, lower, upper)``), and the law's
     modifications (:mod:`adaptive_ies.control.modifications`): e-modification, dead-zone,
-    projection, closed-loop reference model, augmented error."""
-    return np.array([has_nl, adaptive, same_basis, has_d, leaky, clip, emod, deadzone, proj, crm, aug], dtype=np.int64)
+    projection, closed-loop reference model, augmented error; and lagged actuators (``lag``: the
+    applied inputs with ``tau > 0`` are states of the loop)."""
+    return np.array([has_nl, adaptive, same_basis, has_d, leaky, clip, emod, deadzone, proj, crm, aug, lag],
+                    dtype=np.int64)
+
+
+def run_constants(lower: Any, upper: Any, rate: Any, tau: Any, mods: np.ndarray) -> np.ndarray:
+    """The run constants of the work vector (from ``O_LO`` on): actuator limits, rates and lags
+    (m each), then the law's packed modifications (:meth:`Modifications.packed
+    <adaptive_ies.control.modifications.Modifications.packed>`)."""
+    return np.ascontiguousarray(np.concatenate([np.ravel(lower), np.ravel(upper), np.ravel(rate), np.ravel(tau),
+                                                np.ravel(mods)]), dtype=float)
+
+
+
 
 
 def layout(n: int, m: int, p: int, pp: int, k: int) -> np.ndarray:
@@ -87,7 +103,7 @@ def layout(n: int, m: int, p: int, pp: int, k: int) -> np.ndarray:
     at = 0
     for slot, size in ((O_R, m), (O_XI, q), (O_U, m), (O_PHIP, max(pp, 1)), (O_GE, m), (O_W, k), (O_TG, n),
                        (O_R0, m), (O_RS, m), (O_F0, n), (O_FS, n), (O_W0, k), (O_WS, k), (O_UC, m), (O_EA, n),
-                       (O_XC, n), (O_X0, n), (O_XS, n), (O_LO, m), (O_HI, m), (O_TL, m * q), (O_TP, m * q),
+                       (O_XC, n), (O_X0, n), (O_XS, n), (O_LO, m), (O_HI, m), (O_RATE, m), (O_TAU, m), (O_TL, m * q), (O_TP, m * q),
                        (O_L, n * n), (O_BR, n * m), (O_PB, n * m), (O_GD, m * m), (O_E0, n), (O_RAD, 5), (O_PAR, 2)):
         I[slot] = at
         at += size
@@ -146,17 +162,30 @@ def control_input(th, tho, W, I):
 
 
 @jit
-def actuator_limits(W, I, F):
-    """The applied input: ``u`` in ``W`` clipped to the actuators' ``[lower, upper]`` (when ``F[CLIP]``).
-
-    The command before the limits is kept at ``O_UC`` (the augmented error's ``du = u - u_cmd``).
+def actuator_limits(W, I, F, z, uo):
+    """The applied input from the command ``u_cmd`` in ``W[O_U:]`` (kept at ``O_UC``, the augmented
+    error's ``du = u - u_cmd``): clipped to ``[lower, upper]`` (``F[CLIP]``), or, for an input with a
+    lag (``F[LAG]``, ``tau > 0``), the actuator's state ``z[uo + a]``.
     """
-    if F[CLIP] != 0:
-        o_u, o_uc, o_lo, o_hi = I[O_U], I[O_UC], I[O_LO], I[O_HI]
+    if F[CLIP] != 0 or F[LAG] != 0:
+        o_u, o_uc, o_lo, o_hi, o_tau = I[O_U], I[O_UC], I[O_LO], I[O_HI], I[O_TAU]
+        lag = F[LAG] != 0
         for a in range(I[M_]):
             v = W[o_u + a]
             W[o_uc + a] = v
-            W[o_u + a] = min(max(v, W[o_lo + a]), W[o_hi + a])
+            if lag and W[o_tau + a] > 0.0:
+                W[o_u + a] = z[uo + a]
+            else:
+                W[o_u + a] = min(max(v, W[o_lo + a]), W[o_hi + a])
+
+
+@jit
+def lag_rhs(z, uo, W, I, out, row):
+    """``du/dt`` of the lagged actuators' states ``z[uo:uo+m]`` into ``out[row]`` (0 for inputs without a lag):
+    :func:`~adaptive_ies.models.actuators.lag_rate` of the command at ``O_UC``."""
+    o_uc, o_lo, o_hi, o_rate, o_tau = I[O_UC], I[O_LO], I[O_HI], I[O_RATE], I[O_TAU]
+    for a in range(I[M_]):
+        out[row, uo + a] = lag_rate(z[uo + a], W[o_uc + a], W[o_lo + a], W[o_hi + a], W[o_rate + a], W[o_tau + a])
 
 
 @jit
@@ -372,7 +401,8 @@ def loop_rhs(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W,
         W[o_w + j] = W[o_w0 + j] + dtk * W[o_ws + j]
     regressor(W, I, plan, z, 0)
     control_input(z, 2 * n, W, I)
-    actuator_limits(W, I, F)
+    uo = z.shape[0] - m  # the lagged actuators' states, last in z (when F[LAG])
+    actuator_limits(W, I, F, z, uo)
     if F[HAS_NL] != 0:
         if F[SAME_BASIS] != 0:  # the plant's basis is the controller's: reuse phi(x)
             o_pp, o_xi = I[O_PHIP], I[O_XI]
@@ -394,6 +424,8 @@ def loop_rhs(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W,
     else:
         for idx in range(2 * n, z.shape[0]):
             out[row, idx] = 0.0
+    if F[LAG] != 0:
+        lag_rhs(z, uo, W, I, out, row)
 
 
 def acc_layout(n: int, m: int) -> dict[str, slice]:

@@ -49,6 +49,7 @@ from .equations import (
     O_XS,
     CLIP,
     CRM,
+    LAG,
     O_W,
     O_W0,
     O_WS,
@@ -321,7 +322,7 @@ def record(k, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc):
     n, m = I[N_], I[M_]
     regressor(W, I, plan, z, 0)
     control_input(z, 2 * n, W, I)
-    actuator_limits(W, I, F)
+    actuator_limits(W, I, F, z, z.shape[0] - m)
     accumulate(acc, k, t[k], t[k - 1] if k > 0 else t[k], z, 0, W, I)
     if keep:
         o_tg, o_u, o_uc = I[O_TG], I[O_U], I[O_UC]
@@ -331,7 +332,7 @@ def record(k, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc):
             otg[k, j] = W[o_tg + j]
         for a in range(m):
             ou[k, a] = W[o_u + a]
-        if F[CLIP] != 0:
+        if F[CLIP] != 0 or F[LAG] != 0:
             for a in range(m):
                 ouc[k, a] = W[o_uc + a]
         for c in range(oth.shape[1]):
@@ -362,6 +363,11 @@ def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_step
     for c in range(lim.shape[0]):  # the run's constants: actuator limits and the law's modifications
         W[o_lo + c] = lim[c]
     _sample(0, z, sig, Kr, Bm, dm, Em, I, W, target_is_ref)
+    if F[LAG] != 0:  # lagged actuators start where the first command puts them, within their limits
+        regressor(W, I, plan, z, 0)
+        control_input(z, 2 * I[N_], W, I)
+        for a in range(I[M_]):
+            z[size - I[M_] + a] = min(max(W[I[O_U] + a], W[I[O_LO] + a]), W[I[O_HI] + a])
     record(0, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc)
     A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan = P
     first_loop(z, ks, P, I, F, W, Brd)
@@ -385,7 +391,7 @@ def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_step
 
 
 #: The flags a compiled driver is specialised for, in the order they end its ``layout_key``.
-DRIVER_FLAGS = ("same_basis", "has_nl", "leaky", "clip", "emod", "deadzone", "proj", "crm", "aug")
+DRIVER_FLAGS = ("same_basis", "has_nl", "leaky", "clip", "emod", "deadzone", "proj", "crm", "aug", "lag")
 
 
 @functools.cache

@@ -61,9 +61,10 @@ def simulate_batch(
     arguments. Metrics are streamed, so ``keep_trajectories=False`` keeps memory O(batch).
     ``engine`` picks the compiled driver or the same driver interpreted with Python hooks
     (``"auto"``: compiled where it applies; see :mod:`adaptive_ies.simulation.engine`).
-    ``actuators`` (:class:`~adaptive_ies.models.actuators.Actuators`, magnitude limits only) clips
-    the applied input ``u = clip(Theta xi, lower, upper)``; the command before the limits is then in
-    each run's ``extra["u_cmd"]``.
+    ``actuators`` (:class:`~adaptive_ies.models.actuators.Actuators`) gives the applied input:
+    ``u = clip(Theta xi, lower, upper)``, or for an input with a lag ``tau > 0`` a state with
+    ``du/dt = clamp((u_cmd - u) / tau, -rate, rate)`` held within the limits (a rate limit needs
+    a lag here); the command ``u_cmd`` is then in each run's ``extra["u_cmd"]``.
     """
     plants, controllers = list(plants), list(controllers)
     if not plants:
@@ -76,10 +77,13 @@ def simulate_batch(
         if not hasattr(actuators, "lower") or np.size(actuators.lower) != m:
             raise ValidationError(f"actuators: expected an Actuators object with {m} inputs "
                                   "(adaptive_ies.models.actuators.Actuators)")
-        if np.any(np.isfinite(actuators.rate)) or np.any(np.asarray(actuators.tau) > 0):
-            raise ValidationError("actuators: the continuous simulator applies magnitude limits only; rate limits and "
-                                  "lags need the sampled loop (simulate_sampled) - give rate=inf and tau=0 here")
-        limits = (np.asarray(actuators.lower, float), np.asarray(actuators.upper, float))
+        rate, tau = np.asarray(actuators.rate, float), np.asarray(actuators.tau, float)
+        if np.any(np.isfinite(rate) & (tau <= 0)):
+            bad = [actuators.names[i] if actuators.names else str(i) for i in np.flatnonzero(np.isfinite(rate) & (tau <= 0))]
+            raise ValidationError(f"actuators: input(s) {', '.join(bad)} have a rate limit without a lag; in continuous "
+                                  "time a rate limit acts through a lag - give tau > 0 (the actuator's time constant), "
+                                  "or rate=inf, or use the sampled loop (simulate_sampled), which applies it per sample")
+        limits = (np.asarray(actuators.lower, float), np.asarray(actuators.upper, float), rate, tau)
     out = run_loop(loop, t, target_is_ref=has_ref, keep_trajectories=keep_trajectories, solver=solver, engine=engine,
                    limits=limits)
     b = loop.batch
@@ -140,8 +144,9 @@ def simulate(
     engine : {"auto", "numba", "python"}
         Compiled driver, or the same driver interpreted (see :mod:`adaptive_ies.simulation.engine`).
     actuators : Actuators, optional
-        Magnitude limits of the inputs: the plant receives ``clip(Theta xi, lower, upper)`` (rate
-        limits and lags need :func:`~adaptive_ies.online.sampled.simulate_sampled`).
+        The inputs' actuators: the plant receives ``clip(Theta xi, lower, upper)``, or through a
+        first-order lag with its rate limit (see :func:`simulate_batch`);
+        :func:`~adaptive_ies.online.sampled.simulate_sampled` applies them per sample.
     xm0 : array_like, optional
         Initial reference-model state; the plant's ``x0`` by default.
 
