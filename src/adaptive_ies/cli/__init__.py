@@ -18,7 +18,7 @@ from ..exceptions import AdaptiveIESError
 __all__ = ["main", "build_parser"]
 
 #: Sub-command modules, in the order ``--help`` lists them.
-COMMANDS = ("check", "simulate", "reproduce", "tune", "identify", "montecarlo", "replay")
+COMMANDS = ("check", "simulate", "reproduce", "deploy", "tune", "identify", "montecarlo", "replay")
 
 
 class _Parser(argparse.ArgumentParser):

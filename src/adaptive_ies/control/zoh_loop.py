@@ -18,7 +18,7 @@ from ..models.linear import LinearModel
 from ..validation import as_matrix, as_time_grid, as_vector
 from .discrete import zoh
 
-__all__ = ["SampledController", "ZOHRun", "simulate_zoh"]
+__all__ = ["SampledController", "ZOHRun", "is_uniform", "reference_preview", "simulate_zoh"]
 
 
 class SampledController(Protocol):
@@ -51,6 +51,23 @@ class ZOHRun:
     u: np.ndarray
     counts: dict[str, int] = field(default_factory=dict)
     status: list[str] = field(default_factory=list)
+
+
+def reference_preview(t: np.ndarray, arr: np.ndarray, i: int, rows: int, Ts: float, sliced: bool) -> np.ndarray:
+    """Rows of ``arr`` (samples at ``t`` [s]) at ``t[i], t[i] + Ts, ...``: ``rows`` of them, held after ``t[-1]``.
+
+    ``sliced`` (the grid is spaced ``Ts`` apart, see :func:`is_uniform`): a slice of ``arr`` (the rows
+    past the end are left to the controller's padding); otherwise linear interpolation.
+    """
+    if sliced:
+        return arr[i:i + rows]
+    tq = np.minimum(t[i] + Ts * np.arange(rows), t[-1])
+    return np.column_stack([np.interp(tq, t, arr[:, j]) for j in range(arr.shape[1])])
+
+
+def is_uniform(t: np.ndarray, Ts: float) -> bool:
+    """True when the sample times ``t`` [s] are spaced ``Ts`` apart (to 1e-9 relative)."""
+    return bool(np.allclose(np.diff(t), Ts, rtol=1e-9, atol=0.0))
 
 
 def _samples(name: str, value: Any, T: int, cols: int) -> np.ndarray:
@@ -102,16 +119,10 @@ def simulate_zoh(controller: SampledController, plant: LinearModel, t: Any, x_re
     u = np.empty((T - 1, m))
     horizon = int(getattr(controller, "N", 0)) if preview else 0
     Ts = float(getattr(controller, "Ts", 0.0))
-    # previews are slices of the sample arrays when the grid is the controller's period, else interpolated
-    sliced = horizon == 0 or bool(np.allclose(np.diff(t), Ts, rtol=1e-9, atol=0.0))
+    sliced = horizon == 0 or is_uniform(t, Ts)
 
     def window(arr: np.ndarray | None, i: int, rows: int) -> np.ndarray | None:
-        if arr is None:
-            return None
-        if sliced:
-            return arr[i:i + rows]
-        tq = np.minimum(t[i] + Ts * np.arange(rows), t[-1])
-        return np.column_stack([np.interp(tq, t, arr[:, j]) for j in range(arr.shape[1])])
+        return None if arr is None else reference_preview(t, arr, i, rows, Ts, sliced)
 
     cache: dict[float, Any] = {}
     status: list[str] = []

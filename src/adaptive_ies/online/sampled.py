@@ -5,10 +5,16 @@
 references at that sample and returns an input; the plant is then integrated continuously to the
 next sample with the input held (zero-order hold) by :class:`PlantStepper`. A hand-written loop
 that calls ``OnlineController.step`` and ``PlantStepper.advance`` gives the same trajectory.
+
+A controller may also be any object with its own ``step(t, x, x_ref, u_ref, *, w=None,
+u_applied=None) -> u`` (the MPC, the PID): :class:`StepControllerLoop` calls it at each sample, with
+the reference preview a controller with a horizon ``N`` and period ``Ts`` asks for and the input the
+plant held since the last sample, so baselines and MRAC run through one loop against the same plant.
 """
 
 from __future__ import annotations
 
+import inspect
 import time as _time
 from collections.abc import Sequence
 from typing import Any
@@ -17,6 +23,7 @@ import numpy as np
 from numba import njit
 
 from ..control.mrac import Controller
+from ..control.zoh_loop import is_uniform, reference_preview
 from ..exceptions import SimulationDivergedError, ValidationError
 from ..models.data import ReferenceTrajectory
 from ..models.plant import Plant
@@ -38,7 +45,7 @@ from ..simulation.results import BatchResult, SimulationResult
 from ..validation import as_scalar
 from .controller import FaultSettings, OnlineController
 
-__all__ = ["PlantStepper", "simulate_sampled"]
+__all__ = ["PlantStepper", "StepControllerLoop", "simulate_sampled"]
 
 
 class PlantStepper:
@@ -158,9 +165,69 @@ def _interpreted_plant_step(st: PlantStepper) -> Any:
     return advance
 
 
+class StepControllerLoop:
+    """A controller with its own ``step()`` (MPC, PID) as one run of :func:`simulate_sampled`.
+
+    At sample ``k`` it calls ``controller.step(t_k, x_k, x_ref, u_ref, w=..., u_applied=...)``:
+    ``x_ref``, ``u_ref`` (and ``w``) are the samples at ``t_k`` or, for a controller with a horizon
+    ``N`` and a period ``Ts``, their preview at ``t_k, t_k + Ts, ...`` (``N + 1`` and ``N`` rows);
+    ``u_applied`` is the input the plant held since the last sample (after the actuators). Keyword
+    arguments the controller's ``step`` does not take are not passed (the PID takes neither).
+
+    Parameters
+    ----------
+    controller : object with ``step``
+        E.g. :class:`~adaptive_ies.control.mpc.MPCController`, :class:`~adaptive_ies.control.pid.PIDController`.
+    t : ndarray (N,)
+        Sample times [s].
+    x_ref, u_ref : ndarray (N, n), (N, m)
+        References at the samples.
+    w : ndarray (N, k), optional
+        Measured exogenous inputs at the samples (passed only to a controller with a model of them).
+    """
+
+    q = 0  # no adaptive parameters to record
+
+    def __init__(self, controller: Any, t: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray, w: np.ndarray | None = None):
+        step = getattr(controller, "step", None)
+        if not callable(step):
+            raise ValidationError(f"simulate_sampled: a controller must be a Controller or have step(t, x, x_ref, "
+                                  f"u_ref); got {type(controller).__name__}")
+        params = inspect.signature(step).parameters
+        self.controller = controller
+        self.name = str(getattr(controller, "name", type(controller).__name__))
+        self._applied = "u_applied" in params
+        self._w = w if ("w" in params and w is not None and getattr(controller, "k", 0)) else None
+        self._t, self._xr, self._ur = t, x_ref, u_ref
+        self._N = int(getattr(controller, "N", 0) or 0)
+        Ts = float(getattr(controller, "Ts", 0.0) or 0.0)
+        self._Ts = Ts
+        self._sliced = self._N == 0 or is_uniform(t, Ts)
+        self.x_r = np.full(x_ref.shape[1], np.nan)
+        self.theta = np.zeros((u_ref.shape[1], 0))
+        self.faults: dict[str, int] = {}
+
+    def _rows(self, arr: np.ndarray, k: int, rows: int) -> np.ndarray:
+        if not self._N:
+            return arr[k]
+        return reference_preview(self._t, arr, k, rows, self._Ts, self._sliced)
+
+    def step(self, k: int, x: np.ndarray, u_applied: np.ndarray | None) -> np.ndarray:
+        """The input to hold from sample ``k``, given the plant state ``x`` there."""
+        N = self._N
+        kw: dict[str, Any] = {}
+        if self._w is not None:
+            kw["w"] = self._rows(self._w, k, N)
+        if self._applied and u_applied is not None:
+            kw["u_applied"] = u_applied
+        self.x_r = self._xr[k]
+        return np.asarray(self.controller.step(float(self._t[k]), x, self._rows(self._xr, k, N + 1),
+                                               self._rows(self._ur, k, N), **kw), dtype=float)
+
+
 def simulate_sampled(
     plants: Sequence[Plant],
-    controllers: Sequence[Controller],
+    controllers: Sequence[Any],
     reference: ReferenceTrajectory,
     *,
     faults: FaultSettings = FaultSettings(),
@@ -176,7 +243,11 @@ def simulate_sampled(
     Parameters
     ----------
     plants, controllers : sequences of equal length
-        One plant and one controller per run (sharing n, m and bases).
+        One plant and one controller per run (sharing n, m and bases). A controller is a
+        :class:`~adaptive_ies.control.mrac.Controller` (run by an
+        :class:`~adaptive_ies.online.controller.OnlineController`) or any object with
+        ``step(t, x, x_ref, u_ref, *, w=None, u_applied=None) -> u`` (run by
+        :class:`StepControllerLoop`; its ``x_r`` in the results is ``x_ref``, its ``theta`` empty).
     reference : ReferenceTrajectory
         The sample times [s] (the controller is called at each) and the references there.
     faults : FaultSettings
@@ -226,7 +297,8 @@ def simulate_sampled(
     w_at = (lambda k: w[k]) if kw else (lambda k: None)  # noqa: E731
     if xref.shape[1] != n or uref.shape[1] != m:
         raise ValidationError(f"reference has {xref.shape[1]} states and {uref.shape[1]} inputs; the plants have {n} and {m}")
-    ctls = [OnlineController(c, faults) for c in controllers]
+    ctls = [OnlineController(c, faults) if isinstance(c, Controller) else StepControllerLoop(c, t, xref, uref, w)
+            for c in controllers]
     act = actuators
     if act is not None:
         if not hasattr(act, "kernel_arrays") or np.size(act.lower) != m:
@@ -239,21 +311,26 @@ def simulate_sampled(
     if not np.all(np.isfinite(x)):
         raise ValidationError("x0: give finite numbers")
     N = t.size
-    q = ctls[0].q
     acc = MetricAccumulator(b, n)
     keep = keep_trajectories
     if keep:
-        X, XR, U, TH = (np.empty((b, N, n)), np.empty((b, N, n)), np.empty((b, N, m)), np.empty((b, N, m, q)))
+        X, XR, U = np.empty((b, N, n)), np.empty((b, N, n)), np.empty((b, N, m))
+        TH = [np.empty((N, m, ctl.q)) for ctl in ctls]
     diverged = np.zeros(b, dtype=bool)
     div_time = np.full(b, np.nan)
     causes = [""] * b
     u = np.zeros((b, m))
+    held = None  # the input each plant held over the last interval (for step() controllers)
     cpu0 = _time.process_time()
     for k in range(N):
         tk = float(t[k])
         xr_k, ur_k = xref[k], uref[k]
         for i, ctl in enumerate(ctls):
-            if not diverged[i]:
+            if diverged[i]:
+                continue
+            if isinstance(ctl, StepControllerLoop):
+                u[i] = ctl.step(k, x[i], None if held is None else held[i])
+            else:
                 u[i] = ctl.step_list(tk, x[i], xr_k, ur_k, w=w_at(k))
         if act is not None:
             U_cmd[:, k] = u
@@ -264,11 +341,12 @@ def simulate_sampled(
                     actuator_step(u_app[i].copy(), u[i].copy(), act_lo, act_hi, act_rate, act_tau,
                                   float(t[k] - t[k - 1]), u_app[i])
             u = u_app.copy()
+        held = u.copy()
         acc.add(tk, x - xr_k, u)
         if keep:
             X[:, k], U[:, k] = x, u
             for i, ctl in enumerate(ctls):
-                XR[i, k], TH[i, k] = ctl.x_r, ctl.theta
+                XR[i, k], TH[i][k] = ctl.x_r, ctl.theta
         if k + 1 < N:
             x_new = stepper.advance(tk, float(t[k + 1]), x, u, w_at(k), w_at(k + 1))
             bad = ~np.all(np.isfinite(x_new) & (np.abs(x_new) <= divergence_bound), axis=1) & ~diverged
@@ -286,13 +364,19 @@ def simulate_sampled(
             SimulationResult(
                 t=t, x=X[i], x_r=XR[i], target=np.asarray(xref), u=U[i], theta=TH[i], metrics=metrics[i],
                 state_names=plants[i].model.state_names, input_names=plants[i].model.input_names,
-                theta_labels=controllers[i].labels, theta_ideal=controllers[i].theta_ideal,
-                controller=controllers[i].name,
-                extra={"faults": ctls[i].faults, "sampled": True, **({"u_cmd": U_cmd[i]} if act is not None else {})},
+                theta_labels=getattr(controllers[i], "labels", ()),
+                theta_ideal=getattr(controllers[i], "theta_ideal", None), controller=_name(ctls[i], controllers[i]),
+                extra={"faults": ctls[i].faults, "sampled": True, **({"u_cmd": U_cmd[i]} if act is not None else {}),
+                       **({"counts": dict(getattr(controllers[i], "counts", {}) or {})}
+                          if isinstance(ctls[i], StepControllerLoop) else {})},
             )
             for i in range(b)
         ]
     return BatchResult(metrics, diverged, div_time, causes, runs, cpu)
+
+
+def _name(loop: Any, controller: Any) -> str:
+    return loop.name if isinstance(loop, StepControllerLoop) else controller.name
 
 
 def simulate_sampled_one(plant: Plant, controller: Controller, reference: ReferenceTrajectory, **kwargs: Any) -> SimulationResult:

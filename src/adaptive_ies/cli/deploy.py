@@ -1,0 +1,51 @@
+"""``adaptive-ies deploy``: the deployment study under the actuators' limits (metrics, figures, report)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``deploy`` sub-command."""
+    p = subparsers.add_parser(
+        "deploy",
+        help="what is deployable on TEDS within the actuators' limits (metrics, figures, report)",
+        description="Run every controller (LQR, MRAC, protected MRAC, MPC) behind the GHX actuators on the "
+                    "paper's and the feasible reference, continuous and at 1 s, at mu = 1.5 and over the sweep "
+                    "of mu from 1.0 to 2.0; write metrics.json, figures and report.md into DIR. Without --data "
+                    "it uses the embedded SYNTHETIC experiment.",
+    )
+    p.add_argument("--data", metavar="CSV", help="TEDS-format CSV, e.g. ../shared/data/teds/experiment_ghx_formatted.csv "
+                   "(default: the embedded synthetic experiment)")
+    p.add_argument("--out", metavar="DIR", default="deploy-out", help="output folder (default: deploy-out)")
+    p.add_argument("--preset", default="tuned", help="LQR and unprotected-MRAC hyper-parameters: 'tuned' (default), "
+                   "'paper' or a preset .json")
+    p.add_argument("--n-samples", type=int, default=None, metavar="N",
+                   help="simulate only the first N samples (quick looks, tests)")
+    p.add_argument("--no-sweep", action="store_true", help="mu = 1.5 only (no sweep over the multiplier)")
+    p.add_argument("--no-tuning", action="store_true", help="skip the tuning grid (no Pareto figure)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Load the data and preset (all validation first), run the study, write DIR atomically."""
+    from ..exceptions import ValidationError
+    from ..models.data import load_teds_csv, synthetic_experiment
+    from ..studies.deploy import SWEEP_MULTIPLIERS, run_deploy, write_deploy
+    from ..studies.study import load_preset
+
+    start = time.perf_counter()
+    # everything that can fail on bad input fails here, before DIR is touched
+    if args.n_samples is not None and args.n_samples < 2:
+        raise ValidationError(f"--n-samples must be at least 2, got {args.n_samples}")
+    preset = load_preset(args.preset)
+    experiment = load_teds_csv(args.data) if args.data else synthetic_experiment()
+    result = run_deploy(experiment, preset=preset, n_samples=args.n_samples,
+                        multipliers=() if args.no_sweep else SWEEP_MULTIPLIERS, tuning=not args.no_tuning,
+                        clock_start=start)
+    files = write_deploy(result, args.out)
+    print(f"wrote {len(files)} files to {args.out} ({experiment.label()}, {time.perf_counter() - start:.1f} s)",
+          file=sys.stderr)
+    return 0

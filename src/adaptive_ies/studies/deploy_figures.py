@@ -1,0 +1,152 @@
+"""Figures of the deployment study: inputs against their limits, tracking, the sweep and the Pareto front.
+
+Every function takes a :class:`~adaptive_ies.studies.deploy.DeployResult` and an output folder,
+writes PNG files with the Agg backend and returns their paths.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["deploy_figures", "pareto_front"]
+
+_STYLE = {"lqr_nominal": ("k", "-"), "lqr_perturbed": ("tab:gray", "-"), "mrac": ("tab:red", "-"),
+          "mrac_protected": ("tab:blue", "-"), "mpc_nominal": ("tab:green", "--"), "mpc_oracle": ("tab:purple", ":")}
+
+
+def pareto_front(points: list[tuple[float, float]]) -> list[int]:
+    """Indices of the points no other point beats in both coordinates (both minimised), by x."""
+    front = [i for i, (x, y) in enumerate(points)
+             if np.isfinite(x) and np.isfinite(y)
+             and not any((x2 <= x and y2 <= y) and (x2 < x or y2 < y) for j, (x2, y2) in enumerate(points) if j != i)]
+    return sorted(front, key=lambda i: points[i][0])
+
+
+def _runs_at(result: Any, ref: str, rate: str) -> tuple[float, dict[tuple[str, str], Any]]:
+    """The kept runs of ``ref`` at ``rate`` for the figure's multiplier: ``(case, controller) -> run``."""
+    mus = sorted({k[3] for k in result.runs if k[1] == ref and k[2] == rate and k[4] != "lqr_nominal"})
+    mu = min(mus, key=lambda m: (abs(m - 1.5) if ref == "paper" else -abs(m - 1.5)))
+    out = {(k[0], k[4]): r for k, r in result.runs.items()
+           if k[1] == ref and k[2] == rate and (k[3] == mu or k[4] == "lqr_nominal")}
+    return mu, out
+
+
+def deploy_figures(result: Any, out_dir: str | Path) -> list[Path]:
+    """Write the study's figures into ``out_dir``; returns the paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .deploy import CASES, CONTROLLERS
+
+    out = Path(out_dir)
+    files: list[Path] = []
+    act = result.actuators
+    for ref in ("paper", "feasible"):
+        mu, runs = _runs_at(result, ref, "1s")
+        some = next(iter(runs.values()))
+        for kind in ("inputs", "tracking"):
+            names = some.input_names if kind == "inputs" else some.state_names
+            fig, axes = plt.subplots(len(names), len(CASES), figsize=(11, 6), sharex=True, squeeze=False)
+            for col, case in enumerate(CASES):
+                for row, label in enumerate(names):
+                    ax = axes[row, col]
+                    if kind == "tracking":
+                        ax.plot(some.t, result.references[ref].x_ref[:, row], color="orange", lw=2.5, alpha=0.6,
+                                label="reference")
+                    for name in CONTROLLERS:
+                        run = runs.get((case, name))
+                        if run is None:
+                            continue
+                        color, ls = _STYLE[name]
+                        y = run.u[:, row] if kind == "inputs" else run.x[:, row]
+                        ax.plot(run.t, y, color=color, ls=ls, lw=0.8, label=name)
+                    if kind == "inputs":
+                        for lim in (act.lower[row], act.upper[row]):
+                            ax.axhline(lim, color="k", lw=1.2, ls="--")
+                    ax.set_ylabel(label)
+                    if row == 0:
+                        ax.set_title(f"{case}, mu = {mu:g}")
+                axes[-1, col].set_xlabel("time [s]")
+            axes[0, 0].legend(fontsize=7, loc="best")
+            what = "applied inputs (dashed: actuator limits)" if kind == "inputs" else "tracking"
+            fig.suptitle(f"{ref} reference, 1 s sampling: {what}")
+            fig.tight_layout()
+            path = out / f"deploy_{kind}_{ref}.png"
+            fig.savefig(path, dpi=110)
+            plt.close(fig)
+            files.append(path)
+    files.append(_sweep_figure(result, out, plt))
+    if result.pareto:
+        files.append(_pareto_figure(result, out, plt))
+    return files
+
+
+def _mean_nmae(nmae: list[Any]) -> float:
+    vals = [v for v in nmae if v is not None]
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+def _sweep_figure(result: Any, out: Path, plt: Any) -> Path:
+    from .deploy import CASES, CONTROLLERS
+
+    sweep = [r for r in result.metrics["sweep"] if r["reference"] == "feasible" and r["rate"] == "1s"]
+    fig, axes = plt.subplots(1, len(CASES), figsize=(11, 4), squeeze=False)
+    for col, case in enumerate(CASES):
+        ax = axes[0, col]
+        for name in CONTROLLERS:
+            if name == "lqr_nominal":
+                continue
+            rows = sorted((r["multiplier"], _mean_nmae(r["nmae"])) for r in sweep if r["case"] == case and r["controller"] == name)
+            if rows:
+                color, ls = _STYLE[name]
+                ax.plot(*zip(*rows), marker="o", ms=3, color=color, ls=ls, label=name)
+        ff = sorted((f["multiplier"], f["feasible_fraction"]) for f in result.metrics["feasibility"]
+                    if f["case"] == case and f["reference"] == "feasible")
+        ax2 = ax.twinx()
+        ax2.plot(*zip(*ff), color="orange", lw=2, alpha=0.5)
+        ax2.set_ylabel("feasible fraction (orange)")
+        ax2.set_ylim(0, 1.05)
+        ax.set_xlabel("multiplier mu")
+        ax.set_ylabel("nMAE, mean of the states (vs clipped lqr_perturbed)")
+        ax.set_title(case)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("feasible reference, 1 s: tracking against the multiplier")
+    fig.tight_layout()
+    path = out / "deploy_sweep.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _pareto_figure(result: Any, out: Path, plt: Any) -> Path:
+    from .deploy import CASES
+
+    fig, axes = plt.subplots(1, len(CASES), figsize=(11, 4), squeeze=False)
+    for col, case in enumerate(CASES):
+        ax = axes[0, col]
+        pts = [(p["cases"][case]["travel_ratio"], _mean_nmae(p["cases"][case]["nmae"])) for p in result.pareto]
+        ax.scatter(*zip(*pts), color="tab:gray", s=18, label="grid point")
+        front = pareto_front(pts)
+        ax.plot([pts[i][0] for i in front], [pts[i][1] for i in front], color="tab:blue", marker="o", label="Pareto front")
+        for p, (x, y) in zip(result.pareto, pts):
+            ax.annotate(f"g={p['gamma']:g}, s={p['sigma']:g}", (x, y), fontsize=6)
+            if p["protected"]:
+                ax.scatter([x], [y], marker="*", s=140, color="tab:red", zorder=5, label="mrac_protected")
+        ax.axvline(2.0, color="k", ls="--", lw=0.8)
+        ax.axhline(0.5, color="k", ls="--", lw=0.8)
+        ax.set_xscale("log")
+        ax.set_xlabel("travel / lqr_nominal's travel (worst input)")
+        ax.set_ylabel("nMAE, mean of the states")
+        ax.set_title(f"{case}, mu = {result.pareto[0]['multiplier']:g}")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("mrac_protected tuning grid (Gamma x sigma), feasible reference, 1 s (dashed: the targets)")
+    fig.tight_layout()
+    path = out / "deploy_pareto.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
