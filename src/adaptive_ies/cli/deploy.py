@@ -33,7 +33,8 @@ def run(args: argparse.Namespace) -> int:
     """Load the data and preset (all validation first), run the study, write DIR atomically."""
     from ..exceptions import ValidationError
     from ..models.data import load_teds_csv, synthetic_experiment
-    from ..studies.deploy import SWEEP_MULTIPLIERS, run_deploy, write_deploy
+    from ..studies.deploy import SWEEP_MULTIPLIERS, run_deploy
+    from ..studies.deploy_report import write_deploy
     from ..studies.study import load_preset
 
     start = time.perf_counter()

@@ -22,14 +22,9 @@ show are kept (mu = 1.5, and the last feasible sweep point of the ``feasible`` r
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from os import PathLike
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -66,7 +61,6 @@ __all__ = [
     "mpc_settings",
     "protected_settings",
     "run_deploy",
-    "write_deploy",
 ]
 
 CASES = ("no_disturbance", "matched_disturbance")
@@ -360,7 +354,7 @@ def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act:
                         if r is None:
                             continue
                         sweep.append({"case": case, "reference": ref, "rate": rate, "multiplier": mu, "controller": n,
-                                      "nmae": r["nmae"], "mae": r["mae"],
+                                      "nmae": r["nmae"], "mae": r["mae"], "cpu_s": r["cpu_s"],
                                       "travel": {k: v["travel"] for k, v in r["inputs"].items()},
                                       "feasible_fraction": r["feasible_fraction"], "diverged": r["diverged"]})
     return _finite({
@@ -464,34 +458,3 @@ def deploy_targets(doc: dict[str, Any], *, elapsed_s: float | None = None, limit
                           "note": "measured up to writing the outputs (the figures and report come after)"}
     return _finite(out)
 
-
-def write_deploy(result: DeployResult, out_dir: str | PathLike[str]) -> list[Path]:
-    """Write ``metrics.json``, the figures (PNG) and ``report.md`` into ``out_dir``, atomically.
-
-    Everything is produced in a temporary folder next to ``out_dir`` and moved in only when
-    complete, so a failure never leaves half-written files in ``out_dir``.
-
-    Returns
-    -------
-    list of Path
-        The files written.
-    """
-    from ..io import write_json
-    from .deploy_figures import deploy_figures
-    from .deploy_report import deploy_report
-
-    out = Path(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        write_json(tmp / "metrics.json", result.metrics)
-        figures = deploy_figures(result, tmp)
-        deploy_report(result.metrics, figures, tmp / "report.md")
-        out.mkdir(parents=True, exist_ok=True)
-        written = []
-        for f in sorted(tmp.iterdir()):
-            os.replace(f, out / f.name)
-            written.append(out / f.name)
-        return written
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)

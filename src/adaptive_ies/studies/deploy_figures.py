@@ -18,11 +18,14 @@ _STYLE = {"lqr_nominal": ("k", "-"), "lqr_perturbed": ("tab:gray", "-"), "mrac":
 
 
 def pareto_front(points: list[tuple[float, float]]) -> list[int]:
-    """Indices of the points no other point beats in both coordinates (both minimised), by x."""
-    front = [i for i, (x, y) in enumerate(points)
-             if np.isfinite(x) and np.isfinite(y)
-             and not any((x2 <= x and y2 <= y) and (x2 < x or y2 < y) for j, (x2, y2) in enumerate(points) if j != i)]
-    return sorted(front, key=lambda i: points[i][0])
+    """Indices of the points (travel ratio, nMAE) no other point beats in both (both minimised), by travel.
+
+    The dominance test is the tuning search's (:func:`~adaptive_ies.studies.tuning.pareto_front`).
+    """
+    from .tuning import pareto_front as front
+
+    rows = [{"objective": y, "worst_nce_ratio": x, "index": i} for i, (x, y) in enumerate(points) if np.isfinite(x)]
+    return [p["index"] for p in front(rows)]
 
 
 def _runs_at(result: Any, ref: str, rate: str) -> tuple[float, dict[tuple[str, str], Any]]:

@@ -5,10 +5,14 @@ Every number in the report is read from the ``metrics.json`` document, so the tw
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
+from os import PathLike
 from pathlib import Path
 from typing import Any
 
-__all__ = ["deploy_report"]
+__all__ = ["deploy_report", "write_deploy"]
 
 #: The paper's numbers (spec section 4), without actuator limits, mu = 1.5: raw MAE of the LQR on the
 #: nominal and on the perturbed plant [kg/s, kW], no disturbance and with theta_lr = I.
@@ -100,13 +104,22 @@ def _sweep_summary(doc: dict[str, Any], ref: str, rate: str) -> list[str]:
     keys = sorted({(r["case"], r["multiplier"]) for r in rows}, key=lambda k: (k[0] != "no_disturbance", k[1]))
     for case, mu in keys:
         by = {r["controller"]: r for r in rows if r["case"] == case and r["multiplier"] == mu}
-        ff = next(iter(by.values()))["feasible_fraction"] if by else None
+        ff = by["lqr_perturbed"]["feasible_fraction"] if "lqr_perturbed" in by else None  # the perturbed plant's
         cells = []
         for n in names:
             r = by.get(n)
             cells.append("" if r is None else ("diverged" if r["diverged"] else _pair(r["nmae"])))
         lines.append(f"| {case} | {mu:g} | {_pct(ff) if ff is not None else '-'} | " + " | ".join(cells) + " |")
     return lines
+
+
+def _cost_ratio(doc: dict[str, Any], case: str, mu: float) -> float:
+    """CPU per run of ``mpc_nominal`` over ``mrac_protected``'s (same case, feasible reference, 1 s)."""
+    rows = {r["controller"]: r for r in doc["sweep"] if r["case"] == case and r["reference"] == "feasible"
+            and r["rate"] == "1s" and r["multiplier"] == mu}
+    cpu = {n: r.get("cpu_s") for n, r in rows.items()}
+    a, b = cpu.get("mpc_nominal"), cpu.get("mrac_protected")
+    return float("nan") if not a or not b else a / b
 
 
 def _plain_words(doc: dict[str, Any]) -> list[str]:
@@ -127,34 +140,50 @@ def _plain_words(doc: dict[str, Any]) -> list[str]:
            f"{PAPER_MAE['lqr_perturbed'][0]} / {PAPER_MAE['lqr_perturbed'][1]}). No controller here does better than "
            "the clipped LQR by more than a few per cent on this reference (tables below): the limits, not the "
            "controller, set the error."), ""]
+    sweep = {(x["case"], x["reference"], x["rate"], x["multiplier"], x["controller"]): x for x in doc["sweep"]}
     nd = feasible_mus["no_disturbance"]
     out.append(f"**Deployable: the `feasible` reference where exact tracking stays in range** (feasible fraction 1 at "
-               f"mu = {', '.join(f'{m:g}' for m in nd) or 'none'} without disturbance, and "
-               f"{', '.join(f'{m:g}' for m in feasible_mus['matched_disturbance']) or 'none'} with it). There the "
-               "clipped LQR keeps a model-error offset and `mrac_protected` removes part of it at 1 s, without "
-               "diverging (sweep table); the MPC with the true model (`mpc_oracle`) shows what is reachable.")
+               f"mu = {', '.join(f'{m:g}' for m in nd) or 'none'} without disturbance, and at mu = "
+               f"{', '.join(f'{m:g}' for m in feasible_mus['matched_disturbance']) or 'none'} with it). At 1 s:")
+    for case, ms in feasible_mus.items():
+        for mu in ms:
+            row = {n: sweep.get((case, "feasible", "1s", mu, n)) for n in ("lqr_perturbed", "mrac_protected",
+                                                                          "mpc_nominal", "mpc_oracle")}
+            parts = [f"{n} MAE {_pair(r['mae'], 3)}" + (f" (nMAE {_pair(r['nmae'])})" if n != "lqr_perturbed" else "")
+                     for n, r in row.items() if r is not None]
+            out.append(f"- {case}, mu = {mu:g}: " + "; ".join(parts) + ".")
+    wins = [(case, mu) for case, ms in feasible_mus.items() for mu in ms
+            if (a := sweep.get((case, "feasible", "1s", mu, "mrac_protected"))) and (
+                b := sweep.get((case, "feasible", "1s", mu, "mpc_nominal"))) and all(x > y for x, y in zip(a["mae"], b["mae"]))]
+    if wins:
+        case, mu = wins[-1]
+        a, b = (sweep[(case, "feasible", "1s", mu, n)]["mae"] for n in ("mrac_protected", "mpc_nominal"))
+        out.append(f"**The MPC a designer could build (`mpc_nominal`, offset-free, nominal model) beats `mrac_protected`** "
+                   f"wherever both track: at {case}, mu = {mu:g} its MAE is {_pair(b, 3)} against {_pair(a, 3)} "
+                   f"({a[0] / b[0]:.0f}x and {a[1] / b[1]:.0f}x smaller), at about "
+                   f"{_cost_ratio(doc, case, mu):.0f}x the computing cost per step.")
     out.append("")
     above = [m for m in mus if m > max(nd, default=1.0)]
     if above:
         mu = above[0]
-        r = {x["controller"]: x for x in doc["sweep"] if x["reference"] == "feasible" and x["rate"] == "1s"
-             and x["case"] == "no_disturbance" and x["multiplier"] == mu}
-        oracle = r.get("mpc_oracle") or {}
-        out.append(f"**Above that the feasible reference is lost too, even though most samples are feasible.** At mu = "
-                   f"{mu:g} exact tracking needs an out-of-range input in only {_pct(1 - feas[('no_disturbance', 'feasible', mu)])} "
-                   "of the samples, but once the valve has saturated in that short stretch the perturbed plant (extra "
-                   "heating, D[1] x mu) drifts to where both inputs sit at their lower limits and cannot come back: "
-                   f"the clipped LQR's MAE is {_pair(r.get('lqr_perturbed', {}).get('mae'), 3)}, "
-                   f"and every controller, the oracle MPC included where it ran ({_pair(oracle.get('nmae'))}), ends "
-                   "at nMAE about 1. A per-sample feasibility check is necessary, not sufficient: the task must also "
-                   "stay recoverable.")
+        lqr = sweep.get(("no_disturbance", "feasible", "1s", mu, "lqr_perturbed")) or {}
+        oracle = sweep.get(("no_disturbance", "feasible", "1s", 1.5, "mpc_oracle")) or {}
+        out.append(f"**Above that the feasible reference is lost as well.** At mu = {mu:g} exact tracking needs an "
+                   f"out-of-range input in {_pct(1 - feas[('no_disturbance', 'feasible', mu)])} of the samples; once the "
+                   "valve has saturated there, the perturbed plant (extra heating, D[1] x mu) drifts to where the "
+                   "inputs sit at their lower limits and does not come back while the reference stays where it is: "
+                   f"the clipped LQR's MAE is {_pair(lqr.get('mae'), 3)}, and at mu = 1.5 even the MPC with the true "
+                   f"model has nMAE {_pair(oracle.get('nmae'))}. A feasible fraction below 1 is enough to lose the "
+                   "task: the share of feasible samples does not measure how recoverable it is.")
         out.append("")
     m1 = c["no_disturbance"]["paper"]["1s"]["controllers"]["mrac"]
-    out.append("**The unprotected tuned MRAC is not deployable.** Its adaptation (Gamma Q_lyap = "
-               f"{doc['preset']['gamma'] * doc['preset']['q_lyap']:.3g}) winds up against the limits: on the paper "
-               f"reference at 1 s it holds PV006 at a limit {_pct(m1['inputs'][next(iter(m1['inputs']))]['time_at_limit'])} "
-               f"of the time and tracks worse than the clipped LQR (nMAE {_pair(m1['nmae'])}). Without the limits "
-               "(issue 11) it needs inputs far outside the range and about 100 Hz.")
+    valve = next(iter(m1["inputs"]))
+    worse = all(v is not None and v > 1 for v in m1["nmae"])
+    out.append("**The unprotected tuned MRAC (clipped) is not what to deploy.** With Gamma Q_lyap = "
+               f"{doc['preset']['gamma'] * doc['preset']['q_lyap']:.3g} on the paper reference at 1 s it holds "
+               f"{valve} at a limit {_pct(m1['inputs'][valve]['time_at_limit'])} of the time, and its nMAE is "
+               f"{_pair(m1['nmae'])}" + (" (worse than the clipped LQR)" if worse else "") + ". Without the limits "
+               "(issue 11) it asks for inputs far outside the range and needs about 100 Hz.")
     out.append("")
     out.append("**Matched disturbance and actuator travel.** Cancelling `B_r theta_lr sin(x)` needs an input that "
                "follows sin(Q_ghx), with Q_ghx in kW: it oscillates whenever Q_ghx moves by a few kW, so any "
@@ -169,7 +198,7 @@ def deploy_report(doc: dict[str, Any], figures: list[Path], path: Path) -> None:
     d = doc["data"]
     lines = [
         "# Deploying adaptive control on TEDS: what the actuators allow", "",
-        (f"Data: {d['source']}{' (SYNTHETIC)' if d['synthetic'] else ''}, {d['n_samples']} samples at {d['dt']:g} s. "
+        (f"Data: {d['source']}, {d['n_samples']} samples at {d['dt']:g} s. "
         f"Actuators: {doc['actuators'].get('names')}, lower {doc['actuators']['lower']}, upper "
         f"{doc['actuators']['upper']}, rate {doc['actuators']['rate']} per s (the `1s` rate applies all of them; "
         "`continuous` the magnitude limits). Cases: `no_disturbance` and `matched_disturbance` with "
@@ -206,3 +235,36 @@ def deploy_report(doc: dict[str, Any], figures: list[Path], path: Path) -> None:
         lines.append("")
     lines += ["## Figures", ""] + [f"![{f.stem}]({f.name})" for f in figures] + [""]
     path.write_text("\n".join(lines), encoding="utf-8")
+
+
+def write_deploy(result: Any, out_dir: str | PathLike[str]) -> list[Path]:
+    """Write a study's ``metrics.json``, figures (PNG) and ``report.md`` into ``out_dir``, atomically.
+
+    ``result`` is a :class:`~adaptive_ies.studies.deploy.DeployResult`.
+
+    Everything is produced in a temporary folder next to ``out_dir`` and moved in only when
+    complete, so a failure never leaves half-written files in ``out_dir``.
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    from ..io import write_json
+    from .deploy_figures import deploy_figures
+
+    out = Path(out_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        write_json(tmp / "metrics.json", result.metrics)
+        figures = deploy_figures(result, tmp)
+        deploy_report(result.metrics, figures, tmp / "report.md")
+        out.mkdir(parents=True, exist_ok=True)
+        written = []
+        for f in sorted(tmp.iterdir()):
+            os.replace(f, out / f.name)
+            written.append(out / f.name)
+        return written
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
