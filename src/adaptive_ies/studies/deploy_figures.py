@@ -136,13 +136,15 @@ def _pareto_figure(result: Any, out: Path, plt: Any) -> Path:
         ax.scatter(*zip(*pts), color="tab:gray", s=18, label="grid point")
         front = pareto_front(pts)
         ax.plot([pts[i][0] for i in front], [pts[i][1] for i in front], color="tab:blue", marker="o", label="Pareto front")
-        for p, (x, y) in zip(result.pareto, pts):
-            ax.annotate(f"g={p['gamma']:g}, s={p['sigma']:g}", (x, y), fontsize=6)
+        for k, (p, (x, y)) in enumerate(zip(result.pareto, pts)):
+            if k in front:  # label the front only: the grid's other points crowd the plot
+                ax.annotate(f"G={p['gamma']:g}, s={p['sigma']:g}", (x, y), fontsize=6)
             if p["protected"]:
                 ax.scatter([x], [y], marker="*", s=140, color="tab:red", zorder=5, label="mrac_protected")
         ax.axvline(2.0, color="k", ls="--", lw=0.8)
         ax.axhline(0.5, color="k", ls="--", lw=0.8)
         ax.set_xscale("log")
+        ax.set_yscale("log")
         ax.set_xlabel("travel / lqr_nominal's travel (worst input)")
         ax.set_ylabel("nMAE, mean of the states")
         ax.set_title(f"{case}, mu = {result.pareto[0]['multiplier']:g}")

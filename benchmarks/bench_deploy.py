@@ -1,0 +1,47 @@
+"""Time ``adaptive-ies deploy`` on the real TEDS experiment (target: at most 120 s, issue 11).
+
+Run from the repository root::
+
+    python benchmarks/bench_deploy.py [--repeat 2]
+
+Prints wall-clock and process CPU seconds of each whole command (data loading, every run, the
+sweep, the tuning grid, figures and report). Timings depend on the machine and on what else runs
+on it: compare only runs made back to back.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "teds" / "experiment_ghx_formatted.csv"
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--repeat", type=int, default=1)
+    args = p.parse_args()
+    if not DATA.exists():
+        print(f"TEDS data not found at {DATA} (see ../shared/data/teds/README.md)", file=sys.stderr)
+        return 2
+    cpu0 = 0.0
+    for k in range(args.repeat):
+        with tempfile.TemporaryDirectory() as tmp:
+            cmd = [sys.executable, "-m", "adaptive_ies", "deploy", "--data", str(DATA), "--out", str(Path(tmp) / "out")]
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True)
+            wall = time.perf_counter() - t0
+        ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = ru.ru_utime + ru.ru_stime
+        print(f"deploy (run {k + 1}): wall {wall:.1f} s, CPU {cpu - cpu0:.1f} s")
+        cpu0 = cpu
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
