@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -11,7 +12,7 @@ from typing import Any
 
 from .exceptions import ValidationError
 
-__all__ = ["atomic_write", "write_json", "write_text", "read_json"]
+__all__ = ["atomic_write", "atomic_folder", "write_json", "write_text", "read_json"]
 
 
 def atomic_write(path: str | os.PathLike[str], writer: Callable[[str], None]) -> Path:
@@ -40,6 +41,31 @@ def atomic_write(path: str | os.PathLike[str], writer: Callable[[str], None]) ->
             os.unlink(tmp)
         raise
     return path
+
+
+def atomic_folder(out_dir: str | os.PathLike[str], fill: Callable[[Path], Any]) -> list[Path]:
+    """Call ``fill(tmp_dir)`` on a temporary sibling of ``out_dir``, then move its files into ``out_dir``.
+
+    A failure in ``fill`` leaves ``out_dir`` untouched (not even created).
+
+    Returns
+    -------
+    list of Path
+        The files moved into ``out_dir``, sorted by name.
+    """
+    out = Path(out_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        fill(tmp)
+        out.mkdir(parents=True, exist_ok=True)
+        written = []
+        for f in sorted(tmp.iterdir()):
+            os.replace(f, out / f.name)
+            written.append(out / f.name)
+        return written
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def write_text(path: str | os.PathLike[str], text: str) -> Path:

@@ -41,7 +41,7 @@ from ..simulation.actuator_metrics import actuator_metrics
 from ..simulation.results import BatchResult, SimulationResult
 from ..simulation.simulate import simulate_batch
 from .references import feasible_reference
-from .reproduce import study_reference
+from .reproduce import _finite, study_reference
 from .study import StudyPreset, ghx_case, load_preset
 
 __all__ = [
@@ -156,18 +156,6 @@ class _Run:
     name: str
     plant: Plant
     controller: Any  # a Controller, or a callable returning a fresh step() controller (MPC)
-
-
-def _finite(v: Any) -> Any:
-    if isinstance(v, dict):
-        return {k: _finite(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_finite(x) for x in v]
-    if isinstance(v, (float, np.floating)):
-        return float(v) if np.isfinite(v) else None
-    if isinstance(v, (np.integer, np.bool_)):
-        return v.item()
-    return v
 
 
 def _case_controllers(case: str, mu: float, preset: StudyPreset, names: Sequence[str],

@@ -77,16 +77,20 @@ def deploy_figures(result: Any, out_dir: str | Path) -> list[Path]:
                 axes[-1, col].set_xlabel("time [s]")
             axes[0, 0].legend(fontsize=7, loc="best")
             what = "applied inputs (dashed: actuator limits)" if kind == "inputs" else "tracking"
-            fig.suptitle(f"{ref} reference, 1 s sampling: {what}")
-            fig.tight_layout()
-            path = out / f"deploy_{kind}_{ref}.png"
-            fig.savefig(path, dpi=110)
-            plt.close(fig)
-            files.append(path)
+            files.append(_finish(plt, fig, out / f"deploy_{kind}_{ref}.png", f"{ref} reference, 1 s sampling: {what}"))
     files.append(_sweep_figure(result, out, plt))
     if result.pareto:
         files.append(_pareto_figure(result, out, plt))
     return files
+
+
+def _finish(plt: Any, fig: Any, path: Path, title: str) -> Path:
+    """Title, lay out, save and close ``fig``; returns ``path``."""
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _mean_nmae(nmae: list[Any]) -> float:
@@ -118,12 +122,7 @@ def _sweep_figure(result: Any, out: Path, plt: Any) -> Path:
         ax.set_ylabel("nMAE, mean of the states (vs clipped lqr_perturbed)")
         ax.set_title(case)
     axes[0, 0].legend(fontsize=7)
-    fig.suptitle("feasible reference, 1 s: tracking against the multiplier")
-    fig.tight_layout()
-    path = out / "deploy_sweep.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(plt, fig, out / "deploy_sweep.png", "feasible reference, 1 s: tracking against the multiplier")
 
 
 def _pareto_figure(result: Any, out: Path, plt: Any) -> Path:
@@ -149,9 +148,5 @@ def _pareto_figure(result: Any, out: Path, plt: Any) -> Path:
         ax.set_ylabel("nMAE, mean of the states")
         ax.set_title(f"{case}, mu = {result.pareto[0]['multiplier']:g}")
     axes[0, 0].legend(fontsize=7)
-    fig.suptitle("mrac_protected tuning grid (Gamma x sigma), feasible reference, 1 s (dashed: the targets)")
-    fig.tight_layout()
-    path = out / "deploy_pareto.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _finish(plt, fig, out / "deploy_pareto.png",
+                   "mrac_protected tuning grid (Gamma x sigma), feasible reference, 1 s (dashed: the targets)")

@@ -5,9 +5,6 @@ Every number in the report is read from the ``metrics.json`` document, so the tw
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
 from os import PathLike
 from pathlib import Path
 from typing import Any
@@ -240,31 +237,14 @@ def deploy_report(doc: dict[str, Any], figures: list[Path], path: Path) -> None:
 def write_deploy(result: Any, out_dir: str | PathLike[str]) -> list[Path]:
     """Write a study's ``metrics.json``, figures (PNG) and ``report.md`` into ``out_dir``, atomically.
 
-    ``result`` is a :class:`~adaptive_ies.studies.deploy.DeployResult`.
-
-    Everything is produced in a temporary folder next to ``out_dir`` and moved in only when
-    complete, so a failure never leaves half-written files in ``out_dir``.
-
-    Returns
-    -------
-    list of Path
-        The files written.
+    ``result`` is a :class:`~adaptive_ies.studies.deploy.DeployResult`; the files appear in
+    ``out_dir`` only when all are written (:func:`~adaptive_ies.io.atomic_folder`). Returns their paths.
     """
-    from ..io import write_json
+    from ..io import atomic_folder, write_json
     from .deploy_figures import deploy_figures
 
-    out = Path(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    def fill(tmp: Path) -> None:
         write_json(tmp / "metrics.json", result.metrics)
-        figures = deploy_figures(result, tmp)
-        deploy_report(result.metrics, figures, tmp / "report.md")
-        out.mkdir(parents=True, exist_ok=True)
-        written = []
-        for f in sorted(tmp.iterdir()):
-            os.replace(f, out / f.name)
-            written.append(out / f.name)
-        return written
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        deploy_report(result.metrics, deploy_figures(result, tmp), tmp / "report.md")
+
+    return atomic_folder(out_dir, fill)

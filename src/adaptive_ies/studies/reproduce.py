@@ -13,9 +13,6 @@ mu = 1.5 is the main runs, so neither is simulated again.
 
 from __future__ import annotations
 
-import os
-import shutil
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from os import PathLike
@@ -292,23 +289,14 @@ def write_study(result: StudyResult, out_dir: str | PathLike[str]) -> list[Path]
     list of Path
         The files written.
     """
-    from ..io import write_json
+    from ..io import atomic_folder, write_json
     from .figures import study_figures
     from .report import study_tables, write_report
 
-    out = Path(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
+    def fill(tmp: Path) -> None:
         write_json(tmp / "metrics.json", result.metrics)
         tables = study_tables(result.metrics, tmp)
         figures = study_figures(result, tmp)
         write_report(result, tables, figures, tmp / "report.md")
-        out.mkdir(parents=True, exist_ok=True)
-        written = []
-        for f in sorted(tmp.iterdir()):
-            os.replace(f, out / f.name)
-            written.append(out / f.name)
-        return written
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+
+    return atomic_folder(out_dir, fill)
