@@ -134,9 +134,9 @@ def _plain_words(doc: dict[str, Any]) -> list[str]:
            f"the LQR on the nominal plant loses tracking (MAE {_pair(paper_nd['lqr_nominal']['mae'], 3)} kg/s / kW; the "
            f"paper, without limits, reports {PAPER_MAE['lqr_nominal'][0]} / {PAPER_MAE['lqr_nominal'][1]}), and at "
            f"mu = 1.5 the clipped LQR has {_pair(paper_nd['lqr_perturbed']['mae'], 3)} (paper, no limits: "
-           f"{PAPER_MAE['lqr_perturbed'][0]} / {PAPER_MAE['lqr_perturbed'][1]}). No controller here does better than "
-           "the clipped LQR by more than a few per cent on this reference (tables below): the limits, not the "
-           "controller, set the error."), ""]
+           f"{PAPER_MAE['lqr_perturbed'][0]} / {PAPER_MAE['lqr_perturbed'][1]}). At mu = 1.5 no controller does "
+           "better than the clipped LQR by more than a few per cent on this reference (tables below): the limits, "
+           "not the controller, set the error."), ""]
     sweep = {(x["case"], x["reference"], x["rate"], x["multiplier"], x["controller"]): x for x in doc["sweep"]}
     nd = feasible_mus["no_disturbance"]
     out.append(f"**Deployable: the `feasible` reference where exact tracking stays in range** (feasible fraction 1 at "
@@ -153,7 +153,8 @@ def _plain_words(doc: dict[str, Any]) -> list[str]:
             if (a := sweep.get((case, "feasible", "1s", mu, "mrac_protected"))) and (
                 b := sweep.get((case, "feasible", "1s", mu, "mpc_nominal"))) and all(x > y for x, y in zip(a["mae"], b["mae"]))]
     if wins:
-        case, mu = wins[-1]
+        out.append("")
+        case, mu = max(wins, key=lambda w: (w[1] > 1.0, w[0] == "no_disturbance", w[1]))
         a, b = (sweep[(case, "feasible", "1s", mu, n)]["mae"] for n in ("mrac_protected", "mpc_nominal"))
         out.append(f"**The MPC a designer could build (`mpc_nominal`, offset-free, nominal model) beats `mrac_protected`** "
                    f"wherever both track: at {case}, mu = {mu:g} its MAE is {_pair(b, 3)} against {_pair(a, 3)} "
