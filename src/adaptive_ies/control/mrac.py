@@ -30,7 +30,15 @@ from .design import control_effectiveness, matching_gain, pinv_checked
 from .lqr import LQRTracker, is_hurwitz, lyap
 from .modifications import Modifications, crm_gain, resolve_modifications
 
-__all__ = ["MRACSettings", "ReferenceModel", "Controller", "lqr_controller", "mrac_controller", "BLOCKS"]
+__all__ = [
+    "BLOCKS",
+    "Controller",
+    "MRACSettings",
+    "ReferenceModel",
+    "fixed_controller",
+    "lqr_controller",
+    "mrac_controller",
+]
 
 #: Regressor blocks in the order they stand in ``xi``.
 BLOCKS = ("r", "phi", "x", "bias", "w")
@@ -66,14 +74,14 @@ class ReferenceModel:
             object.__setattr__(self, "E_m", np.zeros((np.shape(self.A_m)[0], 0)))
 
     @classmethod
-    def from_lqr(cls, tracker: LQRTracker) -> "ReferenceModel":
+    def from_lqr(cls, tracker: LQRTracker) -> ReferenceModel:
         """The nominal model under the LQR with the feed-forward ``-B_r^+ E_r w`` (spec section 4)."""
         Br, Er = tracker.model.B, tracker.model.E
         E_m = Er - Br @ (np.linalg.pinv(Br) @ Er)
         return cls(tracker.A_h, Br.copy(), tracker.model.D.copy(), tracker.K.copy(), E_m)
 
     @classmethod
-    def given(cls, A_m: Any, B_m: Any, d_m: Any = None) -> "ReferenceModel":
+    def given(cls, A_m: Any, B_m: Any, d_m: Any = None) -> ReferenceModel:
         """A reference model given directly; the command ``r(t)`` is passed as ``u_ref``."""
         A_m = as_matrix("A_m", A_m)
         n = A_m.shape[0]
@@ -238,15 +246,35 @@ def lqr_controller(tracker: LQRTracker, basis: Basis | None = None) -> Controlle
 
     With measured exogenous inputs the law has the feed-forward ``-B_r^+ E_r w``.
     """
-    n, m = tracker.model.n_states, tracker.model.n_inputs
+    return fixed_controller(tracker.model, ReferenceModel.from_lqr(tracker), tracker.K, basis, name="lqr")
+
+
+def fixed_controller(model: LinearModel, reference: ReferenceModel, K: np.ndarray, basis: Basis | None = None, *,
+                     name: str) -> Controller:
+    """A fixed state feedback ``u = -K (x - x_ref) + u_ref - B^+ E w`` in the ``u = Theta xi`` form.
+
+    Parameters
+    ----------
+    model : LinearModel
+        The nominal model (sizes, ``B`` and ``E`` of the feed-forward, names).
+    reference : ReferenceModel
+        The closed loop it forms with ``model`` (its ``K_r`` forms the command).
+    K : ndarray (m, n)
+        State gain.
+    basis : Basis, optional
+        The regressor's basis block (unused: its gains stay zero); ``sin`` of every state if omitted.
+    name : str
+        Label.
+    """
+    n, m = model.n_states, model.n_inputs
     basis = basis or named_basis("sin", n)
     p = basis.size
-    theta_w = -np.linalg.pinv(tracker.model.B) @ tracker.model.E
-    theta0 = np.hstack([np.eye(m), np.zeros((m, p)), -tracker.K, np.zeros((m, 1)), theta_w])
+    theta_w = -np.linalg.pinv(model.B) @ model.E
+    theta0 = np.hstack([np.eye(m), np.zeros((m, p)), -np.asarray(K, float), np.zeros((m, 1)), theta_w])
     q = theta0.shape[1]
     return Controller(
-        name="lqr",
-        reference=ReferenceModel.from_lqr(tracker),
+        name=name,
+        reference=reference,
         basis=basis,
         theta0=theta0,
         adapt_mask=np.zeros(q),
@@ -255,7 +283,7 @@ def lqr_controller(tracker: LQRTracker, basis: Basis | None = None) -> Controlle
         P_l=np.zeros((n, n)),
         gamma=np.zeros((m, m)),
         theta_ideal=np.full((m, q), np.nan),
-        labels=_column_labels(m, n, basis, tracker.model.exogenous),
+        labels=_column_labels(m, n, basis, model.exogenous),
     )
 
 

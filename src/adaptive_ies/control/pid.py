@@ -186,6 +186,10 @@ class PIDReferenceSystem:
         The PID law in state form.
     n_states : int
         ``n``, the leading block of ``xi``.
+    pairing : ndarray of int (m,)
+        The state each input controls (its integrator ``z_i`` integrates ``x_ref,j - x_j``).
+    filtered : ndarray of int (p,)
+        The inputs with a derivative filter (``kd != 0``), in the order of the ``v`` block.
     """
 
     A_m: np.ndarray
@@ -195,6 +199,8 @@ class PIDReferenceSystem:
     K_xi: np.ndarray
     K_r: np.ndarray
     n_states: int
+    pairing: np.ndarray
+    filtered: np.ndarray
 
     @property
     def poles(self) -> np.ndarray:
@@ -236,7 +242,7 @@ def pid_reference_system(model: LinearModel, settings: PIDSettings) -> PIDRefere
     A_m[:n, :n] += A
     B_m = Bx + B_u @ K_r
     d_m = np.concatenate([model.D, np.zeros(m + p)])
-    return PIDReferenceSystem(A_m, B_m, d_m, B_u, K_xi, K_r, n)
+    return PIDReferenceSystem(A_m, B_m, d_m, B_u, K_xi, K_r, n, r.pairing.copy(), dcols)
 
 
 class PIDController:
