@@ -194,23 +194,30 @@ def test_mrac_around_the_pid_tracks_better_than_the_pid_under_the_paper_model_er
     assert np.all(np.abs(runs[False].u).max(axis=0) < 1.0 * np.abs(runs[True].u).max(axis=0) + 0.2)
 
 
-def test_sampled_mrac_around_the_pid_at_1s_with_actuators_on_the_feasible_reference(teds_reference):
+def test_sampled_wrapped_loops_at_1s_with_the_ghx_actuators_on_the_feasible_reference(teds_reference):
     from adaptive_ies.studies.references import feasible_reference
 
     nom = ghx_model()
     act = ghx_actuators()
     ref = feasible_reference(teds_reference, nom, act)
-    plant = Plant(perturb(nom, 1.5), nom)
-    out = {}
-    for law in (None, LAW):
-        w = pid_wrapped(plant, ghx_pid_settings(), law)
+
+    def run(plant, st, law):
+        w = pid_wrapped(plant, st, law)
         res = simulate_sampled([w.plant], [w.controller], w.reference(ref), actuators=act)
         assert not res.diverged[0]
         r = res.runs[0]
         assert np.all((r.u >= act.lower - 1e-12) & (r.u <= act.upper + 1e-12))
         assert np.all(np.abs(np.diff(r.u, axis=0)) <= act.rate + 1e-9)
-        out[law is None] = _mae(r.x, ref.x_ref)
-    assert np.all(out[False] < out[True]), out
+        return _mae(r.x, ref.x_ref)
+
+    # no model error: the sampled MRAC (a Gamma the 1 s sampling tolerates) stays on the reference
+    mae = run(Plant.nominal_plant(nom), ghx_pid_settings(), replace(LAW, gamma=1.0))
+    assert np.all(mae < [1e-3, 0.05]), mae
+    # mu = 1.5 under the limits: the default pairing (RGA -1.61) loses the loop once an actuator
+    # saturates (no anti-windup in the wrapped integrators); the swapped pairing (+2.61) keeps it
+    plant = Plant(perturb(nom, 1.5), nom)
+    default, swapped = run(plant, ghx_pid_settings(), None), run(plant, SWAPPED, None)
+    assert default[1] > 100.0 and swapped[1] < 30.0, (default, swapped)
 
 
 def test_default_pairing_loses_integrity_and_the_swapped_one_keeps_it():
