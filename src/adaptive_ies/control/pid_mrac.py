@@ -4,9 +4,11 @@ The package's loop (``simulate``, ``simulate_batch``, ``simulate_sampled``, ``On
 adapts a state feedback ``u = Theta xi`` around a reference model on the plant's states. A PID is a
 dynamic controller, so :func:`pid_wrapped` moves its states into the plant. The augmented state is
 
-    x_a = [x (n); z (m); v (p)],   dz_i/dt = x_ref,j - x_j  (j = pairing[i]),   dv/dt = (S_d x - v) / tau,
+    x_a = [x (n); I (q); v (p)],   dI_i/dt = ki_i (x_ref,j - x_j)  (j = pairing[i]),   dv/dt = (S_d x - v) / tau,
 
-with ``v`` the derivative-filter states of the ``p`` inputs with ``kd != 0``. ``x_ref`` of the
+with ``I = ki z`` the integral terms of the ``q`` inputs with ``ki != 0``, in input units (so the
+regressor's columns are of the inputs' size), and ``v`` the derivative-filter states of the ``p``
+inputs with ``kd != 0``. ``x_ref`` of the
 paired states enters the integrators as known exogenous inputs, ``w_a = [w; x_ref[pairing]]``, and
 the reference of the augmented state is ``x_a,ref = [x_ref; 0; S_d x_ref]``. The PID is then the
 state feedback ``u = -K_a (x_a - x_a,ref) + u_ref`` with ``K_a = -K_xi`` of
@@ -14,8 +16,8 @@ state feedback ``u = -K_a (x_a - x_a,ref) + u_ref`` with ``K_a = -K_xi`` of
 derivative of the reference: the derivative acts on the measurement), and the augmented model is
 
     dx_a/dt = A_a x_a + B_a u + E_a w_a + D_a,
-    A_a = [[A, 0, 0], [-S, 0, 0], [S_d / tau, 0, -I / tau]],  B_a = [B; 0; 0],
-    E_a = [[E, 0], [0, I], [0, 0]],  D_a = [D; 0; 0].
+    A_a = [[A, 0, 0], [-k_i S, 0, 0], [S_d / tau, 0, -I / tau]],  B_a = [B; 0; 0],
+    E_a = [[E, 0], [0, k_i], [0, 0]],  D_a = [D; 0; 0]   (k_i = diag(ki) of the integrating inputs).
 
 The reference model is the nominal model under the PID, ``A_m = A_a,r - B_a,r K_a`` (the poles of
 :func:`~adaptive_ies.control.pid.pid_reference_system`), ``B_m = B_a,r``, ``d_m = D_a,r``,
