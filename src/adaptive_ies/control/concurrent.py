@@ -38,7 +38,9 @@ from ._jit import kernel
 
 __all__ = [
     "APPENDED",
+    "ConcurrentLaw",
     "NOT_RECORDED",
+    "resolve_concurrent",
     "REPLACED",
     "ConcurrentSettings",
     "HistoryStack",
@@ -711,3 +713,80 @@ class SmoothedDerivative:
         head = self.samples % self.window
         savgol_derivative(self.ring, head, self.coeffs, self.n, self.out)
         return self.samples - 1 - (self.window - 1) // 2
+
+
+# --------------------------------------------------------------------------------------------
+# The law resolved for the package's loop
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class ConcurrentLaw:
+    """Concurrent learning resolved into arrays for the loop (``Controller.concurrent``).
+
+    The loop records the adapted columns of ``xi`` (``adapted``) and the target
+    ``y = TC + TX x + TR r + TW w - BP ds/dt`` of :mod:`adaptive_ies.simulation.laws`, with
+    ``TX = B_r^+ (A_m - A_r)``, ``TR = B_r^+ B_m``, ``TC = B_r^+ (d_m - D_r)``,
+    ``TW = B_r^+ (E_m - E_r)``, ``BP = B_r^+``; ``s`` integrates the nominal model
+    ``A_r x + B_r u + D_r + E_r w``.
+
+    Attributes
+    ----------
+    settings : ConcurrentSettings
+    adapted : ndarray of int
+        Columns of ``Theta`` that adapt (the stack's regressor is ``xi[adapted]``).
+    TX, TR, TC, TW, BP : ndarray
+        The target's maps (m, n), (m, m), (m,), (m, k), (m, n).
+    A_r, B_r, D_r, E_r : ndarray
+        The nominal model.
+    coeffs : ndarray (window,)
+        Savitzky-Golay derivative coefficients for a unit sample step, oldest first.
+    """
+
+    settings: ConcurrentSettings
+    adapted: np.ndarray
+    TX: np.ndarray
+    TR: np.ndarray
+    TC: np.ndarray
+    TW: np.ndarray
+    BP: np.ndarray
+    A_r: np.ndarray
+    B_r: np.ndarray
+    D_r: np.ndarray
+    E_r: np.ndarray
+    coeffs: np.ndarray
+
+    @property
+    def sizes(self) -> tuple[int, int, int]:
+        """``(stack size, window, adapted columns)``: the loop's layout."""
+        return self.settings.stack_size, self.settings.window, int(self.adapted.size)
+
+    def packed(self) -> np.ndarray:
+        """The run constants of the loop's work vector from ``O_CG`` to ``O_CER``."""
+        s = self.settings
+        f = lambda a: np.asarray(a, dtype=float).reshape(-1)  # noqa: E731
+        return np.concatenate([[s.gain, s.record_threshold, s.rank_rtol], self.coeffs, f(self.adapted), f(self.TX),
+                               f(self.TR), f(self.TC), f(self.TW), f(self.BP), f(self.A_r), f(self.B_r), f(self.D_r),
+                               f(self.E_r)])
+
+
+def resolve_concurrent(settings: ConcurrentSettings, *, mask: np.ndarray, A_m: np.ndarray, B_m: np.ndarray,
+                       d_m: np.ndarray, E_m: np.ndarray, nominal: Any) -> ConcurrentLaw:
+    """The :class:`ConcurrentLaw` of ``settings`` for a direct MRAC with adapt mask ``mask`` and
+    reference model ``(A_m, B_m, d_m, E_m)`` around the nominal model ``nominal`` (a ``LinearModel``)."""
+    if not isinstance(settings, ConcurrentSettings):
+        raise ValidationError(f"concurrent: expected ConcurrentSettings, got {type(settings).__name__}")
+    adapted = np.flatnonzero(np.asarray(mask) != 0)
+    if adapted.size == 0:
+        raise ValidationError("concurrent: no column of Theta adapts; concurrent learning needs an adaptive law")
+    Br = np.asarray(nominal.B, float)
+    BP = np.linalg.pinv(Br)
+    coeffs = np.ascontiguousarray(savgol_coeffs(settings.window, settings.polyorder, deriv=1, delta=1.0, use="dot"))
+    return ConcurrentLaw(settings, adapted, BP @ (A_m - nominal.A), BP @ B_m, BP @ (d_m - nominal.D),
+                         BP @ (E_m - nominal.E), BP, np.array(nominal.A, float), Br.copy(), np.array(nominal.D, float),
+                         np.array(nominal.E, float), coeffs)
+
+
+def none_concurrent_packed(n: int, m: int, k: int, sizes: tuple[int, int, int]) -> np.ndarray:
+    """:meth:`ConcurrentLaw.packed` of a run without concurrent learning in a batch with it (gain 0)."""
+    _, win, qa = sizes
+    return np.zeros(3 + win + qa + 2 * m * n + m * m + m + m * k + n * n + n * m + n + n * k)

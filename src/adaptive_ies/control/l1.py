@@ -50,6 +50,7 @@ __all__ = [
     "L1Condition",
     "L1Design",
     "L1Settings",
+    "none_l1_packed",
     "check_l1_condition",
     "eta_hat",
     "filter_matrices",
@@ -180,6 +181,17 @@ class L1Design:
     pwc_gain: np.ndarray
     B_pinv: np.ndarray
     settings: L1Settings = field(repr=False)
+
+    def packed(self) -> np.ndarray:
+        """The run constants of the loop's work vector from ``O_LS`` to ``O_LTC``
+        (:func:`~adaptive_ies.simulation.equations.layout`): the scalars, bandwidths, ``P B_m``,
+        ``B_m``, the piecewise gain, ``B_m^+`` and the projection centres (zero)."""
+        s = self.settings
+        n, m = self.B_m.shape
+        f = lambda a: np.asarray(a, dtype=float).reshape(-1)  # noqa: E731
+        return np.concatenate([[s.gain, s.theta_max, s.sigma_max, s.eps, s.zeta, float(s.law == "piecewise")],
+                               f(self.omega), f(self.PB), f(self.B_m), f(self.pwc_gain), f(self.B_pinv),
+                               np.zeros(m * n + m)])
 
     @property
     def lipschitz(self) -> float:
@@ -520,3 +532,10 @@ def lowpass_output(chi: np.ndarray, order: int, out: np.ndarray) -> None:
     m = out.shape[0]
     for j in range(m):
         out[j] = chi[order * j]
+
+
+def none_l1_packed(n: int, m: int) -> np.ndarray:
+    """:meth:`L1Design.packed` of a run without L1 in a batch with it (no gain, no filter)."""
+    out = np.zeros(6 + m + 3 * n * m + n * n + m * n + m * n + m)
+    out[1:4] = (1.0, 1.0, 0.1)  # finite projection bounds, never reached
+    return out

@@ -28,9 +28,12 @@ from ..models.plant import Plant
 from ..validation import as_matrix, as_scalar, as_square_weight, as_vector
 from .design import control_effectiveness, matching_gain, pinv_checked
 from .lqr import LQRTracker, is_hurwitz, lyap
+from .concurrent import ConcurrentLaw, ConcurrentSettings, resolve_concurrent
+from .l1 import L1Design, L1Settings, l1_design
 from .modifications import Modifications, crm_gain, resolve_modifications
 
-__all__ = ["MRACSettings", "ReferenceModel", "Controller", "lqr_controller", "mrac_controller", "BLOCKS"]
+__all__ = ["MRACSettings", "ReferenceModel", "Controller", "lqr_controller", "mrac_controller", "l1_controller",
+           "BLOCKS"]
 
 #: Regressor blocks in the order they stand in ``xi``.
 BLOCKS = ("r", "phi", "x", "bias", "w")
@@ -134,6 +137,13 @@ class MRACSettings:
         actuator limits to matter: ``du = u - u_cmd``).
     gamma_d : float or ndarray (m, m)
         ``Gamma_D`` of the augmented error's gain ``K_D``.
+    concurrent : ConcurrentSettings, optional
+        Concurrent learning (Chowdhary & Johnson): a history stack of recorded regressors and
+        model-error estimates and the term ``-Gamma_c sum_j (Theta xi_j - y_j) xi_j^T`` added to
+        the law (:mod:`adaptive_ies.control.concurrent`).
+    fixed_blocks : tuple of str
+        Blocks of ``Theta`` (``r``, ``phi``, ``x``, ``w``) kept at their initial estimates (e.g.
+        ``("r", "x")`` to learn the nonlinearity only, as Chowdhary's wing rock does).
     """
 
     gamma: Any = 1e-4
@@ -153,6 +163,8 @@ class MRACSettings:
     crm: Any = None
     augmented_error: bool = False
     gamma_d: Any = 1.0
+    concurrent: ConcurrentSettings | None = None
+    fixed_blocks: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True, eq=False)
@@ -188,6 +200,10 @@ class Controller:
     mods : Modifications, optional
         Leakage centre, e-modification, dead-zone, projection, closed-loop reference model and
         augmented error (:mod:`adaptive_ies.control.modifications`); None: the plain law.
+    concurrent : ConcurrentLaw, optional
+        Concurrent learning added to the law (None: without).
+    l1 : L1Design, optional
+        The L1 augmentation of the fixed ``Theta`` (:func:`l1_controller`; None: without).
     """
 
     name: str
@@ -203,6 +219,8 @@ class Controller:
     settings: MRACSettings | None = None
     labels: tuple[str, ...] = field(default=())
     mods: Modifications | None = None
+    concurrent: ConcurrentLaw | None = None
+    l1: L1Design | None = None
 
     @property
     def adaptive(self) -> bool:
@@ -338,12 +356,16 @@ def mrac_controller(
         ideal[:, m + p + n] = np.nan  # the bias column (the w block follows it)
     if not s.use_basis:
         ideal[:, m:m + p] = np.nan
+    blocks = _block_slices(m, p, n, k)
 
     theta0 = _initial_estimates(s, plant, ref, Lam, basis, n, m, p)
     theta0[:, mask == 0] = 0.0  # unused blocks stay at zero
     nominal_theta = _nominal_estimates(plant, ref, m, p)
     nominal_theta[:, mask == 0] = 0.0
-    blocks = _block_slices(m, p, n, k)
+    for b in s.fixed_blocks:  # kept at their initial estimates (not zeroed as the unused blocks are)
+        if b not in ("r", "phi", "x", "w"):
+            raise ValidationError(f"fixed_blocks: unknown block {b!r}; use r, phi, x or w (the bias follows explicit_d)")
+        mask[blocks[b]] = 0.0
     mods = resolve_modifications(s, n=n, m=m, theta0=theta0, nominal_theta=nominal_theta, blocks=blocks, P_l=P_l,
                                  B_r=nominal.B, crm=L)
     return Controller(
@@ -360,7 +382,50 @@ def mrac_controller(
         settings=s,
         labels=_column_labels(m, n, basis, plant.nominal.exogenous),
         mods=mods,
+        concurrent=None if s.concurrent is None else resolve_concurrent(
+            s.concurrent, mask=mask, A_m=ref.A_m, B_m=ref.B_m, d_m=ref.d_m, E_m=ref.E_m, nominal=nominal),
     )
+
+
+def l1_controller(
+    plant: Plant,
+    settings: L1Settings = L1Settings(),
+    *,
+    tracker: LQRTracker | None = None,
+    reference: ReferenceModel | None = None,
+    basis: Basis | None = None,
+    name: str = "l1",
+) -> Controller:
+    """The nominal controller (the LQR tracker's, or the one matching a given reference model)
+    augmented by L1 adaptive control (Hovakimyan & Cao; :mod:`adaptive_ies.control.l1`).
+
+    ``u = Theta_nom xi + u_ad``: ``Theta`` stays at the nominal gains (``Theta_r = B_r^+ B_m``,
+    ``Theta_x = B_r^+ (A_m - A_r)``, the feed-forward of ``w``) and ``u_ad`` is the filtered output
+    of the predictor-based estimate (:func:`adaptive_ies.simulation.equations.l1_rhs`).
+
+    Raises
+    ------
+    ValidationError, DesignError
+        Neither or both of ``tracker`` and ``reference``; a non-Hurwitz ``A_m``; a bandwidth per
+        input that does not match.
+    """
+    if (tracker is None) == (reference is None):
+        raise ValidationError("l1_controller: give exactly one of tracker= or reference=")
+    if not isinstance(settings, L1Settings):
+        raise ValidationError(f"l1_controller: settings must be L1Settings, got {type(settings).__name__}")
+    ref = ReferenceModel.from_lqr(tracker) if tracker is not None else reference
+    n, m = plant.n_states, plant.n_inputs
+    if ref.A_m.shape != (n, n) or ref.B_m.shape != (n, m):
+        raise ValidationError(
+            f"reference model is {ref.A_m.shape[0]} states x {ref.B_m.shape[1]} inputs; the plant is {n} x {m}")
+    basis = basis or named_basis("sin", n)
+    p = basis.size
+    theta0 = _nominal_estimates(plant, ref, m, p)
+    q = theta0.shape[1]
+    return Controller(
+        name=name, reference=ref, basis=basis, theta0=theta0, adapt_mask=np.zeros(q), G=np.zeros((m, n)), sigma=0.0,
+        P_l=np.zeros((n, n)), gamma=np.zeros((m, m)), theta_ideal=np.full((m, q), np.nan),
+        labels=_column_labels(m, n, basis, plant.nominal.exogenous), l1=l1_design(ref.A_m, ref.B_m, settings))
 
 
 def _nominal_estimates(plant: Plant, ref: ReferenceModel, m: int, p: int) -> np.ndarray:

@@ -30,7 +30,7 @@ from scipy.integrate import solve_ivp
 from ..exceptions import ValidationError
 from ..models.basis import Basis
 from . import kernel as kn
-from .equations import ACC_SIZE, EXTERNAL, O_LO, W_SIZE, acc_layout, flags, layout
+from .equations import ACC_SIZE, EX_W, EXTERNAL, O_LO, W_SIZE, acc_layout, flags, layout
 from .integrate import SolverOptions, divergence_cause, state_scale
 from .loop import Loop, basis_plan
 from .metrics import Metrics
@@ -62,7 +62,9 @@ class BatchOutput:
         ``"numba"``, ``"python"`` or the scipy method's name.
     trajectories : dict of ndarray, optional
         ``x``, ``x_r``, ``target`` (b, N, n), ``u`` (b, N, m), ``theta`` (b, N, m, q), and with
-        actuator limits ``u_cmd`` (b, N, m), the command before them.
+        actuator limits ``u_cmd`` (b, N, m), the command before them; with the added laws
+        ``laws`` (b, N, w): the history stack's rank, minimum singular value and size, then the
+        L1 states (:func:`~adaptive_ies.simulation.laws.law_sample`).
     steps, rejected : ndarray of int, shape (b,), optional
         DOPRI5 steps (accepted and rejected) and rejected steps of each run.
     """
@@ -115,6 +117,15 @@ def unsupported_reason(loop: Loop, solver: SolverOptions = SolverOptions()) -> s
     return None
 
 
+def _check_added_laws(loop: Loop, solver: SolverOptions) -> None:
+    """Refuse scipy's solvers for the added laws: they act at the samples, which one ``solve_ivp``
+    over the whole span does not stop at."""
+    lf = loop.law_flags
+    if lf is not None and lf.any() and solver.method != "dopri5":
+        raise ValidationError(f"method {solver.method!r}: concurrent learning and L1 act at the samples, which only the "
+                              "package's DOPRI5 driver stops at; use method='dopri5'")
+
+
 def resolve_engine(engine: str, loop: Loop, solver: SolverOptions) -> str:
     """Turn ``"auto"`` into ``"numba"`` or ``"python"``; check an explicit choice."""
     if engine == "numpy":
@@ -152,6 +163,7 @@ def run_loop(loop: Loop, t: np.ndarray, *, target_is_ref: bool = True, keep_traj
         ``clip(Theta xi, lower, upper)`` in the plant, the metrics and the stored ``u``.
     """
     which = resolve_engine(engine, loop, solver)
+    _check_added_laws(loop, solver)
     return _Run(loop, t, target_is_ref, keep_trajectories, solver, limits).go(which)
 
 
@@ -169,21 +181,24 @@ class _Run:
         self.acc = np.zeros((b, ACC_SIZE(n, m)))
         self.status = np.zeros((b, 4))
         shape = (b, N) if keep else (1, 1)
+        self.I = layout(n, m, loop.basis.size, loop.BrTheta.shape[2], loop.E.shape[2], aug=loop.augmented,
+                        cl=loop.cl_sizes, l1=loop.l1_order)
         self.outs = (np.zeros(shape + (n,)), np.zeros(shape + (n,)), np.zeros(shape + (n,)), np.zeros(shape + (m,)),
-                     np.zeros(shape + (m * q,)), np.zeros(shape + (m,)))
+                     np.zeros(shape + (m * q,)), np.zeros(shape + (m,)), np.zeros(shape + (int(self.I[EX_W]),)))
         self.plan, self.pplan = loop.plan, loop.plant_plan
         has_d = loop.disturbance is not None
         self.clip = limits is not None
         lo, hi = (np.full(m, -np.inf), np.full(m, np.inf)) if limits is None else limits
         # the run constants of the work vector: limits, then the law's modifications
         lims = np.concatenate([np.broadcast_to(lo, (m,)), np.broadcast_to(hi, (m,))])
-        self.lim = np.ascontiguousarray(np.hstack([np.tile(lims, (b, 1)), loop.mods]), dtype=float)
-        self.I = layout(n, m, loop.basis.size, loop.BrTheta.shape[2], loop.E.shape[2])
+        laws = np.zeros((b, 0)) if loop.laws is None else loop.laws
+        self.lim = np.ascontiguousarray(np.hstack([np.tile(lims, (b, 1)), loop.mods, laws]), dtype=float)
         mf = loop.mod_flags
+        lf = np.zeros((b, 2), bool) if loop.law_flags is None else loop.law_flags
         self.F = np.stack([flags(has_nl=bool(loop.has_nonlinearity[i]), adaptive=bool(loop.adaptive[i]),
                                  same_basis=loop.same_basis, has_d=has_d, clip=self.clip, emod=bool(mf[i, 0]),
                                  deadzone=bool(mf[i, 1]), proj=bool(mf[i, 2]), crm=bool(mf[i, 3]),
-                                 aug=bool(mf[i, 4])) for i in range(b)])
+                                 aug=bool(mf[i, 4]), cl=bool(lf[i, 0]), l1=bool(lf[i, 1])) for i in range(b)])
 
     def signals(self) -> tuple[np.ndarray, ...]:
         """``(t, x_ref, slopes, u_ref, slopes, w, slopes)`` on the grid (functions give zeros: hooks evaluate them)."""
@@ -226,7 +241,8 @@ class _Run:
         lp = self.loop
         f = np.ascontiguousarray
         key = (int(lp.same_basis), int(np.any(lp.has_nonlinearity)), int(np.any(np.asarray(lp.sigma) != 0)),
-               int(self.clip)) + tuple(int(v) for v in lp.mod_flags.any(axis=0))
+               int(self.clip)) + tuple(int(v) for v in lp.mod_flags.any(axis=0)) \
+            + tuple(int(v) for v in self.F[:, -2:].any(axis=0))
         plans = (tuple(int(v) for v in self.plan.ravel()), tuple(int(v) for v in self.pplan.ravel()))
         run_one = kn.compiled_driver(tuple(int(v) for v in self.I) + key, plans)
         # the compiled driver adapts every run: a fixed controller's G and sigma are zero there
@@ -297,7 +313,7 @@ class _Run:
         for k in range(nt):
             z = np.ascontiguousarray(Z[k])
             drv.sample(k, z, sig, lp.K_r[i], lp.B_m[i], lp.d_m[i], lp.E_m[i], I, W, self.target_is_ref)
-            kn.record(k, z, t, self.plan, I, F, W, self.acc[i], self.keep, *outs)
+            kn.record(k, z, t, self.plan, I, F, W, self.acc[i], self.keep, *outs[:6])
 
     def _output(self, which: str, cpu: float) -> BatchOutput:
         lp, N, b = self.loop, self.t.size, self.loop.batch
@@ -319,10 +335,12 @@ class _Run:
                   for i, c in enumerate(code)]
         traj = None
         if self.keep:
-            ox, oxr, otg, ou, oth, ouc = self.outs
+            ox, oxr, otg, ou, oth, ouc, oex = self.outs
             traj = {"x": ox, "x_r": oxr, "target": otg, "u": ou, "theta": oth.reshape(b, N, lp.m, lp.q)}
             if self.clip:
                 traj["u_cmd"] = ouc
+            if oex.shape[2]:
+                traj["laws"] = oex
         ce = acc[:, lay["ce"]]
         return BatchOutput(acc[:, lay["abs_sum"]] / N, acc[:, lay["itae"]].copy(), ce[:, 0].copy(), ce[:, 1].copy(),
                            acc[:, lay["u_min"]].copy(), acc[:, lay["u_max"]].copy(), diverged,

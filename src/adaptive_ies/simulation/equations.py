@@ -36,7 +36,8 @@ __all__ = [
     "SIN", "COS", "IDENTITY", "CONSTANT", "EXTERNAL", "ACC_SIZE", "layout", "flags", "features", "regressor",
     "control_input", "plant_rhs", "command", "forcing", "reference_rhs", "gain_error", "adaptation_rhs",
     "loop_rhs", "accumulate", "acc_layout", "actuator_limits", "crm_term", "adaptation_error", "dead_zone_scale",
-    "leak_rate", "project_blocks", "augmented_rhs", "aug_size",
+    "leak_rate", "project_blocks", "augmented_rhs", "aug_size", "cl_blocks", "concurrent_rhs", "nominal_integral_rhs",
+    "l1_input", "l1_rhs", "l1_size", "cl_dynamic_size",
 ]
 
 # feature kinds of a basis plan
@@ -61,26 +62,46 @@ inline = njit(cache=True, forceinline=True)
 N_, M_, P_, PP_, K_, Q_ = range(6)
 (O_R, O_XI, O_U, O_PHIP, O_GE, O_W, O_TG, O_R0, O_RS, O_F0, O_FS, O_W0, O_WS, O_UC, O_EA, O_XC, O_X0, O_XS,
  O_LO, O_HI, O_TL, O_TP, O_L, O_BR, O_PB, O_GD, O_E0, O_RAD, O_PAR, W_SIZE) = range(6, 36)
-I_SIZE = 36
+# Slots appended after ``W_SIZE`` (the laws of issue 14, :mod:`adaptive_ies.simulation.laws`):
+# where the concurrent-learning and L1 states start in ``z`` (-1: none), the history stack's
+# size, the derivative window, the adapted columns ``qa``, the L1 filter order, the width of the
+# extra outputs, and their blocks of ``W``: the concurrent term's constants (scalars, smoothing
+# coefficients, adapted columns, target maps, the nominal model), the L1 constants (scalars,
+# bandwidths, ``P B_m``, ``B_m``, the piecewise gain, ``B_m^+``, the projection centres), then the history stack's
+# storage (:func:`cl_dynamic_size`; after the run constants, so it starts at zero).
+(Z_CL, CL_P, CL_WIN, CL_QA, Z_L1, L1_ORD, EX_W, O_CG, O_CSG, O_CIX, O_CTX, O_CTR, O_CTC, O_CTW, O_CBP, O_CAR, O_CBR,
+ O_CDR, O_CER, O_LS, O_LW, O_LPB, O_LBM, O_LPW, O_LBP, O_LTC, O_CLD) = range(36, 63)
+I_SIZE = 63
 #: the scalars at ``O_PAR``: e-modification gain, projection boundary layer
 MU, EPS = 0, 1
+#: the scalars at ``O_CG``: concurrent gain, recording threshold, rank tolerance
+CL_GAIN, CL_EPS, CL_RTOL = 0, 1, 2
+#: the scalars at ``O_LS``: adaptation gain, Theta and sigma bounds, projection eps, filter damping, law
+L1_GAMMA, L1_TMAX, L1_SMAX, L1_EPS, L1_ZETA, L1_LAW = range(6)
 # the run's flags, a separate int vector F
-HAS_NL, ADAPTIVE, SAME_BASIS, HAS_D, LEAKY, CLIP, EMOD, DEADZONE, PROJ, CRM, AUG = range(11)
+HAS_NL, ADAPTIVE, SAME_BASIS, HAS_D, LEAKY, CLIP, EMOD, DEADZONE, PROJ, CRM, AUG, CL, L1 = range(13)
 
 
 def flags(*, has_nl: bool = False, adaptive: bool = False, same_basis: bool = False, has_d: bool = False,
           leaky: bool = True, clip: bool = False, emod: bool = False, deadzone: bool = False, proj: bool = False,
-          crm: bool = False, aug: bool = False) -> np.ndarray:
+          crm: bool = False, aug: bool = False, cl: bool = False, l1: bool = False) -> np.ndarray:
     """The flag vector ``F``: a plant nonlinearity, adaptation, shared bases, a disturbance ``B_r d``,
     sigma-modification (``leaky``: the ``sigma Theta`` term is evaluated), actuator magnitude limits
-    (``clip``: the applied input is ``u = clip(Theta xi, lower, upper)``), and the law's
+    (``clip``: the applied input is ``u = clip(Theta xi, lower, upper)``), the law's
     modifications (:mod:`adaptive_ies.control.modifications`): e-modification, dead-zone,
-    projection, closed-loop reference model, augmented error."""
-    return np.array([has_nl, adaptive, same_basis, has_d, leaky, clip, emod, deadzone, proj, crm, aug], dtype=np.int64)
+    projection, closed-loop reference model, augmented error, and the added laws: concurrent
+    learning (``cl``) and the L1 augmentation (``l1``)."""
+    return np.array([has_nl, adaptive, same_basis, has_d, leaky, clip, emod, deadzone, proj, crm, aug, cl, l1],
+                    dtype=np.int64)
 
 
-def layout(n: int, m: int, p: int, pp: int, k: int) -> np.ndarray:
-    """The int vector ``I`` of sizes and work-vector offsets (see the comment above ``layout``)."""
+def layout(n: int, m: int, p: int, pp: int, k: int, *, aug: bool = False, cl: tuple[int, int, int] | None = None,
+           l1: int = 0) -> np.ndarray:
+    """The int vector ``I`` of sizes and work-vector offsets (see the comment above ``layout``).
+
+    ``aug``: the state carries the augmented error's ``e_D``, ``K_D``; ``cl = (stack size, window,
+    adapted columns)`` of concurrent learning; ``l1``: the L1 filter's order (0: no L1 states).
+    """
     q = m + p + n + 1 + k
     I = np.zeros(I_SIZE, dtype=np.int64)
     I[:6] = (n, m, p, pp, k, q)
@@ -91,8 +112,37 @@ def layout(n: int, m: int, p: int, pp: int, k: int) -> np.ndarray:
                        (O_L, n * n), (O_BR, n * m), (O_PB, n * m), (O_GD, m * m), (O_E0, n), (O_RAD, 5), (O_PAR, 2)):
         I[slot] = at
         at += size
+    P, win, qa = cl if cl is not None else (0, 0, 0)
+    I[CL_P], I[CL_WIN], I[CL_QA], I[L1_ORD] = P, win, qa, l1
+    for slot, size in ((O_CG, 3), (O_CSG, win), (O_CIX, qa), (O_CTX, m * n), (O_CTR, m * m), (O_CTC, m),
+                       (O_CTW, m * k), (O_CBP, m * n), (O_CAR, n * n), (O_CBR, n * m), (O_CDR, n), (O_CER, n * k)):
+        I[slot] = at
+        at += size if cl is not None else 0
+    for slot, size in ((O_LS, 6), (O_LW, m), (O_LPB, n * m), (O_LBM, n * m), (O_LPW, n * n), (O_LBP, m * n),
+                       (O_LTC, m * n + m)):
+        I[slot] = at
+        at += size if l1 else 0
+    I[O_CLD] = at
+    at += cl_dynamic_size(n, m, q, P, win, qa) if cl is not None else 0
     I[W_SIZE] = at
+    z_at = 2 * n + m * q + (aug_size(n, m) if aug else 0)
+    I[Z_CL] = z_at if cl is not None else -1
+    z_at += n if cl is not None else 0
+    I[Z_L1] = z_at if l1 else -1
+    I[EX_W] = (3 if cl is not None else 0) + (l1_size(n, m, l1) if l1 else 0)
     return I
+
+
+def cl_dynamic_size(n: int, m: int, q: int, P: int, win: int, qa: int) -> int:
+    """Entries of the history stack's storage (see :func:`adaptive_ies.simulation.laws.cl_blocks`)."""
+    return 6 + win * (1 + n + q) + P * qa + P * m + qa + qa * qa + m * qa + qa * qa + 3 * qa * qa + qa + qa + m + n \
+        + qa + qa * qa
+
+
+def l1_size(n: int, m: int, order: int) -> int:
+    """States the L1 augmentation adds: ``xhat`` (n), ``Thetahat`` (m n), ``sigmahat`` (m), the
+    piecewise law's full ``sigmahat`` (n) and the filter (order m)."""
+    return n + m * n + m + n + order * m
 
 
 def aug_size(n: int, m: int) -> int:
@@ -318,8 +368,145 @@ def adaptation_rhs(W, I, F, mask, sigma, th, tho, out, row, o0):
             if leaky:
                 v += lam * (mask[c] * (th[tho + idx] - W[o_tl + idx]))
             out[row, o0 + idx] = -(scale * v)
+    if F[CL] != 0:
+        concurrent_rhs(th, tho, W, I, out, row, o0)
     if F[PROJ] != 0:
         project_blocks(th, tho, out[row], o0, W, I)
+
+
+@jit
+def cl_blocks(I):
+    """Offsets of the history stack's storage, relative to its start (``W[O_CLD:]`` or the online state):
+    ``(ring, Z, Y, last, G, H, Gs, work, eig, xa, ya, ds, lam, V)``. Before them six counters: points
+    in the ring, points in the stack, the last recorded row, the stack's rank, its minimum singular
+    value and whether it changed at the last sample."""
+    n, m, q, P, win, qa = I[N_], I[M_], I[Q_], I[CL_P], I[CL_WIN], I[CL_QA]
+    ring = 6
+    zs = ring + win * (1 + n + q)
+    ys = zs + P * qa
+    last = ys + P * m
+    gm = last + qa
+    hm = gm + qa * qa
+    gs = hm + m * qa
+    work = gs + qa * qa
+    eig = work + 3 * qa * qa
+    xa = eig + qa
+    ya = xa + qa
+    ds = ya + m
+    lam = ds + n
+    V = lam + qa
+    return ring, zs, ys, last, gm, hm, gs, work, eig, xa, ya, ds, lam, V
+
+
+@jit
+def concurrent_rhs(th, tho, W, I, out, row, o0):
+    """The concurrent-learning term (Chowdhary & Johnson) added to ``dTheta/dt`` in ``out[row, o0:]``:
+    ``-Gamma_c sum_j (Theta xi_j - y_j) xi_j^T = -Gamma_c (Theta_a G - H)`` on the adapted columns,
+    with the history stack's moments ``G = sum xi_j xi_j^T``, ``H = sum y_j xi_j^T`` (in ``W``,
+    refreshed when the stack changes, :mod:`adaptive_ies.simulation.laws`)."""
+    m, q, qa = I[M_], I[Q_], I[CL_QA]
+    o_ix, d0 = I[O_CIX], I[O_CLD]
+    blk = cl_blocks(I)
+    gm, hm = d0 + blk[4], d0 + blk[5]
+    gain = W[I[O_CG] + CL_GAIN]
+    for a in range(m):
+        for kk in range(qa):
+            acc = -W[hm + a * qa + kk]
+            for ll in range(qa):
+                acc += th[tho + a * q + int(W[o_ix + ll])] * W[gm + ll * qa + kk]
+            out[row, o0 + a * q + int(W[o_ix + kk])] -= gain * acc
+
+
+@jit
+def nominal_integral_rhs(W, I, out, row):
+    """``ds/dt = A_r x + B_r u + D_r + E_r w`` (the nominal model, ``u`` applied) into ``out[row, Z_CL:]``.
+
+    ``x - s`` then has the model error ``dx/dt - (A_r x + B_r u + D_r + E_r w)`` as its
+    derivative, smooth where ``u`` jumps: concurrent learning smooths it to estimate the model
+    error at recorded points. ``x`` is read from ``xi`` in ``W``.
+    """
+    n, m, p, k = I[N_], I[M_], I[P_], I[K_]
+    o_ar, o_br, o_dr, o_er, o_u, o_w = I[O_CAR], I[O_CBR], I[O_CDR], I[O_CER], I[O_U], I[O_W]
+    ox, zs = I[O_XI] + m + p, I[Z_CL]
+    for i in range(n):
+        s = W[o_dr + i]
+        for j in range(n):
+            s += W[o_ar + i * n + j] * W[ox + j]
+        for a in range(m):
+            s += W[o_br + i * m + a] * W[o_u + a]
+        for j in range(k):
+            s += W[o_er + i * k + j] * W[o_w + j]
+        out[row, zs + i] = s
+
+
+@jit
+def l1_input(z, W, I):
+    """Add the L1 augmentation's input ``u_ad`` (the filter's output) to ``u`` in ``W``."""
+    n, m, order = I[N_], I[M_], I[L1_ORD]
+    chi, o_u = I[Z_L1] + 2 * n + m * n + m, I[O_U]
+    for a in range(m):
+        W[o_u + a] += z[chi + order * a]
+
+
+@jit
+def l1_rhs(Am, z, W, I, dtk, out, row):
+    """The L1 augmentation's states (Hovakimyan & Cao) into ``out[row, Z_L1:]``, ``x = z[:n]``:
+
+    * predictor ``dxhat/dt = A_m xhat + f + B_m (u_ad + Thetahat x + sigmahat) + sigmahat_full``
+      (``f`` the reference model's forcing; ``sigmahat_full`` only with the piecewise law);
+    * projection law ``dThetahat_a/dt = Gamma Proj(Thetahat_a, -(xtilde^T P B_m)_a x)``,
+      ``dsigmahat_a/dt = Gamma Proj(sigmahat_a, -(xtilde^T P B_m)_a)``, ``xtilde = xhat - x``, each
+      row and entry on its ball around the centres; with the piecewise law the estimates are held
+      (set at the samples, :func:`adaptive_ies.simulation.laws.l1_sample`);
+    * the filter ``u_ad = C(s) v``, ``v = -(Thetahat x + sigmahat)``: per input
+      ``omega/(s + omega)`` or ``omega^2/(s^2 + 2 zeta omega s + omega^2)`` (DC gain 1).
+    """
+    n, m, order = I[N_], I[M_], I[L1_ORD]
+    zl = I[Z_L1]
+    th, sg, sf, chi = zl + n, zl + n + m * n, zl + n + m * n + m, zl + 2 * n + m * n + m
+    o_ls, o_lw, o_pb, o_bm, o_tc = I[O_LS], I[O_LW], I[O_LPB], I[O_LBM], I[O_LTC]
+    reference_rhs(Am, z, zl, W, I, dtk, out, row, zl)
+    for i in range(n):
+        s = z[sf + i]
+        for a in range(m):
+            eta = z[sg + a]
+            for j in range(n):
+                eta += z[th + a * n + j] * z[j]
+            s += W[o_bm + i * m + a] * (z[chi + order * a] + eta)
+        out[row, zl + i] += s
+    piecewise = W[o_ls + L1_LAW] != 0.0
+    gamma, tmax, smax, eps = W[o_ls + L1_GAMMA], W[o_ls + L1_TMAX], W[o_ls + L1_SMAX], W[o_ls + L1_EPS]
+    for a in range(m):
+        if piecewise:
+            for j in range(n):
+                out[row, th + a * n + j] = 0.0
+            out[row, sg + a] = 0.0
+            continue
+        s = 0.0
+        for i in range(n):
+            s += (z[zl + i] - z[i]) * W[o_pb + i * m + a]
+        for j in range(n):
+            out[row, th + a * n + j] = -s * z[j]
+        out[row, sg + a] = -s
+        projection_block(z, th, out[row], th, W, o_tc, 1, n, a * n, (a + 1) * n, tmax, eps)
+        projection_block(z, sg, out[row], sg, W, o_tc + m * n, 1, m, a, a + 1, smax, eps)
+        for j in range(n):
+            out[row, th + a * n + j] *= gamma
+        out[row, sg + a] *= gamma
+    for i in range(n):
+        out[row, sf + i] = 0.0
+    zeta = W[o_ls + L1_ZETA]
+    for a in range(m):
+        v = -z[sg + a]
+        for j in range(n):
+            v -= z[th + a * n + j] * z[j]
+        w = W[o_lw + a]
+        if order == 1:
+            out[row, chi + a] = w * (v - z[chi + a])
+        else:
+            c = chi + 2 * a
+            out[row, c] = z[c + 1]
+            out[row, c + 1] = w * w * (v - z[c]) - 2.0 * zeta * w * z[c + 1]
 
 
 @jit
@@ -359,7 +546,8 @@ def augmented_rhs(Am, z, edo, W, I, F, out, row, o0):
 @inline
 def loop_rhs(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W, Brd, out, row):
     """``out[row] = dz/dt`` of one closed loop, ``z = [x; x_r; vec(Theta)]`` (then ``[e_D; vec(K_D)]``
-    with the augmented error), at ``t_k + dtk``.
+    with the augmented error, ``s`` with concurrent learning and the L1 states, see :func:`layout`),
+    at ``t_k + dtk``.
 
     ``r`` and ``w`` are linear over the interval (``r = r0 + dtk rs`` from ``W``), as is the
     reference forcing. On return ``W`` holds ``r``, ``xi`` and the applied ``u`` at that time.
@@ -372,6 +560,8 @@ def loop_rhs(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W,
         W[o_w + j] = W[o_w0 + j] + dtk * W[o_ws + j]
     regressor(W, I, plan, z, 0)
     control_input(z, 2 * n, W, I)
+    if F[L1] != 0:
+        l1_input(z, W, I)
     actuator_limits(W, I, F)
     if F[HAS_NL] != 0:
         if F[SAME_BASIS] != 0:  # the plant's basis is the controller's: reuse phi(x)
@@ -394,6 +584,10 @@ def loop_rhs(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W,
     else:
         for idx in range(2 * n, z.shape[0]):
             out[row, idx] = 0.0
+    if F[CL] != 0:
+        nominal_integral_rhs(W, I, out, row)
+    if F[L1] != 0:
+        l1_rhs(Am, z, W, I, dtk, out, row)
 
 
 def acc_layout(n: int, m: int) -> dict[str, slice]:

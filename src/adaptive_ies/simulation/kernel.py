@@ -48,7 +48,9 @@ from .equations import (
     O_XC,
     O_XS,
     CLIP,
+    CL,
     CRM,
+    L1,
     O_W,
     O_W0,
     O_WS,
@@ -62,11 +64,13 @@ from .equations import (
     features,
     flags,
     forcing,
+    l1_input,
     loop_rhs,
     plant_rhs,
     reference_rhs,
     regressor,
 )
+from .laws import law_sample
 
 __all__ = ["LOOP", "PLANT", "REFERENCE", "OK", "BOUND", "TINY_STEP", "TOO_MANY_STEPS", "dopri5_interval",
            "run_continuous", "dopri5_loop", "dopri5_plant", "dopri5_reference", "Hooks", "Interpreted", "record", "interval_coefficients", "initial_step",
@@ -321,6 +325,8 @@ def record(k, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc):
     n, m = I[N_], I[M_]
     regressor(W, I, plan, z, 0)
     control_input(z, 2 * n, W, I)
+    if F[L1] != 0:
+        l1_input(z, W, I)
     actuator_limits(W, I, F)
     accumulate(acc, k, t[k], t[k - 1] if k > 0 else t[k], z, 0, W, I)
     if keep:
@@ -353,7 +359,7 @@ def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_step
     N = t.shape[0]
     size = z0.shape[0]
     plan = P[9]
-    ox, oxr, otg, ou, oth, ouc = outs
+    ox, oxr, otg, ou, oth, ouc, oex = outs
     z = z0.copy()
     ztmp = np.empty(size)
     ks = np.empty((7, size))
@@ -363,6 +369,9 @@ def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_step
         W[o_lo + c] = lim[c]
     _sample(0, z, sig, Kr, Bm, dm, Em, I, W, target_is_ref)
     record(0, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc)
+    laws = F[CL] != 0 or F[L1] != 0
+    if laws:  # concurrent learning and the piecewise L1 law act at the samples
+        law_sample(0, t[0], z, I, F, W, keep, oex)
     A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan = P
     first_loop(z, ks, P, I, F, W, Brd)
     ctl = np.empty(6)
@@ -380,12 +389,14 @@ def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_step
                 status[3] = when
         _sample(k + 1, z, sig, Kr, Bm, dm, Em, I, W, target_is_ref)
         record(k + 1, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc)
+        if laws and law_sample(k + 1, t[k + 1], z, I, F, W, keep, oex) and active:
+            first_loop(z, ks, P, I, F, W, Brd)  # the slope changed with the stack or the held estimate
     status[1] = ctl[STEPS]
     status[2] = ctl[REJECTED]
 
 
 #: The flags a compiled driver is specialised for, in the order they end its ``layout_key``.
-DRIVER_FLAGS = ("same_basis", "has_nl", "leaky", "clip", "emod", "deadzone", "proj", "crm", "aug")
+DRIVER_FLAGS = ("same_basis", "has_nl", "leaky", "clip", "emod", "deadzone", "proj", "crm", "aug", "cl", "l1")
 
 
 @functools.cache

@@ -1,7 +1,9 @@
 """A batch of closed loops as stacked arrays: what the integrators of :mod:`adaptive_ies.simulation.kernel` run.
 
 State of one run: ``z = [x (n), x_r (n), vec(Theta) (m*q)]`` (``Theta`` row-major), then
-``[e_D (n), vec(K_D) (m*m)]`` when some run of the batch has the augmented error. The equations
+``[e_D (n), vec(K_D) (m*m)]`` when some run of the batch has the augmented error, the nominal
+model's integral ``s`` (n) when some run learns concurrently, and the L1 states ``[xhat,
+vec(Thetahat), sigmahat, sigmahat_full, filter]`` when some run has L1. The equations
 themselves are in :mod:`adaptive_ies.simulation.equations`; this module only gathers the plants'
 and controllers' matrices, the bases (as plans of compiled features, see :func:`basis_plan`) and
 the signals.
@@ -15,12 +17,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..control.concurrent import none_concurrent_packed
+from ..control.l1 import none_l1_packed
 from ..control.modifications import none_packed
 from ..control.mrac import Controller
 from ..exceptions import ValidationError
 from ..models.basis import Basis
 from ..models.plant import Plant
-from .equations import CONSTANT, COS, EXTERNAL, IDENTITY, SIN, aug_size
+from .equations import CONSTANT, COS, EXTERNAL, IDENTITY, SIN, aug_size, l1_size
 from .signals import Signal
 
 __all__ = ["Loop", "build_loop", "basis_plan"]
@@ -86,6 +90,10 @@ class Loop:
     adaptive: np.ndarray  # (b,) bool
     mods: np.ndarray  # (b, R) the law's modifications, packed (Modifications.packed)
     mod_flags: np.ndarray  # (b, 5) bool: e-modification, dead-zone, projection, CRM, augmented error
+    laws: np.ndarray | None = None  # (b, R') the added laws' run constants: concurrent learning, then L1
+    cl_sizes: tuple[int, int, int] | None = None  # (stack size, window, adapted columns) when some run learns concurrently
+    l1_order: int = 0  # the L1 filter's order when some run has L1 (0: none)
+    law_flags: np.ndarray | None = None  # (b, 2) bool: concurrent learning, L1
 
     @property
     def batch(self) -> int:
@@ -120,7 +128,7 @@ class Loop:
     @property
     def augmented(self) -> bool:
         """True when the state carries the augmented error's ``e_D`` and ``K_D``."""
-        return self.size > 2 * self.n + self.m * self.q
+        return bool(self.mod_flags[:, 4].any())
 
     def split(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Views ``x (b, n)``, ``x_r (b, n)``, ``Theta (b, m, q)`` of ``z (b, size)``."""
@@ -195,6 +203,11 @@ def build_loop(
     parts = [x_init, xm_init, theta0]
     if mod_flags[:, 4].any():  # e_D and K_D start at zero
         parts.append(np.zeros((len(plants), aug_size(n, m))))
+    laws, cl_sizes, l1_order, law_flags = _added_laws(controllers, n, m, k)
+    if cl_sizes is not None:  # the nominal model's integral s starts at zero
+        parts.append(np.zeros((len(plants), n)))
+    if l1_order:  # the predictor starts at the plant's state, the estimates and the filter at zero
+        parts.append(np.hstack([x_init, np.zeros((len(plants), l1_size(n, m, l1_order) - n))]))
     return Loop(
         n=n,
         m=m,
@@ -224,4 +237,34 @@ def build_loop(
         adaptive=np.array([c.adaptive for c in controllers]),
         mods=packed,
         mod_flags=mod_flags,
+        laws=laws,
+        cl_sizes=cl_sizes,
+        l1_order=l1_order,
+        law_flags=law_flags,
     )
+
+
+def _added_laws(controllers: Sequence[Controller], n: int, m: int, k: int
+                ) -> tuple[np.ndarray, tuple[int, int, int] | None, int, np.ndarray]:
+    """The added laws' run constants per run, the stack's sizes, the L1 filter order and the flags."""
+    cls = [c.concurrent for c in controllers]
+    l1s = [c.l1 for c in controllers]
+    sizes = {c.sizes for c in cls if c is not None}
+    orders = {d.settings.filter_order for d in l1s if d is not None}
+    if len(sizes) > 1:
+        raise ValidationError(f"build_loop: the runs of a batch learn concurrently with different stack sizes, windows "
+                              f"or adapted columns {sorted(sizes)}; give them the same, or simulate them apart")
+    if len(orders) > 1:
+        raise ValidationError("build_loop: the runs of a batch use L1 filters of different orders; simulate them apart")
+    cl_sizes = sizes.pop() if sizes else None
+    order = orders.pop() if orders else 0
+    rows = []
+    for c, d in zip(cls, l1s):
+        row = []
+        if cl_sizes is not None:
+            row.append(none_concurrent_packed(n, m, k, cl_sizes) if c is None else c.packed())
+        if order:
+            row.append(none_l1_packed(n, m) if d is None else d.packed())
+        rows.append(np.concatenate(row) if row else np.zeros(0))
+    flags = np.array([[c is not None, d is not None] for c, d in zip(cls, l1s)], dtype=bool).reshape(-1, 2)
+    return np.stack(rows), cl_sizes, order, flags

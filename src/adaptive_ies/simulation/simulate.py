@@ -39,6 +39,37 @@ def _signals(t: Any, reference: ReferenceTrajectory | None, x_ref: Any, u_ref: A
     return t, as_signal("x_ref", x_ref, t, n), as_signal("u_ref", u_ref, t, m), ws, x_ref is not None
 
 
+def _check_piecewise_period(controllers: Sequence[Controller], t: np.ndarray) -> None:
+    """The piecewise-constant L1 law acts at the samples: the grid's step must be its period."""
+    for c in controllers:
+        if c.l1 is not None and c.l1.settings.law == "piecewise":
+            Ts, dt = c.l1.settings.sample_period, np.diff(t)
+            if not np.allclose(dt, Ts, rtol=1e-6, atol=0.0):
+                raise ValidationError(f"{c.name}: the piecewise-constant L1 law updates at the samples; give a time grid of "
+                                      f"step {Ts:g} s (its sample_period), got steps {dt.min():g}..{dt.max():g} s")
+
+
+def law_outputs(loop: Any, controller: Controller, ex: np.ndarray | None) -> dict[str, np.ndarray]:
+    """A run's added-law outputs by name (``SimulationResult.extra``): the history stack's
+    ``stack_rank``, ``stack_min_sv`` and ``stack_count`` per sample, and the L1 states
+    ``l1_xhat`` (N, n), ``l1_theta`` (N, m, n), ``l1_sigma`` (N, m), ``l1_sigma_full`` (N, n) and
+    ``l1_filter`` (N, order m)."""
+    if ex is None:
+        return {}
+    out, c, n, m = {}, 0, loop.n, loop.m
+    if loop.cl_sizes is not None:
+        if controller.concurrent is not None:
+            out.update(stack_rank=ex[:, 0].copy(), stack_min_sv=ex[:, 1].copy(), stack_count=ex[:, 2].copy())
+        c = 3
+    if loop.l1_order and controller.l1 is not None:
+        e = ex[:, c:]
+        N = e.shape[0]
+        out.update(l1_xhat=e[:, :n].copy(), l1_theta=e[:, n:n + m * n].reshape(N, m, n).copy(),
+                   l1_sigma=e[:, n + m * n:n + m * n + m].copy(), l1_sigma_full=e[:, n + m * n + m:2 * n + m * n + m].copy(),
+                   l1_filter=e[:, 2 * n + m * n + m:].copy())
+    return out
+
+
 def simulate_batch(
     plants: Sequence[Plant],
     controllers: Sequence[Controller],
@@ -71,6 +102,7 @@ def simulate_batch(
     n, m, k = plants[0].n_states, plants[0].n_inputs, plants[0].n_exogenous
     t, xs, us, ws, has_ref = _signals(t, reference, x_ref, u_ref, w, n, m, k)
     loop = build_loop(plants, controllers, xs, us, x0, ws, xm0)
+    _check_piecewise_period(controllers, t)
     limits = None
     if actuators is not None:
         if not hasattr(actuators, "lower") or np.size(actuators.lower) != m:
@@ -93,7 +125,8 @@ def simulate_batch(
                 metrics=metrics[i], state_names=plants[i].model.state_names,
                 input_names=plants[i].model.input_names, theta_labels=controllers[i].labels,
                 theta_ideal=controllers[i].theta_ideal, controller=controllers[i].name,
-                extra={"u_cmd": tr["u_cmd"][i]} if "u_cmd" in tr else {},
+                extra={**({"u_cmd": tr["u_cmd"][i]} if "u_cmd" in tr else {}),
+                       **law_outputs(loop, controllers[i], tr["laws"][i] if "laws" in tr else None)},
             )
             for i in range(b)
         ]
