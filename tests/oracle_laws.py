@@ -144,7 +144,7 @@ def _proj_oracle(theta, y, theta_max, eps):
 
 
 def l1_book_example(r, *, gamma=1e4, omega=160.0, theta=L1_THETA, theta_max=10.0, eps=0.1, t_end=10.0,
-                    law="projection", Ts=1e-3, n_out=1001, rtol=1e-8, atol=1e-10):
+                    law="projection", Ts=1e-3, n_out=1001, rtol=1e-8, atol=1e-10, filter_command=True):
     """The book's state-feedback example: ``dx/dt = A_m x + b (u + theta^T x)``, ``y = c^T x``.
 
     Predictor ``dxhat/dt = A_m xhat + b (u + thetahat^T x)``; projection law
@@ -155,6 +155,8 @@ def l1_book_example(r, *, gamma=1e4, omega=160.0, theta=L1_THETA, theta_max=10.0
     set to ``-Phi(Ts)^-1 e^{A_m Ts} xtilde(i Ts)``; the control filters ``k_g r - b^T sigmahat``
     (b^+ = b^T here). Also integrates the closed-loop reference system (``thetahat = theta``
     known, ``u_ref = C(s)(k_g r - theta^T x_ref)``).
+    With ``filter_command=False`` the command ``k_g r`` bypasses the filter (an L1 augmentation of a
+    nominal controller ``u_nom = k_g r``): ``u = k_g r + C(s)(-thetahat^T x)``.
     Returns dict with t, x, xhat, thetahat, u, x_ref.
     """
     Am, b, c = L1_AM, L1_B, L1_C
@@ -165,20 +167,22 @@ def l1_book_example(r, *, gamma=1e4, omega=160.0, theta=L1_THETA, theta_max=10.0
     eAT, Phi = aug[:2, :2], aug[:2, 2:]
     pwc = -np.linalg.solve(Phi, eAT)
 
+    fc = 1.0 if filter_command else 0.0  # the command's share through the filter
+
     def rhs(t, y, sig):
         x, xh, th, chi, xr, chir = y[:2], y[2:4], y[4:6], y[6], y[7:9], y[9]
-        u = chi
+        u = chi + (1.0 - fc) * kg * r
         dx = Am @ x + b * (u + theta @ x)
         if law == "projection":
             dxh = Am @ xh + b * (u + th @ x)
             dth = gamma * _proj_oracle(th, -((xh - x) @ P @ b) * x, theta_max, eps)
-            dchi = omega * (kg * r - th @ x - chi)
+            dchi = omega * (fc * kg * r - th @ x - chi)
         else:
             dxh = Am @ xh + b * u + sig
             dth = np.zeros(2)
-            dchi = omega * (kg * r - b @ sig - chi)
-        dxr = Am @ xr + b * (chir + theta @ xr)
-        dchir = omega * (kg * r - theta @ xr - chir)
+            dchi = omega * (fc * kg * r - b @ sig - chi)
+        dxr = Am @ xr + b * (chir + (1.0 - fc) * kg * r + theta @ xr)
+        dchir = omega * (fc * kg * r - theta @ xr - chir)
         return np.concatenate([dx, dxh, dth, [dchi], dxr, [dchir]])
 
     y0 = np.zeros(10)
@@ -198,5 +202,5 @@ def l1_book_example(r, *, gamma=1e4, omega=160.0, theta=L1_THETA, theta_max=10.0
             ys.append(y)
         grid = np.arange(steps + 1) * Ts
         Y = np.array([np.interp(t_out, grid, col) for col in np.array(ys).T]).T
-    return {"t": t_out, "x": Y[:, :2], "xhat": Y[:, 2:4], "thetahat": Y[:, 4:6], "u": Y[:, 6],
+    return {"t": t_out, "x": Y[:, :2], "xhat": Y[:, 2:4], "thetahat": Y[:, 4:6], "u": Y[:, 6] + (1.0 - fc) * kg * r,
             "x_ref": Y[:, 7:9], "P": P, "kg": kg, "pwc_gain": pwc}

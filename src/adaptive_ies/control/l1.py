@@ -86,7 +86,8 @@ class L1Settings:
     theta_max : float
         Radius of the projection ball of each row ``Thetahat_i`` (2-norm).
     sigma_max : float
-        Bound of each ``|sigmahat_i|``.
+        Bound of each ``|sigmahat_i|`` (0: no ``sigmahat`` is estimated, as the book's example of
+        Sec. 2.1.5).
     eps : float
         Projection tolerance (the operator starts acting at radius ``theta_max / sqrt(1 + eps)``).
     law : {"projection", "piecewise"}
@@ -121,7 +122,7 @@ class L1Settings:
         as_scalar("l1.zeta", self.zeta, minimum=0.0, strict=True)
         as_scalar("l1.gain", self.gain, minimum=0.0, strict=True)
         as_scalar("l1.theta_max", self.theta_max, minimum=0.0, strict=True)
-        as_scalar("l1.sigma_max", self.sigma_max, minimum=0.0, strict=True)
+        as_scalar("l1.sigma_max", self.sigma_max, minimum=0.0)
         as_scalar("l1.eps", self.eps, minimum=0.0, strict=True)
         if self.law not in ("projection", "piecewise"):
             raise ValidationError(f"l1.law: expected 'projection' or 'piecewise', got {self.law!r}")

@@ -175,6 +175,10 @@ class OnlineController:
             raise ValidationError(f"OnlineController: expected a Controller, got {type(controller).__name__}")
         if not isinstance(faults, FaultSettings):
             raise ValidationError(f"OnlineController: faults must be FaultSettings, got {type(faults).__name__}")
+        if controller.concurrent is not None or controller.l1 is not None:
+            law = "concurrent learning" if controller.concurrent is not None else "L1"
+            raise ValidationError(f"OnlineController: the sampled form of {law} is not written yet; simulate "
+                                  f"{controller.name!r} with the continuous loop (simulate, simulate_batch)")
         ref = controller.reference
         self.controller = controller
         self.fault_settings = faults

@@ -452,8 +452,8 @@ def l1_input(z, W, I):
 def l1_rhs(Am, z, W, I, dtk, out, row):
     """The L1 augmentation's states (Hovakimyan & Cao) into ``out[row, Z_L1:]``, ``x = z[:n]``:
 
-    * predictor ``dxhat/dt = A_m xhat + f + B_m (u_ad + Thetahat x + sigmahat) + sigmahat_full``
-      (``f`` the reference model's forcing; ``sigmahat_full`` only with the piecewise law);
+    * predictor ``dxhat/dt = A_m xhat + f + B_m (u_ad + Thetahat x + sigmahat)`` (``f`` the
+      reference model's forcing), with the piecewise law ``A_m xhat + f + B_m u_ad + sigmahat_full``;
     * projection law ``dThetahat_a/dt = Gamma Proj(Thetahat_a, -(xtilde^T P B_m)_a x)``,
       ``dsigmahat_a/dt = Gamma Proj(sigmahat_a, -(xtilde^T P B_m)_a)``, ``xtilde = xhat - x``, each
       row and entry on its ball around the centres; with the piecewise law the estimates are held
@@ -465,16 +465,18 @@ def l1_rhs(Am, z, W, I, dtk, out, row):
     zl = I[Z_L1]
     th, sg, sf, chi = zl + n, zl + n + m * n, zl + n + m * n + m, zl + 2 * n + m * n + m
     o_ls, o_lw, o_pb, o_bm, o_tc = I[O_LS], I[O_LW], I[O_LPB], I[O_LBM], I[O_LTC]
+    piecewise = W[o_ls + L1_LAW] != 0.0
     reference_rhs(Am, z, zl, W, I, dtk, out, row, zl)
     for i in range(n):
         s = z[sf + i]
         for a in range(m):
-            eta = z[sg + a]
-            for j in range(n):
-                eta += z[th + a * n + j] * z[j]
+            eta = 0.0
+            if not piecewise:  # the piecewise law's estimate enters as sigmahat_full
+                eta = z[sg + a]
+                for j in range(n):
+                    eta += z[th + a * n + j] * z[j]
             s += W[o_bm + i * m + a] * (z[chi + order * a] + eta)
         out[row, zl + i] += s
-    piecewise = W[o_ls + L1_LAW] != 0.0
     gamma, tmax, smax, eps = W[o_ls + L1_GAMMA], W[o_ls + L1_TMAX], W[o_ls + L1_SMAX], W[o_ls + L1_EPS]
     for a in range(m):
         if piecewise:
@@ -489,10 +491,11 @@ def l1_rhs(Am, z, W, I, dtk, out, row):
             out[row, th + a * n + j] = -s * z[j]
         out[row, sg + a] = -s
         projection_block(z, th, out[row], th, W, o_tc, 1, n, a * n, (a + 1) * n, tmax, eps)
-        projection_block(z, sg, out[row], sg, W, o_tc + m * n, 1, m, a, a + 1, smax, eps)
+        if smax > 0.0:
+            projection_block(z, sg, out[row], sg, W, o_tc + m * n, 1, m, a, a + 1, smax, eps)
         for j in range(n):
             out[row, th + a * n + j] *= gamma
-        out[row, sg + a] *= gamma
+        out[row, sg + a] *= gamma if smax > 0.0 else 0.0  # sigma_max = 0: no sigmahat
     for i in range(n):
         out[row, sf + i] = 0.0
     zeta = W[o_ls + L1_ZETA]

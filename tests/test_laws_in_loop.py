@@ -1,0 +1,92 @@
+"""Concurrent learning and L1 through the package's one loop (simulate), against independent
+oracles (tests/oracle_laws.py, LSODA) and the published wing-rock targets of Chowdhary & Johnson."""
+
+import numpy as np
+import pytest
+
+from adaptive_ies.control.concurrent import ConcurrentSettings
+from adaptive_ies.control.l1 import L1Settings
+from adaptive_ies.control.mrac import MRACSettings, ReferenceModel, l1_controller, mrac_controller
+from adaptive_ies.exceptions import ValidationError
+from adaptive_ies.models.basis import expression_basis
+from adaptive_ies.models.linear import LinearModel
+from adaptive_ies.models.plant import Plant
+from adaptive_ies.online.controller import OnlineController
+from adaptive_ies.simulation.integrate import SolverOptions
+from adaptive_ies.simulation.simulate import simulate
+
+from oracle_laws import L1_AM, L1_B, L1_THETA, W_STAR, l1_book_example, pulse_command
+
+WING_BASIS = ["1", "x0", "x1", "abs(x0)*x1", "abs(x1)*x1", "x0**3"]
+
+
+def wing_rock(concurrent):
+    """Chowdhary's wing rock in the package's form: the reference model omega_n = 1, zeta = 0.5 as a
+    closed-loop reference model whose error dynamics are the PD loop (Kp = 1.5, Kd = 1.3); only the
+    basis block adapts (W = -Theta_phi), Gamma_W = 1, Q = I."""
+    basis = expression_basis(WING_BASIS, 2)
+    nom = LinearModel(A=[[0, 1], [0, 0]], B=[[0], [1]])
+    plant = Plant(model=nom, nominal=nom, basis=basis, theta_nl=W_STAR[None, :])
+    ref = ReferenceModel.given([[0, 1], [-1, -1]], [[0], [1]])
+    s = MRACSettings(gamma=1.0, q_lyap=1.0, basis=basis, initial="nominal", fixed_blocks=("r", "x"),
+                     crm=[[0, 0], [-0.5, -0.3]], concurrent=concurrent)
+    ctl = mrac_controller(plant, s, reference=ref)
+    t = np.arange(4001) * 0.01
+    cmd = np.array([pulse_command(v) for v in t])[:, None]
+    return simulate(plant, ctl, t=t, u_ref=cmd, x0=[1.2, 1.0])
+
+
+@pytest.fixture(scope="module")
+def wing_runs():
+    return {True: wing_rock(ConcurrentSettings(stack_size=30, record_threshold=0.05, gain=1.0)), False: wing_rock(None)}
+
+
+def test_wing_rock_weights_converge_only_with_concurrent_learning(wing_runs):
+    err = {k: np.linalg.norm(-r.theta[-1, 0, 1:7] - W_STAR) for k, r in wing_runs.items()}
+    assert err[True] <= 0.01  # the issue's target (Chowdhary & Johnson)
+    assert err[False] >= 0.5
+    cl = wing_runs[True].extra
+    assert cl["stack_count"][-1] == 30 and cl["stack_rank"][-1] == 6  # full stack spanning the 6 weights
+    assert np.all(np.diff(cl["stack_count"]) >= 0)
+    # the reported minimum singular value is that of the recorded regressors: positive once they span
+    assert cl["stack_min_sv"][np.argmax(cl["stack_rank"] == 6)] > 0.0
+    assert "stack_rank" not in wing_runs[False].extra
+
+
+def _book(law, Ts, t_end, engine="auto"):
+    nom = LinearModel(A=L1_AM, B=L1_B[:, None])
+    plant = Plant(model=LinearModel(A=L1_AM + np.outer(L1_B, L1_THETA), B=L1_B[:, None]), nominal=nom)
+    ctl = l1_controller(plant, L1Settings(bandwidth=160.0, gain=1e4, theta_max=10.0, sigma_max=0.0, eps=0.1, law=law,
+                                          sample_period=Ts), reference=ReferenceModel.given(L1_AM, L1_B[:, None]))
+    t = np.arange(round(t_end / Ts) + 1) * Ts
+    return plant, ctl, t, simulate(plant, ctl, t=t, u_ref=np.ones((t.size, 1)), x0=[0, 0], engine=engine)
+
+
+@pytest.mark.parametrize("law,t_end", [("projection", 10.0), ("piecewise", 2.0)])
+def test_l1_book_example_through_the_loop_matches_the_oracle(law, t_end):
+    _, _, t, res = _book(law, 1e-3, t_end)
+    o = l1_book_example(1.0, law=law, Ts=1e-3, t_end=t_end, n_out=t.size, rtol=1e-8, atol=1e-10, filter_command=False)
+    np.testing.assert_allclose(res.x, o["x"], atol=1e-6)
+    np.testing.assert_allclose(res.u[:, 0], o["u"], atol=1e-5)
+    np.testing.assert_allclose(res.extra["l1_xhat"], o["xhat"], atol=1e-6)
+    if law == "projection":
+        np.testing.assert_allclose(res.extra["l1_theta"][:, 0, :], o["thetahat"], atol=1e-4)
+        assert np.linalg.norm(res.extra["l1_theta"][:, 0, :], axis=1).max() <= 10.0 + 1e-9
+
+
+def test_l1_interpreted_driver_equals_the_compiled_one():
+    _, _, _, a = _book("piecewise", 1e-3, 0.5, "numba")
+    _, _, _, b = _book("piecewise", 1e-3, 0.5, "python")
+    np.testing.assert_allclose(a.x, b.x, rtol=1e-9, atol=1e-12)
+
+
+def test_added_laws_refuse_what_they_cannot_do():
+    plant, ctl, t, _ = _book("piecewise", 1e-3, 0.01)
+    with pytest.raises(ValidationError, match="sample_period"):
+        simulate(plant, ctl, t=np.arange(11) * 2e-3, u_ref=np.ones((11, 1)))
+    with pytest.raises(ValidationError, match="dopri5"):
+        simulate(plant, ctl, t=t, u_ref=np.ones((t.size, 1)), solver=SolverOptions(method="LSODA"))
+    with pytest.raises(ValidationError, match="not written yet"):
+        OnlineController(ctl)
+    with pytest.raises(ValidationError, match="fixed_blocks"):
+        mrac_controller(plant, MRACSettings(fixed_blocks=("bias",)), reference=ReferenceModel.given(L1_AM, L1_B[:, None]))
