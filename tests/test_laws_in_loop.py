@@ -1,12 +1,19 @@
 """Concurrent learning and L1 through the package's one loop (simulate), against independent
 oracles (tests/oracle_laws.py, LSODA) and the published wing-rock targets of Chowdhary & Johnson."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
+from oracle_laws import L1_AM, L1_B, L1_THETA, W_STAR, l1_book_example, pulse_command
 
-from adaptive_ies.control.concurrent import ConcurrentSettings
 from adaptive_ies.control.l1 import L1Settings
-from adaptive_ies.control.mrac import MRACSettings, ReferenceModel, l1_controller, mrac_controller
+from adaptive_ies.control.mrac import (
+    MRACSettings,
+    ReferenceModel,
+    l1_controller,
+    mrac_controller,
+)
 from adaptive_ies.exceptions import ValidationError
 from adaptive_ies.models.basis import expression_basis
 from adaptive_ies.models.linear import LinearModel
@@ -14,8 +21,7 @@ from adaptive_ies.models.plant import Plant
 from adaptive_ies.online.controller import OnlineController
 from adaptive_ies.simulation.integrate import SolverOptions
 from adaptive_ies.simulation.simulate import simulate
-
-from oracle_laws import L1_AM, L1_B, L1_THETA, W_STAR, l1_book_example, pulse_command
+from adaptive_ies.studies.scenario import load_scenario
 
 WING_BASIS = ["1", "x0", "x1", "abs(x0)*x1", "abs(x1)*x1", "x0**3"]
 
@@ -36,9 +42,15 @@ def wing_rock(concurrent):
     return simulate(plant, ctl, t=t, u_ref=cmd, x0=[1.2, 1.0])
 
 
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "wing_rock.toml"
+
+
 @pytest.fixture(scope="module")
 def wing_runs():
-    return {True: wing_rock(ConcurrentSettings(stack_size=30, record_threshold=0.05, gain=1.0)), False: wing_rock(None)}
+    """With concurrent learning from the shipped scenario file, without from the same loop built in Python."""
+    sc = load_scenario(EXAMPLE)
+    assert sc.controller.concurrent.sizes == (30, 11, 6)
+    return {True: simulate(sc.plant, sc.controller, sc.reference, x0=sc.x0, solver=sc.solver), False: wing_rock(None)}
 
 
 def test_wing_rock_weights_converge_only_with_concurrent_learning(wing_runs):
@@ -51,6 +63,7 @@ def test_wing_rock_weights_converge_only_with_concurrent_learning(wing_runs):
     # the reported minimum singular value is that of the recorded regressors: positive once they span
     assert cl["stack_min_sv"][np.argmax(cl["stack_rank"] == 6)] > 0.0
     assert "stack_rank" not in wing_runs[False].extra
+    assert {"stack_rank", "stack_min_sv", "Theta_u0_abs(x0)*x1"} <= set(wing_runs[True].columns())
 
 
 def _book(law, Ts, t_end, engine="auto"):

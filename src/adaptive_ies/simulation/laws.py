@@ -31,7 +31,13 @@ import math
 
 from numba import njit
 
-from ..control.concurrent import stack_min_singular_value, stack_moments, stack_rank, stack_update, sym_eigh
+from ..control.concurrent import (
+    stack_min_singular_value,
+    stack_moments,
+    stack_rank,
+    stack_update,
+    sym_eigh,
+)
 from .equations import (
     CL,
     CL_EPS,
@@ -66,7 +72,7 @@ from .equations import (
     cl_blocks,
 )
 
-__all__ = ["cl_sample", "cl_flow", "l1_sample", "law_sample", "RANK", "MIN_SV", "COUNT"]
+__all__ = ["COUNT", "MIN_SV", "RANK", "cl_flow", "cl_sample", "l1_sample", "law_sample"]
 
 jit = njit(cache=True)
 
@@ -212,9 +218,8 @@ def law_sample(k, t, z, I, F, W, keep, oex):
     changed = False
     if F[CL] != 0:
         changed = cl_sample(t, z, z, I[Z_CL], W, I[O_XI], z, 2 * n, I, W, W, I[O_CLD])
-    if F[L1] != 0:
-        if l1_sample(z, z, I[Z_L1], I, W):
-            changed = True
+    if F[L1] != 0 and l1_sample(z, z, I[Z_L1], I, W):
+        changed = True
     if keep:
         c = 0
         if F[CL] != 0:

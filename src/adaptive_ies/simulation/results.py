@@ -64,6 +64,11 @@ class SimulationResult:
         labels = self.theta_labels or tuple(f"Theta{k}" for k in range(flat.shape[1]))
         for k, lab in enumerate(labels):
             cols[lab] = flat[:, k]
+        for key, v in self.extra.items():  # the added laws' outputs: the history stack, the L1 states
+            if key.startswith(("stack_", "l1_")):
+                v = np.asarray(v).reshape(self.t.size, -1)
+                for j in range(v.shape[1]):
+                    cols[key if v.shape[1] == 1 else f"{key}{j}"] = v[:, j]
         return cols
 
     def to_pandas(self) -> Any:

@@ -15,11 +15,14 @@ from typing import Any
 
 import numpy as np
 
+from ..control.concurrent import ConcurrentSettings
+from ..control.l1 import L1Settings
 from ..control.lqr import LQRTracker
 from ..control.mrac import (
     Controller,
     MRACSettings,
     ReferenceModel,
+    l1_controller,
     lqr_controller,
     mrac_controller,
 )
@@ -54,7 +57,10 @@ SCHEMA: dict[str, dict[str, str]] = {
                    "q_lyap": "number|vector", "sigma": "number", "explicit_d": "bool", "use_basis": "bool",
                    "basis": "basis", "initial": "initial", "compare_lqr": "bool", "leak_to": "str",
                    "e_modification": "number", "dead_zone": "number|vector", "projection": "number|table",
-                   "projection_eps": "number", "crm": "number|vector", "augmented_error": "bool", "gamma_d": "number"},
+                   "projection_eps": "number", "crm": "number|vector", "augmented_error": "bool", "gamma_d": "number",
+                   "fixed_blocks": "list[str]", "concurrent": "table", "bandwidth": "number|vector",
+                   "filter_order": "int", "zeta": "number", "theta_max": "number", "sigma_max": "number",
+                   "eps": "number", "law": "str", "sample_period": "number", "lipschitz": "number"},
     "simulation": {"method": "str", "rtol": "number", "atol": "number", "x0": "vector", "xm0": "vector"},
     "actuators": {"preset": "str", "lower": "number|vector", "upper": "number|vector", "rate": "number|vector",
                   "tau": "number|vector"},
@@ -135,6 +141,8 @@ def _check_types(doc: dict[str, Any]) -> None:
                 raise _err(path, f"expected an integer, got {type(v).__name__}")
             if kind == "number" and (isinstance(v, bool) or not isinstance(v, (int, float))):
                 raise _err(path, f"expected a number, got {type(v).__name__}")
+            if kind == "table" and not isinstance(v, dict):
+                raise _err(path, f"expected a table ([{path}]), got {type(v).__name__}")
             if kind == "list[str]" and not (isinstance(v, list) and all(isinstance(s, str) for s in v)):
                 raise _err(path, "expected a list of strings")
             if kind in ("matrix", "vector", "number|vector") and not _numeric_nested(v):
@@ -391,8 +399,8 @@ def parse_scenario(doc: dict[str, Any], base_dir: str | PathLike[str] = ".") -> 
     traj = _variant(ref, traj, nominal, actuators)
     ctl = doc.get("controller", {})
     ckind = ctl.get("kind", "mrac")
-    if ckind not in ("lqr", "mrac"):
-        raise _err("controller.kind", f"expected 'lqr' or 'mrac', got {ckind!r}")
+    if ckind not in ("lqr", "mrac", "l1"):
+        raise _err("controller.kind", f"expected 'lqr', 'mrac' or 'l1', got {ckind!r}")
     basis = _basis("controller.basis", ctl.get("basis"), n)
     try:
         if kind == "lqr":
@@ -409,7 +417,13 @@ def parse_scenario(doc: dict[str, Any], base_dir: str | PathLike[str] = ".") -> 
         baseline = lqr_controller(tracker, basis) if tracker is not None else None
         if ckind == "lqr":
             controller = baseline
+        elif ckind == "l1":
+            controller = l1_controller(plant, _l1_settings(ctl), tracker=tracker, reference=reference_model, basis=basis)
         else:
+            l1_only = sorted(set(ctl) & {"bandwidth", "filter_order", "zeta", "theta_max", "sigma_max", "eps", "law",
+                                         "sample_period", "lipschitz"})
+            if l1_only:
+                raise _err(f"controller.{l1_only[0]}", "is a key of kind = 'l1'; set controller.kind = 'l1' or remove it")
             settings = MRACSettings(
                 gamma=ctl.get("gamma", 1e-4), q_lyap=ctl.get("q_lyap", 1e-6), sigma=ctl.get("sigma", 0.0),
                 explicit_d=ctl.get("explicit_d", False), use_basis=ctl.get("use_basis", True), basis=basis,
@@ -418,6 +432,7 @@ def parse_scenario(doc: dict[str, Any], base_dir: str | PathLike[str] = ".") -> 
                 dead_zone=ctl.get("dead_zone", 0.0), projection=ctl.get("projection"),
                 projection_eps=ctl.get("projection_eps", 0.1), crm=ctl.get("crm"),
                 augmented_error=ctl.get("augmented_error", False), gamma_d=ctl.get("gamma_d", 1.0),
+                fixed_blocks=tuple(ctl.get("fixed_blocks", ())), concurrent=_concurrent(ctl.get("concurrent")),
             )
             controller = mrac_controller(plant, settings, tracker=tracker, reference=reference_model)
     except ScenarioError:
@@ -441,7 +456,7 @@ def parse_scenario(doc: dict[str, Any], base_dir: str | PathLike[str] = ".") -> 
         nominal=nominal,
         plant=plant,
         controller=controller,
-        baseline=baseline if (ckind == "mrac" and ctl.get("compare_lqr", True)) else None,
+        baseline=baseline if (ckind in ("mrac", "l1") and ctl.get("compare_lqr", True)) else None,
         reference=traj,
         has_state_reference=(kind == "lqr"),
         solver=solver,
@@ -451,6 +466,40 @@ def parse_scenario(doc: dict[str, Any], base_dir: str | PathLike[str] = ".") -> 
         synthetic=synthetic,
         actuators=actuators,
     )
+
+
+_CONCURRENT_KEYS = {"stack_size": "int", "record_threshold": "number", "gain": "number", "window": "int",
+                    "polyorder": "int", "rank_rtol": "number"}
+
+
+def _concurrent(table: Any) -> ConcurrentSettings | None:
+    """``[controller.concurrent]``: the history stack and the concurrent term's gain."""
+    if table is None:
+        return None
+    for key, v in table.items():
+        if key not in _CONCURRENT_KEYS:
+            raise _err(f"controller.concurrent.{key}", f"unknown key; allowed keys: {', '.join(_CONCURRENT_KEYS)}")
+        want_int = _CONCURRENT_KEYS[key] == "int"
+        if isinstance(v, bool) or not isinstance(v, int if want_int else (int, float)):
+            raise _err(f"controller.concurrent.{key}", f"expected {'an integer' if want_int else 'a number'}, got {v!r}")
+    try:
+        return ConcurrentSettings(**table)
+    except AdaptiveIESError as exc:
+        raise _err("controller.concurrent", str(exc)) from None
+
+
+def _l1_settings(ctl: dict[str, Any]) -> L1Settings:
+    """The L1 keys of ``[controller]`` (``gamma`` is the adaptation gain, ``q_lyap`` the predictor's Q)."""
+    keys = {"bandwidth": "bandwidth", "filter_order": "filter_order", "zeta": "zeta", "gamma": "gain",
+            "theta_max": "theta_max", "sigma_max": "sigma_max", "eps": "eps", "law": "law",
+            "sample_period": "sample_period", "q_lyap": "q_lyap", "lipschitz": "lipschitz"}
+    mrac_only = sorted(set(ctl) & {"sigma", "explicit_d", "use_basis", "initial", "leak_to", "e_modification",
+                                   "dead_zone", "projection", "projection_eps", "crm", "augmented_error", "gamma_d",
+                                   "fixed_blocks", "concurrent"})
+    if mrac_only:
+        raise _err(f"controller.{mrac_only[0]}", "is a key of kind = 'mrac'; an L1 controller takes bandwidth, "
+                   "filter_order, zeta, gamma, theta_max, sigma_max, eps, law, sample_period, q_lyap, lipschitz")
+    return L1Settings(**{keys[k]: v for k, v in ctl.items() if k in keys})
 
 
 def load_scenario(path: str | PathLike[str]) -> Scenario:
