@@ -50,6 +50,7 @@ __all__ = [
     "L1Condition",
     "L1Design",
     "L1Settings",
+    "none_l1_packed",
     "check_l1_condition",
     "eta_hat",
     "filter_matrices",
@@ -85,7 +86,8 @@ class L1Settings:
     theta_max : float
         Radius of the projection ball of each row ``Thetahat_i`` (2-norm).
     sigma_max : float
-        Bound of each ``|sigmahat_i|``.
+        Bound of each ``|sigmahat_i|`` (0: no ``sigmahat`` is estimated, as the book's example of
+        Sec. 2.1.5).
     eps : float
         Projection tolerance (the operator starts acting at radius ``theta_max / sqrt(1 + eps)``).
     law : {"projection", "piecewise"}
@@ -120,7 +122,7 @@ class L1Settings:
         as_scalar("l1.zeta", self.zeta, minimum=0.0, strict=True)
         as_scalar("l1.gain", self.gain, minimum=0.0, strict=True)
         as_scalar("l1.theta_max", self.theta_max, minimum=0.0, strict=True)
-        as_scalar("l1.sigma_max", self.sigma_max, minimum=0.0, strict=True)
+        as_scalar("l1.sigma_max", self.sigma_max, minimum=0.0)
         as_scalar("l1.eps", self.eps, minimum=0.0, strict=True)
         if self.law not in ("projection", "piecewise"):
             raise ValidationError(f"l1.law: expected 'projection' or 'piecewise', got {self.law!r}")
@@ -180,6 +182,17 @@ class L1Design:
     pwc_gain: np.ndarray
     B_pinv: np.ndarray
     settings: L1Settings = field(repr=False)
+
+    def packed(self) -> np.ndarray:
+        """The run constants of the loop's work vector from ``O_LS`` to ``O_LTC``
+        (:func:`~adaptive_ies.simulation.equations.layout`): the scalars, bandwidths, ``P B_m``,
+        ``B_m``, the piecewise gain, ``B_m^+`` and the projection centres (zero)."""
+        s = self.settings
+        n, m = self.B_m.shape
+        f = lambda a: np.asarray(a, dtype=float).reshape(-1)  # noqa: E731
+        return np.concatenate([[s.gain, s.theta_max, s.sigma_max, s.eps, s.zeta, float(s.law == "piecewise")],
+                               f(self.omega), f(self.PB), f(self.B_m), f(self.pwc_gain), f(self.B_pinv),
+                               np.zeros(m * n + m)])
 
     @property
     def lipschitz(self) -> float:
@@ -520,3 +533,10 @@ def lowpass_output(chi: np.ndarray, order: int, out: np.ndarray) -> None:
     m = out.shape[0]
     for j in range(m):
         out[j] = chi[order * j]
+
+
+def none_l1_packed(n: int, m: int) -> np.ndarray:
+    """:meth:`L1Design.packed` of a run without L1 in a batch with it (no gain, no filter)."""
+    out = np.zeros(6 + m + 3 * n * m + n * n + m * n + m * n + m)
+    out[1:4] = (1.0, 1.0, 0.1)  # finite projection bounds, never reached
+    return out
