@@ -120,7 +120,8 @@ except ImportError:  # pragma: no cover
     _HAVE_NUMBA = False
 
 
-def propagate(Ad: np.ndarray, G0: np.ndarray, G1: np.ndarray, V: np.ndarray, x0: np.ndarray) -> np.ndarray:
+def propagate(Ad: np.ndarray, G0: np.ndarray, G1: np.ndarray, V: np.ndarray, x0: np.ndarray, *,
+              compiled: bool = True) -> np.ndarray:
     """Run the discrete recursion of :func:`discretize` for S models on R runs at once.
 
     Parameters
@@ -131,6 +132,9 @@ def propagate(Ad: np.ndarray, G0: np.ndarray, G1: np.ndarray, V: np.ndarray, x0:
         Augmented inputs ``[u, w, 1]`` of each run.
     x0 : ndarray, shape (R, n)
         Initial state of each run.
+    compiled : bool
+        Run the recursion compiled by numba (fast for many models and runs); False: in numpy,
+        which costs no compiling on first use (for a single short prediction).
 
     Returns
     -------
@@ -139,7 +143,7 @@ def propagate(Ad: np.ndarray, G0: np.ndarray, G1: np.ndarray, V: np.ndarray, x0:
     """
     Ad, G0, G1, V, x0 = (np.ascontiguousarray(a, dtype=float) for a in (Ad, G0, G1, V, x0))
     f = np.ascontiguousarray(_forced(G0, G1, V))
-    if _HAVE_NUMBA:
+    if compiled and _HAVE_NUMBA:
         return _recursion_numba(Ad, f, x0)
     return _recursion_numpy(Ad, f, x0)
 
@@ -152,6 +156,7 @@ def simulate_open_loop(
     w: np.ndarray | None = None,
     *,
     hold: str = "zoh",
+    compiled: bool = True,
 ) -> np.ndarray:
     """Predict states open loop from ``x0`` under measured inputs, for one model or many.
 
@@ -172,6 +177,8 @@ def simulate_open_loop(
         Measured exogenous inputs, needed when the models have ``E`` columns.
     hold : {"zoh", "linear"}
         How inputs behave between samples.
+    compiled : bool
+        See :func:`propagate`.
 
     Returns
     -------
@@ -198,7 +205,7 @@ def simulate_open_loop(
     parts = [discretize(mod, dt, hold) for mod in ms]
     Ad, G0, G1 = (np.stack([p[i] for p in parts]) for i in range(3))
     V = np.hstack([u, w, np.ones((t.size, 1))])[None]
-    x = propagate(Ad, G0, G1, V, np.asarray(x0, float)[None])[:, 0]
+    x = propagate(Ad, G0, G1, V, np.asarray(x0, float)[None], compiled=compiled)[:, 0]
     if not np.all(np.isfinite(x)):
         raise IdentificationError("open-loop prediction overflowed: a model is far too unstable for this horizon")
     return x[0] if single else x

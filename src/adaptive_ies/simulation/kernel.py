@@ -227,7 +227,19 @@ def dopri5_interval(z, ks, ztmp, tk, t1, span, ctl, A, B, E, D, BrTh, Am, G, mas
 def first_rhs(z, ks, P, I, F, W, Brd):
     """``ks[0] = dz/dt`` at the start of an interval (``W`` holds its coefficients); bound by :func:`_instance`."""
     A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan = P
-    _rhs(z, 0.0, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W, Brd, ks, 0)
+    _rhs(z, 0.0, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W, Brd, ks, _row0())
+
+
+@inline
+def _row0():
+    """0, typed as a run-time int64 rather than a literal.
+
+    numba compiles a callee once per distinct argument type, and a literal ``0`` is a type of its
+    own: the first right-hand side, the first sample and the first record each compiled a second
+    copy of everything below them (about 3.5 s of a first compile, measured). Through this
+    function they share the copy the loop uses for every other row and sample.
+    """
+    return np.int64(0)
 
 
 def _rebind(fn: Any, **names: Any) -> types.FunctionType:
@@ -344,8 +356,9 @@ def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_step
     for a in range(m):  # actuator limits: lower, then upper (used when F[CLIP])
         W[I[O_LO] + a] = lim[a]
         W[I[O_HI] + a] = lim[m + a]
-    _sample(0, z, sig, Kr, Bm, dm, Em, I, W, target_is_ref)
-    record(0, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth)
+    k0 = _row0()  # not a literal 0 (see _row0)
+    _sample(k0, z, sig, Kr, Bm, dm, Em, I, W, target_is_ref)
+    record(k0, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth)
     A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan = P
     first_loop(z, ks, P, I, F, W, Brd)
     ctl = np.empty(6)

@@ -14,7 +14,44 @@ import numpy as np
 from ..io import atomic_write
 from .metrics import Metrics
 
-__all__ = ["SimulationResult", "BatchResult"]
+__all__ = ["SimulationResult", "BatchResult", "envelope", "PLOT_BINS"]
+
+#: Bins of :func:`envelope` for plotted time series: more than the pixel columns of any axes the
+#: package draws (at most ~900 at its sizes and 110 dpi), so the drawn line is the same.
+PLOT_BINS = 1000
+
+
+def envelope(t: np.ndarray, y: np.ndarray, bins: int = PLOT_BINS) -> tuple[np.ndarray, np.ndarray]:
+    """The samples of ``y(t)`` a plot of ``bins`` pixel columns can show: each bin's min and max.
+
+    A line drawn through them covers the same pixels as the full series when ``bins`` is at
+    least the axes' width in pixels, and matplotlib's later steps (legend placement, layout,
+    drawing) cost in proportion to the points. Short series are returned unchanged.
+
+    Parameters
+    ----------
+    t : ndarray, shape (N,)
+        Times [s].
+    y : ndarray, shape (N,)
+        Values.
+    bins : int
+        Number of bins.
+
+    Returns
+    -------
+    t, y : ndarray
+        The first and last sample and each bin's extremes, in time order.
+    """
+    t, y = np.asarray(t), np.asarray(y)
+    N = t.size
+    if N <= 2 * bins:
+        return t, y
+    size = -(-N // bins)
+    yp = np.pad(y, (0, bins * size - N), mode="edge").reshape(bins, size)
+    start = np.arange(bins) * size
+    keep = np.concatenate([[0, N - 1], start + yp.argmin(axis=1), start + yp.argmax(axis=1)])
+    keep = np.unique(np.minimum(keep, N - 1))
+    return t[keep], y[keep]
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,8 +153,8 @@ class SimulationResult:
         ax = list(np.atleast_1d(ax))
         for j in range(k):
             if target is not None:
-                ax[j].plot(self.t, target[:, j], "k--", lw=1.0, label="target")
-            ax[j].plot(self.t, values[:, j], lw=1.1, label=label)
+                ax[j].plot(*envelope(self.t, target[:, j]), "k--", lw=1.0, label="target")
+            ax[j].plot(*envelope(self.t, values[:, j]), lw=1.1, label=label)
             ax[j].set_ylabel(names[j])
             ax[j].legend(loc="best", fontsize=8)
         ax[-1].set_xlabel("time [s]")
@@ -134,7 +171,7 @@ class SimulationResult:
         labels = self.theta_labels or tuple(f"Theta{k}" for k in range(flat.shape[1]))
         ideal_flat = None if self.theta_ideal is None else np.asarray(self.theta_ideal).reshape(-1)
         for k in moving:
-            (line,) = ax.plot(self.t, flat[:, k], lw=1.0, label=labels[k])
+            (line,) = ax.plot(*envelope(self.t, flat[:, k]), lw=1.0, label=labels[k])
             if ideal and ideal_flat is not None and np.isfinite(ideal_flat[k]):
                 ax.axhline(ideal_flat[k], color=line.get_color(), ls="--", lw=0.8)
         ax.set_xlabel("time [s]")

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ..simulation.results import envelope
 from .study import CASES, CONTROLLERS
 
 __all__ = ["plot_open_loop", "plot_trajectories", "plot_sweep", "plot_parameters", "plot_inputs", "study_figures"]
@@ -65,9 +66,9 @@ def plot_open_loop(experiment: Any, reference: Any, open_loop: np.ndarray, ax: A
     t, n = reference.t, reference.n_samples
     for j in range(2):
         a = axs[j, 0]
-        a.plot(t, experiment.x[:n, j], color="0.7", lw=0.6, label="experiment (raw)")
-        a.plot(t, reference.x_ref[:, j], "k--", lw=1.0, label="experiment (Savitzky–Golay)")
-        a.plot(t, open_loop[:, j], color="tab:orange", lw=1.2, label="SINDyC model (open loop)")
+        a.plot(*envelope(t, experiment.x[:n, j]), color="0.7", lw=0.6, label="experiment (raw)")
+        a.plot(*envelope(t, reference.x_ref[:, j]), "k--", lw=1.0, label="experiment (Savitzky–Golay)")
+        a.plot(*envelope(t, open_loop[:, j]), color="tab:orange", lw=1.2, label="SINDyC model (open loop)")
         a.set_ylabel(YLABELS[j])
         a.legend(loc="best", fontsize=7)
     axs[-1, 0].set_xlabel("time [s]")
@@ -82,10 +83,10 @@ def plot_trajectories(runs: dict[tuple[str, str], Any], ax: Any = None, title: s
         first = runs[(case, CONTROLLERS[0])]
         for j in range(2):
             a = axs[j, c]
-            a.plot(first.t, first.target[:, j], "k--", lw=1.0, label="target")
+            a.plot(*envelope(first.t, first.target[:, j]), "k--", lw=1.0, label="target")
             for name in CONTROLLERS:
                 r = runs[(case, name)]
-                a.plot(r.t, r.x[:, j], lw=0.9, label=LABELS[name], **STYLES[name])
+                a.plot(*envelope(r.t, r.x[:, j]), lw=0.9, label=LABELS[name], **STYLES[name])
             a.set_ylabel(YLABELS[j])
         axs[0, c].set_title(CASE_TITLES[case], fontsize=9)
     return _finish(axs, "time [s]", f"Closed-loop trajectories, mu = 1.5 — {title}")
@@ -139,7 +140,7 @@ def plot_inputs(runs: dict[tuple[str, str], Any], ax: Any = None, title: str = "
         for name in CONTROLLERS:
             r = runs[(case, name)]
             for j in range(r.u.shape[1]):
-                axs[j, c].plot(r.t, r.u[:, j], lw=0.8, label=LABELS[name], **STYLES[name])
+                axs[j, c].plot(*envelope(r.t, r.u[:, j]), lw=0.8, label=LABELS[name], **STYLES[name])
                 axs[j, c].set_ylabel(r.input_names[j])
         axs[0, c].set_title(CASE_TITLES[case], fontsize=9)
     return _finish(axs, "time [s]", f"Control inputs — {title}")

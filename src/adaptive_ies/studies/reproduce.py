@@ -23,10 +23,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
+from ..control.lqr import LQRTracker
 from ..models.data import Experiment, ReferenceTrajectory
 from ..models.linear import ghx_model
+from ..models.prediction import simulate_open_loop
 from ..simulation.metrics import Metrics, compute_metrics
 from ..simulation.results import SimulationResult
 from .study import CASES, CONTROLLERS, StudyPreset, ghx_case, run_cases
@@ -92,6 +93,10 @@ def _metric_doc(m: Metrics, base: Metrics, diverged: bool, t_div: float) -> dict
 def open_loop_response(experiment: Experiment, reference: ReferenceTrajectory) -> np.ndarray:
     """The nominal GHX model driven open-loop by the measured inputs, from the measured x(0).
 
+    The inputs move linearly between samples; on a uniform grid the response is the exact
+    first-order-hold discretisation (:func:`~adaptive_ies.models.prediction.simulate_open_loop`),
+    otherwise LSODA (rtol 1e-8) integrates it.
+
     Parameters
     ----------
     experiment : Experiment
@@ -107,6 +112,12 @@ def open_loop_response(experiment: Experiment, reference: ReferenceTrajectory) -
     model = ghx_model()
     t = reference.t
     u = experiment.u[: t.size]
+    dt = np.diff(t)
+    if np.allclose(dt, dt[0], rtol=1e-12, atol=0.0):
+        # exact, and cheaper than the solver (0.7 s on the 5,251 samples, measured); the numpy
+        # recursion: compiling the numba one would cost a first run more than it saves
+        return simulate_open_loop(model, t, u, experiment.x[0], hold="linear", compiled=False)
+    from scipy.integrate import solve_ivp
 
     def rhs(tt: float, x: np.ndarray) -> np.ndarray:
         uu = np.array([np.interp(tt, t, u[:, j]) for j in range(u.shape[1])])
@@ -114,7 +125,7 @@ def open_loop_response(experiment: Experiment, reference: ReferenceTrajectory) -
 
     # max_step = one sample so no input step between samples is skipped
     sol = solve_ivp(rhs, (t[0], t[-1]), experiment.x[0], t_eval=t, method="LSODA", rtol=1e-8, atol=1e-10,
-                    max_step=float(np.min(np.diff(t))))
+                    max_step=float(np.min(dt)))
     return sol.y.T
 
 
@@ -173,15 +184,19 @@ def run_study(
     # batched solver's cost is set by its step count and barely grows with the batch, so one
     # batch is far cheaper than two. Two side runs serve the report's notes (the figure
     # caption's theta_lr = 1.5); they change no definition.
-    cases = [ghx_case(c, MAIN_MULTIPLIER, preset) for c in CASES]
+    # one LQR design for every case: it depends on neither the case nor mu (123 Riccati solves
+    # took ~2 s, measured)
+    tracker = LQRTracker(ghx_model(), preset.Q, preset.R)
+    cases = [ghx_case(c, MAIN_MULTIPLIER, preset, tracker=tracker) for c in CASES]
     side = ghx_case("matched_disturbance", MAIN_MULTIPLIER, preset, theta_lr=1.5 * np.eye(2),
-                    controllers=("lqr_perturbed", "mrac_explicit_d"))
+                    controllers=("lqr_perturbed", "mrac_explicit_d"), tracker=tracker)
     todo = _sweep_todo(multipliers)
     groups = _batches(todo, sweep_batches) if todo else []
     from tqdm.auto import tqdm
 
     bar = tqdm(total=len(todo), desc="sweep", unit="run", disable=not progress or not todo)
-    first = [ghx_case(case, mu, preset, controllers=(name,)) for case, mu, name in (groups[0] if groups else [])]
+    first = [ghx_case(case, mu, preset, controllers=(name,), tracker=tracker)
+             for case, mu, name in (groups[0] if groups else [])]
     index, batch = run_cases([*cases, side, *first], reference, keep_trajectories=True)
     main_index = [entry for entry in index if entry[0] in (*cases, side)]
     sweep_first = [entry for entry in index if entry[0] not in (*cases, side)]
@@ -221,7 +236,7 @@ def run_study(
                for name in ("lqr_perturbed", "mrac_explicit_d")}
 
     first_results = [(batch.metrics[i], batch.diverged[i], batch.divergence_time[i]) for _, _, i in sweep_first]
-    sweep = _run_sweep(reference, preset, multipliers, batch, by_key, bases, groups, first_results, bar)
+    sweep = _run_sweep(reference, preset, tracker, multipliers, batch, by_key, bases, groups, first_results, bar)
     bar.close()
 
     doc = {
@@ -248,7 +263,7 @@ def _sweep_todo(multipliers: Sequence[float]) -> list[tuple[str, float, str]]:
             if name != "lqr_nominal" and not np.isclose(float(mu), MAIN_MULTIPLIER)]
 
 
-def _run_sweep(reference, preset, multipliers, main_batch, by_key, bases, groups, first_results, bar):
+def _run_sweep(reference, preset, tracker, multipliers, main_batch, by_key, bases, groups, first_results, bar):
     """The sweep records (one per case, multiplier and controller); simulates groups[1:]."""
     records: dict[tuple[str, float, str], dict[str, Any]] = {}
 
@@ -272,7 +287,7 @@ def _run_sweep(reference, preset, multipliers, main_batch, by_key, bases, groups
         for (case, mu, name), res in zip(groups[0], first_results):
             record(case, mu, name, *res)
     for group in groups[1:]:
-        cases = [ghx_case(case, mu, preset, controllers=(name,)) for case, mu, name in group]
+        cases = [ghx_case(case, mu, preset, controllers=(name,), tracker=tracker) for case, mu, name in group]
         index, res = run_cases(cases, reference, keep_trajectories=False)
         for (case, mu, name), (_, _, i) in zip(group, index):
             record(case, mu, name, res.metrics[i], res.diverged[i], res.divergence_time[i])

@@ -125,6 +125,7 @@ def ghx_case(
     scalings: tuple[EntryScaling, ...] = GHX_PAPER_SCALINGS,
     theta_lr: Any = None,
     controllers: tuple[str, ...] = CONTROLLERS,
+    tracker: LQRTracker | None = None,
 ) -> StudyCase:
     """Build one case of the paper's study.
 
@@ -142,6 +143,10 @@ def ghx_case(
         The matched nonlinearity's coefficients for the ``matched_disturbance`` case (identity).
     controllers : tuple of str
         Which of :data:`CONTROLLERS` to build.
+    tracker : LQRTracker, optional
+        The LQR design on the nominal model with the preset's ``Q`` and ``R``, to share between
+        cases (it does not depend on the case or mu; designed here if omitted). Its model is the
+        nominal model when ``nominal`` is omitted.
     """
     if case not in CASES:
         raise ValidationError(f"unknown case {case!r}; use one of {', '.join(CASES)}")
@@ -149,10 +154,12 @@ def ghx_case(
     if unknown:
         raise ValidationError(f"unknown controller(s) {', '.join(unknown)}; use {', '.join(CONTROLLERS)}")
     preset = preset or load_preset("paper")
-    nominal = nominal or ghx_model()
+    if tracker is not None and nominal is not None and tracker.model is not nominal:
+        raise ValidationError("ghx_case: the tracker was designed on another model than nominal; give one of them")
+    nominal = nominal or (tracker.model if tracker is not None else ghx_model())
     n, m = nominal.n_states, nominal.n_inputs
     basis = named_basis("sin", n)
-    tracker = LQRTracker(nominal, preset.Q, preset.R)
+    tracker = tracker or LQRTracker(nominal, preset.Q, preset.R)
     pert = perturb(nominal, multiplier, scalings)
     theta = np.zeros((m, n)) if case == "no_disturbance" else (np.eye(m, n) if theta_lr is None else theta_lr)
     perturbed_plant = Plant(pert, nominal, theta_nl=theta, basis=basis, name=f"perturbed ({case})")
