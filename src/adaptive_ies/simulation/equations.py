@@ -39,8 +39,9 @@ SIN, COS, IDENTITY, CONSTANT, EXTERNAL = 1, 2, 3, 4, -1
 # Plain compiled functions, not inlined by numba: LLVM inlines them into the compiled drivers,
 # where the layout is a constant (see kernel.compiled_driver), and numba compiles each only once
 # (measured: 2.6x less compile time than numba-level inlining at the same speed).
-jit = njit(cache=True, forceinline=True)
-inline = njit(cache=True, forceinline=True)
+# No cfunc wrapper: nothing takes their address, and each wrapper cost compiling (see kernel).
+jit = njit(cache=True, forceinline=True, no_cfunc_wrapper=True)
+inline = njit(cache=True, forceinline=True, no_cfunc_wrapper=True)
 
 
 # Layout of the int vector ``I`` (sizes, flags and the work vector's block starts) and of the

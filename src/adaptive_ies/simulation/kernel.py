@@ -83,8 +83,14 @@ _B5 = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0.0
 _B4 = np.array([5179 / 57600, 0.0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40])
 _E = _B5 - _B4
 
-jit = njit(cache=True)
-inline = njit(cache=True, forceinline=True)
+# Compiling cost (first run): numba gives every function a C-callable wrapper and a CPython
+# wrapper, each lowered, optimised and turned to machine code; the drivers take no function's
+# address, so none has the first, and the layers only compiled code calls (``internal``) have
+# neither. A CPython call of an ``internal`` function would crash: only code compiled with
+# them may call them.
+jit = njit(cache=True, no_cfunc_wrapper=True)
+inline = njit(cache=True, forceinline=True, no_cfunc_wrapper=True)
+internal = njit(cache=True, forceinline=True, no_cfunc_wrapper=True, no_cpython_wrapper=True)
 
 
 @inline
@@ -98,7 +104,7 @@ def _stage(s, z, ks, ztmp, hs):
         ztmp[i] = z[i] + hs * v
 
 
-@inline
+@internal
 def interval_coefficients(k, sig, Kr, Bm, dm, Em, W, I):
     """Interval ``k``'s ``r = r0 + (t - t_k) rs``, forcing ``f0 + (t - t_k) fs`` and ``w = w0 + (t - t_k) ws`` into ``W``.
 
@@ -257,10 +263,10 @@ def _instance(fn: Any, rhs: Any, name: str, compiled: Any = inline) -> Any:
     return py if compiled is None else compiled(py)
 
 
-dopri5_loop = _instance(dopri5_interval, loop_rhs, "loop")
+dopri5_loop = _instance(dopri5_interval, loop_rhs, "loop", internal)
 dopri5_plant = _instance(dopri5_interval, plant_stage, "plant", jit)
 dopri5_reference = _instance(dopri5_interval, reference_stage, "reference", jit)
-first_loop = _instance(first_rhs, loop_rhs, "loop")
+first_loop = _instance(first_rhs, loop_rhs, "loop", internal)
 first_plant = _instance(first_rhs, plant_stage, "plant", jit)
 first_reference = _instance(first_rhs, reference_stage, "reference", jit)
 
@@ -292,7 +298,7 @@ def start_step_control(ctl, z, f, dt0, rtol, atol):
     ctl[GUARD] = 0.0
 
 
-@inline
+@internal
 def _sample(k, z, sig, Kr, Bm, dm, Em, I, W, target_is_ref):
     """``r``, ``w`` and the metrics' target at sample ``k`` into ``W``.
 
@@ -333,7 +339,7 @@ def record(k, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth):
             oth[k, c] = z[2 * n + c]
 
 
-@inline
+@internal
 def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, span, target_is_ref, acc, status,
                    keep, outs, Brd, lim):
     """Integrate one closed loop over the grid ``sig[0]`` from ``z0``, streaming its metrics.
@@ -410,7 +416,7 @@ def compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], t
         run_continuous(sig, Pc, Kr, Bm, dm, Em, z0, Ic, Fc, bound, rtol, atol, max_steps, span, target_is_ref, acc,
                        status, keep, outs, Brd, lim)
 
-    return njit(cache=True, nogil=True)(run_one)
+    return njit(cache=True, nogil=True, no_cfunc_wrapper=True)(run_one)
 
 
 # ---------------------------------------------------------------------------- interpreted drivers
