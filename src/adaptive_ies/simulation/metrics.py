@@ -95,14 +95,20 @@ class MetricAccumulator:
 
     def add(self, t: float, e: np.ndarray, u: np.ndarray) -> None:
         """Add one sample: time [s], errors ``(b, n)``, inputs ``(b, m)``."""
+        self.add_series(np.array([float(t)]), np.asarray(e, dtype=float)[None], np.asarray(u, dtype=float)[None])
+
+    def add_series(self, t: np.ndarray, e: np.ndarray, u: np.ndarray) -> None:
+        """Add consecutive samples at once: times ``(S,)`` [s], errors ``(S, b, n)``, inputs ``(S, b, m)``."""
+        t = np.ascontiguousarray(t, dtype=float)
         e = np.ascontiguousarray(e, dtype=float)
         u = np.ascontiguousarray(u, dtype=float)
+        if t.size == 0:
+            return
         if self._acc is None:
-            self._setup(u.shape[1])
-        t = float(t)
-        _add(self._acc, self.count, t, self._t_prev if self.count else t, e, u, self._I, self._W)
-        self.count += 1
-        self._t_prev = t
+            self._setup(u.shape[2])
+        _add(self._acc, self.count, t, self._t_prev if self.count else float(t[0]), e, u, self._I, self._W)
+        self.count += t.size
+        self._t_prev = float(t[-1])
 
     @property
     def abs_sum(self) -> np.ndarray:
@@ -130,16 +136,19 @@ class MetricAccumulator:
                        float(self.ce2[i]), cpu_s, duration_s)
 
 
-@njit(cache=True)
-def _add(acc, k, t, t_prev, e, u, I, W):
-    """One sample of every run: ``e`` is the error (the target is zero)."""
-    n, m = e.shape[1], u.shape[1]
-    for i in range(e.shape[0]):
-        for j in range(n):
-            W[I[O_TG] + j] = 0.0
-        for a in range(m):
-            W[I[O_U] + a] = u[i, a]
-        accumulate(acc[i], k, t, t_prev, e[i], 0, W, I)
+@njit(cache=True, no_cfunc_wrapper=True)
+def _add(acc, k0, t, t_prev, e, u, I, W):
+    """Samples ``k0, k0 + 1, ...`` of every run: ``t`` (S,), errors ``e`` (S, b, n) (the target is
+    zero), inputs ``u`` (S, b, m); ``t_prev`` is the time of the sample before ``t[0]``."""
+    n, m = e.shape[2], u.shape[2]
+    for s in range(t.shape[0]):
+        tp = t_prev if s == 0 else t[s - 1]
+        for i in range(e.shape[1]):
+            for j in range(n):
+                W[I[O_TG] + j] = 0.0
+            for a in range(m):
+                W[I[O_U] + a] = u[s, i, a]
+            accumulate(acc[i], k0 + s, t[s], tp, e[s, i], 0, W, I)
 
 
 def compute_metrics(t: np.ndarray, x: np.ndarray, target: np.ndarray, u: np.ndarray,
@@ -158,7 +167,5 @@ def compute_metrics(t: np.ndarray, x: np.ndarray, target: np.ndarray, u: np.ndar
     t = np.asarray(t, dtype=float)
     e = np.asarray(x, dtype=float) - np.asarray(target, dtype=float)
     acc = MetricAccumulator(1, e.shape[1])
-    u = np.asarray(u, dtype=float)
-    for k in range(t.size):
-        acc.add(t[k], e[k:k + 1], u[k:k + 1])
+    acc.add_series(t, e[:, None], np.asarray(u, dtype=float)[:, None])
     return acc.result(0, cpu_s, float(t[-1] - t[0]))
