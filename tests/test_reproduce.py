@@ -260,3 +260,64 @@ def test_embedded_default_follows_its_documented_truth():
     # the input profile of the TEDS test: PV006 opens at 316 s, the pump flow dips there
     assert e.u[315, 0] == 0.0 and e.u[316, 0] == 1.0 and e.u[316:400, 1].min() < e.u[:316, 1].min() - 0.2
     assert e.exogenous_names == ("T_pump_in", "T_heater_out")
+
+
+def test_open_loop_response_matches_a_tight_solve_ivp_with_linear_inputs():
+    """The exact first-order-hold response against DOP853 at rtol 1e-12 over the model written out above."""
+    from scipy.integrate import solve_ivp
+
+    from adaptive_ies.studies.reproduce import open_loop_response, study_reference
+
+    e = synthetic_experiment()
+    ref = study_reference(e, 400)
+    got = open_loop_response(e, ref)
+    t, u = ref.t, e.u[:ref.n_samples]
+
+    def rhs(tt, x):
+        return A @ x + B @ np.array([np.interp(tt, t, u[:, j]) for j in range(2)]) + D
+
+    want = solve_ivp(rhs, (t[0], t[-1]), e.x[0], t_eval=t, method="DOP853", rtol=1e-12, atol=1e-12, max_step=1.0).y.T
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-8 * np.abs(want).max(axis=0))
+
+
+def test_envelope_keeps_every_bins_extremes_in_time_order():
+    from adaptive_ies.simulation.results import envelope
+
+    rng = np.random.default_rng(7)
+    t = np.arange(10_007) * 0.5
+    y = np.cumsum(rng.normal(size=t.size))
+    td, yd = envelope(t, y, bins=100)
+    assert td.size <= 2 * 100 + 2 and np.all(np.diff(td) > 0)
+    assert (td[0], td[-1]) == (t[0], t[-1])
+    # every bin of the full series keeps its min and max (bins of ceil(N / 100) samples)
+    size = -(-t.size // 100)
+    for b in range(100):
+        seg = y[b * size:(b + 1) * size]
+        kept = yd[(td >= t[b * size]) & (td <= t[min((b + 1) * size, t.size) - 1])]
+        assert kept.min() == seg.min() and kept.max() == seg.max()
+    short_t, short_y = envelope(t[:150], y[:150], bins=100)
+    assert short_t.size == 150 and np.array_equal(short_y, y[:150])
+
+
+def test_forked_figures_are_the_files_one_process_draws(tmp_path):
+    from adaptive_ies.studies.figures import study_figures
+    from adaptive_ies.studies.reproduce import run_study
+    from adaptive_ies.studies.study import load_preset
+
+    result = run_study(synthetic_experiment(), load_preset("tuned"), n_samples=60, multipliers=(1.0,), progress=False)
+    one, two = tmp_path / "one", tmp_path / "two"
+    assert study_figures(result, one, workers=1) == study_figures(result, two, workers=2)
+    names = sorted(p.name for p in one.iterdir())
+    assert len(names) == 5 and names == sorted(p.name for p in two.iterdir())
+    for name in names:
+        assert (one / name).read_bytes() == (two / name).read_bytes()
+
+
+def test_a_tracker_of_another_model_is_refused():
+    from adaptive_ies.control.lqr import LQRTracker
+    from adaptive_ies.exceptions import ValidationError
+    from adaptive_ies.models.linear import ghx_model
+    from adaptive_ies.studies.study import ghx_case
+
+    with pytest.raises(ValidationError, match="another model"):
+        ghx_case("no_disturbance", 1.5, nominal=ghx_model(), tracker=LQRTracker(ghx_model()))
