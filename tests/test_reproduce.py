@@ -277,7 +277,7 @@ def test_open_loop_response_matches_a_tight_solve_ivp_with_linear_inputs():
         return A @ x + B @ np.array([np.interp(tt, t, u[:, j]) for j in range(2)]) + D
 
     want = solve_ivp(rhs, (t[0], t[-1]), e.x[0], t_eval=t, method="DOP853", rtol=1e-12, atol=1e-12, max_step=1.0).y.T
-    np.testing.assert_allclose(got, want, rtol=0, atol=1e-8 * np.abs(want).max(axis=0))
+    assert np.all(np.abs(got - want).max(axis=0) <= 1e-8 * np.abs(want).max(axis=0))
 
 
 def test_envelope_keeps_every_bins_extremes_in_time_order():
