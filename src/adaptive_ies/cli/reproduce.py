@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     """Load the data and preset (all validation first), run the study, write DIR atomically."""
     from ..exceptions import ValidationError
     from ..models.data import load_teds_csv, synthetic_experiment
-    from ..studies.reproduce import SWEEP_MULTIPLIERS, run_study, write_study
+    from ..studies.reproduce import SWEEP_MULTIPLIERS, run_study, warm_up, write_study
     from ..studies.study import load_preset
 
     start = time.perf_counter()
@@ -43,9 +43,12 @@ def run(args: argparse.Namespace) -> int:
     if args.sweep_batches < 1:
         raise ValidationError(f"--sweep-batches must be at least 1, got {args.sweep_batches}")
     preset = load_preset(args.preset)
+    multipliers = () if args.no_sweep else SWEEP_MULTIPLIERS
+    # a first run compiles the driver while the data are generated or read
+    warm_up(preset, multipliers=multipliers, sweep_batches=args.sweep_batches)
     experiment = load_teds_csv(args.data) if args.data else synthetic_experiment()
     result = run_study(experiment, preset, n_samples=args.n_samples,
-                       multipliers=() if args.no_sweep else SWEEP_MULTIPLIERS,
+                       multipliers=multipliers,
                        sweep_batches=args.sweep_batches, progress=not args.quiet)
     files = write_study(result, args.out)
     print(f"wrote {len(files)} files to {args.out} ({experiment.label()}, preset {preset.name}, "

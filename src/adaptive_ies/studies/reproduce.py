@@ -16,6 +16,7 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from os import PathLike
@@ -32,7 +33,8 @@ from ..simulation.metrics import Metrics, compute_metrics
 from ..simulation.results import SimulationResult
 from .study import CASES, CONTROLLERS, StudyPreset, ghx_case, run_cases
 
-__all__ = ["SWEEP_MULTIPLIERS", "MAIN_MULTIPLIER", "StudyResult", "run_study", "study_reference", "write_study", "open_loop_response"]
+__all__ = ["SWEEP_MULTIPLIERS", "MAIN_MULTIPLIER", "StudyResult", "run_study", "study_reference", "write_study", "open_loop_response",
+           "warm_up"]
 
 #: The paper's multiplier ("50 % uncertainty").
 MAIN_MULTIPLIER = 1.5
@@ -184,19 +186,11 @@ def run_study(
     # batched solver's cost is set by its step count and barely grows with the batch, so one
     # batch is far cheaper than two. Two side runs serve the report's notes (the figure
     # caption's theta_lr = 1.5); they change no definition.
-    # one LQR design for every case: it depends on neither the case nor mu (123 Riccati solves
-    # took ~2 s, measured)
-    tracker = LQRTracker(ghx_model(), preset.Q, preset.R)
-    cases = [ghx_case(c, MAIN_MULTIPLIER, preset, tracker=tracker) for c in CASES]
-    side = ghx_case("matched_disturbance", MAIN_MULTIPLIER, preset, theta_lr=1.5 * np.eye(2),
-                    controllers=("lqr_perturbed", "mrac_explicit_d"), tracker=tracker)
+    tracker, cases, side, groups, first = _first_batch(preset, multipliers, sweep_batches)
     todo = _sweep_todo(multipliers)
-    groups = _batches(todo, sweep_batches) if todo else []
     from tqdm.auto import tqdm
 
     bar = tqdm(total=len(todo), desc="sweep", unit="run", disable=not progress or not todo)
-    first = [ghx_case(case, mu, preset, controllers=(name,), tracker=tracker)
-             for case, mu, name in (groups[0] if groups else [])]
     index, batch = run_cases([*cases, side, *first], reference, keep_trajectories=True)
     main_index = [entry for entry in index if entry[0] in (*cases, side)]
     sweep_first = [entry for entry in index if entry[0] not in (*cases, side)]
@@ -254,6 +248,42 @@ def run_study(
         }),
     }
     return StudyResult(experiment, reference, preset, runs, doc, open_loop_response(experiment, reference))
+
+
+def _first_batch(preset: StudyPreset, multipliers: Sequence[float], sweep_batches: int) -> tuple:
+    """``(tracker, main cases, side case, sweep groups, first group's cases)`` of :func:`run_study`."""
+    # one LQR design for every case: it depends on neither the case nor mu (123 Riccati solves
+    # took ~2 s, measured)
+    tracker = LQRTracker(ghx_model(), preset.Q, preset.R)
+    cases = [ghx_case(c, MAIN_MULTIPLIER, preset, tracker=tracker) for c in CASES]
+    side = ghx_case("matched_disturbance", MAIN_MULTIPLIER, preset, theta_lr=1.5 * np.eye(2),
+                    controllers=("lqr_perturbed", "mrac_explicit_d"), tracker=tracker)
+    todo = _sweep_todo(multipliers)
+    groups = _batches(todo, sweep_batches) if todo else []
+    first = [ghx_case(case, mu, preset, controllers=(name,), tracker=tracker)
+             for case, mu, name in (groups[0] if groups else [])]
+    return tracker, cases, side, groups, first
+
+
+def warm_up(preset: StudyPreset, *, multipliers: Sequence[float] = SWEEP_MULTIPLIERS,
+            sweep_batches: int = 1) -> threading.Thread:
+    """Start compiling the study's simulation driver in a background thread; returns the thread.
+
+    The thread simulates the study's first batch over a 3-sample reference, so numba compiles
+    (or loads from its cache) the very driver :func:`run_study` calls. Started before the data
+    are generated or read, the compiler's LLVM passes, which release the GIL, run while the
+    caller works; :func:`run_study` then waits for the compiled driver (numba's compile lock)
+    instead of compiling it. Only the first run in an empty numba cache gains (~1 s measured).
+    """
+    def compile_driver() -> None:
+        t = np.arange(3.0)
+        tiny = ReferenceTrajectory(t, np.zeros((3, 2)), np.zeros((3, 2)))
+        _, cases, side, _, first = _first_batch(preset, multipliers, sweep_batches)
+        run_cases([*cases, side, *first[:1]], tiny, keep_trajectories=True)
+
+    thread = threading.Thread(target=compile_driver, name="adaptive-ies warm-up", daemon=True)
+    thread.start()
+    return thread
 
 
 def _sweep_todo(multipliers: Sequence[float]) -> list[tuple[str, float, str]]:
