@@ -95,8 +95,14 @@ _B5 = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0.0
 _B4 = np.array([5179 / 57600, 0.0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40])
 _E = _B5 - _B4
 
-jit = njit(cache=True)
-inline = njit(cache=True, forceinline=True)
+# Compiling cost (first run): numba gives every function a C-callable wrapper and a CPython
+# wrapper, each lowered, optimised and turned to machine code; the drivers take no function's
+# address, so none has the first, and the layers only compiled code calls (``internal``) have
+# neither. A CPython call of an ``internal`` function would crash: only code compiled with
+# them may call them.
+jit = njit(cache=True, no_cfunc_wrapper=True)
+inline = njit(cache=True, forceinline=True, no_cfunc_wrapper=True)
+internal = njit(cache=True, forceinline=True, no_cfunc_wrapper=True, no_cpython_wrapper=True)
 
 
 @inline
@@ -110,7 +116,7 @@ def _stage(s, z, ks, ztmp, hs):
         ztmp[i] = z[i] + hs * v
 
 
-@inline
+@internal
 def interval_coefficients(k, sig, Kr, Bm, dm, Em, W, I):
     """Interval ``k``'s ``r = r0 + (t - t_k) rs``, forcing ``f0 + (t - t_k) fs`` and ``w = w0 + (t - t_k) ws`` into ``W``.
 
@@ -245,7 +251,19 @@ def dopri5_interval(z, ks, ztmp, tk, t1, span, ctl, A, B, E, D, BrTh, Am, G, mas
 def first_rhs(z, ks, P, I, F, W, Brd):
     """``ks[0] = dz/dt`` at the start of an interval (``W`` holds its coefficients); bound by :func:`_instance`."""
     A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan = P
-    _rhs(z, 0.0, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W, Brd, ks, 0)
+    _rhs(z, 0.0, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W, Brd, ks, _row0())
+
+
+@inline
+def _row0():
+    """0, typed as a run-time int64 rather than a literal.
+
+    numba compiles a callee once per distinct argument type, and a literal ``0`` is a type of its
+    own: the first right-hand side, the first sample and the first record each compiled a second
+    copy of everything below them (about 3.5 s of a first compile, measured). Through this
+    function they share the copy the loop uses for every other row and sample.
+    """
+    return np.int64(0)
 
 
 def _rebind(fn: Any, **names: Any) -> types.FunctionType:
@@ -263,10 +281,10 @@ def _instance(fn: Any, rhs: Any, name: str, compiled: Any = inline) -> Any:
     return py if compiled is None else compiled(py)
 
 
-dopri5_loop = _instance(dopri5_interval, loop_rhs, "loop")
+dopri5_loop = _instance(dopri5_interval, loop_rhs, "loop", internal)
 dopri5_plant = _instance(dopri5_interval, plant_stage, "plant", jit)
 dopri5_reference = _instance(dopri5_interval, reference_stage, "reference", jit)
-first_loop = _instance(first_rhs, loop_rhs, "loop")
+first_loop = _instance(first_rhs, loop_rhs, "loop", internal)
 first_plant = _instance(first_rhs, plant_stage, "plant", jit)
 first_reference = _instance(first_rhs, reference_stage, "reference", jit)
 
@@ -298,7 +316,7 @@ def start_step_control(ctl, z, f, dt0, rtol, atol):
     ctl[GUARD] = 0.0
 
 
-@inline
+@internal
 def _sample(k, z, sig, Kr, Bm, dm, Em, I, W, target_is_ref):
     """``r``, ``w`` and the metrics' target at sample ``k`` into ``W``.
 
@@ -345,7 +363,7 @@ def record(k, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc):
             oth[k, c] = z[2 * n + c]
 
 
-@inline
+@internal
 def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, span, target_is_ref, acc, status,
                    keep, outs, Brd, lim):
     """Integrate one closed loop over the grid ``sig[0]`` from ``z0``, streaming its metrics.
@@ -368,16 +386,17 @@ def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_step
     o_lo = I[O_LO]
     for c in range(lim.shape[0]):  # the run's constants: actuator limits and the law's modifications
         W[o_lo + c] = lim[c]
-    _sample(0, z, sig, Kr, Bm, dm, Em, I, W, target_is_ref)
+    k0 = _row0()  # not a literal 0 (see _row0)
+    _sample(k0, z, sig, Kr, Bm, dm, Em, I, W, target_is_ref)
     if F[LAG] != 0:  # lagged actuators start where the first command puts them, within their limits
         regressor(W, I, plan, z, 0)
         control_input(z, 2 * I[N_], W, I)
         for a in range(I[M_]):
             z[size - I[M_] + a] = min(max(W[I[O_U] + a], W[I[O_LO] + a]), W[I[O_HI] + a])
-    record(0, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc)
+    record(k0, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc)
     laws = F[CL] != 0 or F[L1] != 0
     if laws:  # concurrent learning and the piecewise L1 law act at the samples
-        law_sample(0, t[0], z, I, F, W, keep, oex)
+        law_sample(k0, t[0], z, I, F, W, keep, oex)
     A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan = P
     first_loop(z, ks, P, I, F, W, Brd)
     ctl = np.empty(6)
@@ -438,7 +457,7 @@ def compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], t
         run_continuous(sig, Pc, Kr, Bm, dm, Em, z0, Ic, Fc, bound, rtol, atol, max_steps, span, target_is_ref, acc,
                        status, keep, outs, Brd, lim)
 
-    return njit(cache=True, nogil=True)(run_one)
+    return njit(cache=True, nogil=True, no_cfunc_wrapper=True)(run_one)
 
 
 # ---------------------------------------------------------------------------- interpreted drivers
