@@ -8,7 +8,7 @@ import adaptive_ies
 
 ROOT = Path(adaptive_ies.__file__).parent
 LAYERS = ["base", "models", "control", "simulation", "online", "studies", "cli"]
-BASE = {"exceptions", "validation", "io", "__init__", "__main__"}
+BASE = {"exceptions", "validation", "io", "_jit_cache", "__init__", "__main__"}
 
 
 def _layer(module: str) -> str:

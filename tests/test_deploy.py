@@ -151,3 +151,23 @@ def test_cli_bad_input_one_line(tmp_path, capsys, argv):
     err = capsys.readouterr().err.strip()
     assert rc != 0 and err.startswith("adaptive-ies: error:") and len(err.splitlines()) == 1
     assert not (tmp_path / "out").exists()
+
+
+def test_protected_law_with_its_supervisor_stays_bounded_at_one_second_with_faults():
+    # issue 11's reliability target, on the embedded data (the real-data run is in the closing note):
+    # at 1 s, with 20 % injected faults, the tuned MRAC diverges (issue 11's measurement) while
+    # mrac_protected stays inside the divergence envelope, with ideal inputs and behind the GHX
+    # actuators (then within their limits)
+    from adaptive_ies.cli.replay import replay
+
+    exp = synthetic_experiment()
+    bare = replay(exp, controller="mrac", substeps=1, fault_rate=0.2)
+    assert bare["diverged"]
+    assert not replay(exp, controller="mrac_protected", substeps=1, fault_rate=0.2)["diverged"]
+    prot = replay(exp, controller="mrac_protected", substeps=1, fault_rate=0.2, actuators="ghx")
+    assert not prot["diverged"]
+    assert prot["samples_run"] == exp.n_samples and prot["actuators_applied"] == "ghx"
+    act = ghx_actuators()
+    u = prot["trajectory"]["u"]
+    assert np.all(u >= act.lower - 1e-12) and np.all(u <= act.upper + 1e-12)
+    assert sum(prot["faults_injected"].values()) > 0.15 * exp.n_samples

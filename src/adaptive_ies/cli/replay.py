@@ -21,7 +21,8 @@ import numpy as np
 
 from ..exceptions import DataError, ValidationError
 from ..io import atomic_write, write_json
-from ..models.actuators import Actuators, ghx_actuators
+from ..control.mrac import mrac_controller
+from ..models.actuators import Actuators, actuator_step, ghx_actuators
 from ..models.data import load_teds_csv, synthetic_experiment
 from ..models.linear import LinearModel
 from ..online.controller import ENGINES, FAULT_KINDS, FaultSettings, OnlineController
@@ -37,6 +38,7 @@ from ..simulation.run_report import (
     run_status,
     state_envelope,
 )
+from ..studies.deploy import PROTECTED_SUPERVISOR, protected_settings
 from ..studies.study import CASES, StudyPreset, ghx_case, load_preset
 
 __all__ = ["register", "replay", "run"]
@@ -50,7 +52,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--fault-rate", type=float, default=0.0, help="probability of a measurement fault per sample (0..1)")
     p.add_argument("--seed", type=int, default=0, help="seed of the fault injection")
     p.add_argument("--case", choices=CASES, default="no_disturbance")
-    p.add_argument("--controller", choices=("mrac", "mrac_explicit_d", "lqr_perturbed"), default="mrac")
+    p.add_argument("--controller", choices=("mrac", "mrac_explicit_d", "lqr_perturbed", "mrac_protected"),
+                   default="mrac", help="mrac_protected: the deploy study's constraint-aware law with its supervisor")
+    p.add_argument("--actuators", choices=("none", "ghx"), default="none",
+                   help="ghx: the plant receives the input through the GHX actuators (ghx_actuators(): limits, rate "
+                        "limits) and the controller is told the applied input")
     p.add_argument("--multiplier", type=float, default=1.5, help="perturbation multiplier mu")
     p.add_argument("--fallback", choices=("hold", "nominal"), default="hold", help="input during a fault")
     p.add_argument("--samples", type=int, default=None, help="use only the first N samples")
@@ -71,7 +77,7 @@ def register(subparsers: Any) -> None:
 def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str = "no_disturbance",
            controller: str = "mrac", multiplier: float = 1.5, fallback: str = "hold",
            preset: StudyPreset | None = None, substeps: int = 100, rate_limit: float = 1.0,
-           engine: str = "auto", nominal: LinearModel | None = None) -> dict[str, Any]:
+           engine: str = "auto", nominal: LinearModel | None = None, actuators: str = "none") -> dict[str, Any]:
     """Replay ``experiment``'s reference against the simulated perturbed GHX with the online controller.
 
     The controller runs ``substeps`` times per data sample (references and measured exogenous inputs
@@ -87,6 +93,10 @@ def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str
 
     Parameters
     ----------
+    actuators : {"none", "ghx"}
+        ``"ghx"``: the plant holds the input after the GHX actuator model (``ghx_actuators()``, one
+        :func:`~adaptive_ies.models.actuators.actuator_step` per call) and the controller is told
+        that applied input.
     nominal : LinearModel, optional
         The designer's model (the GHX SINDyC model if omitted). A model with measured exogenous
         inputs (``E``, e.g. from ``identify --exogenous``) takes them from ``experiment.w``, whose
@@ -109,8 +119,16 @@ def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str
         raise ValidationError(f"--substeps: must be an integer from 1 to 1000, got {substeps}")
     preset = preset or load_preset("tuned")
     ref = experiment.reference(window=min(501, _odd_below(experiment.n_samples)))
-    study = ghx_case(case, multiplier, preset, controllers=(controller,), nominal=nominal)
-    plant, design = study.plants[controller], study.controllers[controller]
+    if actuators not in ("none", "ghx"):
+        raise ValidationError(f"--actuators: expected none or ghx, got {actuators!r}")
+    act_name, protected = actuators, controller == "mrac_protected"
+    study = ghx_case(case, multiplier, preset, controllers=("lqr_perturbed",) if protected else (controller,),
+                     nominal=nominal)
+    if protected:
+        plant = study.plants["lqr_perturbed"]
+        design = mrac_controller(plant, protected_settings(), tracker=study.tracker, name="mrac_protected")
+    else:
+        plant, design = study.plants[controller], study.controllers[controller]
     kw = plant.n_exogenous
     if kw and (ref.w is None or ref.w.shape[1] != kw):
         raise ValidationError(f"the model has {kw} measured exogenous inputs ({', '.join(plant.model.exogenous)}); "
@@ -120,7 +138,11 @@ def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str
     span = (upper - lower) / (1 + 2 * ENVELOPE_SPANS)  # the reference's span (with the envelope's floor)
     settings = FaultSettings(lower=lower.tolist(), upper=upper.tolist(), fallback=fallback,
                              rate_limit=(rate_limit, rate_limit))
-    ctl = OnlineController(design, settings, engine=engine)
+    ctl = OnlineController(design, settings, engine=engine, supervisor=PROTECTED_SUPERVISOR if protected else None)
+    act = ghx_actuators() if actuators == "ghx" else None
+    if act is not None:
+        act_arrays = act.kernel_arrays()
+    u_app = None
     stepper = PlantStepper([plant])
     rng = np.random.default_rng(seed)
     t, N = ref.t, ref.n_samples
@@ -158,8 +180,15 @@ def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str
             t_meas, x_last = tm, x[0].copy()
         wk = w_c[k] if kw else None
         c0 = clock()
-        u = ctl.step(float(tc[k]), xm, xr_c[k], ur_c[k], t_meas=tm, w=wk)
+        u = ctl.step(float(tc[k]), xm, xr_c[k], ur_c[k], t_meas=tm, w=wk, u_applied=u_app)
         lat[k] = (clock() - c0) / 1000.0
+        if act is not None:  # the actuators between the command and the plant
+            lo, hi, rate, tau = act_arrays
+            if u_app is None:
+                u_app = np.clip(u, lo, hi)
+            else:
+                actuator_step(u_app.copy(), u, lo, hi, rate, tau, float(tc[k] - tc[k - 1]), u_app)
+            u = u_app.copy()
         if k % substeps == 0:
             X[k // substeps], U[k // substeps] = x[0], u
             kept = k // substeps + 1
@@ -186,7 +215,7 @@ def replay(experiment: Any, *, fault_rate: float = 0.0, seed: int = 0, case: str
         "case": case, "controller": controller, "multiplier": multiplier,
         "preset": {"name": preset.name, **preset.to_dict()},
         "samples": int(N), "samples_run": int(kept), "substeps": substeps, "fault_rate": fault_rate, "seed": seed,
-        "fallback": fallback, "rate_limit": rate_limit, "engine": ctl.engine,
+        "fallback": fallback, "rate_limit": rate_limit, "engine": ctl.engine, "actuators_applied": act_name,
         "exogenous": list(plant.model.exogenous),
         "divergence_envelope": {"lower": lower.tolist(), "upper": upper.tolist(), "spans": ENVELOPE_SPANS},
         "metrics": {"mae": met.mae.tolist(), "itae": met.itae.tolist(), "ce_l1": met.ce_l1, "ce_l2": met.ce_l2},
@@ -245,7 +274,7 @@ def run(args: argparse.Namespace) -> int:
     exp = _experiment(args.data, nominal, args.samples)
     rep = replay(exp, fault_rate=args.fault_rate, seed=args.seed, case=args.case, controller=args.controller,
                  multiplier=args.multiplier, fallback=args.fallback, substeps=args.substeps,
-                 rate_limit=args.rate_limit, engine=args.engine, nominal=nominal)
+                 rate_limit=args.rate_limit, engine=args.engine, nominal=nominal, actuators=args.actuators)
     print(f"data: {rep['data']}")
     p = rep["preset"]
     print(f"preset: {p['name']} (gamma={p['gamma']:g}, q_lyap={p['q_lyap']:g}, Q={p['Q']:g}, R={p['R']:g}, sigma={p['sigma']:g})")

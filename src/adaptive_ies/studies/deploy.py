@@ -37,6 +37,7 @@ from ..models.basis import named_basis
 from ..models.data import Experiment, ReferenceTrajectory
 from ..models.plant import Plant
 from ..online.sampled import simulate_sampled
+from ..online.supervisor import SupervisorSettings
 from ..simulation.actuator_metrics import actuator_metrics
 from ..simulation.results import BatchResult, SimulationResult
 from ..simulation.simulate import simulate_batch
@@ -60,6 +61,7 @@ __all__ = [
     "deploy_targets",
     "mpc_settings",
     "protected_settings",
+    "PROTECTED_SUPERVISOR",
     "run_deploy",
 ]
 
@@ -89,13 +91,21 @@ TUNING_GRID = {"gamma": (0.01, 0.03, 0.1, 0.3, 1.0), "sigma": (0.0, 1e-5)}
 def protected_settings(basis: Any = None, **changes: Any) -> MRACSettings:
     """The adaptive law of ``mrac_protected``: the one place that says what "protected" means.
 
-    Today (the MRAC options that exist): a small adaptation gain (``Gamma Q_lyap = 1e-7``, 3,000x
-    below the tuned preset's, so the law adapts over hundreds of seconds, slower than the plant's
-    slowest time constant and stable at 1 s), the bias block (the D error estimated explicitly),
-    and initial estimates at the nominal controller's values (no knowledge of the true plant). No
-    sigma-modification: it leaks the gains towards zero, away from the nominal LQR, and at 1e-3
-    made the tuned search infeasible. Constraint-aware options (augmented error, projection,
-    leakage towards the nominal gains, a dead zone) replace or join these when they exist.
+    * a small adaptation gain (``Gamma Q_lyap = 1e-7``, 3,000x below the tuned preset's, so the law
+      adapts over hundreds of seconds, slower than the plant's slowest time constant and stable at
+      1 s), the bias block (the D error estimated explicitly) and initial estimates at the nominal
+      controller's values (no knowledge of the true plant);
+    * the augmented error (Karason & Annaswamy): the laws adapt on ``e - e_D``, so a saturated input
+      does not wind the estimates up;
+    * projection of every block on a ball of radius 0.5 around the nominal gains (Lavretsky), and a
+      weak leakage (sigma = 1e-4) towards the nominal gains, not towards zero (the paper's
+      sigma-modification towards zero fights the nominal LQR: at 1e-3 it made the tuned search
+      infeasible).
+
+    Measured on the real data (feasible reference, 1 s): against the same gains without the
+    protections, nMAE and travel equal to 3 digits where the task is feasible (the small gain
+    rarely winds up there), while with ``Gamma`` 3x larger the unprotected law's travel passes 2x
+    the nominal LQR's (see the closing note of issue 11 and docs/deploy.md).
 
     Parameters
     ----------
@@ -104,10 +114,18 @@ def protected_settings(basis: Any = None, **changes: Any) -> MRACSettings:
     **changes
         Fields of :class:`~adaptive_ies.control.mrac.MRACSettings` to override (the tuning grid).
     """
-    values: dict[str, Any] = {"gamma": 0.1, "q_lyap": 1e-6, "sigma": 0.0, "explicit_d": True, "use_basis": True,
-                              "initial": "nominal", "basis": basis or named_basis("sin", 2)}
+    values: dict[str, Any] = {"gamma": 0.1, "q_lyap": 1e-6, "sigma": 1e-4, "explicit_d": True, "use_basis": True,
+                              "initial": "nominal", "basis": basis or named_basis("sin", 2), "leak_to": "nominal",
+                              "augmented_error": True, "gamma_d": 1.0,
+                              "projection": {"r": 0.5, "phi": 0.5, "x": 0.5, "bias": 0.5, "w": 0.5}}
     values.update(changes)
     return MRACSettings(**values)
+
+
+#: The online supervisor of ``mrac_protected`` at 1 s: beyond these tracking errors (m_dot_bypass
+#: [kg/s], Q_ghx [kW], about half the feasible reference's range) it hands the loop to the nominal
+#: LQR and freezes adaptation (:mod:`adaptive_ies.online.supervisor`).
+PROTECTED_SUPERVISOR = SupervisorSettings(max_error=(0.5, 100.0))
 
 
 def mpc_settings(actuators: Actuators, horizon: int = MPC_HORIZON) -> MPCSettings:
@@ -187,7 +205,8 @@ def _simulate(runs: list[_Run], reference: ReferenceTrajectory, actuators: Actua
     plants = [r.plant for r in runs]
     ctrls = [r.controller if isinstance(r.controller, Controller) else r.controller() for r in runs]
     if rate == "1s":
-        return simulate_sampled(plants, ctrls, reference, actuators=actuators)
+        supervisor = PROTECTED_SUPERVISOR if all(r.name == "mrac_protected" for r in runs) else None
+        return simulate_sampled(plants, ctrls, reference, actuators=actuators, supervisor=supervisor)
     return simulate_batch(plants, ctrls, reference, actuators=Actuators(actuators.lower, actuators.upper,
                                                                         names=actuators.names))
 
@@ -206,6 +225,8 @@ def _run_doc(res: SimulationResult, metrics: Any, diverged: bool, actuators: Act
         "cpu_s": float(metrics.cpu_s),
         "feasible_fraction": float(feas),
         **({"solver": res.extra["counts"]} if "counts" in res.extra else {}),
+        **({"supervised": bool(res.extra["supervisor"]["events"]),
+            "supervisor_events": res.extra["supervisor"]["events"]} if "supervisor" in res.extra else {}),
     }
 
 
@@ -367,7 +388,10 @@ def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act:
 
 def _settings_doc(s: MRACSettings) -> dict[str, Any]:
     return {"gamma": s.gamma, "q_lyap": s.q_lyap, "sigma": s.sigma, "explicit_d": s.explicit_d,
-            "use_basis": s.use_basis, "initial": s.initial}
+            "use_basis": s.use_basis, "initial": s.initial, "leak_to": s.leak_to, "augmented_error": s.augmented_error,
+            "gamma_d": s.gamma_d, "projection": s.projection, "projection_eps": s.projection_eps,
+            "e_modification": s.e_modification, "dead_zone": s.dead_zone, "crm": s.crm,
+            "supervisor_max_error": list(PROTECTED_SUPERVISOR.max_error)}
 
 
 def _tuning_grid(ref: ReferenceTrajectory, mu: float, preset: StudyPreset, act: Actuators,
