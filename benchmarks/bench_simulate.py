@@ -31,6 +31,9 @@ from adaptive_ies.control.mrac import MRACSettings, mrac_controller
 from adaptive_ies.models.plant import Plant
 from adaptive_ies.simulation.signals import as_signal
 from adaptive_ies.simulation.simulate import simulate, simulate_batch
+from adaptive_ies.models.actuators import Actuators, ghx_actuators
+from adaptive_ies.online.sampled import simulate_sampled
+from adaptive_ies.studies.deploy import PROTECTED_SUPERVISOR, protected_settings
 from adaptive_ies.studies.study import ghx_case, load_preset
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "teds" / "experiment_ghx_formatted.csv"
@@ -100,6 +103,16 @@ def main(argv=None) -> int:
     out1 = run_loop(loop, ref.t, engine=args.engine, keep_trajectories=False)
     steps, rejected = int(out1.steps[0]), int(out1.rejected[0])
 
+    # the deployable preset (issue 11): mrac_protected behind the GHX actuators, continuous (magnitude
+    # limits) and sampled at the plant's 1 s with the whole actuator model and the supervisor
+    act = ghx_actuators()
+    dep = mrac_controller(plant, protected_settings(), tracker=sc.tracker, name="mrac_protected")
+    limits = Actuators(act.lower, act.upper, names=act.names)
+    simulate(plant, dep, ref, engine=args.engine, actuators=limits)  # compile
+    dep_cont, _ = _best(lambda: simulate(plant, dep, ref, engine=args.engine, actuators=limits), 5)
+    simulate_sampled([plant], [dep], ref, actuators=act, supervisor=PROTECTED_SUPERVISOR)
+    dep_1s, _ = _best(lambda: simulate_sampled([plant], [dep], ref, actuators=act, supervisor=PROTECTED_SUPERVISOR), 3)
+
     nom, pert = sc.nominal, sc.perturbed
     P_l = lyap(sc.tracker.A_h, preset.q_lyap)
     ivp_s, sol = _best(lambda: reference_solve_ivp(pert.A, pert.B, pert.D, nom.A, nom.B, nom.D, sc.tracker.K,
@@ -138,6 +151,8 @@ def main(argv=None) -> int:
         ("  DOPRI5 steps (of which rejected)", f"{steps} ({rejected})" if steps else "-"),
         ("  time per step", f"{single / steps * 1e6:.3f} us" if steps else "-"),
         ("single trajectory, the same driver interpreted (engine python)", f"{interp_single:.3f} s"),
+        ("deployable preset (mrac_protected), continuous, limits (best of 5)", f"{dep_cont * 1e3:.2f} ms"),
+        ("deployable preset, sampled at 1 s, GHX actuators, supervisor (best of 3)", f"{dep_1s * 1e3:.2f} ms"),
         ("single trajectory, straightforward solve_ivp (LSODA)", f"{ivp_s:.3f} s"),
         ("  speed-up vs solve_ivp", f"{ivp_s / single:.0f}x"),
         ("  max rel. difference of MAE vs solve_ivp", f"{agree:.2e}"),
@@ -162,6 +177,8 @@ def main(argv=None) -> int:
         "speedup_vs_solve_ivp": ivp_s / single,
         "peak_rss_mb": rss_mb,
         "interpreted_driver_s": interp_single,
+        "deployable_continuous_s": dep_cont,
+        "deployable_1s_s": dep_1s,
         "single_steps": steps,
         "single_rejected": rejected,
         "batch_cpu_s": batch_cpu,

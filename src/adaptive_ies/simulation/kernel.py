@@ -71,6 +71,7 @@ from .equations import (
     reference_rhs,
     regressor,
 )
+from . import equations as eq
 from .laws import law_sample
 
 __all__ = ["LOOP", "PLANT", "REFERENCE", "OK", "BOUND", "TINY_STEP", "TOO_MANY_STEPS", "dopri5_interval",
@@ -457,7 +458,99 @@ def compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], t
         run_continuous(sig, Pc, Kr, Bm, dm, Em, z0, Ic, Fc, bound, rtol, atol, max_steps, span, target_is_ref, acc,
                        status, keep, outs, Brd, lim)
 
+    # the closure's constants (Ic, Fc, the plans) key its cache entry; run_continuous is the
+    # variant without the features this driver's flags leave off
+    run_one = _rebind(run_one, run_continuous=_driver_variant(_features_off(f)))
+    run_one.__name__ = run_one.__qualname__ = "run_one"
     return njit(cache=True, nogil=True, no_cfunc_wrapper=True)(run_one)
+
+
+# ------------------------------------------------------------------ drivers without unused features
+# A feature a driver's constant flags leave off is still compiled into it (numba does not prune
+# branches on a constant array's values), and the added laws cost most: the history stack's
+# sample-time work alone took 17 s of a 44 s first compile (measured). So each driver runs a
+# variant of the same source in which the functions of the features it leaves off are rebound to
+# stubs that do nothing: the equations stay written once, and a driver compiles only what it uses.
+
+@inline
+def _stub3(a, b, c):
+    """Stands in for an equation of a feature the driver leaves off (never reached: its flag is 0)."""
+    return None
+
+
+@inline
+def _stub4(a, b, c, d):
+    """As :func:`_stub3`, four arguments."""
+    return None
+
+
+@inline
+def _stub6(a, b, c, d, e, f):
+    """As :func:`_stub3`, six arguments."""
+    return None
+
+
+@inline
+def _stub7(a, b, c, d, e, f, g):
+    """As :func:`_stub3`, seven arguments."""
+    return None
+
+
+@inline
+def _stub9(a, b, c, d, e, f, g, h, i):
+    """As :func:`_stub3`, nine arguments."""
+    return None
+
+
+@inline
+def _stub_false(k, t, z, I, F, W, keep, oex):
+    """Stands in for the sample-time work of the added laws (no law to update: the slope is unchanged)."""
+    return False
+
+
+@inline
+def _stub_one(W, I, F):
+    """Stands in for the dead-zone's factor (no dead-zone: 1)."""
+    return 1.0
+
+
+def _features_off(f: dict[str, bool]) -> tuple[str, ...]:
+    """The features a driver with flags ``f`` leaves off (names of :func:`_driver_variant`)."""
+    off = [name for name in ("cl", "l1", "proj", "aug", "crm", "lag", "deadzone") if not f[name]]
+    if not f["cl"] and not f["l1"]:
+        off.append("laws")
+    return tuple(off)
+
+
+@functools.cache
+def _driver_variant(off: tuple[str, ...]) -> Any:
+    """:func:`run_continuous` with the equations of the features ``off`` rebound to stubs."""
+    if not off:
+        return run_continuous
+    tag = "_".join(off)
+    stub = {"cl": dict(concurrent_rhs=_stub7, nominal_integral_rhs=_stub4),
+            "l1": dict(l1_input=_stub3, l1_rhs=_stub7),
+            "proj": dict(project_blocks=_stub6),
+            "aug": dict(augmented_rhs=_stub9),
+            "crm": dict(crm_term=_stub9),
+            "lag": dict(lag_rhs=_stub6),
+            "deadzone": dict(dead_zone_scale=_stub_one),
+            "laws": dict(law_sample=_stub_false)}
+    names: dict[str, Any] = {}
+    for feature in off:
+        names.update(stub[feature])
+
+    def variant(fn: Any, compiled: Any = inline, **more: Any) -> Any:
+        py = _rebind(fn, **{k: v for k, v in {**names, **more}.items() if k in fn.py_func.__code__.co_names})
+        py.__name__ = py.__qualname__ = f"{fn.__name__}_without_{tag}"  # one cache entry per variant
+        return compiled(py)
+
+    adapt = variant(eq.adaptation_rhs)
+    rhs = variant(loop_rhs, adaptation_rhs=adapt)
+    dopri = _instance(dopri5_interval, rhs, f"loop_without_{tag}")
+    first = _instance(first_rhs, rhs, f"loop_without_{tag}")
+    rec = variant(record)
+    return variant(run_continuous, record=rec, first_loop=first, dopri5_loop=dopri)
 
 
 # ---------------------------------------------------------------------------- interpreted drivers
