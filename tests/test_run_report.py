@@ -204,3 +204,15 @@ def test_study_metrics_carry_actuator_metrics_and_feasibility_by_hand():
     inside = np.all((u_star >= [0.0, 0.15]) & (u_star <= [1.0, 0.85]), axis=1)
     assert doc["mrac"]["feasibility"]["feasible_fraction"] == pytest.approx(inside.mean(), abs=1e-12)
     assert doc["mrac"]["feasibility"]["inputs"]["PV006"]["u_star_min"] == pytest.approx(u_star[:, 0].min(), rel=1e-9)
+
+
+def test_ratios_to_a_zero_baseline_are_null_not_a_crash():
+    # found by the fuzzed-TOML test: a scenario that stays on its reference has MAE 0 and CE 0 for
+    # both the controller and its LQR baseline; the normalised figures are then undefined
+    from adaptive_ies.simulation.metrics import Metrics
+
+    zero = Metrics(np.array([0.0, 0.0]), np.array([0.0, 1.0]), 0.0, 0.0, 0.1, 20.0)
+    one = Metrics(np.array([1.0, 2.0]), np.array([3.0, 4.0]), 5.0, 6.0, 0.1, 20.0)
+    d = one.to_dict(zero)
+    assert d["nmae"] == [None, None] and d["nitae"] == [None, 4.0] and d["nce"] is None
+    assert one.to_dict(one)["nmae"] == [1.0, 1.0]

@@ -49,13 +49,13 @@ class Metrics:
         return self.cpu_s / self.duration_s if self.duration_s > 0 else float("nan")
 
     def normalised(self, baseline: "Metrics") -> dict[str, Any]:
-        """``nmae``, ``nitae`` (per state) and ``nce`` (from ``ce_l1``) relative to ``baseline``."""
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return {
-                "nmae": (self.mae / baseline.mae).tolist(),
-                "nitae": (self.itae / baseline.itae).tolist(),
-                "nce": float(self.ce_l1 / baseline.ce_l1),
-            }
+        """``nmae``, ``nitae`` (per state) and ``nce`` (from ``ce_l1``) relative to ``baseline``;
+        None where the baseline's figure is zero (a ratio to nothing is not a number to report)."""
+        def ratio(a: Any, b: Any) -> list[float | None]:
+            return [None if bb == 0 else float(aa / bb) for aa, bb in zip(np.ravel(a), np.ravel(b))]
+
+        return {"nmae": ratio(self.mae, baseline.mae), "nitae": ratio(self.itae, baseline.itae),
+                "nce": ratio([self.ce_l1], [baseline.ce_l1])[0]}
 
     def to_dict(self, baseline: "Metrics | None" = None) -> dict[str, Any]:
         """JSON-ready mapping; with ``baseline``, the normalised metrics too."""
