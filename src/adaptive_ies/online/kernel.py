@@ -54,20 +54,16 @@ from ..simulation.equations import (
     AUG,
     CRM,
     M_,
-    N_,
-    O_BR,
+    O_DU,
     O_EA,
     O_F0,
-    O_GD,
     O_GE,
     O_FS,
-    O_PB,
     O_RAD,
     O_TL,
     O_TP,
     O_X0,
     O_XS,
-    P_,
     PROJ,
     Q_,
     O_R,
@@ -80,12 +76,16 @@ from ..simulation.equations import (
     O_XI,
     W_SIZE,
     adaptation_error,
+    block_width,
     command,
     control_input,
     dead_zone_scale,
     forcing,
     gain_error,
+    gd_du,
+    kd_input,
     leak_rate,
+    pb_error,
     project_blocks,
     regressor,
 )
@@ -145,7 +145,7 @@ def _matrix(C, at, rows, cols):
 
 def scratch_size(n: int, m: int, q: int = 0) -> int:
     """Entries :func:`step_core` needs after the equations' work vector (``I[W_SIZE]``)."""
-    return 7 * n + n + 6 + n + 3 * m + m * q
+    return 7 * n + n + 6 + n + 2 * m + m * q
 
 
 @njit(cache=True)
@@ -174,13 +174,13 @@ def _integrate(z, zo, C, I, F, W, dt, n):
 
 
 @njit(cache=True)
-def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, du, n, m, k):
+def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
     """Advance the reference model ``x_r`` (and ``e_D``) in ``S`` over ``dt``, ``r`` linear between the calls.
 
     ``W[O_R0:]`` holds ``r`` at the last call and ``W[O_R:]`` at this one; the forcing
     ``f = B_m r + d_m + E_m w`` is linear in between, as is ``x`` for a closed-loop reference model
     (from the last good measurement to ``x`` when this one is ``good``, else held). With the
-    augmented error, ``de_D/dt = A_m e_D + L e_D + B_r K_D^T du`` with ``du`` held.
+    augmented error, ``de_D/dt = A_m e_D + L e_D + B_r K_D^T du`` with ``du`` (``W[O_DU:]``) held.
     """
     c_bm, c_dm, c_em = int(C[C_AT + 8]), int(C[C_AT + 9]), int(C[C_AT + 10])
     s_w, s_xg, s_ed = int(C[S_AT + 8]), int(C[S_AT + 6]), int(C[S_AT + 9])
@@ -207,15 +207,9 @@ def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, du, n, m, k):
             W[o_xs + j] = (x[j] - x0) / dt if (good and held) else 0.0
     _integrate(S, s_xr, C, I, F, W, dt, n)
     if F[AUG] != 0:
-        o_br, o_f0, s_kd = I[O_BR], I[O_F0], int(C[S_AT + 10])
+        o_f0, s_kd = I[O_F0], int(C[S_AT + 10])
         for i in range(n):
-            f = 0.0
-            for a in range(m):
-                kdu = 0.0
-                for c in range(m):
-                    kdu += S[s_kd + c * m + a] * du[c]
-                f += W[o_br + i * m + a] * kdu
-            W[o_f0 + i] = f
+            W[o_f0 + i] = kd_input(S, s_kd, W, I, i)
             W[o_fs + i] = 0.0
             W[I[O_X0] + i] = 0.0  # the closed-loop term becomes + L e_D
             W[I[O_XS] + i] = 0.0
@@ -230,11 +224,11 @@ def keep_in_balls(th, tho, W, I):
     sampled law can overshoot it by ``dt`` times the rate, so the sampled law ends with the
     radial projection onto that ball.
     """
-    n, m, p, q = I[N_], I[M_], I[P_], I[Q_]
+    m, q = I[M_], I[Q_]
     o_rad, o_tp = I[O_RAD], I[O_TP]
     c0 = 0
     for b in range(5):
-        width = m if b == 0 else (p if b == 1 else (n if b == 2 else (1 if b == 3 else q - m - p - n - 1)))
+        width = block_width(b, I)
         radius = W[o_rad + b]
         if radius > 0.0 and width > 0:
             s = 0.0
@@ -345,12 +339,13 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
                 S[s_xr + j] = x[j]
             else:
                 S[s_xr + j] = x_ref[j]
-    at = I[W_SIZE] + 9 * n + 6  # scratch after the integrator's: g0 (m), du (m), v0 (m), Y (m q)
-    g0, du, v0 = W[at:at + m], W[at + m:at + 2 * m], W[at + 2 * m:at + 3 * m]
+    at = I[W_SIZE] + 9 * n + 6  # scratch after the integrator's: g0 (m), v0 (m), Y (m q)
+    g0, v0 = W[at:at + m], W[at + m:at + 2 * m]
+    o_du = I[O_DU]  # du = u_applied - u_cmd over the interval just ended (the augmented error)
     for a in range(m):
-        du[a] = (u_app[a] - S[s_u + a]) if (has_u_app and S[HAS_U] != 0.0) else 0.0
+        W[o_du + a] = (u_app[a] - S[s_u + a]) if (has_u_app and S[HAS_U] != 0.0) else 0.0
     if started and dt > 0.0:
-        _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, kind < 0, du, n, m, k)
+        _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, kind < 0, n, m, k)
     for j in range(k):
         S[s_w + j] = w_now[j]  # the exogenous inputs of this call, for the next interval
 
@@ -363,7 +358,7 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
         if C[4] != 0.0 and dt > 0.0 and S[HAS_E] != 0.0:
             # trapezoid on the forcing -G e_a xi^T, exact leakage factor a towards Theta_c
             G = _matrix(C, c_g, m, n)
-            PB = W[I[O_PB]:I[O_PB] + n * m]
+            aug = F[AUG] != 0
             for i in range(n):  # the error at the last call
                 W[o_ea + i] = S[s_e + i]
             s0 = dead_zone_scale(W, I, F)
@@ -371,10 +366,8 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
             lam0 = leak_rate(W, I, F, C[5])
             for a in range(m):
                 g0[a] = W[o_ge + a]
-                v = 0.0
-                for i in range(n):
-                    v += PB[i * m + a] * W[o_ea + i]
-                v0[a] = v
+                if aug:
+                    v0[a] = pb_error(W, I, a)
             adaptation_error(x, 0, S, s_xr, S, s_ed, W, I, F)  # and now
             s1 = dead_zone_scale(W, I, F)
             gain_error(G, W, o_ea, W, I)
@@ -383,7 +376,7 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
             h = 0.5 * dt
             o_tl = I[O_TL]
             proj = F[PROJ] != 0
-            Y = W[at + 3 * m:at + 3 * m + m * q]
+            Y = W[at + 2 * m:at + 2 * m + m * q]
             for a in range(m):
                 g0a = (s0 * g0[a]) * (a_leak * h)
                 g1a = (s1 * W[o_ge + a]) * h
@@ -403,17 +396,11 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
                 for idx in range(m * q):
                     S[s_th + idx] += dt * Y[idx]
                 keep_in_balls(S, s_th, W, I)
-            if F[AUG] != 0:  # K_D by the trapezoid rule, du held over the interval
-                GD = W[I[O_GD]:I[O_GD] + m * m]
+            if aug:  # K_D by the trapezoid rule, du held over the interval
                 for b in range(m):
-                    v1 = 0.0
-                    for i in range(n):
-                        v1 += PB[i * m + b] * W[o_ea + i]
+                    v1 = pb_error(W, I, b)
                     for a in range(m):
-                        g = 0.0
-                        for c in range(m):
-                            g += GD[a * m + c] * du[c]
-                        S[s_kd + a * m + b] += h * g * (v0[b] + v1)
+                        S[s_kd + a * m + b] += h * gd_du(W, I, a) * (v0[b] + v1)
         else:
             adaptation_error(x, 0, S, s_xr, S, s_ed, W, I, F)
         for j in range(n):

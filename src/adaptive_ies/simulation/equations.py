@@ -39,7 +39,8 @@ __all__ = [
     "SIN", "COS", "IDENTITY", "CONSTANT", "EXTERNAL", "ACC_SIZE", "layout", "flags", "features", "regressor",
     "control_input", "plant_rhs", "command", "forcing", "reference_rhs", "gain_error", "adaptation_rhs",
     "loop_rhs", "accumulate", "acc_layout", "actuator_limits", "crm_term", "adaptation_error", "dead_zone_scale",
-    "leak_rate", "project_blocks", "augmented_rhs", "aug_size", "lag_rhs", "run_constants", "cl_blocks",
+    "leak_rate", "project_blocks", "block_width", "kd_input", "pb_error", "gd_du", "augmented_rhs", "aug_size",
+    "lag_rhs", "run_constants", "cl_blocks",
     "concurrent_rhs", "nominal_integral_rhs", "l1_input", "l1_rhs", "l1_size", "cl_dynamic_size",
 ]
 
@@ -64,8 +65,8 @@ inline = njit(cache=True, forceinline=True, no_cfunc_wrapper=True)
 # instead of tuples of arrays: in the innermost loop every array taken from a tuple costs an
 # atomic reference count (measured: 44 % of the time).
 N_, M_, P_, PP_, K_, Q_ = range(6)
-(O_R, O_XI, O_U, O_PHIP, O_GE, O_W, O_TG, O_R0, O_RS, O_F0, O_FS, O_W0, O_WS, O_UC, O_EA, O_XC, O_X0, O_XS,
- O_LO, O_HI, O_RATE, O_TAU, O_TL, O_TP, O_L, O_BR, O_PB, O_GD, O_E0, O_RAD, O_PAR, W_SIZE) = range(6, 38)
+(O_R, O_XI, O_U, O_PHIP, O_GE, O_W, O_TG, O_R0, O_RS, O_F0, O_FS, O_W0, O_WS, O_UC, O_DU, O_EA, O_XC, O_X0, O_XS,
+ O_LO, O_HI, O_RATE, O_TAU, O_TL, O_TP, O_L, O_BR, O_PB, O_GD, O_E0, O_RAD, O_PAR, W_SIZE) = range(6, 39)
 # Slots appended after ``W_SIZE`` (the laws of issue 14, :mod:`adaptive_ies.simulation.laws`):
 # where the concurrent-learning and L1 states start in ``z`` (-1: none), the history stack's
 # size, the derivative window, the adapted columns ``qa``, the L1 filter order, the width of the
@@ -74,8 +75,8 @@ N_, M_, P_, PP_, K_, Q_ = range(6)
 # bandwidths, ``P B_m``, ``B_m``, the piecewise gain, ``B_m^+``, the projection centres), then the history stack's
 # storage (:func:`cl_dynamic_size`; after the run constants, so it starts at zero).
 (Z_CL, CL_P, CL_WIN, CL_QA, Z_L1, L1_ORD, EX_W, O_CG, O_CSG, O_CIX, O_CTX, O_CTR, O_CTC, O_CTW, O_CBP, O_CAR, O_CBR,
- O_CDR, O_CER, O_LS, O_LW, O_LPB, O_LBM, O_LPW, O_LBP, O_LTC, O_CLD) = range(38, 65)
-I_SIZE = 65
+ O_CDR, O_CER, O_LS, O_LW, O_LPB, O_LBM, O_LPW, O_LBP, O_LTC, O_CLD) = range(39, 66)
+I_SIZE = 66
 #: the scalars at ``O_PAR``: e-modification gain, projection boundary layer
 MU, EPS = 0, 1
 #: the scalars at ``O_CG``: concurrent gain, recording threshold, rank tolerance
@@ -123,7 +124,7 @@ def layout(n: int, m: int, p: int, pp: int, k: int, *, aug: bool = False, cl: tu
     I[:6] = (n, m, p, pp, k, q)
     at = 0
     for slot, size in ((O_R, m), (O_XI, q), (O_U, m), (O_PHIP, max(pp, 1)), (O_GE, m), (O_W, k), (O_TG, n),
-                       (O_R0, m), (O_RS, m), (O_F0, n), (O_FS, n), (O_W0, k), (O_WS, k), (O_UC, m), (O_EA, n),
+                       (O_R0, m), (O_RS, m), (O_F0, n), (O_FS, n), (O_W0, k), (O_WS, k), (O_UC, m), (O_DU, m), (O_EA, n),
                        (O_XC, n), (O_X0, n), (O_XS, n), (O_LO, m), (O_HI, m), (O_RATE, m), (O_TAU, m), (O_TL, m * q), (O_TP, m * q),
                        (O_L, n * n), (O_BR, n * m), (O_PB, n * m), (O_GD, m * m), (O_E0, n), (O_RAD, 5), (O_PAR, 2)):
         I[slot] = at
@@ -364,17 +365,24 @@ def leak_rate(W, I, F, sigma):
 
 
 @jit
+def block_width(b, I):
+    """Columns of block ``b`` of ``Theta`` (0..4: ``r``, ``phi``, ``x``, ``bias``, ``w``)."""
+    n, m, p, q = I[N_], I[M_], I[P_], I[Q_]
+    return m if b == 0 else (p if b == 1 else (n if b == 2 else (1 if b == 3 else q - m - p - n - 1)))
+
+
+@jit
 def project_blocks(th, tho, y, yo, W, I):
     """Lavretsky's projection of the update ``y[yo:]`` of ``Theta = th[tho:]``, block by block.
 
     Each block ``r, phi, x, bias, w`` with a radius > 0 (``W[O_RAD:]``) is projected on its ball
     around the nominal gains (``W[O_TP:]``) by :func:`~adaptive_ies.control.projection.projection_block`.
     """
-    n, m, p, q = I[N_], I[M_], I[P_], I[Q_]
+    m, q = I[M_], I[Q_]
     o_rad, eps = I[O_RAD], W[I[O_PAR] + EPS]
     c0 = 0
     for b in range(5):
-        width = m if b == 0 else (p if b == 1 else (n if b == 2 else (1 if b == 3 else q - m - p - n - 1)))
+        width = block_width(b, I)
         radius = W[o_rad + b]
         if radius > 0.0 and width > 0:
             projection_block(th, tho, y, yo, W, I[O_TP], m, q, c0, c0 + width, radius, eps)
@@ -542,14 +550,50 @@ def l1_rhs(Am, z, W, I, dtk, out, row):
 
 
 @jit
+def kd_input(kd, kdo, W, I, i):
+    """``(B_r K_D^T du)_i``, ``K_D = kd[kdo:]`` (m m, row-major), ``du`` at ``O_DU`` of ``W``."""
+    m, o_br, o_du = I[M_], I[O_BR], I[O_DU]
+    s = 0.0
+    for a in range(m):
+        kdu = 0.0
+        for c in range(m):
+            kdu += kd[kdo + c * m + a] * W[o_du + c]
+        s += W[o_br + i * m + a] * kdu
+    return s
+
+
+@jit
+def pb_error(W, I, b):
+    """``(B_r^T P_l e_a)_b``, ``e_a`` at ``O_EA`` of ``W``: the augmented error's law's error signal."""
+    m, o_pb, o_ea = I[M_], I[O_PB], I[O_EA]
+    v = 0.0
+    for i in range(I[N_]):
+        v += W[o_pb + i * m + b] * W[o_ea + i]
+    return v
+
+
+@jit
+def gd_du(W, I, a):
+    """``(Gamma_D du)_a``, ``du`` at ``O_DU`` of ``W``."""
+    m, o_gd, o_du = I[M_], I[O_GD], I[O_DU]
+    g = 0.0
+    for c in range(m):
+        g += W[o_gd + a * m + c] * W[o_du + c]
+    return g
+
+
+@jit
 def augmented_rhs(Am, z, edo, W, I, F, out, row, o0):
     """``d[e_D; vec(K_D)]/dt`` of the augmented error into ``out[row, o0:]`` (``e_D = z[edo:]``, ``K_D`` after it).
 
     ``de_D/dt = A_m e_D (+ L e_D with a closed-loop reference model) + B_r K_D^T du`` and
-    ``dK_D/dt = Gamma_D du (B_r^T P_l e_u)^T``, ``du = u - u_cmd`` and ``e_u`` read from ``W``.
+    ``dK_D/dt = Gamma_D du (B_r^T P_l e_u)^T``, ``du = u - u_cmd`` (written to ``O_DU``) and
+    ``e_u`` read from ``W``.
     """
     n, m = I[N_], I[M_]
-    o_u, o_uc, o_br, o_pb, o_gd, o_ea, o_l = I[O_U], I[O_UC], I[O_BR], I[O_PB], I[O_GD], I[O_EA], I[O_L]
+    o_u, o_uc, o_du, o_l = I[O_U], I[O_UC], I[O_DU], I[O_L]
+    for c in range(m):
+        W[o_du + c] = W[o_u + c] - W[o_uc + c]
     kdo = edo + n
     crm = F[CRM] != 0
     for i in range(n):
@@ -558,21 +602,11 @@ def augmented_rhs(Am, z, edo, W, I, F, out, row, o0):
             s += Am[i, j] * z[edo + j]
             if crm:
                 s += W[o_l + i * n + j] * z[edo + j]
-        for a in range(m):
-            kdu = 0.0
-            for c in range(m):
-                kdu += z[kdo + c * m + a] * (W[o_u + c] - W[o_uc + c])
-            s += W[o_br + i * m + a] * kdu
-        out[row, o0 + i] = s
+        out[row, o0 + i] = s + kd_input(z, kdo, W, I, i)
     for b in range(m):
-        v = 0.0
-        for i in range(n):
-            v += W[o_pb + i * m + b] * W[o_ea + i]
+        v = pb_error(W, I, b)
         for a in range(m):
-            g = 0.0
-            for c in range(m):
-                g += W[o_gd + a * m + c] * (W[o_u + c] - W[o_uc + c])
-            out[row, o0 + n + a * m + b] = g * v
+            out[row, o0 + n + a * m + b] = gd_du(W, I, a) * v
 
 
 @inline
