@@ -477,15 +477,15 @@ def _initial_estimates(
     k = ref.E_m.shape[1]
     if isinstance(s.initial, dict):
         theta = nominal_theta.copy()
-        sizes = {"r": (m, m), "phi": (m, p), "x": (m, n), "bias": (m, 1), "w": (m, k)}
-        start = {"r": 0, "phi": m, "x": m + p, "bias": m + p + n, "w": m + p + n + 1}
+        blocks = _block_slices(m, p, n, k)
         for key, value in s.initial.items():
-            if key not in sizes:
+            if key not in blocks:
                 raise ValidationError(f"MRAC initial: unknown block {key!r}; use r, phi, x, bias or w")
             arr = np.asarray(value, dtype=float)
             if key == "bias" and arr.size == m:
                 arr = arr.reshape(m, 1)
-            theta[:, start[key]:start[key] + sizes[key][1]] = as_matrix(f"initial.{key}", arr, sizes[key])
+            cols = blocks[key]
+            theta[:, cols] = as_matrix(f"initial.{key}", arr, (m, cols.stop - cols.start))
         return theta
     if s.initial == "nominal":
         return nominal_theta
