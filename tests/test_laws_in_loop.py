@@ -18,7 +18,6 @@ from adaptive_ies.exceptions import ValidationError
 from adaptive_ies.models.basis import expression_basis
 from adaptive_ies.models.linear import LinearModel
 from adaptive_ies.models.plant import Plant
-from adaptive_ies.online.controller import OnlineController
 from adaptive_ies.simulation.integrate import SolverOptions
 from adaptive_ies.simulation.simulate import simulate
 from adaptive_ies.studies.scenario import load_scenario
@@ -99,7 +98,5 @@ def test_added_laws_refuse_what_they_cannot_do():
         simulate(plant, ctl, t=np.arange(11) * 2e-3, u_ref=np.ones((11, 1)))
     with pytest.raises(ValidationError, match="dopri5"):
         simulate(plant, ctl, t=t, u_ref=np.ones((t.size, 1)), solver=SolverOptions(method="LSODA"))
-    with pytest.raises(ValidationError, match="not written yet"):
-        OnlineController(ctl)
     with pytest.raises(ValidationError, match="fixed_blocks"):
         mrac_controller(plant, MRACSettings(fixed_blocks=("bias",)), reference=ReferenceModel.given(L1_AM, L1_B[:, None]))

@@ -42,7 +42,23 @@ from ..control.mrac import Controller
 from ..validation import as_step_time
 from ..exceptions import ValidationError
 from ..control.modifications import none_packed
-from ..simulation.equations import AUG, EXTERNAL, O_LO, W_SIZE, flags, layout, run_constants
+from ..simulation.equations import (
+    AUG,
+    CL,
+    EXTERNAL,
+    L1,
+    O_CLD,
+    O_LO,
+    W_SIZE,
+    Z_CL,
+    Z_L1,
+    cl_dynamic_size,
+    flags,
+    l1_size,
+    layout,
+    run_constants,
+)
+from ..simulation.laws import COUNT, MIN_SV, RANK
 from ..simulation.loop import basis_plan
 from .kernel import (
     BAD_X_REF,
@@ -175,10 +191,6 @@ class OnlineController:
             raise ValidationError(f"OnlineController: expected a Controller, got {type(controller).__name__}")
         if not isinstance(faults, FaultSettings):
             raise ValidationError(f"OnlineController: faults must be FaultSettings, got {type(faults).__name__}")
-        if controller.concurrent is not None or controller.l1 is not None:
-            law = "concurrent learning" if controller.concurrent is not None else "L1"
-            raise ValidationError(f"OnlineController: the sampled form of {law} is not written yet; simulate "
-                                  f"{controller.name!r} with the continuous loop (simulate, simulate_batch)")
         ref = controller.reference
         self.controller = controller
         self.fault_settings = faults
@@ -199,24 +211,38 @@ class OnlineController:
         x0 = None if x_r0 is None else _finite_list("x_r0", x_r0, n)
         if not (isinstance(rtol, (int, float)) and 1e-14 <= rtol <= 1e-3):
             raise ValidationError(f"OnlineController: rtol must be a number in [1e-14, 1e-3], got {rtol!r}")
+        cl, l1d = controller.concurrent, controller.l1
+        cl_sizes = None if cl is None else cl.sizes
+        l1_order = 0 if l1d is None else int(l1d.settings.filter_order)
+        self._cl_size = 0 if cl is None else cl_dynamic_size(n, m, q, *cl_sizes)
+        self._l1_size = 0 if l1d is None else l1_size(n, m, l1_order)
         self._C = pack_constants(
             n, m, q, p, k, adaptive=controller.adaptive, sigma=self._sigma, max_age=max_age,
             bounded=any(math.isfinite(v) for v in lo + hi), rate=rate, fallback_nominal=fallback == "nominal",
             x_r0=x0, rtol=float(rtol), K_r=ref.K_r, G=controller.G, mask=self._mask, lower=lo, upper=hi,
-            A_m=ref.A_m, B_m=ref.B_m, d_m=ref.d_m, E_m=ref.E_m)
-        self._off = state_offsets(n, m, q, k)
+            A_m=ref.A_m, B_m=ref.B_m, d_m=ref.d_m, E_m=ref.E_m, cl=self._cl_size, l1=self._l1_size)
+        self._off = state_offsets(n, m, q, k, cl=self._cl_size, l1=self._l1_size)
         self._kernel = step_core
-        self._I = layout(n, m, p, 1, k)
-        self._W = np.zeros(int(self._I[W_SIZE]) + scratch_size(n, m, q))
+        self._I = layout(n, m, p, 1, k, cl=cl_sizes, l1=l1_order)
+        # the added laws' blocks: the nominal model's rate in a scratch row (Z_CL = 0); the L1
+        # states after the measured state in their own vector (Z_L1 = n, see online.kernel)
+        self._I[Z_CL] = 0 if cl is not None else -1
+        self._I[Z_L1] = n if l1d is not None else -1
+        self._W = np.zeros(int(self._I[W_SIZE]) + scratch_size(n, m, q, self._l1_size))
         # the law's modifications: run constants of the work vector and flags, as in the continuous loop
         md = controller.mods
         packed = none_packed(n, m, q) if md is None else md.packed()
-        self._W[int(self._I[O_LO]):int(self._I[W_SIZE])] = run_constants(np.full(m, -np.inf), np.full(m, np.inf),
-                                                                           np.full(m, np.inf), np.zeros(m), packed)
+        constants = np.concatenate([run_constants(np.full(m, -np.inf), np.full(m, np.inf), np.full(m, np.inf),
+                                                  np.zeros(m), packed)]
+                                   + ([] if cl is None else [cl.packed()]) + ([] if l1d is None else [l1d.packed()]))
+        o_lo = int(self._I[O_LO])
+        if o_lo + constants.size != int(self._I[O_CLD]):
+            raise AssertionError("OnlineController: the law's constants do not fill the work vector's layout")
+        self._W[o_lo:o_lo + constants.size] = constants
         on = (lambda name: False) if md is None else (lambda name: bool(getattr(md, name)))  # noqa: E731
         self._F = flags(adaptive=controller.adaptive, leaky=self._sigma != 0.0, emod=on("has_e_mod"),
                         deadzone=on("has_dead_zone"), proj=on("has_projection"), crm=on("has_crm"),
-                        aug=on("augmented"))
+                        aug=on("augmented"), cl=cl is not None, l1=l1d is not None)
         self._no_u = np.zeros(m)
         if supervisor is not None and not isinstance(supervisor, SupervisorSettings):
             raise ValidationError(f"supervisor: expected SupervisorSettings, got {type(supervisor).__name__}")
@@ -251,6 +277,28 @@ class OnlineController:
     def x_r(self) -> np.ndarray:
         """Current reference-model state (n,); empty before the first call."""
         return np.array(self._block("x_r", self.n) if self._S[STARTED] else [])
+
+    @property
+    def stack(self) -> dict[str, float] | None:
+        """Concurrent learning's history stack: ``{"rank", "min_sv", "count"}`` (None without it)."""
+        if not self._cl_size:
+            return None
+        at = self._off["cl"]
+        return {"rank": float(self._S[at + RANK]), "min_sv": float(self._S[at + MIN_SV]),
+                "count": float(self._S[at + COUNT])}
+
+    @property
+    def l1_states(self) -> dict[str, np.ndarray] | None:
+        """The L1 augmentation's states (None without it): ``xhat`` (n), ``theta`` (m, n),
+        ``sigma`` (m), ``sigma_full`` (n) and ``filter`` (order m), as the continuous loop's
+        ``extra["l1_*"]``."""
+        if not self._l1_size:
+            return None
+        n, m = self.n, self.m
+        z = self._S[self._off["l1"] + n:self._off["l1"] + n + self._l1_size]
+        return {"xhat": z[:n].copy(), "theta": z[n:n + m * n].reshape(m, n).copy(),
+                "sigma": z[n + m * n:n + m * n + m].copy(), "sigma_full": z[n + m * n + m:2 * n + m * n + m].copy(),
+                "filter": z[2 * n + m * n + m:].copy()}
 
     @property
     def faults(self) -> dict[str, int]:
@@ -366,9 +414,10 @@ class OnlineController:
             reason = f"||Theta - Theta_nominal|| = {dist:.4g}, beyond the safe bound {max_theta:.4g}"
         if not reason:
             return
-        # the nominal controller from now on: nominal gains, adaptation frozen
+        # the nominal controller from now on: nominal gains, adaptation frozen, no L1 input
         th[:] = self._theta_nominal
         self._C[4] = 0.0
+        self._F[L1] = 0
         xi = S[off["xi"]:off["xi"] + self.q]
         self._out[:] = self._theta_nominal.reshape(self.m, self.q) @ xi
         S[off["u"]:off["u"] + self.m] = self._out
@@ -380,6 +429,10 @@ class OnlineController:
         if self.supervisor is not None and self.supervisor.tripped:
             self.supervisor.tripped = False
             self._C[4] = float(self.controller.adaptive)
+            if self._l1_size:  # the L1 predictor restarts at the last good measurement
+                self._F[L1] = 1
+                at, n = self._off["l1"], self.n
+                self._S[at + n:at + 2 * n] = self._S[self._off["x_good"]:self._off["x_good"] + n]
 
     # ------------------------------------------------------------------ checkpoints
     def _get_state(self) -> ControllerState:
@@ -394,7 +447,9 @@ class OnlineController:
             x_good=blk("x_good", n) if S[HAS_X_GOOD] else None, t_meas=float(S[T_MEAS]), mode=mode,
             offset=blk("offset", m) if mode == "recover" else None, faults=self.faults, steps=self.steps,
             w=blk("w", self.k) if self.k else None,
-            e_d=blk("e_d", n) if self._F[AUG] else None, k_d=blk("k_d", m * m) if self._F[AUG] else None)
+            e_d=blk("e_d", n) if self._F[AUG] else None, k_d=blk("k_d", m * m) if self._F[AUG] else None,
+            cl_s=blk("cl_s", n) if self._cl_size else None, cl=blk("cl", self._cl_size) if self._cl_size else None,
+            l1=blk("l1", n + self._l1_size) if self._l1_size else None)
 
     def _set_state(self, st: ControllerState) -> None:
         """Load a :class:`ControllerState` into the state vector."""
@@ -408,7 +463,7 @@ class OnlineController:
             S[FAULTS + i] = float(st.faults[k])
         for name, values in (("x_r", st.x_r), ("theta", st.theta), ("r", st.r), ("e", st.e), ("xi", st.xi),
                              ("u", st.u), ("x_good", st.x_good), ("offset", st.offset), ("w", st.w),
-                             ("e_d", st.e_d), ("k_d", st.k_d)):
+                             ("e_d", st.e_d), ("k_d", st.k_d), ("cl_s", st.cl_s), ("cl", st.cl), ("l1", st.l1)):
             if values:
                 S[off[name]:off[name] + len(values)] = values
         self._S = np.array(S, dtype=float)
@@ -424,7 +479,7 @@ class OnlineController:
             "format": STATE_FORMAT,
             "version": STATE_VERSION,
             "controller": self.controller.name,
-            "sizes": {"n": self.n, "m": self.m, "q": self.q},
+            "sizes": {"n": self.n, "m": self.m, "q": self.q, **self._law_sizes()},
             "basis": list(self.controller.basis.names),
             "design": {"G": hx(np.asarray(self.controller.G).reshape(-1).tolist()),
                        "A_m": hx(self._A_m.reshape(-1).tolist()), "sigma": float.hex(self._sigma),
@@ -436,9 +491,15 @@ class OnlineController:
                 "t_meas": float.hex(s.t_meas), "mode": s.mode, "offset": _hex_or_none(s.offset),
                 **({"w": _hex_list(s.w)} if s.w is not None else {}),
                 **({"e_d": _hex_list(s.e_d), "k_d": _hex_list(s.k_d)} if s.e_d is not None else {}),
+                **({"cl_s": _hex_list(s.cl_s), "cl": _hex_list(s.cl)} if s.cl is not None else {}),
+                **({"l1": _hex_list(s.l1)} if s.l1 is not None else {}),
                 "faults": dict(s.faults), "steps": s.steps,
             },
         }
+
+    def _law_sizes(self) -> dict[str, int]:
+        """The added laws' state sizes, in the checkpoint's ``sizes`` (absent for plain MRAC)."""
+        return {**({"stack": self._cl_size} if self._cl_size else {}), **({"l1": self._l1_size} if self._l1_size else {})}
 
     def load_state_dict(self, doc: Any) -> None:
         """Restore a state from :meth:`state_dict` (refuses other versions, sizes and designs).

@@ -20,7 +20,14 @@ State ``S`` (``HEAD`` scalars at the named slots ``T`` .. ``FAULTS``, then block
     0 t   1 started   2 has_e   3 has_u   4 has_x_good   5 mode (0 ok, 1 fault, 2 recover)
     6 steps   7 t_meas   8..11 fault counts (missing, nonfinite, stale, out_of_range)
     x_r (n) | Theta (m q, row-major) | r (m) | e (n) | xi (q) | u (m) | x_good (n) | offset (m) | w (k)
-    | e_D (n) | K_D (m m)
+    | e_D (n) | K_D (m m) | s (n) | history stack | x (n), L1 states
+
+The last three blocks are empty unless the law has them: concurrent learning's nominal-model
+integral ``s`` and history stack (:func:`adaptive_ies.simulation.equations.cl_dynamic_size`
+entries, laid out by :func:`~adaptive_ies.simulation.equations.cl_blocks`), and, for the L1
+augmentation, the measured state at the last call followed by the L1 states
+(:func:`~adaptive_ies.simulation.equations.l1_size`), the vector that
+:data:`adaptive_ies.simulation.kernel.dopri5_l1` integrates.
 
 Constants ``C`` (``CHEAD`` head entries, then blocks)::
 
@@ -39,6 +46,21 @@ and dead-zone scale the trapezoid's terms, projection acts on the interval's mea
 model takes ``x`` linear between the calls; ``e_D`` is integrated with ``du = u_applied - u_cmd``
 held over the interval and ``K_D`` by the trapezoid rule.
 
+The added laws (:mod:`adaptive_ies.simulation.laws`) in their sampled form:
+
+* **concurrent learning**: the nominal model's integral ``s`` advances over the interval by the
+  trapezoid rule of :func:`~adaptive_ies.simulation.equations.nominal_integral_rhs` (exact for
+  ``x`` and ``w`` linear and ``u`` held); after the MRAC update the concurrent term's exact flow
+  over the interval (:func:`~adaptive_ies.simulation.laws.cl_flow`, the stack as it was) is applied
+  (before projection, as in the continuous law), then the sample is offered to the stack
+  (:func:`~adaptive_ies.simulation.laws.cl_sample`). A fault or a gap restarts the derivative window.
+* **L1**: the L1 states are integrated over the interval by the loop's DOPRI5 over
+  :func:`~adaptive_ies.simulation.equations.l1_rhs` with ``x`` linear between the measurements and
+  the reference forcing linear (:func:`~adaptive_ies.simulation.kernel.l1_stage`); at the call the
+  piecewise-constant law acts (:func:`~adaptive_ies.simulation.laws.l1_sample`) and the filter's
+  output is added to ``u``. During a fault the L1 states are frozen; the first good call after it
+  restarts the predictor at the measurement.
+
 The basis is the plan of :func:`adaptive_ies.simulation.loop.basis_plan`; features it does not
 compile are evaluated by the caller and passed in ``phi_in``.
 """
@@ -52,8 +74,13 @@ from numba import njit
 
 from ..simulation.equations import (
     AUG,
+    CL,
     CRM,
+    L1,
+    L1_ORD,
     M_,
+    N_,
+    P_,
     O_DU,
     O_EA,
     O_F0,
@@ -84,17 +111,20 @@ from ..simulation.equations import (
     gain_error,
     gd_du,
     kd_input,
+    l1_input,
     leak_rate,
+    nominal_integral_rhs,
     pb_error,
     project_blocks,
     regressor,
 )
-from ..simulation.kernel import dopri5_reference, first_reference, start_step_control
+from ..simulation.kernel import dopri5_l1, dopri5_reference, first_l1, first_reference, start_step_control
+from ..simulation.laws import RING_COUNT, cl_flow, cl_sample, l1_sample
 
 # scalar slots of S
 T, STARTED, HAS_E, HAS_U, HAS_X_GOOD, MODE, STEPS, T_MEAS, FAULTS = 0, 1, 2, 3, 4, 5, 6, 7, 8
 HEAD = FAULTS + 4
-STATE_BLOCKS = ("x_r", "theta", "r", "e", "xi", "u", "x_good", "offset", "w", "e_d", "k_d")
+STATE_BLOCKS = ("x_r", "theta", "r", "e", "xi", "u", "x_good", "offset", "w", "e_d", "k_d", "cl_s", "cl", "l1")
 CONST_BLOCKS = ("K_r", "G", "mask", "lower", "upper", "rate", "x_r0", "A_m", "B_m", "d_m", "E_m")
 S_AT = 12  # C[S_AT + i]: start of STATE_BLOCKS[i] in S
 C_AT = S_AT + len(STATE_BLOCKS)  # C[C_AT + i]: start of CONST_BLOCKS[i] in C
@@ -116,19 +146,22 @@ def _starts(names: tuple[str, ...], sizes: tuple[int, ...], at: int) -> dict[str
     return off
 
 
-def state_offsets(n: int, m: int, q: int, k: int = 0) -> dict[str, int]:
-    """Start index of every block of ``S`` (and ``"size"``)."""
-    return _starts(STATE_BLOCKS, (n, m * q, m, n, q, m, n, m, k, n, m * m), HEAD)
+def state_offsets(n: int, m: int, q: int, k: int = 0, *, cl: int = 0, l1: int = 0) -> dict[str, int]:
+    """Start index of every block of ``S`` (and ``"size"``); ``cl``: entries of the history stack's
+    storage (0: no concurrent learning), ``l1``: L1 states (0: no L1)."""
+    return _starts(STATE_BLOCKS, (n, m * q, m, n, q, m, n, m, k, n, m * m, n if cl else 0, cl, n + l1 if l1 else 0),
+                   HEAD)
 
 
 def pack_constants(n: int, m: int, q: int, p: int, k: int, *, adaptive: bool, sigma: float, max_age: float,
                    bounded: bool, rate: list[float] | None, fallback_nominal: bool, x_r0: list[float] | None,
                    rtol: float, K_r: np.ndarray, G: np.ndarray, mask: list[float], lower: list[float],
                    upper: list[float], A_m: np.ndarray, B_m: np.ndarray, d_m: np.ndarray,
-                   E_m: np.ndarray) -> np.ndarray:
-    """The constant vector ``C`` in the layout of the module docstring."""
+                   E_m: np.ndarray, cl: int = 0, l1: int = 0) -> np.ndarray:
+    """The constant vector ``C`` in the layout of the module docstring (``cl``, ``l1``: the sizes of
+    :func:`state_offsets`)."""
     head = [n, m, q, p, adaptive, sigma, max_age, bounded, rate is not None, fallback_nominal, x_r0 is not None, rtol]
-    s_off = state_offsets(n, m, q, k)
+    s_off = state_offsets(n, m, q, k, cl=cl, l1=l1)
     c_off = _starts(CONST_BLOCKS, (m * n, m * n, q, n, n, m, n, n * n, n * m, n, n * k), CHEAD)
     head += [s_off[key] for key in STATE_BLOCKS] + [c_off[key] for key in CONST_BLOCKS]
     flat = lambda a: np.asarray(a, dtype=float).reshape(-1).tolist()  # noqa: E731
@@ -143,9 +176,10 @@ def _matrix(C, at, rows, cols):
     return C[at:at + rows * cols].reshape(rows, cols)
 
 
-def scratch_size(n: int, m: int, q: int = 0) -> int:
-    """Entries :func:`step_core` needs after the equations' work vector (``I[W_SIZE]``)."""
-    return 7 * n + n + 6 + n + 2 * m + m * q
+def scratch_size(n: int, m: int, q: int = 0, l1: int = 0) -> int:
+    """Entries :func:`step_core` needs after the equations' work vector (``I[W_SIZE]``); ``l1``: the L1 states."""
+    zl = n + l1 if l1 else 0
+    return 7 * n + n + 6 + n + 2 * m + m * q + m * q + n + 8 * zl + 6
 
 
 @njit(cache=True)
@@ -175,12 +209,14 @@ def _integrate(z, zo, C, I, F, W, dt, n):
 
 @njit(cache=True)
 def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
-    """Advance the reference model ``x_r`` (and ``e_D``) in ``S`` over ``dt``, ``r`` linear between the calls.
+    """Advance the reference model ``x_r`` (and ``e_D`` and the L1 states) in ``S`` over ``dt``, ``r`` linear
+    between the calls; True when the L1 states were advanced (the interval ran from one good call to another).
 
     ``W[O_R0:]`` holds ``r`` at the last call and ``W[O_R:]`` at this one; the forcing
     ``f = B_m r + d_m + E_m w`` is linear in between, as is ``x`` for a closed-loop reference model
     (from the last good measurement to ``x`` when this one is ``good``, else held). With the
     augmented error, ``de_D/dt = A_m e_D + L e_D + B_r K_D^T du`` with ``du`` (``W[O_DU:]``) held.
+    The L1 states see the same forcing and ``x`` linear from the last good measurement to this one.
     """
     c_bm, c_dm, c_em = int(C[C_AT + 8]), int(C[C_AT + 9]), int(C[C_AT + 10])
     s_w, s_xg, s_ed = int(C[S_AT + 8]), int(C[S_AT + 6]), int(C[S_AT + 9])
@@ -198,7 +234,7 @@ def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
     forcing(Bm, dm, Em, W, o_rs, o_ws, o_fs, False)
     for i in range(n):
         W[o_fs + i] = W[o_fs + i] / dt
-    if F[CRM] != 0:  # x over the interval: from the last good measurement, linear to this one
+    if F[CRM] != 0 or F[L1] != 0:  # x over the interval: from the last good measurement, linear to this one
         o_x0, o_xs = I[O_X0], I[O_XS]
         held = S[HAS_X_GOOD] != 0.0
         for j in range(n):
@@ -206,6 +242,13 @@ def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
             W[o_x0 + j] = x0
             W[o_xs + j] = (x[j] - x0) / dt if (good and held) else 0.0
     _integrate(S, s_xr, C, I, F, W, dt, n)
+    l1_done = False
+    if F[L1] != 0 and good and S[HAS_E] != 0.0:
+        l1_done = True
+        zl = _l1_states(S, C, I)
+        for j in range(n):
+            zl[j] = W[I[O_X0] + j]
+        _integrate_l1(zl, C, I, F, W, dt)
     if F[AUG] != 0:
         o_f0, s_kd = I[O_F0], int(C[S_AT + 10])
         for i in range(n):
@@ -214,6 +257,36 @@ def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
             W[I[O_X0] + i] = 0.0  # the closed-loop term becomes + L e_D
             W[I[O_XS] + i] = 0.0
         _integrate(S, s_ed, C, I, F, W, dt, n)
+    return l1_done
+
+
+@njit(cache=True)
+def _l1_states(S, C, I):
+    """The L1 block of ``S`` as a view: ``[x; xhat; vec(Thetahat); sigmahat; sigmahat_full; filter]`` (``I[Z_L1] = n``)."""
+    n, m = I[N_], I[M_]
+    at = int(C[S_AT + 13])
+    return S[at:at + 3 * n + m * n + m + I[L1_ORD] * m]
+
+
+@njit(cache=True)
+def _integrate_l1(zl, C, I, F, W, dt):
+    """Advance the L1 block ``zl`` over ``dt`` by :data:`dopri5_l1` (forcing and ``x``'s slope in ``W``)."""
+    n, m = I[N_], I[M_]
+    size = zl.shape[0]
+    c_am = int(C[C_AT + 7])
+    Am = _matrix(C, c_am, n, n)
+    at = I[W_SIZE] + 9 * n + 6 + 2 * m + 2 * m * I[Q_] + n  # after step_core's scratch
+    K = W[at:at + 7 * size].reshape(7, size)
+    ztmp = W[at + 7 * size:at + 8 * size]
+    ctl = W[at + 8 * size:at + 8 * size + 6]
+    none = I[:0].reshape(0, 1)
+    Bm = _matrix(C, c_am, n, 0)
+    empty = ztmp[:0]  # the loop's constants l1_stage does not read
+    P = (Am, Bm, Bm, empty, Bm, Am, Bm, empty, 0.0, none, none)
+    first_l1(zl, K, P, I, F, W, empty)
+    rtol = C[11]
+    start_step_control(ctl, zl, K[0], dt, rtol, 1e-2 * rtol)
+    dopri5_l1(zl, K, ztmp, 0.0, dt, dt, ctl, *P, I, F, W, empty, rtol, 1e-2 * rtol, 1e300, 1e12)
 
 
 @njit(cache=True)
@@ -243,6 +316,27 @@ def keep_in_balls(th, tho, W, I):
                         idx = a * q + c
                         th[tho + idx] = W[o_tp + idx] + k * (th[tho + idx] - W[o_tp + idx])
         c0 += width
+
+
+@njit(cache=True)
+def _nominal_integral(S, I, W, s_cs, s_xg, s_u, dt, x, w_now, u_app, has_u_app, n, m, k):
+    """Advance concurrent learning's nominal-model integral ``s`` in ``S`` over ``dt``: the trapezoid
+    rule on :func:`~adaptive_ies.simulation.equations.nominal_integral_rhs` (affine in ``x``, ``u``,
+    ``w``: evaluated once at the interval's mean ``x`` and ``w``, ``u`` the input held over it)."""
+    o_x, o_u, o_w, o_w0 = I[O_XI] + m + I[P_], I[O_U], I[O_W], I[O_W0]
+    for j in range(n):
+        W[o_x + j] = 0.5 * (S[s_xg + j] + x[j])
+    for a in range(m):
+        W[o_u + a] = u_app[a] if has_u_app else S[s_u + a]
+    for j in range(k):
+        W[o_w + j] = 0.5 * (W[o_w0 + j] + w_now[j])
+    at = I[W_SIZE] + 9 * n + 6 + 2 * m + 2 * m * I[Q_]
+    rate = W[at:at + n].reshape(1, n)  # I[Z_CL] = 0 in the online layout
+    nominal_integral_rhs(W, I, rate, 0)
+    for i in range(n):
+        S[s_cs + i] += dt * rate[0, i]
+    for j in range(k):
+        W[o_w + j] = w_now[j]
 
 
 @njit(cache=True)
@@ -344,18 +438,26 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
     o_du = I[O_DU]  # du = u_applied - u_cmd over the interval just ended (the augmented error)
     for a in range(m):
         W[o_du + a] = (u_app[a] - S[s_u + a]) if (has_u_app and S[HAS_U] != 0.0) else 0.0
+    l1_done = False
     if started and dt > 0.0:
-        _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, kind < 0, n, m, k)
+        l1_done = _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, kind < 0, n, m, k)
     for j in range(k):
         S[s_w + j] = w_now[j]  # the exogenous inputs of this call, for the next interval
+    s_cs, s_cl = int(C[S_AT + 11]), int(C[S_AT + 12])
+    cl_on = F[CL] != 0 and C[4] != 0.0
+    adapting = C[4] != 0.0 and dt > 0.0 and S[HAS_E] != 0.0
 
     if kind < 0:
+        if cl_on and adapting:
+            _nominal_integral(S, I, W, s_cs, s_xg, s_u, dt, x, w_now, u_app, has_u_app, n, m, k)
+        elif cl_on and (dt > 0.0 or not started):
+            S[s_cl + RING_COUNT] = 0.0  # a gap in the samples: the derivative window starts again
         # regressor xi = [r; phi(x); x; 1; w], tracking error e = x - x_r
         for c in range(p):
             W[o_xi + m + c] = phi_in[c]  # EXTERNAL features; compiled ones are overwritten next
         regressor(W, I, plan, x, 0)
         o_ea, o_ge = I[O_EA], I[O_GE]
-        if C[4] != 0.0 and dt > 0.0 and S[HAS_E] != 0.0:
+        if adapting:
             # trapezoid on the forcing -G e_a xi^T, exact leakage factor a towards Theta_c
             G = _matrix(C, c_g, m, n)
             aug = F[AUG] != 0
@@ -377,6 +479,10 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
             o_tl = I[O_TL]
             proj = F[PROJ] != 0
             Y = W[at + 2 * m:at + 2 * m + m * q]
+            old = W[at + 2 * m + m * q:at + 2 * m + 2 * m * q]
+            if proj:
+                for idx in range(m * q):
+                    old[idx] = S[s_th + idx]
             for a in range(m):
                 g0a = (s0 * g0[a]) * (a_leak * h)
                 g1a = (s1 * W[o_ge + a]) * h
@@ -384,14 +490,13 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
                     if C[c_mask + c] != 0.0:
                         kk = s_th + a * q + c
                         tc = W[o_tl + a * q + c]
-                        new = (tc + a_leak * (S[kk] - tc)) - (g0a * S[s_xi + c] + g1a * W[o_xi + c])
-                        if proj:
-                            Y[a * q + c] = (new - S[kk]) / dt  # the interval's mean rate, projected below
-                        else:
-                            S[kk] = new
-                    elif proj:
-                        Y[a * q + c] = 0.0
+                        S[kk] = (tc + a_leak * (S[kk] - tc)) - (g0a * S[s_xi + c] + g1a * W[o_xi + c])
+            if cl_on:  # the concurrent term's exact flow over the interval, the stack as it was
+                cl_flow(S, s_th, dt, I, W, S, s_cl)
             if proj:
+                for idx in range(m * q):  # the interval's mean rate, projected
+                    Y[idx] = (S[s_th + idx] - old[idx]) / dt
+                    S[s_th + idx] = old[idx]
                 project_blocks(S, s_th, Y, 0, W, I)
                 for idx in range(m * q):
                     S[s_th + idx] += dt * Y[idx]
@@ -403,6 +508,15 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
                         S[s_kd + a * m + b] += h * gd_du(W, I, a) * (v0[b] + v1)
         else:
             adaptation_error(x, 0, S, s_xr, S, s_ed, W, I, F)
+        if cl_on and (dt > 0.0 or not started):  # the sample, offered to the history stack
+            cl_sample(t, x, S, s_cs, W, o_xi, S, s_th, I, W, S, s_cl)
+        if F[L1] != 0:
+            zl = _l1_states(S, C, I)
+            for j in range(n):
+                zl[j] = x[j]
+                if not l1_done:  # the first call, or the first good one after a fault: the predictor restarts at x
+                    zl[n + j] = x[j]
+            l1_sample(x, zl, n, I, W)
         for j in range(n):
             S[s_e + j] = W[o_ea + j]
             S[s_xg + j] = x[j]
@@ -412,10 +526,14 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
         S[HAS_X_GOOD] = 1.0
         S[T_MEAS] = t_meas if has_t_meas else t
         control_input(S, s_th, W, I)
+        if F[L1] != 0:
+            l1_input(_l1_states(S, C, I), W, I)
         for a in range(m):
             out[a] = W[o_u + a]
     else:
         S[FAULTS + kind] += 1.0
+        if cl_on:
+            S[s_cl + RING_COUNT] = 0.0  # the derivative window restarts after the fault
         S[HAS_E] = 0.0  # freeze: the next interval does not adapt either
         if C[9] == 0.0 and S[HAS_U] != 0.0:  # hold the last applied input
             for a in range(m):

@@ -42,6 +42,7 @@ from ..models.actuators import actuator_step
 from ..simulation.loop import basis_plan
 from ..simulation.metrics import MetricAccumulator
 from ..simulation.results import BatchResult, SimulationResult
+from ..simulation.simulate import check_piecewise_period
 from ..validation import as_scalar
 from .controller import FaultSettings, OnlineController
 
@@ -305,6 +306,7 @@ def simulate_sampled(
     w_at = (lambda k: w[k]) if kw else (lambda k: None)  # noqa: E731
     if xref.shape[1] != n or uref.shape[1] != m:
         raise ValidationError(f"reference has {xref.shape[1]} states and {uref.shape[1]} inputs; the plants have {n} and {m}")
+    check_piecewise_period([c for c in controllers if isinstance(c, Controller)], t)
     ctls = [OnlineController(c, faults, x_r0=xm0, supervisor=supervisor) if isinstance(c, Controller)
             else StepControllerLoop(c, t, xref, uref, w) for c in controllers]
     act = actuators
@@ -324,6 +326,7 @@ def simulate_sampled(
     if keep:
         X, XR, U = np.empty((b, N, n)), np.empty((b, N, n)), np.empty((b, N, m))
         TH = [np.empty((N, m, ctl.q)) for ctl in ctls]
+        LAWS: list[dict[str, list[Any]]] = [{} for _ in ctls]  # the added laws' states per sample
     diverged = np.zeros(b, dtype=bool)
     div_time = np.full(b, np.nan)
     causes = [""] * b
@@ -356,6 +359,7 @@ def simulate_sampled(
             X[:, k], U[:, k] = x, u
             for i, ctl in enumerate(ctls):
                 XR[i, k], TH[i][k] = ctl.x_r, ctl.theta
+                _record_laws(ctl, LAWS[i])
         if k + 1 < N:
             x_new = stepper.advance(tk, float(t[k + 1]), x, u, w_at(k), w_at(k + 1))
             bad = ~np.all(np.isfinite(x_new) & (np.abs(x_new) <= divergence_bound), axis=1) & ~diverged
@@ -379,11 +383,26 @@ def simulate_sampled(
                        **({"counts": dict(getattr(controllers[i], "counts", {}) or {})}
                           if isinstance(ctls[i], StepControllerLoop) else {}),
                        **({"supervisor": ctls[i].supervisor.to_dict()}
-                          if getattr(ctls[i], "supervisor", None) is not None else {})},
+                          if getattr(ctls[i], "supervisor", None) is not None else {}),
+                       **{key: np.array(v) for key, v in LAWS[i].items()}},
             )
             for i in range(b)
         ]
     return BatchResult(metrics, diverged, div_time, causes, runs, cpu)
+
+
+def _record_laws(ctl: Any, into: dict[str, list[Any]]) -> None:
+    """Append the added laws' states of ``ctl`` after its call, under the continuous loop's names
+    (:func:`adaptive_ies.simulation.simulate.law_outputs`): ``stack_rank``, ``stack_min_sv``,
+    ``stack_count``, ``l1_xhat``, ``l1_theta``, ``l1_sigma``, ``l1_sigma_full``, ``l1_filter``."""
+    stack = getattr(ctl, "stack", None)
+    if stack is not None:
+        for key in ("rank", "min_sv", "count"):
+            into.setdefault(f"stack_{key}", []).append(stack[key])
+    l1 = getattr(ctl, "l1_states", None)
+    if l1 is not None:
+        for key, value in l1.items():
+            into.setdefault(f"l1_{key}", []).append(value)
 
 
 def _name(loop: Any, controller: Any) -> str:

@@ -40,6 +40,9 @@ class ControllerState:
     w: list[float] | None = None  # measured exogenous inputs at the last call (models with E only)
     e_d: list[float] | None = None  # augmented error's e_D (laws with the augmented error only)
     k_d: list[float] | None = None  # and its gain K_D, row-major m x m
+    cl_s: list[float] | None = None  # concurrent learning: the nominal model's integral s
+    cl: list[float] | None = None  # and the history stack's storage (laws.cl_blocks)
+    l1: list[float] | None = None  # L1: the measured state at the last call, then the L1 states
     faults: dict[str, int] = field(default_factory=lambda: {k: 0 for k in FAULT_KINDS})
     steps: int = 0
 
@@ -77,11 +80,12 @@ def restore_state(ctl: Any, doc: Any) -> ControllerState:
             f"{STATE_VERSION}); save it again with a matching adaptive-ies"
         )
     sizes = doc.get("sizes")
-    want = {"n": ctl.n, "m": ctl.m, "q": ctl.q}
+    want = {"n": ctl.n, "m": ctl.m, "q": ctl.q, **ctl._law_sizes()}
     if sizes != want:
         raise CheckpointError(
-            f"checkpoint is for a plant with sizes {sizes} (n states, m inputs, q regressors); this controller has "
-            f"{want}: restore it into a controller of the same plant"
+            f"checkpoint is for a plant with sizes {sizes} (n states, m inputs, q regressors; the history stack's "
+            f"and the L1 states' entries); this controller has {want}: restore it into a controller of the same "
+            "plant and law"
         )
     if doc.get("basis") != list(ctl.controller.basis.names):
         raise CheckpointError(f"checkpoint basis {doc.get('basis')} differs from the controller's {list(ctl.controller.basis.names)}")
@@ -127,14 +131,20 @@ def restore_state(ctl: Any, doc: Any) -> ControllerState:
         w=_floats("state.w", st.get("w"), getattr(ctl, "k", 0), optional=True),
         e_d=_floats("state.e_d", st.get("e_d"), n, optional=True),
         k_d=_floats("state.k_d", st.get("k_d"), m * m, optional=True),
+        cl_s=_floats("state.cl_s", st.get("cl_s"), n, optional=True),
+        cl=_floats("state.cl", st.get("cl"), want.get("stack", 0), optional=True),
+        l1=_floats("state.l1", st.get("l1"), n + want.get("l1", 0), optional=True),
         faults=dict(faults),
         steps=steps,
     )
-    values = out.x_r + out.theta + (out.r or []) + (out.e or []) + (out.xi or []) + (out.u or []) + (out.x_good or []) + (out.offset or []) + (out.w or []) + (out.e_d or []) + (out.k_d or [])
+    values = out.x_r + out.theta + (out.r or []) + (out.e or []) + (out.xi or []) + (out.u or []) + (out.x_good or []) + (out.offset or []) + (out.w or []) + (out.e_d or []) + (out.k_d or []) + (out.cl_s or []) + (out.cl or []) + (out.l1 or [])
     if not all(math.isfinite(v) for v in values) or (t is not None and not math.isfinite(t)):
         raise CheckpointError("checkpoint state holds non-finite numbers; it is corrupt")
     if (mode == "recover") != (out.offset is not None):
         raise CheckpointError("checkpoint state.offset: present exactly when mode is 'recover'")
     if t is not None and out.r is None:
         raise CheckpointError("checkpoint state.r: missing for a started controller")
+    for key, name in (("stack", "cl"), ("l1", "l1")):
+        if key in want and getattr(out, name) is None:
+            raise CheckpointError(f"checkpoint state.{name}: missing for a controller with this law")
     return out

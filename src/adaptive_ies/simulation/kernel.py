@@ -8,7 +8,9 @@ step), with Hairer's PI step-size control and the error norm ``sqrt(mean((err / 
 
 * ``LOOP``: the whole closed loop ``z = [x; x_r; vec(Theta)]`` (:func:`run_continuous`);
 * ``PLANT``: the plant alone with the input held (sampled-data loops, :mod:`adaptive_ies.online`);
-* ``REFERENCE``: the reference model alone (the online controller between two calls).
+* ``REFERENCE``: the reference model alone (the online controller between two calls);
+* ``L1_STATES``: the L1 augmentation's states alone, the measured state linear between two calls
+  (the online controller, :func:`l1_stage`).
 
 The same source runs in two ways. Compiled (``engine="numba"``), it serves every loop whose
 basis, references and disturbance the equations evaluate themselves. Interpreted
@@ -66,6 +68,7 @@ from .equations import (
     flags,
     forcing,
     l1_input,
+    l1_rhs,
     loop_rhs,
     plant_rhs,
     reference_rhs,
@@ -74,11 +77,12 @@ from .equations import (
 from . import equations as eq
 from .laws import law_sample
 
-__all__ = ["LOOP", "PLANT", "REFERENCE", "OK", "BOUND", "TINY_STEP", "TOO_MANY_STEPS", "dopri5_interval",
-           "run_continuous", "dopri5_loop", "dopri5_plant", "dopri5_reference", "Hooks", "Interpreted", "record", "interval_coefficients", "initial_step",
+__all__ = ["LOOP", "PLANT", "REFERENCE", "L1_STATES", "OK", "BOUND", "TINY_STEP", "TOO_MANY_STEPS",
+           "dopri5_interval", "run_continuous", "dopri5_loop", "dopri5_plant", "dopri5_reference", "dopri5_l1",
+           "first_l1", "l1_stage", "Hooks", "Interpreted", "record", "interval_coefficients", "initial_step",
            "start_step_control"]
 
-LOOP, PLANT, REFERENCE = 0, 1, 2
+LOOP, PLANT, REFERENCE, L1_STATES = 0, 1, 2, 3
 # divergence causes
 OK, BOUND, TINY_STEP, TOO_MANY_STEPS = 0, 1, 2, 3
 # slots of the step-controller state vector
@@ -157,6 +161,18 @@ def reference_stage(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I
         for j in range(I[N_]):
             W[o_xc + j] = W[o_x0 + j] + dtk * W[o_xs + j]
         crm_term(W, I, W, o_xc, z, 0, out, row, 0)
+
+
+@inline
+def l1_stage(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W, Brd, out, row):
+    """``out[row] = dz/dt`` of the L1 augmentation's states between two calls of the online
+    controller (``L1_STATES``), ``z = [x; L1 states]`` with ``I[Z_L1] = n``: ``x`` is linear over the
+    interval (its slope ``W[O_XS:]``, integrated exactly), the L1 states follow
+    :func:`~adaptive_ies.simulation.equations.l1_rhs`, the continuous loop's equations."""
+    o_xs = I[O_XS]
+    for j in range(I[N_]):
+        out[row, j] = W[o_xs + j]
+    l1_rhs(Am, z, W, I, dtk, out, row)
 
 
 #: The stage right-hand side :func:`dopri5_interval` and :func:`first_rhs` call; each compiled
@@ -288,6 +304,8 @@ dopri5_reference = _instance(dopri5_interval, reference_stage, "reference", jit)
 first_loop = _instance(first_rhs, loop_rhs, "loop", internal)
 first_plant = _instance(first_rhs, plant_stage, "plant", jit)
 first_reference = _instance(first_rhs, reference_stage, "reference", jit)
+dopri5_l1 = _instance(dopri5_interval, l1_stage, "l1", jit)
+first_l1 = _instance(first_rhs, l1_stage, "l1", jit)
 
 
 @jit

@@ -18,7 +18,7 @@ from .loop import build_loop
 from .results import BatchResult, SimulationResult
 from .signals import as_signal
 
-__all__ = ["simulate", "simulate_batch"]
+__all__ = ["check_piecewise_period", "simulate", "simulate_batch"]
 
 
 def _signals(t: Any, reference: ReferenceTrajectory | None, x_ref: Any, u_ref: Any, w: Any, n: int, m: int, k: int):
@@ -39,7 +39,7 @@ def _signals(t: Any, reference: ReferenceTrajectory | None, x_ref: Any, u_ref: A
     return t, as_signal("x_ref", x_ref, t, n), as_signal("u_ref", u_ref, t, m), ws, x_ref is not None
 
 
-def _check_piecewise_period(controllers: Sequence[Controller], t: np.ndarray) -> None:
+def check_piecewise_period(controllers: Sequence[Controller], t: np.ndarray) -> None:
     """The piecewise-constant L1 law acts at the samples: the grid's step must be its period."""
     for c in controllers:
         if c.l1 is not None and c.l1.settings.law == "piecewise":
@@ -103,7 +103,7 @@ def simulate_batch(
     n, m, k = plants[0].n_states, plants[0].n_inputs, plants[0].n_exogenous
     t, xs, us, ws, has_ref = _signals(t, reference, x_ref, u_ref, w, n, m, k)
     loop = build_loop(plants, controllers, xs, us, x0, ws, xm0)
-    _check_piecewise_period(controllers, t)
+    check_piecewise_period(controllers, t)
     limits = None
     if actuators is not None:
         if not hasattr(actuators, "lower") or np.size(actuators.lower) != m:
