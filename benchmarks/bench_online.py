@@ -9,6 +9,11 @@ updates, one warm-started OSQP solve) for N = 60 at Ts = 1 s in closed loop with
 the TEDS reference (the real experiment when ``../shared/data/teds`` is there, else the embedded
 synthetic one), with the GHX actuator envelope (valve [0, 1], pump [0.15, 0.85] kg/s, rates 0.02 and
 0.01 per s) and without limits. Targets (issue 13): median <= 1 ms, p99 <= 5 ms.
+
+The online rows time :meth:`~adaptive_ies.online.controller.OnlineController.step` at 1 s calls
+on noisy GHX measurements: the LQR, the paper's MRAC (implicit and explicit D), and the added laws
+``mrac_cl`` (concurrent learning) and ``l1`` (piecewise L1). Target (issue 14): the L1 and CL
+steps at most 2x the MRAC step.
 """
 
 from __future__ import annotations
@@ -21,9 +26,13 @@ from pathlib import Path
 import numpy as np
 
 from adaptive_ies.control.discrete import zoh
+from adaptive_ies.control.concurrent import ConcurrentSettings
+from adaptive_ies.control.l1 import L1Settings
 from adaptive_ies.control.mpc import MPCController, MPCSettings
+from adaptive_ies.control.mrac import Controller, MRACSettings, l1_controller, mrac_controller
 from adaptive_ies.control.pid import PIDController, ghx_pid_settings
 from adaptive_ies.models.data import load_teds_csv, synthetic_experiment
+from adaptive_ies.models.basis import named_basis
 from adaptive_ies.models.linear import ghx_model
 from adaptive_ies.models.plant import perturb
 from adaptive_ies.online.controller import ENGINES, FaultSettings, OnlineController
@@ -33,9 +42,25 @@ EXPERIMENT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "t
 GHX_LIMITS = {"lower": [0.0, 0.15], "upper": [1.0, 0.85], "rate": [0.02, 0.01]}
 
 
+def _controller(name: str) -> Controller:
+    """The paper preset's GHX controller ``name`` at mu = 1.5 (matched case), or one of the added laws:
+    ``mrac_cl`` (the paper's MRAC plus concurrent learning, a 30-point stack) and ``l1`` (the LQR
+    with the piecewise-constant L1 law at the 1 s period of the calls, a 0.1 rad/s filter)."""
+    base = "mrac" if name in ("mrac_cl", "l1") else name
+    preset = StudyPreset("paper")
+    study = ghx_case("matched_disturbance", 1.5, preset, controllers=(base,))
+    if name == "mrac_cl":
+        s = MRACSettings(gamma=preset.gamma, q_lyap=preset.q_lyap, sigma=preset.sigma, basis=named_basis("sin", 2),
+                         concurrent=ConcurrentSettings(stack_size=30, record_threshold=0.05, window=11))
+        return mrac_controller(study.plants[base], s, tracker=study.tracker, name=name)
+    if name == "l1":
+        return l1_controller(study.plants[base], L1Settings(bandwidth=0.1, law="piecewise", sample_period=1.0,
+                                                            theta_max=1.0, sigma_max=1.0), tracker=study.tracker)
+    return study.controllers[name]
+
+
 def bench(steps: int, controller: str, faults: FaultSettings, engine: str) -> dict[str, float]:
-    study = ghx_case("matched_disturbance", 1.5, StudyPreset("paper"), controllers=(controller,))
-    ctl = OnlineController(study.controllers[controller], faults, engine=engine)
+    ctl = OnlineController(_controller(controller), faults, engine=engine)
     rng = np.random.default_rng(0)
     xs = np.array([0.5, 20.0]) + rng.normal(0, [0.01, 1.0], (steps, 2))
     xr, ur = np.array([0.5, 20.0]), np.array([0.5, 0.7])
@@ -110,7 +135,7 @@ def main() -> None:
         print(json.dumps(results))
         return
     for engine in engines:
-        for name in ("lqr_perturbed", "mrac", "mrac_explicit_d"):
+        for name in ("lqr_perturbed", "mrac", "mrac_explicit_d", "mrac_cl", "l1"):
             for label, fs in (("no bounds", FaultSettings()),
                               ("bounds+rate", FaultSettings(lower=[-5, -500], upper=[5, 1500], rate_limit=0.05))):
                 r = bench(a.steps, name, fs, engine)
