@@ -100,3 +100,24 @@ def test_added_laws_refuse_what_they_cannot_do():
         simulate(plant, ctl, t=t, u_ref=np.ones((t.size, 1)), solver=SolverOptions(method="LSODA"))
     with pytest.raises(ValidationError, match="fixed_blocks"):
         mrac_controller(plant, MRACSettings(fixed_blocks=("bias",)), reference=ReferenceModel.given(L1_AM, L1_B[:, None]))
+
+
+L1_EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "l1_book.toml"
+
+
+def test_l1_book_scenario_matches_the_oracle_and_check_reports_the_design_condition(capsys):
+    import json
+
+    from adaptive_ies.cli import main
+
+    sc = load_scenario(L1_EXAMPLE)
+    res = simulate(sc.plant, sc.controller, sc.reference, x0=sc.x0, solver=sc.solver)
+    o = l1_book_example(1.0, law="projection", t_end=10.0, n_out=res.t.size, rtol=1e-8, atol=1e-10,
+                        filter_command=False)
+    np.testing.assert_allclose(res.x, o["x"], atol=1e-6)
+    np.testing.assert_allclose(res.extra["l1_theta"][:, 0, :], o["thetahat"], atol=1e-4)
+    assert abs(res.x[-1, 0] - 1.0) <= 1e-3  # y follows the reference model to r = 1 (the book's Fig. 2.2)
+    assert main(["check", str(L1_EXAMPLE), "--json", "--no-feasibility"]) == 0
+    cond = json.loads(capsys.readouterr().out)[0]["l1_condition"]
+    assert cond["passed"] and cond["lipschitz"] == 20.0
+    assert cond["value"] == pytest.approx(0.295, abs=1e-3)  # ||G||_L1 L at 160 rad/s, L = 20

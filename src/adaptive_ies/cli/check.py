@@ -7,6 +7,7 @@ import json
 
 from ..control.design import check_assumptions
 from ..control.feasibility import FeasibilityReport, feasibility
+from ..control.l1 import check_l1_condition
 from ..control.lqr import LQRTracker
 from ..models.actuators import Actuators, ghx_actuators
 from ..models.linear import ghx_model
@@ -19,6 +20,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "actuators' limits, for the GHX or a scenario",
                        description="Print the design checks: controllability matrix (rank, singular values, condition "
                        "number), the reference model's poles, Lambda = B_r^-1 B and Assumptions 1-4 with their numbers; "
+                       "for an L1 controller, the L1-norm design condition ||G||_L1 L < 1; "
                        "then the feasibility of the task: the input that makes the plant follow the reference exactly, "
                        "and the share of the samples where it leaves the actuators' range.")
     p.add_argument("scenario", nargs="?", help="scenario TOML file (default: the built-in GHX study)")
@@ -55,7 +57,7 @@ def _ghx_feasibility(nominal, perturbed, mu: float, data: str | None) -> tuple[l
 
 def run(args: argparse.Namespace) -> int:
     """Run the checks and print the report(s)."""
-    reports, feas = [], []
+    reports, feas, l1_conditions = [], [], []
     if args.scenario:
         from ..studies.scenario import load_scenario
 
@@ -73,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
             items.append(feasibility(sc.plant, sc.reference, act,
                                      title=f"Exact tracking of the reference ({sc.source}) on the plant{note}"))
         feas.append(items)
+        if sc.controller.l1 is not None:  # the L1 design rule (Hovakimyan & Cao, Sec. 2.1)
+            l1_conditions.append(check_l1_condition(sc.controller.l1))
     else:
         nominal = ghx_model()
         tracker = LQRTracker(nominal, args.Q, args.R)
@@ -91,10 +95,14 @@ def run(args: argparse.Namespace) -> int:
             d = r.to_dict()
             d["feasibility"] = [f.to_dict() for f in items]
             docs.append(d)
+        for c in l1_conditions:
+            docs[0]["l1_condition"] = {"norm": c.norm, "lipschitz": c.lipschitz, "value": c.value,
+                                       "passed": c.passed, "message": c.message}
         print(json.dumps(docs, indent=2))
     else:
         blocks = []
         for r, items in zip(reports, feas):
             blocks.append("\n\n".join([r.to_text()] + [f.summary() for f in items]))
+        blocks += [f"L1 design condition: {c.message}" for c in l1_conditions]
         print("\n\n".join(blocks))
     return 0
