@@ -66,11 +66,12 @@ def test_wing_rock_weights_converge_only_with_concurrent_learning(wing_runs):
     assert {"stack_rank", "stack_min_sv", "Theta_u0_abs(x0)*x1"} <= set(wing_runs[True].columns())
 
 
-def _book(law, Ts, t_end, engine="auto"):
+def _book(law, Ts, t_end, engine="auto", theta_max=10.0):
     nom = LinearModel(A=L1_AM, B=L1_B[:, None])
     plant = Plant(model=LinearModel(A=L1_AM + np.outer(L1_B, L1_THETA), B=L1_B[:, None]), nominal=nom)
-    ctl = l1_controller(plant, L1Settings(bandwidth=160.0, gain=1e4, theta_max=10.0, sigma_max=0.0, eps=0.1, law=law,
-                                          sample_period=Ts), reference=ReferenceModel.given(L1_AM, L1_B[:, None]))
+    ctl = l1_controller(plant, L1Settings(bandwidth=160.0, gain=1e4, theta_max=theta_max, sigma_max=0.0, eps=0.1,
+                                          law=law, sample_period=Ts),
+                        reference=ReferenceModel.given(L1_AM, L1_B[:, None]))
     t = np.arange(round(t_end / Ts) + 1) * Ts
     return plant, ctl, t, simulate(plant, ctl, t=t, u_ref=np.ones((t.size, 1)), x0=[0, 0], engine=engine)
 
@@ -85,6 +86,20 @@ def test_l1_book_example_through_the_loop_matches_the_oracle(law, t_end):
     if law == "projection":
         np.testing.assert_allclose(res.extra["l1_theta"][:, 0, :], o["thetahat"], atol=1e-4)
         assert np.linalg.norm(res.extra["l1_theta"][:, 0, :], axis=1).max() <= 10.0 + 1e-9
+
+
+def test_l1_projection_keeps_the_ball_and_the_prediction_error_decays():
+    """A ball of radius 5 around zero, smaller than ||theta|| = 6.10 of the book's example: the loop
+    presses Thetahat into the projection's boundary layer (radius 5 / sqrt(1.1) to 5) and never
+    through it; the predictor error xtilde = xhat - x dies out (constant theta: the Lyapunov
+    argument of Hovakimyan & Cao, Sec. 2.1) and y still follows r."""
+    _, _, t, res = _book("projection", 1e-3, 10.0, theta_max=5.0)
+    radius = np.linalg.norm(res.extra["l1_theta"][:, 0, :], axis=1)
+    assert radius.max() <= 5.0 * (1 + 1e-9)
+    assert radius.max() > 5.0 / np.sqrt(1.1)
+    xtilde = np.linalg.norm(res.extra["l1_xhat"] - res.x, axis=1)
+    assert xtilde[t >= 9.0].max() < 1e-3 * xtilde.max()
+    assert res.x[-1, 0] == pytest.approx(1.0, abs=5e-3)
 
 
 def test_l1_interpreted_driver_equals_the_compiled_one():

@@ -24,10 +24,12 @@ Design rule (the L1-norm condition, Hovakimyan & Cao Sec. 2.1): with
 projection set, the closed-loop reference system is stable when ``||G||_L1 L < 1``;
 :func:`check_l1_condition` evaluates it (impulse-response integral).
 
-The lower-case functions ending in ``_rhs`` / ``_update`` / ``_output`` and ``eta_hat`` are
-kernel style (explicit loops, ``math`` only, results in ``out``, no allocation; numba compiles
-them unchanged). ``_proj`` is this module's own copy of Lavretsky's projection operator (another
-branch adds ``control/projection.py``; the two should be merged then).
+This module holds what stays outside the loop: the settings, the design (``P``, the piecewise
+gain, the packed run constants) and the design condition. The equations the loop integrates are
+written once, in :mod:`adaptive_ies.simulation.equations` (``l1_rhs``: predictor, projection law
+through :func:`~adaptive_ies.control.projection.projection_block`, filter; ``l1_input``: ``u_ad``
+added to the nominal input) and :mod:`adaptive_ies.simulation.laws` (``l1_sample``: the
+piecewise-constant law at the samples).
 """
 
 from __future__ import annotations
@@ -43,25 +45,17 @@ from scipy.integrate import quad_vec
 
 from ..exceptions import DesignError, ValidationError
 from ..validation import as_matrix, as_scalar
-from ._jit import kernel
 from .lqr import LQRTracker, is_hurwitz, lyap
 
 __all__ = [
     "L1Condition",
     "L1Design",
     "L1Settings",
-    "none_l1_packed",
     "check_l1_condition",
-    "eta_hat",
     "filter_matrices",
     "l1_design",
     "l1_norm",
-    "lowpass_output",
-    "lowpass_rhs",
-    "piecewise_update",
-    "predictor_pwc_rhs",
-    "predictor_rhs",
-    "projection_adaptation_rhs",
+    "none_l1_packed",
 ]
 
 
@@ -71,7 +65,7 @@ __all__ = [
 
 @dataclass(frozen=True)
 class L1Settings:
-    """Settings of the L1 adaptive augmentation (the planned ``[controller] kind = "l1"`` keys).
+    """Settings of the L1 adaptive augmentation (the ``[controller] kind = "l1"`` keys).
 
     Parameters
     ----------
@@ -136,7 +130,8 @@ def filter_matrices(bandwidth: Any, m: int, order: int = 1, zeta: float = 0.7071
     """State-space ``(A_f, B_f, C_f)`` of the diagonal filter ``C(s)`` (m inputs, DC gain 1).
 
     The state of input i is ``chi_i`` (order 1) or ``(chi_i, dchi_i/dt)`` (order 2), in that
-    order, input after input: the layout :func:`lowpass_rhs` uses.
+    order, input after input: the layout of the filter states in
+    :func:`adaptive_ies.simulation.equations.l1_rhs`.
     """
     w = np.broadcast_to(np.atleast_1d(np.asarray(bandwidth, float)), (m,))
     nf = order * m
@@ -189,7 +184,7 @@ class L1Design:
         ``B_m``, the piecewise gain, ``B_m^+`` and the projection centres (zero)."""
         s = self.settings
         n, m = self.B_m.shape
-        f = lambda a: np.asarray(a, dtype=float).reshape(-1)  # noqa: E731
+        f = lambda a: np.asarray(a, dtype=float).reshape(-1)
         return np.concatenate([[s.gain, s.theta_max, s.sigma_max, s.eps, s.zeta, float(s.law == "piecewise")],
                                f(self.omega), f(self.PB), f(self.B_m), f(self.pwc_gain), f(self.B_pinv),
                                np.zeros(m * n + m)])
@@ -360,179 +355,6 @@ def check_l1_condition(design_or_Am: Any, B_m: Any = None, *, bandwidth: Any = N
                f"bandwidth (now {np.array2string(w, precision=4)} rad/s), tighten the projection bound "
                "(smaller L) or make the nominal loop faster")
     return L1Condition(norm, L, value, value < 1.0, msg)
-
-
-# --------------------------------------------------------------------------------------------
-# Kernels (numba-compilable, no allocation)
-# --------------------------------------------------------------------------------------------
-
-@kernel
-def _proj(theta: np.ndarray, y: np.ndarray, center: np.ndarray, theta_max: float, eps: float,
-          start: int, length: int, out: np.ndarray) -> None:
-    """Lavretsky's projection of ``y`` at ``theta`` on the slice ``[start, start + length)``.
-
-    ``f = ((1 + eps) ||theta - c||^2 - theta_max^2) / (eps theta_max^2)``; where ``f > 0`` and
-    ``y`` points outward (``y . grad f > 0``), the outward component is removed in proportion to
-    ``f``: ``out = y - f (grad f grad f^T / ||grad f||^2) y``; elsewhere ``out = y``. Estimates
-    then stay in the ball ``||theta - c|| <= theta_max``. Private copy (see the module notes).
-    """
-    tm2 = theta_max * theta_max
-    r2 = 0.0
-    gy = 0.0
-    for k in range(start, start + length):
-        d = theta[k] - center[k]
-        r2 += d * d
-        gy += d * y[k]  # grad f is proportional to (theta - c)
-    f = ((1.0 + eps) * r2 - tm2) / (eps * tm2)
-    if f > 0.0 and gy > 0.0 and r2 > 0.0:
-        scale = f * gy / r2
-        for k in range(start, start + length):
-            out[k] = y[k] - scale * (theta[k] - center[k])
-    else:
-        for k in range(start, start + length):
-            out[k] = y[k]
-
-
-@kernel
-def predictor_rhs(xhat: np.ndarray, x: np.ndarray, u_ad: np.ndarray, theta_hat: np.ndarray,
-                  sigma_hat: np.ndarray, A_m: np.ndarray, B_m: np.ndarray, drive: np.ndarray,
-                  out: np.ndarray) -> None:
-    """State predictor ``dxhat/dt = A_m xhat + B_m (u_ad + Thetahat x + sigmahat) + drive``.
-
-    ``theta_hat`` is row-major (m, n), ``A_m`` (n*n), ``B_m`` (n*m); ``drive = B_m r + d_m``.
-    """
-    n = x.shape[0]
-    m = u_ad.shape[0]
-    for i in range(n):
-        acc = drive[i]
-        for k in range(n):
-            acc += A_m[i * n + k] * xhat[k]
-        for j in range(m):
-            v = u_ad[j] + sigma_hat[j]
-            for k in range(n):
-                v += theta_hat[j * n + k] * x[k]
-            acc += B_m[i * m + j] * v
-        out[i] = acc
-
-
-@kernel
-def predictor_pwc_rhs(xhat: np.ndarray, u_ad: np.ndarray, sigma_full: np.ndarray, A_m: np.ndarray,
-                      B_m: np.ndarray, drive: np.ndarray, out: np.ndarray) -> None:
-    """Predictor of the piecewise-constant law: ``dxhat/dt = A_m xhat + B_m u_ad + sigmahat + drive``."""
-    n = xhat.shape[0]
-    m = u_ad.shape[0]
-    for i in range(n):
-        acc = drive[i] + sigma_full[i]
-        for k in range(n):
-            acc += A_m[i * n + k] * xhat[k]
-        for j in range(m):
-            acc += B_m[i * m + j] * u_ad[j]
-        out[i] = acc
-
-
-@kernel
-def eta_hat(theta_hat: np.ndarray, sigma_hat: np.ndarray, x: np.ndarray, out: np.ndarray) -> None:
-    """``out = Thetahat x + sigmahat`` (m): the estimate the filter acts on (``u_ad = -C(s) out``)."""
-    n = x.shape[0]
-    m = out.shape[0]
-    for j in range(m):
-        acc = sigma_hat[j]
-        for k in range(n):
-            acc += theta_hat[j * n + k] * x[k]
-        out[j] = acc
-
-
-@kernel
-def projection_adaptation_rhs(theta_hat: np.ndarray, sigma_hat: np.ndarray, x: np.ndarray, xtilde: np.ndarray,
-                              PB: np.ndarray, gamma: float, theta_c: np.ndarray, theta_max: float,
-                              sigma_c: np.ndarray, sigma_max: float, eps: float, raw_theta: np.ndarray,
-                              raw_sigma: np.ndarray, out_theta: np.ndarray, out_sigma: np.ndarray) -> None:
-    """Projection-based adaptation of ``Thetahat`` (m*n) and ``sigmahat`` (m).
-
-    ``dThetahat_j/dt = Gamma Proj(Thetahat_j, -(xtilde^T P B_m)_j x)`` row by row and
-    ``dsigmahat_j/dt = Gamma Proj(sigmahat_j, -(xtilde^T P B_m)_j)``, ``xtilde = xhat - x``.
-    ``PB`` is ``P B_m`` row-major (n, m); ``theta_c`` (m*n), ``sigma_c`` (m) the ball centres;
-    ``raw_theta`` (m*n) and ``raw_sigma`` (m) are scratch.
-    """
-    n = x.shape[0]
-    m = sigma_hat.shape[0]
-    # _proj written out here: a call per block costs more than the arithmetic (numba passes and
-    # reference-counts every array argument), and this runs at every right-hand side
-    tm2 = theta_max * theta_max
-    sm2 = sigma_max * sigma_max
-    for j in range(m):
-        s = 0.0
-        for k in range(n):
-            s += xtilde[k] * PB[k * m + j]
-        base = j * n
-        r2 = 0.0
-        gy = 0.0
-        for k in range(n):
-            raw_theta[base + k] = -s * x[k]
-            d = theta_hat[base + k] - theta_c[base + k]
-            r2 += d * d
-            gy += d * raw_theta[base + k]
-        f = ((1.0 + eps) * r2 - tm2) / (eps * tm2)
-        scale = f * gy / r2 if (f > 0.0 and gy > 0.0 and r2 > 0.0) else 0.0
-        for k in range(n):
-            out_theta[base + k] = gamma * (raw_theta[base + k] - scale * (theta_hat[base + k] - theta_c[base + k]))
-        raw_sigma[j] = -s
-        d = sigma_hat[j] - sigma_c[j]
-        f = ((1.0 + eps) * d * d - sm2) / (eps * sm2)
-        gy = d * raw_sigma[j]
-        scale = f * gy / (d * d) if (f > 0.0 and gy > 0.0) else 0.0
-        out_sigma[j] = gamma * (raw_sigma[j] - scale * d)
-
-
-@kernel
-def piecewise_update(xtilde: np.ndarray, pwc_gain: np.ndarray, B_pinv: np.ndarray, sigma_full: np.ndarray,
-                     sigma_matched: np.ndarray) -> None:
-    """Piecewise-constant law at ``t = i T_s``: ``sigmahat = -Phi(T_s)^-1 e^{A_m T_s} xtilde``.
-
-    ``pwc_gain`` (n*n) is :attr:`L1Design.pwc_gain`; writes the n-vector ``sigma_full`` (for
-    :func:`predictor_pwc_rhs`) and its matched part ``sigma_matched = B_m^+ sigma_full`` (m, what
-    the filter acts on); both are held until the next sample.
-    """
-    n = xtilde.shape[0]
-    m = sigma_matched.shape[0]
-    for i in range(n):
-        acc = 0.0
-        for k in range(n):
-            acc += pwc_gain[i * n + k] * xtilde[k]
-        sigma_full[i] = acc
-    for j in range(m):
-        acc = 0.0
-        for k in range(n):
-            acc += B_pinv[j * n + k] * sigma_full[k]
-        sigma_matched[j] = acc
-
-
-@kernel
-def lowpass_rhs(chi: np.ndarray, v: np.ndarray, omega: np.ndarray, zeta: float, order: int,
-                out: np.ndarray) -> None:
-    """State derivative of the low-pass filter ``C(s)`` driven by ``v`` (m), per input.
-
-    Order 1: ``dchi_j/dt = omega_j (v_j - chi_j)``. Order 2: states ``(chi_j, dchi_j/dt)``,
-    ``d^2chi_j/dt^2 = omega_j^2 (v_j - chi_j) - 2 zeta omega_j dchi_j/dt``. The filter output
-    is ``chi_j`` (:func:`lowpass_output`); for the L1 input pass ``v = -eta_hat``.
-    """
-    m = v.shape[0]
-    if order == 1:
-        for j in range(m):
-            out[j] = omega[j] * (v[j] - chi[j])
-    else:
-        for j in range(m):
-            w = omega[j]
-            out[2 * j] = chi[2 * j + 1]
-            out[2 * j + 1] = w * w * (v[j] - chi[2 * j]) - 2.0 * zeta * w * chi[2 * j + 1]
-
-
-@kernel
-def lowpass_output(chi: np.ndarray, order: int, out: np.ndarray) -> None:
-    """Filter output (m): ``chi_j`` (order 1) or the first state of each pair (order 2)."""
-    m = out.shape[0]
-    for j in range(m):
-        out[j] = chi[order * j]
 
 
 def none_l1_packed(n: int, m: int) -> np.ndarray:
