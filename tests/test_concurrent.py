@@ -1,25 +1,26 @@
-"""Concurrent learning: the history stack and kernels against numpy, and the wing-rock case of
-Chowdhary & Johnson against an independent LSODA oracle (tests/oracle_laws.py)."""
-
-import runpy
-from pathlib import Path
+"""Concurrent learning: the history stack's kernels against numpy, the loop's one definition of the
+law (the leaves ``equations.concurrent_rhs`` and ``laws.cl_sample``) against hand-written sums,
+``np.polyfit`` and the matching conditions, and the wing-rock case of Chowdhary & Johnson against
+an independent LSODA oracle (tests/oracle_laws.py). The wing rock through ``simulate`` is in
+tests/test_laws_in_loop.py."""
 
 import numpy as np
 import pytest
-from scipy.signal import savgol_coeffs
 
 from adaptive_ies.control import concurrent as cl
 from adaptive_ies.exceptions import ValidationError
+from adaptive_ies.models.linear import LinearModel
+from adaptive_ies.simulation import equations as eq
+from adaptive_ies.simulation.laws import COUNT, cl_sample
 
 numba = pytest.importorskip("numba")
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "wing_rock.py"
 
 
 @pytest.fixture(params=["python", "numba"])
 def k(request):
     """The kernels, plain or compiled by numba.njit unchanged."""
-    names = ["sym_eigenvalues", "sym_eigh", "_min_eig_downdate", "stack_update", "stack_rank", "stack_min_singular_value", "concurrent_term",
-             "stack_moments", "concurrent_term_moments", "matched_model_error", "input_space", "direct_mrac_target", "savgol_derivative"]
+    names = ["sym_eigenvalues", "sym_eigh", "_min_eig_downdate", "stack_update", "stack_rank", "stack_min_singular_value",
+             "stack_moments"]
     if request.param == "python":
         return {n: getattr(cl, n) for n in names}
     return {n: numba.njit(getattr(cl, n)) for n in names}
@@ -118,62 +119,130 @@ def test_novelty_threshold_and_rank_test(k):
     assert upd(Z, Y, state, last, np.zeros(q), np.ones(1), 0.0, 1e-10, G, work, eig) == cl.NOT_RECORDED
 
 
-def test_concurrent_term_and_targets_match_numpy(k):
+def test_stack_moments_match_numpy(k):
     rng = np.random.default_rng(3)
-    n, m, q, size, count = 3, 2, 5, 8, 6
-    Theta = rng.normal(size=(m, q))
-    Z = rng.normal(size=(size, q))
-    Y = rng.normal(size=(size, m))
-    out = np.zeros(m * q)
-    k["concurrent_term"](Theta.ravel(), Z.ravel(), Y.ravel(), count, q, out)
-    ref = sum(np.outer(Theta @ Z[j] - Y[j], Z[j]) for j in range(count))
-    np.testing.assert_allclose(out.reshape(m, q), ref, rtol=1e-12)
-    G, H, out2 = np.zeros(q * q), np.zeros(m * q), np.zeros(m * q)
+    m, q, size, count = 2, 5, 8, 6
+    Z, Y = rng.normal(size=(size, q)), rng.normal(size=(size, m))
+    G, H = np.zeros(q * q), np.zeros(m * q)
     k["stack_moments"](Z.ravel(), Y.ravel(), count, q, G, H)
-    k["concurrent_term_moments"](Theta.ravel(), G, H, q, out2)
-    np.testing.assert_allclose(out2.reshape(m, q), ref, rtol=1e-10, atol=1e-12)
-
-    A, B = rng.normal(size=(n, n)), rng.normal(size=(n, m))
-    Bp = np.linalg.pinv(B)
-    x, u, xdot = rng.normal(size=n), rng.normal(size=m), rng.normal(size=n)
-    got = np.zeros(m)
-    k["matched_model_error"](xdot, x, u, A.ravel(), B.ravel(), Bp.ravel(), got, np.zeros(n))
-    np.testing.assert_allclose(got, Bp @ (xdot - A @ x - B @ u), rtol=1e-12)
-    k["input_space"](xdot, Bp.ravel(), got)
-    np.testing.assert_allclose(got, Bp @ xdot, rtol=1e-12)
-
-    # direct MRAC target: a closed loop whose Theta* is known gives y = Theta* xi exactly (B = B_r)
-    A_m, B_m, d_m = rng.normal(size=(n, n)), rng.normal(size=(n, m)), rng.normal(size=n)
-    Theta_star, Th, xi, r = rng.normal(size=(m, q)), rng.normal(size=(m, q)), rng.normal(size=q), rng.normal(size=m)
-    xdot = A_m @ x + B_m @ r + d_m + B @ (Th - Theta_star) @ xi
-    k["direct_mrac_target"](Th.ravel(), xi, xdot, x, r, A_m.ravel(), B_m.ravel(), d_m, Bp.ravel(), got, np.zeros(n))
-    np.testing.assert_allclose(got, Theta_star @ xi, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(G.reshape(q, q), Z[:count].T @ Z[:count], rtol=1e-12)
+    np.testing.assert_allclose(H.reshape(m, q), Y[:count].T @ Z[:count], rtol=1e-12)
 
 
-def test_savgol_derivative_of_a_sine_with_its_delay(k):
-    dt, w = 0.01, 11
-    coeffs = savgol_coeffs(w, 2, deriv=1, delta=dt, use="dot")
-    t = np.arange(40) * dt
+# --- the loop's one definition of the law, leaf by leaf ------------------------------------------
+
+def _cl_run(law, n, m, p, k):
+    """Layout ``I`` and work vector ``W`` of one run learning concurrently with ``law`` (a
+    :class:`ConcurrentLaw`): its packed constants at ``O_CG``, the history stack's storage after them."""
+    I = eq.layout(n, m, p, p, k, cl=law.sizes)
+    packed = law.packed()
+    assert I[eq.O_LS] - I[eq.O_CG] == packed.size  # the packed constants fill the layout's block
+    W = np.zeros(I[eq.W_SIZE])
+    W[I[eq.O_CG]:I[eq.O_LS]] = packed
+    return I, W
+
+
+def _law(settings, mask, n, m, k, rng):
+    """The law of ``settings`` around a random nominal model and reference model."""
+    nominal = LinearModel(A=rng.normal(size=(n, n)), B=rng.normal(size=(n, m)))
+    return cl.resolve_concurrent(settings, mask=np.asarray(mask), A_m=rng.normal(size=(n, n)), B_m=rng.normal(size=(n, m)),
+                                 d_m=rng.normal(size=n), E_m=rng.normal(size=(n, k)), nominal=nominal)
+
+
+def _stack_block(I, W, i, size):
+    """Block ``i`` of :func:`~adaptive_ies.simulation.equations.cl_blocks` in the stack's storage (a view)."""
+    at = I[eq.O_CLD] + eq.cl_blocks(I)[i]
+    return W[at:at + size]
+
+
+def test_concurrent_rhs_is_the_term_on_the_adapted_columns():
+    """``equations.concurrent_rhs`` adds -Gamma_c sum_j (Theta_a xi_j - y_j) xi_j^T (Chowdhary & Johnson)
+    to the adapted columns of dTheta/dt, from the stack's moments, and leaves the fixed ones alone."""
+    rng = np.random.default_rng(8)
+    n, m, p, k, P, count, gain = 2, 2, 1, 0, 8, 6, 2.5
+    q = m + p + n + 1 + k
+    adapted = np.array([1, 2, 3, 5])
+    qa = adapted.size
+    law = _law(cl.ConcurrentSettings(stack_size=P, window=5, gain=gain), np.isin(np.arange(q), adapted), n, m, k, rng)
+    I, W = _cl_run(law, n, m, p, k)
+    Z, Y = rng.normal(size=(P, qa)), rng.normal(size=(P, m))
+    cl.stack_moments(Z.ravel(), Y.ravel(), count, qa, _stack_block(I, W, 4, qa * qa), _stack_block(I, W, 5, m * qa))
+    Theta = rng.normal(size=(m, q))
+    o0 = 3
+    out = rng.normal(size=(1, o0 + m * q))
+    before = out.copy()
+    eq.concurrent_rhs(Theta.ravel(), 0, W, I, out, 0, o0)
+    term = sum(np.outer(Theta[:, adapted] @ Z[j] - Y[j], Z[j]) for j in range(count))  # (m, qa)
+    want = before[0, o0:].reshape(m, q).copy()
+    want[:, adapted] -= gain * term
+    np.testing.assert_allclose(out[0, o0:].reshape(m, q), want, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(out[0, :o0], before[0, :o0])
+
+
+def _offer(I, W, t, x_minus_s, xi, th):
+    """Offer one sample to ``laws.cl_sample`` (``s = 0``); True when the stack changed."""
+    x = np.ascontiguousarray(x_minus_s, dtype=float)
+    return cl_sample(t, x, np.zeros(x.size), 0, np.ascontiguousarray(xi, dtype=float), 0, th, 0, I, W, W,
+                     I[eq.O_CLD])
+
+
+def test_cl_sample_target_is_theta_star_xi_when_B_is_B_r():
+    """Under u = Theta* xi the plant with B = B_r behaves as the reference model (the matching
+    conditions B_r Theta*_r = B_m, B_r Theta*_phi = -B_r theta_nl, A + B_r Theta*_x = A_m,
+    D + B_r Theta*_1 = d_m, E + B_r Theta*_w = E_m). Where x - s grows at the model error
+    dx/dt - (A_r x + B_r u + D_r + E_r w), ``laws.cl_sample`` records at the window's centre the
+    adapted columns of that sample's xi and the target Theta*_a xi_a (the fixed columns at Theta*)."""
+    rng = np.random.default_rng(12)
+    n, m, p, k, win = 3, 2, 1, 1, 7
+    q = m + p + n + 1 + k
+    A_r, B_r, D_r, E_r = rng.normal(size=(n, n)), rng.normal(size=(n, m)), rng.normal(size=n), rng.normal(size=(n, k))
+    dA, dD, dE, th_nl = rng.normal(size=(m, n)), rng.normal(size=m), rng.normal(size=(m, k)), rng.normal(size=(m, p))
+    A, D, E = A_r + B_r @ dA, D_r + B_r @ dD, E_r + B_r @ dE  # the true plant: matched errors
+    Kr, Kx, c1, c2 = rng.normal(size=(m, m)), rng.normal(size=(m, n)), rng.normal(size=m), rng.normal(size=(m, k))
+    A_m, B_m, d_m, E_m = A + B_r @ Kx, B_r @ Kr, D + B_r @ c1, E + B_r @ c2
+    theta_star = np.hstack([Kr, -th_nl, Kx, c1[:, None], c2])  # columns [r, phi, x, 1, w]
+    adapted = np.array([0, 2, 3, 4, 6])
+    mask = np.isin(np.arange(q), adapted)
+    law = cl.resolve_concurrent(cl.ConcurrentSettings(stack_size=4, window=win, polyorder=2), mask=mask, A_m=A_m,
+                                B_m=B_m, d_m=d_m, E_m=E_m, nominal=LinearModel(A=A_r, B=B_r, D=D_r, E=E_r))
+    I, W = _cl_run(law, n, m, p, k)
+    th = np.where(mask, rng.normal(size=(m, q)), theta_star).ravel()  # the fixed columns at Theta*
+    xis = rng.normal(size=(win, q))
+    xis[:, m + p + n] = 1.0  # the bias column
+    c = (win - 1) // 2  # the window's centre
+    _r, phi, x, _bias, w = np.split(xis[c], [m, m + p, m + p + n, m + p + n + 1])
+    model_error = (A - A_r) @ x + (D - D_r) + (E - E_r) @ w + B_r @ th_nl @ phi  # B = B_r: no input term
+    t = 0.2 + 0.01 * np.arange(win)
+    changed = [_offer(I, W, t[i], 0.3 + t[i] * model_error, xis[i], th) for i in range(win)]  # linear: exact slope
+    assert changed == [False] * (win - 1) + [True]  # the window fills, then the first point is appended
+    np.testing.assert_allclose(_stack_block(I, W, 11, n), model_error, rtol=1e-9)  # the derivative
+    qa = adapted.size
+    np.testing.assert_array_equal(_stack_block(I, W, 1, qa), xis[c, adapted])  # the centre's regressor
+    np.testing.assert_allclose(_stack_block(I, W, 2, m), theta_star[:, adapted] @ xis[c, adapted], rtol=1e-9)
+    assert W[I[eq.O_CLD] + COUNT] == 1
+
+
+def test_cl_sample_savgol_derivative_of_a_sine_at_the_window_centre():
+    """The Savitzky-Golay derivative in ``laws.cl_sample`` is the slope at the window's centre of the
+    least-squares quadratic over the window (numpy's polyfit): the derivative of the sample
+    (window - 1) / 2 samples back, the one whose regressor is offered to the stack."""
+    rng = np.random.default_rng(2)
+    n, m, p, k, w, dt = 2, 1, 0, 0, 11, 0.01
+    q = m + p + n + 1 + k
+    I, W = _cl_run(_law(cl.ConcurrentSettings(window=w, polyorder=2), np.ones(q), n, m, k, rng), n, m, p, k)
+    t = 0.2 + np.arange(40) * dt
     sig = np.column_stack([np.sin(t), np.cos(3 * t)])
-    ring, out = np.zeros(w * 2), np.zeros(2)
+    th = np.zeros(m * q)
     for i in range(len(t)):
-        ring[(i % w) * 2:(i % w) * 2 + 2] = sig[i]
+        _offer(I, W, t[i], sig[i], [float(i), 1.0, 1.0, 1.0], th)  # r = the sample's index
         if i >= w - 1:
-            k["savgol_derivative"](ring, (i + 1) % w, coeffs, 2, out)
-            c = i - (w - 1) // 2  # the window centre: (w - 1) / 2 samples ago
+            c = i - (w - 1) // 2
             tw = t[i - w + 1:i + 1] - t[c]
-            # reference: slope at the centre of numpy's least-squares quadratic over the window
             ref = [np.polyfit(tw, sig[i - w + 1:i + 1, j], 2)[1] for j in range(2)]
-            np.testing.assert_allclose(out, ref, rtol=1e-8, atol=1e-10)
-            np.testing.assert_allclose(out, [np.cos(t[c]), -3 * np.sin(3 * t[c])], atol=1e-2)
-
-
-def test_smoothed_derivative_class_reports_delay_and_centre():
-    d = cl.SmoothedDerivative(1, 0.1, window=5, polyorder=2)
-    assert d.delay == pytest.approx(0.2)
-    got = [d.push([0.5 * (0.1 * i) ** 2]) for i in range(8)]
-    assert got[:4] == [None] * 4 and got[4:] == [2, 3, 4, 5]
-    assert d.out[0] == pytest.approx(0.5, rel=1e-10)  # d/dt (t^2 / 2) at t = 0.5 s
+            got = _stack_block(I, W, 11, n)
+            np.testing.assert_allclose(got, ref, rtol=1e-8, atol=1e-10)
+            np.testing.assert_allclose(got, [np.cos(t[c]), -3 * np.sin(3 * t[c])], atol=1e-2)
+            assert _stack_block(I, W, 9, 1)[0] == c  # the regressor offered is the centre sample's
 
 
 def test_history_stack_class_and_settings_validate():
@@ -182,7 +251,9 @@ def test_history_stack_class_and_settings_validate():
         st.offer(xi, [sum(xi)])
     assert st.count == 3 and st.rank() == 2
     assert st.min_singular_value() == pytest.approx(np.linalg.svd(st.regressors, compute_uv=False)[-1])
-    np.testing.assert_allclose(st.term([[1.0, 1.0]]), 0.0, atol=1e-14)  # targets = [1, 1] . xi
+    G, H = st.moments()
+    np.testing.assert_allclose(G, st.regressors.T @ st.regressors, rtol=1e-12)
+    np.testing.assert_allclose(np.array([[1.0, 1.0]]) @ G - H, 0.0, atol=1e-14)  # targets = [1, 1] . xi
     with pytest.raises(ValidationError, match="size"):
         cl.HistoryStack(0, 2, 1)
     with pytest.raises(ValidationError, match="xi"):
@@ -210,22 +281,3 @@ def test_wing_rock_oracle_reaches_the_published_targets(oracle_runs):
     assert np.linalg.norm(with_cl["W"][-1] - W_STAR) <= 0.01
     assert np.linalg.norm(without["W"][-1] - W_STAR) >= 0.5
     assert with_cl["rank"][-1] == 6 and with_cl["min_sv"][-1] > 0.1
-
-
-def test_wing_rock_example_matches_the_oracle(oracle_runs, tmp_path):
-    W_STAR, _, without = oracle_runs
-    mod = runpy.run_path(str(EXAMPLE))
-    mod["main"](["wing_rock.py", str(tmp_path)])
-    import pandas as pd
-
-    df = pd.read_csv(tmp_path / "trajectories.csv")
-    assert {f"W{i}" for i in range(6)} <= set(df.columns) and len(df) == 4001
-    W = df[[f"W{i}" for i in range(6)]].to_numpy()
-    assert np.linalg.norm(W[-1] - W_STAR) <= 0.01  # smoothed derivative, not the oracle's true one
-    assert df.stack_rank.iloc[-1] == 6
-    df0 = pd.read_csv(tmp_path / "trajectories_without_cl.csv")
-    W0 = df0[[f"W{i}" for i in range(6)]].to_numpy()
-    assert np.linalg.norm(W0[-1] - W_STAR) >= 0.5
-    # without the stack the example and the oracle integrate the same equations
-    np.testing.assert_allclose(W0, without["W"], atol=1e-6)
-    np.testing.assert_allclose(df0[["phi", "p"]].to_numpy(), without["x"], atol=1e-6)

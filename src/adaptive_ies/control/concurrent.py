@@ -1,4 +1,4 @@
-"""Concurrent learning (Chowdhary & Johnson): the history stack, derivative estimates, the concurrent term.
+"""Concurrent learning (Chowdhary & Johnson): the history stack and the law's settings.
 
 Concurrent-learning MRAC adds to the adaptive law a term driven by recorded data,
 
@@ -18,9 +18,16 @@ For a law written as ``nu_ad = W^T Phi(x)`` (Chowdhary's wing rock), ``Theta = W
 
 The functions whose names do not start with a capital are "kernel style": plain loops over
 float64 1-D arrays with ``math`` only, results written into ``out``/work arrays, no allocation,
-so that ``numba.njit`` compiles them unchanged (the tests check both). Matrices are passed
-flattened row-major. :class:`HistoryStack` and :class:`SmoothedDerivative` are thin Python
-holders of those arrays that call the same kernels.
+so that ``numba.njit`` compiles them unchanged (the tests check both), and the loop calls them.
+Matrices are passed flattened row-major. :class:`HistoryStack` is a thin Python holder of those
+arrays that calls the same kernels.
+
+The rest of the law is written once, in the loop: the concurrent term ``-Gamma_c (Theta_a G - H)``
+from the stack's moments (:func:`adaptive_ies.simulation.equations.concurrent_rhs`), the nominal
+model's integral ``s`` whose smoothed derivative is the model error
+(:func:`adaptive_ies.simulation.equations.nominal_integral_rhs`), and, at each sample, the
+Savitzky-Golay derivative, the target ``y ~ Theta* xi`` and the stack's update
+(:func:`adaptive_ies.simulation.laws.cl_sample`).
 """
 
 from __future__ import annotations
@@ -38,20 +45,13 @@ from ._jit import kernel
 
 __all__ = [
     "APPENDED",
-    "ConcurrentLaw",
     "NOT_RECORDED",
-    "resolve_concurrent",
     "REPLACED",
+    "ConcurrentLaw",
     "ConcurrentSettings",
     "HistoryStack",
-    "SmoothedDerivative",
-    "concurrent_term",
-    "concurrent_term_moments",
-    "direct_mrac_target",
     "gram_matrix",
-    "input_space",
-    "matched_model_error",
-    "savgol_derivative",
+    "resolve_concurrent",
     "stack_min_singular_value",
     "stack_moments",
     "stack_rank",
@@ -374,50 +374,13 @@ def stack_update(Z: np.ndarray, Y: np.ndarray, state: np.ndarray, last: np.ndarr
     return code
 
 
-# --------------------------------------------------------------------------------------------
-# The concurrent term and the model-error estimates
-# --------------------------------------------------------------------------------------------
-
-@kernel
-def concurrent_term(Theta: np.ndarray, Z: np.ndarray, Y: np.ndarray, count: int, q: int, out: np.ndarray) -> None:
-    """``out = sum_j (Theta xi_j - y_j) xi_j^T`` over the ``count`` recorded points.
-
-    Parameters
-    ----------
-    Theta : ndarray, shape (m*q,)
-        Current estimate, row-major ``(m, q)``.
-    Z : ndarray, shape (p_max*q,)
-        Recorded regressors.
-    Y : ndarray, shape (p_max*m,)
-        Recorded targets.
-    count : int
-        Number of recorded points.
-    q : int
-        Regressor length.
-    out : ndarray, shape (m*q,)
-        Receives the sum, row-major ``(m, q)``; the law adds ``-Gamma_c out`` to ``dTheta/dt``.
-    """
-    m = out.shape[0] // q
-    for i in range(m * q):
-        out[i] = 0.0
-    for j in range(count):
-        zb = j * q
-        yb = j * m
-        for i in range(m):
-            err = -Y[yb + i]
-            for a in range(q):
-                err += Theta[i * q + a] * Z[zb + a]
-            for a in range(q):
-                out[i * q + a] += err * Z[zb + a]
-
-
 @kernel
 def stack_moments(Z: np.ndarray, Y: np.ndarray, count: int, q: int, G: np.ndarray, H: np.ndarray) -> None:
     """``G = sum_j xi_j xi_j^T`` (q*q) and ``H = sum_j y_j xi_j^T`` (m*q) of the recorded points.
 
-    They change only when the stack does, so a loop computes them after :func:`stack_update`
-    records a point and evaluates the concurrent term at every right-hand side with
-    :func:`concurrent_term_moments` (m q^2 operations instead of count m q).
+    They change only when the stack does, so the loop computes them after :func:`stack_update`
+    records a point and evaluates the concurrent term ``Theta G - H`` at every right-hand side
+    (:func:`adaptive_ies.simulation.equations.concurrent_rhs`: m q^2 operations instead of count m q).
     """
     m = H.shape[0] // q
     gram_matrix(Z, count, q, G)
@@ -430,127 +393,13 @@ def stack_moments(Z: np.ndarray, Y: np.ndarray, count: int, q: int, G: np.ndarra
                 H[i * q + a] += yi * Z[j * q + a]
 
 
-@kernel
-def concurrent_term_moments(Theta: np.ndarray, G: np.ndarray, H: np.ndarray, q: int, out: np.ndarray) -> None:
-    """``out = Theta G - H``: the same sum as :func:`concurrent_term`, from :func:`stack_moments`."""
-    m = out.shape[0] // q
-    for i in range(m):
-        for b in range(q):
-            acc = -H[i * q + b]
-            for a in range(q):
-                acc += Theta[i * q + a] * G[a * q + b]
-            out[i * q + b] = acc
-
-
-@kernel
-def matched_model_error(xdot: np.ndarray, x: np.ndarray, u: np.ndarray, A: np.ndarray, B: np.ndarray,
-                        B_pinv: np.ndarray, out: np.ndarray, work: np.ndarray) -> None:
-    """Matched model error ``out = B^+ (dx/dt - A x - B u)`` from a (smoothed) derivative.
-
-    For ``dx/dt = A x + B (u + Delta(x))`` this is ``Delta(x)`` (Chowdhary's ``Delta`` at a
-    recorded point). ``A`` (n*n), ``B`` (n*m), ``B_pinv`` (m*n) row-major; ``work`` has n entries.
-    """
-    n = x.shape[0]
-    m = u.shape[0]
-    for i in range(n):
-        acc = xdot[i]
-        for k in range(n):
-            acc -= A[i * n + k] * x[k]
-        for k in range(m):
-            acc -= B[i * m + k] * u[k]
-        work[i] = acc
-    for i in range(m):
-        acc = 0.0
-        for k in range(n):
-            acc += B_pinv[i * n + k] * work[k]
-        out[i] = acc
-
-
-@kernel
-def input_space(v: np.ndarray, B_pinv: np.ndarray, out: np.ndarray) -> None:
-    """``out = B^+ v`` (``B_pinv`` row-major, m*n): the matched part of an n-vector ``v``.
-
-    With ``s = x - integral(A x + B u) dt`` (an integrator state of the loop), ``ds/dt = B Delta(x)``
-    is smooth even where ``u`` jumps, so ``input_space(savgol derivative of s)`` estimates
-    ``Delta`` without the smoothing error that :func:`matched_model_error` makes next to a jump
-    of the input.
-    """
-    m = out.shape[0]
-    n = v.shape[0]
-    for i in range(m):
-        acc = 0.0
-        for k in range(n):
-            acc += B_pinv[i * n + k] * v[k]
-        out[i] = acc
-
-
-@kernel
-def direct_mrac_target(Theta: np.ndarray, xi: np.ndarray, xdot: np.ndarray, x: np.ndarray, r: np.ndarray,
-                       A_m: np.ndarray, B_m: np.ndarray, d_m: np.ndarray, Br_pinv: np.ndarray,
-                       out: np.ndarray, work: np.ndarray) -> None:
-    """Target ``y ~ Theta* xi`` of the package's direct MRAC at a recorded point.
-
-    Under ``u = Theta xi`` the closed loop is ``dx/dt = A_m x + B_m r + d_m + B (Theta - Theta*) xi``,
-    so ``y = Theta xi - B_r^+ (dx/dt - A_m x - B_m r - d_m)`` (exact when ``B = B_r``; with
-    ``B = B_r Lambda`` the recorded error is ``Lambda`` times the true one).
-
-    ``Theta`` (m*q), ``A_m`` (n*n), ``B_m`` (n*mr), ``Br_pinv`` (m*n) row-major; ``work``: n entries.
-    """
-    n = x.shape[0]
-    q = xi.shape[0]
-    m = out.shape[0]
-    mr = r.shape[0]
-    for i in range(n):
-        acc = xdot[i] - d_m[i]
-        for k in range(n):
-            acc -= A_m[i * n + k] * x[k]
-        for k in range(mr):
-            acc -= B_m[i * mr + k] * r[k]
-        work[i] = acc
-    for i in range(m):
-        acc = 0.0
-        for a in range(q):
-            acc += Theta[i * q + a] * xi[a]
-        for k in range(n):
-            acc -= Br_pinv[i * n + k] * work[k]
-        out[i] = acc
-
-
-@kernel
-def savgol_derivative(ring: np.ndarray, head: int, coeffs: np.ndarray, n: int, out: np.ndarray) -> None:
-    """Savitzky-Golay derivative at the centre of a window of samples held in a ring buffer.
-
-    Parameters
-    ----------
-    ring : ndarray, shape (w*n,)
-        The last ``w`` samples of an ``n``-vector; row ``(head + k) % w`` is the k-th oldest.
-    head : int
-        Row of the oldest sample.
-    coeffs : ndarray, shape (w,)
-        Dot-product coefficients, oldest first (``scipy.signal.savgol_coeffs(w, order, deriv=1,
-        delta=dt, use="dot")``).
-    n : int
-        Vector length.
-    out : ndarray, shape (n,)
-        Receives the derivative at the window's centre, ``(w - 1) / 2`` samples ago.
-    """
-    w = coeffs.shape[0]
-    for i in range(n):
-        out[i] = 0.0
-    for k in range(w):
-        row = ((head + k) % w) * n
-        c = coeffs[k]
-        for i in range(n):
-            out[i] += c * ring[row + i]
-
-
 # --------------------------------------------------------------------------------------------
 # Python holders
 # --------------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class ConcurrentSettings:
-    """Settings of the concurrent term (the planned ``[controller.concurrent]`` table).
+    """Settings of the concurrent term (the ``[controller.concurrent]`` table).
 
     Parameters
     ----------
@@ -658,61 +507,15 @@ class HistoryStack:
         """Minimum singular value of the recorded regressors (0 while fewer than q points)."""
         return stack_min_singular_value(self.Z, self.count, self.q, self._G, self._work, self._eig)
 
-    def term(self, Theta: Any) -> np.ndarray:
-        """``sum_j (Theta xi_j - y_j) xi_j^T`` as an ``(m, q)`` array."""
-        Theta = np.ascontiguousarray(np.asarray(Theta, float).reshape(self.m, self.q)).ravel()
-        out = np.zeros(self.m * self.q)
-        concurrent_term(Theta, self.Z, self.Y, self.count, self.q, out)
-        return out.reshape(self.m, self.q)
+    def moments(self) -> tuple[np.ndarray, np.ndarray]:
+        """The stack's moments ``G = sum_j xi_j xi_j^T`` (q, q) and ``H = sum_j y_j xi_j^T`` (m, q).
 
-
-class SmoothedDerivative:
-    """Causal Savitzky-Golay derivative of a sampled vector signal, with a fixed delay.
-
-    The derivative at sample k is available at sample ``k + (window - 1) / 2``: the estimate lags
-    by :attr:`delay` seconds, so a recorded point must pair it with the state and input of that
-    earlier sample (:meth:`push` returns that sample's index).
-
-    Parameters
-    ----------
-    n : int
-        Signal length.
-    dt : float
-        Sample period [s].
-    window : int
-        Odd window length [samples].
-    polyorder : int
-        Polynomial order.
-    """
-
-    def __init__(self, n: int, dt: float, window: int = 11, polyorder: int = 2):
-        ConcurrentSettings(window=window, polyorder=polyorder)  # validates window and order
-        self.n, self.window = int(n), int(window)
-        self.dt = as_scalar("dt", dt, minimum=0.0, strict=True)
-        self.coeffs = np.ascontiguousarray(savgol_coeffs(window, polyorder, deriv=1, delta=self.dt, use="dot"))
-        self.ring = np.zeros(self.window * self.n)
-        self.samples = 0
-        self.out = np.zeros(self.n)
-
-    @property
-    def delay(self) -> float:
-        """Lag of the estimate [s]: ``(window - 1) / 2 * dt``."""
-        return (self.window - 1) / 2 * self.dt
-
-    def push(self, x: Any) -> int | None:
-        """Add a sample; return the index of the sample whose derivative is now in :attr:`out`.
-
-        Returns ``None`` until the window is full.
+        The concurrent term is ``sum_j (Theta xi_j - y_j) xi_j^T = Theta G - H``; the loop keeps
+        these (:func:`stack_moments`) and evaluates the term from them.
         """
-        x = np.asarray(x, float)
-        row = self.samples % self.window
-        self.ring[row * self.n:(row + 1) * self.n] = x
-        self.samples += 1
-        if self.samples < self.window:
-            return None
-        head = self.samples % self.window
-        savgol_derivative(self.ring, head, self.coeffs, self.n, self.out)
-        return self.samples - 1 - (self.window - 1) // 2
+        G, H = np.zeros(self.q * self.q), np.zeros(self.m * self.q)
+        stack_moments(self.Z, self.Y, self.count, self.q, G, H)
+        return G.reshape(self.q, self.q), H.reshape(self.m, self.q)
 
 
 # --------------------------------------------------------------------------------------------
@@ -763,7 +566,7 @@ class ConcurrentLaw:
     def packed(self) -> np.ndarray:
         """The run constants of the loop's work vector from ``O_CG`` to ``O_CER``."""
         s = self.settings
-        f = lambda a: np.asarray(a, dtype=float).reshape(-1)  # noqa: E731
+        f = lambda a: np.asarray(a, dtype=float).reshape(-1)
         return np.concatenate([[s.gain, s.record_threshold, s.rank_rtol], self.coeffs, f(self.adapted), f(self.TX),
                                f(self.TR), f(self.TC), f(self.TW), f(self.BP), f(self.A_r), f(self.B_r), f(self.D_r),
                                f(self.E_r)])
