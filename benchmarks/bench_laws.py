@@ -1,10 +1,18 @@
-"""Cost of the L1 and concurrent-learning kernels at GHX sizes, compiled by numba (ns per call).
+"""Cost of the L1 and concurrent-learning laws at GHX sizes, compiled by numba (ns per call).
 
-Each kernel is called N times from inside a numba-compiled loop (so Python call overhead is not
-counted); the figure is the median over repeats with the min-max spread. n = 2 states, m = 2
-inputs, q = 6 regressors (MRAC's r, sin(x), x blocks), a 30-point stack. Compare with the MRAC
-step's ~0.55 us per right-hand side batch in docs/performance.md. Timings depend on the machine
-and what else runs on it; report them with that caveat.
+What is timed is the one definition every path runs: the loop's leaves
+(:mod:`adaptive_ies.simulation.equations`: ``l1_rhs``, ``l1_input``, ``concurrent_rhs``,
+``nominal_integral_rhs``; :mod:`adaptive_ies.simulation.laws`: ``l1_sample``, ``cl_sample``,
+``cl_flow``) and the history stack's kernels (:mod:`adaptive_ies.control.concurrent`). Each is
+called N times from inside a numba-compiled loop (so Python call overhead is not counted); the
+figure is the median over repeats with the min-max spread. n = 2 states, m = 2 inputs, the sine
+basis (q = 7 regressors, the 6 of ``r``, ``sin(x)``, ``x`` adapted), a first-order filter, a full
+30-point stack, an 11-sample window. ``l1_rhs`` is the whole L1 right-hand side (predictor,
+projection law, filter); ``cl_sample`` is a sample at which no point is new enough (the ring, the
+Savitzky-Golay derivative, the target and the novelty test), ``stack_update`` one at which a point
+is swapped in (the replacement scan). Compare with the MRAC right-hand side in
+docs/performance.md. Timings depend on the machine and what else runs on it; report them with
+that caveat.
 
 Run: ``python benchmarks/bench_laws.py [--calls N] [--repeats R]``; the last line is JSON.
 """
@@ -20,17 +28,109 @@ from numba import njit
 
 from adaptive_ies.control import concurrent as cl
 from adaptive_ies.control import l1
+from adaptive_ies.models.linear import LinearModel
+from adaptive_ies.simulation import equations as eq
+from adaptive_ies.simulation import laws
+
+N, M, P_BASIS = 2, 2, 2
+Q = M + P_BASIS + N + 1
+ADAPTED = np.array([0, 1, 2, 3, 4, 5])  # r, sin(x), x; the bias column stays fixed
 
 
-def _driver(kernel):
-    k = njit(kernel)
+def _driver(kernel, I=None):
+    """A compiled loop calling ``kernel(*before, I, *after)`` ``calls`` times (or ``kernel(*before)``
+    without ``I``). The layout ``I`` is a constant of the loop, as it is of the compiled drivers
+    (:func:`~adaptive_ies.simulation.kernel.compiled_driver`): LLVM then folds every size and offset."""
+    k = kernel if hasattr(kernel, "py_func") else njit(kernel)
+    if I is None:
+        @njit
+        def loop(calls, before, after):
+            for _ in range(calls):
+                k(*before)
+    else:
+        Ic = np.array(I, dtype=np.int64)
+
+        @njit
+        def loop(calls, before, after):
+            for _ in range(calls):
+                k(*(before + (Ic,) + after))
+    return loop
+
+
+def _cl_samples(I):
+    """``laws.cl_sample`` at ``calls`` successive samples of the same state (``I`` a constant): the
+    window advances and the point is never new enough, the common case once the stack is full."""
+    Ic = np.array(I, dtype=np.int64)
 
     @njit
-    def loop(calls, args):
-        for _ in range(calls):
-            k(*args)
+    def loop(calls, t0, dt, x, s, xi, th, W):
+        changed = 0
+        for i in range(calls):
+            changed += laws.cl_sample(t0 + i * dt, x, s, 0, xi, 0, th, 0, Ic, W, W, Ic[eq.O_CLD])
+        return changed
 
     return loop
+
+
+def _hurwitz(rng: np.random.Generator, n: int) -> np.ndarray:
+    A = rng.normal(size=(n, n))
+    return A - (np.abs(np.linalg.eigvals(A).real).max() + 0.5) * np.eye(n)
+
+
+def _l1_run(rng: np.random.Generator, law: str) -> tuple[np.ndarray, ...]:
+    """``(A_m, I, W, z)`` of one run with the L1 augmentation (packed constants at ``O_LS``)."""
+    Am = _hurwitz(rng, N)
+    d = l1.l1_design(Am, rng.normal(size=(N, M)), l1.L1Settings(bandwidth=1.0, gain=1e4, theta_max=1.0, law=law))
+    I = eq.layout(N, M, P_BASIS, P_BASIS, 0, l1=1)
+    W = rng.normal(size=int(I[eq.W_SIZE]))
+    W[I[eq.O_LS]:I[eq.O_CLD]] = d.packed()
+    z = rng.normal(size=int(I[eq.Z_L1]) + eq.l1_size(N, M, 1))
+    return Am, I, W, z
+
+
+def _cl_run(rng: np.random.Generator) -> tuple[np.ndarray, ...]:
+    """``(I, W, x, xi, th)`` of one run learning concurrently, its stack filled by ``cl_sample``."""
+    law = cl.resolve_concurrent(cl.ConcurrentSettings(stack_size=30, window=11, record_threshold=0.0),
+                                mask=np.isin(np.arange(Q), ADAPTED), A_m=_hurwitz(rng, N), B_m=rng.normal(size=(N, M)),
+                                d_m=rng.normal(size=N), E_m=np.zeros((N, 0)),
+                                nominal=LinearModel(A=rng.normal(size=(N, N)), B=rng.normal(size=(N, M))))
+    I = eq.layout(N, M, P_BASIS, P_BASIS, 0, cl=law.sizes)
+    W = np.zeros(int(I[eq.W_SIZE]))
+    W[I[eq.O_CG]:I[eq.O_LS]] = law.packed()
+    th, s = rng.normal(size=M * Q), np.zeros(N)
+    for i in range(200):  # random samples: every one new enough, the stack fills and then swaps
+        xi = rng.normal(size=Q)
+        laws.cl_sample(0.01 * i, rng.normal(size=N), s, 0, xi, 0, th, 0, I, W, W, I[eq.O_CLD])
+    assert W[I[eq.O_CLD] + laws.COUNT] == 30
+    W[I[eq.O_CG] + eq.CL_EPS] = 1e300  # from now on no point is new enough
+    return I, W, rng.normal(size=N), rng.normal(size=Q), th
+
+
+def cases(rng: np.random.Generator) -> dict[str, tuple]:
+    """Name -> (function, arguments) of every timed call."""
+    r = lambda *s: rng.normal(size=s)
+    Am, I, W, z = _l1_run(rng, "projection")
+    Am_p, I_p, W_p, z_p = _l1_run(rng, "piecewise")
+    out = np.zeros((1, z.size))
+    Ic, Wc, x, xi, th = _cl_run(rng)
+    qa = ADAPTED.size
+    Z, Y = r(30 * qa), r(30 * M)
+    return {
+        "equations.l1_rhs (projection law)": (eq.l1_rhs, (Am, z, W, I, 0.5, out, 0)),
+        "equations.l1_rhs (piecewise law)": (eq.l1_rhs, (Am_p, z_p, W_p, I_p, 0.5, out, 0)),
+        "equations.l1_input": (eq.l1_input, (z, W, I)),
+        "laws.l1_sample (piecewise law)": (laws.l1_sample, (z_p, z_p, int(I_p[eq.Z_L1]), I_p, W_p)),
+        "equations.concurrent_rhs": (eq.concurrent_rhs, (th, 0, Wc, Ic, np.zeros((1, M * Q)), 0, 0)),
+        "equations.nominal_integral_rhs": (eq.nominal_integral_rhs, (Wc, Ic, np.zeros((1, int(Ic[eq.Z_CL]) + N)), 0)),
+        "laws.cl_flow": (laws.cl_flow, (th.copy(), 0, 0.01, Ic, Wc, Wc, int(Ic[eq.O_CLD]))),
+        "laws.cl_sample (nothing recorded)": (_cl_samples, (x, np.zeros(N), xi, th, Ic, Wc)),
+        "cl.stack_update (full, replacement scan)": (cl.stack_update, (
+            Z.copy(), Y, np.array([30.0, 0.0]), np.zeros(qa), r(qa) * 10, r(M), 0.0, 1e-8,
+            np.zeros(qa * qa), np.zeros(3 * qa * qa), np.zeros(qa))),
+        "cl.stack_moments (30 points)": (cl.stack_moments, (Z, Y, 30, qa, np.zeros(qa * qa), np.zeros(M * qa))),
+        "cl.stack_min_singular_value": (cl.stack_min_singular_value, (Z, 30, qa, np.zeros(qa * qa),
+                                                                      np.zeros(3 * qa * qa), np.zeros(qa))),
+    }
 
 
 def main() -> None:
@@ -38,36 +138,29 @@ def main() -> None:
     ap.add_argument("--calls", type=int, default=20000)
     ap.add_argument("--repeats", type=int, default=7)
     a = ap.parse_args()
-    rng = np.random.default_rng(0)
-    n, m, q, p = 2, 2, 6, 30
-    r = lambda *s: rng.normal(size=s)
-    Z = r(p * q)
-    cases = {
-        "l1.predictor_rhs": (l1.predictor_rhs, (r(n), r(n), r(m), r(m * n), r(m), r(n * n), r(n * m), r(n), np.zeros(n))),
-        "l1.projection_adaptation_rhs": (l1.projection_adaptation_rhs, (
-            r(m * n) * 5, r(m) * 5, r(n), r(n), r(n * m), 1e4, np.zeros(m * n), 1.0, np.zeros(m), 1.0, 0.1,
-            np.zeros(m * n), np.zeros(m), np.zeros(m * n), np.zeros(m))),
-        "l1.eta_hat": (l1.eta_hat, (r(m * n), r(m), r(n), np.zeros(m))),
-        "l1.lowpass_rhs": (l1.lowpass_rhs, (r(m), r(m), np.ones(m), 0.7, 1, np.zeros(m))),
-        "l1.piecewise_update": (l1.piecewise_update, (r(n), r(n * n), r(m * n), np.zeros(n), np.zeros(m))),
-        "cl.concurrent_term (30 points)": (cl.concurrent_term, (r(m * q), Z, r(p * m), p, q, np.zeros(m * q))),
-        "cl.concurrent_term_moments": (cl.concurrent_term_moments, (r(m * q), r(q * q), r(m * q), q, np.zeros(m * q))),
-        "cl.stack_moments (30 points)": (cl.stack_moments, (Z, r(p * m), p, q, np.zeros(q * q), np.zeros(m * q))),
-        "cl.stack_update (full, replacement scan)": (cl.stack_update, (
-            Z.copy(), r(p * m), np.array([float(p), 0.0]), np.zeros(q), r(q) * 10, r(m), 0.0, 1e-8,
-            np.zeros(q * q), np.zeros(3 * q * q), np.zeros(q))),
-        "cl.stack_min_singular_value": (cl.stack_min_singular_value, (Z, p, q, np.zeros(q * q), np.zeros(3 * q * q),
-                                                                      np.zeros(q))),
-    }
     out = {}
-    for name, (kernel, args) in cases.items():
-        loop = _driver(kernel)
-        loop(1, args)  # compile
+    t0 = 1e3  # the cl_sample calls go on in time across repeats
+    for name, (kernel, args) in cases(np.random.default_rng(0)).items():
+        layouts = [i for i, v in enumerate(args) if isinstance(v, np.ndarray) and v.dtype == np.int64]
+        if kernel is _cl_samples:  # the samples move on in time
+            loop = _cl_samples(args[4])
+
+            def run(calls, loop=loop, args=args):
+                nonlocal t0
+                loop(calls, t0, 0.01, *args[:4], args[5])
+                t0 += calls * 0.01
+        else:
+            at = layouts[0] if layouts else len(args)
+            loop = _driver(kernel, args[at] if layouts else None)
+
+            def run(calls, loop=loop, before=args[:at], after=args[at + 1:]):
+                loop(calls, before, after)
+        run(1)  # compile
         times = []
         for _ in range(a.repeats):
-            t0 = time.perf_counter_ns()
-            loop(a.calls, args)
-            times.append((time.perf_counter_ns() - t0) / a.calls)
+            t_start = time.perf_counter_ns()
+            run(a.calls)
+            times.append((time.perf_counter_ns() - t_start) / a.calls)
         out[name] = {"median_ns": float(np.median(times)), "min_ns": float(min(times)), "max_ns": float(max(times))}
         print(f"{name:45s} {np.median(times):9.1f} ns  [{min(times):.1f}, {max(times):.1f}]")
     print(json.dumps(out))
