@@ -131,7 +131,8 @@ def test_l1_book_scenario_matches_the_oracle_and_check_reports_the_design_condit
                         filter_command=False)
     np.testing.assert_allclose(res.x, o["x"], atol=1e-6)
     np.testing.assert_allclose(res.extra["l1_theta"][:, 0, :], o["thetahat"], atol=1e-4)
-    assert abs(res.x[-1, 0] - 1.0) <= 1e-3  # y follows the reference model to r = 1 (the book's Fig. 2.2)
+    # y follows the reference model to r = 1 (the book's Fig. 2.2; at 10 s the model is within 2e-3 of 1)
+    assert abs(res.x[-1, 0] - res.x_r[-1, 0]) <= 1e-3 and abs(res.x[-1, 0] - 1.0) <= 3e-3
     assert main(["check", str(L1_EXAMPLE), "--json", "--no-feasibility"]) == 0
     cond = json.loads(capsys.readouterr().out)[0]["l1_condition"]
     assert cond["passed"] and cond["lipschitz"] == 20.0
