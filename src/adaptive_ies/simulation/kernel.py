@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 from numba import njit
+from numba.extending import is_jitted
 
 from .equations import (
     EXTERNAL,
@@ -71,7 +72,7 @@ from .equations import (
     reference_rhs,
     regressor,
 )
-from . import equations as eq
+from .deferred import deferred_jit, driver_jit
 from .laws import law_sample
 
 __all__ = ["LOOP", "PLANT", "REFERENCE", "OK", "BOUND", "TINY_STEP", "TOO_MANY_STEPS", "dopri5_interval",
@@ -99,11 +100,12 @@ _E = _B5 - _B4
 # Compiling cost (first run): numba gives every function a C-callable wrapper and a CPython
 # wrapper, each lowered, optimised and turned to machine code; the drivers take no function's
 # address, so none has the first, and the layers only compiled code calls (``internal``) have
-# neither. A CPython call of an ``internal`` function would crash: only code compiled with
-# them may call them.
+# neither, nor optimisation or machine code of their own: the driver that inlines them optimises
+# the whole once (:mod:`~adaptive_ies.simulation.deferred`). A CPython call of an ``internal``
+# function would crash: only code compiled with them may call them.
 jit = njit(cache=True, no_cfunc_wrapper=True)
 inline = njit(cache=True, forceinline=True, no_cfunc_wrapper=True)
-internal = njit(cache=True, forceinline=True, no_cfunc_wrapper=True, no_cpython_wrapper=True)
+internal = deferred_jit
 
 
 @inline
@@ -130,10 +132,11 @@ def interval_coefficients(k, sig, Kr, Bm, dm, Em, W, I):
     for j in range(I[K_]):
         W[o_w0 + j] = wv[k, j]
         W[o_ws + j] = wsl[k, j]
+    drift = _row0() == 0  # True, typed as a bool, not a literal: one compile of forcing serves both calls
     command(Kr, xv[k], 0, uv[k], 0, W, I[O_R0])
-    forcing(Bm, dm, Em, W, I[O_R0], o_w0, I[O_F0])
+    forcing(Bm, dm, Em, W, I[O_R0], o_w0, I[O_F0], drift)
     command(Kr, xs[k], 0, us[k], 0, W, I[O_RS])
-    forcing(Bm, dm, Em, W, I[O_RS], o_ws, I[O_FS], False)
+    forcing(Bm, dm, Em, W, I[O_RS], o_ws, I[O_FS], not drift)
 
 
 @inline
@@ -184,21 +187,23 @@ def dopri5_interval(z, ks, ztmp, tk, t1, span, ctl, A, B, E, D, BrTh, Am, G, mas
         last = tt + h >= t1 - 1e-12 * max(1.0, abs(t1))
         hs = t1 - tt if last else h
         dtk = tt - tk
+        s0 = _row0()
         for s in range(1, 7):
-            # one inlined copy of the combination per stage: with s a literal, LLVM folds the
-            # tableau row into constants and vectorises over the state
+            # one inlined copy of the combination per stage: with s a constant there, LLVM folds
+            # the tableau row into constants and vectorises over the state (s0 + 1, not a literal
+            # 1: one compile of _stage serves the six, see _row0)
             if s == 1:
-                _stage(1, z, ks, ztmp, hs)
+                _stage(s0 + 1, z, ks, ztmp, hs)
             elif s == 2:
-                _stage(2, z, ks, ztmp, hs)
+                _stage(s0 + 2, z, ks, ztmp, hs)
             elif s == 3:
-                _stage(3, z, ks, ztmp, hs)
+                _stage(s0 + 3, z, ks, ztmp, hs)
             elif s == 4:
-                _stage(4, z, ks, ztmp, hs)
+                _stage(s0 + 4, z, ks, ztmp, hs)
             elif s == 5:
-                _stage(5, z, ks, ztmp, hs)
+                _stage(s0 + 5, z, ks, ztmp, hs)
             else:
-                _stage(6, z, ks, ztmp, hs)
+                _stage(s0 + 6, z, ks, ztmp, hs)
             _rhs(ztmp, dtk + _C[s] * hs, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W, Brd, ks, s)
         # FSAL: the 5th-order solution is the state of the last stage (B5 == A[6])
         err = 0.0
@@ -462,7 +467,7 @@ def compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], t
     # variant without the features this driver's flags leave off
     run_one = _rebind(run_one, run_continuous=_driver_variant(_features_off(f)))
     run_one.__name__ = run_one.__qualname__ = "run_one"
-    return njit(cache=True, nogil=True, no_cfunc_wrapper=True)(run_one)
+    return driver_jit(cache=True, nogil=True, no_cfunc_wrapper=True)(run_one)
 
 
 # ------------------------------------------------------------------ drivers without unused features
@@ -524,10 +529,12 @@ def _features_off(f: dict[str, bool]) -> tuple[str, ...]:
 
 @functools.cache
 def _driver_variant(off: tuple[str, ...]) -> Any:
-    """:func:`run_continuous` with the equations of the features ``off`` rebound to stubs."""
-    if not off:
-        return run_continuous
-    tag = "_".join(off)
+    """:func:`run_continuous` with the equations of the features ``off`` rebound to stubs.
+
+    Every compiled function it calls, down to the equations, is a copy compiled as an
+    ``internal`` layer (:func:`_layers`): no CPython wrapper, and no optimisation or machine code
+    of its own, which the driver's inlining would throw away.
+    """
     stub = {"cl": dict(concurrent_rhs=_stub7, nominal_integral_rhs=_stub4),
             "l1": dict(l1_input=_stub3, l1_rhs=_stub7),
             "proj": dict(project_blocks=_stub6),
@@ -539,18 +546,46 @@ def _driver_variant(off: tuple[str, ...]) -> Any:
     names: dict[str, Any] = {}
     for feature in off:
         names.update(stub[feature])
+    return _layers(run_continuous, names, "_".join(("without",) + off), {})[0]
 
-    def variant(fn: Any, compiled: Any = inline, **more: Any) -> Any:
-        py = _rebind(fn, **{k: v for k, v in {**names, **more}.items() if k in fn.py_func.__code__.co_names})
-        py.__name__ = py.__qualname__ = f"{fn.__name__}_without_{tag}"  # one cache entry per variant
-        return compiled(py)
 
-    adapt = variant(eq.adaptation_rhs)
-    rhs = variant(loop_rhs, adaptation_rhs=adapt)
-    dopri = _instance(dopri5_interval, rhs, f"loop_without_{tag}")
-    first = _instance(first_rhs, rhs, f"loop_without_{tag}")
-    rec = variant(record)
-    return variant(run_continuous, record=rec, first_loop=first, dopri5_loop=dopri)
+#: Functions the driver calls as they are: ``accumulate`` also serves the metrics of sampled
+#: trajectories (:func:`~adaptive_ies.simulation.metrics.MetricAccumulator.add_series`), which
+#: then reuse the driver's compile of it instead of compiling a copy (1.4 s, measured).
+_AS_IS = (accumulate,)
+#: Layers no stub reaches, shared by every variant: ``id(original) -> copy``.
+_SHARED: dict[int, Any] = {}
+
+
+def _layers(fn: Any, names: dict[str, Any], tag: str, memo: dict[int, tuple[Any, bool]]) -> tuple[Any, bool]:
+    """``fn`` as an ``internal`` layer, and whether a stub of ``names`` reaches it.
+
+    The copy's globals ``names`` are rebound and every compiled function of this package it calls
+    is copied the same way (``memo``: the copies made for this variant, by id of the original). A
+    copy that some stub reaches is named ``<name>_<tag>``; the others ``<name>_layer``, one for all
+    variants (:data:`_SHARED`): one compile, and one cache entry, each.
+    """
+    if id(fn) in memo:
+        return memo[id(fn)]
+    py = getattr(fn, "py_func", fn)
+    glb = py.__globals__
+    rebound, stubbed = {}, False
+    for name in py.__code__.co_names:
+        stubbed = stubbed or name in names
+        g = names.get(name, glb.get(name))
+        if is_jitted(g) and g.py_func.__module__.startswith("adaptive_ies.") and not any(g is k for k in _AS_IS):
+            rebound[name], below = _layers(g, names, tag, memo)
+            stubbed = stubbed or below
+    if not stubbed and id(fn) in _SHARED:
+        memo[id(fn)] = (_SHARED[id(fn)], False)
+        return memo[id(fn)]
+    copy = _rebind(fn, **rebound)
+    copy.__name__ = copy.__qualname__ = f"{py.__name__}_{tag if stubbed else 'layer'}"  # its cache entry
+    compiled = internal(copy)
+    if not stubbed:
+        _SHARED[id(fn)] = compiled
+    memo[id(fn)] = (compiled, stubbed)
+    return memo[id(fn)]
 
 
 # ---------------------------------------------------------------------------- interpreted drivers
