@@ -300,17 +300,46 @@ def test_envelope_keeps_every_bins_extremes_in_time_order():
 
 
 def test_forked_figures_are_the_files_one_process_draws(tmp_path):
-    from adaptive_ies.studies.figures import study_figures
+    from adaptive_ies.studies.figures import draw_open_loop, study_figures
     from adaptive_ies.studies.reproduce import run_study
     from adaptive_ies.studies.study import load_preset
 
     result = run_study(synthetic_experiment(), load_preset("tuned"), n_samples=60, multipliers=(1.0,), progress=False)
-    one, two = tmp_path / "one", tmp_path / "two"
-    assert study_figures(result, one, workers=1) == study_figures(result, two, workers=2)
+    one, two, early = tmp_path / "one", tmp_path / "two", tmp_path / "early"
+    # Fig. 2 drawn before the simulation, as the command line does while the driver compiles
+    drawn = draw_open_loop(result.experiment, result.reference, result.open_loop)
+    assert study_figures(result, one, workers=1) == study_figures(result, two, workers=2) \
+        == study_figures(result, early, workers=2, drawn=drawn)
     names = sorted(p.name for p in one.iterdir())
-    assert len(names) == 5 and names == sorted(p.name for p in two.iterdir())
+    assert len(names) == 5 and names == sorted(p.name for p in two.iterdir()) == sorted(p.name for p in early.iterdir())
     for name in names:
-        assert (one / name).read_bytes() == (two / name).read_bytes()
+        assert (one / name).read_bytes() == (two / name).read_bytes() == (early / name).read_bytes()
+
+
+def test_a_forked_warm_up_leaves_the_driver_in_the_disk_cache(tmp_path):
+    """The child compiles and exits; the parent then loads every compiled function it needs."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import numba.core.event as ev, json, sys\n"
+        "from adaptive_ies.studies.reproduce import run_study, warm_up\n"
+        "from adaptive_ies.studies.study import load_preset\n"
+        "from adaptive_ies.models.data import synthetic_experiment\n"
+        "preset = load_preset('tuned')\n"
+        "warm = warm_up(preset, multipliers=(1.0,), fork=True)\n"
+        "assert warm.pid is not None\n"
+        "with ev.install_recorder('numba:compile') as rec:\n"
+        "    run_study(synthetic_experiment(), preset, n_samples=40, multipliers=(1.0,), progress=False,\n"
+        "              ready=lambda reference, open_loop: warm.join())\n"
+        "print(json.dumps(sorted({str(e.data['dispatcher']) for _, e in rec.buffer if e.is_start})))\n"
+    )
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    out = subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True,
+                         timeout=900)
+    compiled = json.loads(out.stdout.strip().splitlines()[-1])
+    assert compiled == [], f"compiled in the parent: {compiled}"
 
 
 def test_a_tracker_of_another_model_is_refused():

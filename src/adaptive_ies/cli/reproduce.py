@@ -33,6 +33,7 @@ def run(args: argparse.Namespace) -> int:
     """Load the data and preset (all validation first), run the study, write DIR atomically."""
     from ..exceptions import ValidationError
     from ..models.data import load_teds_csv, synthetic_experiment
+    from ..studies.figures import draw_open_loop
     from ..studies.reproduce import SWEEP_MULTIPLIERS, run_study, warm_up, write_study
     from ..studies.study import load_preset
 
@@ -44,13 +45,23 @@ def run(args: argparse.Namespace) -> int:
         raise ValidationError(f"--sweep-batches must be at least 1, got {args.sweep_batches}")
     preset = load_preset(args.preset)
     multipliers = () if args.no_sweep else SWEEP_MULTIPLIERS
-    # a first run compiles the driver while the data are generated or read
-    warm_up(preset, multipliers=multipliers, sweep_batches=args.sweep_batches)
-    experiment = load_teds_csv(args.data) if args.data else synthetic_experiment()
-    result = run_study(experiment, preset, n_samples=args.n_samples,
-                       multipliers=multipliers,
-                       sweep_batches=args.sweep_batches, progress=not args.quiet)
-    files = write_study(result, args.out)
+    # a first run compiles the driver in a child process while this one reads or generates the
+    # data and draws Fig. 2, which needs no simulation
+    warm = warm_up(preset, multipliers=multipliers, sweep_batches=args.sweep_batches)
+    drawn: dict[str, bytes] = {}
+
+    def ready(reference, open_loop) -> None:  # see run_study
+        drawn.update(draw_open_loop(experiment, reference, open_loop))
+        warm.join()
+
+    try:
+        experiment = load_teds_csv(args.data) if args.data else synthetic_experiment()
+        result = run_study(experiment, preset, n_samples=args.n_samples,
+                           multipliers=multipliers,
+                           sweep_batches=args.sweep_batches, progress=not args.quiet, ready=ready)
+    finally:
+        warm.cancel()  # the data were refused: stop compiling for them
+    files = write_study(result, args.out, drawn=drawn)
     print(f"wrote {len(files)} files to {args.out} ({experiment.label()}, preset {preset.name}, "
           f"{time.perf_counter() - start:.1f} s)", file=sys.stderr)
     return 0

@@ -17,7 +17,8 @@ import numpy as np
 from ..simulation.results import envelope
 from .study import CASES, CONTROLLERS
 
-__all__ = ["plot_open_loop", "plot_trajectories", "plot_sweep", "plot_parameters", "plot_inputs", "study_figures"]
+__all__ = ["plot_open_loop", "plot_trajectories", "plot_sweep", "plot_parameters", "plot_inputs", "study_figures",
+           "draw_open_loop"]
 
 LABELS = {"lqr_nominal": "LQR nominal", "lqr_perturbed": "LQR perturbed", "mrac": "MRAC",
           "mrac_explicit_d": "MRAC explicit D"}
@@ -147,7 +148,14 @@ def plot_inputs(runs: dict[tuple[str, str], Any], ax: Any = None, title: str = "
     return _finish(axs, "time [s]", f"Control inputs — {title}")
 
 
-def study_figures(result: Any, out_dir: str | PathLike[str], *, workers: int | None = None) -> dict[str, str]:
+#: CPU seconds each figure took to draw on the 2-core machine (the study on the embedded default
+#: data, measured under load): how :func:`study_figures` shares them between two processes.
+DRAW_COST = {"fig2_open_loop.png": 0.5, "fig3_trajectories.png": 0.8, "fig4_sweep.png": 1.0,
+             "fig5_parameters.png": 2.1, "fig6_inputs.png": 0.8}
+
+
+def study_figures(result: Any, out_dir: str | PathLike[str], *, workers: int | None = None,
+                  drawn: dict[str, bytes] | None = None) -> dict[str, str]:
     """Write every figure of the study as PNG into ``out_dir``.
 
     Parameters
@@ -159,7 +167,10 @@ def study_figures(result: Any, out_dir: str | PathLike[str], *, workers: int | N
     workers : int, optional
         Processes that draw (default: 2 where the machine has two cores or more and ``os.fork``
         exists, else 1). Drawing is single-threaded CPU work (layout, text, rasterising), so a
-        forked child drawing half the figures halves its wall time; the files are the same.
+        forked child drawing part of the figures shares the wall time; the files are the same.
+    drawn : dict, optional
+        ``{file name: PNG bytes}`` of figures drawn already (:func:`draw_open_loop`), written as
+        they are.
 
     Returns
     -------
@@ -171,6 +182,7 @@ def study_figures(result: Any, out_dir: str | PathLike[str], *, workers: int | N
     matplotlib.use("Agg")  # files only, no display
 
     out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
     label = result.experiment.label()
     drawings = [
         ("fig2_open_loop.png", "Fig. 2: open-loop SINDyC model against the raw and filtered experiment",
@@ -183,14 +195,18 @@ def study_figures(result: Any, out_dir: str | PathLike[str], *, workers: int | N
          lambda: plot_parameters(result.runs, title=label)),
         ("fig6_inputs.png", "Control inputs over time", lambda: plot_inputs(result.runs, title=label)),
     ]
+    drawn = drawn or {}
+    for name, png in drawn.items():
+        (out / name).write_bytes(png)
+    todo = [i for i, (name, _, _) in enumerate(drawings) if name not in drawn]
     if workers is None:
         workers = 2 if hasattr(os, "fork") and (os.cpu_count() or 1) >= 2 else 1
-    # the child draws every other figure, largest first (3, 5 of 2..6; measured: ~45 % of the time)
-    child = [1, 3] if workers > 1 else []
+    child = _shares([drawings[i][0] for i in todo])[1] if workers > 1 and len(todo) > 1 else []
+    child = [i for i in todo if drawings[i][0] in child]
     pid = _fork_drawing([drawings[i] for i in child], out) if child else 0
-    for i, (name, _, draw) in enumerate(drawings):
+    for i in todo:
         if pid <= 0 or i not in child:
-            _draw_to(draw, out / name)
+            _draw_to(drawings[i][2], out / drawings[i][0])
     if pid > 0:
         _, status = os.waitpid(pid, 0)
         for i in child:  # the child failed or was killed: draw its figures here, raising what it hit
@@ -200,17 +216,57 @@ def study_figures(result: Any, out_dir: str | PathLike[str], *, workers: int | N
     return {caption + suffix: name for name, caption, _ in drawings}
 
 
-def _draw_to(draw: Any, path: Path) -> None:
-    """Draw one figure and write it as PNG (atomically), then close it."""
+def _shares(names: list[str]) -> tuple[list[str], list[str]]:
+    """``names`` split into two sets of about equal drawing time (:data:`DRAW_COST`), largest first."""
+    sets: tuple[list[str], list[str]] = ([], [])
+    load = [0.0, 0.0]
+    for name in sorted(names, key=lambda n: -DRAW_COST.get(n, 1.0)):
+        k = int(load[1] < load[0])
+        sets[k].append(name)
+        load[k] += DRAW_COST.get(name, 1.0)
+    return sets
+
+
+def draw_open_loop(experiment: Any, reference: Any, open_loop: np.ndarray) -> dict[str, bytes]:
+    """Fig. 2 as PNG bytes, ready for :func:`study_figures` (``drawn=``): it needs no simulation,
+    so it can be drawn while the driver compiles.
+
+    Parameters
+    ----------
+    experiment, reference, open_loop
+        As :func:`plot_open_loop`.
+
+    Returns
+    -------
+    dict
+        ``{"fig2_open_loop.png": PNG bytes}``, the bytes :func:`study_figures` would write.
+    """
+    import io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    buf = io.BytesIO()
+    _draw_to(lambda: plot_open_loop(experiment, reference, open_loop), buf)
+    return {"fig2_open_loop.png": buf.getvalue()}
+
+
+def _draw_to(draw: Any, path: Any) -> None:
+    """Draw one figure and write it as PNG (a path: atomically; or a binary file object), then close it."""
     import matplotlib.pyplot as plt
 
     from ..io import atomic_write
 
     axs = draw()
     fig = np.asarray(axs).flat[0].figure
-    fig.tight_layout()
-    atomic_write(path, lambda p: fig.savefig(p, dpi=110, format="png"))
-    plt.close(fig)
+    try:
+        fig.tight_layout()
+        if isinstance(path, Path):
+            atomic_write(path, lambda p: fig.savefig(p, dpi=110, format="png"))
+        else:
+            fig.savefig(path, dpi=110, format="png")
+    finally:
+        plt.close(fig)
 
 
 def _fork_drawing(drawings: list[tuple[str, str, Any]], out: Path) -> int:

@@ -13,8 +13,10 @@ mu = 1.5 is the main runs, so neither is simulated again.
 
 from __future__ import annotations
 
+import os
+import signal
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from os import PathLike
 from pathlib import Path
@@ -38,7 +40,7 @@ from .study import (
 )
 
 __all__ = ["SWEEP_MULTIPLIERS", "MAIN_MULTIPLIER", "StudyResult", "run_study", "study_reference", "write_study", "open_loop_response",
-           "warm_up"]
+           "warm_up", "WarmUp"]
 
 #: The paper's multiplier ("50 % uncertainty").
 MAIN_MULTIPLIER = 1.5
@@ -161,6 +163,7 @@ def run_study(
     multipliers: Sequence[float] = SWEEP_MULTIPLIERS,
     sweep_batches: int = 1,
     progress: bool = True,
+    ready: Callable[[ReferenceTrajectory, np.ndarray], Any] | None = None,
 ) -> StudyResult:
     """Simulate the paper's study on ``experiment`` with ``preset``.
 
@@ -178,6 +181,10 @@ def run_study(
         Number of batched integrations the sweep is split into (one progress tick each).
     progress : bool
         Show a tqdm progress bar on the sweep.
+    ready : callable, optional
+        Called as ``ready(reference, open_loop)`` once the runs are set up, before the first
+        simulation: the command line draws Fig. 2 there and then waits for the driver that
+        :func:`warm_up` compiles.
 
     Returns
     -------
@@ -185,6 +192,7 @@ def run_study(
     """
     reference = study_reference(experiment, n_samples)
     n = reference.n_samples
+    open_loop = open_loop_response(experiment, reference)
 
     # The main runs ride in the same batched integration as the first part of the sweep: the
     # batched solver's cost is set by its step count and barely grows with the batch, so one
@@ -192,6 +200,8 @@ def run_study(
     # caption's theta_lr = 1.5); they change no definition.
     tracker, cases, side, groups, first = _first_batch(preset, multipliers, sweep_batches)
     todo = _sweep_todo(multipliers)
+    if ready is not None:
+        ready(reference, open_loop)
     from tqdm.auto import tqdm
 
     bar = tqdm(total=len(todo), desc="sweep", unit="run", disable=not progress or not todo)
@@ -252,7 +262,7 @@ def run_study(
             "first_batch_cpu_s": batch.cpu_s,
         }),
     }
-    return StudyResult(experiment, reference, preset, runs, doc, open_loop_response(experiment, reference))
+    return StudyResult(experiment, reference, preset, runs, doc, open_loop)
 
 
 def _first_batch(preset: StudyPreset, multipliers: Sequence[float], sweep_batches: int) -> tuple:
@@ -270,25 +280,86 @@ def _first_batch(preset: StudyPreset, multipliers: Sequence[float], sweep_batche
     return tracker, cases, side, groups, first
 
 
-def warm_up(preset: StudyPreset, *, multipliers: Sequence[float] = SWEEP_MULTIPLIERS,
-            sweep_batches: int = 1) -> threading.Thread:
-    """Start compiling the study's simulation driver in a background thread; returns the thread.
+class WarmUp:
+    """The compile :func:`warm_up` started: a forked child process, or a thread where there is no fork.
 
-    The thread simulates the study's first batch over a 3-sample reference, so numba compiles
-    (or loads from its cache) the very driver :func:`run_study` calls. Started before the data
-    are generated or read, the compiler's LLVM passes, which release the GIL, run while the
-    caller works; :func:`run_study` then waits for the compiled driver (numba's compile lock)
-    instead of compiling it. Only the first run in an empty numba cache gains (~1 s measured).
+    Attributes
+    ----------
+    pid : int or None
+        The child's process id (None for a thread).
+    """
+
+    def __init__(self, pid: int | None = None, thread: threading.Thread | None = None):
+        self.pid, self.thread = pid, thread
+
+    def join(self, timeout: float | None = None) -> bool:
+        """Wait for the compile; True when it finished (a failed child too: the caller then compiles).
+
+        ``timeout`` [s] applies to a thread; a child is waited for (its compile is bounded).
+        """
+        if self.thread is not None:
+            self.thread.join(timeout)
+            return not self.thread.is_alive()
+        if self.pid is not None:
+            try:
+                os.waitpid(self.pid, 0)
+            except ChildProcessError:  # reaped already
+                pass
+            self.pid = None
+        return True
+
+    def cancel(self) -> None:
+        """Stop a child still compiling (the run failed before it needed the driver); a thread is left to end."""
+        if self.pid is not None:
+            try:
+                os.kill(self.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+            self.join()
+
+
+def warm_up(preset: StudyPreset, *, multipliers: Sequence[float] = SWEEP_MULTIPLIERS,
+            sweep_batches: int = 1, fork: bool | None = None) -> WarmUp:
+    """Start compiling the study's simulation driver elsewhere; :meth:`WarmUp.join` before simulating.
+
+    The compile simulates the study's first batch over a 3-sample reference and the metrics of one
+    sampled trajectory, so numba compiles (or loads from its disk cache) the very functions
+    :func:`run_study` calls. numba's compiler is mostly Python and holds the GIL, so a thread
+    competes with the caller's own work; a forked child (``fork``: where ``os.fork`` exists and the
+    machine has two cores or more) runs beside it and leaves the compiled code in numba's disk
+    cache, from which the caller loads it. Only the first run in an empty numba cache gains.
     """
     def compile_driver() -> None:
         t = np.arange(3.0)
         tiny = ReferenceTrajectory(t, np.zeros((3, 2)), np.zeros((3, 2)))
         _, cases, side, _, first = _first_batch(preset, multipliers, sweep_batches)
-        run_cases([*cases, side, *first[:1]], tiny, keep_trajectories=True)
+        _, batch = run_cases([*cases, side, *first[:1]], tiny, keep_trajectories=True)
+        r = batch.runs[0]
+        compute_metrics(r.t, r.x, r.x, r.u)  # the metrics against the measured states
 
+    if fork is None:
+        fork = hasattr(os, "fork") and (os.cpu_count() or 1) >= 2
+    if fork:
+        try:
+            pid = os.fork()
+        except OSError:
+            pid = -1
+        if pid == 0:  # pragma: no cover - runs in the child
+            code = 0
+            try:
+                devnull = os.open(os.devnull, os.O_WRONLY)  # the caller's output stays its own
+                os.dup2(devnull, 1)
+                os.dup2(devnull, 2)
+                compile_driver()
+            except BaseException:  # noqa: BLE001 - the caller compiles what is missing and raises there
+                code = 1
+            finally:
+                os._exit(code)
+        if pid > 0:
+            return WarmUp(pid=pid)
     thread = threading.Thread(target=compile_driver, name="adaptive-ies warm-up", daemon=True)
     thread.start()
-    return thread
+    return WarmUp(thread=thread)
 
 
 def _sweep_todo(multipliers: Sequence[float]) -> list[tuple[str, float, str]]:
@@ -331,11 +402,13 @@ def _run_sweep(reference, preset, tracker, multipliers, main_batch, by_key, base
     return [records[k] for k in sorted(records, key=lambda k: (CASES.index(k[0]), k[1], order[k[2]]))]
 
 
-def write_study(result: StudyResult, out_dir: str | PathLike[str]) -> list[Path]:
+def write_study(result: StudyResult, out_dir: str | PathLike[str], *, drawn: dict[str, bytes] | None = None
+                ) -> list[Path]:
     """Write ``metrics.json``, the tables (CSV, Markdown), the figures (PNG) and ``report.md``.
 
     Everything is produced in a temporary folder next to ``out_dir`` and moved in only when
-    complete, so a failure never leaves half-written files in ``out_dir``.
+    complete, so a failure never leaves half-written files in ``out_dir``. ``drawn``: figures
+    drawn already (:func:`~adaptive_ies.studies.figures.draw_open_loop`), written as they are.
 
     Returns
     -------
@@ -349,7 +422,7 @@ def write_study(result: StudyResult, out_dir: str | PathLike[str]) -> list[Path]
     def fill(tmp: Path) -> None:
         write_json(tmp / "metrics.json", result.metrics)
         tables = study_tables(result.metrics, tmp)
-        figures = study_figures(result, tmp)
+        figures = study_figures(result, tmp, drawn=drawn)
         write_report(result, tables, figures, tmp / "report.md")
 
     return atomic_folder(out_dir, fill)
