@@ -317,7 +317,8 @@ def test_forked_figures_are_the_files_one_process_draws(tmp_path):
 
 
 def test_a_forked_warm_up_leaves_the_driver_in_the_disk_cache(tmp_path):
-    """The child compiles and exits; the parent then loads every compiled function it needs."""
+    """The child compiles the driver and exits; with the metrics compiled by ``join``, the parent
+    then loads every compiled function it needs."""
     import os
     import subprocess
     import sys
@@ -330,9 +331,9 @@ def test_a_forked_warm_up_leaves_the_driver_in_the_disk_cache(tmp_path):
         "preset = load_preset('tuned')\n"
         "warm = warm_up(preset, multipliers=(1.0,), fork=True)\n"
         "assert warm.pid is not None\n"
+        "warm.join()  # compiles the metrics here, waits for the driver\n"
         "with ev.install_recorder('numba:compile') as rec:\n"
-        "    run_study(synthetic_experiment(), preset, n_samples=40, multipliers=(1.0,), progress=False,\n"
-        "              ready=lambda reference, open_loop: warm.join())\n"
+        "    run_study(synthetic_experiment(), preset, n_samples=40, multipliers=(1.0,), progress=False)\n"
         "print(json.dumps(sorted({str(e.data['dispatcher']) for _, e in rec.buffer if e.is_start})))\n"
     )
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))

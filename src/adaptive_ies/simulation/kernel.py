@@ -369,26 +369,33 @@ def record(k, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc):
             oth[k, c] = z[2 * n + c]
 
 
+def scratch(z0: np.ndarray, I: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The work arrays of one :func:`run_continuous` from ``z0``: ``(z, ztmp, ks, W, ctl)``.
+
+    Made by the caller (numpy), not in the compiled driver: its allocations compiled six of
+    numba's array constructors into a first compile (~0.6 s, measured).
+    """
+    size = z0.shape[0]
+    return z0.copy(), np.empty(size), np.empty((7, size)), np.zeros(int(I[W_SIZE])), np.empty(6)
+
+
 @internal
 def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, span, target_is_ref, acc, status,
-                   keep, outs, Brd, lim):
+                   keep, outs, Brd, lim, work):
     """Integrate one closed loop over the grid ``sig[0]`` from ``z0``, streaming its metrics.
 
     Writes ``acc`` (:func:`~adaptive_ies.simulation.equations.accumulate`) and
     ``status = [cause, steps, rejected, divergence time]``; after a divergence the state is frozen
     and the metrics go on with it, as the numbers of a frozen run. ``lim`` holds the run's
     constants of the work vector from ``O_LO`` on (:func:`~adaptive_ies.simulation.equations.layout`):
-    the actuators' lower and upper limits and the law's modifications.
+    the actuators' lower and upper limits and the law's modifications. ``work``: :func:`scratch`.
     """
     t = sig[0]
     N = t.shape[0]
     size = z0.shape[0]
     plan = P[9]
     ox, oxr, otg, ou, oth, ouc, oex = outs
-    z = z0.copy()
-    ztmp = np.empty(size)
-    ks = np.empty((7, size))
-    W = np.zeros(I[W_SIZE])
+    z, ztmp, ks, W, ctl = work
     o_lo = I[O_LO]
     for c in range(lim.shape[0]):  # the run's constants: actuator limits and the law's modifications
         W[o_lo + c] = lim[c]
@@ -405,7 +412,6 @@ def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_step
         law_sample(k0, t[0], z, I, F, W, keep, oex)
     A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan = P
     first_loop(z, ks, P, I, F, W, Brd)
-    ctl = np.empty(6)
     start_step_control(ctl, z, ks[0], t[1] - t[0], rtol, atol)
     active = True
     status[0] = OK
@@ -458,16 +464,24 @@ def compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], t
     pplan_c = np.array(plans[1], dtype=np.int64).reshape(-1, 2)
 
     def run_one(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, span, target_is_ref, acc, status,
-                keep, outs, Brd, lim):
+                keep, outs, Brd, lim, work):
         Pc = (P[0], P[1], P[2], P[3], P[4], P[5], P[6], P[7], P[8], plan_c, pplan_c)
         run_continuous(sig, Pc, Kr, Bm, dm, Em, z0, Ic, Fc, bound, rtol, atol, max_steps, span, target_is_ref, acc,
-                       status, keep, outs, Brd, lim)
+                       status, keep, outs, Brd, lim, work)
 
     # the closure's constants (Ic, Fc, the plans) key its cache entry; run_continuous is the
     # variant without the features this driver's flags leave off
     run_one = _rebind(run_one, run_continuous=_driver_variant(_features_off(f)))
     run_one.__name__ = run_one.__qualname__ = "run_one"
-    return driver_jit(cache=True, nogil=True, no_cfunc_wrapper=True)(run_one)
+    compiled = driver_jit(cache=True, nogil=True, no_cfunc_wrapper=True)(run_one)
+
+    def run(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, span, target_is_ref, acc, status, keep,
+            outs, Brd, lim):
+        compiled(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, span, target_is_ref, acc, status,
+                 keep, outs, Brd, lim, scratch(z0, Ic))
+
+    run.compiled = compiled  # type: ignore[attr-defined]
+    return run
 
 
 # ------------------------------------------------------------------ drivers without unused features
@@ -549,10 +563,6 @@ def _driver_variant(off: tuple[str, ...]) -> Any:
     return _layers(run_continuous, names, "_".join(("without",) + off), {})[0]
 
 
-#: Functions the driver calls as they are: ``accumulate`` also serves the metrics of sampled
-#: trajectories (:func:`~adaptive_ies.simulation.metrics.MetricAccumulator.add_series`), which
-#: then reuse the driver's compile of it instead of compiling a copy (1.4 s, measured).
-_AS_IS = (accumulate,)
 #: Layers no stub reaches, shared by every variant: ``id(original) -> copy``.
 _SHARED: dict[int, Any] = {}
 
@@ -573,7 +583,7 @@ def _layers(fn: Any, names: dict[str, Any], tag: str, memo: dict[int, tuple[Any,
     for name in py.__code__.co_names:
         stubbed = stubbed or name in names
         g = names.get(name, glb.get(name))
-        if is_jitted(g) and g.py_func.__module__.startswith("adaptive_ies.") and not any(g is k for k in _AS_IS):
+        if is_jitted(g) and g.py_func.__module__.startswith("adaptive_ies."):
             rebound[name], below = _layers(g, names, tag, memo)
             stubbed = stubbed or below
     if not stubbed and id(fn) in _SHARED:
@@ -703,7 +713,12 @@ class Interpreted:
 
         self.rhs, self.sample = rhs, sample
         step = _instance(dopri5_interval, stage_rhs, "interpreted", None)
-        self.run = _rebind(run_continuous, _sample=sample, first_loop=first, dopri5_loop=step)
+        run = _rebind(run_continuous, _sample=sample, first_loop=first, dopri5_loop=step)
+
+        def run_with_scratch(*args: Any) -> None:
+            run(*args, scratch(args[6], args[7]))
+
+        self.run = run_with_scratch
 
 
 @jit

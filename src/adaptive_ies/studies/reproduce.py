@@ -289,14 +289,19 @@ class WarmUp:
         The child's process id (None for a thread).
     """
 
-    def __init__(self, pid: int | None = None, thread: threading.Thread | None = None):
-        self.pid, self.thread = pid, thread
+    def __init__(self, pid: int | None = None, thread: threading.Thread | None = None,
+                 meanwhile: Callable[[], Any] | None = None):
+        self.pid, self.thread, self.meanwhile = pid, thread, meanwhile
 
     def join(self, timeout: float | None = None) -> bool:
-        """Wait for the compile; True when it finished (a failed child too: the caller then compiles).
+        """Compile this process's own share, then wait for the rest; True when it finished (a failed
+        child too: the caller then compiles what is missing).
 
         ``timeout`` [s] applies to a thread; a child is waited for (its compile is bounded).
         """
+        if self.meanwhile is not None:
+            self.meanwhile, meanwhile = None, self.meanwhile
+            meanwhile()
         if self.thread is not None:
             self.thread.join(timeout)
             return not self.thread.is_alive()
@@ -322,20 +327,23 @@ def warm_up(preset: StudyPreset, *, multipliers: Sequence[float] = SWEEP_MULTIPL
             sweep_batches: int = 1, fork: bool | None = None) -> WarmUp:
     """Start compiling the study's simulation driver elsewhere; :meth:`WarmUp.join` before simulating.
 
-    The compile simulates the study's first batch over a 3-sample reference and the metrics of one
-    sampled trajectory, so numba compiles (or loads from its disk cache) the very functions
-    :func:`run_study` calls. numba's compiler is mostly Python and holds the GIL, so a thread
-    competes with the caller's own work; a forked child (``fork``: where ``os.fork`` exists and the
-    machine has two cores or more) runs beside it and leaves the compiled code in numba's disk
-    cache, from which the caller loads it. Only the first run in an empty numba cache gains.
+    The compile simulates the study's first batch over a 3-sample reference, so numba compiles (or
+    loads from its disk cache) the very driver :func:`run_study` calls; :meth:`WarmUp.join`
+    compiles, in the caller, the metrics of a sampled trajectory (the notes' error against the
+    measured states) before it waits. numba's compiler is mostly Python and holds the GIL, so a
+    thread competes with the caller's own work; a forked child (``fork``: where ``os.fork`` exists
+    and the machine has two cores or more) runs beside it and leaves the compiled driver in numba's
+    disk cache, from which the caller loads it. Only the first run in an empty numba cache gains.
     """
     def compile_driver() -> None:
         t = np.arange(3.0)
         tiny = ReferenceTrajectory(t, np.zeros((3, 2)), np.zeros((3, 2)))
         _, cases, side, _, first = _first_batch(preset, multipliers, sweep_batches)
-        _, batch = run_cases([*cases, side, *first[:1]], tiny, keep_trajectories=True)
-        r = batch.runs[0]
-        compute_metrics(r.t, r.x, r.x, r.u)  # the metrics against the measured states
+        run_cases([*cases, side, *first[:1]], tiny, keep_trajectories=True)
+
+    def compile_metrics() -> None:
+        t, x = np.arange(3.0), np.zeros((3, 2))
+        compute_metrics(t, x, x, x)
 
     if fork is None:
         fork = hasattr(os, "fork") and (os.cpu_count() or 1) >= 2
@@ -356,10 +364,10 @@ def warm_up(preset: StudyPreset, *, multipliers: Sequence[float] = SWEEP_MULTIPL
             finally:
                 os._exit(code)
         if pid > 0:
-            return WarmUp(pid=pid)
+            return WarmUp(pid=pid, meanwhile=compile_metrics)
     thread = threading.Thread(target=compile_driver, name="adaptive-ies warm-up", daemon=True)
     thread.start()
-    return WarmUp(thread=thread)
+    return WarmUp(thread=thread, meanwhile=compile_metrics)
 
 
 def _sweep_todo(multipliers: Sequence[float]) -> list[tuple[str, float, str]]:
