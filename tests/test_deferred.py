@@ -108,3 +108,39 @@ def test_switched_off_it_compiles_the_usual_way_to_the_same_bits(layers_dir: Pat
     off = _run(layers_dir, "top", "cache-d", deferred="0")
     assert not off["enabled"]
     assert (on["r"], on["out"]) == (off["r"], off["out"])
+
+
+PRIMED = '''
+import json
+import numpy as np
+import numba.core.event as ev
+from adaptive_ies.models.data import ReferenceTrajectory
+from adaptive_ies.simulation.kernel import priming
+from adaptive_ies.studies.reproduce import _first_batch
+from adaptive_ies.studies.study import load_preset, run_cases
+
+t = np.arange(3.0)
+tiny = ReferenceTrajectory(t, np.zeros((3, 2)), np.zeros((3, 2)))
+_, cases, side, _, first = _first_batch(load_preset("tuned"), (1.0,), 1)
+runs = [*cases, side, *first]
+for share in ("rhs", "rest"):
+    with priming(share):
+        run_cases(runs, tiny)
+with ev.install_recorder("numba:compile") as rec:
+    _, res = run_cases(runs, tiny)
+names = sorted({e.data["dispatcher"].py_func.__name__ for _, e in rec.buffer
+                if e.is_start and e.data["dispatcher"].py_func.__module__.startswith("adaptive_ies")})
+print(json.dumps({"compiled": names, "mae": res.metrics[0].mae.tolist()}))
+'''
+
+
+def test_the_two_primed_shares_leave_the_driver_only_its_top_to_compile(tmp_path: Path) -> None:
+    """The shares call the layers with the argument types the driver gives them: compiling the
+    driver afterwards compiles its own two levels and no layer again."""
+    (tmp_path / "primed.py").write_text(PRIMED)
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    out = subprocess.run([sys.executable, str(tmp_path / "primed.py")], env=env, check=True, capture_output=True,
+                         text=True, timeout=900)
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["compiled"] == ["run_continuous_without_cl_l1_proj_aug_crm_lag_deadzone_laws", "run_one"]
+    assert np.all(np.isfinite(got["mae"]))

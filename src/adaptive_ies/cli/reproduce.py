@@ -55,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
         warm.join()
 
     try:
+        warm.share()  # first: the child loads this share of the compile when it gets there
         experiment = load_teds_csv(args.data) if args.data else synthetic_experiment()
         result = run_study(experiment, preset, n_samples=args.n_samples,
                            multipliers=multipliers,

@@ -19,11 +19,13 @@ functions of time) are evaluated by :class:`Hooks` before each right-hand side.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import types
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
+import numba
 import numpy as np
 from numba import njit
 from numba.extending import is_jitted
@@ -436,7 +438,6 @@ def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_step
 DRIVER_FLAGS = ("same_basis", "has_nl", "leaky", "clip", "emod", "deadzone", "proj", "crm", "aug", "cl", "l1", "lag")
 
 
-@functools.cache
 def compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], tuple[int, ...]] = ((), ())
                     ) -> Callable[..., None]:
     """:func:`run_continuous` compiled for one problem size (releasing the GIL), cached per size.
@@ -445,14 +446,81 @@ def compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], t
     controller share the basis, some plant has a nonlinearity, some controller has
     sigma-modification, the inputs are clipped to actuator limits, and the law's modifications
     (e-modification, dead-zone, projection, closed-loop reference model, augmented error) some run
-    uses. ``plans`` are the
-    controller's and the plant's basis plans, flattened: constants too, so the features fold.
-    ``I`` is then a constant of the compiled code: LLVM knows every size and offset, unrolls the
-    small loops of the equations and keeps their reference counts out of the innermost loop
-    (4x faster per step than sizes read at run time, measured). Every function it calls is compiled
-    once with LLVM's ``alwaysinline``; a new size then costs 2.5-3.5 s of compiling on a 2-core
-    machine (the first, with those functions, about 18 s), cached on disk afterwards.
+    uses. ``plans`` are the controller's and the plant's basis plans, flattened: constants too, so
+    the features fold. ``I`` is then a constant of the compiled code: LLVM knows every size and
+    offset, unrolls the small loops of the equations and keeps their reference counts out of the
+    innermost loop (4x faster per step than sizes read at run time, measured). Every function it
+    calls is an ``internal`` layer (:func:`_driver_variant`), inlined with LLVM's
+    ``alwaysinline``: the first driver of a process compiles them, a new size its own top only;
+    numba's disk cache keeps both.
+
+    Within :func:`priming`, a stand-in that compiles one share of the driver's layers and runs
+    nothing.
     """
+    return _compiled_driver(layout_key, plans, _PRIMING[0])
+
+
+#: The share of the layers :func:`compiled_driver`'s stand-ins compile (:func:`priming`), or None.
+_PRIMING: list[str | None] = [None]
+
+
+@contextlib.contextmanager
+def priming(share: str) -> Iterator[None]:
+    """Within: the drivers :func:`compiled_driver` hands out compile one share of their layers,
+    with the argument types :func:`run_continuous` gives them, into numba's disk cache, and run
+    nothing.
+
+    ``share`` is ``"rhs"`` (everything that inlines the loop's right-hand side: the first slope,
+    the step-size controller's start, the step: about 45 % of a first compile, measured) or
+    ``"rest"`` (the samples, the input and the record). Two processes that prime the two shares
+    side by side, then one compiles the driver, which loads both from the cache: the first run's
+    compile shared between two cores (``studies.reproduce.warm_up``).
+    """
+    if share not in _SHARES:
+        raise ValueError(f"priming: share must be one of {', '.join(_SHARES)}, got {share!r}")
+    _PRIMING[0] = share
+    try:
+        yield
+    finally:
+        _PRIMING[0] = None
+
+
+def _prime_rhs(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, span, target_is_ref, acc, status,
+               keep, outs, Brd, lim, work):
+    """:func:`run_continuous`'s calls of the layers over the loop's right-hand side, with the same
+    argument types, and nothing else (written as there: change one, change both)."""
+    t = sig[0]
+    z, ztmp, ks, W, ctl = work
+    first_loop(z, ks, P, I, F, W, Brd)
+    start_step_control(ctl, z, ks[0], t[1] - t[0], rtol, atol)
+    A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan = P
+    for k in range(t.shape[0] - 1):
+        dopri5_loop(z, ks, ztmp, t[k], t[k + 1], span, ctl, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F,
+                    W, Brd, rtol, atol, bound, max_steps)
+
+
+def _prime_rest(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, span, target_is_ref, acc, status,
+                keep, outs, Brd, lim, work):
+    """:func:`run_continuous`'s calls of its other layers, with the same argument types (as there)."""
+    t = sig[0]
+    plan = P[9]
+    ox, oxr, otg, ou, oth, ouc, oex = outs
+    z, _, _, W, _ = work
+    k0 = _row0()
+    _sample(k0, z, sig, Kr, Bm, dm, Em, I, W, target_is_ref)
+    regressor(W, I, plan, z, 0)
+    control_input(z, 2 * I[N_], W, I)
+    record(k0, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc)
+    law_sample(k0, t[0], z, I, F, W, keep, oex)
+
+
+_SHARES = {"rhs": _prime_rhs, "rest": _prime_rest}
+
+
+@functools.cache
+def _compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], tuple[int, ...]], share: str | None
+                     ) -> Callable[..., None]:
+    """:func:`compiled_driver`, cached per size (and per share of :func:`priming`)."""
     nf = len(DRIVER_FLAGS)
     Ic = np.array(layout_key[:-nf], dtype=np.int64)
     f = dict(zip(DRIVER_FLAGS, (bool(v) for v in layout_key[-nf:])))
@@ -471,7 +539,17 @@ def compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], t
 
     # the closure's constants (Ic, Fc, the plans) key its cache entry; run_continuous is the
     # variant without the features this driver's flags leave off
-    run_one = _rebind(run_one, run_continuous=_driver_variant(_features_off(f)))
+    variant, shares = _driver_variant(_features_off(f))
+    if share is not None:
+        run_share = _rebind(run_one, run_continuous=shares[share])
+        run_share.__name__ = run_share.__qualname__ = f"run_one_{share}"
+        stand_in = deferred_jit(run_share)
+
+        def prime(*args: Any) -> None:
+            stand_in.compile(tuple(numba.typeof(a) for a in (*args, scratch(args[6], Ic))))
+
+        return prime
+    run_one = _rebind(run_one, run_continuous=variant)
     run_one.__name__ = run_one.__qualname__ = "run_one"
     compiled = driver_jit(cache=True, nogil=True, no_cfunc_wrapper=True)(run_one)
 
@@ -542,8 +620,9 @@ def _features_off(f: dict[str, bool]) -> tuple[str, ...]:
 
 
 @functools.cache
-def _driver_variant(off: tuple[str, ...]) -> Any:
-    """:func:`run_continuous` with the equations of the features ``off`` rebound to stubs.
+def _driver_variant(off: tuple[str, ...]) -> tuple[Any, dict[str, Any]]:
+    """:func:`run_continuous` with the equations of the features ``off`` rebound to stubs, and the
+    shares of :func:`priming` over the same layers.
 
     Every compiled function it calls, down to the equations, is a copy compiled as an
     ``internal`` layer (:func:`_layers`): no CPython wrapper, and no optimisation or machine code
@@ -560,7 +639,9 @@ def _driver_variant(off: tuple[str, ...]) -> Any:
     names: dict[str, Any] = {}
     for feature in off:
         names.update(stub[feature])
-    return _layers(run_continuous, names, "_".join(("without",) + off), {})[0]
+    tag, memo = "_".join(("without",) + off), {}
+    return (_layers(run_continuous, names, tag, memo)[0],
+            {share: _layers(fn, names, tag, memo)[0] for share, fn in _SHARES.items()})
 
 
 #: Layers no stub reaches, shared by every variant: ``id(original) -> copy``.

@@ -28,6 +28,7 @@ from ..control.lqr import LQRTracker
 from ..models.data import Experiment, ReferenceTrajectory
 from ..models.linear import ghx_model
 from ..models.prediction import simulate_open_loop
+from ..simulation.kernel import priming
 from ..simulation.metrics import Metrics, compute_metrics
 from ..simulation.results import SimulationResult
 from .study import (
@@ -290,18 +291,42 @@ class WarmUp:
     """
 
     def __init__(self, pid: int | None = None, thread: threading.Thread | None = None,
-                 meanwhile: Callable[[], Any] | None = None):
-        self.pid, self.thread, self.meanwhile = pid, thread, meanwhile
+                 share: Callable[[], Any] | None = None, signal_fd: int | None = None,
+                 metrics: Callable[[], Any] | None = None):
+        self.pid, self.thread = pid, thread
+        self._share, self._fd, self._metrics = share, signal_fd, metrics
+
+    def share(self) -> None:
+        """Compile this process's share of the driver's layers (once), then tell the child, which
+        compiles the other share meanwhile and then the driver itself. Call it first thing: the
+        child waits for it before compiling the driver."""
+        share, self._share = self._share, None
+        try:
+            if share is not None:
+                share()
+        finally:
+            self._signal()
+
+    def _signal(self) -> None:
+        if self._fd is not None:
+            fd, self._fd = self._fd, None
+            try:
+                os.write(fd, b"1")
+            except OSError:  # the child is gone: it compiles nothing more
+                pass
+            os.close(fd)
 
     def join(self, timeout: float | None = None) -> bool:
-        """Compile this process's own share, then wait for the rest; True when it finished (a failed
-        child too: the caller then compiles what is missing).
+        """Compile this process's share (:meth:`share`) and the metrics of a sampled trajectory,
+        then wait for the driver; True when it finished (a failed child too: the caller then
+        compiles what is missing).
 
         ``timeout`` [s] applies to a thread; a child is waited for (its compile is bounded).
         """
-        if self.meanwhile is not None:
-            self.meanwhile, meanwhile = None, self.meanwhile
-            meanwhile()
+        self.share()
+        metrics, self._metrics = self._metrics, None
+        if metrics is not None:
+            metrics()
         if self.thread is not None:
             self.thread.join(timeout)
             return not self.thread.is_alive()
@@ -315,59 +340,77 @@ class WarmUp:
 
     def cancel(self) -> None:
         """Stop a child still compiling (the run failed before it needed the driver); a thread is left to end."""
+        self._share = self._metrics = None
         if self.pid is not None:
             try:
                 os.kill(self.pid, signal.SIGTERM)
             except ProcessLookupError:
                 pass
-            self.join()
+        self._signal()
+        self.join()
 
 
 def warm_up(preset: StudyPreset, *, multipliers: Sequence[float] = SWEEP_MULTIPLIERS,
             sweep_batches: int = 1, fork: bool | None = None) -> WarmUp:
-    """Start compiling the study's simulation driver elsewhere; :meth:`WarmUp.join` before simulating.
+    """Start compiling the study's simulation driver; :meth:`WarmUp.share` at once, and
+    :meth:`WarmUp.join` before simulating.
 
     The compile simulates the study's first batch over a 3-sample reference, so numba compiles (or
-    loads from its disk cache) the very driver :func:`run_study` calls; :meth:`WarmUp.join`
-    compiles, in the caller, the metrics of a sampled trajectory (the notes' error against the
-    measured states) before it waits. numba's compiler is mostly Python and holds the GIL, so a
-    thread competes with the caller's own work; a forked child (``fork``: where ``os.fork`` exists
-    and the machine has two cores or more) runs beside it and leaves the compiled driver in numba's
-    disk cache, from which the caller loads it. Only the first run in an empty numba cache gains.
+    loads from its disk cache) the very driver :func:`run_study` calls. numba's compiler is mostly
+    Python and holds the GIL, so a thread would compete with the caller's own work; so a forked
+    child (``fork``: where ``os.fork`` exists and the machine has two cores or more) compiles, and
+    leaves the compiled driver in numba's disk cache, from which the caller loads it. The caller
+    compiles a share of the driver's layers meanwhile (:meth:`WarmUp.share`,
+    :func:`~adaptive_ies.simulation.kernel.priming`), and in :meth:`WarmUp.join` the metrics of a
+    sampled trajectory (the notes' error against the measured states). Only the first run in an
+    empty numba cache gains; with a warm cache each part loads in well under a second.
     """
+    t = np.arange(3.0)
+    tiny = ReferenceTrajectory(t, np.zeros((3, 2)), np.zeros((3, 2)))
+
     def compile_driver() -> None:
-        t = np.arange(3.0)
-        tiny = ReferenceTrajectory(t, np.zeros((3, 2)), np.zeros((3, 2)))
         _, cases, side, _, first = _first_batch(preset, multipliers, sweep_batches)
         run_cases([*cases, side, *first[:1]], tiny, keep_trajectories=True)
 
     def compile_metrics() -> None:
-        t, x = np.arange(3.0), np.zeros((3, 2))
+        x = np.zeros((3, 2))
         compute_metrics(t, x, x, x)
+
+    def compile_share() -> None:
+        with priming("rhs"):
+            compile_driver()
 
     if fork is None:
         fork = hasattr(os, "fork") and (os.cpu_count() or 1) >= 2
     if fork:
+        r, w = os.pipe()
         try:
             pid = os.fork()
         except OSError:
+            os.close(r)
+            os.close(w)
             pid = -1
         if pid == 0:  # pragma: no cover - runs in the child
             code = 0
             try:
+                os.close(w)
                 devnull = os.open(os.devnull, os.O_WRONLY)  # the caller's output stays its own
                 os.dup2(devnull, 1)
                 os.dup2(devnull, 2)
+                with priming("rest"):
+                    compile_driver()
+                os.read(r, 1)  # the caller's share is in the cache (or the caller is gone)
                 compile_driver()
             except BaseException:  # noqa: BLE001 - the caller compiles what is missing and raises there
                 code = 1
             finally:
                 os._exit(code)
         if pid > 0:
-            return WarmUp(pid=pid, meanwhile=compile_metrics)
+            os.close(r)
+            return WarmUp(pid=pid, share=compile_share, signal_fd=w, metrics=compile_metrics)
     thread = threading.Thread(target=compile_driver, name="adaptive-ies warm-up", daemon=True)
     thread.start()
-    return WarmUp(thread=thread, meanwhile=compile_metrics)
+    return WarmUp(thread=thread, metrics=compile_metrics)
 
 
 def _sweep_todo(multipliers: Sequence[float]) -> list[tuple[str, float, str]]:
