@@ -28,7 +28,7 @@ from typing import Any
 
 from numba import njit
 
-__all__ = ["ENABLED", "deferred_jit", "driver_jit"]
+__all__ = ["ENABLED", "deferred_jit", "driver_jit", "load_cached"]
 
 _OPTIONS: dict[str, Any] = {"cache": True, "forceinline": True, "no_cfunc_wrapper": True, "no_cpython_wrapper": True}
 
@@ -136,6 +136,26 @@ if ENABLED:
     except (ImportError, AttributeError):  # another numba: compile the former way
         _pipelines = None
         ENABLED = False
+
+def load_cached(dispatcher: Any, argtypes: tuple[Any, ...]) -> bool:
+    """Whether ``dispatcher`` has compiled code for ``argtypes`` now, loading it from numba's disk
+    cache if it is there; it compiles nothing (``False``: not cached, or another numba)."""
+    try:
+        from numba.core.compiler_lock import global_compiler_lock
+
+        with global_compiler_lock:
+            if tuple(argtypes) in dispatcher.overloads:
+                return True
+            cres = dispatcher._cache.load_overload(tuple(argtypes), dispatcher.targetctx)
+            if cres is None:
+                return False
+            # as numba's Dispatcher.compile does with a cache hit
+            dispatcher.targetctx.insert_user_function(cres.entry_point, cres.fndesc, [cres.library])
+            dispatcher.add_overload(cres)
+            return True
+    except (AttributeError, ImportError, TypeError):
+        return False
+
 
 #: ``numba.njit`` for a layer only compiled code calls, inlined into its callers and finalised by them.
 deferred_jit = njit(**_OPTIONS, **({} if _pipelines is None else {"pipeline_class": _pipelines[0]}))

@@ -74,7 +74,7 @@ from .equations import (
     reference_rhs,
     regressor,
 )
-from .deferred import deferred_jit, driver_jit
+from .deferred import deferred_jit, driver_jit, load_cached
 from .laws import law_sample
 
 __all__ = ["LOOP", "PLANT", "REFERENCE", "OK", "BOUND", "TINY_STEP", "TOO_MANY_STEPS", "dopri5_interval",
@@ -544,9 +544,12 @@ def _compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], 
         run_share = _rebind(run_one, run_continuous=shares[share])
         run_share.__name__ = run_share.__qualname__ = f"run_one_{share}"
         stand_in = deferred_jit(run_share)
+        driver = _compiled_driver(layout_key, plans, None).compiled
 
         def prime(*args: Any) -> None:
-            stand_in.compile(tuple(numba.typeof(a) for a in (*args, scratch(args[6], Ic))))
+            argtypes = tuple(numba.typeof(a) for a in (*args, scratch(args[6], Ic)))
+            if not load_cached(driver, argtypes):  # a warm cache has the driver itself: load it, prime nothing
+                stand_in.compile(argtypes)
 
         return prime
     run_one = _rebind(run_one, run_continuous=variant)

@@ -13,6 +13,7 @@ mu = 1.5 is the main runs, so neither is simulated again.
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import threading
@@ -199,7 +200,7 @@ def run_study(
     # batched solver's cost is set by its step count and barely grows with the batch, so one
     # batch is far cheaper than two. Two side runs serve the report's notes (the figure
     # caption's theta_lr = 1.5); they change no definition.
-    tracker, cases, side, groups, first = _first_batch(preset, multipliers, sweep_batches)
+    tracker, cases, side, groups, first = _first_batch(preset, tuple(multipliers), sweep_batches)
     todo = _sweep_todo(multipliers)
     if ready is not None:
         ready(reference, open_loop)
@@ -266,8 +267,10 @@ def run_study(
     return StudyResult(experiment, reference, preset, runs, doc, open_loop)
 
 
-def _first_batch(preset: StudyPreset, multipliers: Sequence[float], sweep_batches: int) -> tuple:
-    """``(tracker, main cases, side case, sweep groups, first group's cases)`` of :func:`run_study`."""
+@functools.lru_cache(maxsize=4)
+def _first_batch(preset: StudyPreset, multipliers: tuple[float, ...], sweep_batches: int) -> tuple:
+    """``(tracker, main cases, side case, sweep groups, first group's cases)`` of :func:`run_study`
+    (kept for the next call with the same arguments: :func:`warm_up`'s compile builds the same)."""
     # one LQR design for every case: it depends on neither the case nor mu (123 Riccati solves
     # took ~2 s, measured)
     tracker = LQRTracker(ghx_model(), preset.Q, preset.R)
@@ -317,9 +320,9 @@ class WarmUp:
             os.close(fd)
 
     def join(self, timeout: float | None = None) -> bool:
-        """Compile this process's share (:meth:`share`) and the metrics of a sampled trajectory,
-        then wait for the driver; True when it finished (a failed child too: the caller then
-        compiles what is missing).
+        """Compile this process's share (:meth:`share`) (a thread: the metrics of a sampled
+        trajectory, which a child compiles itself), then wait for the driver; True when it finished
+        (a failed child too: the caller then compiles what is missing).
 
         ``timeout`` [s] applies to a thread; a child is waited for (its compile is bounded).
         """
@@ -361,15 +364,15 @@ def warm_up(preset: StudyPreset, *, multipliers: Sequence[float] = SWEEP_MULTIPL
     child (``fork``: where ``os.fork`` exists and the machine has two cores or more) compiles, and
     leaves the compiled driver in numba's disk cache, from which the caller loads it. The caller
     compiles a share of the driver's layers meanwhile (:meth:`WarmUp.share`,
-    :func:`~adaptive_ies.simulation.kernel.priming`), and in :meth:`WarmUp.join` the metrics of a
-    sampled trajectory (the notes' error against the measured states). Only the first run in an
-    empty numba cache gains; with a warm cache each part loads in well under a second.
+    :func:`~adaptive_ies.simulation.kernel.priming`); the child the other share, then the metrics
+    of a sampled trajectory (the notes' error against the measured states), then the driver. Only
+    the first run in an empty numba cache gains; with a warm cache both load the driver instead.
     """
     t = np.arange(3.0)
     tiny = ReferenceTrajectory(t, np.zeros((3, 2)), np.zeros((3, 2)))
 
     def compile_driver() -> None:
-        _, cases, side, _, first = _first_batch(preset, multipliers, sweep_batches)
+        _, cases, side, _, first = _first_batch(preset, tuple(multipliers), sweep_batches)
         run_cases([*cases, side, *first[:1]], tiny, keep_trajectories=True)
 
     def compile_metrics() -> None:
@@ -399,6 +402,7 @@ def warm_up(preset: StudyPreset, *, multipliers: Sequence[float] = SWEEP_MULTIPL
                 os.dup2(devnull, 2)
                 with priming("rest"):
                     compile_driver()
+                compile_metrics()  # while the caller compiles its share (the longer one)
                 os.read(r, 1)  # the caller's share is in the cache (or the caller is gone)
                 compile_driver()
             except BaseException:  # noqa: BLE001 - the caller compiles what is missing and raises there
@@ -407,7 +411,7 @@ def warm_up(preset: StudyPreset, *, multipliers: Sequence[float] = SWEEP_MULTIPL
                 os._exit(code)
         if pid > 0:
             os.close(r)
-            return WarmUp(pid=pid, share=compile_share, signal_fd=w, metrics=compile_metrics)
+            return WarmUp(pid=pid, share=compile_share, signal_fd=w)
     thread = threading.Thread(target=compile_driver, name="adaptive-ies warm-up", daemon=True)
     thread.start()
     return WarmUp(thread=thread, metrics=compile_metrics)
