@@ -470,9 +470,9 @@ def priming(share: str) -> Iterator[None]:
     with the argument types :func:`run_continuous` gives them, into numba's disk cache, and run
     nothing.
 
-    ``share`` is ``"rhs"`` (everything that inlines the loop's right-hand side: the first slope,
-    the step-size controller's start, the step: about 45 % of a first compile, measured) or
-    ``"rest"`` (the samples, the input and the record). Two processes that prime the two shares
+    ``share`` is ``"rhs"`` (everything that inlines the loop's right-hand side: the first slope and
+    the step, about 40 % of a first compile, measured) or ``"rest"`` (the samples, the input, the
+    record and the step-size controller's start, about 30 %). Two processes that prime the two shares
     side by side, then one compiles the driver, which loads both from the cache: the first run's
     compile shared between two cores (``studies.reproduce.warm_up``).
     """
@@ -487,12 +487,12 @@ def priming(share: str) -> Iterator[None]:
 
 def _prime_rhs(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, span, target_is_ref, acc, status,
                keep, outs, Brd, lim, work):
-    """:func:`run_continuous`'s calls of the layers over the loop's right-hand side, with the same
-    argument types, and nothing else (written as there: change one, change both)."""
+    """:func:`run_continuous`'s calls of the layers over the loop's right-hand side (the first slope
+    and the step), with the same argument types, and nothing else (written as there: change one,
+    change both; ``tests/test_deferred.py`` holds them to it)."""
     t = sig[0]
     z, ztmp, ks, W, ctl = work
     first_loop(z, ks, P, I, F, W, Brd)
-    start_step_control(ctl, z, ks[0], t[1] - t[0], rtol, atol)
     A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan = P
     for k in range(t.shape[0] - 1):
         dopri5_loop(z, ks, ztmp, t[k], t[k + 1], span, ctl, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F,
@@ -501,17 +501,19 @@ def _prime_rhs(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, s
 
 def _prime_rest(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, span, target_is_ref, acc, status,
                 keep, outs, Brd, lim, work):
-    """:func:`run_continuous`'s calls of its other layers, with the same argument types (as there)."""
+    """:func:`run_continuous`'s calls of its other layers (samples, input, record, step-size
+    controller's start), with the same argument types (as there)."""
     t = sig[0]
     plan = P[9]
     ox, oxr, otg, ou, oth, ouc, oex = outs
-    z, _, _, W, _ = work
+    z, _, ks, W, ctl = work
     k0 = _row0()
     _sample(k0, z, sig, Kr, Bm, dm, Em, I, W, target_is_ref)
     regressor(W, I, plan, z, 0)
     control_input(z, 2 * I[N_], W, I)
     record(k0, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc)
     law_sample(k0, t[0], z, I, F, W, keep, oex)
+    start_step_control(ctl, z, ks[0], t[1] - t[0], rtol, atol)
 
 
 _SHARES = {"rhs": _prime_rhs, "rest": _prime_rest}
