@@ -317,8 +317,8 @@ def test_forked_figures_are_the_files_one_process_draws(tmp_path):
 
 
 def test_a_forked_warm_up_leaves_the_driver_in_the_disk_cache(tmp_path):
-    """The child compiles the driver and exits; with the metrics compiled by ``join``, the parent
-    then loads every compiled function it needs."""
+    """The child compiles the driver and exits; the parent then loads every compiled function it
+    needs; with a warm cache, no child is started."""
     import os
     import subprocess
     import sys
@@ -334,6 +334,8 @@ def test_a_forked_warm_up_leaves_the_driver_in_the_disk_cache(tmp_path):
         "warm.join()  # compiles the metrics here, waits for the driver\n"
         "with ev.install_recorder('numba:compile') as rec:\n"
         "    run_study(synthetic_experiment(), preset, n_samples=40, multipliers=(1.0,), progress=False)\n"
+        "again = warm_up(preset, multipliers=(1.0,), fork=True)  # the cache holds it all now\n"
+        "assert again.pid is None and not again.compiling\n"
         "print(json.dumps(sorted({str(e.data['dispatcher']) for _, e in rec.buffer if e.is_start})))\n"
     )
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))

@@ -45,13 +45,14 @@ def run(args: argparse.Namespace) -> int:
         raise ValidationError(f"--sweep-batches must be at least 1, got {args.sweep_batches}")
     preset = load_preset(args.preset)
     multipliers = () if args.no_sweep else SWEEP_MULTIPLIERS
-    # a first run compiles the driver in a child process while this one reads or generates the
-    # data and draws Fig. 2, which needs no simulation
+    # a first run compiles the driver in a child process and this one (studies.reproduce.warm_up),
+    # which then reads or generates the data and draws Fig. 2
     warm = warm_up(preset, multipliers=multipliers, sweep_batches=args.sweep_batches)
     drawn: dict[str, bytes] = {}
 
     def ready(reference, open_loop) -> None:  # see run_study
-        drawn.update(draw_open_loop(experiment, reference, open_loop))
+        if warm.compiling:  # Fig. 2 needs no simulation: drawn while the child compiles
+            drawn.update(draw_open_loop(experiment, reference, open_loop))
         warm.join()
 
     try:

@@ -457,32 +457,43 @@ def compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], t
     Within :func:`priming`, a stand-in that compiles one share of the driver's layers and runs
     nothing.
     """
-    return _compiled_driver(layout_key, plans, _PRIMING[0])
+    return _compiled_driver(layout_key, plans, _PRIMING[0])  # the share, "probe" or None
 
 
-#: The share of the layers :func:`compiled_driver`'s stand-ins compile (:func:`priming`), or None.
-_PRIMING: list[str | None] = [None]
+#: The share of the layers :func:`compiled_driver`'s stand-ins compile (:func:`priming`), or None,
+#: and whether every driver they met was in numba's disk cache.
+_PRIMING: list[Any] = [None, True]
+
+
+class Priming:
+    """What the stand-ins within :func:`priming` found: ``cached`` is True when every driver they
+    met was in numba's disk cache already (they loaded it then, and primed nothing)."""
+
+    def __init__(self) -> None:
+        self.cached = True
 
 
 @contextlib.contextmanager
-def priming(share: str) -> Iterator[None]:
+def priming(share: str | None) -> Iterator[Priming]:
     """Within: the drivers :func:`compiled_driver` hands out compile one share of their layers,
     with the argument types :func:`run_continuous` gives them, into numba's disk cache, and run
-    nothing.
+    nothing. A driver numba's cache holds already is loaded instead, and nothing primed.
 
     ``share`` is ``"rhs"`` (everything that inlines the loop's right-hand side: the first slope and
-    the step, about 40 % of a first compile, measured) or ``"rest"`` (the samples, the input, the
-    record and the step-size controller's start, about 30 %). Two processes that prime the two shares
+    the step, about 40 % of a first compile, measured), ``"rest"`` (the samples, the input, the
+    record and the step-size controller's start, about 30 %) or None (only load what is cached:
+    the yielded :class:`Priming` says whether all was). Two processes that prime the two shares
     side by side, then one compiles the driver, which loads both from the cache: the first run's
     compile shared between two cores (``studies.reproduce.warm_up``).
     """
-    if share not in _SHARES:
-        raise ValueError(f"priming: share must be one of {', '.join(_SHARES)}, got {share!r}")
-    _PRIMING[0] = share
+    if share is not None and share not in _SHARES:
+        raise ValueError(f"priming: share must be one of {', '.join(_SHARES)} or None, got {share!r}")
+    found = Priming()
+    _PRIMING[0], _PRIMING[1] = share or "probe", found
     try:
-        yield
+        yield found
     finally:
-        _PRIMING[0] = None
+        _PRIMING[0], _PRIMING[1] = None, True
 
 
 def _prime_rhs(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, span, target_is_ref, acc, status,
@@ -543,14 +554,18 @@ def _compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], 
     # variant without the features this driver's flags leave off
     variant, shares = _driver_variant(_features_off(f))
     if share is not None:
-        run_share = _rebind(run_one, run_continuous=shares[share])
-        run_share.__name__ = run_share.__qualname__ = f"run_one_{share}"
-        stand_in = deferred_jit(run_share)
+        if share in shares:
+            run_share = _rebind(run_one, run_continuous=shares[share])
+            run_share.__name__ = run_share.__qualname__ = f"run_one_{share}"
+            stand_in = deferred_jit(run_share)
         driver = _compiled_driver(layout_key, plans, None).compiled
 
         def prime(*args: Any) -> None:
             argtypes = tuple(numba.typeof(a) for a in (*args, scratch(args[6], Ic)))
-            if not load_cached(driver, argtypes):  # a warm cache has the driver itself: load it, prime nothing
+            if load_cached(driver, argtypes):  # a warm cache has the driver itself: loaded, prime nothing
+                return
+            _PRIMING[1].cached = False
+            if share in shares:
                 stand_in.compile(argtypes)
 
         return prime

@@ -299,6 +299,11 @@ class WarmUp:
         self.pid, self.thread = pid, thread
         self._share, self._fd, self._metrics = share, signal_fd, metrics
 
+    @property
+    def compiling(self) -> bool:
+        """Whether a compile goes on elsewhere (False: the driver was in numba's cache, and is loaded)."""
+        return self.pid is not None or (self.thread is not None and self.thread.is_alive())
+
     def share(self) -> None:
         """Compile this process's share of the driver's layers (once), then tell the child, which
         compiles the other share meanwhile and then the driver itself. Call it first thing: the
@@ -366,7 +371,8 @@ def warm_up(preset: StudyPreset, *, multipliers: Sequence[float] = SWEEP_MULTIPL
     compiles a share of the driver's layers meanwhile (:meth:`WarmUp.share`,
     :func:`~adaptive_ies.simulation.kernel.priming`); the child the other share, then the metrics
     of a sampled trajectory (the notes' error against the measured states), then the driver. Only
-    the first run in an empty numba cache gains; with a warm cache both load the driver instead.
+    the first run in an empty numba cache gains; with a warm cache (the driver is there) it loads
+    the driver and starts nothing.
     """
     t = np.arange(3.0)
     tiny = ReferenceTrajectory(t, np.zeros((3, 2)), np.zeros((3, 2)))
@@ -386,6 +392,10 @@ def warm_up(preset: StudyPreset, *, multipliers: Sequence[float] = SWEEP_MULTIPL
     if fork is None:
         fork = hasattr(os, "fork") and (os.cpu_count() or 1) >= 2
     if fork:
+        with priming(None) as found:  # a warm cache: load the driver here, and nothing to compile
+            compile_driver()
+        if found.cached:
+            return WarmUp()
         r, w = os.pipe()
         try:
             pid = os.fork()
