@@ -148,10 +148,10 @@ def plot_inputs(runs: dict[tuple[str, str], Any], ax: Any = None, title: str = "
     return _finish(axs, "time [s]", f"Control inputs — {title}")
 
 
-#: CPU seconds each figure took to draw on the 2-core machine (the study on the embedded default
-#: data, measured under load): how :func:`study_figures` shares them between two processes.
-DRAW_COST = {"fig2_open_loop.png": 0.5, "fig3_trajectories.png": 0.8, "fig4_sweep.png": 1.0,
-             "fig5_parameters.png": 2.1, "fig6_inputs.png": 0.8}
+#: CPU seconds each figure takes to draw on the 2-core machine (the study on the embedded default
+#: data, best of 3): how :func:`study_figures` shares them between two processes.
+DRAW_COST = {"fig2_open_loop.png": 0.26, "fig3_trajectories.png": 0.47, "fig4_sweep.png": 0.57,
+             "fig5_parameters.png": 1.15, "fig6_inputs.png": 0.48}
 
 
 def study_figures(result: Any, out_dir: str | PathLike[str], *, workers: int | None = None,
@@ -261,6 +261,10 @@ def _draw_to(draw: Any, path: Any) -> None:
     fig = np.asarray(axs).flat[0].figure
     try:
         fig.tight_layout()
+        # tight_layout leaves a placeholder layout engine, for which savefig lays the whole figure
+        # out once more (text, ticks, the legends' "best" places) before its own draw; the layout is
+        # done: without an engine the same pixels come out of one draw fewer (measured: same bytes)
+        fig.set_layout_engine(None)
         if isinstance(path, Path):
             atomic_write(path, lambda p: fig.savefig(p, dpi=110, format="png"))
         else:
