@@ -21,13 +21,16 @@ functions of time) are evaluated by :class:`Hooks` before each right-hand side.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import types
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
+import numba
 import numpy as np
 from numba import njit
+from numba.extending import is_jitted
 
 from .equations import (
     EXTERNAL,
@@ -74,7 +77,7 @@ from .equations import (
     reference_rhs,
     regressor,
 )
-from . import equations as eq
+from .deferred import deferred_jit, driver_jit, load_cached
 from .laws import law_sample
 
 __all__ = ["LOOP", "PLANT", "REFERENCE", "L1_STATES", "OK", "BOUND", "TINY_STEP", "TOO_MANY_STEPS",
@@ -103,11 +106,12 @@ _E = _B5 - _B4
 # Compiling cost (first run): numba gives every function a C-callable wrapper and a CPython
 # wrapper, each lowered, optimised and turned to machine code; the drivers take no function's
 # address, so none has the first, and the layers only compiled code calls (``internal``) have
-# neither. A CPython call of an ``internal`` function would crash: only code compiled with
-# them may call them.
+# neither, nor optimisation or machine code of their own: the driver that inlines them optimises
+# the whole once (:mod:`~adaptive_ies.simulation.deferred`). A CPython call of an ``internal``
+# function would crash: only code compiled with them may call them.
 jit = njit(cache=True, no_cfunc_wrapper=True)
 inline = njit(cache=True, forceinline=True, no_cfunc_wrapper=True)
-internal = njit(cache=True, forceinline=True, no_cfunc_wrapper=True, no_cpython_wrapper=True)
+internal = deferred_jit
 
 
 @inline
@@ -134,10 +138,11 @@ def interval_coefficients(k, sig, Kr, Bm, dm, Em, W, I):
     for j in range(I[K_]):
         W[o_w0 + j] = wv[k, j]
         W[o_ws + j] = wsl[k, j]
+    drift = _row0() == 0  # True, typed as a bool, not a literal: one compile of forcing serves both calls
     command(Kr, xv[k], 0, uv[k], 0, W, I[O_R0])
-    forcing(Bm, dm, Em, W, I[O_R0], o_w0, I[O_F0])
+    forcing(Bm, dm, Em, W, I[O_R0], o_w0, I[O_F0], drift)
     command(Kr, xs[k], 0, us[k], 0, W, I[O_RS])
-    forcing(Bm, dm, Em, W, I[O_RS], o_ws, I[O_FS], False)
+    forcing(Bm, dm, Em, W, I[O_RS], o_ws, I[O_FS], not drift)
 
 
 @inline
@@ -200,21 +205,23 @@ def dopri5_interval(z, ks, ztmp, tk, t1, span, ctl, A, B, E, D, BrTh, Am, G, mas
         last = tt + h >= t1 - 1e-12 * max(1.0, abs(t1))
         hs = t1 - tt if last else h
         dtk = tt - tk
+        s0 = _row0()
         for s in range(1, 7):
-            # one inlined copy of the combination per stage: with s a literal, LLVM folds the
-            # tableau row into constants and vectorises over the state
+            # one inlined copy of the combination per stage: with s a constant there, LLVM folds
+            # the tableau row into constants and vectorises over the state (s0 + 1, not a literal
+            # 1: one compile of _stage serves the six, see _row0)
             if s == 1:
-                _stage(1, z, ks, ztmp, hs)
+                _stage(s0 + 1, z, ks, ztmp, hs)
             elif s == 2:
-                _stage(2, z, ks, ztmp, hs)
+                _stage(s0 + 2, z, ks, ztmp, hs)
             elif s == 3:
-                _stage(3, z, ks, ztmp, hs)
+                _stage(s0 + 3, z, ks, ztmp, hs)
             elif s == 4:
-                _stage(4, z, ks, ztmp, hs)
+                _stage(s0 + 4, z, ks, ztmp, hs)
             elif s == 5:
-                _stage(5, z, ks, ztmp, hs)
+                _stage(s0 + 5, z, ks, ztmp, hs)
             else:
-                _stage(6, z, ks, ztmp, hs)
+                _stage(s0 + 6, z, ks, ztmp, hs)
             _rhs(ztmp, dtk + _C[s] * hs, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W, Brd, ks, s)
         # FSAL: the 5th-order solution is the state of the last stage (B5 == A[6])
         err = 0.0
@@ -382,26 +389,33 @@ def record(k, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc):
             oth[k, c] = z[2 * n + c]
 
 
+def scratch(z0: np.ndarray, I: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The work arrays of one :func:`run_continuous` from ``z0``: ``(z, ztmp, ks, W, ctl)``.
+
+    Made by the caller (numpy), not in the compiled driver: its allocations compiled six of
+    numba's array constructors into a first compile (~0.6 s, measured).
+    """
+    size = z0.shape[0]
+    return z0.copy(), np.empty(size), np.empty((7, size)), np.zeros(int(I[W_SIZE])), np.empty(6)
+
+
 @internal
 def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, span, target_is_ref, acc, status,
-                   keep, outs, Brd, lim):
+                   keep, outs, Brd, lim, work):
     """Integrate one closed loop over the grid ``sig[0]`` from ``z0``, streaming its metrics.
 
     Writes ``acc`` (:func:`~adaptive_ies.simulation.equations.accumulate`) and
     ``status = [cause, steps, rejected, divergence time]``; after a divergence the state is frozen
     and the metrics go on with it, as the numbers of a frozen run. ``lim`` holds the run's
     constants of the work vector from ``O_LO`` on (:func:`~adaptive_ies.simulation.equations.layout`):
-    the actuators' lower and upper limits and the law's modifications.
+    the actuators' lower and upper limits and the law's modifications. ``work``: :func:`scratch`.
     """
     t = sig[0]
     N = t.shape[0]
     size = z0.shape[0]
     plan = P[9]
     ox, oxr, otg, ou, oth, ouc, oex = outs
-    z = z0.copy()
-    ztmp = np.empty(size)
-    ks = np.empty((7, size))
-    W = np.zeros(I[W_SIZE])
+    z, ztmp, ks, W, ctl = work
     o_lo = I[O_LO]
     for c in range(lim.shape[0]):  # the run's constants: actuator limits and the law's modifications
         W[o_lo + c] = lim[c]
@@ -418,7 +432,6 @@ def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_step
         law_sample(k0, t[0], z, I, F, W, keep, oex)
     A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan = P
     first_loop(z, ks, P, I, F, W, Brd)
-    ctl = np.empty(6)
     start_step_control(ctl, z, ks[0], t[1] - t[0], rtol, atol)
     active = True
     status[0] = OK
@@ -443,7 +456,6 @@ def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_step
 DRIVER_FLAGS = ("same_basis", "has_nl", "leaky", "clip", "emod", "deadzone", "proj", "crm", "aug", "cl", "l1", "lag")
 
 
-@functools.cache
 def compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], tuple[int, ...]] = ((), ())
                     ) -> Callable[..., None]:
     """:func:`run_continuous` compiled for one problem size (releasing the GIL), cached per size.
@@ -452,14 +464,94 @@ def compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], t
     controller share the basis, some plant has a nonlinearity, some controller has
     sigma-modification, the inputs are clipped to actuator limits, and the law's modifications
     (e-modification, dead-zone, projection, closed-loop reference model, augmented error) some run
-    uses. ``plans`` are the
-    controller's and the plant's basis plans, flattened: constants too, so the features fold.
-    ``I`` is then a constant of the compiled code: LLVM knows every size and offset, unrolls the
-    small loops of the equations and keeps their reference counts out of the innermost loop
-    (4x faster per step than sizes read at run time, measured). Every function it calls is compiled
-    once with LLVM's ``alwaysinline``; a new size then costs 2.5-3.5 s of compiling on a 2-core
-    machine (the first, with those functions, about 18 s), cached on disk afterwards.
+    uses. ``plans`` are the controller's and the plant's basis plans, flattened: constants too, so
+    the features fold. ``I`` is then a constant of the compiled code: LLVM knows every size and
+    offset, unrolls the small loops of the equations and keeps their reference counts out of the
+    innermost loop (4x faster per step than sizes read at run time, measured). Every function it
+    calls is an ``internal`` layer (:func:`_driver_variant`), inlined with LLVM's
+    ``alwaysinline``: the first driver of a process compiles them, a new size its own top only;
+    numba's disk cache keeps both.
+
+    Within :func:`priming`, a stand-in that compiles one share of the driver's layers and runs
+    nothing.
     """
+    return _compiled_driver(layout_key, plans, _PRIMING[0])  # the share, "probe" or None
+
+
+#: The share of the layers :func:`compiled_driver`'s stand-ins compile (:func:`priming`), or None,
+#: and whether every driver they met was in numba's disk cache.
+_PRIMING: list[Any] = [None, True]
+
+
+class Priming:
+    """What the stand-ins within :func:`priming` found: ``cached`` is True when every driver they
+    met was in numba's disk cache already (they loaded it then, and primed nothing)."""
+
+    def __init__(self) -> None:
+        self.cached = True
+
+
+@contextlib.contextmanager
+def priming(share: str | None) -> Iterator[Priming]:
+    """Within: the drivers :func:`compiled_driver` hands out compile one share of their layers,
+    with the argument types :func:`run_continuous` gives them, into numba's disk cache, and run
+    nothing. A driver numba's cache holds already is loaded instead, and nothing primed.
+
+    ``share`` is ``"rhs"`` (everything that inlines the loop's right-hand side: the first slope and
+    the step, about 40 % of a first compile, measured), ``"rest"`` (the samples, the input, the
+    record and the step-size controller's start, about 30 %) or None (only load what is cached:
+    the yielded :class:`Priming` says whether all was). Two processes that prime the two shares
+    side by side, then one compiles the driver, which loads both from the cache: the first run's
+    compile shared between two cores (``studies.reproduce.warm_up``).
+    """
+    if share is not None and share not in _SHARES:
+        raise ValueError(f"priming: share must be one of {', '.join(_SHARES)} or None, got {share!r}")
+    found = Priming()
+    _PRIMING[0], _PRIMING[1] = share or "probe", found
+    try:
+        yield found
+    finally:
+        _PRIMING[0], _PRIMING[1] = None, True
+
+
+def _prime_rhs(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, span, target_is_ref, acc, status,
+               keep, outs, Brd, lim, work):
+    """:func:`run_continuous`'s calls of the layers over the loop's right-hand side (the first slope
+    and the step), with the same argument types, and nothing else (written as there: change one,
+    change both; ``tests/test_deferred.py`` holds them to it)."""
+    t = sig[0]
+    z, ztmp, ks, W, ctl = work
+    first_loop(z, ks, P, I, F, W, Brd)
+    A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan = P
+    for k in range(t.shape[0] - 1):
+        dopri5_loop(z, ks, ztmp, t[k], t[k + 1], span, ctl, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F,
+                    W, Brd, rtol, atol, bound, max_steps)
+
+
+def _prime_rest(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, span, target_is_ref, acc, status,
+                keep, outs, Brd, lim, work):
+    """:func:`run_continuous`'s calls of its other layers (samples, input, record, step-size
+    controller's start), with the same argument types (as there)."""
+    t = sig[0]
+    plan = P[9]
+    ox, oxr, otg, ou, oth, ouc, oex = outs
+    z, _, ks, W, ctl = work
+    k0 = _row0()
+    _sample(k0, z, sig, Kr, Bm, dm, Em, I, W, target_is_ref)
+    regressor(W, I, plan, z, 0)
+    control_input(z, 2 * I[N_], W, I)
+    record(k0, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc)
+    law_sample(k0, t[0], z, I, F, W, keep, oex)
+    start_step_control(ctl, z, ks[0], t[1] - t[0], rtol, atol)
+
+
+_SHARES = {"rhs": _prime_rhs, "rest": _prime_rest}
+
+
+@functools.cache
+def _compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], tuple[int, ...]], share: str | None
+                     ) -> Callable[..., None]:
+    """:func:`compiled_driver`, cached per size (and per share of :func:`priming`)."""
     nf = len(DRIVER_FLAGS)
     Ic = np.array(layout_key[:-nf], dtype=np.int64)
     f = dict(zip(DRIVER_FLAGS, (bool(v) for v in layout_key[-nf:])))
@@ -471,16 +563,41 @@ def compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], t
     pplan_c = np.array(plans[1], dtype=np.int64).reshape(-1, 2)
 
     def run_one(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, span, target_is_ref, acc, status,
-                keep, outs, Brd, lim):
+                keep, outs, Brd, lim, work):
         Pc = (P[0], P[1], P[2], P[3], P[4], P[5], P[6], P[7], P[8], plan_c, pplan_c)
         run_continuous(sig, Pc, Kr, Bm, dm, Em, z0, Ic, Fc, bound, rtol, atol, max_steps, span, target_is_ref, acc,
-                       status, keep, outs, Brd, lim)
+                       status, keep, outs, Brd, lim, work)
 
     # the closure's constants (Ic, Fc, the plans) key its cache entry; run_continuous is the
     # variant without the features this driver's flags leave off
-    run_one = _rebind(run_one, run_continuous=_driver_variant(_features_off(f)))
+    variant, shares = _driver_variant(_features_off(f))
+    if share is not None:
+        if share in shares:
+            run_share = _rebind(run_one, run_continuous=shares[share])
+            run_share.__name__ = run_share.__qualname__ = f"run_one_{share}"
+            stand_in = deferred_jit(run_share)
+        driver = _compiled_driver(layout_key, plans, None).compiled
+
+        def prime(*args: Any) -> None:
+            argtypes = tuple(numba.typeof(a) for a in (*args, scratch(args[6], Ic)))
+            if load_cached(driver, argtypes):  # a warm cache has the driver itself: loaded, prime nothing
+                return
+            _PRIMING[1].cached = False
+            if share in shares:
+                stand_in.compile(argtypes)
+
+        return prime
+    run_one = _rebind(run_one, run_continuous=variant)
     run_one.__name__ = run_one.__qualname__ = "run_one"
-    return njit(cache=True, nogil=True, no_cfunc_wrapper=True)(run_one)
+    compiled = driver_jit(cache=True, nogil=True, no_cfunc_wrapper=True)(run_one)
+
+    def run(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, span, target_is_ref, acc, status, keep,
+            outs, Brd, lim):
+        compiled(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, span, target_is_ref, acc, status,
+                 keep, outs, Brd, lim, scratch(z0, Ic))
+
+    run.compiled = compiled  # type: ignore[attr-defined]
+    return run
 
 
 # ------------------------------------------------------------------ drivers without unused features
@@ -541,11 +658,14 @@ def _features_off(f: dict[str, bool]) -> tuple[str, ...]:
 
 
 @functools.cache
-def _driver_variant(off: tuple[str, ...]) -> Any:
-    """:func:`run_continuous` with the equations of the features ``off`` rebound to stubs."""
-    if not off:
-        return run_continuous
-    tag = "_".join(off)
+def _driver_variant(off: tuple[str, ...]) -> tuple[Any, dict[str, Any]]:
+    """:func:`run_continuous` with the equations of the features ``off`` rebound to stubs, and the
+    shares of :func:`priming` over the same layers.
+
+    Every compiled function it calls, down to the equations, is a copy compiled as an
+    ``internal`` layer (:func:`_layers`): no CPython wrapper, and no optimisation or machine code
+    of its own, which the driver's inlining would throw away.
+    """
     stub = {"cl": dict(concurrent_rhs=_stub7, nominal_integral_rhs=_stub4),
             "l1": dict(l1_input=_stub3, l1_rhs=_stub7),
             "proj": dict(project_blocks=_stub6),
@@ -557,18 +677,44 @@ def _driver_variant(off: tuple[str, ...]) -> Any:
     names: dict[str, Any] = {}
     for feature in off:
         names.update(stub[feature])
+    tag, memo = "_".join(("without",) + off), {}
+    return (_layers(run_continuous, names, tag, memo)[0],
+            {share: _layers(fn, names, tag, memo)[0] for share, fn in _SHARES.items()})
 
-    def variant(fn: Any, compiled: Any = inline, **more: Any) -> Any:
-        py = _rebind(fn, **{k: v for k, v in {**names, **more}.items() if k in fn.py_func.__code__.co_names})
-        py.__name__ = py.__qualname__ = f"{fn.__name__}_without_{tag}"  # one cache entry per variant
-        return compiled(py)
 
-    adapt = variant(eq.adaptation_rhs)
-    rhs = variant(loop_rhs, adaptation_rhs=adapt)
-    dopri = _instance(dopri5_interval, rhs, f"loop_without_{tag}")
-    first = _instance(first_rhs, rhs, f"loop_without_{tag}")
-    rec = variant(record)
-    return variant(run_continuous, record=rec, first_loop=first, dopri5_loop=dopri)
+#: Layers no stub reaches, shared by every variant: ``id(original) -> copy``.
+_SHARED: dict[int, Any] = {}
+
+
+def _layers(fn: Any, names: dict[str, Any], tag: str, memo: dict[int, tuple[Any, bool]]) -> tuple[Any, bool]:
+    """``fn`` as an ``internal`` layer, and whether a stub of ``names`` reaches it.
+
+    The copy's globals ``names`` are rebound and every compiled function of this package it calls
+    is copied the same way (``memo``: the copies made for this variant, by id of the original). A
+    copy that some stub reaches is named ``<name>_<tag>``; the others ``<name>_layer``, one for all
+    variants (:data:`_SHARED`): one compile, and one cache entry, each.
+    """
+    if id(fn) in memo:
+        return memo[id(fn)]
+    py = getattr(fn, "py_func", fn)
+    glb = py.__globals__
+    rebound, stubbed = {}, False
+    for name in py.__code__.co_names:
+        stubbed = stubbed or name in names
+        g = names.get(name, glb.get(name))
+        if is_jitted(g) and g.py_func.__module__.startswith("adaptive_ies."):
+            rebound[name], below = _layers(g, names, tag, memo)
+            stubbed = stubbed or below
+    if not stubbed and id(fn) in _SHARED:
+        memo[id(fn)] = (_SHARED[id(fn)], False)
+        return memo[id(fn)]
+    copy = _rebind(fn, **rebound)
+    copy.__name__ = copy.__qualname__ = f"{py.__name__}_{tag if stubbed else 'layer'}"  # its cache entry
+    compiled = internal(copy)
+    if not stubbed:
+        _SHARED[id(fn)] = compiled
+    memo[id(fn)] = (compiled, stubbed)
+    return memo[id(fn)]
 
 
 # ---------------------------------------------------------------------------- interpreted drivers
@@ -686,7 +832,12 @@ class Interpreted:
 
         self.rhs, self.sample = rhs, sample
         step = _instance(dopri5_interval, stage_rhs, "interpreted", None)
-        self.run = _rebind(run_continuous, _sample=sample, first_loop=first, dopri5_loop=step)
+        run = _rebind(run_continuous, _sample=sample, first_loop=first, dopri5_loop=step)
+
+        def run_with_scratch(*args: Any) -> None:
+            run(*args, scratch(args[6], args[7]))
+
+        self.run = run_with_scratch
 
 
 @jit
