@@ -375,7 +375,7 @@ def scratch(z0: np.ndarray, I: np.ndarray) -> tuple[np.ndarray, ...]:
     """The work arrays of one :func:`run_continuous` from ``z0``: ``(z, ztmp, ks, W, ctl)``.
 
     Made by the caller (numpy), not in the compiled driver: its allocations compiled six of
-    numba's array constructors into a first compile (~0.6 s, measured).
+    numba's array constructors into a first compile (~0.3 s of CPU, measured).
     """
     size = z0.shape[0]
     return z0.copy(), np.empty(size), np.empty((7, size)), np.zeros(int(I[W_SIZE])), np.empty(6)

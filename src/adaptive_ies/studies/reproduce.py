@@ -13,6 +13,7 @@ mu = 1.5 is the main runs, so neither is simulated again.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import signal
@@ -310,8 +311,10 @@ class WarmUp:
         child waits for it before compiling the driver."""
         share, self._share = self._share, None
         try:
-            if share is not None:
-                share()
+            # a share that fails is compiled with the driver, which raises what is wrong
+            with contextlib.suppress(Exception):
+                if share is not None:
+                    share()
         finally:
             self._signal()
 
@@ -392,9 +395,13 @@ def warm_up(preset: StudyPreset, *, multipliers: Sequence[float] = SWEEP_MULTIPL
     if fork is None:
         fork = hasattr(os, "fork") and (os.cpu_count() or 1) >= 2
     if fork:
-        with priming(None) as found:  # a warm cache: load the driver here, and nothing to compile
+        cached = False
+        # a warm cache: load the driver here, and nothing to compile (what fails here, run_study
+        # meets again and raises)
+        with contextlib.suppress(Exception), priming(None) as found:
             compile_driver()
-        if found.cached:
+            cached = found.cached
+        if cached:
             return WarmUp()
         r, w = os.pipe()
         try:
