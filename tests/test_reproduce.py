@@ -353,3 +353,23 @@ def test_a_tracker_of_another_model_is_refused():
 
     with pytest.raises(ValidationError, match="another model"):
         ghx_case("no_disturbance", 1.5, nominal=ghx_model(), tracker=LQRTracker(ghx_model()))
+
+
+def test_without_fork_the_warm_up_is_a_thread_and_the_study_is_the_same():
+    from adaptive_ies.studies.reproduce import run_study, warm_up
+    from adaptive_ies.studies.study import load_preset
+
+    preset = load_preset("tuned")
+    plain = run_study(synthetic_experiment(), preset, n_samples=40, multipliers=(1.0,), progress=False)
+    warm = warm_up(preset, multipliers=(1.0,), fork=False)
+    assert warm.pid is None and warm.thread is not None
+    warmed = run_study(synthetic_experiment(), preset, n_samples=40, multipliers=(1.0,), progress=False,
+                       ready=lambda reference, open_loop: warm.join())
+    assert not warm.compiling
+
+    def strip_cpu(v):
+        if isinstance(v, dict):
+            return {k: strip_cpu(x) for k, x in v.items() if "cpu" not in k}
+        return v
+
+    assert strip_cpu(plain.metrics) == strip_cpu(warmed.metrics)
