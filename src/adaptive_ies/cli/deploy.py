@@ -12,10 +12,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "deploy",
         help="what is deployable on TEDS within the actuators' limits (metrics, figures, report)",
-        description="Run every controller (LQR, MRAC, protected MRAC, MPC) behind the GHX actuators on the "
-                    "paper's and the feasible reference, continuous and at 1 s, at mu = 1.5 and over the sweep "
-                    "of mu from 1.0 to 2.0; write metrics.json, figures and report.md into DIR. Without --data "
-                    "it uses the embedded SYNTHETIC experiment.",
+        description="Run every controller (LQR, MRAC, protected MRAC, concurrent-learning MRAC, L1, MPC) behind the "
+                    "GHX actuators on the paper's and the feasible reference, continuous and at 1 s (the MPCs and "
+                    "the concurrent-learning MRAC at 1 s only), at mu = 1.5 and over the sweep of mu from 1.0 to "
+                    "2.0; compare the adaptive laws' parameters with the ideal ones; write metrics.json, figures "
+                    "and report.md into DIR. Without --data it uses the embedded SYNTHETIC experiment.",
     )
     p.add_argument("--data", metavar="CSV", help="TEDS-format CSV, e.g. ../shared/data/teds/experiment_ghx_formatted.csv "
                    "(default: the embedded synthetic experiment)")

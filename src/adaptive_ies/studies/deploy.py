@@ -10,11 +10,14 @@ behind the GHX actuators (:func:`~adaptive_ies.models.actuators.ghx_actuators`) 
 * two rates: ``continuous`` (:func:`~adaptive_ies.simulation.simulate.simulate_batch` with the
   magnitude limits) and ``1s`` (:func:`~adaptive_ies.online.sampled.simulate_sampled` at the
   experiment's 1 s samples with the whole actuator model: rate and magnitude limits);
-* six controllers (:data:`CONTROLLERS`); the two MPCs run at ``1s`` only (a sampled-data design);
+* eight controllers (:data:`CONTROLLERS`); the two MPCs and ``mrac_cl`` run at ``1s`` only
+  (:data:`SAMPLED_ONLY`);
 
-how well each tracks, what it asks of the actuators, and whether exact tracking is possible at all
-(:func:`~adaptive_ies.control.feasibility.feasibility`). ``mu = 1.5`` is the main point and the
-sweep runs ``mu`` over :data:`SWEEP_MULTIPLIERS`.
+how well each tracks, what it asks of the actuators, whether exact tracking is possible at all
+(:func:`~adaptive_ies.control.feasibility.feasibility`) and, for the three adaptive laws
+(:data:`ADAPTIVE_LAWS`), how close their estimates come to the ideal ones
+(:func:`parameter_traces`). ``mu = 1.5`` is the main point and the sweep runs ``mu`` over
+:data:`SWEEP_MULTIPLIERS`.
 
 Every run's metrics are computed as soon as its batch ends and only the trajectories the figures
 show are kept (mu = 1.5, and the last feasible sweep point of the ``feasible`` reference).
@@ -29,9 +32,12 @@ from typing import Any
 
 import numpy as np
 
+from ..control.concurrent import ConcurrentSettings
 from ..control.feasibility import feasibility
+from ..control.l1 import L1Settings, check_l1_condition, l1_design
 from ..control.mpc import MPCController, MPCSettings
-from ..control.mrac import Controller, MRACSettings, mrac_controller
+from ..control.mrac import Controller, MRACSettings, l1_controller, mrac_controller
+from ..exceptions import ValidationError
 from ..models.actuators import Actuators, ghx_actuators
 from ..models.basis import named_basis
 from ..models.data import Experiment, ReferenceTrajectory
@@ -46,31 +52,61 @@ from .reproduce import _finite, study_reference
 from .study import StudyPreset, ghx_case, load_preset
 
 __all__ = [
+    "ADAPTIVE_LAWS",
+    "ADDED_LAWS",
     "CASES",
     "CONTROLLERS",
     "MAIN_MULTIPLIER",
     "MPC_CONTROLLERS",
     "MPC_HORIZON",
+    "PROTECTED_SUPERVISOR",
     "RATES",
     "REFERENCES",
+    "SAMPLED_ONLY",
+    "SUPERVISED",
     "SWEEP_MULTIPLIERS",
     "THETA_LR",
     "TUNING_GRID",
     "ZERO_DIVISOR",
     "DeployResult",
+    "concurrent_settings",
     "deploy_targets",
+    "l1_condition",
+    "l1_lipschitz",
+    "l1_settings",
+    "matching_input",
     "mpc_settings",
+    "mrac_cl_settings",
+    "parameter_summary",
+    "parameter_traces",
+    "plant_uncertainty",
     "protected_settings",
-    "PROTECTED_SUPERVISOR",
     "run_deploy",
 ]
 
 CASES = ("no_disturbance", "matched_disturbance")
 REFERENCES = ("paper", "feasible")
 RATES = ("continuous", "1s")
-CONTROLLERS = ("lqr_nominal", "lqr_perturbed", "mrac", "mrac_protected", "mpc_nominal", "mpc_oracle")
+CONTROLLERS = ("lqr_nominal", "lqr_perturbed", "mrac", "mrac_protected", "mrac_cl", "l1", "mpc_nominal",
+               "mpc_oracle")
 #: The MPCs are sampled-data controllers: they run at the ``1s`` rate only.
 MPC_CONTROLLERS = ("mpc_nominal", "mpc_oracle")
+#: Controllers that run at the ``1s`` rate only: the MPCs, and ``mrac_cl``, whose concurrent term
+#: ``-Gamma_c (Theta G - H)`` is stiff in continuous time (``G = sum xi_j xi_j^T`` has eigenvalues
+#: up to about 1e6 with ``Q_ghx`` in kW in the regressor, so the explicit DOPRI5 of the continuous
+#: loop needs steps of microseconds: a batch of four runs had not finished after 11 minutes),
+#: while the sampled law integrates it by its exact flow over each sample
+#: (:func:`adaptive_ies.simulation.laws.cl_flow`).
+SAMPLED_ONLY = (*MPC_CONTROLLERS, "mrac_cl")
+#: The laws that run under :data:`PROTECTED_SUPERVISOR` at ``1s``.
+SUPERVISED = ("mrac_protected", "mrac_cl")
+#: The adaptive laws compared on parameter convergence (:func:`parameter_traces`).
+ADAPTIVE_LAWS = ("mrac_protected", "mrac_cl", "l1")
+#: The laws issue 14 adds. On the ``paper`` reference their ``1s`` runs are at mu = 1.5 only, as the
+#: MPCs': that reference is infeasible at every mu for every controller, and the 40 sampled-loop
+#: runs of its sweep cost about 17 s (measured on the real data at load 4), which the runtime
+#: target cannot spare. Their ``feasible`` sweep and ``l1``'s continuous runs are complete.
+ADDED_LAWS = ("mrac_cl", "l1")
 #: The main multiplier (the paper's "50 % uncertainty").
 MAIN_MULTIPLIER = 1.5
 #: mu from 1.0 to 2.0 in steps of 0.1 (0.1 resolves the feasible band mu <= 1.1 of the feasible reference).
@@ -128,6 +164,273 @@ def protected_settings(basis: Any = None, **changes: Any) -> MRACSettings:
 PROTECTED_SUPERVISOR = SupervisorSettings(max_error=(0.5, 100.0))
 
 
+def concurrent_settings(**changes: Any) -> ConcurrentSettings:
+    """The concurrent term of ``mrac_cl`` (Chowdhary & Johnson): the one place that says what it is.
+
+    * ``stack_size = 30``: about four times the regressor's length (q = 7: ``r`` 2, ``sin x`` 2,
+      ``x`` 2, bias), room for the singular-value-maximising replacement to choose among points
+      (Chowdhary's wing rock uses 30 for q = 6); a full stack costs about 20 us per recorded point.
+    * ``record_threshold = 0.05``: a point is new enough when ``||xi - xi_last||^2 / ||xi|| >= 0.05``;
+      ``||xi||`` is 150-350 on TEDS (``Q_ghx`` in kW dominates), so a point is offered once the
+      regressor has moved by about 3-4 units (a few kW of ``Q_ghx``, about 1 % of its range); on the
+      real data the stack reaches rank 5 within 30 samples and is full (30 points) at the end.
+    * ``gain = 1`` (Gamma_c): the sampled law integrates the concurrent term by its exact flow, so any
+      gain is stable at 1 s; the rate along a recorded direction is ``Gamma_c lambda_k``, and with
+      the stack's minimum singular value about 0.008 on TEDS the weakest recorded direction converges
+      in about 1/(1 x 0.008) = 125 s, a fraction of the 5,251 s run. Measured (real data, feasible
+      reference, 1 s, mu = 1.0-1.1): gains 0.3-10 give nMAE within 0.02 of each other.
+    * ``window = 5``, ``polyorder = 2``: the Savitzky-Golay derivative of the model error over 5
+      samples (exact for quadratics, 2 samples = 2 s late); the simulated measurements carry no noise,
+      and a longer window blurs the model error where the valve strokes in 2 s (window 7: nMAE 0.07
+      against 0.03 with the matched disturbance at mu = 1.0).
+    """
+    values: dict[str, Any] = {"stack_size": 30, "record_threshold": 0.05, "gain": 1.0, "window": 5, "polyorder": 2}
+    values.update(changes)
+    return ConcurrentSettings(**values)
+
+
+def mrac_cl_settings(basis: Any = None, **changes: Any) -> MRACSettings:
+    """The adaptive law of ``mrac_cl``: :func:`protected_settings` plus :func:`concurrent_settings`.
+
+    Everything ``mrac_protected`` has (gain, initial estimates, augmented error, projection, leakage
+    to the nominal gains) is kept, so the comparison isolates the concurrent term; at 1 s it runs
+    under the same supervisor (:data:`PROTECTED_SUPERVISOR`).
+    """
+    return protected_settings(basis, concurrent=concurrent_settings(), **changes)
+
+
+def l1_settings(**changes: Any) -> L1Settings:
+    """The L1 augmentation of ``l1`` (Hovakimyan & Cao): the one place that says what the study's L1 is.
+
+    * ``law = "piecewise"``, ``sample_period = 1.0``: the piecewise-constant law is the sampled-data
+      L1 law: at every sample it sets the estimate from the predictor's error over the interval just
+      ended (``sigmahat = -Phi(T_s)^-1 e^{A_m T_s} xtilde``), so its period is the plant's 1 s sample
+      period (the loops check that they agree), and at the continuous rate it acts at the same 1 s
+      samples. The projection law integrates its predictor and estimates between the samples instead:
+      measured at 1 s on the real data (feasible reference, mu = 1.1, no disturbance) its valve
+      travels 47x, 9x and 2.5x ``lqr_nominal``'s at Gamma = 1e-3, 0.1 and 10, and a run at Gamma = 10
+      took 27 s against 0.9 s for the piecewise law.
+    * ``bandwidth = 0.3`` rad/s, first order: a tenth of the Nyquist rate (pi rad/s at 1 s); the
+      filter's time constant (3.3 s) spans three samples, so the hold's phase lag at the bandwidth is
+      ``omega T / 2 = 0.15`` rad. The L1 condition ``||G||_L1 L < 1`` (:func:`l1_condition`) holds with
+      it in the deployable band: ``||G||_L1 = 4.62`` and, at mu = 1.1, ``L = 0.107`` / ``0.207``
+      without / with the matched disturbance (products 0.49 / 0.95); it fails from mu = 1.2 with the
+      disturbance and mu = 1.3 without. At mu = 1.5 (``L = 0.39 / 0.49``) it needs 0.65 / 0.85 rad/s,
+      a quarter of the Nyquist rate, where the estimate's one-sample lag and the hold leave little
+      margin against the input-gain error (``Lambda != I``) and the saturated inputs. Measured
+      (real data, feasible reference, mu = 1.0-1.5, 1 s, 0.05-1 rad/s): tracking improves with the
+      bandwidth at every point, travel grows with it where the inputs stay in range, and no setting
+      diverges.
+    * No projection bound: the package's piecewise law has none (``theta_max``, ``sigma_max`` and
+      ``gain`` are the projection law's and stay at their defaults, unused). Its estimate is the
+      lumped uncertainty of the last interval, which includes the actuators' deficit
+      ``u_applied - u_cmd`` where an input is clipped: there the filtered input integrates the deficit
+      and the command winds up (on the feasible reference at mu = 1.5 the valve's command reaches
+      about -220 while the applied input stays in [0, 1]); the report states it.
+    """
+    values: dict[str, Any] = {"law": "piecewise", "sample_period": 1.0, "bandwidth": 0.3, "filter_order": 1}
+    values.update(changes)
+    return L1Settings(**values)
+
+
+def _nonlinearity(plant: Plant, x: np.ndarray) -> np.ndarray:
+    """``theta_nl phi(x)`` at the states ``x`` (N, n) [input units]; zeros without a nonlinearity."""
+    if not plant.has_nonlinearity:
+        return np.zeros((x.shape[0], plant.n_inputs))
+    return plant.basis(x) @ np.asarray(plant.theta_nl, float).T
+
+
+def _check_exogenous(plant: Plant) -> None:
+    if plant.n_exogenous:
+        raise ValidationError("the deployment study's parameter measures are written for plants without measured "
+                              f"exogenous inputs; this plant has {plant.n_exogenous}")
+
+
+def matching_input(plant: Plant, K: np.ndarray, reference: ReferenceTrajectory, x: np.ndarray) -> np.ndarray:
+    """The ideal input ``u* = Theta* xi`` at the samples, from the plant's matrices [input units].
+
+    The input that makes the perturbed plant ``dx/dt = A x + B u + D + B_r theta_nl phi(x)`` follow
+    the reference model ``dx/dt = A_m x + B_r r + D_r`` (``A_m = A_r - B_r K``, ``r = K x_ref +
+    u_ref``): ``B u* = (A_m - A) x + B_r r + D_r - D - B_r theta_nl phi(x)`` (least squares for a
+    non-square ``B``). An MRAC law with the ideal gains applies exactly this input.
+
+    Parameters
+    ----------
+    plant : Plant
+        The perturbed plant (``model``) and the designer's model (``nominal``).
+    K : ndarray (m, n)
+        The nominal LQR's gain.
+    reference : ReferenceTrajectory
+        ``x_ref``, ``u_ref`` at the samples.
+    x : ndarray (N, n)
+        The plant's states at the samples.
+
+    Returns
+    -------
+    ndarray (N, m)
+    """
+    _check_exogenous(plant)
+    nom, mod = plant.nominal, plant.model
+    K = np.asarray(K, float)
+    r = reference.x_ref @ K.T + reference.u_ref
+    A_m = nom.A - nom.B @ K
+    rhs = x @ (A_m - mod.A).T + r @ nom.B.T + (nom.D - mod.D) - _nonlinearity(plant, x) @ nom.B.T
+    return rhs @ np.linalg.pinv(mod.B).T
+
+
+def plant_uncertainty(plant: Plant, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The plant's matched uncertainty in input units, what the L1 estimate ``sigmahat`` stands for.
+
+    ``eta* = B_r^+ ((A - A_r) x + (B - B_r) u + D - D_r) + theta_nl phi(x)``: the plant is
+    ``dx/dt = A_r x + B_r (u + eta*) + D_r``. Under the nominal LQR ``u = -K x + r + u_ad`` it splits
+    into the L1 form ``Theta* x + sigma*(t)`` with ``Theta* = B_r^+ ((A - A_r) - (B - B_r) K)`` and
+    ``sigma*(t) = B_r^+ ((B - B_r)(r + u_ad) + D - D_r) + theta_nl phi(x)``; the piecewise law
+    estimates the sum. ``u`` is the applied input: where the actuators clip, the law's estimate
+    also holds their deficit ``u - u_cmd``, which is not the plant's.
+
+    Returns
+    -------
+    ndarray (N, m)
+    """
+    _check_exogenous(plant)
+    nom, mod = plant.nominal, plant.model
+    f = x @ (mod.A - nom.A).T + u @ (mod.B - nom.B).T + (mod.D - nom.D)
+    return f @ np.linalg.pinv(nom.B).T + _nonlinearity(plant, x)
+
+
+def _regressor(controller: Controller, K: np.ndarray, reference: ReferenceTrajectory, x: np.ndarray) -> np.ndarray:
+    """``xi = [r, phi(x), x, 1]`` at the samples (the column order of ``Theta``), ``r = K x_ref + u_ref``."""
+    r = reference.x_ref @ np.asarray(K, float).T + reference.u_ref
+    return np.hstack([r, controller.basis(x), x, np.ones((x.shape[0], 1))])
+
+
+def parameter_traces(run: SimulationResult, plant: Plant, controller: Controller, K: np.ndarray,
+                     reference: ReferenceTrajectory) -> dict[str, np.ndarray]:
+    """How far an adaptive law's estimates are from the ideal ones, at every sample.
+
+    * ``input_mismatch`` (every law) [input units]: ``||u_law - u*||``, the law's input before the
+      actuators (``Theta xi``, plus the filtered ``u_ad`` for L1) against :func:`matching_input`:
+      one scale for MRAC and L1;
+    * ``theta_distance`` (MRAC laws) [gain units]: ``||Theta - Theta*||_F`` over the columns with an
+      ideal value (:attr:`~adaptive_ies.control.mrac.Controller.theta_ideal`);
+    * ``estimate_distance`` and ``uncertainty`` (L1) [input units]: ``||sigmahat - eta*||`` and
+      ``||eta*||``, :func:`plant_uncertainty` at the applied input;
+    * ``u_law`` (N, m): the law's input; ``xi`` (N, q, MRAC laws): the regressor.
+
+    Parameters
+    ----------
+    run : SimulationResult
+        The run (its ``theta`` and, for L1, ``extra["l1_sigma"]`` and ``extra["l1_filter"]``).
+    plant, controller : Plant, Controller
+        What ran.
+    K : ndarray (m, n)
+        The nominal LQR's gain (``r = K x_ref + u_ref``).
+    reference : ReferenceTrajectory
+        The reference the run followed.
+    """
+    xi = _regressor(controller, K, reference, run.x)
+    u_law = np.einsum("kaq,kq->ka", run.theta, xi)
+    out: dict[str, np.ndarray] = {"t": run.t}
+    if controller.l1 is not None:
+        order = int(controller.l1.settings.filter_order)
+        u_law = u_law + run.extra["l1_filter"][:, ::order]  # the filter's output is the first state of each input's
+        eta = plant_uncertainty(plant, run.x, run.u)
+        out["estimate_distance"] = np.linalg.norm(run.extra["l1_sigma"] - eta, axis=1)
+        out["uncertainty"] = np.linalg.norm(eta, axis=1)
+    else:
+        ideal = controller.theta_ideal
+        ok = np.isfinite(ideal)
+        out["theta_distance"] = np.sqrt(np.sum(np.where(ok, run.theta - np.where(ok, ideal, 0.0), 0.0) ** 2, axis=(1, 2)))
+        out["xi"] = xi
+    out["input_mismatch"] = np.linalg.norm(u_law - matching_input(plant, K, reference, run.x), axis=1)
+    out["u_law"] = u_law
+    return out
+
+
+#: The share of the run at its end over which ``final`` values are averaged.
+FINAL_SHARE = 0.1
+
+
+def parameter_summary(traces: dict[str, np.ndarray], controller: Controller, run: SimulationResult) -> dict[str, Any]:
+    """The ``parameters`` block of a run in ``metrics.json`` from :func:`parameter_traces`.
+
+    Each measure as ``initial`` (first sample), ``final`` (mean over the last :data:`FINAL_SHARE` of
+    the samples), ``min`` and ``mean``; the law's input range (``u_law_min``, ``u_law_max``: beyond
+    the actuators' range the command winds up); for MRAC the blocks whose ideal lies outside the
+    projection ball (the estimates cannot reach it); for concurrent learning the stack at the end
+    (``rank`` of ``q`` adapted columns, ``min_sv``, ``count``) and its largest rank over the run;
+    for MRAC the run's excitation: the eigenvalues of the regressor's mean Gram matrix
+    ``mean(xi xi^T)`` (ascending), the final error ``Theta - Theta*`` (mean over the same tail)
+    along each of their eigenvectors, and the two least excited directions with their two largest
+    loadings (which regressors they mix): the error an MRAC law keeps lies where the data do not excite.
+    """
+    n_tail = max(1, round(FINAL_SHARE * run.t.size))
+
+    def stats(v: np.ndarray) -> dict[str, float]:
+        return {"initial": float(v[0]), "final": float(np.mean(v[-n_tail:])), "min": float(np.min(v)),
+                "mean": float(np.mean(v))}
+
+    doc: dict[str, Any] = {k: stats(traces[k]) for k in ("input_mismatch", "theta_distance", "estimate_distance",
+                                                        "uncertainty") if k in traces}
+    doc["u_law_min"] = traces["u_law"].min(axis=0).tolist()
+    doc["u_law_max"] = traces["u_law"].max(axis=0).tolist()
+    mods = controller.mods
+    if controller.l1 is None and mods is not None and np.any(mods.proj_radius > 0):
+        outside = []
+        for (b, sl), radius in zip(controller.block_slices.items(), mods.proj_radius):
+            if radius > 0 and sl.stop > sl.start:
+                gap = np.linalg.norm(controller.theta_ideal[:, sl] - mods.proj_centre[:, sl])
+                if np.isfinite(gap) and gap > radius:
+                    outside.append({"block": b, "distance": float(gap), "radius": float(radius)})
+        doc["ideal_outside_projection"] = outside
+    if "xi" in traces:
+        xi = traces["xi"]
+        lam, V = np.linalg.eigh(xi.T @ xi / xi.shape[0])
+        ok = np.isfinite(controller.theta_ideal)
+        err = np.where(ok, run.theta[-n_tail:].mean(axis=0) - np.where(ok, controller.theta_ideal, 0.0), 0.0)
+        q = xi.shape[1]
+        names = [lab.split("_", 2)[2] for lab in controller.labels[:q]]  # "Theta_u0_<regressor>"
+        weakest = []
+        for k in range(min(2, q)):
+            top = np.argsort(-np.abs(V[:, k]))[:2]
+            weakest.append({"eigenvalue": float(lam[k]), "loadings": {names[j]: float(V[j, k]) for j in top}})
+        doc["excitation"] = {"gram_eigenvalues": lam.tolist(), "final_error_along": np.linalg.norm(err @ V, axis=0).tolist(),
+                             "weakest": weakest}
+    if "stack_rank" in run.extra:
+        ex = run.extra
+        doc["stack"] = {"rank": int(ex["stack_rank"][-1]), "max_rank": int(np.max(ex["stack_rank"])),
+                        "q": int(np.count_nonzero(controller.adapt_mask)), "min_sv": float(ex["stack_min_sv"][-1]),
+                        "count": int(ex["stack_count"][-1])}
+    return doc
+
+
+def l1_lipschitz(plant: Plant, K: np.ndarray) -> float:
+    """``L`` of the L1 condition for ``plant`` under the nominal LQR: ``max_i sum_j |Theta*_ij| + |theta_nl,ij|``.
+
+    ``Theta* = B_r^+ ((A - A_r) - (B - B_r) K)`` is the state-linear part of
+    :func:`plant_uncertainty`; each feature of the ``sin`` basis is 1-Lipschitz in its own state,
+    so ``theta_nl``'s row 1-norms bound the nonlinearity's share.
+    """
+    nom, mod = plant.nominal, plant.model
+    theta_x = np.linalg.pinv(nom.B) @ ((mod.A - nom.A) - (mod.B - nom.B) @ np.asarray(K, float))
+    nl = np.abs(np.asarray(plant.theta_nl, float)).sum(axis=1) if plant.has_nonlinearity else 0.0
+    return float(np.max(np.abs(theta_x).sum(axis=1) + nl))
+
+
+def l1_condition(design: Any, lipschitz: dict[tuple[str, float], float]) -> dict[str, Any]:
+    """The L1 design condition ``||G||_L1 L < 1`` of ``design`` for each ``(case, mu) -> L``.
+
+    ``||G||_L1`` depends on the nominal loop and the filter only: one
+    :func:`~adaptive_ies.control.l1.check_l1_condition` gives it, each point scales it by its ``L``.
+    """
+    first = check_l1_condition(design, lipschitz=1.0)
+    points = [{"case": c, "multiplier": mu, "lipschitz": L, "value": first.norm * L, "passed": bool(first.norm * L < 1.0)}
+              for (c, mu), L in sorted(lipschitz.items())]
+    return {"norm": first.norm, "bandwidth_rad_s": np.asarray(design.omega, float).tolist(),
+            "rule": "||G||_L1 L < 1, G = (sI - A_m)^-1 B_m (I - C(s)); L = max_i sum_j |Theta*_ij| + |theta_lr,ij|",
+            "points": points}
+
+
 def mpc_settings(actuators: Actuators, horizon: int = MPC_HORIZON) -> MPCSettings:
     """The deploy MPC: 1 s period, the LQR's weights, the actuators' magnitude and rate limits."""
     return MPCSettings(sample_time=1.0, horizon=horizon, lower=actuators.lower, upper=actuators.upper,
@@ -153,6 +456,9 @@ class DeployResult:
         figures show.
     pareto : list of dict
         The tuning grid's points (``gamma``, ``sigma``, per case ``nmae`` and ``travel_ratio``).
+    parameters : dict
+        The same keys as ``runs``, for the adaptive laws (:data:`ADAPTIVE_LAWS`): their
+        :func:`parameter_traces` (what the parameter figure draws).
     """
 
     experiment: Experiment
@@ -161,6 +467,7 @@ class DeployResult:
     metrics: dict[str, Any]
     runs: dict[tuple[str, str, str, float, str], SimulationResult]
     pareto: list[dict[str, Any]] = field(default_factory=list)
+    parameters: dict[tuple[str, str, str, float, str], dict[str, np.ndarray]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, eq=False)
@@ -186,6 +493,10 @@ def _case_controllers(case: str, mu: float, preset: StudyPreset, names: Sequence
     if "mrac_protected" in names:
         out["mrac_protected"] = (plant, mrac_controller(plant, protected_settings(), tracker=c.tracker,
                                                         name="mrac_protected"))
+    if "mrac_cl" in names:
+        out["mrac_cl"] = (plant, mrac_controller(plant, mrac_cl_settings(), tracker=c.tracker, name="mrac_cl"))
+    if "l1" in names:
+        out["l1"] = (plant, l1_controller(plant, l1_settings(), tracker=c.tracker, name="l1"))
     settings = mpc_settings(actuators)
     for name, model in (("mpc_nominal", c.nominal), ("mpc_oracle", c.perturbed)):
         if name in names:
@@ -205,7 +516,7 @@ def _simulate(runs: list[_Run], reference: ReferenceTrajectory, actuators: Actua
     plants = [r.plant for r in runs]
     ctrls = [r.controller if isinstance(r.controller, Controller) else r.controller() for r in runs]
     if rate == "1s":
-        supervisor = PROTECTED_SUPERVISOR if all(r.name == "mrac_protected" for r in runs) else None
+        supervisor = PROTECTED_SUPERVISOR if all(r.name in SUPERVISED for r in runs) else None
         return simulate_sampled(plants, ctrls, reference, actuators=actuators, supervisor=supervisor)
     return simulate_batch(plants, ctrls, reference, actuators=Actuators(actuators.lower, actuators.upper,
                                                                         names=actuators.names))
@@ -286,14 +597,18 @@ def run_deploy(
     keep_mu = {"paper": MAIN_MULTIPLIER, "feasible": max(feasible_mus, default=MAIN_MULTIPLIER)}
     doc_runs: dict[tuple[str, str, str, float, str], dict[str, Any]] = {}
     kept: dict[tuple[str, str, str, float, str], SimulationResult] = {}
+    params: dict[tuple[str, str, str, float, str], dict[str, np.ndarray]] = {}
+    tracker = ghx_case("no_disturbance", 1.0, preset, controllers=("lqr_perturbed",)).tracker
+    K = tracker.K  # the nominal LQR's gain: the same in every case and at every mu
     for ref_name, ref in refs.items():
         u0 = act.clip(ref.u_ref[0])
         for rate in RATES:
             todo: list[_Run] = []
             for case in CASES:
                 for mu in mus:
-                    names = [n for n in CONTROLLERS if n != "lqr_nominal" and not (n in MPC_CONTROLLERS and (
-                        rate != "1s" or mu not in mpc_mus[(ref_name, case)]))]
+                    names = [n for n in CONTROLLERS if n != "lqr_nominal" and not (n in SAMPLED_ONLY and rate != "1s")
+                             and not (n in MPC_CONTROLLERS and mu not in mpc_mus[(ref_name, case)])
+                             and not (n in ADDED_LAWS and rate == "1s" and ref_name == "paper" and mu != MAIN_MULTIPLIER)]
                     for name, (plant, ctl) in _case_controllers(case, mu, preset, names, act, u0).items():
                         todo.append(_Run(case, ref_name, rate, mu, name, plant, ctl))
             # lqr_nominal (the LQR on the nominal model) depends on neither the case nor mu
@@ -307,12 +622,24 @@ def run_deploy(
                 for r, i in zip(group, range(len(group))):
                     run = res.runs[i]
                     ff = feas[("nominal", ref_name, 1.0)] if r.name == "lqr_nominal" else feas[(r.case, ref_name, r.mu)]
-                    doc_runs[(r.case, ref_name, rate, r.mu, r.name)] = _run_doc(run, res.metrics[i], res.diverged[i], act, ff)
-                    if r.name == "lqr_nominal" or np.isclose(r.mu, MAIN_MULTIPLIER) or np.isclose(r.mu, keep_mu[ref_name]):
-                        kept[(r.case, ref_name, rate, r.mu, r.name)] = run
+                    key = (r.case, ref_name, rate, r.mu, r.name)
+                    doc_runs[key] = _run_doc(run, res.metrics[i], res.diverged[i], act, ff)
+                    keep = r.name == "lqr_nominal" or np.isclose(r.mu, MAIN_MULTIPLIER) or np.isclose(r.mu, keep_mu[ref_name])
+                    if r.name in ADAPTIVE_LAWS:
+                        traces = parameter_traces(run, r.plant, r.controller, K, ref)
+                        doc_runs[key]["parameters"] = parameter_summary(traces, r.controller, run)
+                        if keep:
+                            params[key] = traces
+                    if keep:
+                        kept[key] = run
 
     pareto = _tuning_grid(refs["feasible"], keep_mu["feasible"], preset, act, doc_runs) if tuning else []
     doc = _document(experiment, refs, act, preset, mus, feas, doc_runs)
+    lipschitz = {(c, mu): l1_lipschitz(ghx_case(c, mu, preset, theta_lr=THETA_LR * np.eye(2), tracker=tracker,
+                                               controllers=("lqr_perturbed",)).plants["lqr_perturbed"], K)
+                 for c in CASES for mu in mus}
+    doc["l1"] = _finite({"settings": _l1_settings_doc(l1_settings()),
+                         "condition": l1_condition(l1_design(tracker, settings=l1_settings()), lipschitz)})
     doc["pareto"] = _finite(pareto)
     doc["targets"] = deploy_targets(doc, elapsed_s=time.perf_counter() - start)
     # the nominal plant's runs serve every case: index them under each case for the figures
@@ -320,7 +647,11 @@ def run_deploy(
         if case == "*":
             for c in CASES:
                 kept[(c, ref_name, rate, mu, name)] = run
-    return DeployResult(experiment, refs, act, doc, kept, pareto)
+    for (case, ref_name, rate, mu, name), run in list(params.items()):
+        if case == "*":
+            for c in CASES:
+                params[(c, ref_name, rate, mu, name)] = run
+    return DeployResult(experiment, refs, act, doc, kept, pareto, params)
 
 
 def _feasibility(refs: dict[str, ReferenceTrajectory], mus: list[float], act: Actuators) -> dict[tuple[str, str, float], float]:
@@ -365,13 +696,16 @@ def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act:
                         sweep.append({"case": case, "reference": ref, "rate": rate, "multiplier": mu, "controller": n,
                                       "nmae": r["nmae"], "mae": r["mae"], "cpu_s": r["cpu_s"],
                                       "travel": {k: v["travel"] for k, v in r["inputs"].items()},
-                                      "feasible_fraction": r["feasible_fraction"], "diverged": r["diverged"]})
+                                      "feasible_fraction": r["feasible_fraction"], "diverged": r["diverged"],
+                                      **({k: r[k] for k in ("parameters", "supervised") if k in r})})
     return _finite({
         "data": {"source": experiment.label(), "synthetic": bool(experiment.synthetic),
                  "n_samples": int(refs["paper"].n_samples), "dt": float(np.median(np.diff(refs["paper"].t)))},
         "actuators": act.to_dict(),
         "preset": {"name": preset.name, **preset.to_dict()},
         "protected": _settings_doc(protected_settings()),
+        "concurrent": {**_concurrent_doc(concurrent_settings()), "law": "protected + concurrent term",
+                       "rates": ["1s"]},
         "mpc": {"horizon": MPC_HORIZON, "sample_time_s": 1.0, "rates": ["1s"],
                 "multipliers": sorted({r["multiplier"] for r in sweep if r["controller"] in MPC_CONTROLLERS})},
         "theta_lr": THETA_LR,
@@ -392,6 +726,17 @@ def _settings_doc(s: MRACSettings) -> dict[str, Any]:
             "gamma_d": s.gamma_d, "projection": s.projection, "projection_eps": s.projection_eps,
             "e_modification": s.e_modification, "dead_zone": s.dead_zone, "crm": s.crm,
             "supervisor_max_error": list(PROTECTED_SUPERVISOR.max_error)}
+
+
+def _concurrent_doc(s: ConcurrentSettings) -> dict[str, Any]:
+    return {"stack_size": s.stack_size, "record_threshold": s.record_threshold, "gain": s.gain, "window": s.window,
+            "polyorder": s.polyorder}
+
+
+def _l1_settings_doc(s: L1Settings) -> dict[str, Any]:
+    return {"law": s.law, "sample_period": s.sample_period, "bandwidth": np.asarray(s.bandwidth, float).tolist(),
+            "filter_order": s.filter_order, "rates": list(RATES),
+            "projection": "none (the piecewise law has no projection; theta_max, sigma_max and gain are unused)"}
 
 
 def _tuning_grid(ref: ReferenceTrajectory, mu: float, preset: StudyPreset, act: Actuators,
