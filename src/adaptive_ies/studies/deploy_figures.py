@@ -11,10 +11,11 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["deploy_figures", "pareto_front"]
+__all__ = ["deploy_figures", "parameter_figure_traces", "pareto_front"]
 
 _STYLE = {"lqr_nominal": ("k", "-"), "lqr_perturbed": ("tab:gray", "-"), "mrac": ("tab:red", "-"),
-          "mrac_protected": ("tab:blue", "-"), "mpc_nominal": ("tab:green", "--"), "mpc_oracle": ("tab:purple", ":")}
+          "mrac_protected": ("tab:blue", "-"), "mrac_cl": ("tab:cyan", "-"), "l1": ("tab:orange", "-."),
+          "mpc_nominal": ("tab:green", "--"), "mpc_oracle": ("tab:purple", ":")}
 
 
 def pareto_front(points: list[tuple[float, float]]) -> list[int]:
@@ -79,6 +80,8 @@ def deploy_figures(result: Any, out_dir: str | Path) -> list[Path]:
             what = "applied inputs (dashed: actuator limits)" if kind == "inputs" else "tracking"
             files.append(_finish(plt, fig, out / f"deploy_{kind}_{ref}.png", f"{ref} reference, 1 s sampling: {what}"))
     files.append(_sweep_figure(result, out, plt))
+    if result.parameters:
+        files.append(_parameter_figure(result, out, plt))
     if result.pareto:
         files.append(_pareto_figure(result, out, plt))
     return files
@@ -150,3 +153,60 @@ def _pareto_figure(result: Any, out: Path, plt: Any) -> Path:
     axes[0, 0].legend(fontsize=7)
     return _finish(plt, fig, out / "deploy_pareto.png",
                    "mrac_protected tuning grid (Gamma x sigma), feasible reference, 1 s (dashed: the targets)")
+
+
+def parameter_figure_traces(result: Any) -> tuple[str, str, float, dict[tuple[str, str], dict[str, np.ndarray]]]:
+    """What the parameter figure draws: ``(reference, rate, mu, {(case, law): traces})``.
+
+    The ``feasible`` reference at ``1s``, at the largest mu (other than 1.5) the study kept, where
+    the task is feasible: the deployable point; mu = 1.5 when the run kept no other. ``traces`` are
+    :func:`~adaptive_ies.studies.deploy.parameter_traces` of each adaptive law.
+    """
+    from .deploy import MAIN_MULTIPLIER
+
+    ref, rate = "feasible", "1s"
+    mus = sorted({k[3] for k in result.parameters if k[1] == ref and k[2] == rate})
+    others = [m for m in mus if not np.isclose(m, MAIN_MULTIPLIER)]
+    mu = max(others) if others else MAIN_MULTIPLIER
+    return ref, rate, mu, {(k[0], k[4]): v for k, v in result.parameters.items()
+                           if k[1] == ref and k[2] == rate and np.isclose(k[3], mu)}
+
+
+#: Values below this are drawn at it on the parameter figure's log axes (an exact zero has no logarithm).
+_FLOOR = 1e-6
+
+
+def _parameter_figure(result: Any, out: Path, plt: Any) -> Path:
+    """Distance to the ideal over time: ``||Theta - Theta*||`` (MRAC laws) and, on one scale for the
+    three laws, the law's input against the matching input; L1's estimate against the plant's
+    uncertainty, and the uncertainty's size."""
+    from .deploy import ADAPTIVE_LAWS, CASES
+
+    ref, rate, mu, traces = parameter_figure_traces(result)
+    fig, axes = plt.subplots(2, len(CASES), figsize=(11, 7), sharex=True, squeeze=False)
+    for col, case in enumerate(CASES):
+        top, bottom = axes[0, col], axes[1, col]
+        for name in ADAPTIVE_LAWS:
+            tr = traces.get((case, name))
+            if tr is None:
+                continue
+            color, ls = _STYLE[name]
+            if "theta_distance" in tr:
+                top.plot(tr["t"], np.maximum(tr["theta_distance"], _FLOOR), color=color, ls=ls, lw=1.0, label=name)
+            bottom.plot(tr["t"], np.maximum(tr["input_mismatch"], _FLOOR), color=color, ls=ls, lw=0.8,
+                        label=f"{name}: ||u_law - u*||")
+            if "estimate_distance" in tr:
+                bottom.plot(tr["t"], np.maximum(tr["estimate_distance"], _FLOOR), color=color, ls=":", lw=0.8,
+                            label=f"{name}: ||sigmahat - eta*||")
+                bottom.plot(tr["t"], np.maximum(tr["uncertainty"], _FLOOR), color="tab:gray", lw=0.8, alpha=0.7,
+                            label="||eta*|| (the uncertainty)")
+        top.set_yscale("log")
+        bottom.set_yscale("log")
+        top.set_ylabel("||Theta - Theta*||_F")
+        bottom.set_ylabel("input units")
+        top.set_title(f"{case}, mu = {mu:g}")
+        bottom.set_xlabel("time [s]")
+        top.legend(fontsize=7, loc="best")
+        bottom.legend(fontsize=6, loc="best")
+    return _finish(plt, fig, out / "deploy_parameters.png",
+                   f"{ref} reference, {rate}: distance of each adaptive law to the ideal")

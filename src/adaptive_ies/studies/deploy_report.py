@@ -9,6 +9,8 @@ from os import PathLike
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 __all__ = ["deploy_report", "write_deploy"]
 
 #: The paper's numbers (spec section 4), without actuator limits, mu = 1.5: raw MAE of the LQR on the
@@ -95,7 +97,7 @@ def _targets(doc: dict[str, Any]) -> list[str]:
 
 def _sweep_summary(doc: dict[str, Any], ref: str, rate: str) -> list[str]:
     rows = [r for r in doc["sweep"] if r["reference"] == ref and r["rate"] == rate]
-    names = [n for n in ("lqr_perturbed", "mrac", "mrac_protected", "mpc_nominal", "mpc_oracle")
+    names = [n for n in ("lqr_perturbed", "mrac", "mrac_protected", "mrac_cl", "l1", "mpc_nominal", "mpc_oracle")
              if any(r["controller"] == n for r in rows)]
     lines = ["| case | mu | feasible | " + " | ".join(names) + " |", "|---|---|---|" + "---|" * len(names)]
     keys = sorted({(r["case"], r["multiplier"]) for r in rows}, key=lambda k: (k[0] != "no_disturbance", k[1]))
@@ -173,6 +175,13 @@ def _plain_words(doc: dict[str, Any]) -> list[str]:
                    f"the clipped LQR's MAE is {_pair(lqr.get('mae'), 3)}, and at mu = 1.5 even the MPC with the true "
                    f"model has nMAE {_pair(oracle.get('nmae'))}. A feasible fraction below 1 is enough to lose the "
                    "task: the share of feasible samples does not measure how recoverable it is.")
+        l1 = sweep.get(("no_disturbance", "feasible", "1s", mu, "l1"))
+        if l1 and all(v is not None and v < 0.5 for v in l1["nmae"]):
+            l15 = sweep.get(("no_disturbance", "feasible", "1s", 1.5, "l1")) or {}
+            out[-1] += (f" **But the task is recoverable:** `l1` keeps it, nMAE {_pair(l1['nmae'])} at mu = {mu:g} "
+                        f"(and {_pair(l15.get('nmae'))} at mu = 1.5), with its command wound up far beyond the "
+                        "actuators' range (see the L1 section): the loss above is the other controllers', not the "
+                        "task's alone.")
         out.append("")
     m1 = c["no_disturbance"]["paper"]["1s"]["controllers"]["mrac"]
     valve = next(iter(m1["inputs"]))
@@ -191,6 +200,181 @@ def _plain_words(doc: dict[str, Any]) -> list[str]:
     return out
 
 
+#: The adaptive laws the report compares (issue 14): the reference law first.
+LAWS = ("mrac_protected", "mrac_cl", "l1")
+
+
+def _law_points(doc: dict[str, Any]) -> list[tuple[str, str, float]]:
+    """``(case, reference, mu)`` the comparison shows at 1 s: the feasible reference at every sweep
+    point with feasible fraction 1, then mu = 1.5 on both references."""
+    feas = {(r["case"], r["reference"], r["multiplier"]): r["feasible_fraction"] for r in doc["feasibility"]}
+    pts = [(c, "feasible", mu) for (c, ref, mu), f in sorted(feas.items()) if ref == "feasible" and f == 1.0
+           and c != "nominal_plant" and mu != doc["multiplier"]]
+    pts.sort(key=lambda p: (p[0] != "no_disturbance", p[2]))
+    return pts + [(c, ref, doc["multiplier"]) for ref in ("feasible", "paper") for c in ("no_disturbance",
+                                                                                     "matched_disturbance")]
+
+
+def _sweep_index(doc: dict[str, Any]) -> dict[tuple[str, str, str, float, str], dict[str, Any]]:
+    return {(x["case"], x["reference"], x["rate"], x["multiplier"], x["controller"]): x for x in doc["sweep"]}
+
+
+def _travel_ratio(row: dict[str, Any], nom: dict[str, Any] | None) -> str:
+    if nom is None:
+        return "-"
+    return " / ".join(_f(v / nom["travel"][k]) if nom["travel"][k] > 0 else "-" for k, v in row["travel"].items())
+
+
+def _param_cells(p: dict[str, Any] | None) -> tuple[str, str, str]:
+    """``(distance initial -> final, input mismatch mean / final, stack)`` of a ``parameters`` block."""
+    if not p:
+        return "-", "-", "-"
+    if "theta_distance" in p:
+        d = p["theta_distance"]
+        dist = f"Theta: {_f(d['initial'])} -> {_f(d['final'])}"
+    else:
+        d, u = p["estimate_distance"], p["uncertainty"]
+        dist = f"sigmahat: {_f(d['final'])} (eta* {_f(u['final'])})"
+    st = p.get("stack")
+    stack = "-" if st is None else f"rank {st['rank']}/{st['q']} (max {st['max_rank']}), min sv {_f(st['min_sv'])}"
+    return dist, f"{_f(p['input_mismatch']['mean'])} / {_f(p['input_mismatch']['final'])}", stack
+
+
+def _condition_lines(doc: dict[str, Any]) -> list[str]:
+    cond = doc["l1"]["condition"]
+    mus = sorted({p["multiplier"] for p in cond["points"]})
+    lines = [(f"The L1 design condition ({cond['rule']}; sufficient, not necessary) for the study's filter, "
+             f"bandwidth {' / '.join(_f(w) for w in cond['bandwidth_rad_s'])} rad/s: ||G||_L1 = {_f(cond['norm'], 4)}; "
+             "L from the perturbed plant's matrices under the nominal LQR."), "",
+             "| case | " + " | ".join(f"mu = {m:g}" for m in mus) + " |", "|---|" + "---|" * len(mus)]
+    for case in ("no_disturbance", "matched_disturbance"):
+        by = {p["multiplier"]: p for p in cond["points"] if p["case"] == case}
+        lines.append(f"| {case} | " + " | ".join(
+            f"{_f(by[m]['value'])} ({'holds' if by[m]['passed'] else 'fails'})" for m in mus) + " |")
+    return lines
+
+
+def _laws_section(doc: dict[str, Any]) -> list[str]:
+    """Issue 14 item 4: l1 and mrac_cl against mrac_protected, tracking, travel and parameter convergence."""
+    sw = _sweep_index(doc)
+    l1s, cl = doc["l1"]["settings"], doc["concurrent"]
+    out = [(f"`l1`: the nominal LQR augmented by L1, the {l1s['law']} law at T_s = {_f(l1s['sample_period'])} s, a "
+            f"first-order filter of {' / '.join(_f(w) for w in np.atleast_1d(l1s['bandwidth']))} rad/s, no projection "
+            "(the piecewise law has none), at both rates. `mrac_cl`: `mrac_protected`'s law plus concurrent learning "
+            f"(stack {cl['stack_size']}, recording threshold {_f(cl['record_threshold'])}, Gamma_c {_f(cl['gain'])}, "
+            f"Savitzky-Golay window {cl['window']}), at 1 s only (the concurrent term is stiff in continuous time), "
+            "under the same supervisor as `mrac_protected`. Parameter distances: `Theta` is the MRAC laws' "
+            "||Theta - Theta*||_F over every block (Theta* the matching gains); `sigmahat` is L1's "
+            "||sigmahat - eta*|| against the plant's matched uncertainty eta* in input units (its size in brackets); "
+            "`u mismatch` is ||u_law - u*||, the law's input before the actuators against the matching input "
+            "u* = Theta* xi [input units], one scale for the three laws. `final` values are means over the last "
+            "10 % of the run."), "", *_condition_lines(doc), "",
+           ("| case | reference | mu | feasible | law | MAE (kg/s / kW) | nMAE | travel / lqr_nominal | "
+            "parameters: distance | u mismatch (mean / final) | stack | supervised |"),
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for case, ref, mu in _law_points(doc):
+        nom = sw.get((case, ref, "1s", mu, "lqr_nominal"))
+        for law in LAWS:
+            r = sw.get((case, ref, "1s", mu, law))
+            if r is None:
+                continue
+            sup = _f(r.get("supervised"))
+            dist, mism, stack = _param_cells(r.get("parameters"))
+            out.append(f"| {case} | {ref} | {mu:g} | {_pct(r['feasible_fraction'])} | {law} | {_pair(r['mae'], 3)} | "
+                       f"{_pair(r['nmae'])} | "
+                       f"{_travel_ratio(r, nom)} | {dist} | {mism} | {stack} | {sup} |")
+    out += ["", *_laws_plain_words(doc, sw)]
+    return out
+
+
+def _weak_words(ex: dict[str, Any]) -> str:
+    """The remaining error's share along the two least excited directions, and what they mix."""
+    along = np.asarray(ex["final_error_along"], float)
+    total = float(np.sum(along ** 2))
+    share = float(np.sum(along[:2] ** 2)) / total if total > 0 else 0.0
+    lam = ex["gram_eigenvalues"]
+    dirs = "; ".join(" ".join(f"{v:+.2f} {k}" for k, v in w["loadings"].items()) for w in ex["weakest"])
+    return (f"{100 * share:.0f} % of the remaining ||Theta - Theta*||^2 lies along the two least excited directions "
+            f"of the run's regressor (eigenvalues {_f(lam[0])} and {_f(lam[1])} of mean(xi xi^T), against "
+            f"{_f(lam[-1])}; they mix {dirs})")
+
+
+def _distance_words(name: str, d: dict[str, float]) -> str:
+    change = 1.0 - d["final"] / d["initial"] if d["initial"] > 0 else 0.0
+    verdict = ("converges" if d["final"] <= 0.1 * d["initial"] else
+               "moves towards Theta* but does not converge" if change >= 0.05 else "barely moves")
+    return (f"`{name}`'s ||Theta - Theta*|| goes from {_f(d['initial'])} to {_f(d['final'])} (closest "
+            f"{_f(d['min'])}): it {verdict}")
+
+
+def _laws_plain_words(doc: dict[str, Any], sw: dict) -> list[str]:
+    """The comparison's findings in words, every number from ``doc``."""
+    out = []
+    pts = [p for p in _law_points(doc) if p[2] != doc["multiplier"]]
+    for case, ref, mu in pts:
+        rows = {n: sw.get((case, ref, "1s", mu, n)) for n in LAWS}
+        if any(v is None for v in rows.values()) or all(v is None for v in rows["l1"]["nmae"]):
+            continue  # no uncertainty to learn (the nominal plant): nothing to compare
+        nom = sw.get((case, ref, "1s", mu, "lqr_nominal"))
+        parts = [f"`{n}` nMAE {_pair(r['nmae'])}, travel {_travel_ratio(r, nom)}x `lqr_nominal`'s"
+                 for n, r in rows.items()]
+        out.append(f"- **Tracking and travel at {case}, mu = {mu:g}** (feasible reference, 1 s, exact tracking "
+                   "within the limits): " + "; ".join(parts) + ".")
+        p, c, l1 = (rows[n].get("parameters", {}) for n in LAWS)
+        if not (p and c and l1):
+            continue
+        st = c["stack"]
+        gq = doc["protected"]["gamma"] * doc["protected"]["q_lyap"]
+        words = [f"{_distance_words('mrac_protected', p['theta_distance'])} (Gamma Q_lyap = {gq:.3g})",
+                 f"{_distance_words('mrac_cl', c['theta_distance'])}; its stack ends at rank {st['rank']} of "
+                 f"{st['q']} (at most {st['max_rank']} over the run, minimum singular value {_f(st['min_sv'])}), so "
+                 "the concurrent term pins Theta only along the recorded directions, and "
+                 + _weak_words(c["excitation"]) + ": the run does not excite them (no persistent excitation), and "
+                 "a stack can only record what the run contains"]
+        e, u = l1["estimate_distance"]["final"], l1["uncertainty"]["final"]
+        rel = e / u if u > 0 else float("inf")
+        words.append(f"`l1`'s estimate is {_f(e)} from the plant's uncertainty eta* (size {_f(u)}, "
+                     f"{100 * rel:.0f} %)" + (": it follows it" if rel <= 0.1 else ""))
+        words.append(f"on the common scale the inputs are {_f(p['input_mismatch']['final'])} (`mrac_protected`), "
+                     f"{_f(c['input_mismatch']['final'])} (`mrac_cl`) and {_f(l1['input_mismatch']['final'])} "
+                     "(`l1`) from the matching input")
+        out.append(f"- **Parameters at {case}, mu = {mu:g}.** " + "; ".join(words) + ".")
+    m = doc["multiplier"]
+    c15 = sw.get(("no_disturbance", "feasible", "1s", m, "mrac_cl"))
+    if c15 and c15.get("parameters"):
+        outside = c15["parameters"].get("ideal_outside_projection", [])
+        if outside:
+            out.append(f"- **At mu = {m:g} the MRAC laws cannot converge by construction:** Theta* lies outside "
+                       "the projection balls around the nominal gains (" + ", ".join(
+                           f"{o['block']} {_f(o['distance'])} > {_f(o['radius'])}" for o in outside) + ")"
+                       + (", and the supervisor hands the loop to the LQR once the error exceeds its bounds"
+                          if c15.get("supervised") else "") + f" (`mrac_cl` nMAE {_pair(c15['nmae'])}).")
+    lo, hi = np.asarray(doc["actuators"]["lower"], float), np.asarray(doc["actuators"]["upper"], float)
+    explained = False
+    for ref in ("feasible", "paper"):
+        l15 = sw.get(("no_disturbance", ref, "1s", m, "l1"))
+        if not (l15 and l15.get("parameters")):
+            continue
+        lp = l15["parameters"]
+        others = {n: sw[k]["nmae"] for n in ("lqr_perturbed", "mrac_protected", "mrac_cl", "mpc_oracle")
+                  if (k := ("no_disturbance", ref, "1s", m, n)) in sw}
+        wound = bool(np.any(np.asarray(lp["u_law_min"]) < lo - (hi - lo)) or np.any(np.asarray(lp["u_law_max"]) > hi + (hi - lo)))
+        text = (f"- **L1 at mu = {m:g}, {ref} reference (no disturbance):** nMAE {_pair(l15['nmae'])} ("
+                + ", ".join(f"`{n}` {_pair(v)}" for n, v in others.items()) + f"); its estimate is "
+                f"{_f(lp['estimate_distance']['final'])} from the plant's uncertainty (size {_f(lp['uncertainty']['final'])})")
+        if wound:
+            text += (f", and its command spans {_pair(lp['u_law_min'])} to {_pair(lp['u_law_max'])}, far outside the "
+                     "actuators' range, which clip it: the command winds up")
+            if not explained:
+                text += (". The piecewise law has no projection, and where an input is clipped its estimate takes "
+                         "the actuators' deficit u_applied - u_cmd for uncertainty, so the filtered input integrates "
+                         "it; the estimate then measures the windup, not the plant. Deploying it would need an "
+                         "anti-windup (the predictor fed the applied input) or a bound on the estimate")
+                explained = True
+        out.append(text + ".")
+    return out
+
+
 def deploy_report(doc: dict[str, Any], figures: list[Path], path: Path) -> None:
     """Write ``report.md`` for the metrics document ``doc`` and the figure files."""
     d = doc["data"]
@@ -204,10 +388,12 @@ def deploy_report(doc: dict[str, Any], figures: list[Path], path: Path) -> None:
         f"range). Unprotected `mrac`: preset `{doc['preset']['name']}` (clipped). `mrac_protected`: "
         f"{doc['protected']}. MPCs: horizon {doc['mpc']['horizon']} samples, 1 s, hard magnitude and rate limits; "
         f"**at the 1 s rate only** (a sampled-data design), at mu = {', '.join(f'{m:g}' for m in doc['mpc']['multipliers'])}. "
+        "`mrac_cl` (1 s only) and `l1`: see their section below. "
         f"nMAE = MAE / MAE of the clipped `lqr_perturbed` (same case, reference, rate, mu); '-' where that divisor is "
         f"below {doc['nmae_zero_divisor']:g} of the reference's range (an exact tracker)."), "",
         "## In plain words", "", *_plain_words(doc), "",
         "## Targets", "", *_targets(doc), "",
+        "## L1 and concurrent learning against mrac_protected (issue 14)", "", *_laws_section(doc), "",
         "## Feasibility: share of samples whose exact-tracking input is within the limits", "",
         *_feasibility_table(doc), "",
         "## The sweep (nMAE per state, m_dot_bypass / Q_ghx)", "",
