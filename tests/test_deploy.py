@@ -2,7 +2,10 @@
 
 Oracles: MAE computed by hand from the kept trajectories; the actuator limits themselves; the exact
 zero-order-hold stepping of :func:`~adaptive_ies.control.zoh_loop.simulate_zoh` (matrix
-exponentials, no integrator) for the MPC and the PID run through ``simulate_sampled``.
+exponentials, no integrator) for the MPC and the PID run through ``simulate_sampled``; for the
+adaptive laws' parameter measures, the ideal gains, the matching input and the plant's uncertainty
+written again from the GHX matrices and an LQR gain from scipy's Riccati solver, and the L1 norm of
+the design condition by a trapezoid rule over the exact impulse response.
 """
 
 from __future__ import annotations
@@ -20,11 +23,14 @@ from adaptive_ies.models.linear import ghx_model
 from adaptive_ies.models.plant import Plant, perturb
 from adaptive_ies.online.sampled import simulate_sampled
 from adaptive_ies.studies.deploy import (
+    ADAPTIVE_LAWS,
     CASES,
     CONTROLLERS,
     MPC_CONTROLLERS,
     RATES,
     REFERENCES,
+    SAMPLED_ONLY,
+    THETA_LR,
     run_deploy,
 )
 
@@ -47,8 +53,9 @@ def test_metrics_structure(short):
             assert set(doc["cases"][case][ref]) == set(RATES)
             for rate in RATES:
                 ctrls = doc["cases"][case][ref][rate]["controllers"]
-                want = set(CONTROLLERS) if rate == "1s" else set(CONTROLLERS) - set(MPC_CONTROLLERS)
-                assert set(ctrls) == want  # the MPCs run at the 1 s rate only
+                want = set(CONTROLLERS) if rate == "1s" else set(CONTROLLERS) - set(SAMPLED_ONLY)
+                assert set(ctrls) == want  # the MPCs and mrac_cl run at the 1 s rate only
+                assert set(MPC_CONTROLLERS) <= set(SAMPLED_ONLY)
                 for c in ctrls.values():
                     assert PER_RUN <= set(c)
                     assert set(c["inputs"]) == set(names)
@@ -171,3 +178,158 @@ def test_protected_law_with_its_supervisor_stays_bounded_at_one_second_with_faul
     u = prot["trajectory"]["u"]
     assert np.all(u >= act.lower - 1e-12) and np.all(u <= act.upper + 1e-12)
     assert sum(prot["faults_injected"].values()) > 0.15 * exp.n_samples
+
+
+# --------------------------------------------------------------------------------------------
+# l1 and mrac_cl (issue 14, item 4)
+# --------------------------------------------------------------------------------------------
+
+def _independent_case(case, mu):
+    """The perturbed GHX written again from its matrices, the LQR gain from scipy's Riccati solver."""
+    from scipy.linalg import solve_continuous_are
+
+    nom = ghx_model()
+    A_r, B_r, D_r = nom.A, nom.B, nom.D
+    A, B, D = A_r.copy(), B_r.copy(), D_r.copy()
+    A[1, 0] /= mu  # the paper's perturbation: A[1,0]/mu, B[1,:]/mu, D[1]*mu
+    B[1, :] /= mu
+    D[1] *= mu
+    P = solve_continuous_are(A_r, B_r, 10.0 * np.eye(2), 1000.0 * np.eye(2))
+    K = B_r.T @ P / 1000.0
+    theta = THETA_LR * np.eye(2) if case == "matched_disturbance" else np.zeros((2, 2))
+    return A_r, B_r, D_r, A, B, D, K, theta
+
+
+def test_new_laws_have_rows_everywhere_the_issue_asks(short):
+    doc = short.metrics
+    rows = {(r["case"], r["reference"], r["rate"], r["multiplier"], r["controller"]): r for r in doc["sweep"]}
+    for case in CASES:
+        for ref in REFERENCES:
+            for mu in (1.0, 1.5):
+                for rate, names in (("1s", ("l1", "mrac_cl")), ("continuous", ("l1",))):
+                    for name in names:
+                        if ref == "paper" and rate == "1s" and mu != 1.5:  # the paper sweep at 1 s: mu = 1.5 only
+                            assert (case, ref, rate, mu, name) not in rows
+                            continue
+                        r = rows[(case, ref, rate, mu, name)]
+                        assert not r["diverged"] and np.all(np.isfinite(r["mae"]))
+                        p = r["parameters"]
+                        assert np.isfinite(p["input_mismatch"]["final"])
+                        assert ("estimate_distance" in p) == (name == "l1")
+                        assert ("stack" in p) == (name == "mrac_cl")
+                assert (case, ref, "continuous", mu, "mrac_cl") not in rows  # stiff in continuous time
+    # the concurrent law records points: its stack fills on the short run, within its capacity
+    st = doc["cases"]["no_disturbance"]["feasible"]["1s"]["controllers"]["mrac_cl"]["parameters"]["stack"]
+    assert 0 < st["count"] <= doc["concurrent"]["stack_size"] and 1 <= st["rank"] <= st["q"] == 7
+
+
+def test_supervisor_applies_to_mrac_cl_and_not_to_l1(short, monkeypatch):
+    from adaptive_ies.online.supervisor import SupervisorSettings
+    from adaptive_ies.studies import deploy
+
+    # the study's own runs: the supervisor's record is there for mrac_cl at 1 s only
+    block = short.metrics["cases"]["no_disturbance"]["paper"]
+    assert "supervised" in block["1s"]["controllers"]["mrac_cl"]
+    assert "supervised" not in block["1s"]["controllers"]["l1"]
+    assert "supervised" not in block["continuous"]["controllers"]["l1"]
+    # a supervisor far too tight trips at once: from the trip on mrac_cl holds the nominal gains
+    # (its initial estimates) and freezes them, while l1 in its own batch never sees a supervisor
+    monkeypatch.setattr(deploy, "PROTECTED_SUPERVISOR", SupervisorSettings(max_error=(1e-6, 1e-4)))
+    ref = short.references["paper"]
+    act = ghx_actuators()
+    ctls = deploy._case_controllers("no_disturbance", 1.5, deploy.load_preset("tuned"), ["mrac_cl", "l1"], act,
+                                    act.clip(ref.u_ref[0]))
+    for name in ("mrac_cl", "l1"):
+        plant, ctl = ctls[name]
+        run = deploy._simulate([deploy._Run("no_disturbance", "paper", "1s", 1.5, name, plant, ctl)], ref, act,
+                               "1s").runs[0]
+        if name == "l1":
+            assert "supervisor" not in run.extra
+            continue
+        events = run.extra["supervisor"]["events"]
+        assert events
+        k = int(np.searchsorted(run.t, events[0]["t"]))
+        np.testing.assert_array_equal(run.theta[k:], np.broadcast_to(ctl.theta0, run.theta[k:].shape))
+
+
+def test_parameter_traces_equal_an_independent_computation(short):
+    from adaptive_ies.studies.deploy_figures import parameter_figure_traces
+
+    checked = set()
+    for (case, ref_name, rate, mu, name), tr in short.parameters.items():
+        run = short.runs[(case, ref_name, rate, mu, name)]
+        ref = short.references[ref_name]
+        A_r, B_r, D_r, A, B, D, K, theta = _independent_case(case, mu)
+        x, u = run.x, run.u
+        r = ref.x_ref @ K.T + ref.u_ref
+        # the matching input: A x + B u* + D + B_r theta sin x = (A_r - B_r K) x + B_r r + D_r
+        rhs = x @ (A_r - B_r @ K - A).T + r @ B_r.T + D_r - D - np.sin(x) @ (B_r @ theta).T
+        u_star = np.linalg.solve(B, rhs.T).T
+        if name == "l1":
+            u_law = r - x @ K.T + run.extra["l1_filter"]  # the nominal LQR plus the filter's output
+            eta = np.linalg.solve(B_r, (x @ (A - A_r).T + u @ (B - B_r).T + D - D_r).T).T + np.sin(x) @ theta.T
+            np.testing.assert_allclose(tr["estimate_distance"], np.linalg.norm(run.extra["l1_sigma"] - eta, axis=1),
+                                       rtol=1e-8, atol=1e-9)
+            np.testing.assert_allclose(tr["uncertainty"], np.linalg.norm(eta, axis=1), rtol=1e-8, atol=1e-9)
+        else:
+            Bi = np.linalg.inv(B)
+            ideal = np.hstack([Bi @ B_r, -Bi @ B_r @ theta, Bi @ (A_r - B_r @ K - A), -Bi @ (D - D_r)[:, None]])
+            xi = np.hstack([r, np.sin(x), x, np.ones((x.shape[0], 1))])
+            u_law = np.einsum("kaq,kq->ka", run.theta, xi)
+            dist = np.sqrt(((run.theta - ideal) ** 2).sum(axis=(1, 2)))
+            np.testing.assert_allclose(tr["theta_distance"], dist, rtol=1e-8, atol=1e-9)
+        if rate == "1s":  # what the law asked of the actuators, as the loop recorded it
+            np.testing.assert_allclose(u_law, run.extra["u_cmd"], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(tr["input_mismatch"], np.linalg.norm(u_law - u_star, axis=1), rtol=1e-7, atol=1e-8)
+        checked.add(name)
+    assert checked == set(ADAPTIVE_LAWS)
+    # the figure draws these traces; its metrics.json summary is their mean over the last 10 %
+    ref_name, rate, mu, fig = parameter_figure_traces(short)
+    assert (ref_name, rate) == ("feasible", "1s") and {k[1] for k in fig} == set(ADAPTIVE_LAWS)
+    row = next(r for r in short.metrics["sweep"] if (r["case"], r["reference"], r["rate"], r["multiplier"],
+                                                     r["controller"]) == ("matched_disturbance", ref_name, rate, mu, "l1"))
+    tail = fig[("matched_disturbance", "l1")]["estimate_distance"][-8:]  # 10 % of 80 samples
+    assert row["parameters"]["estimate_distance"]["final"] == pytest.approx(tail.mean(), rel=1e-12)
+
+
+def test_l1_condition_in_the_report_matches_an_impulse_response_integral(short):
+    from scipy.linalg import expm
+
+    cond = short.metrics["l1"]["condition"]
+    w = 0.3
+    assert cond["bandwidth_rad_s"] == [w, w] and short.metrics["l1"]["settings"]["law"] == "piecewise"
+    A_r, B_r, _, _, _, _, K, _ = _independent_case("no_disturbance", 1.0)
+    A_m = A_r - B_r @ K
+    # G = (sI - A_m)^-1 B_m (I - C(s)), C = w/(s + w) per input: states [x, chi]
+    Ag = np.block([[A_m, -B_r], [np.zeros((2, 2)), -w * np.eye(2)]])
+    Bg = np.vstack([B_r, w * np.eye(2)])
+    h, T = 0.02, 6000.0
+    E, M = expm(Ag * h), Bg.copy()
+    acc = np.zeros((2, 2))
+    prev = np.abs(M[:2])
+    for _ in range(int(T / h)):
+        M = E @ M
+        cur = np.abs(M[:2])
+        acc += 0.5 * h * (prev + cur)
+        prev = cur
+    norm = acc.sum(axis=1).max()
+    assert cond["norm"] == pytest.approx(norm, rel=2e-3)
+    for p in cond["points"]:
+        _, _, _, A, B, _, _, theta = _independent_case(p["case"], p["multiplier"])
+        th_x = np.linalg.solve(B_r, (A - A_r) - (B - B_r) @ K)
+        L = (np.abs(th_x) + np.abs(theta)).sum(axis=1).max()
+        assert p["lipschitz"] == pytest.approx(L, rel=1e-9, abs=1e-12)
+        assert p["passed"] == (norm * L < 1.0)
+    by = {(p["case"], p["multiplier"]): p["passed"] for p in cond["points"]}
+    assert by[("no_disturbance", 1.0)] and not by[("no_disturbance", 1.5)]
+
+
+def test_report_and_parameter_figure_are_written(short, tmp_path):
+    from adaptive_ies.studies.deploy_report import write_deploy
+
+    files = write_deploy(short, tmp_path / "out")
+    names = {f.name for f in files}
+    assert {"metrics.json", "report.md", "deploy_parameters.png"} <= names
+    text = (tmp_path / "out" / "report.md").read_text()
+    assert "## L1 and concurrent learning against mrac_protected" in text
+    assert "| no_disturbance | feasible | 1.5 |" in text and "| mrac_cl |" in text and "L1 design condition" in text
