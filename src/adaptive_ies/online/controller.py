@@ -59,6 +59,7 @@ from ..simulation.equations import (
     run_constants,
 )
 from ..simulation.laws import COUNT, MIN_SV, RANK
+from ..simulation.simulate import split_l1_states
 from ..simulation.loop import basis_plan
 from .kernel import (
     BAD_X_REF,
@@ -294,11 +295,8 @@ class OnlineController:
         ``extra["l1_*"]``."""
         if not self._l1_size:
             return None
-        n, m = self.n, self.m
-        z = self._S[self._off["l1"] + n:self._off["l1"] + n + self._l1_size]
-        return {"xhat": z[:n].copy(), "theta": z[n:n + m * n].reshape(m, n).copy(),
-                "sigma": z[n + m * n:n + m * n + m].copy(), "sigma_full": z[n + m * n + m:2 * n + m * n + m].copy(),
-                "filter": z[2 * n + m * n + m:].copy()}
+        at = self._off["l1"] + self.n  # after the measured state
+        return split_l1_states(self._S[at:at + self._l1_size], self.n, self.m)
 
     @property
     def faults(self) -> dict[str, int]:

@@ -18,7 +18,7 @@ from .loop import build_loop
 from .results import BatchResult, SimulationResult
 from .signals import as_signal
 
-__all__ = ["check_piecewise_period", "simulate", "simulate_batch"]
+__all__ = ["check_piecewise_period", "simulate", "simulate_batch", "split_l1_states"]
 
 
 def _signals(t: Any, reference: ReferenceTrajectory | None, x_ref: Any, u_ref: Any, w: Any, n: int, m: int, k: int):
@@ -62,12 +62,18 @@ def law_outputs(loop: Any, controller: Controller, ex: np.ndarray | None) -> dic
             out.update(stack_rank=ex[:, 0].copy(), stack_min_sv=ex[:, 1].copy(), stack_count=ex[:, 2].copy())
         c = 3
     if loop.l1_order and controller.l1 is not None:
-        e = ex[:, c:]
-        N = e.shape[0]
-        out.update(l1_xhat=e[:, :n].copy(), l1_theta=e[:, n:n + m * n].reshape(N, m, n).copy(),
-                   l1_sigma=e[:, n + m * n:n + m * n + m].copy(), l1_sigma_full=e[:, n + m * n + m:2 * n + m * n + m].copy(),
-                   l1_filter=e[:, 2 * n + m * n + m:].copy())
+        out.update({f"l1_{k}": v for k, v in split_l1_states(ex[:, c:], n, m).items()})
     return out
+
+
+def split_l1_states(e: np.ndarray, n: int, m: int) -> dict[str, np.ndarray]:
+    """The L1 states ``[xhat; vec(Thetahat); sigmahat; sigmahat_full; filter]`` along the last axis
+    of ``e`` (the layout of :func:`~adaptive_ies.simulation.equations.l1_rhs`), as copies:
+    ``xhat`` (n), ``theta`` (m, n), ``sigma`` (m), ``sigma_full`` (n), ``filter`` (order m)."""
+    lead = e.shape[:-1]
+    return {"xhat": e[..., :n].copy(), "theta": e[..., n:n + m * n].reshape(*lead, m, n).copy(),
+            "sigma": e[..., n + m * n:n + m * n + m].copy(), "sigma_full": e[..., n + m * n + m:2 * n + m * n + m].copy(),
+            "filter": e[..., 2 * n + m * n + m:].copy()}
 
 
 def simulate_batch(
