@@ -1,19 +1,58 @@
 """An independent, straightforward implementation of the closed-loop equations (spec section 4).
 
 Written from the spec with plain numpy and scipy's LSODA, sharing no code with the package's
-simulator, so tests can compare the two.
+simulator, so tests can compare the two. The right-hand side is compiled by numba (its own code,
+not the package's kernels): LSODA at rtol 1e-10 calls it ~270,000 times on the real experiment,
+which took ~30 s per run in CPython.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from scipy.integrate import solve_ivp
+
+
+@njit(cache=True)
+def _closed_loop_rhs(tt, y, t, table, n, m, q, A, B, D, Br, theta_lr, A_m, B_m, d_m, K_r, gamma, P_l, sigma,
+                     explicit_d, cosine):
+    """dy/dt of y = [x; x_m; vec(Theta)] (spec 4.1-4.4), references linear between the samples;
+    the basis is sin(x), or cos(x) when ``cosine``."""
+    k = min(max(np.searchsorted(t, tt, side="right") - 1, 0), t.size - 2)
+    w = min(max((tt - t[k]) / (t[k + 1] - t[k]), 0.0), 1.0)
+    row = (1 - w) * table[k] + w * table[k + 1]
+    xr, ur = row[:n].copy(), row[n:].copy()
+    x, xm = y[:n].copy(), y[n:2 * n].copy()
+    th = y[2 * n:].copy().reshape(m, q)
+    r = K_r @ xr + ur
+    xi = np.empty(q)
+    xi[:m] = r
+    phi = np.cos(x) if cosine else np.sin(x)
+    xi[m:m + n] = phi
+    xi[m + n:m + 2 * n] = x
+    if explicit_d:
+        xi[q - 1] = 1.0
+    u = th @ xi
+    out = np.empty(y.size)
+    out[:n] = A @ x + B @ u + D + Br @ (theta_lr @ phi)
+    out[n:2 * n] = A_m @ xm + B_m @ r + d_m
+    if gamma != 0.0:
+        dth = -gamma * np.outer(Br.T @ P_l @ (x - xm), xi) - sigma * th
+        out[2 * n:] = dth.ravel()
+    else:
+        out[2 * n:] = 0.0
+    return out
 
 
 def oracle_run(A, B, D, Ar, Br, Dr, K, t, x_ref, u_ref, *, theta_lr=None, gamma=0.0, P_l=None,
                sigma=0.0, theta0=None, explicit_d=False, basis=np.sin, rtol=1e-10, atol=1e-12,
                A_m=None, B_m=None, d_m=None, K_r=None):
-    """Simulate LQR (gamma=0) or LQR+MRAC with LSODA; returns t, x, x_r, u at the samples."""
+    """Simulate LQR (gamma=0) or LQR+MRAC with LSODA; returns t, x, x_r, u at the samples.
+
+    ``basis`` is ``np.sin`` (the GHX's) or ``np.cos``.
+    """
+    if basis is not np.sin and basis is not np.cos:
+        raise ValueError("oracle_run: basis must be np.sin or np.cos")
     n, m = B.shape
     theta_lr = np.zeros((m, n)) if theta_lr is None else np.asarray(theta_lr)
     A_m = A_m if A_m is not None else Ar - Br @ K
@@ -42,15 +81,13 @@ def oracle_run(A, B, D, Ar, Br, Dr, K, t, x_ref, u_ref, *, theta_lr=None, gamma=
         xi = np.concatenate([r, basis(x), x] + ([np.ones(1)] if explicit_d else []))
         return x, xm, th, r, xi, th @ xi
 
+    P = np.zeros((n, n)) if P_l is None else P_l
+    args = tuple(np.ascontiguousarray(v, dtype=float) for v in (t, table)) + (n, m, q) + tuple(
+        np.ascontiguousarray(v, dtype=float) for v in (A, B, D, Br, theta_lr, A_m, B_m, d_m, K_r)) + (
+        float(gamma), np.ascontiguousarray(P, dtype=float), float(sigma), bool(explicit_d), basis is np.cos)
+
     def f(tt, y):
-        x, xm, th, r, xi, u = parts(tt, y)
-        dx = A @ x + B @ u + D + Br @ (theta_lr @ basis(x))
-        dxm = A_m @ xm + B_m @ r + d_m
-        if gamma:
-            dth = -gamma * np.outer(Br.T @ P_l @ (x - xm), xi) - sigma * th
-        else:
-            dth = np.zeros((m, q))
-        return np.concatenate([dx, dxm, dth.ravel()])
+        return _closed_loop_rhs(tt, y, *args)
 
     y0 = np.concatenate([x_ref[0], x_ref[0], np.asarray(theta0).ravel()])
     sol = solve_ivp(f, (t[0], t[-1]), y0, method="LSODA", t_eval=t, rtol=rtol, atol=atol)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg as sla
+from numba import njit
 from scipy.integrate import solve_ivp
 
 # ------------------------------------------------------------------------------------------------
@@ -134,6 +135,7 @@ L1_C = np.array([1.0, 0.0])
 L1_THETA = np.array([4.0, -4.6])
 
 
+@njit(cache=True)
 def _proj_oracle(theta, y, theta_max, eps):
     """Projection operator (Hovakimyan & Cao, Appendix B; Pomet & Praly) on the ball of theta_max."""
     f = ((eps + 1.0) * theta @ theta - theta_max ** 2) / (eps * theta_max ** 2)
@@ -141,6 +143,26 @@ def _proj_oracle(theta, y, theta_max, eps):
     if f > 0 and y @ grad > 0:
         return y - grad * (grad @ y) / (grad @ grad) * f
     return y
+
+
+@njit(cache=True)
+def _l1_book_rhs(y, sig, proj, Am, b, P, theta, kg, r, fc, gamma, omega, theta_max, eps):
+    """The book example's closed loop and its reference system (compiled: LSODA calls it ~10^5 times)."""
+    x, xh, th, chi, xr, chir = y[:2].copy(), y[2:4].copy(), y[4:6].copy(), y[6], y[7:9].copy(), y[9]
+    u = chi + (1.0 - fc) * kg * r
+    out = np.empty(10)
+    out[:2] = Am @ x + b * (u + theta @ x)
+    if proj:
+        out[2:4] = Am @ xh + b * (u + th @ x)
+        out[4:6] = gamma * _proj_oracle(th, -((xh - x) @ P @ b) * x, theta_max, eps)
+        out[6] = omega * (fc * kg * r - th @ x - chi)
+    else:
+        out[2:4] = Am @ xh + b * u + sig
+        out[4:6] = 0.0
+        out[6] = omega * (fc * kg * r - b @ sig - chi)
+    out[7:9] = Am @ xr + b * (chir + (1.0 - fc) * kg * r + theta @ xr)
+    out[9] = omega * (fc * kg * r - theta @ xr - chir)
+    return out
 
 
 def l1_book_example(r, *, gamma=1e4, omega=160.0, theta=L1_THETA, theta_max=10.0, eps=0.1, t_end=10.0,
@@ -169,21 +191,12 @@ def l1_book_example(r, *, gamma=1e4, omega=160.0, theta=L1_THETA, theta_max=10.0
 
     fc = 1.0 if filter_command else 0.0  # the command's share through the filter
 
+    proj = law == "projection"
+    consts = (proj, Am, b, P, np.asarray(theta, dtype=float), kg, float(r), fc, float(gamma), float(omega),
+              float(theta_max), float(eps))
+
     def rhs(t, y, sig):
-        x, xh, th, chi, xr, chir = y[:2], y[2:4], y[4:6], y[6], y[7:9], y[9]
-        u = chi + (1.0 - fc) * kg * r
-        dx = Am @ x + b * (u + theta @ x)
-        if law == "projection":
-            dxh = Am @ xh + b * (u + th @ x)
-            dth = gamma * _proj_oracle(th, -((xh - x) @ P @ b) * x, theta_max, eps)
-            dchi = omega * (fc * kg * r - th @ x - chi)
-        else:
-            dxh = Am @ xh + b * u + sig
-            dth = np.zeros(2)
-            dchi = omega * (fc * kg * r - b @ sig - chi)
-        dxr = Am @ xr + b * (chir + (1.0 - fc) * kg * r + theta @ xr)
-        dchir = omega * (fc * kg * r - theta @ xr - chir)
-        return np.concatenate([dx, dxh, dth, [dchi], dxr, [dchir]])
+        return _l1_book_rhs(y, np.zeros(2) if sig is None else sig, *consts)
 
     y0 = np.zeros(10)
     t_out = np.linspace(0.0, t_end, n_out)

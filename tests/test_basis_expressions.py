@@ -65,3 +65,28 @@ def test_unknown_basis_name_and_wrong_state_size():
         named_basis("wavelet", 2)
     with pytest.raises(ValidationError, match="expects states with 2"):
         named_basis("sin", 2)(np.zeros((4, 3)))
+
+
+def test_products_of_states_and_their_absolute_values_are_compiled_and_equal_numpy():
+    """The wing rock's and the polynomial basis's features run in the compiled equations
+    (plan kind MONOMIAL), with numpy's values; anything else stays EXTERNAL (evaluated in Python)."""
+    from adaptive_ies.simulation.equations import EXTERNAL, MONOMIAL, features
+    from adaptive_ies.simulation.loop import basis_plan
+
+    rng = np.random.default_rng(7)
+    x = rng.normal(size=(20, 3)) * 2
+    compiled = ["abs(x0)*x1", "abs(x1) * x1", "x0**3", "x2*x0", "abs(x2)", "x0*x1*x2", "abs(x1)**2"]
+    want = np.column_stack([np.abs(x[:, 0]) * x[:, 1], np.abs(x[:, 1]) * x[:, 1], x[:, 0] ** 3, x[:, 2] * x[:, 0],
+                            np.abs(x[:, 2]), x[:, 0] * x[:, 1] * x[:, 2], np.abs(x[:, 1]) ** 2])
+    for b in (expression_basis(compiled, 3), named_basis("polynomial", 3, degree=3)):
+        plan = basis_plan(b)
+        assert np.all(plan[:, 0] > 0) and MONOMIAL in plan[:, 0]
+        got = np.empty((x.shape[0], b.size))
+        for i in range(x.shape[0]):
+            features(plan, x[i], 0, got[i], 0)
+        np.testing.assert_allclose(got, b(x), rtol=1e-15, atol=0)
+        if b.size == len(compiled):
+            np.testing.assert_allclose(got, want, rtol=1e-15, atol=0)
+    # more than three factors, other functions, t, out-of-range states and 0th powers are left to Python
+    other = expression_basis(["x0**4", "x0*x1*x2*x0", "x0*t", "sin(x0)*x1", "x0**0", "abs(x0)+x1"], 3)
+    assert np.all(basis_plan(other)[:, 0] == EXTERNAL)

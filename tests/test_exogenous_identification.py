@@ -63,9 +63,11 @@ def _runs(n_runs: int, n_samples: int, seed: int, truth: LinearModel = TRUTH, be
         else:
             from scipy.integrate import solve_ivp
 
+            held = u @ truth.B.T + w @ truth.E.T + truth.D  # B u_k + E w_k + D, per held sample
+
             def rhs(tt, x):
                 k = min(int(tt), n_samples - 1)
-                dx = truth.derivative(x, u[k], w[k])
+                dx = truth.A @ x + held[k]
                 dx[1] += bend * x[0] ** 2
                 return dx
 
@@ -196,6 +198,20 @@ def _bilinear_truth():
     return BilinearModel(TRUTH, Aw, Fw, [0.0, 5.0])
 
 
+def _held_rhs(b, run):
+    """dx/dt of the bilinear truth ``b`` with ``u`` and ``w`` held over each second of ``run``: the
+    model at each sample's ``w`` is formed once (``A_k x + B_k u_k + c_k``, ``c_k = E w_k + D``)."""
+    models = [b.at(w) for w in run.w]
+    A = [mk.A for mk in models]
+    Bu = [mk.B @ u for mk, u in zip(models, run.u)]
+    c = [mk.E @ w + mk.D for mk, w in zip(models, run.w)]
+
+    def rhs(tt, x):
+        k = min(int(tt), run.n_samples - 1)
+        return A[k] @ x + Bu[k] + c[k]
+    return rhs
+
+
 def test_bilinear_prediction_matches_lsoda():
     from scipy.integrate import solve_ivp
 
@@ -205,11 +221,7 @@ def test_bilinear_prediction_matches_lsoda():
     run = _runs(1, 800, 11)[0]
     ours = simulate_bilinear(b, [run])[0]
 
-    def rhs(tt, x):
-        k = min(int(tt), run.n_samples - 1)
-        return b.at(run.w[k]).derivative(x, run.u[k], run.w[k])
-
-    ref = solve_ivp(rhs, (0, run.t[-1]), run.x[0], t_eval=run.t, method="LSODA", rtol=1e-10, atol=1e-12,
+    ref = solve_ivp(_held_rhs(b, run), (0, run.t[-1]), run.x[0], t_eval=run.t, method="LSODA", rtol=1e-10, atol=1e-12,
                     max_step=1.0).y.T
     np.testing.assert_allclose(ours, ref, rtol=1e-6, atol=1e-6 * np.abs(ref).max())
 
@@ -223,11 +235,7 @@ def test_bilinear_refinement_recovers_a_known_bilinear_plant():
     b = _bilinear_truth()
     runs = _runs(3, 900, 12)
     for i, run in enumerate(runs):
-        def rhs(tt, x, run=run):
-            k = min(int(tt), run.n_samples - 1)
-            return b.at(run.w[k]).derivative(x, run.u[k], run.w[k])
-
-        x = solve_ivp(rhs, (0, run.t[-1]), run.x[0], t_eval=run.t, method="LSODA", rtol=1e-10, atol=1e-12,
+        x = solve_ivp(_held_rhs(b, run), (0, run.t[-1]), run.x[0], t_eval=run.t, method="LSODA", rtol=1e-10, atol=1e-12,
                       max_step=1.0).y.T
         runs[i] = Experiment(run.t, x, run.u, state_names=run.state_names, input_names=run.input_names,
                              source=run.source, synthetic=True, w=run.w, exogenous_names=W)

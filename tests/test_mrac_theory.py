@@ -47,7 +47,7 @@ def test_lyapunov_function_non_increasing_and_error_decays():
 
 def _scalar_with_constant_disturbance(sigma):
     nominal = LinearModel([[-1.0]], [[1.0]], [0.0])
-    plant = Plant(nominal, nominal, disturbance=lambda t: np.array([1.0]))
+    plant = Plant(LinearModel([[-1.0]], [[1.0]], [1.0]), nominal)  # d = 1, unknown to the nominal model
     tracker = LQRTracker(nominal, 1.0, 1.0)
     settings = MRACSettings(gamma=10.0, q_lyap=1.0, sigma=sigma, use_basis=False, explicit_d=False, initial="nominal")
     ctl = mrac_controller(plant, settings, tracker=tracker)

@@ -25,9 +25,20 @@ from numba import njit
 from ..control.mrac import Controller
 from ..control.zoh_loop import is_uniform, reference_preview
 from ..exceptions import SimulationDivergedError, ValidationError
+from ..models.actuators import actuator_step
 from ..models.data import ReferenceTrajectory
 from ..models.plant import Plant
-from ..simulation.equations import EXTERNAL, O_PHIP, O_U, O_W0, O_WS, W_SIZE, flags, layout
+from ..simulation.equations import (
+    EXTERNAL,
+    O_PHIP,
+    O_U,
+    O_W0,
+    O_WS,
+    PLAN_WIDTH,
+    W_SIZE,
+    flags,
+    layout,
+)
 from ..simulation.kernel import (
     PLANT,
     _compiled_rhs,
@@ -38,7 +49,6 @@ from ..simulation.kernel import (
     first_plant,
     start_step_control,
 )
-from ..models.actuators import actuator_step
 from ..simulation.loop import basis_plan
 from ..simulation.metrics import MetricAccumulator
 from ..simulation.results import BatchResult, SimulationResult
@@ -84,7 +94,7 @@ class PlantStepper:
         n, m, k = self.n, self.m, self.k
         pplan = basis_plan(p0.basis)
         self.basis, self.disturbance = p0.basis, p0.disturbance
-        none = np.zeros((0, 2), dtype=np.int64)
+        none = np.zeros((0, PLAN_WIDTH), dtype=np.int64)
         self._P = [(p.model.A, p.model.B, p.model.E, p.model.D, p.nominal.B @ p.theta_nl, np.zeros((n, n)),
                     np.zeros((m, n)), np.zeros(1), 0.0, none, pplan) for p in plants]
         self._Br = [p.nominal.B for p in plants]

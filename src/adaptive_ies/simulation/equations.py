@@ -20,8 +20,10 @@ compiled by numba (``cache=True``); the test oracle (``tests/oracle.py``) is wri
 Matrices are per run (``A (n, n)``), ``Theta`` flat row-major ``(m q)``; vectors are read and
 written at offsets into larger arrays (the state ``z``, the work vector ``W``, see :func:`layout`).
 A basis is a *plan*, an
-int array ``(p, 2)`` of ``(kind, state index)`` per feature (kinds below); a feature of kind
-``EXTERNAL`` is evaluated by the caller (expression bases) and left untouched here.
+int array ``(p, 4)`` per feature: ``(kind, state index, 0, 0)``, or for a ``MONOMIAL`` ``(kind, f1, f2,
+f3)``, the product of up to three factors, each coded ``i + 1`` for ``x_i``, ``-(i + 1)`` for ``|x_i|``
+and 0 for none (kinds below); a feature of kind ``EXTERNAL`` is evaluated by the caller (other
+expressions) and left untouched here.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from ..control.projection import projection_block
 from ..models.actuators import lag_rate
 
 __all__ = [
-    "SIN", "COS", "IDENTITY", "CONSTANT", "EXTERNAL", "ACC_SIZE", "layout", "flags", "features", "regressor",
+    "SIN", "COS", "IDENTITY", "CONSTANT", "MONOMIAL", "EXTERNAL", "PLAN_WIDTH", "ACC_SIZE", "layout", "flags", "features", "regressor",
     "control_input", "plant_rhs", "command", "forcing", "reference_rhs", "gain_error", "adaptation_rhs",
     "loop_rhs", "accumulate", "acc_layout", "actuator_limits", "crm_term", "adaptation_error", "dead_zone_scale",
     "leak_rate", "project_blocks", "block_width", "kd_input", "pb_error", "gd_du", "augmented_rhs", "aug_size",
@@ -44,8 +46,9 @@ __all__ = [
     "concurrent_rhs", "nominal_integral_rhs", "l1_input", "l1_rhs", "l1_size", "cl_dynamic_size",
 ]
 
-# feature kinds of a basis plan
-SIN, COS, IDENTITY, CONSTANT, EXTERNAL = 1, 2, 3, 4, -1
+# feature kinds of a basis plan, and its columns
+SIN, COS, IDENTITY, CONSTANT, MONOMIAL, EXTERNAL = 1, 2, 3, 4, 5, -1
+PLAN_WIDTH = 4
 
 # Plain compiled functions, not inlined by numba: LLVM inlines them into the compiled drivers,
 # where the layout is a constant (see kernel.compiled_driver), and numba compiles each only once
@@ -184,6 +187,15 @@ def features(plan, z, zo, out, o0):
             out[o0 + c] = z[zo + plan[c, 1]]
         elif kind == CONSTANT:
             out[o0 + c] = 1.0
+        elif kind == MONOMIAL:  # x_i, |x_i| factors, left to right as numpy evaluates the expression
+            v = 1.0
+            for f in range(1, PLAN_WIDTH):
+                code = plan[c, f]
+                if code > 0:
+                    v *= z[zo + code - 1]
+                elif code < 0:
+                    v *= abs(z[zo - code - 1])
+            out[o0 + c] = v
 
 
 @jit

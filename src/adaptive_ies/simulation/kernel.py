@@ -32,10 +32,16 @@ import numpy as np
 from numba import njit
 from numba.extending import is_jitted
 
+from .deferred import deferred_jit, driver_jit, load_cached
 from .equations import (
+    CL,
+    CLIP,
+    CRM,
     EXTERNAL,
     HAS_NL,
     K_,
+    L1,
+    LAG,
     M_,
     N_,
     O_F0,
@@ -49,18 +55,14 @@ from .equations import (
     O_TG,
     O_U,
     O_UC,
-    O_X0,
-    O_XC,
-    O_XS,
-    CLIP,
-    CL,
-    CRM,
-    L1,
-    LAG,
     O_W,
     O_W0,
     O_WS,
+    O_X0,
+    O_XC,
     O_XI,
+    O_XS,
+    PLAN_WIDTH,
     W_SIZE,
     accumulate,
     actuator_limits,
@@ -77,7 +79,6 @@ from .equations import (
     reference_rhs,
     regressor,
 )
-from .deferred import deferred_jit, driver_jit, load_cached
 from .laws import law_sample
 
 __all__ = ["LOOP", "PLANT", "REFERENCE", "L1_STATES", "OK", "BOUND", "TINY_STEP", "TOO_MANY_STEPS",
@@ -559,8 +560,8 @@ def _compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], 
     # zeros), and the flags are constants: branches on run-time flags cost 4x in the innermost
     # loop (measured)
     Fc = flags(adaptive=True, has_d=False, **f)
-    plan_c = np.array(plans[0], dtype=np.int64).reshape(-1, 2)
-    pplan_c = np.array(plans[1], dtype=np.int64).reshape(-1, 2)
+    plan_c = np.array(plans[0], dtype=np.int64).reshape(-1, PLAN_WIDTH)
+    pplan_c = np.array(plans[1], dtype=np.int64).reshape(-1, PLAN_WIDTH)
 
     def run_one(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_steps, span, target_is_ref, acc, status,
                 keep, outs, Brd, lim, work):

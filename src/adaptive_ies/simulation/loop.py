@@ -24,33 +24,63 @@ from ..control.mrac import Controller
 from ..exceptions import ValidationError
 from ..models.basis import Basis
 from ..models.plant import Plant
-from .equations import CONSTANT, COS, EXTERNAL, IDENTITY, SIN, aug_size, l1_size
+from .equations import CONSTANT, COS, EXTERNAL, IDENTITY, MONOMIAL, PLAN_WIDTH, SIN, aug_size, l1_size
 from .signals import Signal
 
 __all__ = ["Loop", "build_loop", "basis_plan"]
 
 _SIMPLE_FEATURE = re.compile(r"^(sin|cos)\(x(\d+)\)$|^x(\d+)$|^1$")
+_FACTOR = re.compile(r"abs\(x(\d+)\)(?:\*\*(\d+))?|x(\d+)(?:\*\*(\d+))?")
+
+
+def _monomial(name: str, n_states: int) -> list[int] | None:
+    """The factor codes of a product of at most three ``x_i`` and ``abs(x_i)`` (powers written out),
+    e.g. ``abs(x0)*x1`` -> [-1, 2], ``x0**3`` -> [1, 1, 1]; None for anything else."""
+    s, pos, codes = name.replace(" ", ""), 0, []
+    while True:
+        mt = _FACTOR.match(s, pos)
+        if mt is None:
+            return None
+        absolute = mt.group(1) is not None
+        i, power = int(mt.group(1) or mt.group(3)), int(mt.group(2) or mt.group(4) or 1)
+        if i >= n_states or power < 1:
+            return None
+        codes += [-(i + 1) if absolute else i + 1] * power
+        pos = mt.end()
+        if pos == len(s):
+            break
+        if s[pos] != "*":
+            return None
+        pos += 1
+    return codes if len(codes) <= PLAN_WIDTH - 1 else None
 
 
 def basis_plan(basis: Basis) -> np.ndarray:
-    """``(kind, state index)`` per feature of ``basis``, shape (p, 2): compiled kinds where the name says one.
+    """The compiled form of each feature of ``basis``, shape (p, 4) (see :mod:`~adaptive_ies.simulation.equations`).
 
-    ``sin(x3)``, ``cos(x3)``, ``x3`` and ``1`` are evaluated by the compiled equations; any other
-    feature is ``EXTERNAL`` (evaluated in Python, see :class:`~adaptive_ies.simulation.kernel.Hooks`).
+    ``sin(x3)``, ``cos(x3)``, ``x3``, ``1`` and products of up to three ``x_i`` or ``abs(x_i)``
+    (``x0*x1``, ``abs(x0)*x1``, ``x0**3``: the polynomial basis and the wing rock's) are
+    evaluated by the compiled equations; any other feature is ``EXTERNAL`` (evaluated in Python,
+    see :class:`~adaptive_ies.simulation.kernel.Hooks`).
     """
-    plan = np.zeros((basis.size, 2), dtype=np.int64)
+    plan = np.zeros((basis.size, PLAN_WIDTH), dtype=np.int64)
     for c, name in enumerate(basis.names):
         mt = _SIMPLE_FEATURE.match(name)
         if mt is None:
-            plan[c] = (EXTERNAL, 0)
-        elif mt.group(1):
-            plan[c] = (SIN if mt.group(1) == "sin" else COS, int(mt.group(2)))
+            codes = _monomial(name, basis.n_states)
+            if codes is None:
+                plan[c, 0] = EXTERNAL
+            else:
+                plan[c, :len(codes) + 1] = [MONOMIAL, *codes]
+            continue
+        if mt.group(1):
+            plan[c, :2] = (SIN if mt.group(1) == "sin" else COS, int(mt.group(2)))
         elif mt.group(3):
-            plan[c] = (IDENTITY, int(mt.group(3)))
+            plan[c, :2] = (IDENTITY, int(mt.group(3)))
         else:
-            plan[c] = (CONSTANT, 0)
+            plan[c, 0] = CONSTANT
         if plan[c, 1] >= basis.n_states:
-            plan[c] = (EXTERNAL, 0)
+            plan[c] = (EXTERNAL, 0, 0, 0)
     return plan
 
 
