@@ -22,7 +22,8 @@ applied one (``"hold"``) or the nominal LQR law on the last good measurement (``
 while faulted the input moves at most ``rate_limit * dt`` per call, and after the fault the gap to the
 adaptive command closes at that rate.
 
-The per-call arithmetic is :func:`adaptive_ies.online.kernel.step_core`, compiled by numba over
+The per-call arithmetic is :func:`adaptive_ies.online.kernel.step_core` (called through
+:func:`~adaptive_ies.online.kernel.step_packed`), compiled by numba over
 the loop's shared equations (:mod:`adaptive_ies.simulation.equations`); the reference model is
 integrated between the calls by the simulator's DOPRI5 at a tight tolerance (``rtol``), which agrees
 with the exact solution to about ``rtol``. This module checks the inputs and keeps the checkpoint
@@ -72,10 +73,11 @@ from .kernel import (
     STEPS,
     T_MEAS,
     T,
+    pack_buffers,
     pack_constants,
     scratch_size,
     state_offsets,
-    step_core,
+    step_packed,
 )
 from .supervisor import SupervisorRecord, SupervisorSettings
 from .state import (
@@ -223,7 +225,6 @@ class OnlineController:
             x_r0=x0, rtol=float(rtol), K_r=ref.K_r, G=controller.G, mask=self._mask, lower=lo, upper=hi,
             A_m=ref.A_m, B_m=ref.B_m, d_m=ref.d_m, E_m=ref.E_m, cl=self._cl_size, l1=self._l1_size)
         self._off = state_offsets(n, m, q, k, cl=self._cl_size, l1=self._l1_size)
-        self._kernel = step_core
         self._I = layout(n, m, p, 1, k, cl=cl_sizes, l1=l1_order)
         # the added laws' blocks: the nominal model's rate in a scratch row (Z_CL = 0); the L1
         # states after the measured state in their own vector (Z_L1 = n, see online.kernel)
@@ -257,6 +258,10 @@ class OnlineController:
         self._phi = np.zeros(p)
         self._none_x = np.zeros(n)
         self._no_w = np.zeros(k)
+        # one float and one int buffer for the kernel, the arrays above as views into them
+        self._B, self._J, views = pack_buffers(np.zeros(self._off["size"]), self._C, self._W, self._phi, self._out,
+                                               self._I, self._F, self._plan)
+        self._S, self._C, self._W, self._phi, self._out, self._I, self._F, self._plan = views
         self._set_state(ControllerState(theta=np.asarray(controller.theta0, dtype=float).reshape(-1).tolist()))
 
     # ------------------------------------------------------------------ read-only views
@@ -381,15 +386,13 @@ class OnlineController:
                 raise ValidationError(f"w: contains a non-finite value ({list(wv)}); give finite numbers")
         else:
             wv = self._no_w
-        phi = self._phi
         if self._basis is not None and has_x and all(map(math.isfinite, xv)):
-            phi = np.array(_float_list("phi(x)", self._basis(np.array(xv, dtype=float)[None, :], t)[0], len(phi)))
+            self._phi[:] = _float_list("phi(x)", self._basis(np.array(xv, dtype=float)[None, :], t)[0], self._phi.size)
         has_ua = u_applied is not None
         ua = self._input("u_applied", u_applied, self.m) if has_ua else self._no_u
         if has_ua and not np.all(np.isfinite(ua)):
             raise ValidationError(f"u_applied: contains a non-finite value ({list(ua)}); give finite numbers")
-        code = self._kernel(S, self._C, self._I, self._F, self._W, self._plan, t, xv, has_x, xr, ur, wv, tm, has_tm,
-                            phi, ua, has_ua, self._out)
+        code = step_packed(self._B, self._J, t, xv, has_x, xr, ur, wv, tm, has_tm, ua, has_ua)
         if code:
             name, value = ("x_ref", x_ref) if code == BAD_X_REF else ("u_ref", u_ref)
             raise ValidationError(f"{name}: contains a non-finite value ({list(np.ravel(value))}); give finite numbers")
@@ -464,7 +467,7 @@ class OnlineController:
                              ("e_d", st.e_d), ("k_d", st.k_d), ("cl_s", st.cl_s), ("cl", st.cl), ("l1", st.l1)):
             if values:
                 S[off[name]:off[name] + len(values)] = values
-        self._S = np.array(S, dtype=float)
+        self._S[:] = S  # in place: the kernel's buffer holds it
 
     def state_dict(self) -> dict[str, Any]:
         """The controller's dynamic state and sizes, JSON-ready with exact floats (``float.hex``).

@@ -101,6 +101,7 @@ from ..simulation.equations import (
     O_W0,
     O_WS,
     O_XI,
+    PLAN_WIDTH,
     W_SIZE,
     adaptation_error,
     block_width,
@@ -118,7 +119,16 @@ from ..simulation.equations import (
     project_blocks,
     regressor,
 )
-from ..simulation.kernel import dopri5_l1, dopri5_reference, first_l1, first_reference, start_step_control
+from ..simulation.deferred import driver_jit
+from ..simulation.kernel import (
+    _layers,
+    _rebind,
+    dopri5_l1,
+    dopri5_reference,
+    first_l1,
+    first_reference,
+    start_step_control,
+)
 from ..simulation.laws import RING_COUNT, cl_flow, cl_sample, l1_sample
 
 # scalar slots of S
@@ -134,6 +144,26 @@ MODE_OK, MODE_FAULT, MODE_RECOVER = 0.0, 1.0, 2.0
 MISSING, NONFINITE, STALE, OUT_OF_RANGE = 0, 1, 2, 3
 # return codes of step_core
 OK, BAD_X_REF, BAD_U_REF = 0, 1, 2
+# the head of step_packed's int buffer: where S, C, W, phi_in and out end in the float buffer
+# (S starts at 0), and where I, F and the plan end in the int buffer (I starts at PACK_HEAD)
+PACK_HEAD = 8
+
+
+def pack_buffers(S: np.ndarray, C: np.ndarray, W: np.ndarray, phi: np.ndarray, out: np.ndarray, I: np.ndarray,
+                 F: np.ndarray, plan: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+    """The float buffer ``[S | C | W | phi_in | out]`` and the int buffer ``[head | I | F | plan]`` of
+    :func:`step_packed`, and views ``(S, C, W, phi_in, out, I, F, plan)`` into them (write through
+    the views: the kernel reads the buffers)."""
+    floats = (S, C, W, phi, out)
+    ends = np.cumsum([a.size for a in floats])
+    iends = PACK_HEAD + np.cumsum([I.size, F.size, plan.size])
+    B = np.concatenate([np.asarray(a, dtype=np.float64) for a in floats])
+    J = np.concatenate([np.concatenate([ends, iends]).astype(np.int64),
+                        np.asarray(I, np.int64), np.asarray(F, np.int64), np.asarray(plan, np.int64).ravel()])
+    starts = np.concatenate([[0], ends[:-1]])
+    views = tuple(B[a:b] for a, b in zip(starts, ends))
+    iviews = (J[PACK_HEAD:iends[0]], J[iends[0]:iends[1]], J[iends[1]:iends[2]].reshape(-1, PLAN_WIDTH))
+    return B, J, views + iviews
 
 
 def _starts(names: tuple[str, ...], sizes: tuple[int, ...], at: int) -> dict[str, int]:
@@ -584,3 +614,23 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
     S[STEPS] += 1.0
     return OK
 
+
+
+
+def _packed(B, J, t, x, has_x, x_ref, u_ref, w_now, t_meas, has_t_meas, u_app, has_u_app):
+    """:func:`step_core` over the buffers of :func:`pack_buffers`: 7 arrays where it takes 13
+    (numba's dispatch checks each argument's type on every call, ~0.1-0.2 us an array)."""
+    S, C, W, phi_in, out = B[:J[0]], B[J[0]:J[1]], B[J[1]:J[2]], B[J[2]:J[3]], B[J[3]:J[4]]
+    I, F = J[PACK_HEAD:J[5]], J[J[5]:J[6]]
+    plan = J[J[6]:J[7]].reshape(-1, PLAN_WIDTH)
+    return step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has_t_meas, phi_in, u_app,
+                     has_u_app, out)
+
+
+# The call compiled as the simulator's drivers are (simulation.deferred): step_core and everything it
+# calls as IR-only layers (shared with the drivers where the same), optimised once here. Finalising
+# each function on its own, as plain numba does, optimised the tree again at every level: 50 s
+# for the first step on the 2-core machine (measured).
+step_packed = _rebind(_packed, step_core=_layers(step_core, {}, "online", {})[0])
+step_packed.__name__ = step_packed.__qualname__ = "step_packed"
+step_packed = driver_jit(cache=True, no_cfunc_wrapper=True)(step_packed)

@@ -30,6 +30,8 @@ from numba import njit
 
 __all__ = ["ENABLED", "deferred_jit", "driver_jit", "load_cached"]
 
+#: The mangled-name prefix of numba's own compiled helpers.
+_NUMBA_HELPERS = "_ZN5numba"
 _OPTIONS: dict[str, Any] = {"cache": True, "forceinline": True, "no_cfunc_wrapper": True, "no_cpython_wrapper": True}
 
 
@@ -79,10 +81,13 @@ def _build() -> tuple[Any, Any]:
             return _NoEnvCodegen(self._codegen)
 
         def serialize_using_object_code(self) -> tuple[str, str, bytes]:
-            # the IR for callers to inline; available_externally: loading it emits no code
+            # the IR for callers to inline; available_externally: loading it emits no code. Not
+            # numba's own helpers (e.g. reshape's, compiled in-process only when missing from every
+            # cache): a driver compiled in a process that loaded this would keep a call to one and
+            # no body for it ("not linked properly")
             mod = self._get_module_for_linking().clone()
             for fn in mod.functions:
-                if not fn.is_declaration:
+                if not fn.is_declaration and not fn.name.startswith(_NUMBA_HELPERS):
                     fn.linkage = ll.Linkage.available_externally
             return (self.name, "bitcode", mod.as_bitcode())
 
