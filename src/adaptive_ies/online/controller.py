@@ -245,7 +245,6 @@ class OnlineController:
         self._F = flags(adaptive=controller.adaptive, leaky=self._sigma != 0.0, emod=on("has_e_mod"),
                         deadzone=on("has_dead_zone"), proj=on("has_projection"), crm=on("has_crm"),
                         aug=on("augmented"), cl=cl is not None, l1=l1d is not None)
-        self._no_u = np.zeros(m)
         if supervisor is not None and not isinstance(supervisor, SupervisorSettings):
             raise ValidationError(f"supervisor: expected SupervisorSettings, got {type(supervisor).__name__}")
         self._sup = None if supervisor is None else supervisor.resolved(n)
@@ -257,11 +256,11 @@ class OnlineController:
         self._out = np.zeros(m)
         self._phi = np.zeros(p)
         self._none_x = np.zeros(n)
-        self._no_w = np.zeros(k)
         # one float and one int buffer for the kernel, the arrays above as views into them
-        self._B, self._J, views = pack_buffers(np.zeros(self._off["size"]), self._C, self._W, self._phi, self._out,
-                                               self._I, self._F, self._plan)
-        self._S, self._C, self._W, self._phi, self._out, self._I, self._F, self._plan = views
+        self._B, self._J, views = pack_buffers(
+            (np.zeros(self._off["size"]), self._C, self._W, self._phi, self._out, np.zeros(k), np.zeros(m)),
+            (self._I, self._F, self._plan))
+        self._S, self._C, self._W, self._phi, self._out, self._w, self._ua, self._I, self._F, self._plan = views
         self._set_state(ControllerState(theta=np.asarray(controller.theta0, dtype=float).reshape(-1).tolist()))
 
     # ------------------------------------------------------------------ read-only views
@@ -321,9 +320,10 @@ class OnlineController:
     # ------------------------------------------------------------------ the loop
     def _input(self, name: str, value: Any, size: int) -> Any:
         """``value`` as the kernel's vector type (ValidationError on the wrong size or type)."""
-        if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (size,):
-            if value.flags.c_contiguous:  # else numba would compile another specialisation mid-loop
-                return value
+        # float64, contiguous (else numba would compile another specialisation mid-loop); the
+        # cheapest checks first: this runs three times a call
+        if type(value) is np.ndarray and value.dtype is _F64 and value.strides == (8,) and value.shape == (size,):
+            return value
         return np.array(_float_list(name, value, size))
 
     def step(self, t: float, x: Any, x_ref: Any, u_ref: Any, *, t_meas: float | None = None,
@@ -384,15 +384,16 @@ class OnlineController:
             wv = self._input("w", w, self.k)
             if not np.all(np.isfinite(wv)):
                 raise ValidationError(f"w: contains a non-finite value ({list(wv)}); give finite numbers")
-        else:
-            wv = self._no_w
+            self._w[:] = wv
         if self._basis is not None and has_x and all(map(math.isfinite, xv)):
             self._phi[:] = _float_list("phi(x)", self._basis(np.array(xv, dtype=float)[None, :], t)[0], self._phi.size)
         has_ua = u_applied is not None
-        ua = self._input("u_applied", u_applied, self.m) if has_ua else self._no_u
-        if has_ua and not np.all(np.isfinite(ua)):
-            raise ValidationError(f"u_applied: contains a non-finite value ({list(ua)}); give finite numbers")
-        code = step_packed(self._B, self._J, t, xv, has_x, xr, ur, wv, tm, has_tm, ua, has_ua)
+        if has_ua:
+            ua = self._input("u_applied", u_applied, self.m)
+            if not np.all(np.isfinite(ua)):
+                raise ValidationError(f"u_applied: contains a non-finite value ({list(ua)}); give finite numbers")
+            self._ua[:] = ua
+        code = step_packed(self._B, self._J, t, xv, has_x, xr, ur, tm, has_tm, has_ua)
         if code:
             name, value = ("x_ref", x_ref) if code == BAD_X_REF else ("u_ref", u_ref)
             raise ValidationError(f"{name}: contains a non-finite value ({list(np.ravel(value))}); give finite numbers")
@@ -519,6 +520,9 @@ class OnlineController:
         ctl = cls(controller, faults, engine=engine)
         ctl.load_state_dict(doc)
         return ctl
+
+
+_F64 = np.dtype(np.float64)
 
 
 def _float_list(name: str, value: Any, size: int) -> list[float]:

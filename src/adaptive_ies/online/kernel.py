@@ -144,26 +144,23 @@ MODE_OK, MODE_FAULT, MODE_RECOVER = 0.0, 1.0, 2.0
 MISSING, NONFINITE, STALE, OUT_OF_RANGE = 0, 1, 2, 3
 # return codes of step_core
 OK, BAD_X_REF, BAD_U_REF = 0, 1, 2
-# the head of step_packed's int buffer: where S, C, W, phi_in and out end in the float buffer
-# (S starts at 0), and where I, F and the plan end in the int buffer (I starts at PACK_HEAD)
-PACK_HEAD = 8
+# the head of step_packed's int buffer: where S, C, W, phi_in, out, w and u_app end in the float
+# buffer (S starts at 0), and where I, F and the plan end in the int buffer (I starts at PACK_HEAD)
+PACK_HEAD = 10
 
 
-def pack_buffers(S: np.ndarray, C: np.ndarray, W: np.ndarray, phi: np.ndarray, out: np.ndarray, I: np.ndarray,
-                 F: np.ndarray, plan: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
-    """The float buffer ``[S | C | W | phi_in | out]`` and the int buffer ``[head | I | F | plan]`` of
-    :func:`step_packed`, and views ``(S, C, W, phi_in, out, I, F, plan)`` into them (write through
-    the views: the kernel reads the buffers)."""
-    floats = (S, C, W, phi, out)
+def pack_buffers(floats: tuple[np.ndarray, ...], ints: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+    """The float buffer ``[S | C | W | phi_in | out | w | u_app]`` and the int buffer ``[head | I | F
+    | plan]`` of :func:`step_packed` from ``floats`` (those seven) and ``ints`` (``I, F, plan``), and
+    views of the ten into the buffers (write through them: the kernel reads the buffers)."""
     ends = np.cumsum([a.size for a in floats])
-    iends = PACK_HEAD + np.cumsum([I.size, F.size, plan.size])
-    B = np.concatenate([np.asarray(a, dtype=np.float64) for a in floats])
-    J = np.concatenate([np.concatenate([ends, iends]).astype(np.int64),
-                        np.asarray(I, np.int64), np.asarray(F, np.int64), np.asarray(plan, np.int64).ravel()])
-    starts = np.concatenate([[0], ends[:-1]])
-    views = tuple(B[a:b] for a, b in zip(starts, ends))
-    iviews = (J[PACK_HEAD:iends[0]], J[iends[0]:iends[1]], J[iends[1]:iends[2]].reshape(-1, PLAN_WIDTH))
-    return B, J, views + iviews
+    iends = PACK_HEAD + np.cumsum([a.size for a in ints])
+    B = np.concatenate([np.asarray(a, dtype=np.float64).ravel() for a in floats])
+    J = np.concatenate([ends, iends] + [np.asarray(a, np.int64).ravel() for a in ints]).astype(np.int64)
+    starts, istarts = np.concatenate([[0], ends[:-1]]), np.concatenate([[PACK_HEAD], iends[:-1]])
+    views = [B[a:b] for a, b in zip(starts, ends)] + [J[a:b] for a, b in zip(istarts, iends)]
+    views[-1] = views[-1].reshape(-1, PLAN_WIDTH)
+    return B, J, tuple(views)
 
 
 def _starts(names: tuple[str, ...], sizes: tuple[int, ...], at: int) -> dict[str, int]:
@@ -617,12 +614,13 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
 
 
 
-def _packed(B, J, t, x, has_x, x_ref, u_ref, w_now, t_meas, has_t_meas, u_app, has_u_app):
-    """:func:`step_core` over the buffers of :func:`pack_buffers`: 7 arrays where it takes 13
+def _packed(B, J, t, x, has_x, x_ref, u_ref, t_meas, has_t_meas, has_u_app):
+    """:func:`step_core` over the buffers of :func:`pack_buffers`: 5 arrays where it takes 13
     (numba's dispatch checks each argument's type on every call, ~0.1-0.2 us an array)."""
     S, C, W, phi_in, out = B[:J[0]], B[J[0]:J[1]], B[J[1]:J[2]], B[J[2]:J[3]], B[J[3]:J[4]]
-    I, F = J[PACK_HEAD:J[5]], J[J[5]:J[6]]
-    plan = J[J[6]:J[7]].reshape(-1, PLAN_WIDTH)
+    w_now, u_app = B[J[4]:J[5]], B[J[5]:J[6]]
+    I, F = J[PACK_HEAD:J[7]], J[J[7]:J[8]]
+    plan = J[J[8]:J[9]].reshape(-1, PLAN_WIDTH)
     return step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has_t_meas, phi_in, u_app,
                      has_u_app, out)
 
