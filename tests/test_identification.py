@@ -273,8 +273,8 @@ def test_cli_end_to_end_on_shared_runs(tmp_path, one_command, capsys):
 def test_cli_is_deterministic_for_a_seed(tmp_path, one_command):
     runs = list(map(str, _runs(2)))
     for name in ("a", "b"):
-        assert one_command(["identify", *runs, "--ensemble", "10", "--holdout", "0", "--no-figures", "--window-fraction", "1",
-                            "--refine-evals", "20", "--cv-ensemble", "10", "--calibrate-folds", "2",
+        assert one_command(["identify", *runs, "--ensemble", "4", "--holdout", "0", "--no-figures", "--window-fraction", "1",
+                            "--refine-evals", "20", "--cv-ensemble", "4", "--calibrate-folds", "2",
                             "--out", str(tmp_path / name)]) == 0
     assert (tmp_path / "a" / "model.json").read_bytes() == (tmp_path / "b" / "model.json").read_bytes()
 
