@@ -189,6 +189,37 @@ def test_stale_and_backwards_time():
         ctl.step(12.0, [1.0, 2.0, 3.0], xr, ur)
 
 
+def test_any_vector_form_gives_the_same_input_and_compiles_nothing_new():
+    """Lists, tuples, strided and read-only arrays take the checked path; float64 vectors go
+    straight to the kernel, which checks their sizes. Every form gives the same input, bit for bit,
+    with the step's one compiled signature."""
+    from adaptive_ies.online.kernel import step_packed
+
+    xr, ur = np.array([0.5, 20.0]), np.array([0.5, 0.7])
+    xs = [np.array([0.5, 20.0]) + np.array([0.01, 1.0]) * k for k in range(6)]
+    forms = [lambda v: v, lambda v: list(v), lambda v: tuple(float(a) for a in v),
+             lambda v: np.repeat(np.asarray(v, dtype=float), 2)[::2], _readonly]
+    ref_ctl, outs = _ghx_online(FaultSettings())[1], []
+    for k, x in enumerate(xs):
+        outs.append(ref_ctl.step(float(k), x, xr, ur))
+    for form in forms:
+        ctl = _ghx_online(FaultSettings())[1]
+        for k, x in enumerate(xs):
+            np.testing.assert_array_equal(ctl.step(float(k), form(x), form(xr), form(ur)), outs[k])
+    assert len(step_packed.signatures) == 1
+    with pytest.raises(ValidationError, match="u_ref: expected 2 entries"):
+        ctl.step(10.0, xr, xr, np.zeros(3))
+    with pytest.raises(ValidationError, match="x: expected 2 entries"):
+        ctl.step(10.0, np.zeros(1), xr, ur)
+    assert ctl.steps == len(xs)  # the refused calls changed nothing
+
+
+def _readonly(v):
+    out = np.array(v, dtype=float)
+    out.flags.writeable = False
+    return out
+
+
 def test_irregular_sampling_matches_exact_reference_model():
     # LQR only (no adaptation): x_r must be the exact solution with r linear between calls
     study = ghx_case("no_disturbance", 1.5, PAPER, controllers=("lqr_perturbed",))

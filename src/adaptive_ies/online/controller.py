@@ -63,6 +63,7 @@ from ..simulation.laws import COUNT, MIN_SV, RANK
 from ..simulation.simulate import split_l1_states
 from ..simulation.loop import basis_plan
 from .kernel import (
+    BAD_SIZE,
     BAD_X_REF,
     FAULTS,
     HAS_E,
@@ -75,6 +76,7 @@ from .kernel import (
     T,
     pack_buffers,
     pack_constants,
+    ready_step,
     scratch_size,
     state_offsets,
     step_packed,
@@ -261,6 +263,7 @@ class OnlineController:
             (np.zeros(self._off["size"]), self._C, self._W, self._phi, self._out, np.zeros(k), np.zeros(m)),
             (self._I, self._F, self._plan))
         self._S, self._C, self._W, self._phi, self._out, self._w, self._ua, self._I, self._F, self._plan = views
+        ready_step(self._B, self._J, n, m)
         self._set_state(ControllerState(theta=np.asarray(controller.theta0, dtype=float).reshape(-1).tolist()))
 
     # ------------------------------------------------------------------ read-only views
@@ -319,11 +322,7 @@ class OnlineController:
 
     # ------------------------------------------------------------------ the loop
     def _input(self, name: str, value: Any, size: int) -> Any:
-        """``value`` as the kernel's vector type (ValidationError on the wrong size or type)."""
-        # float64, contiguous (else numba would compile another specialisation mid-loop); the
-        # cheapest checks first: this runs three times a call
-        if type(value) is np.ndarray and value.dtype is _F64 and value.strides == (8,) and value.shape == (size,):
-            return value
+        """``value`` as a new float64 vector, the kernel's type (ValidationError on the wrong size or type)."""
         return np.array(_float_list(name, value, size))
 
     def step(self, t: float, x: Any, x_ref: Any, u_ref: Any, *, t_meas: float | None = None,
@@ -372,10 +371,7 @@ class OnlineController:
         S = self._S
         started = bool(S[STARTED])
         t = as_step_time(t, float(S[T]) if started else None)
-        xr = self._input("x_ref", x_ref, self.n)
-        ur = self._input("u_ref", u_ref, self.m)
         has_x = x is not None
-        xv = self._input("x", x, self.n) if has_x else self._none_x
         has_tm = t_meas is not None
         tm = float(t_meas) if has_tm else t
         if self.k:
@@ -385,15 +381,27 @@ class OnlineController:
             if not np.all(np.isfinite(wv)):
                 raise ValidationError(f"w: contains a non-finite value ({list(wv)}); give finite numbers")
             self._w[:] = wv
-        if self._basis is not None and has_x and all(map(math.isfinite, xv)):
-            self._phi[:] = _float_list("phi(x)", self._basis(np.array(xv, dtype=float)[None, :], t)[0], self._phi.size)
         has_ua = u_applied is not None
         if has_ua:
             ua = self._input("u_applied", u_applied, self.m)
             if not np.all(np.isfinite(ua)):
                 raise ValidationError(f"u_applied: contains a non-finite value ({list(ua)}); give finite numbers")
             self._ua[:] = ua
-        code = step_packed(self._B, self._J, t, xv, has_x, xr, ur, tm, has_tm, has_ua)
+        code = BAD_SIZE
+        if self._basis is None:  # float64 vectors go straight in: the kernel checks their sizes
+            try:
+                code = step_packed(self._B, self._J, t, x if has_x else self._none_x, has_x, x_ref, u_ref, tm, has_tm,
+                                   has_ua)
+            except TypeError:  # not float64 contiguous arrays: converted below
+                pass
+        if code == BAD_SIZE:  # checked and converted one by one, with the error that says which
+            xr = self._input("x_ref", x_ref, self.n)
+            ur = self._input("u_ref", u_ref, self.m)
+            xv = self._input("x", x, self.n) if has_x else self._none_x
+            if self._basis is not None and has_x and all(map(math.isfinite, xv)):
+                self._phi[:] = _float_list("phi(x)", self._basis(np.array(xv, dtype=float)[None, :], t)[0],
+                                           self._phi.size)
+            code = step_packed(self._B, self._J, t, xv, has_x, xr, ur, tm, has_tm, has_ua)
         if code:
             name, value = ("x_ref", x_ref) if code == BAD_X_REF else ("u_ref", u_ref)
             raise ValidationError(f"{name}: contains a non-finite value ({list(np.ravel(value))}); give finite numbers")
@@ -520,9 +528,6 @@ class OnlineController:
         ctl = cls(controller, faults, engine=engine)
         ctl.load_state_dict(doc)
         return ctl
-
-
-_F64 = np.dtype(np.float64)
 
 
 def _float_list(name: str, value: Any, size: int) -> list[float]:

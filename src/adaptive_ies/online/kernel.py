@@ -69,6 +69,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 from numba import njit
 
@@ -142,8 +143,8 @@ CHEAD = C_AT + len(CONST_BLOCKS)
 MODE_OK, MODE_FAULT, MODE_RECOVER = 0.0, 1.0, 2.0
 # fault kinds, in the order of online.FAULT_KINDS
 MISSING, NONFINITE, STALE, OUT_OF_RANGE = 0, 1, 2, 3
-# return codes of step_core
-OK, BAD_X_REF, BAD_U_REF = 0, 1, 2
+# return codes of step_core (and step_packed's BAD_SIZE: a vector of the wrong length, nothing changed)
+OK, BAD_X_REF, BAD_U_REF, BAD_SIZE = 0, 1, 2, 3
 # the head of step_packed's int buffer: where S, C, W, phi_in, out, w and u_app end in the float
 # buffer (S starts at 0), and where I, F and the plan end in the int buffer (I starts at PACK_HEAD)
 PACK_HEAD = 10
@@ -621,6 +622,8 @@ def _packed(B, J, t, x, has_x, x_ref, u_ref, t_meas, has_t_meas, has_u_app):
     w_now, u_app = B[J[4]:J[5]], B[J[5]:J[6]]
     I, F = J[PACK_HEAD:J[7]], J[J[7]:J[8]]
     plan = J[J[8]:J[9]].reshape(-1, PLAN_WIDTH)
+    if x.shape[0] != int(C[0]) or x_ref.shape[0] != int(C[0]) or u_ref.shape[0] != int(C[1]):
+        return BAD_SIZE  # the caller's vectors are checked here, where it costs nothing
     return step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has_t_meas, phi_in, u_app,
                      has_u_app, out)
 
@@ -632,3 +635,13 @@ def _packed(B, J, t, x, has_x, x_ref, u_ref, t_meas, has_t_meas, has_u_app):
 step_packed = _rebind(_packed, step_core=_layers(step_core, {}, "online", {})[0])
 step_packed.__name__ = step_packed.__qualname__ = "step_packed"
 step_packed = driver_jit(cache=True, no_cfunc_wrapper=True)(step_packed)
+
+
+def ready_step(B: np.ndarray, J: np.ndarray, n: int, m: int) -> None:
+    """Compile :data:`step_packed` for its one signature (or load it from the cache), then let it compile
+    nothing else: a call with other argument types (a list, an int or non-contiguous array) raises
+    ``TypeError``, and the controller converts them, instead of numba compiling a variant mid-loop."""
+    if not step_packed.overloads:
+        x = np.zeros(n)
+        step_packed.compile(tuple(numba.typeof(a) for a in (B, J, 0.0, x, True, x, np.zeros(m), 0.0, False, False)))
+    step_packed.disable_compile()
