@@ -45,7 +45,6 @@ from ..exceptions import ValidationError
 from ..control.modifications import none_packed
 from ..simulation.equations import (
     AUG,
-    CL,
     EXTERNAL,
     L1,
     O_CLD,
