@@ -41,7 +41,6 @@ from typing import Any, Literal
 
 import numpy as np
 import scipy.linalg as sla
-from scipy.integrate import quad_vec
 
 from ..exceptions import DesignError, ValidationError
 from ..validation import as_matrix, as_scalar
@@ -269,6 +268,8 @@ def l1_norm(A: Any, B: Any, C: Any, *, epsrel: float = 1e-7) -> tuple[float, np.
 
         def f(t):
             return np.abs(((CV * np.exp(lam_v * t)) @ VB).real).ravel()
+
+        from scipy.integrate import quad_vec  # imported when used: ~0.8 s of a first import
 
         val, _err = quad_vec(f, 0.0, t_end, epsrel=epsrel, epsabs=1e-14, points=points, limit=20000)
     else:

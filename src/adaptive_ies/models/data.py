@@ -14,8 +14,6 @@ from os import PathLike
 from pathlib import Path
 
 import numpy as np
-from scipy.integrate import solve_ivp
-from scipy.signal import savgol_filter
 
 from ..exceptions import DataError
 from .linear import GHX_A, GHX_B, GHX_D
@@ -171,6 +169,8 @@ def savgol_reference(x: np.ndarray, window: int = 501, polyorder: int = 2) -> np
         raise DataError(
             f"savgol window {window} is longer than the data ({x.shape[0]} samples); give a shorter window"
         )
+    from scipy.signal import savgol_filter  # imported when used: ~0.7 s of a first import
+
     return savgol_filter(x, window, polyorder, axis=0, mode="interp")
 
 
@@ -389,6 +389,8 @@ def synthetic_experiment(n_samples: int = 5251, dt: float = 1.0, seed: int | Non
 
     # start at the truth model's equilibrium for the first input, as the real test starts at rest
     x0 = -np.linalg.solve(A, B @ u[0] + D)
+    from scipy.integrate import solve_ivp  # imported when used: ~0.8 s of a first import
+
     sol = solve_ivp(rhs, (t[0], t[-1]), x0, t_eval=t, method="LSODA", rtol=1e-8, atol=1e-10, max_step=dt)
     x = sol.y.T + rng.normal(0.0, 1.0, (n_samples, 2)) * np.array(truth["noise_std"])
     return Experiment(

@@ -21,7 +21,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.signal import periodogram
 
 from ..exceptions import ValidationError
 from ..models.actuators import Actuators
@@ -120,6 +119,8 @@ def hf_share(t: Any, u: Any, f_cut: float = HF_CUTOFF_HZ) -> np.ndarray:
     dt = np.diff(t)
     if dt.max() - dt.min() > 1e-6 * dt.mean():
         raise ValidationError("hf_share: the periodogram needs a uniform sample period; resample the input first")
+    from scipy.signal import periodogram  # imported when used: ~0.7 s of a first import
+
     f, p = periodogram(u, fs=1.0 / dt.mean(), window="boxcar", detrend="linear", scaling="spectrum",
                        return_onesided=True, axis=0)
     pos = f > 0

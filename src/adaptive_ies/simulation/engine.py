@@ -25,7 +25,6 @@ from typing import Any
 import numba
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from ..exceptions import ValidationError
 from ..models.basis import Basis
@@ -307,6 +306,8 @@ class _Run:
             return bound - float(np.max(np.abs(y))) if np.all(np.isfinite(y)) else -1.0
 
         blowup.terminal = True  # type: ignore[attr-defined]
+        from scipy.integrate import solve_ivp  # imported when used: ~0.8 s of a first import
+
         with np.errstate(all="ignore"):
             sol = solve_ivp(fun, (float(t[0]), float(t[-1])), self.z0[i], method=opt.method, t_eval=t, rtol=opt.rtol,
                             atol=opt.atol, events=blowup)
