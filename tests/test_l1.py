@@ -209,6 +209,8 @@ def test_bad_settings_and_designs_are_refused():
         l1.L1Settings(law="fast")
     with pytest.raises(ValidationError, match="sample_period"):
         l1.L1Settings(sample_period=0.0)
+    with pytest.raises(ValidationError, match=r"l1.eps: .* \(0, 1\]"):
+        l1.L1Settings(eps=2.0)
     with pytest.raises(DesignError, match="Hurwitz"):
         l1.l1_design(np.array([[1.0]]), np.array([[1.0]]))
     with pytest.raises(DesignError, match="bandwidth"):

@@ -116,7 +116,8 @@ class L1Settings:
         as_scalar("l1.gain", self.gain, minimum=0.0, strict=True)
         as_scalar("l1.theta_max", self.theta_max, minimum=0.0, strict=True)
         as_scalar("l1.sigma_max", self.sigma_max, minimum=0.0)
-        as_scalar("l1.eps", self.eps, minimum=0.0, strict=True)
+        if not as_scalar("l1.eps", self.eps, minimum=0.0, strict=True) <= 1.0:  # as the MRAC projection's
+            raise ValidationError(f"l1.eps: the projection's boundary layer must be in (0, 1], got {self.eps!r}")
         if self.law not in ("projection", "piecewise"):
             raise ValidationError(f"l1.law: expected 'projection' or 'piecewise', got {self.law!r}")
         as_scalar("l1.sample_period", self.sample_period, minimum=0.0, strict=True)
