@@ -14,10 +14,10 @@ from scipy.integrate import solve_ivp
 
 
 @njit(cache=True)
-def _closed_loop_rhs(tt, y, t, table, n, m, q, A, B, D, Br, theta_lr, A_m, B_m, d_m, K_r, gamma, P_l, sigma,
-                     explicit_d, cosine):
-    """dy/dt of y = [x; x_m; vec(Theta)] (spec 4.1-4.4), references linear between the samples;
-    the basis is sin(x), or cos(x) when ``cosine``."""
+def _parts(tt, y, t, table, n, m, q, K_r, explicit_d, cosine):
+    """``x``, ``x_m``, ``Theta``, ``r``, ``phi(x)``, ``xi`` and ``u = Theta xi`` at ``tt`` from
+    ``y = [x; x_m; vec(Theta)]``; the references linear between the samples (clamped at the ends),
+    the basis sin(x), or cos(x) when ``cosine``."""
     k = min(max(np.searchsorted(t, tt, side="right") - 1, 0), t.size - 2)
     w = min(max((tt - t[k]) / (t[k + 1] - t[k]), 0.0), 1.0)
     row = (1 - w) * table[k] + w * table[k + 1]
@@ -25,14 +25,21 @@ def _closed_loop_rhs(tt, y, t, table, n, m, q, A, B, D, Br, theta_lr, A_m, B_m, 
     x, xm = y[:n].copy(), y[n:2 * n].copy()
     th = y[2 * n:].copy().reshape(m, q)
     r = K_r @ xr + ur
+    phi = np.cos(x) if cosine else np.sin(x)
     xi = np.empty(q)
     xi[:m] = r
-    phi = np.cos(x) if cosine else np.sin(x)
     xi[m:m + n] = phi
     xi[m + n:m + 2 * n] = x
     if explicit_d:
         xi[q - 1] = 1.0
-    u = th @ xi
+    return x, xm, th, r, phi, xi, th @ xi
+
+
+@njit(cache=True)
+def _closed_loop_rhs(tt, y, t, table, n, m, q, A, B, D, Br, theta_lr, A_m, B_m, d_m, K_r, gamma, P_l, sigma,
+                     explicit_d, cosine):
+    """dy/dt of y = [x; x_m; vec(Theta)] (spec 4.1-4.4)."""
+    x, xm, th, r, phi, xi, u = _parts(tt, y, t, table, n, m, q, K_r, explicit_d, cosine)
     out = np.empty(y.size)
     out[:n] = A @ x + B @ u + D + Br @ (theta_lr @ phi)
     out[n:2 * n] = A_m @ xm + B_m @ r + d_m
@@ -64,37 +71,24 @@ def oracle_run(A, B, D, Ar, Br, Dr, K, t, x_ref, u_ref, *, theta_lr=None, gamma=
     if theta0 is None:
         theta0 = np.hstack([np.eye(m), np.zeros((m, p)), -K] + ([np.zeros((m, 1))] if explicit_d else []))
 
-    table = np.hstack([x_ref, u_ref])
+    def c(v):
+        return np.ascontiguousarray(v, dtype=float)
 
-    def refs(tt):
-        # linear interpolation between samples, written out (clamped at the ends)
-        k = min(max(int(np.searchsorted(t, tt, side="right")) - 1, 0), len(t) - 2)
-        w = min(max((tt - t[k]) / (t[k + 1] - t[k]), 0.0), 1.0)
-        row = (1 - w) * table[k] + w * table[k + 1]
-        return row[:n], row[n:]
-
-    def parts(tt, y):
-        x, xm = y[:n], y[n:2 * n]
-        th = y[2 * n:].reshape(m, q)
-        xr, ur = refs(tt)
-        r = K_r @ xr + ur
-        xi = np.concatenate([r, basis(x), x] + ([np.ones(1)] if explicit_d else []))
-        return x, xm, th, r, xi, th @ xi
-
-    P = np.zeros((n, n)) if P_l is None else P_l
-    args = tuple(np.ascontiguousarray(v, dtype=float) for v in (t, table)) + (n, m, q) + tuple(
-        np.ascontiguousarray(v, dtype=float) for v in (A, B, D, Br, theta_lr, A_m, B_m, d_m, K_r)) + (
-        float(gamma), np.ascontiguousarray(P, dtype=float), float(sigma), bool(explicit_d), basis is np.cos)
+    signals = (c(t), c(np.hstack([x_ref, u_ref])), n, m, q)
+    kinds = (bool(explicit_d), basis is np.cos)
+    part_args = signals + (c(K_r),) + kinds
+    rhs_args = signals + tuple(c(v) for v in (A, B, D, Br, theta_lr, A_m, B_m, d_m, K_r)) + (
+        float(gamma), c(np.zeros((n, n)) if P_l is None else P_l), float(sigma)) + kinds
 
     def f(tt, y):
-        return _closed_loop_rhs(tt, y, *args)
+        return _closed_loop_rhs(tt, y, *rhs_args)
 
     y0 = np.concatenate([x_ref[0], x_ref[0], np.asarray(theta0).ravel()])
     sol = solve_ivp(f, (t[0], t[-1]), y0, method="LSODA", t_eval=t, rtol=rtol, atol=atol)
     assert sol.success, sol.message
     xs, xms, us = [], [], []
-    for k, tt in enumerate(sol.t):
-        x, xm, th, r, xi, u = parts(tt, sol.y[:, k])
+    for tt, y in zip(sol.t, np.ascontiguousarray(sol.y.T)):
+        x, xm, _, _, _, _, u = _parts(tt, y, *part_args)
         xs.append(x)
         xms.append(xm)
         us.append(u)

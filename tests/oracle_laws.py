@@ -195,8 +195,10 @@ def l1_book_example(r, *, gamma=1e4, omega=160.0, theta=L1_THETA, theta_max=10.0
     consts = (proj, Am, b, P, np.asarray(theta, dtype=float), kg, float(r), fc, float(gamma), float(omega),
               float(theta_max), float(eps))
 
+    no_sig = np.zeros(2)  # the projection law has no sigmahat
+
     def rhs(t, y, sig):
-        return _l1_book_rhs(y, np.zeros(2) if sig is None else sig, *consts)
+        return _l1_book_rhs(y, no_sig if sig is None else sig, *consts)
 
     y0 = np.zeros(10)
     t_out = np.linspace(0.0, t_end, n_out)

@@ -150,7 +150,8 @@ OK, BAD_X_REF, BAD_U_REF, BAD_SIZE = 0, 1, 2, 3
 PACK_HEAD = 10
 
 
-def pack_buffers(floats: tuple[np.ndarray, ...], ints: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+def pack_buffers(floats: tuple[np.ndarray, ...], ints: tuple[np.ndarray, ...]
+                 ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
     """The float buffer ``[S | C | W | phi_in | out | w | u_app]`` and the int buffer ``[head | I | F
     | plan]`` of :func:`step_packed` from ``floats`` (those seven) and ``ints`` (``I, F, plan``), and
     views of the ten into the buffers (write through them: the kernel reads the buffers)."""
@@ -611,8 +612,6 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
     S[HAS_U] = 1.0
     S[STEPS] += 1.0
     return OK
-
-
 
 
 def _packed(B, J, t, x, has_x, x_ref, u_ref, t_meas, has_t_meas, has_u_app):

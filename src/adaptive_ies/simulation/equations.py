@@ -38,7 +38,8 @@ from ..control.projection import projection_block
 from ..models.actuators import lag_rate
 
 __all__ = [
-    "SIN", "COS", "IDENTITY", "CONSTANT", "MONOMIAL", "EXTERNAL", "PLAN_WIDTH", "ACC_SIZE", "layout", "flags", "features", "regressor",
+    "SIN", "COS", "IDENTITY", "CONSTANT", "MONOMIAL", "EXTERNAL", "PLAN_WIDTH", "ACC_SIZE", "layout", "flags",
+    "features", "regressor",
     "control_input", "plant_rhs", "command", "forcing", "reference_rhs", "gain_error", "adaptation_rhs",
     "loop_rhs", "accumulate", "acc_layout", "actuator_limits", "crm_term", "adaptation_error", "dead_zone_scale",
     "leak_rate", "project_blocks", "block_width", "kd_input", "pb_error", "gd_du", "augmented_rhs", "aug_size",
