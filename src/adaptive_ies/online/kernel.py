@@ -199,9 +199,13 @@ def pack_constants(n: int, m: int, q: int, p: int, k: int, *, adaptive: bool, si
                     + flat(E_m))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _matrix(C, at, rows, cols):
-    """The block of ``C`` at ``at`` as a (rows, cols) view."""
+    """The block of ``C`` at ``at`` as a (rows, cols) view.
+
+    Inlined by numba into its callers: the layers are compiled without numba's reference counts
+    (:mod:`~adaptive_ies.simulation.deferred`), and such a function may not return a new view.
+    """
     return C[at:at + rows * cols].reshape(rows, cols)
 
 
@@ -289,9 +293,12 @@ def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
     return l1_done
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _l1_states(S, C, I):
-    """The L1 block of ``S`` as a view: ``[x; xhat; vec(Thetahat); sigmahat; sigmahat_full; filter]`` (``I[Z_L1] = n``)."""
+    """The L1 block of ``S`` as a view: ``[x; xhat; vec(Thetahat); sigmahat; sigmahat_full; filter]`` (``I[Z_L1] = n``).
+
+    Inlined by numba, as :func:`_matrix`.
+    """
     n, m = I[N_], I[M_]
     at = int(C[S_AT + 13])
     return S[at:at + 3 * n + m * n + m + I[L1_ORD] * m]

@@ -703,7 +703,8 @@ def _layers(fn: Any, names: dict[str, Any], tag: str, memo: dict[int, tuple[Any,
     for name in py.__code__.co_names:
         stubbed = stubbed or name in names
         g = names.get(name, glb.get(name))
-        if is_jitted(g) and g.py_func.__module__.startswith("adaptive_ies."):
+        if is_jitted(g) and g.py_func.__module__.startswith("adaptive_ies.") \
+                and g.targetoptions.get("inline") != "always":  # numba inlines those itself
             rebound[name], below = _layers(g, names, tag, memo)
             stubbed = stubbed or below
     if not stubbed and id(fn) in _SHARED:
