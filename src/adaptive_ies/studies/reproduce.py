@@ -371,9 +371,12 @@ def warm_up(preset: StudyPreset, *, multipliers: Sequence[float] = SWEEP_MULTIPL
     Python and holds the GIL, so a thread would compete with the caller's own work; so a forked
     child (``fork``: where ``os.fork`` exists and the machine has two cores or more) compiles, and
     leaves the compiled driver in numba's disk cache, from which the caller loads it. The caller
-    compiles a share of the driver's layers meanwhile (:meth:`WarmUp.share`,
-    :func:`~adaptive_ies.simulation.kernel.priming`); the child the other share, then the metrics
-    of a sampled trajectory (the notes' error against the measured states), then the driver. Only
+    compiles the shorter share of the driver's layers meanwhile (:meth:`WarmUp.share`,
+    :func:`~adaptive_ies.simulation.kernel.priming`), then, at :meth:`WarmUp.join`, the metrics of
+    a sampled trajectory (the notes' error against the measured states); the child the longer
+    share, then the driver. The caller has the data, Fig. 2, the simulations and the files to do
+    besides, so the child takes more of the compile (measured: 14.0 against 14.9 s with the
+    shares the other way round). Only
     the first run in an empty numba cache gains; with a warm cache (the driver is there) it loads
     the driver and starts nothing.
     """
@@ -389,7 +392,7 @@ def warm_up(preset: StudyPreset, *, multipliers: Sequence[float] = SWEEP_MULTIPL
         compute_metrics(t, x, x, x)
 
     def compile_share() -> None:
-        with priming("rhs"):
+        with priming("rest"):
             compile_driver()
 
     if fork is None:
@@ -417,9 +420,8 @@ def warm_up(preset: StudyPreset, *, multipliers: Sequence[float] = SWEEP_MULTIPL
                 devnull = os.open(os.devnull, os.O_WRONLY)  # the caller's output stays its own
                 os.dup2(devnull, 1)
                 os.dup2(devnull, 2)
-                with priming("rest"):
+                with priming("rhs"):  # the longer share: the caller has other work after its own
                     compile_driver()
-                compile_metrics()  # while the caller compiles its share (the longer one)
                 os.read(r, 1)  # the caller's share is in the cache (or the caller is gone)
                 compile_driver()
             except BaseException:  # noqa: BLE001 - the caller compiles what is missing and raises there
@@ -428,7 +430,7 @@ def warm_up(preset: StudyPreset, *, multipliers: Sequence[float] = SWEEP_MULTIPL
                 os._exit(code)
         if pid > 0:
             os.close(r)
-            return WarmUp(pid=pid, share=compile_share, signal_fd=w)
+            return WarmUp(pid=pid, share=compile_share, signal_fd=w, metrics=compile_metrics)
     thread = threading.Thread(target=compile_driver, name="adaptive-ies warm-up", daemon=True)
     thread.start()
     return WarmUp(thread=thread, metrics=compile_metrics)
