@@ -328,9 +328,9 @@ class WarmUp:
             os.close(fd)
 
     def join(self, timeout: float | None = None) -> bool:
-        """Compile this process's share (:meth:`share`) (a thread: the metrics of a sampled
-        trajectory, which a child compiles itself), then wait for the driver; True when it finished
-        (a failed child too: the caller then compiles what is missing).
+        """Compile this process's share (:meth:`share`) and the metrics of a sampled trajectory,
+        then wait for the driver; True when it finished (a failed child too: the caller then
+        compiles what is missing).
 
         ``timeout`` [s] applies to a thread; a child is waited for (its compile is bounded).
         """
