@@ -101,3 +101,25 @@ def test_exogenous_inputs_from_the_data_reach_the_loop():
     assert np.max(np.abs(rc.x - ra.x)) > 1e-3
     with pytest.raises(ScenarioError, match="reference.exogenous"):
         parse_scenario({**with_w, "reference": {**with_w["reference"], "exogenous": ["T_pump_in", "T_nowhere"]}})
+
+
+
+def test_the_entry_point_ends_with_the_status_and_every_line_written(tmp_path, capsys):
+    """``python -m adaptive_ies`` (and the console script) skips the interpreter's teardown: its
+    exit status and its whole output through a pipe must be those of ``main`` in-process."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # a pipe's stdout buffered, as usual
+    scenario = str(EXAMPLES / "scalar_mrac.toml")
+    ok = subprocess.run([sys.executable, "-m", "adaptive_ies", "check", scenario], capture_output=True, text=True,
+                        timeout=300, env=env)
+    assert main(["check", scenario]) == 0
+    assert ok.returncode == 0, ok.stderr
+    assert ok.stdout == capsys.readouterr().out and ok.stdout.count("\n") > 3
+    missing = tmp_path / "missing.toml"
+    bad = subprocess.run([sys.executable, "-m", "adaptive_ies", "simulate", str(missing)], capture_output=True,
+                         text=True, timeout=300, env=env)
+    assert bad.returncode == 2
+    assert bad.stderr.strip().splitlines() == [f"adaptive-ies: error: scenario file not found: {missing}"]

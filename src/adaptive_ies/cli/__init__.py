@@ -9,13 +9,16 @@ traceback).
 from __future__ import annotations
 
 import argparse
+import atexit
 import importlib
+import os
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from ..exceptions import AdaptiveIESError
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "entry", "build_parser"]
 
 #: Sub-command modules, in the order ``--help`` lists them.
 COMMANDS = ("check", "simulate", "reproduce", "deploy", "tune", "identify", "montecarlo", "replay")
@@ -56,5 +59,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+def entry() -> NoReturn:
+    """The console script ``adaptive-ies`` and ``python -m adaptive_ies``: :func:`main`, then exit.
+
+    The interpreter's own teardown (numba's, LLVM's and matplotlib's objects, module by module)
+    took 0.5-0.8 s after the work was done (measured on the main job). By then every output is
+    written and closed, so the process runs the ``atexit`` handlers, flushes its streams and ends
+    without that teardown. An exception :func:`main` does not handle ends the process as usual.
+    """
+    code = main()
+    run_exit_handlers = getattr(atexit, "_run_exitfuncs", None)  # CPython's; skipped elsewhere
+    if run_exit_handlers is None:
+        sys.exit(code)
+    run_exit_handlers()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing more to write
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    entry()
