@@ -17,8 +17,8 @@ counts (``_nrt=False``): the arrays it is given are its caller's, alive for the 
 layer allocates none and returns none (a function that returns a view is inlined by numba instead,
 ``inline="always"``). With them, every array argument of a layer cost an atomic increment and
 decrement at each call, which LLVM's inlining leaves and numba's pruning of reference counts does
-not remove across the layers' loops: the compiled driver spent 20 % of a single trajectory on them
-(2.2 of 21 ms per run, measured with ``perf``), the reason it ran 9 % slower than the former
+not remove across the layers' loops: a single trajectory spent about 10 % of its time on them
+(2.2 of 21.4 ms per run, measured with ``perf``), the 9 % by which it ran slower than the former
 single-function kernel. Its disk-cache entry is its IR,
 with every function body ``available_externally`` (LLVM may inline it but emits no code for it), so
 loading it to compile a driver of a new size costs no machine code either.

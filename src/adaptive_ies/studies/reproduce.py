@@ -375,8 +375,8 @@ def warm_up(preset: StudyPreset, *, multipliers: Sequence[float] = SWEEP_MULTIPL
     :func:`~adaptive_ies.simulation.kernel.priming`), then, at :meth:`WarmUp.join`, the metrics of
     a sampled trajectory (the notes' error against the measured states); the child the longer
     share, then the driver. The caller has the data, Fig. 2, the simulations and the files to do
-    besides, so the child takes more of the compile (measured: 14.0 against 14.9 s with the
-    shares the other way round). Only
+    besides, so the child takes more of the compile (measured: the files written 13.8-14.4 s
+    after the start instead of 14.9 s with the shares the other way round). Only
     the first run in an empty numba cache gains; with a warm cache (the driver is there) it loads
     the driver and starts nothing.
     """
