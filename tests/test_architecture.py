@@ -7,7 +7,8 @@ from pathlib import Path
 import adaptive_ies
 
 ROOT = Path(adaptive_ies.__file__).parent
-LAYERS = ["base", "models", "control", "simulation", "online", "studies", "cli"]
+# runtime (the plant runtime), envs (Gymnasium) and fmu (the FMU export) sit above the studies
+LAYERS = ["base", "models", "control", "simulation", "online", "studies", "runtime", "envs", "fmu", "cli"]
 BASE = {"exceptions", "validation", "io", "_jit_cache", "__init__", "__main__"}
 
 
@@ -73,3 +74,14 @@ def test_no_module_imports_one_that_imports_it_back():
         if m not in state and visit(m, [m]):
             break
     assert not cycle, "import cycle: " + " -> ".join(cycle)
+
+
+def test_the_numba_cache_stamp_covers_exactly_the_layers_compiled_code_can_reach():
+    """Editing a layer above ``online`` must not clear numba's cache; editing one below must."""
+    from adaptive_ies import _jit_cache
+
+    for path in ROOT.rglob("*.py"):
+        rel = path.relative_to(ROOT)
+        layer = "base" if len(rel.parts) == 1 else rel.parts[0]
+        expected = LAYERS.index(layer) <= LAYERS.index("online")
+        assert _jit_cache._hashed(path) == expected, rel
