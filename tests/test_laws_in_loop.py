@@ -62,7 +62,7 @@ def test_wing_rock_weights_converge_only_with_concurrent_learning(wing_runs):
     # the reported minimum singular value is that of the recorded regressors: positive once they span
     assert cl["stack_min_sv"][np.argmax(cl["stack_rank"] == 6)] > 0.0
     assert "stack_rank" not in wing_runs[False].extra
-    assert {"stack_rank", "stack_min_sv", "Theta_u0_abs(x0)*x1"} <= set(wing_runs[True].columns())
+    assert {"stack_rank", "stack_min_sv", "Theta[u0;phi:abs(x0)*x1]"} <= set(wing_runs[True].columns())
 
 
 def _book(law, Ts, t_end, engine="auto", theta_max=10.0):

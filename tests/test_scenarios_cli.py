@@ -13,14 +13,20 @@ from conftest import REPO
 EXAMPLES = REPO / "examples"
 
 
+def _col(folder, name):
+    """One column of ``trajectories.csv`` by its exact header (numpy's names=True mangles brackets)."""
+    path = folder / "trajectories.csv"
+    header = path.read_text().split("\n", 1)[0].split(",")
+    return np.loadtxt(path, delimiter=",", skiprows=1)[:, header.index(name)]
+
+
 def test_scalar_example_runs_and_converges_to_ideal_gains(tmp_path, capsys):
     assert main(["simulate", str(EXAMPLES / "scalar_mrac.toml"), "--out", str(tmp_path)]) == 0
     doc = json.loads((tmp_path / "metrics.json").read_text())
     assert doc["controller"] == "mrac" and len(doc["metrics"]["mae"]) == 1
-    data = np.genfromtxt(tmp_path / "trajectories.csv", delimiter=",", names=True)
     # textbook ideal gains theta_r* = b_m / b = 4/3 and theta_x* = (a_m - a) / b = -5/3
-    assert data["Theta_u0_r0"][-1] == pytest.approx(4 / 3, rel=0.05)
-    assert data["Theta_u0_x0"][-1] == pytest.approx(-5 / 3, rel=0.05)
+    assert _col(tmp_path, "Theta[u0;r:r0]")[-1] == pytest.approx(4 / 3, rel=0.05)
+    assert _col(tmp_path, "Theta[u0;x:x0]")[-1] == pytest.approx(-5 / 3, rel=0.05)
     assert (tmp_path / "plot.png").stat().st_size > 1000
 
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from .exceptions import ValidationError
 
-__all__ = ["as_matrix", "as_vector", "as_scalar", "as_time_grid", "as_square_weight"]
+__all__ = ["as_matrix", "as_vector", "as_scalar", "as_time_grid", "as_square_weight", "unique_names"]
 
 
 def _as_float_array(name: str, value: Any) -> np.ndarray:
@@ -162,3 +162,23 @@ def as_step_time(t: Any, last: float | None) -> float:
     if last is not None and t < last:
         raise ValidationError(f"step: time went backwards ({t} s after {last} s); give non-decreasing times")
     return t
+
+
+def unique_names(what: str, names: Sequence[str]) -> None:
+    """Refuse a list of column or entry names in which a name appears twice.
+
+    A result written with two columns of one name loses one of them silently (a dict keeps the
+    last, a reader of the CSV the first), so every writer of named columns calls this first.
+
+    Raises
+    ------
+    ValidationError
+        Naming the repeated names and ``what`` they belong to.
+    """
+    seen: set[str] = set()
+    twice = sorted({s for s in names if s in seen or seen.add(s)})
+    if twice:
+        raise ValidationError(
+            f"{what} has two entries named {', '.join(repr(s) for s in twice)}: every column must have its "
+            "own name; rename the states, inputs, basis features or exogenous inputs so that they differ"
+        )

@@ -40,6 +40,7 @@ from ..simulation.run_report import (
 )
 from ..studies.deploy import PROTECTED_SUPERVISOR, protected_settings
 from ..studies.study import CASES, StudyPreset, ghx_case, load_preset
+from ..validation import unique_names
 
 __all__ = ["register", "replay", "run"]
 
@@ -263,6 +264,7 @@ def _write_trajectory(path: Path, rep: dict[str, Any]) -> None:
     """``trajectory.csv``: time, states, their references and inputs at the data samples run."""
     tr = rep["trajectory"]
     names = ["t", *rep["state_names"], *(f"{s}_ref" for s in rep["state_names"]), *rep["input_names"]]
+    unique_names("trajectory.csv's columns", names)
     data = np.column_stack([tr["t"], tr["x"], tr["x_ref"], tr["u"]])
     atomic_write(path, lambda tmp: np.savetxt(tmp, data, delimiter=",", header=",".join(names), comments="",
                                               fmt="%.10g"))

@@ -25,7 +25,7 @@ from ..exceptions import DesignError, ValidationError
 from ..models.basis import Basis, named_basis
 from ..models.linear import LinearModel
 from ..models.plant import Plant
-from ..validation import as_matrix, as_scalar, as_square_weight, as_vector
+from ..validation import as_matrix, as_scalar, as_square_weight, as_vector, unique_names
 from .design import control_effectiveness, matching_gain, pinv_checked
 from .lqr import LQRTracker, is_hurwitz, lyap
 from .concurrent import ConcurrentLaw, ConcurrentSettings, resolve_concurrent
@@ -252,11 +252,28 @@ def _block_slices(m: int, p: int, n: int, k: int) -> dict[str, slice]:
     return out
 
 
+def regressor_names(m: int, n: int, basis: Basis, exogenous: tuple[str, ...] = ()) -> tuple[str, ...]:
+    """Names of the regressor's entries ``xi = [r; phi(x); x; 1; w]``, each prefixed by its block.
+
+    ``r:r0 .. r:r<m-1>``, ``phi:<feature>`` (the basis's names), ``x:x0 .. x:x<n-1>``, ``bias``,
+    ``w:<exogenous input>``. The prefix keeps a basis feature ``x0`` apart from the state-feedback
+    entry ``x0``. Commas become ``;`` so that every name is a safe CSV header.
+
+    Raises
+    ------
+    ValidationError
+        Two entries have the same name (a basis that lists a feature twice, two exogenous inputs
+        of the same name).
+    """
+    names = ([f"r:r{j}" for j in range(m)] + [f"phi:{b}".replace(",", ";") for b in basis.names]
+             + [f"x:x{j}" for j in range(n)] + ["bias"] + [f"w:{w}".replace(",", ";") for w in exogenous])
+    unique_names("the regressor", names)
+    return tuple(names)
+
+
 def _column_labels(m: int, n: int, basis: Basis, exogenous: tuple[str, ...] = ()) -> tuple[str, ...]:
-    # CSV-safe labels: "Theta_u<row>_<regressor>", regressors r0.., basis names, x0.., bias, w names
-    cols = ([f"r{j}" for j in range(m)] + [b.replace(",", ";") for b in basis.names] + [f"x{j}" for j in range(n)]
-            + ["bias"] + [f"w_{name}".replace(",", ";") for name in exogenous])
-    return tuple(f"Theta_u{i}_{c}" for i in range(m) for c in cols)
+    """Labels of ``Theta``'s entries, row-major: ``Theta[u<row>;<regressor entry>]``."""
+    return tuple(f"Theta[u{i};{c}]" for i in range(m) for c in regressor_names(m, n, basis, exogenous))
 
 
 def lqr_controller(tracker: LQRTracker, basis: Basis | None = None) -> Controller:

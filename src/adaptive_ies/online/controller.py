@@ -490,6 +490,7 @@ class OnlineController:
             "controller": self.controller.name,
             "sizes": {"n": self.n, "m": self.m, "q": self.q, **self._law_sizes()},
             "basis": list(self.controller.basis.names),
+            "theta_labels": list(self.controller.labels),  # state.theta's entries, row-major
             "design": {"G": hx(np.asarray(self.controller.G).reshape(-1).tolist()),
                        "A_m": hx(self._A_m.reshape(-1).tolist()), "sigma": float.hex(self._sigma),
                        "mask": hx(self._mask)},

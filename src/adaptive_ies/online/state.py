@@ -89,6 +89,10 @@ def restore_state(ctl: Any, doc: Any) -> ControllerState:
         )
     if doc.get("basis") != list(ctl.controller.basis.names):
         raise CheckpointError(f"checkpoint basis {doc.get('basis')} differs from the controller's {list(ctl.controller.basis.names)}")
+    labels = doc.get("theta_labels")
+    if labels is not None and labels != list(ctl.controller.labels):
+        raise CheckpointError(f"checkpoint gains {str(labels)[:120]} differ from the controller's "
+                              f"{str(list(ctl.controller.labels))[:120]}: restore it into the same controller")
     design = doc.get("design")
     if not isinstance(design, dict):
         raise CheckpointError("checkpoint design: missing")

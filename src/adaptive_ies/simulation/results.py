@@ -11,7 +11,9 @@ from typing import Any
 
 import numpy as np
 
+from ..exceptions import ValidationError
 from ..io import atomic_write
+from ..validation import unique_names
 from .metrics import Metrics
 
 __all__ = ["SimulationResult", "BatchResult", "envelope", "PLOT_BINS"]
@@ -87,26 +89,29 @@ class SimulationResult:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def columns(self) -> dict[str, np.ndarray]:
-        """Named columns: ``t``, states, ``*_r``, ``*_ref``, inputs and ``Theta[...]``."""
-        cols: dict[str, np.ndarray] = {"t": self.t}
-        for j, s in enumerate(self.state_names):
-            cols[s] = self.x[:, j]
-        for j, s in enumerate(self.state_names):
-            cols[f"{s}_r"] = self.x_r[:, j]
-        for j, s in enumerate(self.state_names):
-            cols[f"{s}_ref"] = self.target[:, j]
-        for j, s in enumerate(self.input_names):
-            cols[s] = self.u[:, j]
+        """Named columns: ``t``, states, ``*_r``, ``*_ref``, inputs and ``Theta[u<i>;<regressor>]``.
+
+        Raises
+        ------
+        ValidationError
+            Two columns would have the same name (a state named like an input, say).
+        """
+        cols: list[tuple[str, np.ndarray]] = [("t", self.t)]
+        cols += [(s, self.x[:, j]) for j, s in enumerate(self.state_names)]
+        cols += [(f"{s}_r", self.x_r[:, j]) for j, s in enumerate(self.state_names)]
+        cols += [(f"{s}_ref", self.target[:, j]) for j, s in enumerate(self.state_names)]
+        cols += [(s, self.u[:, j]) for j, s in enumerate(self.input_names)]
         flat = self.theta.reshape(self.t.size, -1)
         labels = self.theta_labels or tuple(f"Theta{k}" for k in range(flat.shape[1]))
-        for k, lab in enumerate(labels):
-            cols[lab] = flat[:, k]
+        if len(labels) != flat.shape[1]:
+            raise ValidationError(f"the result has {flat.shape[1]} gains but {len(labels)} gain labels")
+        cols += [(lab, flat[:, k]) for k, lab in enumerate(labels)]
         for key, v in self.extra.items():  # the added laws' outputs: the history stack, the L1 states
             if key.startswith(("stack_", "l1_")):
                 v = np.asarray(v).reshape(self.t.size, -1)
-                for j in range(v.shape[1]):
-                    cols[key if v.shape[1] == 1 else f"{key}{j}"] = v[:, j]
-        return cols
+                cols += [(key if v.shape[1] == 1 else f"{key}{j}", v[:, j]) for j in range(v.shape[1])]
+        unique_names("the result's columns", [name for name, _ in cols])
+        return dict(cols)
 
     def to_pandas(self) -> Any:
         """A :class:`pandas.DataFrame` of :meth:`columns` (needs pandas)."""

@@ -389,7 +389,7 @@ def parameter_summary(traces: dict[str, np.ndarray], controller: Controller, run
         ok = np.isfinite(controller.theta_ideal)
         err = np.where(ok, run.theta[-n_tail:].mean(axis=0) - np.where(ok, controller.theta_ideal, 0.0), 0.0)
         q = xi.shape[1]
-        names = [lab.split("_", 2)[2] for lab in controller.labels[:q]]  # "Theta_u0_<regressor>"
+        names = [lab[len("Theta[u0;"):-1] for lab in controller.labels[:q]]  # "Theta[u0;<regressor entry>]"
         weakest = []
         for k in range(min(2, q)):
             top = np.argsort(-np.abs(V[:, k]))[:2]

@@ -40,6 +40,7 @@ from ..simulation.engine import BatchOutput, resolve_engine, run_loop
 from ..simulation.integrate import SolverOptions
 from ..simulation.loop import build_loop
 from ..simulation.signals import as_signal
+from ..validation import unique_names
 from .study import StudyPreset, load_preset
 
 __all__ = ["Uncertainty", "box_uncertainty", "gaussian_uncertainty", "load_uncertainty", "parse_coefficient",
@@ -337,17 +338,14 @@ class MonteCarloResult:
     def columns(self) -> dict[str, np.ndarray]:
         """One row per (draw, controller): coefficient values, metrics and flags."""
         N, C = self.nce.shape
-        cols: dict[str, np.ndarray] = {"draw": np.repeat(np.arange(N), C),
-                                       "controller": np.tile(np.array(MC_CONTROLLERS), N)}
-        for k, lab in enumerate(self.coefficients):
-            cols[lab] = np.repeat(self.values[:, k], C)
-        for j, s in enumerate(self.state_names):
-            cols[f"nmae_{s}"] = self.nmae[:, :, j].reshape(-1)
-        cols["nce"] = self.nce.reshape(-1)
-        cols["diverged"] = self.diverged.reshape(-1)
-        cols["out_of_bounds"] = self.out_of_bounds.reshape(-1)
-        cols["bound_excess"] = self.bound_excess.reshape(-1)
-        return cols
+        cols: list[tuple[str, np.ndarray]] = [("draw", np.repeat(np.arange(N), C)),
+                                              ("controller", np.tile(np.array(MC_CONTROLLERS), N))]
+        cols += [(lab, np.repeat(self.values[:, k], C)) for k, lab in enumerate(self.coefficients)]
+        cols += [(f"nmae_{s}", self.nmae[:, :, j].reshape(-1)) for j, s in enumerate(self.state_names)]
+        cols += [("nce", self.nce.reshape(-1)), ("diverged", self.diverged.reshape(-1)),
+                 ("out_of_bounds", self.out_of_bounds.reshape(-1)), ("bound_excess", self.bound_excess.reshape(-1))]
+        unique_names("the Monte Carlo table's columns", [name for name, _ in cols])
+        return dict(cols)
 
     def plot_cdf(self, ax: Any = None, state: int = 0) -> Any:
         """Empirical CDF of the normalised MAE of one state, per controller; returns the axis."""
