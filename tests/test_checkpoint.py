@@ -134,3 +134,15 @@ def test_unreadable_checkpoint_file(ghx, tmp_path):
         load_checkpoint(bad, design)
     with pytest.raises(CheckpointError, match="not found"):
         load_checkpoint(tmp_path / "missing.json", design)
+
+
+def test_a_checkpoint_names_its_gains_and_refuses_another_controllers(ghx, tmp_path):
+    _, design = ghx
+    ctl = OnlineController(design, FaultSettings(rate_limit=0.05))
+    doc = ctl.state_dict()
+    m, q = design.theta0.shape
+    assert len(doc["theta_labels"]) == len(doc["state"]["theta"]) == m * q == len(set(doc["theta_labels"]))
+    assert doc["theta_labels"][0] == "Theta[u0;r:r0]" and doc["theta_labels"][-1] == "Theta[u1;bias]"
+    other = dict(doc, theta_labels=list(reversed(doc["theta_labels"])))
+    with pytest.raises(CheckpointError, match="gains"):
+        OnlineController(design, FaultSettings(rate_limit=0.05)).load_state_dict(other)
