@@ -116,7 +116,7 @@ def test_simulate_on_fuzzed_toml_exits_0_or_2(text, tmp_path, capsys):
     assert code in (0, 2, 3)  # 3: the loop diverged on the fuzzed reference, said in one line
     assert "Traceback" not in err
     if code == 3:
-        assert err.startswith("adaptive-ies replay: the closed loop diverged") and err.count("\n") == 1
+        assert err.startswith("adaptive-ies simulate: the closed loop diverged") and err.count("\n") == 1
     if code == 2:
         assert err.startswith("adaptive-ies: error:") and err.count("\n") == 1
         assert not (out / "metrics.json").exists()
