@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 import os
 from pathlib import Path
 
@@ -99,14 +100,45 @@ def test_sampled_loop_matches_independent_oracle(case):
     assert np.max(np.abs(run.x - want) / np.max(np.abs(want), axis=0)) < 1e-6
 
 
-def test_sampled_is_close_to_continuous_at_1s_on_ghx():
+@pytest.mark.parametrize("case, bound", [("no_disturbance", 9e-4), ("matched_disturbance", 1.6e-3)])
+def test_sampled_is_close_to_continuous_at_1s_on_ghx(case, bound):
+    """docs/online.md: with the paper preset the 1 s loop is within 9e-4 (1.6e-3 with the matched
+    disturbance) of the continuous one, relative to the state's largest magnitude."""
     ref = teds_reference(1200)
-    study = ghx_case("no_disturbance", 1.5, PAPER, controllers=("mrac",))
+    study = ghx_case(case, 1.5, PAPER, controllers=("mrac",))
     plant, design = study.plants["mrac"], study.controllers["mrac"]
     cont = simulate(plant, design, ref)
     samp = simulate_sampled([plant], [design], ref).runs[0]
     rel = np.max(np.abs(samp.x - cont.x), axis=0) / np.max(np.abs(cont.x), axis=0)
-    assert np.all(rel < 1e-2)  # measured about 9e-4 (zero-order hold at 1 s)
+    assert np.all(rel < bound)
+
+
+def _resampled(ref, k):
+    """``ref`` at ``k`` samples a second, linear between the 1 s samples (as both simulators read it)."""
+    t = np.arange((ref.n_samples - 1) * k + 1) / k + ref.t[0]
+
+    def lin(v):
+        return None if v is None else np.column_stack([np.interp(t, ref.t, v[:, j]) for j in range(v.shape[1])])
+
+    return replace(ref, t=t, x_ref=lin(ref.x_ref), u_ref=lin(ref.u_ref), w=lin(ref.w))
+
+
+def test_sampled_converges_to_continuous_as_the_period_shrinks():
+    """docs/online.md: with Gamma = 10 the adaptive loop is too fast for 1 s samples (it tracks far
+    worse than the continuous loop), and the sampled loop converges to the continuous one as the
+    period shrinks, to 0.5 % of the state range at 1/16 s, at first order (the trapezoid on a
+    sampled error and a held input)."""
+    ref = teds_reference(1200)
+    study = ghx_case("no_disturbance", 1.5, FAST, controllers=("mrac",))
+    plant, design = study.plants["mrac"], study.controllers["mrac"]
+    cont = simulate(plant, design, ref)
+    err = {}
+    for k in (1, 16, 32):
+        x = simulate_sampled([plant], [design], _resampled(ref, k)).runs[0].x[::k]
+        err[k] = np.max(np.max(np.abs(x - cont.x), axis=0) / np.ptp(cont.x, axis=0))
+    assert err[1] > 0.3  # "far worse" at 1 s
+    assert err[16] <= 5e-3
+    assert 1.6 <= err[16] / err[32] <= 2.6  # halving the period halves the error
 
 
 # ---------------------------------------------------------------- faults
