@@ -68,9 +68,7 @@ def test_cli_errors_are_one_line_exit_2(tmp_path, capsys):
     assert err.count("\n") == 0 and "plant.B: expected 2x2, got 2x3" in err
     assert not (tmp_path / "o").exists()
     assert main(["simulate", str(tmp_path / "missing.toml")]) == 2
-    with pytest.raises(SystemExit) as exc:
-        main(["simulate"])
-    assert exc.value.code == 2
+    assert main(["simulate"]) == 2  # the scenario is required
 
 
 def test_check_reports_assumption_2_failure_for_perturbed_ghx(capsys):
@@ -128,4 +126,5 @@ def test_the_entry_point_ends_with_the_status_and_every_line_written(tmp_path, c
     bad = subprocess.run([sys.executable, "-m", "adaptive_ies", "simulate", str(missing)], capture_output=True,
                          text=True, timeout=300, env=env)
     assert bad.returncode == 2
-    assert bad.stderr.strip().splitlines() == [f"adaptive-ies: error: scenario file not found: {missing}"]
+    assert bad.stderr.strip().splitlines() == [f"adaptive-ies: error: argument scenario: expected an existing TOML "
+                                               f"file, got '{missing}' (no such file) (see --help)"]

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from .args import input_file, real, refuse_given
+
 from ..control.design import check_assumptions
 from ..control.feasibility import FeasibilityReport, feasibility
 from ..control.l1 import check_l1_condition
@@ -23,12 +25,17 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "for an L1 controller, the L1-norm design condition ||G||_L1 L < 1; "
                        "then the feasibility of the task: the input that makes the plant follow the reference exactly, "
                        "and the share of the samples where it leaves the actuators' range.")
-    p.add_argument("scenario", nargs="?", help="scenario TOML file (default: the built-in GHX study)")
-    p.add_argument("--multiplier", type=float, default=1.5,
+    p.add_argument("scenario", nargs="?", type=input_file(suffixes=(".toml",)),
+                   help="scenario TOML file (default: the built-in GHX study)")
+    # the GHX-only flags default to None so that one given beside a scenario file can be refused
+    p.add_argument("--multiplier", type=real(0.0, 100.0, strict_min=True), default=None,
                    help="GHX only: multiplier mu of the paper's perturbation (default 1.5)")
-    p.add_argument("--Q", type=float, default=10.0, help="GHX only: LQR state weight (times I; default 10)")
-    p.add_argument("--R", type=float, default=1000.0, help="GHX only: LQR input weight (times I; default 1000)")
-    p.add_argument("--data", help="GHX only: TEDS-format CSV for the reference of the feasibility check "
+    p.add_argument("--Q", type=real(0.0, strict_min=True), default=None,
+                   help="GHX only: LQR state weight (times I; default 10)")
+    p.add_argument("--R", type=real(0.0, strict_min=True), default=None,
+                   help="GHX only: LQR input weight (times I; default 1000)")
+    p.add_argument("--data", type=input_file(suffixes=(".csv",)),
+                   help="GHX only: TEDS-format CSV for the reference of the feasibility check "
                    "(default: the embedded synthetic experiment)")
     p.add_argument("--no-feasibility", action="store_true", help="skip the feasibility check")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
@@ -55,9 +62,17 @@ def _ghx_feasibility(nominal, perturbed, mu: float, data: str | None) -> tuple[l
     return nom, pert
 
 
+GHX_DEFAULTS = {"multiplier": 1.5, "Q": 10.0, "R": 1000.0, "data": None}
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the checks and print the report(s)."""
     reports, feas, l1_conditions = [], [], []
+    if args.scenario:
+        refuse_given(args, tuple(GHX_DEFAULTS), "a scenario file's plant, controller and reference are in the file")
+    for key, value in GHX_DEFAULTS.items():
+        if getattr(args, key) is None:
+            setattr(args, key, value)
     if args.scenario:
         from ..studies.scenario import load_scenario
 

@@ -6,6 +6,8 @@ import argparse
 import sys
 import time
 
+from .args import choice_text, input_file, integer, output_dir
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``deploy`` sub-command."""
@@ -18,12 +20,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "2.0; compare the adaptive laws' parameters with the ideal ones; write metrics.json, figures "
                     "and report.md into DIR. Without --data it uses the embedded SYNTHETIC experiment.",
     )
-    p.add_argument("--data", metavar="CSV", help="TEDS-format CSV, e.g. ../shared/data/teds/experiment_ghx_formatted.csv "
+    p.add_argument("--data", metavar="CSV", type=input_file(suffixes=(".csv",)), help="TEDS-format CSV, e.g. ../shared/data/teds/experiment_ghx_formatted.csv "
                    "(default: the embedded synthetic experiment)")
-    p.add_argument("--out", metavar="DIR", default="deploy-out", help="output folder (default: deploy-out)")
-    p.add_argument("--preset", default="tuned", help="LQR and unprotected-MRAC hyper-parameters: 'tuned' (default), "
+    p.add_argument("--out", metavar="DIR", type=output_dir(), default="deploy-out", help="output folder (default: deploy-out)")
+    p.add_argument("--preset", default="tuned", type=choice_text(("tuned", "paper"), files=True), help="LQR and unprotected-MRAC hyper-parameters: 'tuned' (default), "
                    "'paper' or a preset .json")
-    p.add_argument("--n-samples", type=int, default=None, metavar="N",
+    p.add_argument("--n-samples", type=integer(2, 10_000_000), default=None, metavar="N",
                    help="simulate only the first N samples (quick looks, tests)")
     p.add_argument("--no-sweep", action="store_true", help="mu = 1.5 only (no sweep over the multiplier)")
     p.add_argument("--no-tuning", action="store_true", help="skip the tuning grid (no Pareto figure)")

@@ -27,6 +27,7 @@ from ..models.data import (
     load_teds_csv,
 )
 from ..models.linear import ghx_model
+from .args import input_file, integer, name, output_dir, real, refuse_given, seed
 
 __all__ = ["register", "run"]
 
@@ -46,25 +47,25 @@ def register(subparsers: Any) -> None:
             "sample) on held-out runs and --experiment."
         ),
     )
-    p.add_argument("runs", nargs="+", metavar="RUN.csv", help="TEDS-format CSV runs of equal length")
-    p.add_argument("--experiment", metavar="CSV", help="a real experiment to validate on (not used for fitting)")
-    p.add_argument("--states", nargs="+", default=list(TEDS_STATE_COLUMNS), metavar="COL",
+    p.add_argument("runs", nargs="+", metavar="RUN.csv", type=input_file(suffixes=(".csv",)), help="TEDS-format CSV runs of equal length")
+    p.add_argument("--experiment", metavar="CSV", type=input_file(suffixes=(".csv",)), help="a real experiment to validate on (not used for fitting)")
+    p.add_argument("--states", nargs="+", type=name(), default=list(TEDS_STATE_COLUMNS), metavar="COL",
                    help="state columns (default: %(default)s)")
-    p.add_argument("--inputs", nargs="+", default=list(TEDS_INPUT_COLUMNS), metavar="COL",
+    p.add_argument("--inputs", nargs="+", type=name(), default=list(TEDS_INPUT_COLUMNS), metavar="COL",
                    help="input columns (default: %(default)s)")
-    p.add_argument("--exogenous", nargs="+", default=[], metavar="COL",
+    p.add_argument("--exogenous", nargs="+", type=name(), default=[], metavar="COL",
                    help="measured exogenous input columns w, e.g. T_pump_in T_heater_out (default: none)")
-    p.add_argument("--time", default=TEDS_TIME_COLUMN, metavar="COL", help="time column [s] (default: %(default)s)")
-    p.add_argument("--ensemble", type=int, default=1000, metavar="N", help="ensemble size (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default: %(default)s)")
-    p.add_argument("--holdout", type=float, default=0.2, metavar="F",
+    p.add_argument("--time", type=name(), default=TEDS_TIME_COLUMN, metavar="COL", help="time column [s] (default: %(default)s)")
+    p.add_argument("--ensemble", type=integer(2, 100_000), default=1000, metavar="N", help="ensemble size (default: %(default)s)")
+    p.add_argument("--seed", type=seed(), default=0, metavar="S", help="random seed (default: %(default)s)")
+    p.add_argument("--holdout", type=real(0.0, 1.0, strict_max=True), default=0.2, metavar="F",
                    help="fraction of the runs held out for validation (default: %(default)s)")
-    p.add_argument("--window-fraction", type=float, default=0.5, metavar="F",
+    p.add_argument("--window-fraction", type=real(0.0, 1.0, strict_min=True), default=0.5, metavar="F",
                    help="bootstrap time-window length as a fraction of a run (default: %(default)s)")
-    p.add_argument("--threshold", type=float, default=1e-6, help="STLSQ sparsity threshold (default: %(default)s)")
-    p.add_argument("--savgol-window", type=int, default=501, metavar="W",
+    p.add_argument("--threshold", type=real(0.0), default=1e-6, help="STLSQ sparsity threshold (default: %(default)s)")
+    p.add_argument("--savgol-window", type=integer(3, 1_000_001), default=501, metavar="W",
                    help="Savitzky-Golay window [samples] (default: %(default)s)")
-    p.add_argument("--band-samples", type=int, default=200, metavar="K",
+    p.add_argument("--band-samples", type=integer(2, 100_000), default=200, metavar="K",
                    help="models drawn from the Gaussian for the 95%% band (default: %(default)s)")
     p.add_argument("--hold", choices=["zoh", "linear"], default="zoh",
                    help="inputs between samples in predictions: held (zoh, as the TEDS data were produced) or "
@@ -72,16 +73,16 @@ def register(subparsers: Any) -> None:
     p.add_argument("--start", choices=["smoothed", "measured"], default="smoothed",
                    help="initial state of predictions: Savitzky-Golay x_ref(0) or the first measured sample "
                         "(default: %(default)s)")
-    p.add_argument("--refine-evals", type=int, default=400, metavar="N",
+    p.add_argument("--refine-evals", type=integer(0, 100_000), default=400, metavar="N",
                    help="largest number of residual evaluations of the output-error refinement; 0 skips it "
                         "(default: %(default)s)")
-    p.add_argument("--calibrate-folds", type=int, default=5, metavar="K",
+    p.add_argument("--calibrate-folds", type=integer(0, 100), default=5, metavar="K",
                    help="whole-run cross-validation folds for the band's covariance inflation; 0 skips it "
                         "(default: %(default)s)")
-    p.add_argument("--cv-ensemble", type=int, default=200, metavar="N",
-                   help="ensemble size inside each cross-validation fold (default: %(default)s)")
+    p.add_argument("--cv-ensemble", type=integer(2, 100_000), default=None, metavar="N",
+                   help="ensemble size inside each cross-validation fold (default: 200)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    p.add_argument("--out", default="out/identify", metavar="DIR", help="output folder (default: %(default)s)")
+    p.add_argument("--out", type=output_dir(), default="out/identify", metavar="DIR", help="output folder (default: %(default)s)")
     p.set_defaults(func=run)
 
 
@@ -236,14 +237,16 @@ def run(args: argparse.Namespace) -> int:
     from ..models.output_error import OutputErrorOptions, refine_output_error
 
     options = SINDyCOptions(threshold=args.threshold, savgol_window=args.savgol_window)
-    if args.band_samples < 2:
-        raise ValidationError(f"--band-samples must be >= 2, got {args.band_samples}")
-    if args.refine_evals < 0 or args.calibrate_folds < 0 or args.calibrate_folds == 1:
-        raise ValidationError("--refine-evals must be >= 0 and --calibrate-folds 0 (skip) or >= 2")
+    if args.calibrate_folds == 1:
+        raise ValidationError("--calibrate-folds: 0 (skip the calibration) or at least 2, got 1")
+    if args.calibrate_folds == 0:
+        refuse_given(args, ("cv_ensemble",), "--cv-ensemble sizes the calibration's ensembles, and --calibrate-folds is 0")
+    args.cv_ensemble = 200 if args.cv_ensemble is None else args.cv_ensemble
     refine = (OutputErrorOptions(max_nfev=args.refine_evals, hold=args.hold, start=args.start,
                                  savgol_window=args.savgol_window) if args.refine_evals else None)
     runs = _load(args.runs, args)
     _check_runs(tuple(runs), args.exogenous)  # data errors first, before any fit
+    experiment = _load([args.experiment], args) if args.experiment else None
     rng = np.random.default_rng(args.seed)
     train, held = _split(len(runs), args.holdout, rng)
     train_runs = [runs[i] for i in train]
@@ -309,7 +312,7 @@ def run(args: argparse.Namespace) -> int:
     if held.size:
         results["held_out"] = validate(model, [runs[i] for i in held], **common)
     if args.experiment:
-        results["experiment"] = validate(model, _load([args.experiment], args), **common)
+        results["experiment"] = validate(model, experiment, **common)
     agreement = paper_agreement(ens.ranking) if paper is not None else None
     val: dict[str, Any] = {k: v.to_dict() for k, v in results.items()}
     val["hold"] = args.hold

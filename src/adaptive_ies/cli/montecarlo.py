@@ -21,37 +21,57 @@ from ..studies.montecarlo import (
     run_montecarlo,
 )
 from ..studies.study import load_preset
+from .args import address, choice_text, input_file, integer, name, output_dir, real, refuse_given, seed
+
+
+#: Most perturbed plants one run takes: each draw keeps a row of metrics in memory.
+MAX_SAMPLES = 1_000_000
+#: The paper's four perturbed coefficients.
+DEFAULT_COEFFICIENTS = "A[1,0],B[1,0],B[1,1],D[1]"
 
 
 def register(subparsers: Any) -> None:
     """Add the ``montecarlo`` sub-command."""
     p = subparsers.add_parser("montecarlo", help="Monte Carlo robustness over perturbed plants",
                               description=__doc__)
-    p.add_argument("--data", metavar="CSV", help="TEDS experiment CSV (default: the embedded synthetic experiment)")
-    p.add_argument("--samples", type=int, default=1000, help="number of perturbed plants (default 1000)")
-    p.add_argument("--uncertainty", default="box", metavar="box|gaussian|FILE",
+    p.add_argument("--data", metavar="CSV", type=input_file(suffixes=(".csv",)), help="TEDS experiment CSV (default: the embedded synthetic experiment)")
+    p.add_argument("--samples", type=integer(1, MAX_SAMPLES), default=1000, help="number of perturbed plants (default 1000)")
+    p.add_argument("--uncertainty", default="box", type=choice_text(("box", "gaussian"), files=True), metavar="box|gaussian|FILE",
                    help="box: uniform +-FRACTION around the coefficients; gaussian: normal with REL_STD; "
                         "FILE: the 'uncertainty' block of a model.json (default box)")
-    p.add_argument("--coefficients", default="A[1,0],B[1,0],B[1,1],D[1]",
+    p.add_argument("--coefficients", default=None, type=name(),
                    help="comma-separated coefficients for box/gaussian (default: the paper's four)")
-    p.add_argument("--fraction", type=float, default=0.5, help="half-width of the box, relative (default 0.5)")
-    p.add_argument("--rel-std", type=float, default=0.2, help="relative std of the gaussian (default 0.2)")
-    p.add_argument("--seed", type=int, default=0, help="seed of all draws (default 0)")
-    p.add_argument("--preset", default="tuned", help="preset name (paper, tuned) or JSON file (default tuned)")
+    p.add_argument("--fraction", type=real(0.0, 1.0, strict_min=True, strict_max=True), default=None,
+                   help="half-width of the box, relative (default 0.5)")
+    p.add_argument("--rel-std", type=real(0.0, 1.0, strict_min=True), default=None,
+                   help="relative std of the gaussian (default 0.2)")
+    p.add_argument("--seed", type=seed(), default=0, help="seed of all draws (default 0)")
+    p.add_argument("--preset", default="tuned", type=choice_text(("tuned", "paper"), files=True), help="preset name (paper, tuned) or JSON file (default tuned)")
     p.add_argument("--matched-disturbance", action="store_true", help="add the matched nonlinearity B_r sin(x)")
-    p.add_argument("--horizon", type=int, default=None, metavar="SAMPLES", help="use only the first SAMPLES samples")
-    p.add_argument("--workers", type=int, default=None, help="local processes (default: CPU count)")
-    p.add_argument("--chunk-size", type=int, default=128, help="draws per task (default 128)")
+    p.add_argument("--horizon", type=integer(2, 10_000_000), default=None, metavar="SAMPLES", help="use only the first SAMPLES samples")
+    p.add_argument("--workers", type=integer(1, 256), default=None, help="local processes (default: CPU count)")
+    p.add_argument("--chunk-size", type=integer(1, 100_000), default=128, help="draws per task (default 128)")
     p.add_argument("--engine", default="auto", choices=("auto", "numba", "python", "numpy"),
                    help="simulation engine (numpy: the former name of python)")
-    p.add_argument("--scheduler", metavar="ADDRESS", help="run the chunks on a Dask cluster (tcp://HOST:PORT)")
-    p.add_argument("--out", default="out/montecarlo", metavar="DIR", help="output folder (default out/montecarlo)")
+    p.add_argument("--scheduler", metavar="ADDRESS", type=address(), help="run the chunks on a Dask cluster (tcp://HOST:PORT)")
+    p.add_argument("--out", type=output_dir(), default="out/montecarlo", metavar="DIR", help="output folder (default out/montecarlo)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the study and write ``montecarlo.json``, the table of draws and two figures."""
+    if args.uncertainty != "box":
+        refuse_given(args, ("fraction",), "--fraction is the half-width of --uncertainty box")
+    if args.uncertainty != "gaussian":
+        refuse_given(args, ("rel_std",), "--rel-std is the spread of --uncertainty gaussian")
+    if args.uncertainty not in ("box", "gaussian"):
+        refuse_given(args, ("coefficients",), "an uncertainty FILE names its own coefficients")
+    if args.scheduler is not None:
+        refuse_given(args, ("workers",), "--workers sets local processes; a --scheduler's cluster has its own")
+    args.fraction = 0.5 if args.fraction is None else args.fraction
+    args.rel_std = 0.2 if args.rel_std is None else args.rel_std
+    args.coefficients = args.coefficients or DEFAULT_COEFFICIENTS
     nominal = ghx_model()
     exp = load_teds_csv(args.data) if args.data else synthetic_experiment()
     ref = exp.reference()

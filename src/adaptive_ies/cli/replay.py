@@ -41,6 +41,7 @@ from ..simulation.run_report import (
 from ..studies.deploy import PROTECTED_SUPERVISOR, protected_settings
 from ..studies.study import CASES, StudyPreset, ghx_case, load_preset
 from ..validation import unique_names
+from .args import input_file, integer, output_dir, real, refuse_given, seed
 
 __all__ = ["register", "replay", "run"]
 
@@ -49,29 +50,29 @@ def register(subparsers: Any) -> None:
     """Add the ``replay`` sub-command."""
     p = subparsers.add_parser("replay", help="drive the online controller against the simulated perturbed GHX",
                               description=__doc__)
-    p.add_argument("--data", help="TEDS-format CSV (default: the embedded synthetic experiment)")
-    p.add_argument("--fault-rate", type=float, default=0.0, help="probability of a measurement fault per sample (0..1)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the fault injection")
+    p.add_argument("--data", type=input_file(suffixes=(".csv",)), help="TEDS-format CSV (default: the embedded synthetic experiment)")
+    p.add_argument("--fault-rate", type=real(0.0, 1.0), default=0.0, help="probability of a measurement fault per sample (0..1)")
+    p.add_argument("--seed", type=seed(), default=None, help="seed of the fault injection (default 0)")
     p.add_argument("--case", choices=CASES, default="no_disturbance")
     p.add_argument("--controller", choices=("mrac", "mrac_explicit_d", "lqr_perturbed", "mrac_protected"),
                    default="mrac", help="mrac_protected: the deploy study's constraint-aware law with its supervisor")
     p.add_argument("--actuators", choices=("none", "ghx"), default="none",
                    help="ghx: the plant receives the input through the GHX actuators (ghx_actuators(): limits, rate "
                         "limits) and the controller is told the applied input")
-    p.add_argument("--multiplier", type=float, default=1.5, help="perturbation multiplier mu")
+    p.add_argument("--multiplier", type=real(0.0, 100.0, strict_min=True), default=1.5, help="perturbation multiplier mu")
     p.add_argument("--fallback", choices=("hold", "nominal"), default="hold", help="input during a fault")
-    p.add_argument("--samples", type=int, default=None, help="use only the first N samples")
-    p.add_argument("--substeps", type=int, default=100,
+    p.add_argument("--samples", type=integer(5, 10_000_000), default=None, help="use only the first N samples")
+    p.add_argument("--substeps", type=integer(1, 10_000), default=100,
                    help="controller calls per data sample (default 100: a 100 Hz loop on 1 s data; the tuned "
                         "adaptive loop needs about 100 Hz, see docs/online.md)")
-    p.add_argument("--rate-limit", type=float, default=1.0,
+    p.add_argument("--rate-limit", type=real(0.0, strict_min=True), default=1.0,
                    help="largest input change per second while faulted and when blending back (default 1.0)")
     p.add_argument("--engine", choices=ENGINES + ("python",), default="auto",
                    help="online step engine (the step is compiled by numba; python is the former name)")
-    p.add_argument("--model", metavar="JSON",
+    p.add_argument("--model", metavar="JSON", type=input_file(suffixes=(".json",)),
                    help="nominal model file (as `identify` writes); a model with E takes its measured exogenous "
                         "inputs from the data's columns of the model's exogenous names (default: the GHX model)")
-    p.add_argument("--out", help="folder to write replay.json and trajectory.csv into")
+    p.add_argument("--out", type=output_dir(), help="folder to write replay.json and trajectory.csv into")
     p.set_defaults(func=run)
 
 
@@ -272,6 +273,9 @@ def _write_trajectory(path: Path, rep: dict[str, Any]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the replay and print its report; exit status 3 when the loop diverged."""
+    if args.fault_rate == 0.0:
+        refuse_given(args, ("seed",), "--seed seeds the fault injection, and --fault-rate is 0")
+    args.seed = 0 if args.seed is None else args.seed
     nominal = LinearModel.from_json(args.model) if args.model else None
     exp = _experiment(args.data, nominal, args.samples)
     rep = replay(exp, fault_rate=args.fault_rate, seed=args.seed, case=args.case, controller=args.controller,

@@ -6,6 +6,8 @@ import argparse
 import sys
 import time
 
+from .args import choice_text, input_file, integer, output_dir
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``reproduce`` sub-command."""
@@ -16,13 +18,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "from 1.0 to 2.0) and write metrics.json, tables, figures and report.md into DIR. "
                     "Without --data it uses the embedded SYNTHETIC experiment.",
     )
-    p.add_argument("--data", metavar="CSV", help="TEDS-format CSV, e.g. ../shared/data/teds/experiment_ghx_formatted.csv "
+    p.add_argument("--data", metavar="CSV", type=input_file(suffixes=(".csv",)), help="TEDS-format CSV, e.g. ../shared/data/teds/experiment_ghx_formatted.csv "
                    "(default: the embedded synthetic experiment)")
-    p.add_argument("--preset", default="tuned", help="hyper-parameters: 'tuned' (default) or 'paper'")
-    p.add_argument("--out", metavar="DIR", default="reproduce-out", help="output folder (default: reproduce-out)")
-    p.add_argument("--n-samples", type=int, default=None, metavar="N",
+    p.add_argument("--preset", default="tuned", type=choice_text(("tuned", "paper"), files=True), help="hyper-parameters: 'tuned' (default) or 'paper'")
+    p.add_argument("--out", metavar="DIR", type=output_dir(), default="reproduce-out", help="output folder (default: reproduce-out)")
+    p.add_argument("--n-samples", type=integer(2, 10_000_000), default=None, metavar="N",
                    help="simulate only the first N samples (quick looks, tests)")
-    p.add_argument("--sweep-batches", type=int, default=1, metavar="K",
+    p.add_argument("--sweep-batches", type=integer(1, 1000), default=1, metavar="K",
                    help="split the sweep into K batched integrations, one progress tick each (default 1: fastest)")
     p.add_argument("--no-sweep", action="store_true", help="skip the sweep over the multiplier")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

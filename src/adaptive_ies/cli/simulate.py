@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from .args import input_file, output_dir
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``simulate`` sub-command."""
@@ -13,8 +15,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Simulate the scenario and write trajectories.csv, metrics.json and plot.png into DIR. "
                        "metrics.json flags a diverged run (diverged, divergence_time, cause) and holds the per-input "
                        "actuator metrics and the feasibility of the task; the exit status is 3 when the loop diverged.")
-    p.add_argument("scenario", help="scenario TOML file (see examples/)")
-    p.add_argument("--out", default="out/simulate", help="output folder (default out/simulate)")
+    p.add_argument("scenario", type=input_file(suffixes=(".toml",)), help="scenario TOML file (see examples/)")
+    p.add_argument("--out", type=output_dir(), default="out/simulate", help="output folder (default out/simulate)")
     p.set_defaults(func=run)
 
 

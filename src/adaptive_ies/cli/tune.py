@@ -7,14 +7,10 @@ import sys
 
 import numpy as np
 
+from .args import floats, input_file, integer, output_file
 
-def _floats(text: str) -> tuple[float, ...]:
-    from ..exceptions import ValidationError
-
-    try:
-        return tuple(float(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise ValidationError(f"expected comma-separated numbers, got {text!r}") from None
+#: Most grid points one ``tune`` run takes (each is a pair of simulations).
+MAX_GRID_POINTS = 2000
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -27,17 +23,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "optionally to a largest actuator travel and peak rate per input. "
                     "Writes a preset JSON that records the whole search.",
     )
-    p.add_argument("--data", metavar="CSV", help="TEDS-format CSV (default: the embedded synthetic experiment)")
-    p.add_argument("--out", metavar="FILE", default="tuned.json", help="preset file to write (default: tuned.json)")
-    p.add_argument("--gammas", type=_floats, default=None, help="comma-separated Gamma values")
-    p.add_argument("--q-lyaps", type=_floats, default=None, help="comma-separated Q_lyap values")
-    p.add_argument("--sigmas", type=_floats, default=None, help="comma-separated sigma values [1/s]")
-    p.add_argument("--max-travel", type=_floats, default=None, metavar="T",
+    p.add_argument("--data", metavar="CSV", type=input_file(suffixes=(".csv",)), help="TEDS-format CSV (default: the embedded synthetic experiment)")
+    p.add_argument("--out", metavar="FILE", type=output_file(), default="tuned.json", help="preset file to write (default: tuned.json)")
+    p.add_argument("--gammas", type=floats(0.0, strict_min=True), default=None, help="comma-separated Gamma values")
+    p.add_argument("--q-lyaps", type=floats(0.0, strict_min=True), default=None, help="comma-separated Q_lyap values")
+    p.add_argument("--sigmas", type=floats(0.0), default=None, help="comma-separated sigma values [1/s]")
+    p.add_argument("--max-travel", type=floats(0.0, strict_min=True), default=None, metavar="T",
                    help="largest travel (total variation) of each input of every adaptive run [input units]: one "
                         "number, or comma-separated per input (inf: none); candidates over it are infeasible")
-    p.add_argument("--max-peak-rate", type=_floats, default=None, metavar="R",
+    p.add_argument("--max-peak-rate", type=floats(0.0, strict_min=True), default=None, metavar="R",
                    help="largest peak rate of each input of every adaptive run [input units / s], likewise")
-    p.add_argument("--n-samples", type=int, default=None, metavar="N", help="use only the first N samples")
+    p.add_argument("--n-samples", type=integer(2, 10_000_000), default=None, metavar="N", help="use only the first N samples")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -49,10 +45,12 @@ def run(args: argparse.Namespace) -> int:
     from ..models.data import load_teds_csv, synthetic_experiment
     from ..studies.tuning import DEFAULT_GRID, EffortLimits, TuneGrid
 
-    if args.n_samples is not None and args.n_samples < 2:
-        raise ValidationError(f"--n-samples must be at least 2, got {args.n_samples}")
     grid = TuneGrid(gammas=args.gammas or DEFAULT_GRID.gammas, q_lyaps=args.q_lyaps or DEFAULT_GRID.q_lyaps,
                     sigmas=args.sigmas if args.sigmas is not None else DEFAULT_GRID.sigmas)
+    points = len(grid.gammas) * len(grid.q_lyaps) * len(grid.sigmas)
+    if points > MAX_GRID_POINTS:
+        raise ValidationError(f"the grid has {points} points (--gammas x --q-lyaps x --sigmas); at most "
+                              f"{MAX_GRID_POINTS} per run: give fewer values")
     experiment = load_teds_csv(args.data) if args.data else synthetic_experiment()
     from ..studies.tuning import tune
 

@@ -377,7 +377,11 @@ def mrac_controller(
     sigma = as_scalar("sigma", s.sigma, minimum=0.0)
     L = np.zeros((n, n)) if s.crm is None else crm_gain(s.crm, ref.A_m)
     P_l = lyap(ref.A_m + L, s.q_lyap)  # with a closed-loop reference model the error decays with A_m + L
-    G = gamma @ nominal.B.T @ P_l
+    with np.errstate(over="ignore", invalid="ignore"):
+        G = gamma @ nominal.B.T @ P_l
+    if not np.all(np.isfinite(G)):
+        raise DesignError(f"the adaptation gain G = Gamma B_r^T P_l overflows (gamma = {s.gamma}, q_lyap = "
+                          f"{s.q_lyap}): choose a smaller gamma or q_lyap")
 
     # Ideal values (spec section 4), over the blocks [r, phi, x, bias].
     A, B, D = plant.model.A, plant.model.B, plant.model.D

@@ -167,7 +167,8 @@ def savgol_reference(x: np.ndarray, window: int = 501, polyorder: int = 2) -> np
         raise DataError(f"savgol window must be odd and larger than polyorder={polyorder}, got {window}")
     if x.shape[0] < window:
         raise DataError(
-            f"savgol window {window} is longer than the data ({x.shape[0]} samples); give a shorter window"
+            f"the Savitzky-Golay window of {window} samples is longer than the data ({x.shape[0]} samples): give "
+            "data of at least that many rows (identify sets the window with --savgol-window)"
         )
     from scipy.signal import savgol_filter  # imported when used: ~0.7 s of a first import
 
@@ -196,7 +197,8 @@ def _read_numeric_csv(path: Path, columns: Sequence[str]) -> dict[str, np.ndarra
         if missing:
             raise DataError(
                 f"{path}: missing column(s) {', '.join(missing)}; the file has {', '.join(header) or 'no columns'}"
-                " (map other names with --columns or the column arguments)"
+                " (rename the columns to these names; identify maps other names with --time, --states, --inputs "
+                "and --exogenous)"
             )
         idx = [header.index(c) for c in columns]
         rows: list[list[float]] = []

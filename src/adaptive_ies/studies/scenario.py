@@ -7,6 +7,7 @@ path) is documented in ``docs/scenarios.md`` and by the examples in ``examples/`
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass, replace
 from os import PathLike
@@ -122,6 +123,32 @@ def _err(path: str, msg: str) -> ScenarioError:
     return ScenarioError(f"{path}: {msg}")
 
 
+#: Keys whose numbers may be infinite: the actuators' limits (``inf``: no limit).
+INFINITE_ALLOWED = {"actuators.lower", "actuators.upper", "actuators.rate"}
+#: Longest text per string key [characters]; other strings (paths, kinds, expressions) take MAX_STRING.
+TEXT_LENGTHS = {"scenario.name": 200, "scenario.description": 2000}
+MAX_STRING = 4096
+
+
+def _flat(v: Any) -> list[Any]:
+    if isinstance(v, dict):
+        return [y for x in v.values() for y in _flat(x)]
+    if isinstance(v, list):
+        return [y for x in v for y in _flat(x)]
+    return [v]
+
+
+def _check_values(path: str, v: Any) -> None:
+    """Values the types allow but no key means: non-finite numbers, empty lists, overlong text."""
+    if isinstance(v, list) and (not v or any(isinstance(x, list) and not x for x in v)):
+        raise _err(path, "an empty list; give at least one entry, or drop the key for its default")
+    for x in _flat(v):
+        if isinstance(x, float) and not math.isfinite(x) and path not in INFINITE_ALLOWED:
+            raise _err(path, f"{x} is not a finite number; only the actuators' lower, upper and rate take inf")
+        if isinstance(x, str) and len(x) > TEXT_LENGTHS.get(path, MAX_STRING):
+            raise _err(path, f"text of {len(x)} characters; at most {TEXT_LENGTHS.get(path, MAX_STRING)}")
+
+
 def _check_types(doc: dict[str, Any]) -> None:
     for table, value in doc.items():
         if table not in SCHEMA:
@@ -133,6 +160,7 @@ def _check_types(doc: dict[str, Any]) -> None:
             if key not in SCHEMA[table]:
                 raise _err(path, f"unknown key; allowed keys in [{table}]: {', '.join(SCHEMA[table])}")
             kind = SCHEMA[table][key]
+            _check_values(path, v)
             if kind == "str" and not isinstance(v, str):
                 raise _err(path, f"expected a string, got {type(v).__name__}")
             if kind == "bool" and not isinstance(v, bool):
