@@ -168,3 +168,69 @@ def test_a_bad_scenario_value_is_refused_by_check_and_simulate_alike(example, li
 def test_the_sweep_is_large():
     total = len(CASES) + len(CONFLICTS) + 2 * len(SCENARIO_CASES)
     assert total >= 500, total
+
+
+# ------------------------------------------------------------------ keys that conflict or do not apply
+
+def _edit(example: str, table: str, extra: str = "", drop: tuple[str, ...] = ()) -> str:
+    """``example`` with ``extra`` lines added at the top of ``[table]`` and the keys ``drop`` removed."""
+    out = []
+    for line in (REPO / "examples" / example).read_text().splitlines():
+        if line.split("=")[0].strip() in drop:
+            continue
+        out.append(line)
+        if line.strip() == f"[{table}]":
+            out.append(extra)
+    return "\n".join(out) + "\n"
+
+
+SCENARIO_CONFLICTS = {
+    "built-in model with E": _edit("ghx_paper.toml", "nominal", 'E = [[1.0], [0.0]]\nexogenous = ["T_pump_in"]'),
+    "built-in model with A": _edit("ghx_paper.toml", "nominal", "A = [[0.0, 1.0], [0.0, 0.0]]"),
+    "E wrongly sized": _edit("scalar_mrac.toml", "nominal", 'E = [[1.0, 2.0]]\nexogenous = ["w0"]'),
+    "exogenous without E": _edit("scalar_mrac.toml", "nominal", 'exogenous = ["w0"]'),
+    "entries without multiplier": _edit("scalar_mrac.toml", "plant", 'entries = ["A[0,0]*mu"]'),
+    "data with x_ref": _edit("ghx_paper.toml", "reference", 'x_ref = ["0", "0"]'),
+    "data with t_end": _edit("ghx_paper.toml", "reference", "t_end = 10.0"),
+    "lqr reference with A_m": _edit("ghx_paper.toml", "reference", "A_m = [[-1.0, 0.0], [0.0, -1.0]]"),
+    "model reference with x_ref": _edit("scalar_mrac.toml", "reference", 'x_ref = ["0"]'),
+    "savgol without data": _edit("scalar_mrac.toml", "reference", "savgol_window = 11"),
+    "lqr kind with MRAC keys": _edit("ghx_paper.toml", "controller", "", drop=("kind",)).replace(
+        "[controller]\n", '[controller]\nkind = "lqr"\n'),
+    "R = 0 with a given reference model": _edit("scalar_mrac.toml", "controller", "R = 0.0"),
+    "negative Q with a given reference model": _edit("scalar_mrac.toml", "controller", "Q = -1.0"),
+    "rtol of 10": _edit("scalar_mrac.toml", "simulation", "rtol = 10.0"),
+    "2000 states": _edit("scalar_mrac.toml", "nominal", "", drop=("A", "B", "state_names", "input_names")).replace(
+        "[nominal]\n", "[nominal]\nA = [" + ", ".join(["[" + ", ".join(["0.0"] * 3) + "]"] * 2000) + "]\nB = [[1.0]]\n"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(SCENARIO_CONFLICTS))
+def test_scenario_keys_that_conflict_or_do_not_apply_are_refused(name, tmp_path, capsys):
+    path = tmp_path / "bad.toml"
+    path.write_text(SCENARIO_CONFLICTS[name])
+    (tmp_path / "w").mkdir()
+    for cmd in (["check", str(path), "--no-feasibility"], ["simulate", str(path), "--out", "out"]):
+        _refused(cmd, tmp_path / "w", capsys)
+
+
+def test_a_preset_with_a_misspelled_key_is_refused(tmp_path, capsys):
+    preset = tmp_path / "p.json"
+    preset.write_text('{"gama": 5.0}')
+    (tmp_path / "w").mkdir()
+    _refused(["reproduce", "--preset", str(preset), "--n-samples", "20", "--no-sweep"], tmp_path / "w", capsys)
+
+
+def test_a_data_reference_with_a_gap_in_time_is_refused_before_it_runs(tmp_path, capsys):
+    if not Path(RUN).is_file():
+        from conftest import require_teds
+
+        require_teds()
+    lines = (TEDS_DIR / "experiment_ghx_formatted.csv").read_text().splitlines()
+    del lines[300:310]  # ten seconds missing
+    (tmp_path / "gap.csv").write_text("\n".join(lines) + "\n")
+    text = _edit("ghx_paper.toml", "reference", "", drop=("data",)).replace(
+        "[reference]\n", f'[reference]\ndata = "{tmp_path / "gap.csv"}"\n')
+    (tmp_path / "gap.toml").write_text(text)
+    (tmp_path / "w").mkdir()
+    _refused(["simulate", str(tmp_path / "gap.toml"), "--out", "out"], tmp_path / "w", capsys)

@@ -56,6 +56,8 @@ class SolverOptions:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ValidationError(f"solver {name} must be a positive number, got {v!r}")
+        if self.rtol >= 0.1:  # a relative tolerance of 10 % or more controls no error at all
+            raise ValidationError(f"solver rtol must be below 0.1, got {self.rtol!r}; the default is 1e-8")
 
 
 def state_scale(loop: Loop) -> float:

@@ -220,10 +220,35 @@ def _time_functions(path: str, exprs: list[str], size: int):
     return lambda t: np.array([float(f(empty, t)) for f in feats])
 
 
+#: Largest plant a scenario takes: the compiled loop is specialised per size, and its compile
+#: grows with it (a few hundred states would take minutes before the first sample).
+MAX_STATES, MAX_INPUTS = 100, 50
+
+
+def _refuse(table: dict[str, Any], path: str, keys: tuple[str, ...] | set[str], because: str) -> None:
+    """Refuse the ``keys`` of ``table`` that are present: they do not apply, ``because``."""
+    given = sorted(k for k in keys if k in table)
+    if given:
+        raise _err(f"{path}.{given[0]}", f"does not apply: {because}; remove "
+                   + ("it" if len(given) == 1 else f"{', '.join(given)}"))
+
+
 def _nominal(doc: dict[str, Any], base: Path) -> LinearModel:
     nom = doc.get("nominal", {})
     names = {k: nom[k] for k in ("state_names", "input_names", "state_units", "input_units") if k in nom}
     given = [k for k in ("A", "B", "D") if k in nom]
+    if isinstance(nom.get("A"), list) and len(nom["A"]) > MAX_STATES:
+        raise _err("nominal.A", f"{len(nom['A'])} states; a scenario takes at most {MAX_STATES}")
+    if isinstance(nom.get("B"), list) and nom["B"] and isinstance(nom["B"][0], list) and len(nom["B"][0]) > MAX_INPUTS:
+        raise _err("nominal.B", f"{len(nom['B'][0])} inputs; a scenario takes at most {MAX_INPUTS}")
+    if "file" in nom:
+        _refuse(nom, "nominal", ("model", "A", "B", "D", "E", "exogenous"), "nominal.file gives the whole model")
+    elif "model" in nom:
+        _refuse(nom, "nominal", ("A", "B", "D", "E", "exogenous"),
+                "nominal.model names a built-in model (the GHX has no exogenous inputs); give A, B, D and E "
+                "without model = ... for a model of your own")
+    if "exogenous" in nom and "E" not in nom:
+        raise _err("nominal.exogenous", "names the columns of nominal.E; give E too, or remove it")
     if "file" in nom:
         try:
             model = LinearModel.from_json(base / nom["file"])
@@ -243,6 +268,9 @@ def _nominal(doc: dict[str, Any], base: Path) -> LinearModel:
             extra["E"] = _matrix("nominal.E", nom["E"], (n, None))
             names_w = nom.get("exogenous", doc.get("reference", {}).get("exogenous"))
             if names_w is not None:
+                if len(names_w) != extra["E"].shape[1]:
+                    raise _err("nominal.E", f"{extra['E'].shape[1]} columns for {len(names_w)} exogenous inputs "
+                               f"({', '.join(names_w)}); give one column per input")
                 extra["exogenous"] = names_w
         try:
             return LinearModel(A, B, D, name="nominal", **names, **extra)
@@ -268,6 +296,8 @@ def _plant(doc: dict[str, Any], nominal: LinearModel) -> Plant:
     n, m = nominal.n_states, nominal.n_inputs
     if any(k in pl for k in ("A", "B", "D")) and "multiplier" in pl:
         raise _err("plant", "give either matrices A/B/D or a multiplier with entries, not both")
+    if "entries" in pl and "multiplier" not in pl:
+        raise _err("plant.entries", "lists the entries plant.multiplier perturbs; give the multiplier too, or remove it")
     if any(k in pl for k in ("A", "B", "D")):
         A = _matrix("plant.A", pl.get("A", nominal.A.tolist()), (n, n))
         B = _matrix("plant.B", pl.get("B", nominal.B.tolist()), (n, m))
@@ -298,6 +328,16 @@ def _reference(doc: dict[str, Any], base: Path, n: int, m: int) -> tuple[str, Re
     if kind not in ("lqr", "model"):
         raise _err("reference.kind", f"expected 'lqr' (nominal model under LQR) or 'model' (given A_m, B_m), got {kind!r}")
     if "data" in ref:
+        _refuse(ref, "reference", ("x_ref", "u_ref", "t_end", "dt", "command"),
+                "reference.data gives the time grid and the references")
+    else:
+        _refuse(ref, "reference", ("savgol_window", "savgol_order", "n_samples", "exogenous"),
+                "these keys shape a reference.data file, and there is none")
+    if kind == "lqr":
+        _refuse(ref, "reference", ("A_m", "B_m", "command"), "they give the model of reference.kind = 'model'")
+    else:
+        _refuse(ref, "reference", ("x_ref", "u_ref"), "a given reference model follows reference.command")
+    if "data" in ref:
         if kind == "model":
             raise _err("reference.data", "data references go with kind = 'lqr'")
         exo = tuple(ref.get("exogenous", ()))
@@ -322,6 +362,12 @@ def _reference(doc: dict[str, Any], base: Path, n: int, m: int) -> tuple[str, Re
             raise _err("reference", str(exc)) from None
         if exp.x.shape[1] != n or exp.u.shape[1] != m:
             raise _err("reference.data", f"the data has {exp.x.shape[1]} states and {exp.u.shape[1]} inputs; the model has {n} and {m}")
+        dt = np.diff(traj.t)
+        if dt.size and dt.max() - dt.min() > 1e-6 * dt.mean():
+            k = int(np.argmax(np.abs(dt - np.median(dt))))
+            raise _err("reference.data", f"the time column is not evenly spaced: {dt[k]:g} s between rows {k + 2} "
+                       f"and {k + 3} where the median step is {np.median(dt):g} s; the loop's metrics need one "
+                       "sample period (resample the file)")
         return kind, traj, exp.label(), exp.synthetic
     t_end = ref.get("t_end", 100.0)
     dt = ref.get("dt", 0.1)
@@ -429,6 +475,12 @@ def parse_scenario(doc: dict[str, Any], base_dir: str | PathLike[str] = ".") -> 
     ckind = ctl.get("kind", "mrac")
     if ckind not in ("lqr", "mrac", "l1"):
         raise _err("controller.kind", f"expected 'lqr', 'mrac' or 'l1', got {ckind!r}")
+    if ckind == "lqr":
+        _refuse(ctl, "controller", set(ctl) - {"kind", "Q", "R", "basis"},
+                "controller.kind = 'lqr' is the LQR alone (it takes Q and R)")
+    if kind == "model":
+        _refuse(ctl, "controller", ("Q", "R"), "Q and R design the LQR of reference.kind = 'lqr'; a given "
+                "reference model has none")
     basis = _basis("controller.basis", ctl.get("basis"), n)
     try:
         if kind == "lqr":

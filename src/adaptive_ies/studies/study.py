@@ -75,12 +75,20 @@ class StudyPreset:
     def from_dict(cls, doc: dict[str, Any], name: str | None = None) -> "StudyPreset":
         """Build from a mapping with the keys of :meth:`to_dict` (others go to ``extra``)."""
         keys = ("Q", "R", "gamma", "q_lyap", "sigma")
+        unknown = sorted(set(doc) - set(keys) - PRESET_RECORDS)
+        if unknown:
+            raise ValidationError(f"preset: unknown key(s) {', '.join(map(repr, unknown))}; a preset takes "
+                                  f"{', '.join(keys)} (and {', '.join(sorted(PRESET_RECORDS))} as records)")
         try:
             values = {k: float(doc[k]) for k in keys if k in doc}
         except (TypeError, ValueError) as exc:
             raise ValidationError(f"preset: hyper-parameters must be numbers ({exc})") from None
         extra = {k: v for k, v in doc.items() if k not in keys and k != "name"}
         return cls(name=name or str(doc.get("name", "custom")), extra=extra, **values)
+
+
+#: Keys a preset file may hold beside its hyper-parameters: what it is and how it was found.
+PRESET_RECORDS = frozenset({"name", "description", "search"})
 
 
 def load_preset(name: str) -> StudyPreset:
