@@ -5,7 +5,8 @@ Run from the repository root::
     python benchmarks/bench_deploy.py [--repeat 2]
 
 Prints wall-clock and process CPU seconds of each whole command (data loading, every run, the
-sweep, the tuning grid, figures and report). Timings depend on the machine and on what else runs
+sweep, the tuning grid, figures and report), and writes them to ``benchmarks/results/deploy.json``
+with the machine and the date. Timings depend on the machine and on what else runs
 on it: compare only runs made back to back.
 """
 
@@ -19,17 +20,21 @@ import tempfile
 import time
 from pathlib import Path
 
+import _results
+
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "teds" / "experiment_ghx_formatted.csv"
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--repeat", type=int, default=1)
+    _results.add_arguments(p)
     args = p.parse_args()
     if not DATA.exists():
         print(f"TEDS data not found at {DATA} (see ../shared/data/teds/README.md)", file=sys.stderr)
         return 2
     cpu0 = 0.0
+    runs = []
     for k in range(args.repeat):
         with tempfile.TemporaryDirectory() as tmp:
             cmd = [sys.executable, "-m", "adaptive_ies", "deploy", "--data", str(DATA), "--out", str(Path(tmp) / "out")]
@@ -39,7 +44,9 @@ def main() -> int:
         ru = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpu = ru.ru_utime + ru.ru_stime
         print(f"deploy (run {k + 1}): wall {wall:.1f} s, CPU {cpu - cpu0:.1f} s")
+        runs.append({"wall_s": wall, "cpu_s": cpu - cpu0})
         cpu0 = cpu
+    _results.write("deploy", {"runs": runs, "data": DATA.name}, args)
     return 0
 
 

@@ -27,6 +27,8 @@ from adaptive_ies.models.data import synthetic_experiment
 from adaptive_ies.models.linear import ghx_model
 from adaptive_ies.models.plant import perturb
 
+import _results
+
 step_jit = numba.njit(actuator_step)
 proj_jit = numba.njit(projection_range)
 
@@ -62,6 +64,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--calls", type=int, default=1_000_000)
     ap.add_argument("--repeats", type=int, default=7)
+    _results.add_arguments(ap)
     args = ap.parse_args()
     act = ghx_actuators(tau=[2.0, 5.0])
     lo, hi, rate, tau = act.kernel_arrays()
@@ -82,6 +85,7 @@ def main() -> None:
         "feasibility_5251_samples_ms": {"median": float(np.median(tf)), "min": float(tf.min()), "max": float(tf.max())},
     }
     print(json.dumps(res))
+    _results.write("deploy_kernels", res, args)
 
 
 if __name__ == "__main__":

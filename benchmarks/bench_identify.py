@@ -41,6 +41,8 @@ from adaptive_ies.models.identification import fit_ensemble, fit_sindyc, validat
 from adaptive_ies.models.linear import ghx_model
 from adaptive_ies.models.output_error import OutputErrorOptions, refine_output_error
 
+import _results
+
 TEDS = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "teds"
 RUNS = TEDS / "simulated_runs"
 EXOGENOUS = ("T_pump_in", "T_heater_out")
@@ -92,6 +94,7 @@ def main() -> int:
     ap.add_argument("--bilinear", action="store_true", help="also cross-validate the bilinear model")
     ap.add_argument("--bilinear-only", action="store_true", help="only cross-validate the bilinear model")
     ap.add_argument("--json", metavar="FILE", help="also write the JSON figures here")
+    _results.add_arguments(ap)
     args = ap.parse_args()
     if not RUNS.is_dir():
         print(f"TEDS runs not found at {RUNS} (see shared/data/teds/README.md)", file=sys.stderr)
@@ -105,6 +108,7 @@ def main() -> int:
         print(json.dumps(out))
         if args.json:
             Path(args.json).write_text(json.dumps(out) + "\n")
+        _results.write("identify_bilinear", out, args)
         return 0
     times = []
     for r in range(args.repeat):
@@ -177,6 +181,7 @@ def main() -> int:
     if args.json:
         Path(args.json).write_text(text + "\n")
     print(text)
+    _results.write("identify_quick" if args.quick else "identify", out, args)
     return 0
 
 

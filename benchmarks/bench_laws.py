@@ -32,6 +32,8 @@ from adaptive_ies.models.linear import LinearModel
 from adaptive_ies.simulation import equations as eq
 from adaptive_ies.simulation import laws
 
+import _results
+
 N, M, P_BASIS = 2, 2, 2
 Q = M + P_BASIS + N + 1
 ADAPTED = np.array([0, 1, 2, 3, 4, 5])  # r, sin(x), x; the bias column stays fixed
@@ -137,6 +139,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--calls", type=int, default=20000)
     ap.add_argument("--repeats", type=int, default=7)
+    _results.add_arguments(ap)
     a = ap.parse_args()
     out = {}
     t0 = 1e3  # the cl_sample calls go on in time across repeats
@@ -164,6 +167,7 @@ def main() -> None:
         out[name] = {"median_ns": float(np.median(times)), "min_ns": float(min(times)), "max_ns": float(max(times))}
         print(f"{name:45s} {np.median(times):9.1f} ns  [{min(times):.1f}, {max(times):.1f}]")
     print(json.dumps(out))
+    _results.write("laws", out, a)
 
 
 if __name__ == "__main__":

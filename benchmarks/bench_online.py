@@ -38,6 +38,8 @@ from adaptive_ies.models.plant import perturb
 from adaptive_ies.online.controller import ENGINES, FaultSettings, OnlineController
 from adaptive_ies.studies.study import StudyPreset, ghx_case
 
+import _results
+
 EXPERIMENT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "teds" / "experiment_ghx_formatted.csv"
 GHX_LIMITS = {"lower": [0.0, 0.15], "upper": [1.0, 0.85], "rate": [0.02, 0.01]}
 
@@ -118,6 +120,7 @@ def main() -> None:
     ap.add_argument("--only", choices=("mrac", "mpc"), help="time only the MRAC/LQR online controller or only "
                     "the MPC and PID baselines")
     ap.add_argument("--mpc-steps", type=int, default=5000, help="closed-loop samples for the MPC and PID rows")
+    _results.add_arguments(ap)
     a = ap.parse_args()
     engines = a.engine or ["numba"]
     results = {}
@@ -133,6 +136,7 @@ def main() -> None:
                       f"max {r['max_us']:8.1f} us{extra}")
     if a.only == "mpc":
         print(json.dumps(results))
+        _results.write("online_mpc", results, a)
         return
     for engine in engines:
         for name in ("lqr_perturbed", "mrac", "mrac_explicit_d", "mrac_cl", "l1"):
@@ -143,6 +147,7 @@ def main() -> None:
                 print(f"{engine:6s} {name:16s} {label:12s} median {r['median_us']:6.1f} us  p99 {r['p99_us']:6.1f} us  "
                       f"max {r['max_us']:7.1f} us")
     print(json.dumps(results))
+    _results.write("online" if a.only is None else "online_mrac", results, a)
 
 
 if __name__ == "__main__":

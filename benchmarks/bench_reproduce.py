@@ -5,7 +5,8 @@ Run from the repository root::
     python benchmarks/bench_reproduce.py [--preset tuned] [--sweep-batches 1]
 
 Prints wall-clock and process CPU seconds of the whole command (data loading, the 8 main runs,
-the sweep, tables, figures and report). Timings depend on the machine and on what else runs on it.
+the sweep, tables, figures and report), and writes them to ``benchmarks/results/reproduce.json``
+with the machine and the date. Timings depend on the machine and on what else runs on it.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import _results
+
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "teds" / "experiment_ghx_formatted.csv"
 
 
@@ -25,6 +28,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="tuned")
     p.add_argument("--sweep-batches", default="1")
+    _results.add_arguments(p)
     args = p.parse_args()
     if not DATA.exists():
         print(f"TEDS data not found at {DATA} (see ../shared/data/teds/README.md)", file=sys.stderr)
@@ -38,6 +42,7 @@ def main() -> int:
     ru = resource.getrusage(resource.RUSAGE_CHILDREN)
     print(f"reproduce --preset {args.preset} --sweep-batches {args.sweep_batches}: wall {wall:.1f} s, "
           f"CPU {ru.ru_utime + ru.ru_stime:.1f} s")
+    _results.write("reproduce", {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime, "data": DATA.name}, args)
     return 0
 
 

@@ -36,6 +36,8 @@ from adaptive_ies.online.sampled import simulate_sampled
 from adaptive_ies.studies.deploy import PROTECTED_SUPERVISOR, protected_settings
 from adaptive_ies.studies.study import ghx_case, load_preset
 
+import _results
+
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "teds" / "experiment_ghx_formatted.csv"
 
 
@@ -75,6 +77,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="CI mode: batch of 200, 600 samples")
     ap.add_argument("--batch", type=int, default=None, help="batch size (default 10000, quick 200)")
     ap.add_argument("--engine", default="auto", choices=("auto", "numba", "python"))
+    _results.add_arguments(ap)
     args = ap.parse_args(argv)
     batch = args.batch or (200 if args.quick else 10000)
 
@@ -168,7 +171,7 @@ def main(argv=None) -> int:
     for k, v in rows:
         print(f"{k:<{width}}  {v:>12}")
     print("-" * (width + 16))
-    print(json.dumps({
+    figures = {
         "single_trajectory_s": single,
         "batch_size": batch,
         "batch_s": batch_s,
@@ -187,7 +190,9 @@ def main(argv=None) -> int:
         "preset": preset.name,
         "engine": args.engine,
         "quick": bool(args.quick),
-    }))
+    }
+    print(json.dumps(figures))
+    _results.write("simulate_quick" if args.quick else "simulate", figures, args)
     return 0
 
 
