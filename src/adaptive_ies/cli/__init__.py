@@ -63,7 +63,7 @@ def entry() -> NoReturn:
     """The console script ``adaptive-ies`` and ``python -m adaptive_ies``: :func:`main`, then exit.
 
     The interpreter's own teardown (numba's, LLVM's and matplotlib's objects, module by module)
-    took 0.5-0.8 s after the work was done (measured on the main job). By then every output is
+    would only delay the exit once the work is done. By then every output is
     written and closed, so the process runs the ``atexit`` handlers, flushes its streams and ends
     without that teardown. An exception :func:`main` does not handle ends the process as usual.
     """

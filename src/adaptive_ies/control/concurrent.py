@@ -582,7 +582,7 @@ def resolve_concurrent(settings: ConcurrentSettings, *, mask: np.ndarray, A_m: n
         raise ValidationError("concurrent: no column of Theta adapts; concurrent learning needs an adaptive law")
     Br = np.asarray(nominal.B, float)
     BP = np.linalg.pinv(Br)
-    from scipy.signal import savgol_coeffs  # imported when used: ~0.7 s of a first import
+    from scipy.signal import savgol_coeffs  # imported when used: scipy.signal slows the package's import
 
     coeffs = np.ascontiguousarray(savgol_coeffs(settings.window, settings.polyorder, deriv=1, delta=1.0, use="dot"))
     return ConcurrentLaw(settings, adapted, BP @ (A_m - nominal.A), BP @ B_m, BP @ (d_m - nominal.D),

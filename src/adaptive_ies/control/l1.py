@@ -270,7 +270,7 @@ def l1_norm(A: Any, B: Any, C: Any, *, epsrel: float = 1e-7) -> tuple[float, np.
         def f(t):
             return np.abs(((CV * np.exp(lam_v * t)) @ VB).real).ravel()
 
-        from scipy.integrate import quad_vec  # imported when used: ~0.8 s of a first import
+        from scipy.integrate import quad_vec  # imported when used: scipy.integrate slows the package's import
 
         val, _err = quad_vec(f, 0.0, t_end, epsrel=epsrel, epsabs=1e-14, points=points, limit=20000)
     else:

@@ -169,7 +169,7 @@ def savgol_reference(x: np.ndarray, window: int = 501, polyorder: int = 2) -> np
         raise DataError(
             f"savgol window {window} is longer than the data ({x.shape[0]} samples); give a shorter window"
         )
-    from scipy.signal import savgol_filter  # imported when used: ~0.7 s of a first import
+    from scipy.signal import savgol_filter  # imported when used: scipy.signal slows the package's import
 
     return savgol_filter(x, window, polyorder, axis=0, mode="interp")
 
@@ -389,7 +389,7 @@ def synthetic_experiment(n_samples: int = 5251, dt: float = 1.0, seed: int | Non
 
     # start at the truth model's equilibrium for the first input, as the real test starts at rest
     x0 = -np.linalg.solve(A, B @ u[0] + D)
-    from scipy.integrate import solve_ivp  # imported when used: ~0.8 s of a first import
+    from scipy.integrate import solve_ivp  # imported when used: scipy.integrate slows the package's import
 
     sol = solve_ivp(rhs, (t[0], t[-1]), x0, t_eval=t, method="LSODA", rtol=1e-8, atol=1e-10, max_step=dt)
     x = sol.y.T + rng.normal(0.0, 1.0, (n_samples, 2)) * np.array(truth["noise_std"])

@@ -623,7 +623,7 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
 
 def _packed(B, J, t, x, has_x, x_ref, u_ref, t_meas, has_t_meas, has_u_app):
     """:func:`step_core` over the buffers of :func:`pack_buffers`: 5 arrays where it takes 13
-    (numba's dispatch checks each argument's type on every call, ~0.1-0.2 us an array)."""
+    (numba's dispatch checks each argument's type on every call, so fewer arrays cost less)."""
     S, C, W, phi_in, out = B[:J[0]], B[J[0]:J[1]], B[J[1]:J[2]], B[J[2]:J[3]], B[J[3]:J[4]]
     w_now, u_app = B[J[4]:J[5]], B[J[5]:J[6]]
     I, F = J[PACK_HEAD:J[7]], J[J[7]:J[8]]
@@ -636,8 +636,8 @@ def _packed(B, J, t, x, has_x, x_ref, u_ref, t_meas, has_t_meas, has_u_app):
 
 # The call compiled as the simulator's drivers are (simulation.deferred): step_core and everything it
 # calls as IR-only layers (shared with the drivers where the same), optimised once here. Finalising
-# each function on its own, as plain numba does, optimised the tree again at every level: 50 s
-# for the first step on the 2-core machine (measured).
+# each function on its own, as plain numba does, would optimise the tree again at every level
+# above it, and the first step would pay for each of those passes.
 step_packed = _rebind(_packed, step_core=_layers(step_core, {}, "online", {})[0])
 step_packed.__name__ = step_packed.__qualname__ = "step_packed"
 step_packed = driver_jit(cache=True, no_cfunc_wrapper=True)(step_packed)

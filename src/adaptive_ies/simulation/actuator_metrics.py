@@ -119,7 +119,7 @@ def hf_share(t: Any, u: Any, f_cut: float = HF_CUTOFF_HZ) -> np.ndarray:
     dt = np.diff(t)
     if dt.max() - dt.min() > 1e-6 * dt.mean():
         raise ValidationError("hf_share: the periodogram needs a uniform sample period; resample the input first")
-    from scipy.signal import periodogram  # imported when used: ~0.7 s of a first import
+    from scipy.signal import periodogram  # imported when used: scipy.signal slows the package's import
 
     f, p = periodogram(u, fs=1.0 / dt.mean(), window="boxcar", detrend="linear", scaling="spectrum",
                        return_onesided=True, axis=0)

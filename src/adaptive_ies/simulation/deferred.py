@@ -3,10 +3,10 @@
 numba finalises every function it compiles on its own: it links in its callees' IR, runs LLVM's
 module optimisation over the result and generates its machine code. The loop's layers are only
 ever inlined into the compiled driver (LLVM's ``alwaysinline``), so that optimisation and machine
-code were thrown away, and the tree below each layer was optimised again at every level above it:
-about 11 s of a first driver's 24-28 s compile on the 2-core machine (measured with numba's compile
-events and cProfile). A function compiled by :data:`deferred_jit` keeps its IR after numba's
-per-function passes and links its callees' IR into it; the driver compiled by :data:`driver_jit`
+code were thrown away, and the tree below each layer was optimised again at every level above it,
+the largest avoidable part of a first driver's compile. A function compiled by
+:data:`deferred_jit` keeps its IR after numba's per-function passes and links its callees' IR
+into it; the driver compiled by :data:`driver_jit`
 that inlines it runs LLVM's module optimisation once over the whole and makes the only machine
 code. The same IR reaches the same LLVM passes at the top, and every metric of the paper's study
 came out bitwise equal to the fully finalised tree's.
@@ -17,9 +17,9 @@ counts (``_nrt=False``): the arrays it is given are its caller's, alive for the 
 layer allocates none and returns none (a function that returns a view is inlined by numba instead,
 ``inline="always"``). With them, every array argument of a layer cost an atomic increment and
 decrement at each call, which LLVM's inlining leaves and numba's pruning of reference counts does
-not remove across the layers' loops: a single trajectory spent about 10 % of its time on them
-(2.2 of 21.4 ms per run, measured with ``perf``), the 9 % by which it ran slower than the former
-single-function kernel. Its disk-cache entry is its IR,
+not remove across the layers' loops, so a trajectory would spend a share of its time on
+bookkeeping that the former single-function kernel never did (the changelog has the figure).
+Its disk-cache entry is its IR,
 with every function body ``available_externally`` (LLVM may inline it but emits no code for it), so
 loading it to compile a driver of a new size costs no machine code either.
 

@@ -306,7 +306,7 @@ class _Run:
             return bound - float(np.max(np.abs(y))) if np.all(np.isfinite(y)) else -1.0
 
         blowup.terminal = True  # type: ignore[attr-defined]
-        from scipy.integrate import solve_ivp  # imported when used: ~0.8 s of a first import
+        from scipy.integrate import solve_ivp  # imported when used: scipy.integrate slows the package's import
 
         with np.errstate(all="ignore"):
             sol = solve_ivp(fun, (float(t[0]), float(t[-1])), self.z0[i], method=opt.method, t_eval=t, rtol=opt.rtol,

@@ -53,7 +53,7 @@ PLAN_WIDTH = 4
 
 # Plain compiled functions, not inlined by numba: LLVM inlines them into the compiled drivers,
 # where the layout is a constant (see kernel.compiled_driver), and numba compiles each only once
-# (measured: 2.6x less compile time than numba-level inlining at the same speed).
+# (numba-level inlining would compile a copy into every caller, for the same machine code).
 # No cfunc wrapper: nothing takes their address, and each wrapper cost compiling (see kernel).
 jit = njit(cache=True, forceinline=True, no_cfunc_wrapper=True)
 inline = njit(cache=True, forceinline=True, no_cfunc_wrapper=True)
@@ -67,7 +67,7 @@ inline = njit(cache=True, forceinline=True, no_cfunc_wrapper=True)
 # limits, leakage and projection centres, ``L``, ``B_r``, ``P_l B_r``, ``Gamma_D``, ``1/e_0``, the
 # projection radii and the scalars ``mu`` and ``eps``. One float vector and one int vector
 # instead of tuples of arrays: in the innermost loop every array taken from a tuple costs an
-# atomic reference count (measured: 44 % of the time).
+# atomic reference count, which would dominate the arithmetic of a step.
 N_, M_, P_, PP_, K_, Q_ = range(6)
 (O_R, O_XI, O_U, O_PHIP, O_GE, O_W, O_TG, O_R0, O_RS, O_F0, O_FS, O_W0, O_WS, O_UC, O_DU, O_EA, O_XC, O_X0, O_XS,
  O_LO, O_HI, O_RATE, O_TAU, O_TL, O_TP, O_L, O_BR, O_PB, O_GD, O_E0, O_RAD, O_PAR, W_SIZE) = range(6, 39)

@@ -284,8 +284,8 @@ def _row0():
     """0, typed as a run-time int64 rather than a literal.
 
     numba compiles a callee once per distinct argument type, and a literal ``0`` is a type of its
-    own: the first right-hand side, the first sample and the first record each compiled a second
-    copy of everything below them (about 3.5 s of a first compile, measured). Through this
+    own: the first right-hand side, the first sample and the first record would each compile a second
+    copy of everything below them, and a first run would pay for it. Through this
     function they share the copy the loop uses for every other row and sample.
     """
     return np.int64(0)
@@ -394,7 +394,7 @@ def scratch(z0: np.ndarray, I: np.ndarray) -> tuple[np.ndarray, ...]:
     """The work arrays of one :func:`run_continuous` from ``z0``: ``(z, ztmp, ks, W, ctl)``.
 
     Made by the caller (numpy), not in the compiled driver: its allocations compiled six of
-    numba's array constructors into a first compile (~0.3 s of CPU, measured).
+    numba's array constructors into a first compile, which numpy has ready.
     """
     size = z0.shape[0]
     return z0.copy(), np.empty(size), np.empty((7, size)), np.zeros(int(I[W_SIZE])), np.empty(6)
@@ -468,7 +468,7 @@ def compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], t
     uses. ``plans`` are the controller's and the plant's basis plans, flattened: constants too, so
     the features fold. ``I`` is then a constant of the compiled code: LLVM knows every size and
     offset, unrolls the small loops of the equations and keeps their reference counts out of the
-    innermost loop (4x faster per step than sizes read at run time, measured). Every function it
+    innermost loop (sizes read at run time would leave every loop and branch in it). Every function it
     calls is an ``internal`` layer (:func:`_driver_variant`), inlined with LLVM's
     ``alwaysinline``: the first driver of a process compiles them, a new size its own top only;
     numba's disk cache keeps both.
@@ -499,8 +499,8 @@ def priming(share: str | None) -> Iterator[Priming]:
     nothing. A driver numba's cache holds already is loaded instead, and nothing primed.
 
     ``share`` is ``"rhs"`` (everything that inlines the loop's right-hand side: the first slope and
-    the step, about 40 % of a first compile, measured), ``"rest"`` (the samples, the input, the
-    record and the step-size controller's start, about 30 %) or None (only load what is cached:
+    the step, the larger share of a first compile), ``"rest"`` (the samples, the input, the
+    record and the step-size controller's start) or None (only load what is cached:
     the yielded :class:`Priming` says whether all was). Two processes that prime the two shares
     side by side, then one compiles the driver, which loads both from the cache: the first run's
     compile shared between two cores (``studies.reproduce.warm_up``).
@@ -557,8 +557,8 @@ def _compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], 
     Ic = np.array(layout_key[:-nf], dtype=np.int64)
     f = dict(zip(DRIVER_FLAGS, (bool(v) for v in layout_key[-nf:])))
     # every run adapts here (a fixed controller has G = 0 and sigma = 0, so its terms add exact
-    # zeros), and the flags are constants: branches on run-time flags cost 4x in the innermost
-    # loop (measured)
+    # zeros), and the flags are constants: a branch on a run-time flag stays in the innermost loop
+    # and keeps LLVM from folding the features a run does not use
     Fc = flags(adaptive=True, has_d=False, **f)
     plan_c = np.array(plans[0], dtype=np.int64).reshape(-1, PLAN_WIDTH)
     pplan_c = np.array(plans[1], dtype=np.int64).reshape(-1, PLAN_WIDTH)
@@ -604,7 +604,7 @@ def _compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], 
 # ------------------------------------------------------------------ drivers without unused features
 # A feature a driver's constant flags leave off is still compiled into it (numba does not prune
 # branches on a constant array's values), and the added laws cost most: the history stack's
-# sample-time work alone took 17 s of a 44 s first compile (measured). So each driver runs a
+# sample-time work is the largest part of a first compile. So each driver runs a
 # variant of the same source in which the functions of the features it leaves off are rebound to
 # stubs that do nothing: the equations stay written once, and a driver compiles only what it uses.
 

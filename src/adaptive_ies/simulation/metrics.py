@@ -90,7 +90,7 @@ class MetricAccumulator:
         self._m = m
         self._I = layout(self.n, m, 0, 0, 0)
         # read-only, as the compiled drivers' constant layout: the same argument types, so
-        # accumulate compiled for the simulation serves here too (~0.5 s of a first run)
+        # accumulate compiled for the simulation serves here too (no third compile of it)
         self._I.flags.writeable = False
         self._W = np.zeros(int(self._I[W_SIZE]))
         self._acc = np.zeros((self._batch, ACC_SIZE(self.n, m)))

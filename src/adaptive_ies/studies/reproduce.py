@@ -125,8 +125,8 @@ def open_loop_response(experiment: Experiment, reference: ReferenceTrajectory) -
     u = experiment.u[: t.size]
     dt = np.diff(t)
     if np.allclose(dt, dt[0], rtol=1e-12, atol=0.0):
-        # exact, and cheaper than the solver (0.7 s on the 5,251 samples, measured); the numpy
-        # recursion: compiling the numba one would cost a first run more than it saves
+        # exact, and cheaper than a solver on the 5,251 samples; the numpy recursion: compiling
+        # the numba one would cost a first run more than it saves
         return simulate_open_loop(model, t, u, experiment.x[0], hold="linear", compiled=False)
     from scipy.integrate import solve_ivp
 
@@ -272,8 +272,8 @@ def run_study(
 def _first_batch(preset: StudyPreset, multipliers: tuple[float, ...], sweep_batches: int) -> tuple:
     """``(tracker, main cases, side case, sweep groups, first group's cases)`` of :func:`run_study`
     (kept for the next call with the same arguments: :func:`warm_up`'s compile builds the same)."""
-    # one LQR design for every case: it depends on neither the case nor mu (123 Riccati solves
-    # took ~2 s, measured)
+    # one LQR design for every case: it depends on neither the case nor mu, so 123 identical
+    # Riccati solves would repeat the same work
     tracker = LQRTracker(ghx_model(), preset.Q, preset.R)
     cases = [ghx_case(c, MAIN_MULTIPLIER, preset, tracker=tracker) for c in CASES]
     side = ghx_case("matched_disturbance", MAIN_MULTIPLIER, preset, theta_lr=1.5 * np.eye(2),
@@ -375,8 +375,7 @@ def warm_up(preset: StudyPreset, *, multipliers: Sequence[float] = SWEEP_MULTIPL
     :func:`~adaptive_ies.simulation.kernel.priming`), then, at :meth:`WarmUp.join`, the metrics of
     a sampled trajectory (the notes' error against the measured states); the child the longer
     share, then the driver. The caller has the data, Fig. 2, the simulations and the files to do
-    besides, so the child takes more of the compile (measured: the files written 13.8-14.4 s
-    after the start instead of 14.9 s with the shares the other way round). Only
+    besides, so the child takes the longer share and the caller's critical path stays short. Only
     the first run in an empty numba cache gains; with a warm cache (the driver is there) it loads
     the driver and starts nothing.
     """
