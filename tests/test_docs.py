@@ -65,7 +65,9 @@ def _resolve(dotted: str) -> bool:
             obj = MODULES[head]
             for attr in parts[cut:]:
                 if not hasattr(obj, attr):
-                    return False
+                    # a dataclass field without a default exists on instances only
+                    return isinstance(obj, type) and attr == parts[-1] and any(
+                        attr in getattr(k, "__annotations__", {}) for k in obj.__mro__)
                 obj = getattr(obj, attr)
             return True
     return False
@@ -152,6 +154,8 @@ def test_the_check_sees_the_names_the_docs_rely_on():
     assert not _exists("path", "simulation/equations.py: no_such_rhs")
     assert not _exists("short", "equations.no_such_function")
     assert not _exists("dotted", "adaptive_ies.no_such_module")
+    assert _exists("dotted", "adaptive_ies.control.mrac.Controller.theta_ideal")  # a dataclass field
+    assert not _exists("dotted", "adaptive_ies.control.mrac.Controller.no_such_field")
 
 
 def test_the_api_reference_covers_every_public_module():
@@ -164,6 +168,17 @@ def test_the_api_reference_covers_every_public_module():
                {"models", "control", "simulation", "online", "studies"}}  # the packages' own __init__
     public -= {"adaptive_ies"}
     assert sorted(public - documented) == []
+
+
+_ROLE = re.compile(r":(?:py:)?(?:class|func|meth|mod|data|attr|exc|obj|const):`~?(?:[^`<]*<)?(adaptive_ies[\w.]*)>?`")
+
+
+def test_the_docstrings_cross_references_exist():
+    """The Sphinx roles of the docstrings (rendered as links in the API reference) name real objects."""
+    src = Path(adaptive_ies.__file__).parent
+    bad = sorted({f"{f.relative_to(src)}: {m.group(1)}" for f in src.rglob("*.py")
+                  for m in _ROLE.finditer(f.read_text(encoding="utf-8")) if not _resolve(m.group(1))})
+    assert bad == []
 
 
 def test_the_benchmarks_the_docs_name_exist():
