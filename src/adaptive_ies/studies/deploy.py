@@ -104,8 +104,7 @@ SUPERVISED = ("mrac_protected", "mrac_cl")
 ADAPTIVE_LAWS = ("mrac_protected", "mrac_cl", "l1")
 #: The laws issue 14 adds. On the ``paper`` reference their ``1s`` runs are at mu = 1.5 only, as the
 #: MPCs': that reference is infeasible at every mu for every controller, and the 40 sampled-loop
-#: runs of its sweep cost about 17 s (measured on the real data at load 4), which the runtime
-#: target cannot spare. Their ``feasible`` sweep and ``l1``'s continuous runs are complete.
+#: runs of its sweep would take a share of the runtime target that it cannot spare. Their ``feasible`` sweep and ``l1``'s continuous runs are complete.
 ADDED_LAWS = ("mrac_cl", "l1")
 #: The main multiplier (the paper's "50 % uncertainty").
 MAIN_MULTIPLIER = 1.5
@@ -113,7 +112,7 @@ MAIN_MULTIPLIER = 1.5
 SWEEP_MULTIPLIERS = tuple(round(1.0 + 0.1 * k, 2) for k in range(11))
 #: The matched nonlinearity's size in ``matched_disturbance`` (times identity).
 THETA_LR = 0.1
-#: MPC horizon [samples of 1 s]. 30 s instead of the MPC's default 60 halves the solve time; with the
+#: MPC horizon [samples of 1 s]. 30 s instead of the MPC's default 60 shortens every solve; with the
 #: Riccati terminal weight the horizon only matters while a limit is active.
 MPC_HORIZON = 30
 #: A divisor of ``nmae`` below this share of the reference's range (per state) counts as zero: the
@@ -588,7 +587,7 @@ def run_deploy(
     mus = sorted({round(float(m), 6) for m in multipliers} | {MAIN_MULTIPLIER})
     feas = _feasibility(refs, mus, act)
 
-    # The MPCs (about 20x the cost of an MRAC run) run at mu = 1.5 and, on the feasible reference,
+    # The MPCs (far costlier than an MRAC run) run at mu = 1.5 and, on the feasible reference,
     # at the sweep points where exact tracking stays within the limits (the issue's comparison).
     mpc_mus = {(ref, c): {MAIN_MULTIPLIER} | ({mu for mu in mus if feas[(c, ref, mu)] == 1.0} if ref == "feasible" else set())
                for ref in REFERENCES for c in CASES}
