@@ -11,8 +11,9 @@ Three forms are checked:
   modules: ``equations.loop_rhs``, ``kernel.dopri5_interval``, ``studies.reproduce.warm_up``;
   the attribute must exist in one module of that name;
 
-plus the ``::: adaptive_ies...`` directives of the API pages, and the benchmark scripts the docs
-name. The site itself is built (strictly: a broken link or a bad docstring fails it) by
+plus the names the examples import (``from adaptive_ies.online.controller import OnlineController``
+in a code block), the ``::: adaptive_ies...`` directives of the API pages, and the benchmark scripts
+the docs name. The site itself is built (strictly: a broken link or a bad docstring fails it) by
 ``mkdocs build --strict`` in ``.ci/run``.
 """
 
@@ -36,7 +37,9 @@ _IDENT = r"[A-Za-z_][A-Za-z0-9_]*"
 _DOTTED = re.compile(rf"^adaptive_ies(?:\.{_IDENT})*$")
 _SHORT = re.compile(rf"^({_IDENT})((?:\.{_IDENT})+)$")
 _PATH = re.compile(rf"(?:adaptive_ies/)?((?:{_IDENT}/)*{_IDENT})\.py:\s*({_IDENT})")
+_CALL = re.compile(rf"^({_IDENT}(?:\.{_IDENT})+)\(")
 _DIRECTIVE = re.compile(r"^:::\s*(\S+)", re.MULTILINE)
+_IMPORT = re.compile(r"^\s*from (adaptive_ies(?:\.\w+)*) import (\([^)]*\)|[^\n#]*)", re.MULTILINE)
 _BENCH = re.compile(r"benchmarks/(\w+\.py)")
 
 
@@ -83,9 +86,11 @@ def _resolve_short(first: str, rest: list[str]) -> bool:
 
 
 # Heads that are also the names of scenario tables, JSON keys or another package (python-control's
-# ``control.feedback``, the scenario's ``plant.basis``, the deploy metrics' ``l1.condition``): a
+# ``control.feedback``, the scenario's ``plant.basis``, the deploy metrics' ``l1.condition``, a
+# variable in an example): a
 # short name with one of these heads is not taken for the package's module.
-_AMBIGUOUS = {"control", "plant", "data", "l1", "controller", "reference", "solver", "nominal", "actuators"}
+_AMBIGUOUS = {"control", "plant", "data", "l1", "controller", "reference", "solver", "nominal", "actuators",
+              "mpc"}  # ``mpc.solver...``: an MPCController named mpc in an example
 _FILE = re.compile(r"\.(json|md|csv|png|toml|py|txt|parquet|html|yml)$")
 
 
@@ -107,6 +112,9 @@ def _names(path: Path) -> list[tuple[str, str]]:
             found.append(("path", f"{m.group(1)}.py: {m.group(2)}"))
         if _PATH.search(span):
             continue
+        call = _CALL.match(span)  # ``adaptive_ies.x.f(args)``, ``kernel.f(...)``: the name before the call
+        if call:
+            span = call.group(1)
         if _DOTTED.match(span):
             found.append(("dotted", span))
             continue
@@ -115,11 +123,16 @@ def _names(path: Path) -> list[tuple[str, str]]:
             found.append(("short", span))
     for m in _DIRECTIVE.finditer(text):
         found.append(("directive", m.group(1)))
+    for block in _FENCE.findall(text):  # the examples' imports
+        for m in _IMPORT.finditer(block):
+            for name in re.split(r"[\s,()]+", re.sub(r"\s+as\s+\w+", "", m.group(2))):
+                if name:
+                    found.append(("import", f"{m.group(1)}.{name}"))
     return found
 
 
 def _exists(kind: str, name: str) -> bool:
-    if kind in ("dotted", "directive"):
+    if kind in ("dotted", "directive", "import"):
         return _resolve(name)
     if kind == "path":
         file, attr = name.split(".py: ")
@@ -154,6 +167,8 @@ def test_the_check_sees_the_names_the_docs_rely_on():
     assert not _exists("path", "simulation/equations.py: no_such_rhs")
     assert not _exists("short", "equations.no_such_function")
     assert not _exists("dotted", "adaptive_ies.no_such_module")
+    imports = {name for kind, name in _names(ROOT / "docs" / "getting-started.md") if kind == "import"}
+    assert "adaptive_ies.mrac_controller" in imports and "adaptive_ies.synthetic_experiment" in imports
     assert _exists("dotted", "adaptive_ies.control.mrac.Controller.theta_ideal")  # a dataclass field
     assert not _exists("dotted", "adaptive_ies.control.mrac.Controller.no_such_field")
 
