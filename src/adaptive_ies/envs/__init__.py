@@ -1,0 +1,32 @@
+"""Gymnasium environments of the package's plants (``pip install "adaptive-ies[gym]"``).
+
+``adaptive_ies/GHX-v0`` (:class:`GHXEnv`) is registered when this package is imported:
+``import adaptive_ies.envs`` then ``gymnasium.make("adaptive_ies/GHX-v0")`` or
+``gymnasium.make_vec("adaptive_ies/GHX-v0", num_envs=8)``; or, without the import,
+``gymnasium.make("adaptive_ies.envs:adaptive_ies/GHX-v0")`` (Gymnasium imports the module first).
+:class:`ScenarioEnv` (``ScenarioEnv.from_scenario(path)``) is the generic form for any scenario.
+"""
+
+from __future__ import annotations
+
+try:
+    import gymnasium
+except ImportError as exc:  # pragma: no cover - the extra is missing
+    raise ImportError('adaptive_ies.envs needs gymnasium: pip install "adaptive-ies[gym]"') from exc
+
+from .plant_env import TRAVEL_WEIGHT, GHXEnv, ScenarioEnv, denormalise_action, normalise_action
+
+__all__ = ["GHXEnv", "ScenarioEnv", "TRAVEL_WEIGHT", "ENV_ID", "denormalise_action", "normalise_action",
+           "register_envs"]
+
+#: The registered id of :class:`GHXEnv`.
+ENV_ID = "adaptive_ies/GHX-v0"
+
+
+def register_envs() -> None:
+    """Register ``adaptive_ies/GHX-v0`` with Gymnasium (idempotent)."""
+    if ENV_ID not in gymnasium.registry:
+        gymnasium.register(id=ENV_ID, entry_point="adaptive_ies.envs.plant_env:GHXEnv")
+
+
+register_envs()
