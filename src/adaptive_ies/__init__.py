@@ -58,3 +58,8 @@ from .studies.references import feasible_reference  # noqa: E402
 
 __all__ += ["ActuatorMetrics", "Actuators", "FeasibilityReport", "actuator_metrics", "feasibility",
             "feasible_reference", "ghx_actuators"]
+
+# Any policy as the nominal controller of the MRAC augmentation (issue 24).
+from .online.policy import PolicyController, policy_controller  # noqa: E402
+
+__all__ += ["PolicyController", "policy_controller"]
