@@ -1,0 +1,285 @@
+"""Write the sampled direct MRAC of a controller as an FMI 2.0 co-simulation FMU (C code, no Python).
+
+:func:`export_fmu` generates one self-contained C file from ``template.c`` and the law's numbers
+(:func:`~adaptive_ies.fmu.law.sampled_law`; every number written as a C99 hexadecimal float, so
+exactly), the ``modelDescription.xml`` with the variables' units and descriptions, compiles the
+binary for linux64 with the system C compiler (``cc``/``gcc``, or ``$CC``), and zips::
+
+    modelDescription.xml
+    binaries/linux64/<identifier>.so
+    sources/<identifier>.c          (with <SourceFiles> in the model description: build it elsewhere)
+    documentation/index.html        (the variables and how to step the FMU)
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import uuid
+import zipfile
+from importlib import resources
+from os import PathLike
+from pathlib import Path
+from xml.sax.saxutils import escape, quoteattr
+
+import numpy as np
+
+from .. import __version__
+from ..exceptions import AdaptiveIESError, ValidationError
+from ..simulation import kernel as _kernel
+from .law import SampledLaw
+
+__all__ = ["export_fmu", "c_source", "model_description", "variables", "FMUBuildError", "CFLAGS"]
+
+#: The compiler flags of the linux64 binary: no floating-point contraction (no fused multiply-add),
+#: so the binary does the package's arithmetic exactly.
+CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-fPIC", "-shared", "-fvisibility=hidden")
+
+
+class FMUBuildError(AdaptiveIESError):
+    """No C compiler, or the generated code did not compile."""
+
+
+def _hex(v: float) -> str:
+    v = float(v)
+    if not np.isfinite(v):
+        raise ValidationError(f"export: a number of the law is not finite ({v}); the FMU needs finite parameters")
+    return float.hex(v)
+
+
+def _unit(name: str) -> str:
+    return "1" if name in ("-", "1") else name
+
+
+def variables(law: SampledLaw, sample_period: float) -> list[dict[str, object]]:
+    """The FMU's scalar variables in value-reference order: name, causality, variability, unit,
+    description and (parameters) start value."""
+    n, m, k, q = law.n, law.m, law.k, law.q
+    su, iu = [_unit(u) for u in law.state_units], [_unit(u) for u in law.input_units]
+    cols = ([f"r[{a + 1}]" for a in range(m)] + [f"phi {name}" for name in _basis_names(law)]
+            + [f"x[{j + 1}]" for j in range(n)] + ["1 (bias)"] + [f"w[{j + 1}]" for j in range(k)])
+    out: list[dict[str, object]] = []
+
+    def add(name, causality, unit="", desc="", start=None, variability=None):
+        var = {"name": name, "causality": causality, "unit": unit, "description": desc, "start": start,
+               "variability": variability or {"input": "continuous", "parameter": "fixed"}.get(causality, "discrete")}
+        out.append(var)
+
+    for i in range(n):
+        add(f"x[{i + 1}]", "input", su[i], f"measured state {law.state_names[i]} at the communication point")
+    for i in range(n):
+        add(f"x_ref[{i + 1}]", "input", su[i], f"state reference of {law.state_names[i]}")
+    for a in range(m):
+        add(f"u_ref[{a + 1}]", "input", iu[a], f"feed-forward input (reference) of {law.input_names[a]}")
+    for j in range(k):
+        add(f"w[{j + 1}]", "input", "", f"measured exogenous input {law.exogenous[j]}")
+    for a in range(m):
+        add(f"u[{a + 1}]", "output", iu[a], f"command {law.input_names[a]}, to hold until the next communication point")
+    for i in range(n):
+        add(f"x_r[{i + 1}]", "output", su[i], f"reference-model state of {law.state_names[i]}")
+    for a in range(m):
+        for c in range(q):
+            add(f"Theta[{a + 1},{c + 1}]", "local", "", f"estimate of input {law.input_names[a]} on regressor {cols[c]}")
+    for i in range(n):
+        add(f"e[{i + 1}]", "local", su[i], f"tracking error x - x_r of {law.state_names[i]}")
+    add("sample_period", "parameter", "s", "the sample period the law was designed for: fmi2DoStep takes no other "
+        "communication step", sample_period)
+    add("rtol", "parameter", "1", "relative tolerance of the reference model's DOPRI5 between calls "
+        "(absolute tolerance 1e-2 rtol)", law.rtol)
+    add("sigma", "parameter", "1/s", "sigma-modification leakage", law.sigma)
+    mats = (("K_r", law.K_r, "command gain: r = K_r x_ref + u_ref [input units per state unit]"),
+            ("G", law.G, "adaptation gain Gamma B_r^T P_l [per state unit per second]"),
+            ("A_m", law.A_m, "reference model dynamics [1/s]"),
+            ("B_m", law.B_m, "reference model input matrix [state units per input unit per second]"),
+            ("d_m", law.d_m, "reference model drift [state units per second]"),
+            ("E_m", law.E_m, "reference model response to the exogenous inputs [per second]"),
+            ("Theta0", law.theta0, "initial estimate"),
+            ("mask", law.mask, "1 where the regressor column adapts, 0 where it is fixed"),
+            ("Theta_c", law.theta_c, "centre of the leakage"))
+    for name, arr, desc in mats:
+        arr = np.asarray(arr, float)
+        if arr.ndim == 1:
+            for i, v in enumerate(arr):
+                add(f"{name}[{i + 1}]", "parameter", "", desc, float(v))
+        else:
+            for i in range(arr.shape[0]):
+                for j in range(arr.shape[1]):
+                    extra = f" (regressor {cols[j]})" if name in ("Theta0", "Theta_c") else ""
+                    add(f"{name}[{i + 1},{j + 1}]", "parameter", "", desc + extra, float(arr[i, j]))
+    return out
+
+
+def _basis_names(law: SampledLaw) -> list[str]:
+    names = []
+    for row in law.plan:
+        kind = int(row[0])
+        if kind in (1, 2):
+            names.append(f"{'sin' if kind == 1 else 'cos'}(x[{int(row[1]) + 1}])")
+        elif kind == 3:
+            names.append(f"x[{int(row[1]) + 1}]")
+        elif kind == 4:
+            names.append("1")
+        else:
+            fs = [f"x[{c}]" if c > 0 else f"abs(x[{-c}])" for c in (int(v) for v in row[1:]) if c != 0]
+            names.append("*".join(fs))
+    return names
+
+
+def _guid(law: SampledLaw, sample_period: float, identifier: str) -> str:
+    h = hashlib.sha256()
+    for arr in (law.K_r, law.G, law.A_m, law.B_m, law.d_m, law.E_m, law.theta0, law.theta_c, law.mask, law.plan):
+        h.update(np.ascontiguousarray(arr).tobytes())
+    h.update(repr((law.sigma, law.rtol, sample_period, identifier, __version__)).encode())
+    return "{" + str(uuid.UUID(bytes=h.digest()[:16], version=5)) + "}"
+
+
+def c_source(law: SampledLaw, sample_period: float, identifier: str) -> str:
+    """The FMU's C source: ``template.c`` with the law's sizes, basis plan, DOPRI5 tableau and default parameters."""
+    vs = variables(law, sample_period)
+    pars = [v["start"] for v in vs if v["causality"] == "parameter"]
+    plan = law.plan if law.p else np.zeros((1, 4), dtype=np.int64)
+    rows = lambda a: ", ".join(_hex(v) for v in np.ravel(a))  # noqa: E731
+    header = "\n".join([
+        f"/* {escape(law.name)}: n = {law.n} states, m = {law.m} inputs, p = {law.p} basis features, "
+        f"k = {law.k} exogenous inputs; adaptive-ies {__version__} */",
+        f'#define GUID "{_guid(law, sample_period, identifier)}"',
+        f"#define NN {law.n}", f"#define NM {law.m}", f"#define NP {law.p}", f"#define NK {law.k}", f"#define NQ {law.q}",
+        f"static const int PLAN[{max(law.p, 1)}][4] = {{" + ", ".join(
+            "{" + ", ".join(str(int(v)) for v in row) + "}" for row in plan) + "};",
+        "/* Dormand-Prince 5(4) (adaptive_ies.simulation.kernel._A, _C, _E) */",
+        "static const double DP_A[7][6] = {" + ", ".join("{" + rows(r) + "}" for r in _kernel._A) + "};",
+        "static const double DP_C[7] = {" + rows(_kernel._C) + "};",
+        "static const double DP_E[7] = {" + rows(_kernel._E) + "};",
+        f"static const double PAR_DEFAULT[{len(pars)}] = {{" + ", ".join(_hex(v) for v in pars) + "};",
+        f"static const char *VAR_NAME[{len(vs)}] = {{" + ", ".join(f'"{v["name"]}"' for v in vs) + "};",
+    ])
+    template = resources.files(__package__).joinpath("template.c").read_text(encoding="utf-8")
+    code = template.replace("@@HEADER@@", header)
+    return code + ("\ntypedef char par_size_check[(sizeof PAR_DEFAULT / sizeof(double) == NPAR) ? 1 : -1];\n"
+                   "typedef char var_size_check[(sizeof VAR_NAME / sizeof(char *) == NVR) ? 1 : -1];\n")
+
+
+def model_description(law: SampledLaw, sample_period: float, identifier: str, description: str = "") -> str:
+    """The FMU's ``modelDescription.xml`` (FMI 2.0, co-simulation)."""
+    vs = variables(law, sample_period)
+    units = sorted({str(v["unit"]) for v in vs if v["unit"]})
+    inputs = [i + 1 for i, v in enumerate(vs) if v["causality"] == "input"]
+    outputs = [i + 1 for i, v in enumerate(vs) if v["causality"] == "output"]
+    deps = " ".join(map(str, inputs))
+    stamp = datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat().replace("+00:00", "Z")
+    lines = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        f'<fmiModelDescription fmiVersion="2.0" modelName={quoteattr(identifier)} '
+        f'guid="{_guid(law, sample_period, identifier)}" description={quoteattr(description or law.name)} '
+        f'generationTool="adaptive-ies {__version__}" generationDateAndTime="{stamp}" '
+        'variableNamingConvention="structured" numberOfEventIndicators="0">',
+        f'  <CoSimulation modelIdentifier="{identifier}" canHandleVariableCommunicationStepSize="false" '
+        'canGetAndSetFMUstate="true" canSerializeFMUstate="true" canNotUseMemoryManagementFunctions="true" '
+        'canBeInstantiatedOnlyOncePerProcess="false" providesDirectionalDerivative="false">',
+        f'    <SourceFiles>\n      <File name="{identifier}.c"/>\n    </SourceFiles>',
+        '  </CoSimulation>',
+        '  <UnitDefinitions>',
+        *[f'    <Unit name={quoteattr(u)}/>' for u in units],
+        '  </UnitDefinitions>',
+        '  <LogCategories>\n    <Category name="logStatusError" description="errors: bad inputs, calls and step sizes"/>'
+        '\n  </LogCategories>',
+        f'  <DefaultExperiment startTime="0.0" stepSize="{float(sample_period)!r}"/>',
+        '  <ModelVariables>',
+    ]
+    for vr, v in enumerate(vs):
+        attrs = f'name={quoteattr(str(v["name"]))} valueReference="{vr}" causality="{v["causality"]}" ' \
+                f'variability="{v["variability"]}"'
+        if v["causality"] == "parameter":
+            attrs += ' initial="exact"'
+        if v["causality"] in ("output", "local"):
+            attrs += ' initial="calculated"'
+        attrs += f' description={quoteattr(str(v["description"]))}'
+        real = "<Real"
+        if v["unit"]:
+            real += f' unit={quoteattr(str(v["unit"]))}'
+        if v["causality"] == "input":
+            real += ' start="0.0"'
+        if v["start"] is not None:
+            real += f' start="{float(v["start"])!r}"'
+        lines.append(f'    <ScalarVariable {attrs}>\n      {real}/>\n    </ScalarVariable>')
+    lines += ['  </ModelVariables>', '  <ModelStructure>', '    <Outputs>',
+              *[f'      <Unknown index="{i}" dependencies="{deps}"/>' for i in outputs],
+              '    </Outputs>', '    <InitialUnknowns>',
+              *[f'      <Unknown index="{i}"/>' for i in outputs],
+              '    </InitialUnknowns>', '  </ModelStructure>', '</fmiModelDescription>', '']
+    return "\n".join(lines)
+
+
+def _compiler() -> str:
+    for cand in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if cand and shutil.which(cand):
+            return shutil.which(cand)  # type: ignore[return-value]
+    raise FMUBuildError("export-fmu: no C compiler found (cc, gcc, clang or $CC); install one (e.g. gcc) to build the FMU")
+
+
+def export_fmu(law: SampledLaw, out: str | PathLike[str], *, sample_period: float = 1.0,
+               identifier: str = "adaptive_ies_mrac", description: str = "") -> Path:
+    """Generate, compile and zip the FMU of ``law`` into ``out`` (module docstring); returns the path.
+
+    Parameters
+    ----------
+    law : SampledLaw
+        From :func:`~adaptive_ies.fmu.law.sampled_law`.
+    out : path
+        The ``.fmu`` file to write (atomically).
+    sample_period : float
+        The communication step the law is designed for [s]; other steps are FMI errors.
+    identifier : str
+        The model identifier (a C identifier): the binary's and the source's file name.
+    description : str
+        The model description's ``description``.
+
+    Raises
+    ------
+    ValidationError
+        A non-positive sample period, an identifier that is not a C identifier, non-finite numbers.
+    FMUBuildError
+        No C compiler, or the code did not compile (the compiler's first line of error).
+    """
+    if not (isinstance(sample_period, (int, float)) and np.isfinite(sample_period) and sample_period > 0):
+        raise ValidationError(f"sample_period: expected a number > 0 [s], got {sample_period!r}")
+    if not (identifier.isidentifier() and identifier.isascii()):
+        raise ValidationError(f"identifier: expected a C identifier (letters, digits, _), got {identifier!r}")
+    out = Path(out)
+    src = c_source(law, float(sample_period), identifier)
+    xml = model_description(law, float(sample_period), identifier, description)
+    cc = _compiler()
+    with tempfile.TemporaryDirectory() as tmp:
+        c_file, so = Path(tmp) / f"{identifier}.c", Path(tmp) / f"{identifier}.so"
+        c_file.write_text(src, encoding="utf-8")
+        proc = subprocess.run([cc, *CFLAGS, "-o", str(so), str(c_file), "-lm"], capture_output=True, text=True)
+        if proc.returncode != 0:
+            first = next((ln for ln in proc.stderr.splitlines() if "error" in ln), proc.stderr.strip()[:200])
+            raise FMUBuildError(f"export-fmu: the C compiler failed: {first}")
+        part = out.with_name(out.name + ".part")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as zf:
+            zf.writestr("modelDescription.xml", xml)
+            zf.write(so, f"binaries/linux64/{identifier}.so")
+            zf.writestr(f"sources/{identifier}.c", src)
+            zf.writestr("documentation/index.html", _documentation(law, sample_period, identifier))
+        os.replace(part, out)
+    return out
+
+
+def _documentation(law: SampledLaw, sample_period: float, identifier: str) -> str:
+    rows = "\n".join(f"<tr><td>{vr}</td><td>{escape(str(v['name']))}</td><td>{v['causality']}</td>"
+                     f"<td>{escape(str(v['unit']))}</td><td>{escape(str(v['description']))}</td></tr>"
+                     for vr, v in enumerate(variables(law, sample_period)))
+    return (f"<html><head><title>{identifier}</title></head><body><h1>{escape(law.name)}: sampled direct MRAC</h1>"
+            f"<p>FMI 2.0 co-simulation, generated by adaptive-ies {__version__}. At each communication point set the "
+            f"inputs, read <code>u</code> (direct feedthrough) and call <code>fmi2DoStep(t, {sample_period!r})</code>; "
+            "hold <code>u</code> until the next point. Non-finite inputs, other step sizes and unknown value "
+            "references are FMI errors with a log message. Build the source elsewhere with "
+            f"<code>cc {' '.join(CFLAGS)} -o {identifier}.so {identifier}.c -lm</code>.</p>"
+            f"<table border='1'><tr><th>vr</th><th>name</th><th>causality</th><th>unit</th><th>description</th></tr>"
+            f"{rows}</table></body></html>")

@@ -1,0 +1,137 @@
+"""The sampled direct MRAC of a controller as plain numbers: what the generated C code is made of.
+
+:func:`sampled_law` reads the constants the online controller
+(:class:`~adaptive_ies.online.controller.OnlineController`) runs on, from an instance of it, so the
+FMU's numbers are those of the Python law by construction: the command gain ``K_r``, the
+adaptation gain ``G = Gamma B_r^T P_l``, the reference model ``(A_m, B_m, d_m, E_m)``, the initial
+estimates, the adaptation mask, the leakage ``sigma`` and its centre, the basis plan and the
+integration tolerance. Laws the C code does not carry (the modifications other than the leakage,
+concurrent learning, L1, features evaluated in Python) are refused with a clear error.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..control.mrac import Controller
+from ..exceptions import ValidationError
+from ..online.controller import OnlineController
+from ..simulation.equations import (
+    AUG,
+    CL,
+    CONSTANT,
+    COS,
+    CRM,
+    DEADZONE,
+    EMOD,
+    IDENTITY,
+    L1,
+    MONOMIAL,
+    O_TL,
+    PROJ,
+    SIN,
+)
+
+__all__ = ["SampledLaw", "sampled_law"]
+
+
+@dataclass(frozen=True, eq=False)
+class SampledLaw:
+    """The numbers of one sampled direct MRAC (sizes n, m, q, p, k; arrays row-major).
+
+    Attributes
+    ----------
+    n, m, p, k, q : int
+        States, inputs, basis features, exogenous inputs, regressor size ``m + p + n + 1 + k``.
+    K_r, G : ndarray (m, n)
+        Command gain (``r = K_r x_ref + u_ref``) and adaptation gain ``Gamma B_r^T P_l``.
+    A_m, B_m, d_m, E_m : ndarray
+        Reference model ``dx_r/dt = A_m x_r + B_m r + d_m + E_m w``.
+    theta0, theta_c : ndarray (m, q)
+        Initial estimates and the leakage's centre.
+    mask : ndarray (q,)
+        1 where a regressor column adapts.
+    sigma : float
+        Leakage [1/s].
+    adaptive : bool
+        False for a fixed controller (the LQR alone).
+    rtol : float
+        Relative tolerance of the reference model's DOPRI5 between calls (absolute ``1e-2 rtol``).
+    plan : ndarray of int (p, 4)
+        The basis plan (:func:`adaptive_ies.simulation.loop.basis_plan`).
+    state_names, input_names, state_units, input_units, exogenous : tuple of str
+        Labels of the nominal model.
+    name : str
+        The controller's name.
+    """
+
+    n: int
+    m: int
+    p: int
+    k: int
+    q: int
+    K_r: np.ndarray
+    G: np.ndarray
+    A_m: np.ndarray
+    B_m: np.ndarray
+    d_m: np.ndarray
+    E_m: np.ndarray
+    theta0: np.ndarray
+    theta_c: np.ndarray
+    mask: np.ndarray
+    sigma: float
+    adaptive: bool
+    rtol: float
+    plan: np.ndarray
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    state_units: tuple[str, ...]
+    input_units: tuple[str, ...]
+    exogenous: tuple[str, ...]
+    name: str
+
+
+def sampled_law(controller: Controller, *, rtol: float = 1e-8, state_names: tuple[str, ...] = (),
+                input_names: tuple[str, ...] = (), state_units: tuple[str, ...] = (),
+                input_units: tuple[str, ...] = (), exogenous: tuple[str, ...] = ()) -> SampledLaw:
+    """The numbers of ``controller``'s sampled law, as :class:`~adaptive_ies.online.controller.OnlineController` runs it.
+
+    Raises
+    ------
+    ValidationError
+        A law the C code does not carry: e-modification, dead-zone, projection, closed-loop
+        reference model, augmented error, concurrent learning, L1, or a basis feature other than
+        ``sin(x_i)``, ``cos(x_i)``, ``x_i``, ``1`` and products of up to three ``x_i`` / ``abs(x_i)``.
+    """
+    if not isinstance(controller, Controller):
+        raise ValidationError(f"export: expected a Controller, got {type(controller).__name__}")
+    ctl = OnlineController(controller, rtol=rtol)
+    F = ctl._F
+    unsupported = [label for flag, label in ((EMOD, "e-modification"), (DEADZONE, "dead-zone"), (PROJ, "projection"),
+                                             (CRM, "closed-loop reference model"), (AUG, "augmented error"),
+                                             (CL, "concurrent learning"), (L1, "L1 augmentation")) if F[flag]]
+    if unsupported:
+        raise ValidationError(f"export: the FMU carries the direct MRAC with its leakage only; this law has "
+                              f"{', '.join(unsupported)}")
+    plan = np.asarray(ctl._plan, dtype=np.int64)
+    if plan.size and not np.all(np.isin(plan[:, 0], (SIN, COS, IDENTITY, CONSTANT, MONOMIAL))):
+        bad = [controller.basis.names[i] for i in np.flatnonzero(~np.isin(plan[:, 0], (SIN, COS, IDENTITY, CONSTANT,
+                                                                                         MONOMIAL)))]
+        raise ValidationError(f"export: basis features {bad} are evaluated in Python; the FMU takes sin(x_i), cos(x_i), "
+                              "x_i, 1 and products of up to three x_i or abs(x_i)")
+    n, m, q, k = ctl.n, ctl.m, ctl.q, ctl.k
+    ref = controller.reference
+    o_tl = int(ctl._I[O_TL])
+    return SampledLaw(
+        n=n, m=m, p=controller.basis.size, k=k, q=q,
+        K_r=np.array(ref.K_r, float).reshape(m, n), G=np.array(controller.G, float).reshape(m, n),
+        A_m=np.array(ref.A_m, float), B_m=np.array(ref.B_m, float).reshape(n, m), d_m=np.array(ref.d_m, float),
+        E_m=np.array(ref.E_m, float).reshape(n, k), theta0=np.array(controller.theta0, float).reshape(m, q),
+        theta_c=np.array(ctl._W[o_tl:o_tl + m * q]).reshape(m, q), mask=np.array(ctl._mask, float),
+        sigma=float(ctl._sigma), adaptive=bool(controller.adaptive), rtol=float(rtol), plan=plan,
+        state_names=tuple(state_names) or tuple(f"x{i}" for i in range(n)),
+        input_names=tuple(input_names) or tuple(f"u{i}" for i in range(m)),
+        state_units=tuple(state_units) or ("",) * n, input_units=tuple(input_units) or ("",) * m,
+        exogenous=tuple(exogenous) or tuple(f"w{i}" for i in range(k)), name=controller.name)
