@@ -279,3 +279,32 @@ def test_a_law_the_fmu_does_not_carry_is_one_line_and_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert "projection" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "c.fmu").exists()
+
+
+def test_a_closed_loop_of_the_controller_fmu_and_a_plant_fmu_equals_simulate_sampled(exported, tmp_path):
+    from adaptive_ies.fmu import export_plant_fmu
+    from adaptive_ies.online.sampled import simulate_sampled
+
+    from adaptive_ies.models.data import synthetic_experiment
+
+    sc, fmu = exported["explicit_d"]
+    ref = synthetic_experiment().reference().truncate(600)
+    plant_fmu = export_plant_fmu(sc.plant, tmp_path / "plant.fmu", x0=ref.x_ref[0])
+    assert validate_fmu(str(plant_fmu)) == []
+    ctl, pl = Logged(fmu), Logged(plant_fmu, "plant")
+    vin = ctl.names("x") + ctl.names("x_ref") + ctl.names("u_ref")
+    X, U = [], []
+    for k in range(ref.t.size):
+        x = pl.fmu.getReal(pl.names("x"))
+        ctl.fmu.setReal(vin, x + list(ref.x_ref[k]) + list(ref.u_ref[k]))
+        u = ctl.fmu.getReal(ctl.names("u"))
+        pl.fmu.setReal(pl.names("u"), u)
+        X.append(x)
+        U.append(u)
+        ctl.fmu.doStep(float(ref.t[k]), 1.0)
+        pl.fmu.doStep(float(ref.t[k]), 1.0)
+    run = simulate_sampled([sc.plant], [sc.controller], ref).runs[0]
+    assert np.max(np.abs(np.array(X) - run.x) / np.ptp(run.x, axis=0)) <= 1e-10
+    assert np.max(np.abs(np.array(U) - run.u) / np.maximum(1.0, np.abs(run.u))) <= 1e-10
+    ctl.close()
+    pl.close()

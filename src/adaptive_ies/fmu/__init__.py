@@ -5,8 +5,9 @@ compiled for linux64, sources included). Neither needs FMPy; ``pip install "adap
 installs FMPy to validate and run the FMU from Python. See ``docs/fmu.md``.
 """
 
-from .export import CFLAGS, FMUBuildError, c_source, export_fmu, model_description, variables
+from .export import (CFLAGS, FMUBuildError, c_source, export_fmu, export_plant_fmu, model_description,
+                     plant_variables, variables)
 from .law import SampledLaw, sampled_law
 
-__all__ = ["CFLAGS", "FMUBuildError", "SampledLaw", "c_source", "export_fmu", "model_description", "sampled_law",
-           "variables"]
+__all__ = ["CFLAGS", "FMUBuildError", "SampledLaw", "c_source", "export_fmu", "export_plant_fmu", "model_description",
+           "plant_variables", "sampled_law", "variables"]

@@ -24,16 +24,19 @@ import zipfile
 from importlib import resources
 from os import PathLike
 from pathlib import Path
+from typing import Any
 from xml.sax.saxutils import escape, quoteattr
 
 import numpy as np
 
 from .. import __version__
 from ..exceptions import AdaptiveIESError, ValidationError
+from ..models.plant import Plant
 from ..simulation import kernel as _kernel
 from .law import SampledLaw
 
-__all__ = ["export_fmu", "c_source", "model_description", "variables", "FMUBuildError", "CFLAGS"]
+__all__ = ["export_fmu", "export_plant_fmu", "c_source", "model_description", "variables", "plant_variables",
+           "FMUBuildError", "CFLAGS"]
 
 #: The compiler flags of the linux64 binary: no floating-point contraction (no fused multiply-add),
 #: so the binary does the package's arithmetic exactly.
@@ -137,18 +140,15 @@ def _guid(law: SampledLaw, sample_period: float, identifier: str) -> str:
     return "{" + str(uuid.UUID(bytes=h.digest()[:16], version=5)) + "}"
 
 
-def c_source(law: SampledLaw, sample_period: float, identifier: str) -> str:
-    """The FMU's C source: ``template.c`` with the law's sizes, basis plan, DOPRI5 tableau and default parameters."""
-    vs = variables(law, sample_period)
+def _source(title: str, defines: list[str], plan: np.ndarray, vs: list[dict[str, object]], guid: str,
+            law_file: str) -> str:
+    """``template.c`` with the generated header (sizes, plan, tableau, parameters, names) and the law's part."""
     pars = [v["start"] for v in vs if v["causality"] == "parameter"]
-    plan = law.plan if law.p else np.zeros((1, 4), dtype=np.int64)
+    plan = plan if plan.size else np.zeros((1, 4), dtype=np.int64)
     rows = lambda a: ", ".join(_hex(v) for v in np.ravel(a))  # noqa: E731
     header = "\n".join([
-        f"/* {escape(law.name)}: n = {law.n} states, m = {law.m} inputs, p = {law.p} basis features, "
-        f"k = {law.k} exogenous inputs; adaptive-ies {__version__} */",
-        f'#define GUID "{_guid(law, sample_period, identifier)}"',
-        f"#define NN {law.n}", f"#define NM {law.m}", f"#define NP {law.p}", f"#define NK {law.k}", f"#define NQ {law.q}",
-        f"static const int PLAN[{max(law.p, 1)}][4] = {{" + ", ".join(
+        f"/* {title}; adaptive-ies {__version__} */", f'#define GUID "{guid}"', *defines,
+        f"static const int PLAN[{plan.shape[0]}][4] = {{" + ", ".join(
             "{" + ", ".join(str(int(v)) for v in row) + "}" for row in plan) + "};",
         "/* Dormand-Prince 5(4) (adaptive_ies.simulation.kernel._A, _C, _E) */",
         "static const double DP_A[7][6] = {" + ", ".join("{" + rows(r) + "}" for r in _kernel._A) + "};",
@@ -157,24 +157,40 @@ def c_source(law: SampledLaw, sample_period: float, identifier: str) -> str:
         f"static const double PAR_DEFAULT[{len(pars)}] = {{" + ", ".join(_hex(v) for v in pars) + "};",
         f"static const char *VAR_NAME[{len(vs)}] = {{" + ", ".join(f'"{v["name"]}"' for v in vs) + "};",
     ])
-    template = resources.files(__package__).joinpath("template.c").read_text(encoding="utf-8")
-    code = template.replace("@@HEADER@@", header)
+    files = resources.files(__package__)
+    code = files.joinpath("template.c").read_text(encoding="utf-8")
+    code = code.replace("@@TITLE@@", title).replace("@@HEADER@@", header)
+    code = code.replace("@@LAW@@", files.joinpath(law_file).read_text(encoding="utf-8"))
     return code + ("\ntypedef char par_size_check[(sizeof PAR_DEFAULT / sizeof(double) == NPAR) ? 1 : -1];\n"
                    "typedef char var_size_check[(sizeof VAR_NAME / sizeof(char *) == NVR) ? 1 : -1];\n")
 
 
+def c_source(law: SampledLaw, sample_period: float, identifier: str) -> str:
+    """The controller FMU's C source: ``template.c`` with ``law_mrac.c`` and the law's numbers."""
+    return _source(f"the sampled direct MRAC {escape(law.name)}, n = {law.n} states, m = {law.m} inputs, "
+                   f"p = {law.p} basis features, k = {law.k} exogenous inputs",
+                   [f"#define NN {law.n}", f"#define NM {law.m}", f"#define NP {law.p}", f"#define NK {law.k}",
+                    f"#define NQ {law.q}"], law.plan, variables(law, sample_period),
+                   _guid(law, sample_period, identifier), "law_mrac.c")
+
+
 def model_description(law: SampledLaw, sample_period: float, identifier: str, description: str = "") -> str:
-    """The FMU's ``modelDescription.xml`` (FMI 2.0, co-simulation)."""
-    vs = variables(law, sample_period)
+    """The controller FMU's ``modelDescription.xml`` (FMI 2.0, co-simulation)."""
+    return _description(variables(law, sample_period), _guid(law, sample_period, identifier), identifier,
+                        description or law.name, sample_period, feedthrough=True)
+
+
+def _description(vs: list[dict[str, object]], guid: str, identifier: str, description: str, step: float,
+                 feedthrough: bool) -> str:
     units = sorted({str(v["unit"]) for v in vs if v["unit"]})
     inputs = [i + 1 for i, v in enumerate(vs) if v["causality"] == "input"]
     outputs = [i + 1 for i, v in enumerate(vs) if v["causality"] == "output"]
-    deps = " ".join(map(str, inputs))
+    deps = " ".join(map(str, inputs)) if feedthrough else ""
     stamp = datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat().replace("+00:00", "Z")
     lines = [
         '<?xml version="1.0" encoding="UTF-8"?>',
         f'<fmiModelDescription fmiVersion="2.0" modelName={quoteattr(identifier)} '
-        f'guid="{_guid(law, sample_period, identifier)}" description={quoteattr(description or law.name)} '
+        f'guid="{guid}" description={quoteattr(description)} '
         f'generationTool="adaptive-ies {__version__}" generationDateAndTime="{stamp}" '
         'variableNamingConvention="structured" numberOfEventIndicators="0">',
         f'  <CoSimulation modelIdentifier="{identifier}" canHandleVariableCommunicationStepSize="false" '
@@ -187,7 +203,7 @@ def model_description(law: SampledLaw, sample_period: float, identifier: str, de
         '  </UnitDefinitions>',
         '  <LogCategories>\n    <Category name="logStatusError" description="errors: bad inputs, calls and step sizes"/>'
         '\n  </LogCategories>',
-        f'  <DefaultExperiment startTime="0.0" stepSize="{float(sample_period)!r}"/>',
+        f'  <DefaultExperiment startTime="0.0" stepSize="{float(step)!r}"/>',
         '  <ModelVariables>',
     ]
     for vr, v in enumerate(vs):
@@ -249,9 +265,13 @@ def export_fmu(law: SampledLaw, out: str | PathLike[str], *, sample_period: floa
         raise ValidationError(f"sample_period: expected a number > 0 [s], got {sample_period!r}")
     if not (identifier.isidentifier() and identifier.isascii()):
         raise ValidationError(f"identifier: expected a C identifier (letters, digits, _), got {identifier!r}")
-    out = Path(out)
     src = c_source(law, float(sample_period), identifier)
     xml = model_description(law, float(sample_period), identifier, description)
+    return _build(Path(out), identifier, src, xml, _documentation(law, sample_period, identifier))
+
+
+def _build(out: Path, identifier: str, src: str, xml: str, doc: str) -> Path:
+    """Compile ``src`` for linux64 and zip the FMU into ``out`` (atomically)."""
     cc = _compiler()
     with tempfile.TemporaryDirectory() as tmp:
         c_file, so = Path(tmp) / f"{identifier}.c", Path(tmp) / f"{identifier}.so"
@@ -266,9 +286,93 @@ def export_fmu(law: SampledLaw, out: str | PathLike[str], *, sample_period: floa
             zf.writestr("modelDescription.xml", xml)
             zf.write(so, f"binaries/linux64/{identifier}.so")
             zf.writestr(f"sources/{identifier}.c", src)
-            zf.writestr("documentation/index.html", _documentation(law, sample_period, identifier))
+            zf.writestr("documentation/index.html", doc)
         os.replace(part, out)
     return out
+
+
+def plant_variables(plant: Plant, x0: np.ndarray, rtol: float, atol: float) -> list[dict[str, object]]:
+    """The plant FMU's scalar variables in value-reference order (see :func:`variables`)."""
+    nom = plant.nominal
+    n, m = plant.n_states, plant.n_inputs
+    su = [_unit(u) for u in (getattr(nom, "state_units", ()) or ("",) * n)]
+    iu = [_unit(u) for u in (getattr(nom, "input_units", ()) or ("",) * m)]
+    sn, inn = nom.state_names, nom.input_names
+    out: list[dict[str, object]] = []
+
+    def add(name, causality, unit, desc, start=None):
+        out.append({"name": name, "causality": causality, "unit": unit, "description": desc, "start": start,
+                    "variability": {"input": "continuous", "parameter": "fixed"}.get(causality, "continuous")})
+
+    for a in range(m):
+        add(f"u[{a + 1}]", "input", iu[a], f"input {inn[a]}, held over the communication step")
+    for i in range(n):
+        add(f"x[{i + 1}]", "output", su[i], f"state {sn[i]}")
+    add("rtol", "parameter", "1", "relative tolerance of the DOPRI5 over each communication step", rtol)
+    add("atol", "parameter", "", "absolute tolerance of the DOPRI5 [state units]", atol)
+    BrTh = plant.nominal.B @ plant.theta_nl if plant.has_nonlinearity else np.zeros((n, plant.basis.size))
+    for name, arr, desc in (("A", plant.model.A, "plant dynamics [1/s]"), ("B", plant.model.B, "plant input matrix"),
+                            ("D", plant.model.D, "plant drift [state units per second]"),
+                            ("BrTheta", BrTh, "matched nonlinearity B_r theta_nl on the basis phi(x)"),
+                            ("x0", x0, "initial state [state units]")):
+        arr = np.asarray(arr, float)
+        if arr.ndim == 1:
+            for i, v in enumerate(arr):
+                add(f"{name}[{i + 1}]", "parameter", su[i] if name == "x0" else "", desc, float(v))
+        else:
+            for i in range(arr.shape[0]):
+                for j in range(arr.shape[1]):
+                    add(f"{name}[{i + 1},{j + 1}]", "parameter", "", desc, float(arr[i, j]))
+    return out
+
+
+def export_plant_fmu(plant: Plant, out: str | PathLike[str], *, x0: Any, rtol: float = 1e-10, atol: float = 1e-12,
+                     identifier: str = "adaptive_ies_plant", description: str = "") -> Path:
+    """Write ``plant`` as an FMI 2.0 co-simulation FMU: the input held over each communication step, the
+    state integrated by the DOPRI5 of :class:`~adaptive_ies.online.sampled.PlantStepper` (same
+    tolerances by default), output the state. For closing the loop around the controller FMU.
+
+    Parameters
+    ----------
+    plant : Plant
+        A plant without exogenous inputs or a disturbance ``d(t)``, its basis compiled features only.
+    out : path
+        The ``.fmu`` to write.
+    x0 : array_like (n,)
+        Initial state [state units] (the parameter ``x0``'s default).
+    rtol, atol : float
+        Tolerances of the integration over each step.
+
+    Raises
+    ------
+    ValidationError
+        A plant with exogenous inputs, a disturbance or Python-evaluated features; a bad ``x0``.
+    """
+    from ..simulation.loop import basis_plan
+
+    if not isinstance(plant, Plant):
+        raise ValidationError(f"export: expected a Plant, got {type(plant).__name__}")
+    if plant.n_exogenous or plant.disturbance is not None:
+        raise ValidationError("export: the plant FMU takes plants without exogenous inputs or a disturbance d(t)")
+    plan = basis_plan(plant.basis)
+    if plant.has_nonlinearity and np.any(plan[:, 0] < 1):
+        raise ValidationError("export: the plant's basis has features evaluated in Python; the FMU takes compiled ones")
+    n, m = plant.n_states, plant.n_inputs
+    x0 = np.asarray(x0, dtype=float).reshape(-1)
+    if x0.shape != (n,) or not np.all(np.isfinite(x0)):
+        raise ValidationError(f"x0: expected {n} finite numbers")
+    if not (identifier.isidentifier() and identifier.isascii()):
+        raise ValidationError(f"identifier: expected a C identifier (letters, digits, _), got {identifier!r}")
+    vs = plant_variables(plant, x0, float(rtol), float(atol))
+    h = hashlib.sha256(repr([(v["name"], v["start"]) for v in vs]).encode() + identifier.encode())
+    guid = "{" + str(uuid.UUID(bytes=h.digest()[:16], version=5)) + "}"
+    src = _source(f"the plant {escape(plant.name)}, n = {n} states, m = {m} inputs",
+                  [f"#define NN {n}", f"#define NM {m}", f"#define NP {plant.basis.size}",
+                   f"#define HAS_NL {int(plant.has_nonlinearity)}"], plan, vs, guid, "law_plant.c")
+    xml = _description(vs, guid, identifier, description or plant.name, 1.0, feedthrough=False)
+    doc = (f"<html><body><h1>{escape(plant.name)}</h1><p>Plant FMU of adaptive-ies {__version__}: set u, "
+           "call fmi2DoStep(t, h) (the input held over [t, t + h]), read x.</p></body></html>")
+    return _build(Path(out), identifier, src, xml, doc)
 
 
 def _documentation(law: SampledLaw, sample_period: float, identifier: str) -> str:
