@@ -77,6 +77,8 @@ q_lyap = 1e-6
 sigma = 0.001
 leak_to = "nominal"
 basis = ["cos(x0)", "x1"]
+[simulation]
+xm0 = [0.7, -5.0]
 """,
 }
 
@@ -165,7 +167,7 @@ def test_stepped_by_fmpy_over_the_teds_experiment_it_equals_the_online_controlle
     ref = exp.reference()
     assert ref.t.size == 5251
     run = Logged(fmu)
-    ctl = OnlineController(sc.controller)
+    ctl = OnlineController(sc.controller, x_r0=sc.xm0)
     U_fmu, U_py = _replay(run, ctl, exp, ref, ref.w if exo else None)
     assert np.all(np.isfinite(U_py))
     assert np.max(np.abs(U_fmu - U_py) / np.maximum(1.0, np.abs(U_py))) <= 1e-10

@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
     if not (np.isfinite(period) and period > 0):
         raise ValidationError(f"--sample-period: expected a number > 0 [s], got {args.sample_period}")
     nom = sc.nominal
-    law = sampled_law(sc.controller, rtol=args.rtol, state_names=nom.state_names, input_names=nom.input_names,
+    law = sampled_law(sc.controller, rtol=args.rtol, x_r0=sc.xm0, state_names=nom.state_names, input_names=nom.input_names,
                       state_units=getattr(nom, "state_units", ()) or (), input_units=getattr(nom, "input_units", ()) or (),
                       exogenous=tuple(nom.exogenous))
     path = export_fmu(law, args.out, sample_period=period, identifier=args.identifier, description=sc.name)

@@ -94,6 +94,8 @@ def variables(law: SampledLaw, sample_period: float) -> list[dict[str, object]]:
     add("rtol", "parameter", "1", "relative tolerance of the reference model's DOPRI5 between calls "
         "(absolute tolerance 1e-2 rtol)", law.rtol)
     add("sigma", "parameter", "1/s", "sigma-modification leakage", law.sigma)
+    add("use_x_r0", "parameter", "1", "1: the reference model starts at x_r0; 0: at the first measurement",
+        0.0 if law.x_r0 is None else 1.0)
     mats = (("K_r", law.K_r, "command gain: r = K_r x_ref + u_ref [input units per state unit]"),
             ("G", law.G, "adaptation gain Gamma B_r^T P_l [per state unit per second]"),
             ("A_m", law.A_m, "reference model dynamics [1/s]"),
@@ -102,12 +104,14 @@ def variables(law: SampledLaw, sample_period: float) -> list[dict[str, object]]:
             ("E_m", law.E_m, "reference model response to the exogenous inputs [per second]"),
             ("Theta0", law.theta0, "initial estimate"),
             ("mask", law.mask, "1 where the regressor column adapts, 0 where it is fixed"),
-            ("Theta_c", law.theta_c, "centre of the leakage"))
+            ("Theta_c", law.theta_c, "centre of the leakage"),
+            ("x_r0", np.zeros(n) if law.x_r0 is None else law.x_r0,
+             "initial reference-model state, used when use_x_r0 = 1 (else the first measurement) [state units]"))
     for name, arr, desc in mats:
         arr = np.asarray(arr, float)
         if arr.ndim == 1:
             for i, v in enumerate(arr):
-                add(f"{name}[{i + 1}]", "parameter", "", desc, float(v))
+                add(f"{name}[{i + 1}]", "parameter", su[i] if name == "x_r0" else "", desc, float(v))
         else:
             for i in range(arr.shape[0]):
                 for j in range(arr.shape[1]):
@@ -134,7 +138,8 @@ def _basis_names(law: SampledLaw) -> list[str]:
 
 def _guid(law: SampledLaw, sample_period: float, identifier: str) -> str:
     h = hashlib.sha256()
-    for arr in (law.K_r, law.G, law.A_m, law.B_m, law.d_m, law.E_m, law.theta0, law.theta_c, law.mask, law.plan):
+    for arr in (law.K_r, law.G, law.A_m, law.B_m, law.d_m, law.E_m, law.theta0, law.theta_c, law.mask, law.plan,
+                np.zeros(0) if law.x_r0 is None else law.x_r0):
         h.update(np.ascontiguousarray(arr).tobytes())
     h.update(repr((law.sigma, law.rtol, sample_period, identifier, __version__)).encode())
     return "{" + str(uuid.UUID(bytes=h.digest()[:16], version=5)) + "}"

@@ -53,6 +53,8 @@ class SampledLaw:
         Initial estimates and the leakage's centre.
     mask : ndarray (q,)
         1 where a regressor column adapts.
+    x_r0 : ndarray (n,) or None
+        Initial reference-model state; None: the first measurement (as the online controller's default).
     sigma : float
         Leakage [1/s].
     adaptive : bool
@@ -81,6 +83,7 @@ class SampledLaw:
     theta0: np.ndarray
     theta_c: np.ndarray
     mask: np.ndarray
+    x_r0: np.ndarray | None
     sigma: float
     adaptive: bool
     rtol: float
@@ -93,10 +96,11 @@ class SampledLaw:
     name: str
 
 
-def sampled_law(controller: Controller, *, rtol: float = 1e-8, state_names: tuple[str, ...] = (),
+def sampled_law(controller: Controller, *, rtol: float = 1e-8, x_r0: np.ndarray | None = None, state_names: tuple[str, ...] = (),
                 input_names: tuple[str, ...] = (), state_units: tuple[str, ...] = (),
                 input_units: tuple[str, ...] = (), exogenous: tuple[str, ...] = ()) -> SampledLaw:
-    """The numbers of ``controller``'s sampled law, as :class:`~adaptive_ies.online.controller.OnlineController` runs it.
+    """The numbers of ``controller``'s sampled law, as :class:`~adaptive_ies.online.controller.OnlineController` runs it
+    (``OnlineController(controller, rtol=rtol, x_r0=x_r0)``).
 
     Raises
     ------
@@ -107,7 +111,7 @@ def sampled_law(controller: Controller, *, rtol: float = 1e-8, state_names: tupl
     """
     if not isinstance(controller, Controller):
         raise ValidationError(f"export: expected a Controller, got {type(controller).__name__}")
-    ctl = OnlineController(controller, rtol=rtol)
+    ctl = OnlineController(controller, rtol=rtol, x_r0=x_r0)
     F = ctl._F
     unsupported = [label for flag, label in ((EMOD, "e-modification"), (DEADZONE, "dead-zone"), (PROJ, "projection"),
                                              (CRM, "closed-loop reference model"), (AUG, "augmented error"),
@@ -130,6 +134,7 @@ def sampled_law(controller: Controller, *, rtol: float = 1e-8, state_names: tupl
         A_m=np.array(ref.A_m, float), B_m=np.array(ref.B_m, float).reshape(n, m), d_m=np.array(ref.d_m, float),
         E_m=np.array(ref.E_m, float).reshape(n, k), theta0=np.array(controller.theta0, float).reshape(m, q),
         theta_c=np.array(ctl._W[o_tl:o_tl + m * q]).reshape(m, q), mask=np.array(ctl._mask, float),
+        x_r0=None if x_r0 is None else np.array(x_r0, float).reshape(n),
         sigma=float(ctl._sigma), adaptive=bool(controller.adaptive), rtol=float(rtol), plan=plan,
         state_names=tuple(state_names) or tuple(f"x{i}" for i in range(n)),
         input_names=tuple(input_names) or tuple(f"u{i}" for i in range(m)),

@@ -28,7 +28,8 @@
 #define P_PERIOD 0
 #define P_RTOL 1
 #define P_SIGMA 2
-#define P_KR 3
+#define P_USE_XR0 3
+#define P_KR 4
 #define P_G (P_KR + NM * NN)
 #define P_AM (P_G + NM * NN)
 #define P_BM (P_AM + NN * NN)
@@ -37,7 +38,8 @@
 #define P_TH0 (P_EM + NN * NK)
 #define P_MASK (P_TH0 + MQ)
 #define P_TC (P_MASK + NQ)
-#define NPAR (P_TC + MQ)
+#define P_XR0 (P_TC + MQ)
+#define NPAR (P_XR0 + NN)
 #define NVR (VR_PAR + NPAR)
 #define NIN (2 * NN + NM + NK)
 /* the law's state: t, started, has_e, x_r, Theta, r, e, xi, u, w (of the last call) */
@@ -90,7 +92,7 @@ static void law_step(const double *par, double *S, double t, const double *x, co
         r[a] = s;
     }
     if (!started) {
-        for (j = 0; j < NN; j++) S[S_XR + j] = x[j];
+        for (j = 0; j < NN; j++) S[S_XR + j] = par[P_USE_XR0] != 0.0 ? par[P_XR0 + j] : x[j];
         for (i = 0; i < MQ; i++) S[S_TH + i] = par[P_TH0 + i];
     }
     if (started && dt > 0.0) {
