@@ -86,7 +86,7 @@ xm0 = [0.7, -5.0]
 class Logged:
     """An FMU run by FMPy with a logger that keeps the messages."""
 
-    def __init__(self, path, instance="c"):
+    def __init__(self, path, instance="c", params=None):
         self.md = read_model_description(str(path))
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.dir = extract(str(path))
@@ -105,6 +105,8 @@ class Logged:
         self.fmu.instantiate(callbacks=self.cb)
         self.fmu.setupExperiment(startTime=0.0)
         self.fmu.enterInitializationMode()
+        if params:
+            self.fmu.setReal([self.vr[k] for k in params], list(params.values()))
         self.fmu.exitInitializationMode()
 
     def names(self, prefix):
@@ -228,7 +230,7 @@ def test_bad_inputs_calls_and_step_sizes_are_fmi_errors_with_a_log_message(expor
     ref = sc.reference
     vin = None
     for bad, expect in (("nan", "not finite"), ("step", "sample_period"), ("vr", "unknown value reference"),
-                        ("output", "cannot be set"), ("time", "communication point")):
+                        ("output", "cannot be set"), ("time", "communication point"), ("fixed", "fixed after")):
         run = Logged(fmu)
         vin = run.names("x") + run.names("x_ref") + run.names("u_ref")
         vals = list(ref.x_ref[0]) + list(ref.x_ref[0]) + list(ref.u_ref[0])
@@ -243,6 +245,8 @@ def test_bad_inputs_calls_and_step_sizes_are_fmi_errors_with_a_log_message(expor
                 run.fmu.setReal(vin + [10_000], vals + [0.0])
             elif bad == "output":
                 run.fmu.setReal(run.names("u"), [0.0, 0.0])
+            elif bad == "fixed":
+                run.fmu.setReal([run.vr["sigma"]], [0.1])
             else:
                 run.fmu.setReal(vin, vals)
                 run.fmu.doStep(3.0, 1.0)
@@ -310,3 +314,21 @@ def test_a_closed_loop_of_the_controller_fmu_and_a_plant_fmu_equals_simulate_sam
     assert np.max(np.abs(np.array(U) - run.u) / np.maximum(1.0, np.abs(run.u))) <= 1e-10
     ctl.close()
     pl.close()
+
+
+def test_parameters_set_before_initialisation_are_the_law_the_fmu_runs(exported):
+    """G = 0 makes the law the fixed Theta0: u = Theta0 xi with xi computed here, independently."""
+    sc, fmu = exported["explicit_d"]
+    ref = sc.reference
+    names = [v.name for v in read_model_description(str(fmu)).modelVariables if v.name.startswith("G[")]
+    run = Logged(fmu, "p", params={name: 0.0 for name in names})
+    theta0 = np.array(run.fmu.getReal(run.names("Theta0"))).reshape(2, -1)
+    K = sc.controller.reference.K_r
+    vin = run.names("x") + run.names("x_ref") + run.names("u_ref")
+    for k in range(10):
+        x = ref.x_ref[k] + 0.01
+        run.fmu.setReal(vin, list(x) + list(ref.x_ref[k]) + list(ref.u_ref[k]))
+        xi = np.concatenate([K @ ref.x_ref[k] + ref.u_ref[k], np.sin(x), x, [1.0]])
+        assert np.allclose(run.fmu.getReal(run.names("u")), theta0 @ xi, rtol=1e-13, atol=1e-13)
+        run.fmu.doStep(float(ref.t[k]), 1.0)
+    run.close()
