@@ -12,7 +12,7 @@ gym = pytest.importorskip("gymnasium")
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 from adaptive_ies import LQRTracker, Plant, ghx_model, lqr_controller, perturb  # noqa: E402
-from adaptive_ies.envs import ENV_ID, GHXEnv, ScenarioEnv, normalise_action  # noqa: E402
+from adaptive_ies.envs import ENV_ID, SCENARIO_ENV_ID, GHXEnv, ScenarioEnv, normalise_action  # noqa: E402
 from adaptive_ies.models.actuators import ghx_actuators  # noqa: E402
 from adaptive_ies.online.sampled import simulate_sampled  # noqa: E402
 
@@ -135,6 +135,10 @@ kind = "lqr"
 preset = "ghx"
 """)
     env = ScenarioEnv.from_scenario(path)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(gym.make(SCENARIO_ENV_ID, scenario=str(path), episode_length=20).unwrapped)
+    assert [str(w.message) for w in caught if "render" not in str(w.message).lower()] == []
     obs, _ = env.reset(seed=0, options={"mu": 1.4})
     obs, r, term, trunc, _ = env.step(np.zeros(2))
     assert obs.shape == (6,) and np.isfinite(r) and not term

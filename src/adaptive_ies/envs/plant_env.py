@@ -23,6 +23,7 @@ the first step). The true state, not the noisy measurement, is scored.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -38,7 +39,7 @@ from ..models.plant import GHX_PAPER_SCALINGS, Plant, perturb
 from ..online.sampled import PlantStepper
 from ..simulation.run_report import state_envelope
 
-__all__ = ["ScenarioEnv", "GHXEnv", "TRAVEL_WEIGHT", "normalise_action", "denormalise_action"]
+__all__ = ["ScenarioEnv", "GHXEnv", "TRAVEL_WEIGHT", "normalise_action", "denormalise_action", "scenario_env"]
 
 #: Default weight of the travel penalty (per full range of an input moved in one step).
 TRAVEL_WEIGHT = 0.1
@@ -275,6 +276,12 @@ class ScenarioEnv(gym.Env):
         return self._observe(), reward, terminated, truncated, info
 
 
+@functools.lru_cache(maxsize=1)
+def _synthetic_reference() -> ReferenceTrajectory:
+    """The reference of the embedded synthetic experiment, generated once per process (it is deterministic)."""
+    return synthetic_experiment().reference()
+
+
 def _ghx_factory(nominal: LinearModel, scalings: Sequence[Any]) -> PlantFactory:
     def make(mu: float, theta: Any) -> Plant:
         return Plant(perturb(nominal, mu, scalings), nominal, theta_nl=theta, name=f"GHX (mu={mu:g})")
@@ -303,8 +310,7 @@ class GHXEnv(ScenarioEnv):
 
     def __init__(self, data: Any = None, *, mu: float = 1.5, n_samples: int | None = None,
                  actuators: Actuators | None = None, **kwargs: Any):
-        exp = synthetic_experiment() if data is None else load_teds_csv(data)
-        ref = exp.reference()
+        ref = _synthetic_reference() if data is None else load_teds_csv(data).reference()
         if n_samples is not None:
             if not (isinstance(n_samples, int) and 2 <= n_samples <= ref.t.size):
                 raise ValidationError(f"n_samples: expected an integer in [2, {ref.t.size}], got {n_samples!r}")
@@ -313,3 +319,9 @@ class GHXEnv(ScenarioEnv):
         self.nominal = ghx_model()
         super().__init__(_ghx_factory(self.nominal, GHX_PAPER_SCALINGS), ref, actuators or ghx_actuators(), mu=mu,
                          **kwargs)
+
+
+def scenario_env(scenario: Any, **kwargs: Any) -> ScenarioEnv:
+    """:meth:`ScenarioEnv.from_scenario`, the entry point of ``adaptive_ies/Scenario-v0``
+    (``gymnasium.make("adaptive_ies/Scenario-v0", scenario="path.toml", episode_length=600)``)."""
+    return ScenarioEnv.from_scenario(scenario, **kwargs)
