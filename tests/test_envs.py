@@ -146,3 +146,31 @@ preset = "ghx"
     path.write_text(path.read_text().replace('[actuators]\npreset = "ghx"\n', ""))
     with pytest.raises(Exception, match="actuators"):
         ScenarioEnv.from_scenario(path)
+
+
+def test_a_model_with_exogenous_inputs_observes_them(tmp_path):
+    path = tmp_path / "e.toml"
+    path.write_text("""
+[nominal]
+A = [[-1.27006037e-03, 0.0], [-1.67511974e+00, -4.89615042e-03]]
+B = [[-0.00083076, 0.00462962], [0.51405729, 0.57604899]]
+D = [-0.0022987, 0.68611759]
+E = [[0.0, 0.0], [0.02, -0.01]]
+exogenous = ["T_pump_in", "T_heater_out"]
+[plant]
+multiplier = 1.5
+[reference]
+kind = "lqr"
+data = "synthetic"
+exogenous = ["T_pump_in", "T_heater_out"]
+n_samples = 100
+[controller]
+kind = "lqr"
+[actuators]
+preset = "ghx"
+""")
+    env = ScenarioEnv.from_scenario(path, episode_length=20)
+    obs, info = env.reset(seed=1, options={"start": 10})
+    assert obs.shape == (8,) and np.array_equal(obs[6:], env.reference.w[10])
+    obs, *_ = env.step(np.zeros(2))
+    assert np.array_equal(obs[6:], env.reference.w[11])
