@@ -175,7 +175,7 @@ def c_source(law: SampledLaw, sample_period: float, identifier: str) -> str:
     return _source(f"the sampled direct MRAC {escape(law.name)}, n = {law.n} states, m = {law.m} inputs, "
                    f"p = {law.p} basis features, k = {law.k} exogenous inputs",
                    [f"#define NN {law.n}", f"#define NM {law.m}", f"#define NP {law.p}", f"#define NK {law.k}",
-                    f"#define NQ {law.q}"], law.plan, variables(law, sample_period),
+                    f"#define NQ {law.q}", f"#define NZMAX {law.n}"], law.plan, variables(law, sample_period),
                    _guid(law, sample_period, identifier), "law_mrac.c")
 
 
@@ -373,7 +373,7 @@ def export_plant_fmu(plant: Plant, out: str | PathLike[str], *, x0: Any, rtol: f
     guid = "{" + str(uuid.UUID(bytes=h.digest()[:16], version=5)) + "}"
     src = _source(f"the plant {escape(plant.name)}, n = {n} states, m = {m} inputs",
                   [f"#define NN {n}", f"#define NM {m}", f"#define NP {plant.basis.size}",
-                   f"#define HAS_NL {int(plant.has_nonlinearity)}"], plan, vs, guid, "law_plant.c")
+                   f"#define HAS_NL {int(plant.has_nonlinearity)}", f"#define NZMAX {n}"], plan, vs, guid, "law_plant.c")
     xml = _description(vs, guid, identifier, description or plant.name, 1.0, feedthrough=False)
     doc = (f"<html><body><h1>{escape(plant.name)}</h1><p>Plant FMU of adaptive-ies {__version__}: set u, "
            "call fmi2DoStep(t, h) (the input held over [t, t + h]), read x.</p></body></html>")

@@ -114,7 +114,7 @@ static void law_step(const double *par, double *S, double t, const double *x, co
             for (j = 0; j < NK; j++) s += Em[i * NK + j] * ws[j];
             R.fs[i] = s / dt;
         }
-        integrate(ref_rhs, &R, S + S_XR, dt, par[P_RTOL], 1e-2 * par[P_RTOL]);
+        integrate(ref_rhs, &R, S + S_XR, NN, dt, par[P_RTOL], 1e-2 * par[P_RTOL]);
     }
     for (j = 0; j < NK; j++) S[S_W + j] = w[j];
     adapting = adaptive_law(par) && dt > 0.0 && S[S_HASE] != 0.0;

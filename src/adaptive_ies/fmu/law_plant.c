@@ -60,7 +60,7 @@ static void law_commit(const double *par, double *S, const double *in, double t,
     PlantRhs R;
     R.par = par;
     R.u = in + VR_U;
-    integrate(plant_rhs, &R, S + S_X, h, par[P_RTOL], par[P_ATOL]);
+    integrate(plant_rhs, &R, S + S_X, NN, h, par[P_RTOL], par[P_ATOL]);
     S[0] = t + h;
     S[1] = 1.0;
 }

@@ -52,31 +52,31 @@ static double pymax(double a, double b) { return b > a ? b : a; }
 static double pymin(double a, double b) { return b < a ? b : a; }
 
 /* ---- DOPRI5 (adaptive_ies.simulation.kernel.dopri5_interval) ---- */
-static double initial_step(const double *z, const double *f, double dt0, double rtol, double atol) {
+static double initial_step(const double *z, const double *f, int size, double dt0, double rtol, double atol) {
     double d0 = 0.0, d1 = 0.0, h;
     int i;
-    for (i = 0; i < NN; i++) {
+    for (i = 0; i < size; i++) {
         double sc = atol + rtol * fabs(z[i]);
         double a = z[i] / sc, b = f[i] / sc;
         d0 += a * a;
         d1 += b * b;
     }
-    d0 = sqrt(d0 / NN);
-    d1 = sqrt(d1 / NN);
+    d0 = sqrt(d0 / size);
+    d1 = sqrt(d1 / size);
     h = (d0 > 1e-5 && d1 > 1e-5) ? 0.01 * d0 / d1 : 1e-3 * dt0;
     return pymin(pymax(h, 1e-6 * dt0), dt0);
 }
 
-/* z (NN entries) over [0, dt], dz/dt = rhs(ctx, z, t): the step control starts afresh at every call */
+/* z (size <= NZMAX entries) over [0, dt], dz/dt = rhs(ctx, z, t): the step control starts afresh */
 typedef void (*RhsFn)(const void *ctx, const double *z, double dtk, double *out);
-static void integrate(RhsFn rhs, const void *R, double *z, double dt, double rtol, double atol) {
-    double ks[7][NN], ztmp[NN];
+static void integrate(RhsFn rhs, const void *R, double *z, int size, double dt, double rtol, double atol) {
+    double ks[7][NZMAX], ztmp[NZMAX];
     const double bound = 1e300, max_steps = 1e12;
     const double tk = 0.0, t1 = dt, span = dt;
     double H, facold = 1e-4, guard = 0.0, tt, tiny;
     int rejected_last = 0, i, j, s;
     rhs(R, z, 0.0, ks[0]);
-    H = initial_step(z, ks[0], dt, rtol, atol);
+    H = initial_step(z, ks[0], size, dt, rtol, atol);
     tiny = 1e-12 * pymax(1.0, span);
     tt = tk;
     while (tt < t1) {
@@ -85,7 +85,7 @@ static void integrate(RhsFn rhs, const void *R, double *z, double dt, double rto
         hs = last ? t1 - tt : h;
         dtk = tt - tk;
         for (s = 1; s < 7; s++) {
-            for (i = 0; i < NN; i++) {
+            for (i = 0; i < size; i++) {
                 double v = 0.0;
                 for (j = 0; j < s; j++)
                     if (DP_A[s][j] != 0.0) v += DP_A[s][j] * ks[j][i];
@@ -93,7 +93,7 @@ static void integrate(RhsFn rhs, const void *R, double *z, double dt, double rto
             }
             rhs(R, ztmp, dtk + DP_C[s] * hs, ks[s]);
         }
-        for (i = 0; i < NN; i++) {
+        for (i = 0; i < size; i++) {
             double zn = ztmp[i], zo = z[i], v = 0.0, sc, qv;
             for (j = 0; j < 7; j++)
                 if (DP_E[j] != 0.0) v += DP_E[j] * ks[j][i];
@@ -103,13 +103,13 @@ static void integrate(RhsFn rhs, const void *R, double *z, double dt, double rto
             zmax = pymax(zmax, fabs(zn));
         }
         guard += 1.0;
-        en = sqrt(err / NN);
+        en = sqrt(err / size);
         bad = !(zmax <= bound && isfinite(en));
         e = bad ? 0.0 : en;
         if (bad && hs <= 1e-9 * pymax(1.0, span)) return;
         if (e <= 1.0 && !bad) {
             double fac;
-            for (i = 0; i < NN; i++) {
+            for (i = 0; i < size; i++) {
                 z[i] = ztmp[i];
                 ks[0][i] = ks[6][i];
             }
