@@ -332,3 +332,62 @@ def test_parameters_set_before_initialisation_are_the_law_the_fmu_runs(exported)
         assert np.allclose(run.fmu.getReal(run.names("u")), theta0 @ xi, rtol=1e-13, atol=1e-13)
         run.fmu.doStep(float(ref.t[k]), 1.0)
     run.close()
+
+
+L1_SCENARIOS = {
+    # Hovakimyan & Cao's example: projection law, first-order 160 rad/s filter, 1 kHz
+    "book": Path(__file__).resolve().parents[1] / "examples" / "l1_book.toml",
+    # the GHX at mu = 1.5: piecewise-constant law at 1 s, second-order filter
+    "ghx_piecewise": """
+[nominal]
+model = "ghx"
+[plant]
+multiplier = 1.5
+[reference]
+kind = "lqr"
+data = "synthetic"
+n_samples = 1500
+[controller]
+kind = "l1"
+bandwidth = 0.5
+filter_order = 2
+law = "piecewise"
+sample_period = 1.0
+""",
+}
+
+
+@pytest.mark.parametrize("name", list(L1_SCENARIOS))
+def test_the_l1_augmentation_in_a_closed_loop_of_fmus_equals_simulate_sampled(name, tmp_path):
+    from adaptive_ies.fmu import export_plant_fmu
+    from adaptive_ies.online.sampled import simulate_sampled
+
+    src = L1_SCENARIOS[name]
+    path = src if isinstance(src, Path) else tmp_path / "s.toml"
+    if not isinstance(src, Path):
+        path.write_text(src)
+    sc = load_scenario(path)
+    ref = sc.reference
+    dt = float(ref.t[1] - ref.t[0])
+    assert main(["export-fmu", str(path), "--out", str(tmp_path / "c.fmu")]) == 0
+    assert validate_fmu(str(tmp_path / "c.fmu")) == []
+    x0 = ref.x_ref[0] if sc.x0 is None else sc.x0
+    export_plant_fmu(sc.plant, tmp_path / "p.fmu", x0=x0)
+    ctl, pl = Logged(tmp_path / "c.fmu"), Logged(tmp_path / "p.fmu", "plant")
+    vin = ctl.names("x") + ctl.names("x_ref") + ctl.names("u_ref")
+    X, U = [], []
+    for k in range(ref.t.size):
+        x = pl.fmu.getReal(pl.names("x"))
+        ctl.fmu.setReal(vin, x + list(ref.x_ref[k]) + list(ref.u_ref[k]))
+        u = ctl.fmu.getReal(ctl.names("u"))
+        pl.fmu.setReal(pl.names("u"), u)
+        X.append(x)
+        U.append(u)
+        ctl.fmu.doStep(float(ref.t[k]), dt)
+        pl.fmu.doStep(float(ref.t[k]), dt)
+    run = simulate_sampled([sc.plant], [sc.controller], ref, x0=x0).runs[0]
+    assert np.max(np.abs(np.array(X) - run.x) / np.ptp(run.x, axis=0)) <= 1e-10
+    assert np.max(np.abs(np.array(U) - run.u) / np.maximum(1.0, np.abs(run.u))) <= 1e-10
+    assert np.ptp(run.u) > 0.1  # the L1 input acted
+    ctl.close()
+    pl.close()

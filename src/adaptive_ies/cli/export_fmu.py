@@ -7,8 +7,8 @@ import argparse
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``export-fmu`` sub-command."""
-    p = sub.add_parser("export-fmu", help="export the scenario's sampled MRAC as an FMI 2.0 co-simulation FMU (C code)",
-                       description="Generate C code for the scenario's sampled direct MRAC (its matrices, gains and "
+    p = sub.add_parser("export-fmu", help="export the scenario's sampled MRAC (or L1) as an FMI 2.0 co-simulation FMU (C code)",
+                       description="Generate C code for the scenario's sampled direct MRAC or L1 augmentation (its matrices, gains and "
                        "initial estimates as parameters, fixed sizes), compile it for linux64 with the system C "
                        "compiler and write an FMI 2.0 co-simulation FMU with its sources. The importer needs no "
                        "Python. See docs/fmu.md.")

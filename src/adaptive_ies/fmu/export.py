@@ -89,6 +89,21 @@ def variables(law: SampledLaw, sample_period: float) -> list[dict[str, object]]:
             add(f"Theta[{a + 1},{c + 1}]", "local", "", f"estimate of input {law.input_names[a]} on regressor {cols[c]}")
     for i in range(n):
         add(f"e[{i + 1}]", "local", su[i], f"tracking error x - x_r of {law.state_names[i]}")
+    if law.l1 is not None:
+        for i in range(n):
+            add(f"l1_xhat[{i + 1}]", "local", su[i], f"L1 state predictor of {law.state_names[i]}")
+        for a in range(m):
+            for j in range(n):
+                add(f"l1_Theta[{a + 1},{j + 1}]", "local", "", f"L1 estimate Thetahat of input {law.input_names[a]} on "
+                    f"x[{j + 1}]")
+        for a in range(m):
+            add(f"l1_sigma[{a + 1}]", "local", iu[a], f"L1 estimate sigmahat of input {law.input_names[a]}")
+        for i in range(n):
+            add(f"l1_sigma_full[{i + 1}]", "local", "", f"L1 piecewise law's full sigmahat on state {law.state_names[i]}")
+        for a in range(m):
+            for c in range(law.l1_order):
+                add(f"l1_filter[{a + 1},{c + 1}]", "local", iu[a] if c == 0 else "",
+                    f"L1 filter state {c + 1} of input {law.input_names[a]} (state 1 is u_ad)")
     add("sample_period", "parameter", "s", "the sample period the law was designed for: fmi2DoStep takes no other "
         "communication step", sample_period)
     add("rtol", "parameter", "1", "relative tolerance of the reference model's DOPRI5 between calls "
@@ -107,11 +122,34 @@ def variables(law: SampledLaw, sample_period: float) -> list[dict[str, object]]:
             ("Theta_c", law.theta_c, "centre of the leakage"),
             ("x_r0", np.zeros(n) if law.x_r0 is None else law.x_r0,
              "initial reference-model state, used when use_x_r0 = 1 (else the first measurement) [state units]"))
+    if law.l1 is not None:  # in the order of L1Design.packed (the C code's P_L1 block)
+        c, at = np.asarray(law.l1, float), 6
+        mats += tuple((name, np.asarray(v), desc) for name, v, desc in zip(
+            ("l1_gamma", "l1_theta_max", "l1_sigma_max", "l1_eps", "l1_zeta", "l1_piecewise"), c[:6],
+            ("L1 adaptation gain (projection law)", "L1 bound of each row of Thetahat",
+             "L1 bound of sigmahat (0: no sigmahat)", "L1 projection boundary layer",
+             "L1 filter damping (second order)", "1: piecewise-constant law, 0: projection law")))
+        for name, shape, desc in (("l1_omega", (m,), "L1 filter bandwidth per input [rad/s]"),
+                                  ("l1_PB", (n, m), "L1 P B_m of the projection law"),
+                                  ("l1_B_m", (n, m), "L1 input matrix of the predictor"),
+                                  ("l1_pwc_gain", (n, n), "L1 piecewise-constant law's gain -Phi(T_s)^-1 e^{A_m T_s}"),
+                                  ("l1_B_pinv", (m, n), "L1 B_m^+"),
+                                  ("l1_theta_c", (m, n), "L1 projection centre of Thetahat"),
+                                  ("l1_sigma_c", (m,), "L1 projection centre of sigmahat")):
+            size = int(np.prod(shape))
+            mats += ((name, c[at:at + size].reshape(shape), desc),)
+            at += size
+        if at != c.size:
+            raise AssertionError("export: the L1 constants do not fill their layout")
     for name, arr, desc in mats:
         arr = np.asarray(arr, float)
+        if arr.ndim == 0:
+            add(name, "parameter", "", desc, float(arr))
+            continue
         if arr.ndim == 1:
             for i, v in enumerate(arr):
-                add(f"{name}[{i + 1}]", "parameter", su[i] if name == "x_r0" else "", desc, float(v))
+                unit = su[i] if name == "x_r0" else ("rad/s" if name == "l1_omega" else "")
+                add(f"{name}[{i + 1}]", "parameter", unit, desc, float(v))
         else:
             for i in range(arr.shape[0]):
                 for j in range(arr.shape[1]):
@@ -170,12 +208,19 @@ def _source(title: str, defines: list[str], plan: np.ndarray, vs: list[dict[str,
                    "typedef char var_size_check[(sizeof VAR_NAME / sizeof(char *) == NVR) ? 1 : -1];\n")
 
 
+def _nz(law: SampledLaw) -> int:
+    """The largest state the template's DOPRI5 integrates: the reference model, or x with the L1 states."""
+    n, m = law.n, law.m
+    return n if law.l1 is None else n + 2 * n + m * n + m + law.l1_order * m
+
+
 def c_source(law: SampledLaw, sample_period: float, identifier: str) -> str:
     """The controller FMU's C source: ``template.c`` with ``law_mrac.c`` and the law's numbers."""
     return _source(f"the sampled direct MRAC {escape(law.name)}, n = {law.n} states, m = {law.m} inputs, "
                    f"p = {law.p} basis features, k = {law.k} exogenous inputs",
                    [f"#define NN {law.n}", f"#define NM {law.m}", f"#define NP {law.p}", f"#define NK {law.k}",
-                    f"#define NQ {law.q}", f"#define NZMAX {law.n}"], law.plan, variables(law, sample_period),
+                    f"#define NQ {law.q}", f"#define L1 {int(law.l1 is not None)}", f"#define L1ORD {law.l1_order}",
+                    f"#define NZMAX {_nz(law)}"], law.plan, variables(law, sample_period),
                    _guid(law, sample_period, identifier), "law_mrac.c")
 
 

@@ -53,6 +53,12 @@ class SampledLaw:
         Initial estimates and the leakage's centre.
     mask : ndarray (q,)
         1 where a regressor column adapts.
+    l1 : ndarray or None
+        The L1 augmentation's constants (:meth:`~adaptive_ies.control.l1.L1Design.packed`): gain,
+        bounds, eps, zeta, law (1 piecewise), bandwidths, ``P B_m``, ``B_m``, the piecewise gain,
+        ``B_m^+``, the projection centres; None without L1.
+    l1_order : int
+        The L1 filter's order (0 without L1).
     x_r0 : ndarray (n,) or None
         Initial reference-model state; None: the first measurement (as the online controller's default).
     sigma : float
@@ -84,6 +90,8 @@ class SampledLaw:
     theta_c: np.ndarray
     mask: np.ndarray
     x_r0: np.ndarray | None
+    l1: np.ndarray | None
+    l1_order: int
     sigma: float
     adaptive: bool
     rtol: float
@@ -106,7 +114,7 @@ def sampled_law(controller: Controller, *, rtol: float = 1e-8, x_r0: np.ndarray 
     ------
     ValidationError
         A law the C code does not carry: e-modification, dead-zone, projection, closed-loop
-        reference model, augmented error, concurrent learning, L1, or a basis feature other than
+        reference model, augmented error, concurrent learning, or a basis feature other than
         ``sin(x_i)``, ``cos(x_i)``, ``x_i``, ``1`` and products of up to three ``x_i`` / ``abs(x_i)``.
     """
     if not isinstance(controller, Controller):
@@ -115,10 +123,10 @@ def sampled_law(controller: Controller, *, rtol: float = 1e-8, x_r0: np.ndarray 
     F = ctl._F
     unsupported = [label for flag, label in ((EMOD, "e-modification"), (DEADZONE, "dead-zone"), (PROJ, "projection"),
                                              (CRM, "closed-loop reference model"), (AUG, "augmented error"),
-                                             (CL, "concurrent learning"), (L1, "L1 augmentation")) if F[flag]]
+                                             (CL, "concurrent learning")) if F[flag]]
     if unsupported:
-        raise ValidationError(f"export: the FMU carries the direct MRAC with its leakage only; this law has "
-                              f"{', '.join(unsupported)}")
+        raise ValidationError(f"export: the FMU carries the direct MRAC with its leakage and the L1 augmentation; "
+                              f"this law has {', '.join(unsupported)}")
     plan = np.asarray(ctl._plan, dtype=np.int64)
     if plan.size and not np.all(np.isin(plan[:, 0], (SIN, COS, IDENTITY, CONSTANT, MONOMIAL))):
         bad = [controller.basis.names[i] for i in np.flatnonzero(~np.isin(plan[:, 0], (SIN, COS, IDENTITY, CONSTANT,
@@ -135,6 +143,8 @@ def sampled_law(controller: Controller, *, rtol: float = 1e-8, x_r0: np.ndarray 
         E_m=np.array(ref.E_m, float).reshape(n, k), theta0=np.array(controller.theta0, float).reshape(m, q),
         theta_c=np.array(ctl._W[o_tl:o_tl + m * q]).reshape(m, q), mask=np.array(ctl._mask, float),
         x_r0=None if x_r0 is None else np.array(x_r0, float).reshape(n),
+        l1=None if controller.l1 is None else np.array(controller.l1.packed(), float),
+        l1_order=0 if controller.l1 is None else int(controller.l1.settings.filter_order),
         sigma=float(ctl._sigma), adaptive=bool(controller.adaptive), rtol=float(rtol), plan=plan,
         state_names=tuple(state_names) or tuple(f"x{i}" for i in range(n)),
         input_names=tuple(input_names) or tuple(f"u{i}" for i in range(m)),

@@ -23,7 +23,12 @@
 #define VR_XR (VR_U + NM)
 #define VR_TH (VR_XR + NN)
 #define VR_E (VR_TH + MQ)
-#define VR_PAR (VR_E + NN)
+#define VR_L1 (VR_E + NN)
+#if L1
+#define VR_PAR (VR_L1 + 2 * NN + NM * NN + NM + L1ORD * NM)
+#else
+#define VR_PAR VR_L1
+#endif
 /* parameters, in par[] */
 #define P_PERIOD 0
 #define P_RTOL 1
@@ -39,7 +44,28 @@
 #define P_MASK (P_TH0 + MQ)
 #define P_TC (P_MASK + NQ)
 #define P_XR0 (P_TC + MQ)
+#if L1
+/* the L1 augmentation (adaptive_ies.control.l1.L1Design.packed): its states after the measured state */
+#define NL1 (2 * NN + NM * NN + NM + L1ORD * NM) /* xhat, Thetahat, sigmahat, sigmahat_full, filter */
+#define NZ1 (NN + NL1)
+#define P_L1 (P_XR0 + NN)
+#define P_LGAMMA (P_L1 + 0)
+#define P_LTMAX (P_L1 + 1)
+#define P_LSMAX (P_L1 + 2)
+#define P_LEPS (P_L1 + 3)
+#define P_LZETA (P_L1 + 4)
+#define P_LPWC (P_L1 + 5)
+#define P_LW (P_L1 + 6)
+#define P_LPB (P_LW + NM)
+#define P_LBM (P_LPB + NN * NM)
+#define P_LPW (P_LBM + NN * NM)
+#define P_LBP (P_LPW + NN * NN)
+#define P_LTC (P_LBP + NM * NN)
+#define NPAR (P_LTC + NM * NN + NM)
+#else
+#define NZ1 1
 #define NPAR (P_XR0 + NN)
+#endif
 #define NVR (VR_PAR + NPAR)
 #define NIN (2 * NN + NM + NK)
 /* the law's state: t, started, has_e, x_r, Theta, r, e, xi, u, w (of the last call) */
@@ -53,7 +79,9 @@
 #define S_XI (S_E + NN)
 #define S_U (S_XI + NQ)
 #define S_W (S_U + NM)
-#define NS (S_W + KA)
+#define S_XG (S_W + KA)
+#define S_L1 (S_XG + NN)
+#define NS (S_L1 + NZ1)
 
 typedef struct {
     const double *Am;
@@ -70,6 +98,110 @@ static void ref_rhs(const void *ctx, const double *z, double dtk, double *out) {
     }
 }
 
+#if L1
+/* Lavretsky's projection on a block (adaptive_ies.control.projection.projection_block) */
+static void projection_block(const double *theta, int tho, double *y, int yo, const double *tc, int tco, int rows,
+                             int stride, int c0, int c1, double theta_max, double eps) {
+    double s = 0.0, dy = 0.0, tm2, f;
+    int a, c;
+    for (a = 0; a < rows; a++)
+        for (c = c0; c < c1; c++) {
+            double d = theta[tho + a * stride + c] - tc[tco + a * stride + c];
+            s += d * d;
+            dy += d * y[yo + a * stride + c];
+        }
+    tm2 = theta_max * theta_max;
+    f = ((1.0 + eps) * s - tm2) / (eps * tm2);
+    if (f > 0.0 && dy > 0.0) {
+        double k = f * dy / s;
+        for (a = 0; a < rows; a++)
+            for (c = c0; c < c1; c++) y[yo + a * stride + c] -= k * (theta[tho + a * stride + c] - tc[tco + a * stride + c]);
+    }
+}
+
+typedef struct {
+    const double *par;
+    const Rhs *ref;
+    double xs[NN];
+} L1Rhs;
+
+/* z = [x; xhat; Thetahat; sigmahat; sigmahat_full; filter] between two calls, x linear
+ * (adaptive_ies.simulation.kernel.l1_stage over adaptive_ies.simulation.equations.l1_rhs) */
+static void l1_rhs(const void *ctx, const double *z, double dtk, double *out) {
+    const L1Rhs *L = (const L1Rhs *)ctx;
+    const double *par = L->par, *Am = par + P_AM, *LW = par + P_LW, *PB = par + P_LPB, *BM = par + P_LBM;
+    const double *TC = par + P_LTC;
+    const int zl = NN, th = 2 * NN, sg = 2 * NN + NM * NN, sf = sg + NM, chi = sf + NN;
+    const int piecewise = par[P_LPWC] != 0.0;
+    const double gamma = par[P_LGAMMA], tmax = par[P_LTMAX], smax = par[P_LSMAX], eps = par[P_LEPS];
+    const double zeta = par[P_LZETA];
+    int i, j, a;
+    for (j = 0; j < NN; j++) out[j] = L->xs[j];
+    for (i = 0; i < NN; i++) {
+        double s = L->ref->f0[i] + dtk * L->ref->fs[i];
+        for (j = 0; j < NN; j++) s += Am[i * NN + j] * z[zl + j];
+        out[zl + i] = s;
+    }
+    for (i = 0; i < NN; i++) {
+        double s = z[sf + i];
+        for (a = 0; a < NM; a++) {
+            double eta = 0.0;
+            if (!piecewise) {
+                eta = z[sg + a];
+                for (j = 0; j < NN; j++) eta += z[th + a * NN + j] * z[j];
+            }
+            s += BM[i * NM + a] * (z[chi + L1ORD * a] + eta);
+        }
+        out[zl + i] += s;
+    }
+    for (a = 0; a < NM; a++) {
+        double s = 0.0;
+        if (piecewise) {
+            for (j = 0; j < NN; j++) out[th + a * NN + j] = 0.0;
+            out[sg + a] = 0.0;
+            continue;
+        }
+        for (i = 0; i < NN; i++) s += (z[zl + i] - z[i]) * PB[i * NM + a];
+        for (j = 0; j < NN; j++) out[th + a * NN + j] = -s * z[j];
+        out[sg + a] = -s;
+        projection_block(z, th, out, th, TC, 0, 1, NN, a * NN, (a + 1) * NN, tmax, eps);
+        if (smax > 0.0) projection_block(z, sg, out, sg, TC, NM * NN, 1, NM, a, a + 1, smax, eps);
+        for (j = 0; j < NN; j++) out[th + a * NN + j] *= gamma;
+        out[sg + a] *= smax > 0.0 ? gamma : 0.0;
+    }
+    for (i = 0; i < NN; i++) out[sf + i] = 0.0;
+    for (a = 0; a < NM; a++) {
+        double v = -z[sg + a], w = LW[a];
+        for (j = 0; j < NN; j++) v -= z[th + a * NN + j] * z[j];
+        if (L1ORD == 1) {
+            out[chi + a] = w * (v - z[chi + a]);
+        } else {
+            int c = chi + 2 * a;
+            out[c] = z[c + 1];
+            out[c + 1] = w * w * (v - z[c]) - 2.0 * zeta * w * z[c + 1];
+        }
+    }
+}
+
+/* the piecewise-constant law at a call (adaptive_ies.simulation.laws.l1_sample) */
+static void l1_sample(const double *par, const double *x, double *zl) {
+    const double *PW = par + P_LPW, *BP = par + P_LBP;
+    const int sg = 2 * NN + NM * NN, sf = sg + NM;
+    int i, j, a;
+    if (par[P_LPWC] == 0.0) return;
+    for (i = 0; i < NN; i++) {
+        double acc = 0.0;
+        for (j = 0; j < NN; j++) acc += PW[i * NN + j] * (zl[NN + j] - x[j]);
+        zl[sf + i] = acc;
+    }
+    for (a = 0; a < NM; a++) {
+        double acc = 0.0;
+        for (i = 0; i < NN; i++) acc += BP[a * NN + i] * zl[sf + i];
+        zl[sg + a] = acc;
+    }
+}
+#endif
+
 static int adaptive_law(const double *par) {
     int i, any_mask = 0, any_g = 0;
     for (i = 0; i < NQ; i++) any_mask |= par[P_MASK + i] != 0.0;
@@ -85,7 +217,7 @@ static void law_step(const double *par, double *S, double t, const double *x, co
     double r[NM], xi[NQ], ea[NN], g0[NM], ge[NM];
     int started = S[S_STARTED] != 0.0, a, i, j, c;
     double dt = started ? t - S[S_T] : 0.0;
-    int adapting;
+    int adapting, l1_done = 0;
     for (a = 0; a < NM; a++) {
         double s = uref[a];
         for (j = 0; j < NN; j++) s += Kr[a * NN + j] * xref[j];
@@ -115,6 +247,21 @@ static void law_step(const double *par, double *S, double t, const double *x, co
             R.fs[i] = s / dt;
         }
         integrate(ref_rhs, &R, S + S_XR, NN, dt, par[P_RTOL], 1e-2 * par[P_RTOL]);
+#if L1
+        if (S[S_HASE] != 0.0) { /* from the last measurement, linear to this one */
+            L1Rhs L;
+            double *zl = S + S_L1;
+            L.par = par;
+            L.ref = &R;
+            for (j = 0; j < NN; j++) {
+                double x0 = S[S_XG + j];
+                zl[j] = x0;
+                L.xs[j] = (x[j] - x0) / dt;
+            }
+            integrate(l1_rhs, &L, zl, NZ1, dt, par[P_RTOL], 1e-2 * par[P_RTOL]);
+            l1_done = 1;
+        }
+#endif
     }
     for (j = 0; j < NK; j++) S[S_W + j] = w[j];
     adapting = adaptive_law(par) && dt > 0.0 && S[S_HASE] != 0.0;
@@ -155,12 +302,28 @@ static void law_step(const double *par, double *S, double t, const double *x, co
     } else {
         for (i = 0; i < NN; i++) ea[i] = x[i] - S[S_XR + i];
     }
+#if L1
+    {
+        double *zl = S + S_L1;
+        for (j = 0; j < NN; j++) {
+            zl[j] = x[j];
+            if (!l1_done) zl[NN + j] = x[j]; /* the first call: the predictor starts at x */
+        }
+        l1_sample(par, x, zl);
+    }
+#else
+    (void)l1_done;
+#endif
     for (j = 0; j < NN; j++) S[S_E + j] = ea[j];
+    for (j = 0; j < NN; j++) S[S_XG + j] = x[j];
     for (c = 0; c < NQ; c++) S[S_XI + c] = xi[c];
     S[S_HASE] = 1.0;
     for (a = 0; a < NM; a++) {
         double s = 0.0;
         for (c = 0; c < NQ; c++) s += S[S_TH + a * NQ + c] * xi[c];
+#if L1
+        s += S[S_L1 + 3 * NN + NM * NN + NM + L1ORD * a]; /* the filter's output u_ad */
+#endif
         S[S_U + a] = s;
         S[S_R + a] = r[a];
     }
@@ -191,7 +354,8 @@ static double law_get(const double *S, unsigned int v) {
     if (v < VR_XR) return S[S_U + (v - VR_U)];
     if (v < VR_TH) return S[S_XR + (v - VR_XR)];
     if (v < VR_E) return S[S_TH + (v - VR_TH)];
-    return S[S_E + (v - VR_E)];
+    if (v < VR_L1) return S[S_E + (v - VR_E)];
+    return S[S_L1 + NN + (v - VR_L1)]; /* the L1 states after the measured state */
 }
 
 static const char *law_check(const double *par) {
