@@ -22,7 +22,7 @@ from conftest import REPO, TEDS_DIR
 SCENARIO = str(REPO / "examples" / "scalar_mrac.toml")
 RUN = str(TEDS_DIR / "simulated_runs" / "ghx_run1.csv")
 # the positional arguments a sub-command needs before its flags are looked at
-POSITIONAL = {"simulate": [SCENARIO], "identify": [RUN]}
+POSITIONAL = {"simulate": [SCENARIO], "identify": [RUN], "export-fmu": [SCENARIO]}
 
 
 def _subparsers() -> dict[str, argparse.ArgumentParser]:
