@@ -1,0 +1,251 @@
+"""``optimal``: the clairvoyant bound of a study point, with the matched nonlinearity and a disk cache.
+
+For a linear plant the bound is one linear program (:func:`~adaptive_ies.control.optimal.tracking_bound`).
+With a matched nonlinearity ``B_r theta_nl phi(x)`` the problem is not convex, and
+:func:`optimal_bound` runs a sequential convex programme of fixed-point type:
+
+1. iteration 0 freezes the nonlinearity's increment over each interval at its value along the
+   reference, ``g_k = Gamma_k B_r theta_nl phi(x_ref,k)`` (wherever the optimum tracks, that is
+   where the plant is), and solves the linear program with it;
+2. the true plant (nonlinearity included, :func:`~adaptive_ies.online.sampled.simulate_sampled`)
+   is driven by that programme's inputs, and its measured ``wmae`` is that iterate's value;
+3. the next programme freezes ``g_k = x_{k+1} - Ad_k x_k - Bd_k u_k - Gamma_k D`` along the trajectory
+   just simulated (the exact increment the linear part does not explain), and so on.
+
+Every simulated iterate is a trajectory the plant really follows within the actuators, so the best
+of them is an **achievable** ``wmae``: an upper bound on the true limit, not a lower one (a
+controller can beat it there). The record states each iterate's simulated ``wmae`` and the value
+its linear programme predicted; their difference (``gap``) at the best iterate says how far the
+frozen nonlinearity is from the one the plant produced. The start is the reference rather than the
+clipped LQR's trajectory: above mu = 1.1 the clipped LQR ends at the input limits, far from where
+the optimum goes, and its nonlinearity there says nothing about the optimum's.
+
+The bounds are cached on disk (``.npz``), keyed by a SHA-256 of everything they depend on: the
+plant's matrices, nonlinearity and basis names, the reference's times and states, the actuators,
+the initial state, the method and :data:`CACHE_VERSION`. The folder is ``$ADAPTIVE_IES_CACHE``
+(or ``$XDG_CACHE_HOME/adaptive-ies``, else ``~/.cache/adaptive-ies``) under ``optimal/``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..control.discrete import zoh
+from ..control.optimal import TrackingBound, tracking_bound, weighted_mae
+from ..exceptions import ValidationError
+from ..models.actuators import Actuators
+from ..models.data import ReferenceTrajectory
+from ..models.plant import Plant
+from ..online.sampled import simulate_sampled
+
+__all__ = ["CACHE_VERSION", "MAX_ITERATIONS", "Replay", "cache_folder", "optimal_bound"]
+
+#: Part of every cache key: change it when the formulation changes.
+CACHE_VERSION = "optimal-1"
+#: Linear programmes of the sequential convex programme at most (iteration 0 included).
+MAX_ITERATIONS = 3
+#: The programme stops when the best simulated ``wmae`` improves by less than this share.
+REL_TOL = 1e-3
+
+
+def cache_folder() -> Path:
+    """The bound cache's folder: ``$ADAPTIVE_IES_CACHE/optimal``, else the user cache (see module)."""
+    root = os.environ.get("ADAPTIVE_IES_CACHE")
+    if not root:
+        base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+        root = str(Path(base) / "adaptive-ies")
+    return Path(root) / "optimal"
+
+
+class Replay:
+    """A ``step()`` controller that plays given inputs back, one per sample (open loop).
+
+    Parameters
+    ----------
+    t : ndarray (N,)
+        Sample times [s].
+    u : ndarray (N, m)
+        The input to hold from each sample [input units].
+    """
+
+    def __init__(self, t: np.ndarray, u: np.ndarray):
+        self._t, self._u = np.asarray(t, float), np.asarray(u, float)
+        self.name = "optimal"
+
+    def step(self, t: float, x: Any, x_ref: Any, u_ref: Any) -> np.ndarray:
+        """The input stored for the sample at time ``t``."""
+        k = int(np.searchsorted(self._t, t))
+        if k >= self._t.size or not np.isclose(self._t[k], t):
+            raise ValidationError(f"Replay: no stored input at t = {t} s")
+        return self._u[k].copy()
+
+
+def _key(plant: Plant, reference: ReferenceTrajectory, actuators: Actuators, x0: np.ndarray, method: str,
+         max_iterations: int) -> str:
+    h = hashlib.sha256(CACHE_VERSION.encode())
+    for arr in (plant.model.A, plant.model.B, plant.model.D, plant.nominal.B, plant.theta_nl, reference.t,
+                reference.x_ref, x0, *actuators.kernel_arrays()):
+        a = np.ascontiguousarray(np.asarray(arr, float))
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    h.update(json.dumps([list(plant.basis.names), method, int(max_iterations) if plant.has_nonlinearity else 0]).encode())
+    return h.hexdigest()[:32]
+
+
+def _simulate(plant: Plant, reference: ReferenceTrajectory, actuators: Actuators, u: np.ndarray,
+              x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The plant's states at the samples under the held inputs ``u``, and the inputs it applied."""
+    res = simulate_sampled([plant], [Replay(reference.t, u)], reference, actuators=actuators, x0=x0)
+    run = res.runs[0]
+    return run.x, run.u
+
+
+def _increments(plant: Plant, t: np.ndarray, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``g_k = x_{k+1} - Ad_k x_k - Bd_k u_k - Gamma_k D``: what the linear part does not explain."""
+    model = plant.model
+    out = np.empty((t.size - 1, model.n_states))
+    zs: dict[float, Any] = {}
+    for k, dt in enumerate(np.diff(t)):
+        z = zs.setdefault(round(float(dt), 12), zoh(model, float(dt)))
+        out[k] = x[k + 1] - z.Ad @ x[k] - z.Bd @ u[k] - z.Gamma @ model.D
+    return out
+
+
+def _frozen_at_reference(plant: Plant, reference: ReferenceTrajectory) -> np.ndarray:
+    """``Gamma_k B_r theta_nl phi(x_ref,k)``: the nonlinearity held at the reference over each interval."""
+    model, t = plant.model, reference.t
+    f = plant.basis(reference.x_ref) @ np.asarray(plant.theta_nl, float).T @ plant.nominal.B.T  # (N, n)
+    out = np.empty((t.size - 1, model.n_states))
+    zs: dict[float, Any] = {}
+    for k, dt in enumerate(np.diff(t)):
+        z = zs.setdefault(round(float(dt), 12), zoh(model, float(dt)))
+        out[k] = z.Gamma @ f[k]
+    return out
+
+
+def _record(bound: TrackingBound, method: str, info: dict[str, Any]) -> dict[str, Any]:
+    return {"wmae": bound.wmae, "mae": bound.mae.tolist(), "span": bound.span.tolist(), "method": method,
+            "status": bound.status, "solve_s": bound.solve_s, **info}
+
+
+def optimal_bound(
+    plant: Plant,
+    reference: ReferenceTrajectory,
+    actuators: Actuators,
+    *,
+    x0: Any = None,
+    method: str = "highs",
+    max_iterations: int = MAX_ITERATIONS,
+    cache: bool | str | os.PathLike[str] = True,
+) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
+    """The clairvoyant optimum of ``plant`` on ``reference`` within ``actuators``, cached on disk.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant; with a matched nonlinearity the sequential convex programme of the module runs.
+    reference : ReferenceTrajectory
+        Sample times [s] and ``x_ref``.
+    actuators : Actuators
+        Magnitude and rate limits (no lag).
+    x0 : array_like (n,), optional
+        Initial state; ``x_ref`` at the first sample if omitted.
+    method : str
+        :func:`scipy.optimize.linprog`'s HiGHS method.
+    max_iterations : int
+        Linear programmes of the sequential programme at most (>= 1).
+    cache : bool or path
+        ``True``: the folder of :func:`cache_folder`; a path: that folder; ``False``: no cache.
+
+    Returns
+    -------
+    record : dict
+        ``wmae``, ``mae`` [state units], ``span``, ``method`` (``"lp"`` or ``"scp"``), ``status``,
+        ``solve_s`` [s] (the computation, 0 when read from the cache), ``cached``; for ``"scp"`` also
+        ``iterations`` (per iterate: ``wmae_simulated``, ``wmae_lp``), ``gap`` (simulated minus
+        predicted at the best iterate), ``best_iteration`` and ``kind = "achievable (upper bound)"``.
+    x, u : ndarray (N, n), (N, m)
+        The optimal trajectory and inputs (for ``"scp"``: the best iterate as the plant followed it).
+
+    Raises
+    ------
+    ValidationError
+        Bad arguments (see :func:`~adaptive_ies.control.optimal.tracking_bound`), a plant with a
+        disturbance ``d(t)`` or measured exogenous inputs.
+    """
+    if not isinstance(plant, Plant):
+        raise ValidationError(f"optimal_bound: expected a Plant, got {type(plant).__name__}")
+    if plant.disturbance is not None or plant.model.n_exogenous:
+        raise ValidationError("optimal_bound: plants with a disturbance d(t) or measured exogenous inputs are not supported")
+    if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1:
+        raise ValidationError(f"optimal_bound: max_iterations must be a whole number >= 1, got {max_iterations!r}")
+    n = plant.n_states
+    x_start = np.asarray(reference.x_ref[0] if x0 is None else x0, float).reshape(-1)
+    if x_start.shape != (n,) or not np.all(np.isfinite(x_start)):
+        raise ValidationError(f"optimal_bound: x0 must be {n} finite numbers")
+    folder: Path | None = None
+    if cache is True:
+        folder = cache_folder()
+    elif cache is not False and cache is not None:
+        folder = Path(cache)
+    key = _key(plant, reference, actuators, x_start, method, max_iterations)
+    path = None if folder is None else folder / f"{key}.npz"
+    if path is not None and path.is_file():
+        try:
+            with np.load(path, allow_pickle=False) as f:
+                record = json.loads(str(f["record"]))
+                return {**record, "cached": True, "solve_s": 0.0, "computed_s": record["solve_s"]}, f["x"], f["u"]
+        except (OSError, KeyError, ValueError):
+            pass  # an unreadable entry is computed again and overwritten
+    start = time.perf_counter()
+    if not plant.has_nonlinearity:
+        bound = tracking_bound(plant.model, reference, actuators, x0=x_start, method=method)
+        record = _record(bound, "lp", {"kind": "exact (linear programme)"})
+        x, u = bound.x, bound.u
+    else:
+        record, x, u = _scp(plant, reference, actuators, x_start, method, int(max_iterations))
+    record["solve_s"] = time.perf_counter() - start
+    if path is not None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp.npz")
+            np.savez(tmp, record=np.array(json.dumps(record)), x=x, u=u)
+            os.replace(tmp, path)
+        except OSError:
+            pass  # a read-only cache only costs the computation next time
+    return {**record, "cached": False}, x, u
+
+
+def _scp(plant: Plant, reference: ReferenceTrajectory, actuators: Actuators, x0: np.ndarray, method: str,
+         max_iterations: int) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
+    span = np.ptp(reference.x_ref, axis=0)
+    g = _frozen_at_reference(plant, reference)
+    history: list[dict[str, float]] = []
+    best: tuple[float, int, np.ndarray, np.ndarray, float] | None = None
+    status = ""
+    for it in range(max_iterations):
+        bound = tracking_bound(plant.model, reference, actuators, x0=x0, disturbance=g, span=span, method=method)
+        status = bound.status
+        x, u = _simulate(plant, reference, actuators, bound.u, x0)
+        w = weighted_mae(np.mean(np.abs(x - reference.x_ref), axis=0), span)
+        history.append({"wmae_simulated": w, "wmae_lp": bound.wmae})
+        improved = best is None or w < best[0] * (1.0 - REL_TOL)
+        if best is None or w < best[0]:
+            best = (w, it, x, u, bound.wmae)
+        if not improved and it > 0:
+            break
+        g = _increments(plant, reference.t, x, u)
+    assert best is not None
+    w, it, x, u, lp = best
+    mae = np.mean(np.abs(x - reference.x_ref), axis=0)
+    record = {"wmae": w, "mae": mae.tolist(), "span": span.tolist(), "method": "scp", "status": status,
+              "kind": "achievable (upper bound): the best iterate of a fixed-point sequential convex programme",
+              "iterations": history, "best_iteration": it, "gap": w - lp}
+    return record, x, u

@@ -1,0 +1,181 @@
+"""The clairvoyant bound (``optimal``, issue 22 item 1) against independent formulations.
+
+Oracles: hand calculations on a scalar integrator (magnitude and rate limits), and on random small
+two-state plants a second linear program written independently of the package: the states
+eliminated (dense prediction matrices from one matrix exponential of ``[[A, B, D], [0, 0, 0]]``,
+not :func:`~adaptive_ies.control.discrete.zoh`), the absolute errors split into positive and
+negative parts instead of an epigraph, and HiGHS's interior-point method instead of its simplex.
+For the matched nonlinearity: LSODA driven by the programme's inputs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.integrate import solve_ivp
+from scipy.linalg import expm
+from scipy.optimize import linprog
+
+from adaptive_ies.control.optimal import tracking_bound, weighted_mae
+from adaptive_ies.exceptions import ValidationError
+from adaptive_ies.models.actuators import Actuators
+from adaptive_ies.models.basis import named_basis
+from adaptive_ies.models.data import ReferenceTrajectory
+from adaptive_ies.models.linear import LinearModel, ghx_model
+from adaptive_ies.models.plant import Plant, perturb
+from adaptive_ies.studies.optimal import optimal_bound
+
+
+def _ref(t, x):
+    t = np.asarray(t, float)
+    x = np.asarray(x, float).reshape(t.size, -1)
+    return ReferenceTrajectory(t, x, np.zeros((t.size, 1 if x.shape[1] == 1 else 2)))
+
+
+def test_integrator_magnitude_limit_by_hand():
+    # x' = u, |u| <= 1, x0 = 0, reference 0, 2, 4, 4: errors at least 1, 2, 1 (u = 1, 1, 1 reaches them)
+    model = LinearModel(A=[[0.0]], B=[[1.0]], D=[0.0])
+    b = tracking_bound(model, _ref([0, 1, 2, 3], [0, 2, 4, 4]), Actuators([-1.0], [1.0]))
+    assert b.wmae == pytest.approx((1 + 2 + 1) / 4 / 4, abs=1e-9)  # sum |e| / N / span
+    np.testing.assert_allclose(b.mae, [1.0], atol=1e-9)
+    np.testing.assert_allclose(b.u[:3, 0], [1.0, 1.0, 1.0], atol=1e-9)
+
+
+def test_integrator_rate_limit_by_hand():
+    # x' = u, |u| <= 10, |du| <= 1 per s; reference 0, 0, 3: x1 = u0, x2 = u0 + u1 <= 2 u0 + 1, so the
+    # cost is |u0| + max(0, 2 - 2 u0). Free first input (the sampled loop's convention): least 1 at u0 = 1
+    model = LinearModel(A=[[0.0]], B=[[1.0]], D=[0.0])
+    act = Actuators([-10.0], [10.0], rate=[1.0])
+    ref = _ref([0, 1, 2], [0, 0, 3])
+    b = tracking_bound(model, ref, act)
+    assert b.wmae == pytest.approx(1 / 3 / 3, abs=1e-9)  # sum |e| / N / span
+    np.testing.assert_allclose(b.u[:2, 0], [1.0, 2.0], atol=1e-9)
+    # from u_prev = -1 the first input is at most 0: least 2, at u0 = 0, u1 = 1
+    b = tracking_bound(model, ref, act, u_prev=[-1.0])
+    assert b.wmae == pytest.approx(2 / 3 / 3, abs=1e-9)
+    np.testing.assert_allclose(b.u[:2, 0], [0.0, 1.0], atol=1e-9)
+
+
+def _independent_lp(A, B, D, t, xr, lower, upper, rate):
+    """The same optimum, condensed: u and e = e+ - e-, dense, interior point."""
+    n, m = B.shape
+    N = t.size
+    K = N - 1
+    dt = t[1] - t[0]
+    M = np.zeros((n + m + 1, n + m + 1))
+    M[:n, :n], M[:n, n:n + m], M[:n, -1] = A * dt, B * dt, D * dt
+    F = expm(M)
+    Ad, Bd, cd = F[:n, :n], F[:n, n:n + m], F[:n, -1]
+    # x_k = Ad^k x0 + sum_{j<k} Ad^(k-1-j) (Bd u_j + cd)
+    P = np.zeros((K * n, K * m))
+    free = np.zeros(K * n)
+    powers = [np.eye(n)]
+    for _ in range(K):
+        powers.append(Ad @ powers[-1])
+    for k in range(1, N):
+        free[(k - 1) * n:k * n] = powers[k] @ xr[0] + sum(powers[k - 1 - j] @ cd for j in range(k))
+        for j in range(k):
+            P[(k - 1) * n:k * n, j * m:(j + 1) * m] = powers[k - 1 - j] @ Bd
+    span = np.ptp(xr, axis=0)
+    # variables [u (K m), ep (K n), em (K n)]: P u + free - xr = ep - em
+    A_eq = np.hstack([P, -np.eye(K * n), np.eye(K * n)])
+    b_eq = xr[1:].ravel() - free
+    w = np.tile(1.0 / span, K) / N
+    c = np.r_[np.zeros(K * m), w, w]
+    Dm = (np.eye(K) - np.eye(K, k=-1))[1:]
+    R = np.kron(Dm, np.eye(m))
+    A_ub = np.vstack([np.hstack([R, np.zeros((R.shape[0], 2 * K * n))]), np.hstack([-R, np.zeros((R.shape[0], 2 * K * n))])])
+    b_ub = np.tile(rate * dt, 2 * (K - 1))
+    bounds = [(lo, hi) for lo, hi in zip(np.tile(lower, K), np.tile(upper, K))] + [(0, None)] * (2 * K * n)
+    res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs-ipm")
+    assert res.status == 0
+    return res.fun
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_lp_equals_an_independent_condensed_formulation(seed):
+    rng = np.random.default_rng(seed)
+    mu = 1.0 + rng.uniform(0.2, 1.0)
+    model = perturb(ghx_model(), mu)
+    T = 25
+    t = np.arange(T, dtype=float)
+    # a reference the plant cannot follow everywhere: the nominal response to inputs that wander past the limits
+    u = np.column_stack([0.5 + 0.6 * np.sin(t / rng.uniform(2, 5)), 0.5 + 0.3 * np.cos(t / rng.uniform(2, 5))])
+    nom = ghx_model()
+    x = np.empty((T, 2))
+    x[0] = [0.4 + 0.1 * rng.standard_normal(), 150.0 + 20 * rng.standard_normal()]
+    for k in range(T - 1):
+        x[k + 1] = x[k] + nom.A @ x[k] + nom.B @ u[k] + nom.D
+    lower, upper, rate = np.array([0.0, 0.15]), np.array([1.0, 0.85]), np.array([0.3, 0.05])
+    act = Actuators(lower, upper, rate=rate)
+    ref = ReferenceTrajectory(t, x, u)
+    b = tracking_bound(model, ref, act)
+    want = _independent_lp(model.A, model.B, model.D, t, x, lower, upper, rate)
+    assert want > 1e-3  # the limits bind: the test is not about a trivially feasible task
+    assert b.wmae == pytest.approx(want, rel=1e-6, abs=1e-9)
+    # the solution is what it claims: within the limits, and its trajectory is the exact ZOH response
+    assert np.all(b.u >= lower - 1e-9) and np.all(b.u <= upper + 1e-9)
+    assert np.all(np.abs(np.diff(b.u, axis=0)) <= rate + 1e-9)
+    y = _zoh_lsoda(model, t, b.u, x[0])
+    np.testing.assert_allclose(b.x, y, rtol=1e-7, atol=1e-6)
+    assert weighted_mae(np.mean(np.abs(y - x), axis=0), np.ptp(x, axis=0)) == pytest.approx(want, rel=1e-5, abs=1e-8)
+
+
+def _zoh_lsoda(model, t, u, x0, nonlinear=None):
+    """Integrate interval by interval with LSODA, each input held over its interval."""
+    out = [np.asarray(x0, float)]
+    for k in range(t.size - 1):
+        f = (lambda s, z, k=k: model.A @ z + model.B @ u[k] + model.D
+             + (0.0 if nonlinear is None else nonlinear(z)))
+        sol = solve_ivp(f, (t[k], t[k + 1]), out[-1], method="LSODA", rtol=1e-11, atol=1e-11)
+        out.append(sol.y[:, -1])
+    return np.array(out)
+
+
+def test_matched_nonlinearity_scp_is_achievable_and_cached(tmp_path):
+    nom = ghx_model()
+    model = perturb(nom, 1.5)
+    theta = 0.1 * np.eye(2)
+    plant = Plant(model, nom, theta_nl=theta, basis=named_basis("sin", 2))
+    T = 30
+    t = np.arange(T, dtype=float)
+    u = np.column_stack([0.5 + 0.3 * np.sin(t / 4), 0.5 + 0.2 * np.cos(t / 6)])
+    x = np.empty((T, 2))
+    x[0] = [0.4, 150.0]
+    for k in range(T - 1):
+        x[k + 1] = x[k] + nom.A @ x[k] + nom.B @ u[k] + nom.D
+    ref = ReferenceTrajectory(t, x, u)
+    act = Actuators([0.0, 0.15], [1.0, 0.85], rate=[0.6, 0.1])
+    rec, xs, us = optimal_bound(plant, ref, act, cache=tmp_path)
+    assert rec["method"] == "scp" and not rec["cached"] and len(rec["iterations"]) >= 1
+    # achievable: LSODA, driven by the programme's inputs, follows the recorded trajectory and wmae
+    y = _zoh_lsoda(model, t, us, x[0], nonlinear=lambda z: nom.B @ theta @ np.sin(z))
+    np.testing.assert_allclose(xs, y, rtol=1e-6, atol=1e-5)
+    span = np.ptp(x, axis=0)
+    assert rec["wmae"] == pytest.approx(weighted_mae(np.mean(np.abs(y - x), axis=0), span), rel=1e-5)
+    assert rec["wmae"] == min(it["wmae_simulated"] for it in rec["iterations"])
+    # the linear plant's bound with the nonlinearity ignored is a different task: the SCP must not return it
+    lin = tracking_bound(model, ref, act)
+    assert rec["wmae"] != pytest.approx(lin.wmae, rel=1e-6)
+    # the cache returns the same bound without computing; a changed reference is another key
+    again, xs2, _ = optimal_bound(plant, ref, act, cache=tmp_path)
+    assert again["cached"] and again["wmae"] == rec["wmae"] and np.array_equal(xs, xs2)
+    ref2 = ReferenceTrajectory(t, x + [0.0, 1.0], u)
+    assert not optimal_bound(plant, ref2, act, cache=tmp_path)[0]["cached"]
+
+
+def test_bad_input_is_refused_with_a_clear_error():
+    model = ghx_model()
+    t = np.arange(5, dtype=float)
+    ref = ReferenceTrajectory(t, np.column_stack([0.1 * t, 100 + t]), np.full((5, 2), 0.5))
+    with pytest.raises(ValidationError, match="lag"):
+        tracking_bound(model, ref, Actuators([0, 0.15], [1, 0.85], tau=[2.0, 0.0]))
+    plant = Plant(model, model, theta_nl=0.1 * np.eye(2))
+    with pytest.raises(ValidationError, match="nonlinearity"):
+        tracking_bound(plant, ref, Actuators([0, 0.15], [1, 0.85]))
+    flat = ReferenceTrajectory(t, np.column_stack([np.full(5, 0.3), 100 + t]), np.full((5, 2), 0.5))
+    with pytest.raises(ValidationError, match="span"):
+        tracking_bound(model, flat, Actuators([0, 0.15], [1, 0.85]))
+    with pytest.raises(ValidationError, match="disturbance"):
+        tracking_bound(model, ref, Actuators([0, 0.15], [1, 0.85]), disturbance=np.zeros((3, 2)))
