@@ -27,6 +27,7 @@ solve never raises: it is counted, and the last feasible plan, shifted, supplies
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, fields
 from typing import Any, Literal
 
@@ -221,6 +222,7 @@ class MPCController:
         self.last_status = "none"
         self.last_iterations = 0
         self.last_solve_s = 0.0
+        self._step_s: list[float] = []
 
     # ------------------------------------------------------------------ design
     def _terminal(self, terminal: Any, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -344,6 +346,11 @@ class MPCController:
         return None if self._plan is None else self._plan.copy()
 
     @property
+    def step_times(self) -> np.ndarray:
+        """Wall time of each call of :meth:`step` that advanced time [s]: observer, QP update and solve."""
+        return np.array(self._step_s)
+
+    @property
     def t(self) -> float | None:
         """Time of the last call [s] (None before the first)."""
         return self._t
@@ -407,6 +414,7 @@ class MPCController:
         t = as_step_time(t, self._t)
         if self._t is not None and t == self._t and self._u is not None:
             return self._u.copy()
+        started = time.perf_counter()
         n, m, N = self.n, self.m, self.N
         xr = self._window("x_ref", x_ref, N + 1, n)
         ur = self._window("u_ref", u_ref, N, m)
@@ -446,6 +454,7 @@ class MPCController:
         self._t, self._u = t, u
         self._w = wk[0] if wk is not None else self._w
         self._steps += 1
+        self._step_s.append(time.perf_counter() - started)
         return u.copy()
 
     def _solve(self, x0: np.ndarray, xr: np.ndarray, ur: np.ndarray, wk: np.ndarray | None,

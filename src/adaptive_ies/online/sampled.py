@@ -392,6 +392,8 @@ def simulate_sampled(
                 extra={"faults": ctls[i].faults, "sampled": True, **({"u_cmd": U_cmd[i]} if act is not None else {}),
                        **({"counts": dict(getattr(controllers[i], "counts", {}) or {})}
                           if isinstance(ctls[i], StepControllerLoop) else {}),
+                       **({"step_s": np.asarray(controllers[i].step_times, float)}
+                          if isinstance(ctls[i], StepControllerLoop) and hasattr(controllers[i], "step_times") else {}),
                        **({"supervisor": ctls[i].supervisor.to_dict()}
                           if getattr(ctls[i], "supervisor", None) is not None else {}),
                        **{key: np.array(v) for key, v in LAWS[i].items()}},
