@@ -40,7 +40,7 @@ PER_RUN = {"inputs", "mae", "nmae", "ce_l1", "u_min", "u_max", "diverged", "cpu_
 
 @pytest.fixture(scope="module")
 def short():
-    return run_deploy(synthetic_experiment(), n_samples=80, multipliers=(1.0, 1.5), tuning=True)
+    return run_deploy(synthetic_experiment(), n_samples=80, multipliers=(1.0, 1.5), tuning=True, optimal_cache=False)
 
 
 def test_metrics_structure(short):
@@ -53,7 +53,7 @@ def test_metrics_structure(short):
             assert set(doc["cases"][case][ref]) == set(RATES)
             for rate in RATES:
                 ctrls = doc["cases"][case][ref][rate]["controllers"]
-                want = set(CONTROLLERS) if rate == "1s" else set(CONTROLLERS) - set(SAMPLED_ONLY)
+                want = set(CONTROLLERS) | {"optimal"} if rate == "1s" else set(CONTROLLERS) - set(SAMPLED_ONLY)
                 assert set(ctrls) == want  # the MPCs and mrac_cl run at the 1 s rate only
                 assert set(MPC_CONTROLLERS) <= set(SAMPLED_ONLY)
                 for c in ctrls.values():
@@ -333,3 +333,117 @@ def test_report_and_parameter_figure_are_written(short, tmp_path):
     text = (tmp_path / "out" / "report.md").read_text()
     assert "## L1 and concurrent learning against mrac_protected" in text
     assert "| no_disturbance | feasible | 1.5 |" in text and "| mrac_cl |" in text and "L1 design condition" in text
+
+
+# --------------------------------------------------------------------------------------------
+# the clairvoyant bound's rows, and reports that compute their conclusions (issue 22, issue 21 item 5)
+# --------------------------------------------------------------------------------------------
+
+def test_optimal_rows_and_wmae_ratios(short):
+    from adaptive_ies.control.optimal import weighted_mae
+
+    doc = short.metrics
+    spans = {k: np.asarray(v) for k, v in doc["optimal"]["spans"].items()}
+    rows = {(r["case"], r["reference"], r["rate"], r["multiplier"], r["controller"]): r for r in doc["sweep"]}
+    opt = {(r["case"], r["reference"], r["multiplier"]): r for r in doc["sweep"] if r["controller"] == "optimal"}
+    assert {(c, "feasible", mu) for c in CASES for mu in (1.0, 1.5)} | {(c, "paper", 1.5) for c in CASES} == set(opt)
+    for (case, ref, rate, mu, name), r in rows.items():
+        # wmae from the per-state MAE by hand, the spans the reference's ranges
+        assert r["wmae"] == pytest.approx(float(np.sum(np.asarray(r["mae"]) / spans[ref])), rel=1e-12)
+        o = opt.get((case, ref, mu))
+        if rate != "1s" or o is None or name == "lqr_nominal" or o["wmae"] <= 1e-6:
+            assert r["wmae_ratio"] is None or name == "optimal"
+        else:
+            assert r["wmae_ratio"] == pytest.approx(r["wmae"] / o["wmae"], rel=1e-12)
+            # the linear bound is a lower bound: no controller on the linear plant beats it
+            if case == "no_disturbance" and name != "optimal":
+                assert r["wmae"] >= o["wmae"] * (1 - 1e-6)
+    # the no-disturbance bound replayed through the package's own sampled loop gives the same wmae
+    from adaptive_ies.studies.optimal import Replay, optimal_bound
+    from adaptive_ies.studies.study import ghx_case
+
+    ref = short.references["feasible"]
+    plant = ghx_case("no_disturbance", 1.5, controllers=("lqr_perturbed",)).plants["lqr_perturbed"]
+    rec, _, u = optimal_bound(plant, ref, ghx_actuators(), cache=False)
+    run = simulate_sampled([plant], [Replay(ref.t, u)], ref, actuators=ghx_actuators()).runs[0]
+    w = weighted_mae(np.mean(np.abs(run.x - ref.x_ref), axis=0), np.ptp(ref.x_ref, axis=0))
+    assert w == pytest.approx(rec["wmae"], rel=1e-6)
+    assert opt[("no_disturbance", "feasible", 1.5)]["wmae"] == pytest.approx(rec["wmae"], rel=1e-9)
+    # the MPCs report their step times
+    mpc = rows[("no_disturbance", "feasible", "1s", 1.5, "mpc_nominal")]
+    assert mpc["step_s"]["count"] == ref.t.size and 0 < mpc["step_s"]["median"] <= mpc["step_s"]["p99"]
+
+
+def _set(doc, case, ref, rate, mu, name, **values):
+    """Overwrite fields of a controller's sweep row (and of its mu = 1.5 block entry, if any)."""
+    for r in doc["sweep"]:
+        if (r["case"], r["reference"], r["rate"], r["multiplier"], r["controller"]) == (case, ref, rate, mu, name):
+            r.update(values)
+    if mu == doc["multiplier"]:
+        doc["cases"][case][ref][rate]["controllers"][name].update(values)
+
+
+def test_report_sentences_follow_the_numbers(short):
+    import copy
+
+    from adaptive_ies.studies import deploy_report as rep
+
+    doc = copy.deepcopy(short.metrics)
+    others = [n for n in doc["cases"]["no_disturbance"]["paper"]["continuous"]["controllers"]
+              if n not in ("lqr_nominal", "lqr_perturbed")]
+    for n in others:
+        _set(doc, "no_disturbance", "paper", "continuous", 1.5, n, nmae=[1.0, 1.0])
+    text = rep._paper_comparison(doc)
+    assert "(continuous) no controller does better than the clipped LQR by more than 0 %" in text
+    _set(doc, "no_disturbance", "paper", "continuous", 1.5, "l1", nmae=[0.125, 0.125])
+    text = rep._paper_comparison(doc)
+    assert "no controller does better" not in text.split("(1s)")[0]
+    assert "(continuous) `l1` does better than the clipped LQR: mean nMAE 0.125, 8.0x smaller error" in text
+
+    # the controller to deploy: the best tracker, unless another tracks within 1.2x at less compute
+    names = [r["controller"] for r in doc["sweep"] if (r["case"], r["reference"], r["rate"], r["multiplier"])
+             == ("no_disturbance", "feasible", "1s", 1.5) and r["controller"] not in ("optimal", "lqr_nominal")]
+    for n in names:
+        _set(doc, "no_disturbance", "feasible", "1s", 1.5, n, wmae=1.0, diverged=False)
+    _set(doc, "no_disturbance", "feasible", "1s", 1.5, "mrac_cl", wmae=0.1)
+    assert rep.deploy_choice(doc, "no_disturbance", 1.5)["controller"] == "mrac_cl"
+    line = next(x for x in rep._choice_lines(doc) if x.startswith("- no_disturbance, mu = 1.5:"))
+    assert "deploy `mrac_cl`" in line and "It tracks best" in line
+    _set(doc, "no_disturbance", "feasible", "1s", 1.5, "mrac_cl", wmae=1.0)
+    _set(doc, "no_disturbance", "feasible", "1s", 1.5, "l1", wmae=0.1)
+    assert rep.deploy_choice(doc, "no_disturbance", 1.5)["controller"] == "l1"
+    # equal tracking: the cheapest per step wins; an MPC made cheapest wins then
+    for n in names:
+        _set(doc, "no_disturbance", "feasible", "1s", 1.5, n, wmae=0.5)
+    _set(doc, "no_disturbance", "feasible", "1s", 1.5, "mpc_oracle", cpu_s=0.0, step_s={"median": 1e-9, "p99": 1e-9})
+    c = rep.deploy_choice(doc, "no_disturbance", 1.5)
+    assert c["controller"] == "mpc_oracle" and set(c["equally_good"]) == set(names)
+    # a diverged run is never the one to deploy
+    _set(doc, "no_disturbance", "feasible", "1s", 1.5, "mpc_oracle", diverged=True)
+    assert rep.deploy_choice(doc, "no_disturbance", 1.5)["controller"] != "mpc_oracle"
+
+    # above the feasible band: who keeps the task and who loses it
+    sweep = rep._sweep_index(doc)
+    feas = {(r["case"], r["reference"], r["multiplier"]): r["feasible_fraction"] for r in doc["feasibility"]}
+    for n in ("lqr_perturbed", "mrac_protected", "mrac_cl", "l1", "mpc_nominal", "mpc_oracle"):
+        sweep[("no_disturbance", "feasible", "1s", 1.5, n)]["nmae"] = [1.0, 1.0]
+    assert "No controller keeps it." in rep._above_band(doc, sweep, feas, [1.5])
+    sweep[("no_disturbance", "feasible", "1s", 1.5, "l1")]["nmae"] = [0.1, 0.2]
+    text = rep._above_band(doc, sweep, feas, [1.5])
+    assert "Keep it (mean nMAE <= 0.5): `l1`" in text and "The task is recoverable" in text
+
+
+def test_sweep_figure_draws_the_ratio_to_the_limit(short):
+    from adaptive_ies.studies.deploy_figures import sweep_ratio_traces
+
+    tr = sweep_ratio_traces(short.metrics)
+    rows = {(r["case"], r["multiplier"], r["controller"]): r for r in short.metrics["sweep"]
+            if r["reference"] == "feasible" and r["rate"] == "1s"}
+    for case, by in tr.items():
+        for key, pts in by.items():
+            name = key.split(" ")[0]
+            for mu, y in pts:
+                r = rows[(case, mu, name)]
+                assert y == (r["wmae_ratio"] if key == name else r["wmae"])
+                assert (key == name) == (r["wmae_ratio"] is not None)
+    assert "optimal" not in {k.split(" ")[0] for by in tr.values() for k in by}

@@ -47,6 +47,8 @@ from ..online.supervisor import SupervisorSettings
 from ..simulation.actuator_metrics import actuator_metrics
 from ..simulation.results import BatchResult, SimulationResult
 from ..simulation.simulate import simulate_batch
+from ..control.optimal import weighted_mae
+from .optimal import optimal_bound
 from .references import feasible_reference
 from .reproduce import _finite, study_reference
 from .study import StudyPreset, ghx_case, load_preset
@@ -76,6 +78,7 @@ __all__ = [
     "l1_settings",
     "matching_input",
     "mpc_settings",
+    "optimal_points",
     "mrac_cl_settings",
     "parameter_summary",
     "parameter_traces",
@@ -113,9 +116,30 @@ MAIN_MULTIPLIER = 1.5
 SWEEP_MULTIPLIERS = tuple(round(1.0 + 0.1 * k, 2) for k in range(11))
 #: The matched nonlinearity's size in ``matched_disturbance`` (times identity).
 THETA_LR = 0.1
-#: MPC horizon [samples of 1 s]. 30 s instead of the MPC's default 60 halves the solve time; with the
-#: Riccati terminal weight the horizon only matters while a limit is active.
-MPC_HORIZON = 30
+#: MPC horizon [samples of 1 s]. With the Riccati terminal weight the horizon only matters while a
+#: limit is active; on the real data 10 samples track as well as 30 (within 1 % of the clairvoyant
+#: bound's wmae at mu = 1.2 and 1.5) at about half the solve time.
+MPC_HORIZON = 10
+#: The MPCs' state weights, times ``1 / span_i^2`` (``span`` the reference's range per state): the
+#: cost is in the units of ``wmae``. The bypass flow's is 100x the heat's because the clairvoyant
+#: bound keeps ``m_dot_bypass`` on its reference wherever a limit binds and puts the shortfall into
+#: ``Q_ghx`` (at mu = 1.5: MAE 1.6e-6 kg/s and 13.2 kW); with equal weights the quadratic cost splits
+#: the shortfall between the states and ends at 1.14-1.27x the bound there.
+MPC_STATE_WEIGHTS = (100.0, 1.0)
+#: The MPCs' input weight on ``u - u_s``, times ``1 / (upper - lower)^2``: small against the state
+#: weights, so an input target outside the limits (where exact tracking is infeasible) does not pull
+#: the inputs onto a limit (the LQR's ``R = 1000 I`` against ``Q = 10 I`` did: both MPCs ended at
+#: the lower limits above mu = 1.1).
+MPC_INPUT_WEIGHT = 1e-3
+#: ``optimal``'s name in the rows of ``metrics.json`` (the clairvoyant bound, :mod:`.optimal`).
+OPTIMAL = "optimal"
+#: An ``optimal`` ``wmae`` at or below this counts as zero (the task is exactly feasible): ratios are
+#: not formed against it and the absolute ``wmae`` is reported instead (spec section 8).
+OPTIMAL_ZERO = 1e-6
+#: Issue 22's MPC target: ``wmae`` at most this multiple of ``optimal``'s where that exceeds
+#: :data:`MPC_TARGET_FLOOR`, and at most ``2 x`` the floor where it does not.
+MPC_TARGET_RATIO = 1.2
+MPC_TARGET_FLOOR = 1e-3
 #: A divisor of ``nmae`` below this share of the reference's range (per state) counts as zero: the
 #: sampling error of an exact tracker (``lqr_perturbed`` at mu = 1 on the ``feasible`` reference).
 ZERO_DIVISOR = 1e-4
@@ -431,9 +455,31 @@ def l1_condition(design: Any, lipschitz: dict[tuple[str, float], float]) -> dict
             "points": points}
 
 
-def mpc_settings(actuators: Actuators, horizon: int = MPC_HORIZON) -> MPCSettings:
-    """The deploy MPC: 1 s period, the LQR's weights, the actuators' magnitude and rate limits."""
-    return MPCSettings(sample_time=1.0, horizon=horizon, lower=actuators.lower, upper=actuators.upper,
+def mpc_settings(actuators: Actuators, span: Any, horizon: int = MPC_HORIZON) -> MPCSettings:
+    """The deploy MPC: 1 s period, weights in the units of ``wmae``, the actuators' limits.
+
+    ``Q = diag(MPC_STATE_WEIGHTS) / span^2`` and ``R = MPC_INPUT_WEIGHT / (upper - lower)^2``
+    (:data:`MPC_STATE_WEIGHTS`, :data:`MPC_INPUT_WEIGHT`), the discrete Riccati terminal weight,
+    offset-free (the disturbance observer is fed the input the actuators applied), hard magnitude
+    and rate limits.
+
+    Parameters
+    ----------
+    actuators : Actuators
+        Finite magnitude limits and the rate limits [input units, per s].
+    span : array_like (n,)
+        The reference's range per state [state units], > 0.
+    horizon : int
+        Samples of 1 s.
+    """
+    span = np.asarray(span, float)
+    width = np.asarray(actuators.upper, float) - np.asarray(actuators.lower, float)
+    if span.shape != (len(MPC_STATE_WEIGHTS),) or not np.all(np.isfinite(span) & (span > 0)):
+        raise ValidationError(f"mpc_settings: span must be {len(MPC_STATE_WEIGHTS)} positive numbers, got {span.tolist()}")
+    if not np.all(np.isfinite(width)):
+        raise ValidationError("mpc_settings: the actuators need finite magnitude limits (the input weight is per range)")
+    return MPCSettings(sample_time=1.0, horizon=horizon, Q=np.asarray(MPC_STATE_WEIGHTS) / span ** 2,
+                       R=MPC_INPUT_WEIGHT / width ** 2, lower=actuators.lower, upper=actuators.upper,
                        rate=actuators.rate)
 
 
@@ -484,8 +530,11 @@ class _Run:
 
 
 def _case_controllers(case: str, mu: float, preset: StudyPreset, names: Sequence[str],
-                      actuators: Actuators, u0: np.ndarray) -> dict[str, tuple[Plant, Any]]:
-    """``name -> (plant, controller)`` of one case at ``mu``; MPCs as factories (they keep state)."""
+                      actuators: Actuators, u0: np.ndarray, span: Any = None) -> dict[str, tuple[Plant, Any]]:
+    """``name -> (plant, controller)`` of one case at ``mu``; MPCs as factories (they keep state).
+
+    ``span`` (the reference's range per state) sets the MPCs' weights (:func:`mpc_settings`).
+    """
     base = [n for n in ("lqr_nominal", "lqr_perturbed", "mrac") if n in names]
     c = ghx_case(case, mu, preset, theta_lr=THETA_LR * np.eye(2), controllers=tuple({*base, "lqr_perturbed"}))
     plant = c.plants["lqr_perturbed"]
@@ -497,10 +546,11 @@ def _case_controllers(case: str, mu: float, preset: StudyPreset, names: Sequence
         out["mrac_cl"] = (plant, mrac_controller(plant, mrac_cl_settings(), tracker=c.tracker, name="mrac_cl"))
     if "l1" in names:
         out["l1"] = (plant, l1_controller(plant, l1_settings(), tracker=c.tracker, name="l1"))
-    settings = mpc_settings(actuators)
     for name, model in (("mpc_nominal", c.nominal), ("mpc_oracle", c.perturbed)):
         if name in names:
-            out[name] = (plant, _mpc_factory(model, settings, u0, name))
+            if span is None:
+                raise ValidationError("_case_controllers: the MPCs need the reference's span (span=)")
+            out[name] = (plant, _mpc_factory(model, mpc_settings(actuators, span), u0, name))
     return out
 
 
@@ -536,9 +586,19 @@ def _run_doc(res: SimulationResult, metrics: Any, diverged: bool, actuators: Act
         "cpu_s": float(metrics.cpu_s),
         "feasible_fraction": float(feas),
         **({"solver": res.extra["counts"]} if "counts" in res.extra else {}),
+        **({"step_s": _step_stats(res.extra["step_s"])} if "step_s" in res.extra else {}),
         **({"supervised": bool(res.extra["supervisor"]["events"]),
             "supervisor_events": res.extra["supervisor"]["events"]} if "supervisor" in res.extra else {}),
     }
+
+
+def _step_stats(step_s: np.ndarray) -> dict[str, float]:
+    """Median, 99th percentile and largest wall time of a controller's steps [s]."""
+    step_s = np.asarray(step_s, float)
+    if step_s.size == 0:
+        return {"median": float("nan"), "p99": float("nan"), "max": float("nan"), "count": 0}
+    return {"median": float(np.median(step_s)), "p99": float(np.percentile(step_s, 99)), "max": float(step_s.max()),
+            "count": int(step_s.size)}
 
 
 def _nmae(mae: list[float], base: list[float] | None, span: np.ndarray) -> list[float | None]:
@@ -556,6 +616,7 @@ def run_deploy(
     multipliers: Sequence[float] = SWEEP_MULTIPLIERS,
     tuning: bool = True,
     clock_start: float | None = None,
+    optimal_cache: Any = True,
 ) -> DeployResult:
     """Simulate the deployment study on ``experiment``.
 
@@ -575,6 +636,9 @@ def run_deploy(
         Simulate the tuning grid of the Pareto figure.
     clock_start : float, optional
         ``time.perf_counter()`` when the command started, for the runtime target (now if omitted).
+    optimal_cache : bool or path
+        Where the clairvoyant bounds are cached (:func:`~adaptive_ies.studies.optimal.optimal_bound`):
+        ``True`` the user cache, a folder, or ``False`` for none.
 
     Returns
     -------
@@ -588,12 +652,15 @@ def run_deploy(
     mus = sorted({round(float(m), 6) for m in multipliers} | {MAIN_MULTIPLIER})
     feas = _feasibility(refs, mus, act)
 
-    # The MPCs (about 20x the cost of an MRAC run) run at mu = 1.5 and, on the feasible reference,
-    # at the sweep points where exact tracking stays within the limits (the issue's comparison).
-    mpc_mus = {(ref, c): {MAIN_MULTIPLIER} | ({mu for mu in mus if feas[(c, ref, mu)] == 1.0} if ref == "feasible" else set())
+    # The MPCs (about 10x the cost of an MRAC run) run at mu = 1.5 and, on the feasible reference, at
+    # the sweep points where exact tracking stays within the limits and, without the disturbance, at
+    # every sweep point (issue 22's comparison with the clairvoyant bound).
+    mpc_mus = {(ref, c): {MAIN_MULTIPLIER} | ({mu for mu in mus if feas[(c, ref, mu)] == 1.0 or c == "no_disturbance"}
+                                             if ref == "feasible" else set())
                for ref in REFERENCES for c in CASES}
-    # the figures show mu = 1.5 and the largest mu at which the feasible reference is feasible in a case
-    feasible_mus = {mu for c in CASES for mu in mpc_mus[("feasible", c)]} - {MAIN_MULTIPLIER}
+    spans = {name: np.ptp(r.x_ref, axis=0) for name, r in refs.items()}
+    optimal = _optimal_points(refs, mus, act, optimal_cache)
+    feasible_mus = {mu for c in CASES for mu in mus if feas[(c, "feasible", mu)] == 1.0} - {MAIN_MULTIPLIER}
     keep_mu = {"paper": MAIN_MULTIPLIER, "feasible": max(feasible_mus, default=MAIN_MULTIPLIER)}
     doc_runs: dict[tuple[str, str, str, float, str], dict[str, Any]] = {}
     kept: dict[tuple[str, str, str, float, str], SimulationResult] = {}
@@ -609,7 +676,8 @@ def run_deploy(
                     names = [n for n in CONTROLLERS if n != "lqr_nominal" and not (n in SAMPLED_ONLY and rate != "1s")
                              and not (n in MPC_CONTROLLERS and mu not in mpc_mus[(ref_name, case)])
                              and not (n in ADDED_LAWS and rate == "1s" and ref_name == "paper" and mu != MAIN_MULTIPLIER)]
-                    for name, (plant, ctl) in _case_controllers(case, mu, preset, names, act, u0).items():
+                    for name, (plant, ctl) in _case_controllers(case, mu, preset, names, act, u0,
+                                                                 spans[ref_name]).items():
                         todo.append(_Run(case, ref_name, rate, mu, name, plant, ctl))
             # lqr_nominal (the LQR on the nominal model) depends on neither the case nor mu
             nom = _case_controllers("no_disturbance", 1.0, preset, ["lqr_nominal"], act, u0)["lqr_nominal"]
@@ -634,7 +702,7 @@ def run_deploy(
                         kept[key] = run
 
     pareto = _tuning_grid(refs["feasible"], keep_mu["feasible"], preset, act, doc_runs) if tuning else []
-    doc = _document(experiment, refs, act, preset, mus, feas, doc_runs)
+    doc = _document(experiment, refs, act, preset, mus, feas, doc_runs, optimal)
     lipschitz = {(c, mu): l1_lipschitz(ghx_case(c, mu, preset, theta_lr=THETA_LR * np.eye(2), tracker=tracker,
                                                controllers=("lqr_perturbed",)).plants["lqr_perturbed"], K)
                  for c in CASES for mu in mus}
@@ -654,6 +722,26 @@ def run_deploy(
     return DeployResult(experiment, refs, act, doc, kept, pareto, params)
 
 
+def optimal_points(mus: Sequence[float]) -> list[tuple[str, str, float]]:
+    """``(case, reference, mu)`` where the study computes ``optimal``: the ``feasible`` reference at
+    every mu of the sweep, and both references at :data:`MAIN_MULTIPLIER` (the ``paper`` sweep's other
+    points are infeasible for every controller, and each bound costs a linear programme of seconds)."""
+    pts = [(c, "feasible", mu) for c in CASES for mu in mus]
+    pts += [(c, "paper", MAIN_MULTIPLIER) for c in CASES]
+    return pts
+
+
+def _optimal_points(refs: dict[str, ReferenceTrajectory], mus: list[float], act: Actuators,
+                    cache: Any) -> dict[tuple[str, str, float], dict[str, Any]]:
+    """``(case, reference, mu) -> {"record", "x", "u"}`` of :func:`~.optimal.optimal_bound`."""
+    out = {}
+    for case, ref_name, mu in optimal_points(mus):
+        plant = ghx_case(case, mu, theta_lr=THETA_LR * np.eye(2), controllers=("lqr_perturbed",)).plants["lqr_perturbed"]
+        record, x, u = optimal_bound(plant, refs[ref_name], act, cache=cache)
+        out[(case, ref_name, mu)] = {"record": record, "x": x, "u": u, "t": refs[ref_name].t}
+    return out
+
+
 def _feasibility(refs: dict[str, ReferenceTrajectory], mus: list[float], act: Actuators) -> dict[tuple[str, str, float], float]:
     """``(case, reference, mu) -> feasible_fraction`` of the perturbed plant, and the nominal plant's."""
     out = {}
@@ -667,18 +755,39 @@ def _feasibility(refs: dict[str, ReferenceTrajectory], mus: list[float], act: Ac
 
 
 def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act: Actuators, preset: StudyPreset,
-              mus: list[float], feas: dict, runs: dict) -> dict[str, Any]:
-    """The ``metrics.json`` document (``cases``, ``sweep``, ``feasibility``) from the run records."""
+              mus: list[float], feas: dict, runs: dict, optimal: dict | None = None) -> dict[str, Any]:
+    """The ``metrics.json`` document (``cases``, ``sweep``, ``feasibility``) from the run records.
+
+    Every record gets ``wmae`` (spec section 8, the reference's spans) and, at ``1s`` where
+    ``optimal`` was computed, ``wmae_ratio`` (its ``wmae`` over ``optimal``'s; ``None`` where that is
+    at most :data:`OPTIMAL_ZERO`, or at the ``continuous`` rate, whose inputs are not held over the
+    samples the bound holds them over). ``optimal`` itself is a row of the ``1s`` blocks.
+    """
     spans = {name: np.ptp(ref.x_ref, axis=0) for name, ref in refs.items()}
+    optimal = optimal or {}
+
+    def opt_wmae(case: str, ref: str, mu: float) -> float | None:
+        o = optimal.get((case, ref, mu))
+        return None if o is None else float(o["record"]["wmae"])
+
+    def ratio(w: float, case: str, ref: str, rate: str, mu: float) -> float | None:
+        o = opt_wmae(case, ref, mu)
+        return None if (rate != "1s" or o is None or o <= OPTIMAL_ZERO) else w / o
 
     def record(case: str, ref: str, rate: str, mu: float, name: str) -> dict[str, Any] | None:
+        if name == OPTIMAL:
+            return _optimal_doc(optimal, case, ref, mu, act, feas, runs, spans[ref]) if rate == "1s" else None
         key = ("*", ref, rate, 1.0, name) if name == "lqr_nominal" else (case, ref, rate, mu, name)
         rec = runs.get(key)
         if rec is None:
             return None
         base = runs.get((case, ref, rate, mu, "lqr_perturbed"))
-        return {**rec, "nmae": _nmae(rec["mae"], None if base is None else base["mae"], spans[ref])}
+        w = weighted_mae(rec["mae"], spans[ref])
+        # lqr_nominal runs on the nominal plant: the perturbed plant's bound is not its limit
+        return {**rec, "nmae": _nmae(rec["mae"], None if base is None else base["mae"], spans[ref]), "wmae": w,
+                "wmae_ratio": None if name == "lqr_nominal" else ratio(w, case, ref, rate, mu)}
 
+    names = (*CONTROLLERS, OPTIMAL)
     cases: dict[str, Any] = {}
     sweep = []
     for case in CASES:
@@ -686,18 +795,20 @@ def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act:
         for ref in REFERENCES:
             cases[case][ref] = {}
             for rate in RATES:
-                ctrls = {n: r for n in CONTROLLERS if (r := record(case, ref, rate, MAIN_MULTIPLIER, n)) is not None}
-                cases[case][ref][rate] = {"feasible_fraction": feas[(case, ref, MAIN_MULTIPLIER)], "controllers": ctrls}
+                ctrls = {n: r for n in names if (r := record(case, ref, rate, MAIN_MULTIPLIER, n)) is not None}
+                cases[case][ref][rate] = {"feasible_fraction": feas[(case, ref, MAIN_MULTIPLIER)], "controllers": ctrls,
+                                          "optimal_wmae": opt_wmae(case, ref, MAIN_MULTIPLIER) if rate == "1s" else None}
                 for mu in mus:
-                    for n in CONTROLLERS:
+                    for n in names:
                         r = record(case, ref, rate, mu, n)
                         if r is None:
                             continue
                         sweep.append({"case": case, "reference": ref, "rate": rate, "multiplier": mu, "controller": n,
-                                      "nmae": r["nmae"], "mae": r["mae"], "cpu_s": r["cpu_s"],
+                                      "nmae": r["nmae"], "mae": r["mae"], "wmae": r["wmae"],
+                                      "wmae_ratio": r["wmae_ratio"], "cpu_s": r["cpu_s"],
                                       "travel": {k: v["travel"] for k, v in r["inputs"].items()},
                                       "feasible_fraction": r["feasible_fraction"], "diverged": r["diverged"],
-                                      **({k: r[k] for k in ("parameters", "supervised") if k in r})})
+                                      **({k: r[k] for k in ("parameters", "supervised", "step_s", "bound") if k in r})})
     return _finite({
         "data": {"source": experiment.label(), "synthetic": bool(experiment.synthetic),
                  "n_samples": int(refs["paper"].n_samples), "dt": float(np.median(np.diff(refs["paper"].t)))},
@@ -707,7 +818,12 @@ def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act:
         "concurrent": {**_concurrent_doc(concurrent_settings()), "law": "protected + concurrent term",
                        "rates": ["1s"]},
         "mpc": {"horizon": MPC_HORIZON, "sample_time_s": 1.0, "rates": ["1s"],
+                "state_weights_per_span2": list(MPC_STATE_WEIGHTS), "input_weight_per_range2": MPC_INPUT_WEIGHT,
+                "terminal": "dare", "offset_free": True, "solver": "OSQP",
                 "multipliers": sorted({r["multiplier"] for r in sweep if r["controller"] in MPC_CONTROLLERS})},
+        "optimal": {"zero": OPTIMAL_ZERO, "spans": {k: v.tolist() for k, v in spans.items()},
+                    "points": [{"case": c, "reference": r, "multiplier": mu, **o["record"]}
+                               for (c, r, mu), o in sorted(optimal.items())]},
         "theta_lr": THETA_LR,
         "multiplier": MAIN_MULTIPLIER,
         "nmae_zero_divisor": ZERO_DIVISOR,
@@ -718,6 +834,29 @@ def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act:
         "cases": cases,
         "sweep": sweep,
     })
+
+
+def _optimal_doc(optimal: dict, case: str, ref: str, mu: float, act: Actuators, feas: dict, runs: dict,
+                 span: np.ndarray) -> dict[str, Any] | None:
+    """The ``optimal`` row: the bound's trajectory measured as a run (inputs, MAE, ``wmae``)."""
+    o = optimal.get((case, ref, mu))
+    if o is None:
+        return None
+    rec, x, u = o["record"], o["x"], o["u"]
+    t = o["t"]
+    am = actuator_metrics(t, u, act)
+    base = runs.get((case, ref, "1s", mu, "lqr_perturbed"))
+    ce = np.abs(u).sum(axis=1)
+    return {
+        "inputs": {name: {k: v[k] for k in ("travel", "time_at_limit", "peak_rate", "hf_share")}
+                   for name, v in am.to_dict().items()},
+        "mae": list(rec["mae"]), "nmae": _nmae(list(rec["mae"]), None if base is None else base["mae"], span),
+        "wmae": float(rec["wmae"]), "wmae_ratio": 1.0 if rec["wmae"] > OPTIMAL_ZERO else None,
+        "ce_l1": float(np.trapezoid(ce, t)), "u_min": am.u_min.tolist(), "u_max": am.u_max.tolist(),
+        "diverged": False, "cpu_s": float(rec["solve_s"]), "feasible_fraction": float(feas[(case, ref, mu)]),
+        "bound": {k: rec[k] for k in ("method", "kind", "status", "cached", "iterations", "best_iteration", "gap",
+                                      "computed_s") if k in rec},
+    }
 
 
 def _settings_doc(s: MRACSettings) -> dict[str, Any]:
@@ -809,6 +948,28 @@ def deploy_targets(doc: dict[str, Any], *, elapsed_s: float | None = None, limit
                          "points": b_points, "met": bool(b_points) and all(p["met"] for p in b_points)}
     out["mpc_nominal"] = {"rule": "mrac_protected MAE <= mpc_nominal MAE on both states at the points above",
                           "points": d_points, "met": bool(d_points) and all(p["met"] for p in d_points)}
+    e_points = []
+    for case in CASES:
+        for mu in mus:
+            opt = by.get((case, mu, OPTIMAL))
+            if opt is None:
+                continue
+            for name in MPC_CONTROLLERS:
+                r = by.get((case, mu, name))
+                if r is None:
+                    continue
+                o = float(opt["wmae"])
+                if o > MPC_TARGET_FLOOR:
+                    ok = (not r["diverged"]) and r["wmae"] <= MPC_TARGET_RATIO * o
+                else:
+                    ok = (not r["diverged"]) and r["wmae"] <= 2.0 * MPC_TARGET_FLOOR
+                e_points.append({"case": case, "multiplier": mu, "controller": name, "wmae": r["wmae"],
+                                 "optimal_wmae": o, "wmae_ratio": r["wmae_ratio"], "met": bool(ok)})
+    nd = [p for p in e_points if p["case"] == "no_disturbance"]
+    out["mpc_optimal"] = {"rule": (f"mpc_nominal and mpc_oracle wmae <= {MPC_TARGET_RATIO:g}x optimal's where that "
+                                   f"exceeds {MPC_TARGET_FLOOR:g}, else <= {2 * MPC_TARGET_FLOOR:g}, at every sweep point "
+                                   "without the disturbance (issue 22)"),
+                          "points": e_points, "met": bool(nd) and all(p["met"] for p in nd)}
     if elapsed_s is not None:
         out["runtime"] = {"rule": f"the whole deploy command <= {limit_s:g} s", "seconds": float(elapsed_s),
                           "limit_s": limit_s, "met": bool(elapsed_s <= limit_s),

@@ -11,11 +11,11 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["deploy_figures", "parameter_figure_traces", "pareto_front"]
+__all__ = ["deploy_figures", "parameter_figure_traces", "pareto_front", "sweep_ratio_traces"]
 
 _STYLE = {"lqr_nominal": ("k", "-"), "lqr_perturbed": ("tab:gray", "-"), "mrac": ("tab:red", "-"),
           "mrac_protected": ("tab:blue", "-"), "mrac_cl": ("tab:cyan", "-"), "l1": ("tab:orange", "-."),
-          "mpc_nominal": ("tab:green", "--"), "mpc_oracle": ("tab:purple", ":")}
+          "mpc_nominal": ("tab:green", "--"), "mpc_oracle": ("tab:purple", ":"), "optimal": ("k", "--")}
 
 
 def pareto_front(points: list[tuple[float, float]]) -> list[int]:
@@ -101,20 +101,42 @@ def _mean_nmae(nmae: list[Any]) -> float:
     return float(np.mean(vals)) if vals else float("nan")
 
 
-def _sweep_figure(result: Any, out: Path, plt: Any) -> Path:
-    from .deploy import CASES, CONTROLLERS
+def sweep_ratio_traces(metrics: dict[str, Any]) -> dict[str, dict[str, list[tuple[float, float]]]]:
+    """What the sweep figure draws: per case, per controller, ``(mu, y)`` on the feasible reference at 1 s.
 
-    sweep = [r for r in result.metrics["sweep"] if r["reference"] == "feasible" and r["rate"] == "1s"]
-    fig, axes = plt.subplots(1, len(CASES), figsize=(11, 4), squeeze=False)
+    ``y`` is the ``wmae_ratio`` (``wmae`` over ``optimal``'s) where the bound is non-zero, and the
+    absolute ``wmae`` where it is zero (drawn as hollow markers; spec section 8); controllers without
+    either are left out.
+    """
+    sweep = [r for r in metrics["sweep"] if r["reference"] == "feasible" and r["rate"] == "1s"]
+    out: dict[str, dict[str, list[tuple[float, float]]]] = {}
+    for r in sweep:
+        if r["controller"] in ("optimal", "lqr_nominal"):
+            continue
+        y = r["wmae_ratio"] if r.get("wmae_ratio") is not None else r.get("wmae")
+        if y is None:
+            continue
+        key = r["controller"] if r.get("wmae_ratio") is not None else f"{r['controller']} (wmae, optimal = 0)"
+        out.setdefault(r["case"], {}).setdefault(key, []).append((r["multiplier"], float(y)))
+    return {c: {n: sorted(v) for n, v in d.items()} for c, d in out.items()}
+
+
+def _sweep_figure(result: Any, out: Path, plt: Any) -> Path:
+    from .deploy import CASES
+
+    traces = sweep_ratio_traces(result.metrics)
+    fig, axes = plt.subplots(1, len(CASES), figsize=(12, 4.5), squeeze=False)
     for col, case in enumerate(CASES):
         ax = axes[0, col]
-        for name in CONTROLLERS:
-            if name == "lqr_nominal":
-                continue
-            rows = sorted((r["multiplier"], _mean_nmae(r["nmae"])) for r in sweep if r["case"] == case and r["controller"] == name)
-            if rows:
-                color, ls = _STYLE[name]
-                ax.plot(*zip(*rows), marker="o", ms=3, color=color, ls=ls, label=name)
+        for key, rows in traces.get(case, {}).items():
+            name = key.split(" ")[0]
+            color, ls = _STYLE[name]
+            hollow = key != name
+            ax.plot(*zip(*rows), marker="o", ms=4, color=color, ls=":" if hollow else ls, lw=0.8 if hollow else 1.2,
+                    mfc="none" if hollow else color, label=key)
+        ax.axhline(1.0, color="k", lw=0.8)
+        ax.axhline(1.2, color="k", lw=0.8, ls="--")
+        ax.set_yscale("log")
         ff = sorted((f["multiplier"], f["feasible_fraction"]) for f in result.metrics["feasibility"]
                     if f["case"] == case and f["reference"] == "feasible")
         ax2 = ax.twinx()
@@ -122,10 +144,11 @@ def _sweep_figure(result: Any, out: Path, plt: Any) -> Path:
         ax2.set_ylabel("feasible fraction (orange)")
         ax2.set_ylim(0, 1.05)
         ax.set_xlabel("multiplier mu")
-        ax.set_ylabel("nMAE, mean of the states (vs clipped lqr_perturbed)")
+        ax.set_ylabel("wmae / optimal's (log; hollow: wmae where optimal = 0)")
         ax.set_title(case)
-    axes[0, 0].legend(fontsize=7)
-    return _finish(plt, fig, out / "deploy_sweep.png", "feasible reference, 1 s: tracking against the multiplier")
+    axes[0, 0].legend(fontsize=6, loc="upper left")
+    return _finish(plt, fig, out / "deploy_sweep.png",
+                   "feasible reference, 1 s: tracking against the physical limit (solid 1, dashed 1.2)")
 
 
 def _pareto_figure(result: Any, out: Path, plt: Any) -> Path:
