@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["deploy_report", "write_deploy"]
+__all__ = ["deploy_choice", "deploy_report", "write_deploy"]
 
 #: The paper's numbers (spec section 4), without actuator limits, mu = 1.5: raw MAE of the LQR on the
 #: nominal and on the perturbed plant [kg/s, kW], no disturbance and with theta_lr = I.
@@ -67,7 +67,7 @@ def _feasibility_table(doc: dict[str, Any]) -> list[str]:
 
 def _targets(doc: dict[str, Any]) -> list[str]:
     t = doc["targets"]
-    out = [f"Targets of issue 11 (item 6) and issue 13, {t['applies_to']}"
+    out = [f"Targets of issue 11 (item 6), issue 13 and issue 22 (item 2), {t['applies_to']}"
            + (" - **this run is on the embedded synthetic data; the targets are stated for the real data**"
               if t["data_is_synthetic"] else "") + ":", ""]
     a = t["feasible_points"]
@@ -89,6 +89,14 @@ def _targets(doc: dict[str, Any]) -> list[str]:
     for p in d["points"]:
         out.append(f"  - {p['case']}, mu = {p['multiplier']:g}: mrac_protected {_pair(p['mae_mrac_protected'], 4)}, "
                    f"mpc_nominal {_pair(p['mae_mpc_nominal'], 4)}.")
+    e = t.get("mpc_optimal")
+    if e is not None:
+        out.append(f"- **{'met' if e['met'] else 'missed'}**: {e['rule']}.")
+        for p in e["points"]:
+            if p["case"] == "no_disturbance" or not p["met"]:
+                ratio = f"{_f(p['wmae_ratio'])}x" if p["wmae_ratio"] is not None else "optimal 0"
+                out.append(f"  - {p['case']}, mu = {p['multiplier']:g}, {p['controller']}: wmae {_f(p['wmae'])} "
+                           f"({ratio}; optimal {_f(p['optimal_wmae'])}): {'met' if p['met'] else 'missed'}.")
     if "runtime" in t:
         r = t["runtime"]
         out.append(f"- **{'met' if r['met'] else 'missed'}**: {r['rule']}: {r['seconds']:.1f} s ({r['note']}).")
@@ -121,6 +129,223 @@ def _cost_ratio(doc: dict[str, Any], case: str, mu: float) -> float:
     return float("nan") if not a or not b else a / b
 
 
+#: Comparisons within this share of each other are called "no better by more than a few per cent".
+FEW_PERCENT = 0.05
+#: A controller whose mean nMAE is at least this has lost the task (it tracks like the clipped LQR
+#: that ended at the limits); at most :data:`KEEPS` it keeps it.
+LOST, KEEPS = 0.9, 0.5
+#: The deploy choice: the controllers whose ``wmae`` is within this factor of the best (or within
+#: :data:`CHOICE_FLOOR` of it, where the best is near zero) count as tracking equally well, and
+#: among them the one with the least compute per step (then the least travel) is named.
+CHOICE_FACTOR, CHOICE_FLOOR = 1.2, 1e-3
+
+
+def _mean(v: list[Any] | None) -> float | None:
+    vals = [x for x in (v or []) if x is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def _paper_comparison(doc: dict[str, Any]) -> str:
+    """How much better than the clipped LQR the best controller does at mu = 1.5 on the paper reference."""
+    m = doc["multiplier"]
+    parts = []
+    for rate in ("continuous", "1s"):
+        ctrls = doc["cases"]["no_disturbance"]["paper"][rate]["controllers"]
+        cands = {n: _mean(r["nmae"]) for n, r in ctrls.items()
+                 if n not in ("lqr_nominal", "lqr_perturbed", "optimal") and not r["diverged"] and _mean(r["nmae"]) is not None}
+        if not cands:
+            continue
+        best = min(cands, key=cands.get)
+        gain = 1.0 - cands[best]
+        if gain <= FEW_PERCENT:
+            parts.append(f"at mu = {m:g} ({rate}) no controller does better than the clipped LQR by more than "
+                         f"{100 * max(gain, 0.0):.0f} % (the best, `{best}`, has a mean nMAE of {_f(cands[best])}): the "
+                         "limits, not the controller, set the error")
+        else:
+            parts.append(f"at mu = {m:g} ({rate}) `{best}` does better than the clipped LQR: mean nMAE "
+                         f"{_f(cands[best])}, {1 / cands[best]:.1f}x smaller error" if cands[best] > 0 else
+                         f"at mu = {m:g} ({rate}) `{best}` tracks exactly")
+    opt = doc["cases"]["no_disturbance"]["paper"]["1s"]["controllers"].get("optimal")
+    lqr = doc["cases"]["no_disturbance"]["paper"]["1s"]["controllers"].get("lqr_perturbed")
+    if opt and lqr:
+        parts.append(f"the physical limit there (`optimal`, 1 s) is wmae {_f(opt['wmae'])} against the clipped LQR's "
+                     f"{_f(lqr['wmae'])}" + (" (the clipped LQR is at the limit)" if lqr["wmae"] <= 1.2 * opt["wmae"]
+                                             else f" ({lqr['wmae'] / opt['wmae']:.1f}x the limit)"))
+    return ("On this reference " + "; ".join(parts) + ".") if parts else ""
+
+
+def _above_band(doc: dict[str, Any], sweep: dict, feas: dict, above: list[float]) -> str:
+    """Which controllers lose the feasible reference above the feasible band, and which keep it."""
+    mu = above[0]
+    rows = {n: sweep.get(("no_disturbance", "feasible", "1s", mu, n)) for n in
+            ("lqr_perturbed", "mrac_protected", "mrac_cl", "l1", "mpc_nominal", "mpc_oracle")}
+    rows = {n: r for n, r in rows.items() if r is not None}
+    lost = [n for n, r in rows.items() if (v := _mean(r["nmae"])) is not None and v >= LOST]
+    keep = [n for n, r in rows.items() if (v := _mean(r["nmae"])) is not None and v <= KEEPS]
+    opt = sweep.get(("no_disturbance", "feasible", "1s", mu, "optimal"))
+    text = (f"**Above the feasible band (no disturbance, mu = {mu:g})** exact tracking needs an out-of-range input in "
+            f"{_pct(1 - feas[('no_disturbance', 'feasible', mu)])} of the samples")
+    if opt is not None:
+        text += f"; the physical limit there is wmae {_f(opt['wmae'])}"
+    text += ". "
+    if lost:
+        text += ("Lose the task (mean nMAE >= " + f"{LOST:g}" + ", the inputs end at their limits): "
+                 + ", ".join(f"`{n}` ({_f(_mean(rows[n]['nmae']))})" for n in lost) + ". ")
+    if keep:
+        text += ("Keep it (mean nMAE <= " + f"{KEEPS:g}" + "): " + ", ".join(
+            f"`{n}` (nMAE {_pair(rows[n]['nmae'])}" + (f", {_f(rows[n]['wmae_ratio'])}x the limit"
+                                                      if rows[n].get("wmae_ratio") is not None else "") + ")"
+            for n in keep) + ". ")
+    if lost and keep:
+        text += "The task is recoverable: the loss is those controllers', not the task's."
+    elif lost:
+        text += "No controller keeps it."
+    else:
+        text += "No controller loses it."
+    return text
+
+
+def _travel_words(doc: dict[str, Any], sweep: dict, mus: list[float]) -> str:
+    """How far the controllers that beat the clipped LQR under the matched disturbance move the inputs."""
+    pts = []
+    for mu in mus:
+        nom = sweep.get(("matched_disturbance", "feasible", "1s", mu, "lqr_nominal"))
+        for n in ("mrac_protected", "mrac_cl", "l1", "mpc_nominal", "mpc_oracle"):
+            r = sweep.get(("matched_disturbance", "feasible", "1s", mu, n))
+            if r is None or nom is None or (v := _mean(r["nmae"])) is None or v >= 1.0:
+                continue
+            ratios = [r["travel"][k] / nom["travel"][k] for k in r["travel"] if nom["travel"][k] > 0]
+            if ratios:
+                pts.append((n, mu, max(ratios), v))
+    if not pts:
+        return ("**Matched disturbance and actuator travel.** No controller beats the clipped LQR with the matched "
+                "disturbance on the feasible reference where it is feasible.")
+    low = min(p[2] for p in pts)
+    text = ("**Matched disturbance and actuator travel.** Cancelling `B_r theta_lr sin(x)` needs an input that follows "
+            "sin(Q_ghx), with Q_ghx in kW. Of the controllers that beat the clipped LQR there (feasible reference, "
+            "1 s), the largest travel per input over `lqr_nominal`'s is " + ", ".join(
+                f"`{n}` {_f(t)}x (mu = {mu:g}, mean nMAE {_f(v)})" for n, mu, t, v in pts) + ". ")
+    if low > 2.0:
+        text += "Every one of them travels more than 2x: a travel bound of 2x is out of reach there for these controllers."
+    else:
+        text += "At least one stays within 2x: a travel bound of 2x is reachable there."
+    return text
+
+
+def _per_step_ms(row: dict[str, Any], n_samples: int) -> float:
+    """Compute per step [ms]: the MPC's measured step time (median), else the run's CPU over its samples."""
+    st = row.get("step_s")
+    if st and np.isfinite(st.get("median", np.nan)):
+        return 1e3 * float(st["median"])
+    return 1e3 * float(row["cpu_s"]) / max(n_samples, 1)
+
+
+def deploy_choice(doc: dict[str, Any], case: str, mu: float, reference: str = "feasible",
+                  rate: str = "1s") -> dict[str, Any] | None:
+    """The controller to deploy at one point, from the numbers, and why.
+
+    Candidates: every controller of the point but ``optimal`` and ``lqr_nominal`` (the nominal
+    plant's), not diverged. The best tracker has the least ``wmae``; the candidates within
+    :data:`CHOICE_FACTOR` of it (or :data:`CHOICE_FLOOR` above it) track equally well, and among
+    them the least compute per step wins, then the least travel (the worst input's ratio to
+    ``lqr_nominal``'s). Returns ``None`` where the point has no candidate.
+    """
+    rows = {r["controller"]: r for r in doc["sweep"] if (r["case"], r["reference"], r["rate"], r["multiplier"])
+            == (case, reference, rate, mu)}
+    cands = {n: r for n, r in rows.items() if n not in ("optimal", "lqr_nominal") and not r["diverged"]}
+    if not cands:
+        return None
+    n_samples = int(doc["data"]["n_samples"])
+    nom = rows.get("lqr_nominal") or next((r for r in doc["sweep"] if r["controller"] == "lqr_nominal"
+                                           and r["reference"] == reference and r["rate"] == rate), None)
+
+    def travel(r: dict[str, Any]) -> float:
+        if nom is None:
+            return float("nan")
+        vals = [r["travel"][k] / nom["travel"][k] for k in r["travel"] if nom["travel"][k] > 0]
+        return max(vals) if vals else float("nan")
+
+    best = min(cands, key=lambda n: cands[n]["wmae"])
+    wb = cands[best]["wmae"]
+    tol = max(CHOICE_FACTOR * wb, wb + CHOICE_FLOOR)
+    near = [n for n in cands if cands[n]["wmae"] <= tol]
+    choice = min(near, key=lambda n: (_per_step_ms(cands[n], n_samples), travel(cands[n])))
+    opt = rows.get("optimal")
+    return {"case": case, "reference": reference, "rate": rate, "multiplier": mu, "controller": choice,
+            "best_tracking": best, "equally_good": sorted(near), "tolerance_wmae": tol,
+            "wmae": cands[choice]["wmae"], "wmae_ratio": cands[choice].get("wmae_ratio"),
+            "optimal_wmae": None if opt is None else opt["wmae"], "travel_ratio": travel(cands[choice]),
+            "ms_per_step": _per_step_ms(cands[choice], n_samples),
+            "best_wmae": wb, "best_ms_per_step": _per_step_ms(cands[best], n_samples)}
+
+
+def _choice_lines(doc: dict[str, Any]) -> list[str]:
+    """Per case and mu (feasible reference, 1 s): the controller to deploy and why."""
+    mus = sorted({r["multiplier"] for r in doc["sweep"] if r["reference"] == "feasible" and r["rate"] == "1s"})
+    out = [(f"Rule: among the controllers that do not diverge, those whose wmae is within {CHOICE_FACTOR:g}x of the "
+            f"best (or {CHOICE_FLOOR:g} above it) track equally well; of those, the least compute per step wins, "
+            "then the least travel (worst input, over `lqr_nominal`'s). Feasible reference, 1 s."), ""]
+    for case in ("no_disturbance", "matched_disturbance"):
+        for mu in mus:
+            c = deploy_choice(doc, case, mu)
+            if c is None:
+                continue
+            lim = ("the limit is 0: exactly feasible" if c["optimal_wmae"] is not None and c["wmae_ratio"] is None
+                   else "no limit computed" if c["optimal_wmae"] is None
+                   else f"{_f(c['wmae_ratio'])}x the limit {_f(c['optimal_wmae'])}")
+            line = (f"- {case}, mu = {mu:g}: deploy `{c['controller']}`: wmae {_f(c['wmae'])} ({lim}), travel "
+                    f"{_f(c['travel_ratio'])}x `lqr_nominal`'s, {_f(c['ms_per_step'])} ms per step.")
+            if c["controller"] != c["best_tracking"]:
+                line += (f" `{c['best_tracking']}` tracks best (wmae {_f(c['best_wmae'])}) at {_f(c['best_ms_per_step'])} "
+                         f"ms per step; `{c['controller']}` is within the tolerance at less compute.")
+            else:
+                others = [n for n in c["equally_good"] if n != c["controller"]]
+                line += (" It tracks best" + (f"; {', '.join(f'`{n}`' for n in others)} "
+                                              f"{'track' if len(others) > 1 else 'tracks'} as well but "
+                                              f"{'cost' if len(others) > 1 else 'costs'} more per step." if others else
+                                              ", and no other controller is within the tolerance."))
+            out.append(line)
+    return out
+
+
+def _limit_lines(doc: dict[str, Any]) -> list[str]:
+    """The clairvoyant bound per case and mu, and each controller's ratio to it (feasible reference, 1 s)."""
+    rows = [r for r in doc["sweep"] if r["reference"] == "feasible" and r["rate"] == "1s"]
+    names = [n for n in ("lqr_perturbed", "mrac_protected", "mrac_cl", "l1", "mpc_nominal", "mpc_oracle")
+             if any(r["controller"] == n for r in rows)]
+    out = [("`optimal` is the lowest wmae any controller can reach within the actuators knowing the plant and the "
+            "reference (a linear programme; with the matched disturbance the best iterate of a sequential convex "
+            "programme, an achievable value, so a controller may come below it). Cells: wmae / optimal's, or the "
+            "absolute wmae in brackets where optimal's is 0."), "",
+           "| case | mu | feasible | optimal wmae | " + " | ".join(names) + " |", "|---|---|---|---|" + "---|" * len(names)]
+    keys = sorted({(r["case"], r["multiplier"]) for r in rows if r["controller"] == "optimal"},
+                  key=lambda k: (k[0] != "no_disturbance", k[1]))
+    for case, mu in keys:
+        by = {r["controller"]: r for r in rows if r["case"] == case and r["multiplier"] == mu}
+        cells = []
+        for n in names:
+            r = by.get(n)
+            cells.append("" if r is None else "diverged" if r["diverged"] else
+                         _f(r["wmae_ratio"]) if r["wmae_ratio"] is not None else f"({_f(r['wmae'])})")
+        out.append(f"| {case} | {mu:g} | {_pct(by['optimal']['feasible_fraction'])} | {_f(by['optimal']['wmae'])} | "
+                   + " | ".join(cells) + " |")
+    mp = [r for r in rows if r["controller"] in ("mpc_nominal", "mpc_oracle") and r.get("step_s")]
+    if mp:
+        med = [r["step_s"]["median"] for r in mp]
+        p99 = [r["step_s"]["p99"] for r in mp]
+        out += ["", (f"MPC compute per step (OSQP, horizon {doc['mpc']['horizon']}, {len(mp)} runs): median "
+                     f"{_f(1e3 * min(med))}-{_f(1e3 * max(med))} ms, 99th percentile {_f(1e3 * min(p99))}-"
+                     f"{_f(1e3 * max(p99))} ms per run.")]
+    scp = [p for p in doc.get("optimal", {}).get("points", []) if p.get("method") == "scp"]
+    if scp:
+        gaps = [abs(p["gap"]) for p in scp]
+        its = [len(p["iterations"]) for p in scp]
+        out += ["", (f"Matched disturbance: the sequential convex programme ran {min(its)}-{max(its)} linear programmes "
+                     f"per point; the largest gap between its simulated and predicted wmae at the best iterate is "
+                     f"{_f(max(gaps))}.")]
+    return out
+
+
 def _plain_words(doc: dict[str, Any]) -> list[str]:
     """The findings, each with the numbers that support it."""
     c = doc["cases"]
@@ -136,9 +361,7 @@ def _plain_words(doc: dict[str, Any]) -> list[str]:
            f"the LQR on the nominal plant loses tracking (MAE {_pair(paper_nd['lqr_nominal']['mae'], 3)} kg/s / kW; the "
            f"paper, without limits, reports {PAPER_MAE['lqr_nominal'][0]} / {PAPER_MAE['lqr_nominal'][1]}), and at "
            f"mu = 1.5 the clipped LQR has {_pair(paper_nd['lqr_perturbed']['mae'], 3)} (paper, no limits: "
-           f"{PAPER_MAE['lqr_perturbed'][0]} / {PAPER_MAE['lqr_perturbed'][1]}). At mu = 1.5 no controller does "
-           "better than the clipped LQR by more than a few per cent on this reference (tables below): the limits, "
-           "not the controller, set the error."), ""]
+           f"{PAPER_MAE['lqr_perturbed'][0]} / {PAPER_MAE['lqr_perturbed'][1]}). " + _paper_comparison(doc)), ""]
     sweep = {(x["case"], x["reference"], x["rate"], x["multiplier"], x["controller"]): x for x in doc["sweep"]}
     nd = feasible_mus["no_disturbance"]
     out.append(f"**Deployable: the `feasible` reference where exact tracking stays in range** (feasible fraction 1 at "
@@ -154,49 +377,37 @@ def _plain_words(doc: dict[str, Any]) -> list[str]:
     wins = [(case, mu) for case, ms in feasible_mus.items() for mu in ms
             if (a := sweep.get((case, "feasible", "1s", mu, "mrac_protected"))) and (
                 b := sweep.get((case, "feasible", "1s", mu, "mpc_nominal"))) and all(x > y for x, y in zip(a["mae"], b["mae"]))]
+    both = [(case, mu) for case, ms in feasible_mus.items() for mu in ms
+            if sweep.get((case, "feasible", "1s", mu, "mrac_protected")) and sweep.get((case, "feasible", "1s", mu, "mpc_nominal"))]
     if wins:
         out.append("")
         case, mu = max(wins, key=lambda w: (w[1] > 1.0, w[0] == "no_disturbance", w[1]))
         a, b = (sweep[(case, "feasible", "1s", mu, n)]["mae"] for n in ("mrac_protected", "mpc_nominal"))
+        where = "wherever both run" if len(wins) == len(both) else f"at {len(wins)} of the {len(both)} points where both run"
         out.append(f"**The MPC a designer could build (`mpc_nominal`, offset-free, nominal model) beats `mrac_protected`** "
-                   f"wherever both track: at {case}, mu = {mu:g} its MAE is {_pair(b, 3)} against {_pair(a, 3)} "
-                   f"({a[0] / b[0]:.0f}x and {a[1] / b[1]:.0f}x smaller), at about "
+                   f"{where} (smaller MAE on both states): at {case}, mu = {mu:g} its MAE is {_pair(b, 3)} against "
+                   f"{_pair(a, 3)} ({a[0] / b[0]:.0f}x and {a[1] / b[1]:.0f}x smaller), at about "
                    f"{_cost_ratio(doc, case, mu):.0f}x the computing cost per step.")
+    elif both:
+        out.append("")
+        out.append(f"**`mrac_protected` is not beaten by `mpc_nominal` on both states at any of the {len(both)} points "
+                   "where both run** (feasible reference, feasible fraction 1).")
     out.append("")
     above = [m for m in mus if m > max(nd, default=1.0)]
     if above:
-        mu = above[0]
-        lqr = sweep.get(("no_disturbance", "feasible", "1s", mu, "lqr_perturbed")) or {}
-        oracle = sweep.get(("no_disturbance", "feasible", "1s", 1.5, "mpc_oracle")) or {}
-        out.append(f"**Above that the feasible reference is lost as well.** At mu = {mu:g} exact tracking needs an "
-                   f"out-of-range input in {_pct(1 - feas[('no_disturbance', 'feasible', mu)])} of the samples; once the "
-                   "valve has saturated there, the perturbed plant (extra heating, D[1] x mu) drifts to where the "
-                   "inputs sit at their lower limits and does not come back while the reference stays where it is: "
-                   f"the clipped LQR's MAE is {_pair(lqr.get('mae'), 3)}, and at mu = 1.5 even the MPC with the true "
-                   f"model has nMAE {_pair(oracle.get('nmae'))}. A feasible fraction below 1 is enough to lose the "
-                   "task: the share of feasible samples does not measure how recoverable it is.")
-        l1 = sweep.get(("no_disturbance", "feasible", "1s", mu, "l1"))
-        if l1 and all(v is not None and v < 0.5 for v in l1["nmae"]):
-            l15 = sweep.get(("no_disturbance", "feasible", "1s", 1.5, "l1")) or {}
-            out[-1] += (f" **But the task is recoverable:** `l1` keeps it, nMAE {_pair(l1['nmae'])} at mu = {mu:g} "
-                        f"(and {_pair(l15.get('nmae'))} at mu = 1.5), with its command wound up far beyond the "
-                        "actuators' range (see the L1 section): the loss above is the other controllers', not the "
-                        "task's alone.")
+        out.append(_above_band(doc, sweep, feas, above))
         out.append("")
     m1 = c["no_disturbance"]["paper"]["1s"]["controllers"]["mrac"]
     valve = next(iter(m1["inputs"]))
     worse = all(v is not None and v > 1 for v in m1["nmae"])
-    out.append("**The unprotected tuned MRAC (clipped) is not what to deploy.** With Gamma Q_lyap = "
+    head = ("**The unprotected tuned MRAC (clipped) is not what to deploy.**" if worse else
+            "**The unprotected tuned MRAC (clipped) tracks no worse than the clipped LQR here.**")
+    out.append(f"{head} With Gamma Q_lyap = "
                f"{doc['preset']['gamma'] * doc['preset']['q_lyap']:.3g} on the paper reference at 1 s it holds "
                f"{valve} at a limit {_pct(m1['inputs'][valve]['time_at_limit'])} of the time, and its nMAE is "
-               f"{_pair(m1['nmae'])}" + (" (worse than the clipped LQR)" if worse else "") + ". Without the limits "
-               "(issue 11) it asks for inputs far outside the range and needs about 100 Hz.")
+               f"{_pair(m1['nmae'])}" + (" (worse than the clipped LQR)" if worse else "") + ".")
     out.append("")
-    out.append("**Matched disturbance and actuator travel.** Cancelling `B_r theta_lr sin(x)` needs an input that "
-               "follows sin(Q_ghx), with Q_ghx in kW: it oscillates whenever Q_ghx moves by a few kW, so any "
-               "controller that cancels it travels far more than the LQR on the nominal plant (see the travel "
-               "columns of `mpc_oracle` and `mrac_protected`); a travel bound of 2x is out of reach there by "
-               "construction, not by tuning.")
+    out.append(_travel_words(doc, sweep, feasible_mus["matched_disturbance"]))
     return out
 
 
@@ -392,6 +603,8 @@ def deploy_report(doc: dict[str, Any], figures: list[Path], path: Path) -> None:
         f"nMAE = MAE / MAE of the clipped `lqr_perturbed` (same case, reference, rate, mu); '-' where that divisor is "
         f"below {doc['nmae_zero_divisor']:g} of the reference's range (an exact tracker)."), "",
         "## In plain words", "", *_plain_words(doc), "",
+        "## Which controller to deploy", "", *_choice_lines(doc), "",
+        "## The physical limit (`optimal`) and how close each controller comes", "", *_limit_lines(doc), "",
         "## Targets", "", *_targets(doc), "",
         "## L1 and concurrent learning against mrac_protected (issue 14)", "", *_laws_section(doc), "",
         "## Feasibility: share of samples whose exact-tracking input is within the limits", "",
