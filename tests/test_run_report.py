@@ -197,6 +197,27 @@ def test_study_metrics_carry_actuator_metrics_and_feasibility_by_hand():
         assert got["time_at_limit"] == pytest.approx(np.mean((u <= 1e-6) | (u >= 1 - 1e-6)), abs=1e-12)
         assert got["peak_rate"] == pytest.approx(np.abs(np.diff(u)).max(), rel=1e-12)  # 1 s samples
         assert doc[name]["actuators"]["limits_from"] == "ghx_actuators()"
+        # issue 22 item 5: the share of samples outside the range, by hand
+        out = (run.u < [0.0, 0.15]) | (run.u > [1.0, 0.85])
+        assert got["fraction_outside"] == pytest.approx(out[:, 0].mean(), abs=1e-12)
+        assert doc[name]["actuators"]["fraction_outside"] == pytest.approx(out.any(axis=1).mean(), abs=1e-12)
+    # the report states them, and its sentence follows the numbers
+    import copy
+
+    from adaptive_ies.studies.report import actuator_lines
+
+    text = "\n".join(actuator_lines(res.metrics))
+    assert "adaptive-ies deploy" in text and "| no matched disturbance | LQR (nominal) |" in text
+    flipped = copy.deepcopy(res.metrics)
+    for case in flipped["cases"].values():
+        for m in case["controllers"].values():
+            if "actuators" in m:
+                m["actuators"]["fraction_outside"] = 0.0
+    assert "Every run shown stays within the GHX actuators' range." in "\n".join(actuator_lines(flipped))
+    flipped["cases"]["no_disturbance"]["controllers"]["mrac"]["actuators"]["fraction_outside"] = 0.25
+    text = "\n".join(actuator_lines(flipped))
+    assert "Outside it in part of the run: LQR (x) + AC (no matched disturbance)." in text
+    assert "| no matched disturbance | LQR (x) + AC | 25.0 % |" in text
     # exact tracking on the mu = 1.5 plant (no disturbance): u* = B^-1 (dx_ref/dt - A x_ref - D)
     p = perturb(ghx_model(), 1.5)
     xr = ref.x_ref

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..io import write_text
 
-__all__ = ["PAPER", "table3_rows", "table4_rows", "study_tables", "markdown_table", "write_report"]
+__all__ = ["PAPER", "actuator_lines", "table3_rows", "table4_rows", "study_tables", "markdown_table", "write_report"]
 
 STATES = ("m_dot_bypass", "Q_ghx")
 UNITS = ("kg/s", "kW")
@@ -218,6 +218,42 @@ def _findings(doc: dict[str, Any]) -> list[str]:
     return lines
 
 
+def actuator_lines(doc: dict[str, Any]) -> list[str]:
+    """Issue 22 item 5: per controller shown, the share of samples whose input leaves the GHX range.
+
+    Read from each controller's ``actuators`` block (``fraction_outside``, overall and per input);
+    the sentence after the table says which runs stay within the range, from those numbers.
+    """
+    lines = ["The paper's study does not limit the inputs. Share of the samples whose input lies outside the GHX "
+             "actuators' range (`ghx_actuators()`: PV006 in [0, 1], pump in [0.15, 0.85] kg/s; the pump's range is "
+             "an assumption), per controller shown:", "",
+             "| case | controller | any input outside | per input |", "|---|---|---|---|"]
+    inside, outside = [], []
+    for case in doc["cases"]:
+        for name in ("lqr_nominal", *COLUMNS):
+            m = doc["cases"][case]["controllers"].get(name)
+            if not m or "actuators" not in m or "fraction_outside" not in m["actuators"]:
+                continue
+            a = m["actuators"]
+            share = float(a["fraction_outside"])
+            per = ", ".join(f"{k} {100 * float(v['fraction_outside']):.1f} %" for k, v in a["inputs"].items())
+            lines.append(f"| {CASE_TITLES[case]} | {COLUMN_TITLES[name]} | {100 * share:.1f} % | {per} |")
+            (inside if share == 0.0 else outside).append(f"{COLUMN_TITLES[name]} ({CASE_TITLES[case]})")
+    lines.append("")
+    if outside and not inside:
+        lines.append("Every run shown asks for inputs the GHX cannot apply in part of the run: none of them is "
+                     "deployable as it stands.")
+    elif outside:
+        lines.append("Within the range throughout: " + ", ".join(inside) + ". Outside it in part of the run: "
+                     + ", ".join(outside) + ".")
+    elif inside:
+        lines.append("Every run shown stays within the GHX actuators' range.")
+    lines.append("For what is deployable behind the actuators (clipped inputs, rate limits, the physical limit of "
+                 "tracking, and the controller to deploy per case and mu) run `adaptive-ies deploy` "
+                 "(docs/deploy.md).")
+    return lines
+
+
 def write_report(result: Any, tables: dict[str, str], figures: dict[str, str], path: str | PathLike[str]) -> Path:
     """Write ``report.md``: data source, preset, findings, tables and figures.
 
@@ -247,6 +283,7 @@ def write_report(result: Any, tables: dict[str, str], figures: dict[str, str], p
     if data["synthetic"]:
         parts.append("The data are synthetic, so the paper's numbers are shown for orientation only.\n")
     parts += _findings(doc)
+    parts += ["", "## The inputs against the GHX actuators\n", *actuator_lines(doc)]
     parts += ["", "## Table 3: normalised MAE and ITAE (ours / paper)\n", tables["table3"],
               "## Table 4: raw MAE, control effort and computing time\n", tables["table4"],
               "## Figures\n"]

@@ -33,7 +33,7 @@ from ..simulation.run_report import actuator_block, feasibility_block, json_safe
 from ..simulation.simulate import simulate_batch
 
 __all__ = ["StudyPreset", "load_preset", "CASES", "CONTROLLERS", "StudyCase", "ghx_case", "run_cases",
-           "deployment_metrics"]
+           "deployment_metrics", "outside_shares"]
 
 CASES = ("no_disturbance", "matched_disturbance")
 CONTROLLERS = ("lqr_nominal", "lqr_perturbed", "mrac", "mrac_explicit_d")
@@ -233,9 +233,44 @@ def deployment_metrics(run: SimulationResult, plant: Plant, reference: Reference
     -------
     dict
         ``actuators`` (per input ``travel``, ``time_at_limit``, ``peak_rate``, ``hf_share``, ``u_min``,
-        ``u_max`` and the limits) and ``feasibility`` (``feasible_fraction``, the exact-tracking
-        input's range per input).
+        ``u_max``, ``fraction_outside`` and the limits; ``fraction_outside`` overall) and
+        ``feasibility`` (``feasible_fraction``, the exact-tracking input's range per input).
     """
     act, source = (ghx_actuators(), "ghx_actuators()") if actuators is None else (actuators, "given")
-    return json_safe({"actuators": actuator_block(run.t, run.u, act, source, run.input_names),
-                      "feasibility": feasibility_block(plant, reference, act)})
+    block = actuator_block(run.t, run.u, act, source, run.input_names)
+    per_input, overall = outside_shares(run.u, act)
+    for name, share in zip(block["inputs"], per_input):
+        block["inputs"][name]["fraction_outside"] = share
+    block["fraction_outside"] = overall
+    return json_safe({"actuators": block, "feasibility": feasibility_block(plant, reference, act)})
+
+
+#: An input beyond a limit by more than this share of its range counts as outside it.
+OUTSIDE_TOL = 1e-9
+
+
+def outside_shares(u: Any, actuators: Actuators) -> tuple[list[float], float]:
+    """Share of the samples whose input lies outside the actuators' magnitude range.
+
+    Parameters
+    ----------
+    u : array_like (N, m)
+        Inputs at the samples [input units] (the paper's study does not clip them).
+    actuators : Actuators
+        The range ``[lower, upper]`` per input; beyond it by more than :data:`OUTSIDE_TOL` of the
+        range (or of 1 where the range is infinite) counts as outside.
+
+    Returns
+    -------
+    per_input : list of float
+        The share per input.
+    overall : float
+        The share of the samples with at least one input outside.
+    """
+    u = np.asarray(u, float)
+    lo, hi = np.asarray(actuators.lower, float), np.asarray(actuators.upper, float)
+    if u.ndim != 2 or u.shape[1] != lo.size:
+        raise ValidationError(f"outside_shares: u must have shape (N, {lo.size}), got {u.shape}")
+    width = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    out = (u < lo - OUTSIDE_TOL * width) | (u > hi + OUTSIDE_TOL * width)
+    return out.mean(axis=0).tolist(), float(np.any(out, axis=1).mean())
