@@ -3,8 +3,9 @@
 Oracles: hand calculations on a scalar integrator (magnitude and rate limits), and on random small
 two-state plants a second linear program written independently of the package: the states
 eliminated (dense prediction matrices from one matrix exponential of ``[[A, B, D], [0, 0, 0]]``,
-not :func:`~adaptive_ies.control.discrete.zoh`), the absolute errors split into positive and
-negative parts instead of an epigraph, and HiGHS's interior-point method instead of its simplex.
+not :func:`~adaptive_ies.control.discrete.zoh`), the absolute errors as an epigraph instead of the
+package's split into positive and negative parts, and HiGHS's interior-point method instead of its
+simplex.
 For the matched nonlinearity: LSODA driven by the programme's inputs.
 """
 
@@ -58,7 +59,7 @@ def test_integrator_rate_limit_by_hand():
 
 
 def _independent_lp(A, B, D, t, xr, lower, upper, rate):
-    """The same optimum, condensed: u and e = e+ - e-, dense, interior point."""
+    """The same optimum, condensed: the inputs and an epigraph of the errors, dense, interior point."""
     n, m = B.shape
     N = t.size
     K = N - 1
@@ -78,16 +79,15 @@ def _independent_lp(A, B, D, t, xr, lower, upper, rate):
         for j in range(k):
             P[(k - 1) * n:k * n, j * m:(j + 1) * m] = powers[k - 1 - j] @ Bd
     span = np.ptp(xr, axis=0)
-    # variables [u (K m), ep (K n), em (K n)]: P u + free - xr = ep - em
-    A_eq = np.hstack([P, -np.eye(K * n), np.eye(K * n)])
-    b_eq = xr[1:].ravel() - free
-    w = np.tile(1.0 / span, K) / N
-    c = np.r_[np.zeros(K * m), w, w]
+    # variables [u (K m), p (K n)], the epigraph -p <= P u + free - xr <= p
+    I = np.eye(K * n)
+    c = np.r_[np.zeros(K * m), np.tile(1.0 / span, K) / N]
     Dm = (np.eye(K) - np.eye(K, k=-1))[1:]
-    R = np.kron(Dm, np.eye(m))
-    A_ub = np.vstack([np.hstack([R, np.zeros((R.shape[0], 2 * K * n))]), np.hstack([-R, np.zeros((R.shape[0], 2 * K * n))])])
-    b_ub = np.tile(rate * dt, 2 * (K - 1))
-    bounds = [(lo, hi) for lo, hi in zip(np.tile(lower, K), np.tile(upper, K))] + [(0, None)] * (2 * K * n)
+    R = np.hstack([np.kron(Dm, np.eye(m)), np.zeros(((K - 1) * m, K * n))])
+    A_ub = np.vstack([np.hstack([P, -I]), np.hstack([-P, -I]), R, -R])
+    b_ub = np.r_[xr[1:].ravel() - free, free - xr[1:].ravel(), np.tile(rate * dt, 2 * (K - 1))]
+    bounds = [(lo, hi) for lo, hi in zip(np.tile(lower, K), np.tile(upper, K))] + [(0, None)] * (K * n)
+    A_eq = b_eq = None
     res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs-ipm")
     assert res.status == 0
     return res.fun

@@ -12,9 +12,12 @@ inputs held over each sample (zero-order hold), knowing the plant and the whole 
 with ``Ad_k``, ``Bd_k``, ``Gamma_k`` the exact zero-order-hold discretisation over the interval
 ``[t_k, t_{k+1}]`` (:func:`~adaptive_ies.control.discrete.zoh`) and ``g_k`` an optional known
 additive increment per interval (the sequential convex programme of a matched nonlinearity freezes
-it there: :func:`adaptive_ies.studies.optimal.optimal_bound`). The absolute values become the
-epigraph ``-p_k <= x_k - x_ref,k <= p_k`` and the whole problem one sparse linear program, solved by
-scipy's HiGHS (:func:`scipy.optimize.linprog`). ``span_i`` is the reference's range of state ``i``
+it there: :func:`adaptive_ies.studies.optimal.optimal_bound`). The variables are the inputs and the
+errors ``e_k = x_k - x_ref,k`` split into ``e+_k - e-_k`` (both >= 0, so ``|e_k| = e+_k + e-_k`` at
+the optimum); the dynamics are written in the errors, the magnitude limits are bounds and the whole
+problem is one sparse linear program, solved by scipy's HiGHS (:func:`scipy.optimize.linprog`).
+Against the epigraph form (``-p_k <= x_k - x_ref,k <= p_k`` with the states as variables) it has
+half the rows and solves about twice as fast on the GHX. ``span_i`` is the reference's range of state ``i``
 (``np.ptp``), the weights of ``wmae``; ``N`` counts every sample, the first included (its error is
 fixed by ``x0``), as the package's MAE does.
 
@@ -215,40 +218,37 @@ def tracking_bound(
         Bds.append(z.Bd)
         cs.append(z.Gamma @ model.D)
     nu, nx = K * m, K * n
-    # variables: [u_0..u_{K-1}, x_1..x_K, p_1..p_K]
-    Ex = sp.eye(nx, format="csr")
-    if K > 1:  # -Ad_k on the block below the diagonal: x_{k+1} - Ad_k x_k
+    # variables: [u_0..u_{K-1}, e+_1..e+_K, e-_1..e-_K], e_k = x_k - x_ref,k = e+_k - e-_k, e+, e- >= 0;
+    # the dynamics in the errors: e_{k+1} - Ad_k e_k - Bd_k u_k = Gamma_k D + g_k + Ad_k x_ref,k - x_ref,k+1
+    E = sp.eye(nx, format="csr")
+    if K > 1:  # -Ad_k on the block below the diagonal
         sub = sp.block_diag([sp.csr_matrix(a) for a in Ads[1:]], format="csr")
-        Ex = Ex - sp.bmat([[sp.csr_matrix((n, nx - n)), None], [sub, sp.csr_matrix((nx - n, n))]], format="csr")
+        E = E - sp.bmat([[sp.csr_matrix((n, nx - n)), None], [sub, sp.csr_matrix((nx - n, n))]], format="csr")
     Eu = -sp.block_diag([sp.csr_matrix(b) for b in Bds], format="csr")
-    A_eq = sp.hstack([Eu, Ex, sp.csr_matrix((nx, nx))], format="csc")
-    b_eq = (np.asarray(cs) + g).ravel()
-    b_eq[:n] += Ads[0] @ x_start
-    eye = sp.eye(nx, format="csr")
-    zu = sp.csr_matrix((nx, nu))
-    rows = [sp.hstack([zu, eye, -eye]), sp.hstack([zu, -eye, -eye])]
-    b_ub = [xr[1:].ravel(), -xr[1:].ravel()]
+    A_eq = sp.hstack([Eu, E, -E], format="csc")
+    Ad_stack = np.asarray(Ads)
+    b_eq = (np.asarray(cs) + g + np.einsum("kij,kj->ki", Ad_stack, xr[:-1]) - xr[1:]).ravel()
+    e0 = x_start - xr[0]
+    b_eq[:n] += Ads[0] @ e0
+    A_ub, b_ub = None, None
     finite = np.isfinite(rate)
     if np.any(finite):
         diff = sp.kron(sp.eye(K) - sp.eye(K, k=-1), sp.eye(m), format="csr")
         step = (rate[None, :] * np.r_[dts[0], dts[:-1]][:, None]).ravel()  # u_k - u_{k-1} over [t_{k-1}, t_k]
         keep = np.tile(finite, K)
+        shift = np.zeros(nu)  # the first row is u_0 alone: |u_0 - u_prev| <= step
         if u_prev is None:
             keep[:m] = False
-        bound = step.copy()
-        shift = np.zeros(nu)  # the first row is u_0 alone: |u_0 - u_prev| <= step
-        if u_prev is not None:
+        else:
             shift[:m] = as_vector("u_prev", u_prev, m)
         D = diff[keep]
         zD = sp.csr_matrix((D.shape[0], 2 * nx))
-        rows += [sp.hstack([D, zD]), sp.hstack([-D, zD])]
-        b_ub += [bound[keep] + shift[keep], bound[keep] - shift[keep]]
-    A_ub = sp.vstack(rows, format="csc")
-    b_ub = np.concatenate(b_ub)
-    cost = np.r_[np.zeros(nu + nx), np.tile(1.0 / span, K) / N]
+        A_ub = sp.vstack([sp.hstack([D, zD]), sp.hstack([-D, zD])], format="csc")
+        b_ub = np.concatenate([step[keep] + shift[keep], step[keep] - shift[keep]])
+    w = np.tile(1.0 / span, K) / N
+    cost = np.r_[np.zeros(nu), w, w]
     bounds = np.vstack([np.column_stack([np.tile(lo, K), np.tile(hi, K)]),
-                        np.column_stack([np.full(nx, -np.inf), np.full(nx, np.inf)]),
-                        np.column_stack([np.zeros(nx), np.full(nx, np.inf)])])
+                        np.column_stack([np.zeros(2 * nx), np.full(2 * nx, np.inf)])])
     if method not in ("highs", "highs-ds", "highs-ipm"):
         raise ValidationError(f"tracking_bound: method must be 'highs', 'highs-ds' or 'highs-ipm', got {method!r}")
     start = time.perf_counter()
@@ -258,8 +258,10 @@ def tracking_bound(
         raise ValidationError(f"tracking_bound: HiGHS found no optimum ({res.message}); are the limits consistent "
                               "with the initial input (u_prev)?")
     u = np.vstack([res.x[:nu].reshape(K, m), res.x[nu - m:nu][None, :]])
-    x = np.vstack([x_start[None, :], res.x[nu:nu + nx].reshape(K, n)])
+    e = (res.x[nu:nu + nx] - res.x[nu + nx:]).reshape(K, n)
+    x = np.vstack([x_start[None, :], xr[1:] + e])
     mae = np.mean(np.abs(x - xr), axis=0)
     return TrackingBound(wmae=weighted_mae(mae, span), mae=mae, span=span, t=t, x=x, u=u, status=str(res.message),
                          iterations=int(getattr(res, "nit", 0) or 0), solve_s=elapsed,
-                         n_variables=int(cost.size), n_constraints=int(A_ub.shape[0] + A_eq.shape[0]))
+                         n_variables=int(cost.size),
+                         n_constraints=int(A_eq.shape[0] + (0 if A_ub is None else A_ub.shape[0])))

@@ -5,12 +5,15 @@ With a matched nonlinearity ``B_r theta_nl phi(x)`` the problem is not convex, a
 :func:`optimal_bound` runs a sequential convex programme of fixed-point type:
 
 1. iteration 0 freezes the nonlinearity's increment over each interval at its value along the
-   reference, ``g_k = Gamma_k B_r theta_nl phi(x_ref,k)`` (wherever the optimum tracks, that is
-   where the plant is), and solves the linear program with it;
+   reference, ``g_k = Gamma_k B_r theta_nl (phi(x_ref,k) + phi(x_ref,k+1)) / 2`` (wherever the
+   optimum tracks, that is where the plant is), and solves the linear program with it;
 2. the true plant (nonlinearity included, :func:`~adaptive_ies.online.sampled.simulate_sampled`)
    is driven by that programme's inputs, and its measured ``wmae`` is that iterate's value;
-3. the next programme freezes ``g_k = x_{k+1} - Ad_k x_k - Bd_k u_k - Gamma_k D`` along the trajectory
-   just simulated (the exact increment the linear part does not explain), and so on.
+3. the next programme freezes the shooting defects along the last programme's own trajectory,
+   ``g_k = F(x_k, u_k) - Ad_k x_k - Bd_k u_k - Gamma_k D`` (``F`` the nonlinear flow over the
+   interval from ``x_k`` with ``u_k`` held, RK4 with 20 steps, every interval at once), so at a
+   fixed point the programme's trajectory is the plant's; it stops there (simulated and predicted
+   ``wmae`` within 0.1 %) or after :data:`MAX_ITERATIONS` programmes.
 
 Every simulated iterate is a trajectory the plant really follows within the actuators, so the best
 of them is an **achievable** ``wmae``: an upper bound on the true limit, not a lower one (a
@@ -48,10 +51,10 @@ from ..online.sampled import simulate_sampled
 __all__ = ["CACHE_VERSION", "MAX_ITERATIONS", "Replay", "cache_folder", "optimal_bound"]
 
 #: Part of every cache key: change it when the formulation changes.
-CACHE_VERSION = "optimal-1"
+CACHE_VERSION = "optimal-3"
 #: Linear programmes of the sequential convex programme at most (iteration 0 included).
-MAX_ITERATIONS = 3
-#: The programme stops when the best simulated ``wmae`` improves by less than this share.
+MAX_ITERATIONS = 4
+#: The programme stops when its simulated and predicted ``wmae`` agree to this share.
 REL_TOL = 1e-3
 
 
@@ -107,17 +110,6 @@ def _simulate(plant: Plant, reference: ReferenceTrajectory, actuators: Actuators
     return run.x, run.u
 
 
-def _increments(plant: Plant, t: np.ndarray, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """``g_k = x_{k+1} - Ad_k x_k - Bd_k u_k - Gamma_k D``: what the linear part does not explain."""
-    model = plant.model
-    out = np.empty((t.size - 1, model.n_states))
-    zs: dict[float, Any] = {}
-    for k, dt in enumerate(np.diff(t)):
-        z = zs.setdefault(round(float(dt), 12), zoh(model, float(dt)))
-        out[k] = x[k + 1] - z.Ad @ x[k] - z.Bd @ u[k] - z.Gamma @ model.D
-    return out
-
-
 def _frozen_at_reference(plant: Plant, reference: ReferenceTrajectory) -> np.ndarray:
     """``Gamma_k B_r theta_nl phi(x_ref,k)``: the nonlinearity held at the reference over each interval."""
     model, t = plant.model, reference.t
@@ -126,7 +118,7 @@ def _frozen_at_reference(plant: Plant, reference: ReferenceTrajectory) -> np.nda
     zs: dict[float, Any] = {}
     for k, dt in enumerate(np.diff(t)):
         z = zs.setdefault(round(float(dt), 12), zoh(model, float(dt)))
-        out[k] = z.Gamma @ f[k]
+        out[k] = z.Gamma @ (0.5 * (f[k] + f[k + 1]))
     return out
 
 
@@ -223,6 +215,40 @@ def optimal_bound(
     return {**record, "cached": False}, x, u
 
 
+def _shooting_defects(plant: Plant, t: np.ndarray, x: np.ndarray, u: np.ndarray, substeps: int = 20) -> np.ndarray:
+    """``g_k = F(x_k, u_k) - Ad_k x_k - Bd_k u_k - Gamma_k D``: the nonlinear flow over each interval
+    from ``x_k`` with ``u_k`` held (classical RK4, ``substeps`` per interval, all intervals at once)
+    minus the linear part's exact map: the increment the linear programme must add to follow the plant."""
+    model, nom = plant.model, plant.nominal
+    theta = np.asarray(plant.theta_nl, float)
+    K = t.size - 1
+    h = (np.diff(t) / substeps)[:, None]
+    drive = u[:K] @ model.B.T + model.D
+
+    def f(z: np.ndarray) -> np.ndarray:
+        return z @ model.A.T + drive + plant.basis(z) @ theta.T @ nom.B.T
+
+    z = np.array(x[:K], float)
+    for _ in range(substeps):
+        k1 = f(z)
+        k2 = f(z + 0.5 * h * k1)
+        k3 = f(z + 0.5 * h * k2)
+        k4 = f(z + h * k3)
+        z = z + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return z - _increments_linear(plant, t, x, u)
+
+
+def _increments_linear(plant: Plant, t: np.ndarray, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``Ad_k x_k + Bd_k u_k + Gamma_k D`` per interval."""
+    model = plant.model
+    out = np.empty((t.size - 1, model.n_states))
+    zs: dict[float, Any] = {}
+    for k, dt in enumerate(np.diff(t)):
+        z = zs.setdefault(round(float(dt), 12), zoh(model, float(dt)))
+        out[k] = z.Ad @ x[k] + z.Bd @ u[k] + z.Gamma @ model.D
+    return out
+
+
 def _scp(plant: Plant, reference: ReferenceTrajectory, actuators: Actuators, x0: np.ndarray, method: str,
          max_iterations: int) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
     span = np.ptp(reference.x_ref, axis=0)
@@ -236,12 +262,11 @@ def _scp(plant: Plant, reference: ReferenceTrajectory, actuators: Actuators, x0:
         x, u = _simulate(plant, reference, actuators, bound.u, x0)
         w = weighted_mae(np.mean(np.abs(x - reference.x_ref), axis=0), span)
         history.append({"wmae_simulated": w, "wmae_lp": bound.wmae})
-        improved = best is None or w < best[0] * (1.0 - REL_TOL)
         if best is None or w < best[0]:
             best = (w, it, x, u, bound.wmae)
-        if not improved and it > 0:
-            break
-        g = _increments(plant, reference.t, x, u)
+        if abs(w - bound.wmae) <= REL_TOL * max(w, 1e-3):
+            break  # self-consistent: the programme's trajectory is the plant's
+        g = _shooting_defects(plant, reference.t, bound.x, bound.u)
     assert best is not None
     w, it, x, u, lp = best
     mae = np.mean(np.abs(x - reference.x_ref), axis=0)
