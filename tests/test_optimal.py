@@ -6,7 +6,8 @@ eliminated (dense prediction matrices from one matrix exponential of ``[[A, B, D
 not :func:`~adaptive_ies.control.discrete.zoh`), the absolute errors as an epigraph instead of the
 package's split into positive and negative parts, and HiGHS's interior-point method instead of its
 simplex.
-For the matched nonlinearity: LSODA driven by the programme's inputs.
+For the matched nonlinearity: LSODA from each sample of the programme's trajectory (multiple
+shooting).
 """
 
 from __future__ import annotations
@@ -133,7 +134,7 @@ def _zoh_lsoda(model, t, u, x0, nonlinear=None):
     return np.array(out)
 
 
-def test_matched_nonlinearity_scp_is_achievable_and_cached(tmp_path):
+def test_matched_nonlinearity_scp_follows_the_plant_and_is_cached(tmp_path):
     nom = ghx_model()
     model = perturb(nom, 1.5)
     theta = 0.1 * np.eye(2)
@@ -148,13 +149,19 @@ def test_matched_nonlinearity_scp_is_achievable_and_cached(tmp_path):
     ref = ReferenceTrajectory(t, x, u)
     act = Actuators([0.0, 0.15], [1.0, 0.85], rate=[0.6, 0.1])
     rec, xs, us = optimal_bound(plant, ref, act, cache=tmp_path)
-    assert rec["method"] == "scp" and not rec["cached"] and len(rec["iterations"]) >= 1
-    # achievable: LSODA, driven by the programme's inputs, follows the recorded trajectory and wmae
-    y = _zoh_lsoda(model, t, us, x[0], nonlinear=lambda z: nom.B @ theta @ np.sin(z))
-    np.testing.assert_allclose(xs, y, rtol=1e-6, atol=1e-5)
+    assert rec["method"] == "scp" and not rec["cached"] and 1 <= len(rec["iterations"]) <= 4
+    # multiple shooting, checked by LSODA: from each x_k with u_k held, the plant reaches x_{k+1}
+    # to within the stated residual (a share of each state's span)
     span = np.ptp(x, axis=0)
-    assert rec["wmae"] == pytest.approx(weighted_mae(np.mean(np.abs(y - x), axis=0), span), rel=1e-5)
-    assert rec["wmae"] == min(it["wmae_simulated"] for it in rec["iterations"])
+    f = lambda s, z, k: model.A @ z + model.B @ us[k] + model.D + nom.B @ theta @ np.sin(z)  # noqa: E731
+    worst = 0.0
+    for k in range(T - 1):
+        sol = solve_ivp(f, (t[k], t[k + 1]), xs[k], args=(k,), method="LSODA", rtol=1e-11, atol=1e-11)
+        worst = max(worst, float(np.max(np.abs(sol.y[:, -1] - xs[k + 1]) / span)))
+    assert worst <= rec["residual"] + 1e-7 and rec["residual"] <= 1e-4
+    assert rec["wmae"] == pytest.approx(weighted_mae(np.mean(np.abs(xs - x), axis=0), span), rel=1e-9)
+    assert np.all(us >= [0.0, 0.15]) and np.all(us <= [1.0, 0.85])
+    assert np.all(np.abs(np.diff(us, axis=0)) <= [0.6 + 1e-9, 0.1 + 1e-9])
     # the linear plant's bound with the nonlinearity ignored is a different task: the SCP must not return it
     lin = tracking_bound(model, ref, act)
     assert rec["wmae"] != pytest.approx(lin.wmae, rel=1e-6)

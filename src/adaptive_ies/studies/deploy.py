@@ -131,6 +131,9 @@ MPC_STATE_WEIGHTS = (100.0, 1.0)
 #: the inputs onto a limit (the LQR's ``R = 1000 I`` against ``Q = 10 I`` did: both MPCs ended at
 #: the lower limits above mu = 1.1).
 MPC_INPUT_WEIGHT = 1e-3
+#: The mu at which the matched case's ``optimal`` (a sequential convex programme of up to four
+#: linear programmes) is computed on the ``feasible`` reference.
+MATCHED_OPTIMAL_MUS = (1.0, 1.1, 1.2, 1.5, 2.0)
 #: ``optimal``'s name in the rows of ``metrics.json`` (the clairvoyant bound, :mod:`.optimal`).
 OPTIMAL = "optimal"
 #: An ``optimal`` ``wmae`` at or below this counts as zero (the task is exactly feasible): ratios are
@@ -724,9 +727,11 @@ def run_deploy(
 
 def optimal_points(mus: Sequence[float]) -> list[tuple[str, str, float]]:
     """``(case, reference, mu)`` where the study computes ``optimal``: the ``feasible`` reference at
-    every mu of the sweep, and both references at :data:`MAIN_MULTIPLIER` (the ``paper`` sweep's other
-    points are infeasible for every controller, and each bound costs a linear programme of seconds)."""
-    pts = [(c, "feasible", mu) for c in CASES for mu in mus]
+    every mu of the sweep without the disturbance and at :data:`MATCHED_OPTIMAL_MUS` with it, and both
+    references at :data:`MAIN_MULTIPLIER` (each bound costs a linear programme of seconds, the matched
+    case's up to four; they are cached on disk)."""
+    pts = [("no_disturbance", "feasible", mu) for mu in mus]
+    pts += [("matched_disturbance", "feasible", mu) for mu in mus if any(np.isclose(mu, m) for m in MATCHED_OPTIMAL_MUS)]
     pts += [(c, "paper", MAIN_MULTIPLIER) for c in CASES]
     return pts
 
@@ -854,8 +859,8 @@ def _optimal_doc(optimal: dict, case: str, ref: str, mu: float, act: Actuators, 
         "wmae": float(rec["wmae"]), "wmae_ratio": 1.0 if rec["wmae"] > OPTIMAL_ZERO else None,
         "ce_l1": float(np.trapezoid(ce, t)), "u_min": am.u_min.tolist(), "u_max": am.u_max.tolist(),
         "diverged": False, "cpu_s": float(rec["solve_s"]), "feasible_fraction": float(feas[(case, ref, mu)]),
-        "bound": {k: rec[k] for k in ("method", "kind", "status", "cached", "iterations", "best_iteration", "gap",
-                                      "computed_s") if k in rec},
+        "bound": {k: rec[k] for k in ("method", "kind", "status", "cached", "iterations", "best_iteration", "residual",
+                                      "wmae_open_loop_replay", "computed_s") if k in rec},
     }
 
 

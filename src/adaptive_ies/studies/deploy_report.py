@@ -338,11 +338,14 @@ def _limit_lines(doc: dict[str, Any]) -> list[str]:
                      f"{_f(1e3 * max(p99))} ms per run.")]
     scp = [p for p in doc.get("optimal", {}).get("points", []) if p.get("method") == "scp"]
     if scp:
-        gaps = [abs(p["gap"]) for p in scp]
+        res = [p["residual"] for p in scp]
         its = [len(p["iterations"]) for p in scp]
         out += ["", (f"Matched disturbance: the sequential convex programme ran {min(its)}-{max(its)} linear programmes "
-                     f"per point; the largest gap between its simulated and predicted wmae at the best iterate is "
-                     f"{_f(max(gaps))}.")]
+                     f"per point; its trajectories follow the plant to within {_f(min(res))}-{_f(max(res))} of each "
+                     "state's span per sample (the shooting residual; 0 would make the value exactly achievable), "
+                     + ("so the matched case's `optimal` is approximate: read its ratios as indicative."
+                        if max(res) > 1e-3 else "close enough to read its ratios as against an achievable optimum.")
+                     )]
     return out
 
 
@@ -538,10 +541,11 @@ def _laws_plain_words(doc: dict[str, Any], sw: dict) -> list[str]:
         gq = doc["protected"]["gamma"] * doc["protected"]["q_lyap"]
         words = [f"{_distance_words('mrac_protected', p['theta_distance'])} (Gamma Q_lyap = {gq:.3g})",
                  f"{_distance_words('mrac_cl', c['theta_distance'])}; its stack ends at rank {st['rank']} of "
-                 f"{st['q']} (at most {st['max_rank']} over the run, minimum singular value {_f(st['min_sv'])}), so "
-                 "the concurrent term pins Theta only along the recorded directions, and "
-                 + _weak_words(c["excitation"]) + ": the run does not excite them (no persistent excitation), and "
-                 "a stack can only record what the run contains"]
+                 f"{st['q']} (at most {st['max_rank']} over the run, minimum singular value {_f(st['min_sv'])}), "
+                 + ("so the concurrent term pins Theta only along the recorded directions, and "
+                    + _weak_words(c["excitation"]) + ": the run does not excite them (no persistent excitation), and "
+                    "a stack can only record what the run contains" if st["max_rank"] < st["q"] else
+                    "full rank: the recorded data excite every direction of the regressor")]
         e, u = l1["estimate_distance"]["final"], l1["uncertainty"]["final"]
         rel = e / u if u > 0 else float("inf")
         words.append(f"`l1`'s estimate is {_f(e)} from the plant's uncertainty eta* (size {_f(u)}, "

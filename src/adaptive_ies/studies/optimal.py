@@ -2,26 +2,25 @@
 
 For a linear plant the bound is one linear program (:func:`~adaptive_ies.control.optimal.tracking_bound`).
 With a matched nonlinearity ``B_r theta_nl phi(x)`` the problem is not convex, and
-:func:`optimal_bound` runs a sequential convex programme of fixed-point type:
+:func:`optimal_bound` runs a sequential convex programme of fixed-point type (multiple shooting):
 
 1. iteration 0 freezes the nonlinearity's increment over each interval at its value along the
    reference, ``g_k = Gamma_k B_r theta_nl (phi(x_ref,k) + phi(x_ref,k+1)) / 2`` (wherever the
    optimum tracks, that is where the plant is), and solves the linear program with it;
-2. the true plant (nonlinearity included, :func:`~adaptive_ies.online.sampled.simulate_sampled`)
-   is driven by that programme's inputs, and its measured ``wmae`` is that iterate's value;
-3. the next programme freezes the shooting defects along the last programme's own trajectory,
+2. each next programme freezes the shooting defects along the last programme's own trajectory,
    ``g_k = F(x_k, u_k) - Ad_k x_k - Bd_k u_k - Gamma_k D`` (``F`` the nonlinear flow over the
-   interval from ``x_k`` with ``u_k`` held, RK4 with 20 steps, every interval at once), so at a
-   fixed point the programme's trajectory is the plant's; it stops there (simulated and predicted
-   ``wmae`` within 0.1 %) or after :data:`MAX_ITERATIONS` programmes.
+   interval from ``x_k`` with ``u_k`` held, RK4 with 20 steps, every interval at once);
+3. the ``residual`` of a programme, ``max_k,i |x_{k+1} - F(x_k, u_k)|_i / span_i``, says how far its
+   trajectory is from one the plant follows; the programme stops below :data:`RESIDUAL_TOL` or after
+   :data:`MAX_ITERATIONS` and keeps the iterate with the least residual.
 
-Every simulated iterate is a trajectory the plant really follows within the actuators, so the best
-of them is an **achievable** ``wmae``: an upper bound on the true limit, not a lower one (a
-controller can beat it there). The record states each iterate's simulated ``wmae`` and the value
-its linear programme predicted; their difference (``gap``) at the best iterate says how far the
-frozen nonlinearity is from the one the plant produced. The start is the reference rather than the
-clipped LQR's trajectory: above mu = 1.1 the clipped LQR ends at the input limits, far from where
-the optimum goes, and its nonlinearity there says nothing about the optimum's.
+At a residual of 0 the trajectory is the plant's and its ``wmae`` an achievable value (a local
+optimum: an upper bound on the true limit, so a controller may come below it); the record states
+the residual beside it. The start is the reference rather than the clipped LQR's trajectory: above
+mu = 1.1 the clipped LQR ends at the input limits, far from where the optimum goes. The same inputs
+replayed open loop through the package's integrator (``wmae_open_loop_replay``) drift from the
+trajectory: ``B_r theta sin(x)`` with ``Q_ghx`` in kW makes the plant locally unstable (growth rates
+up to about 0.05 1/s where ``cos(Q_ghx) > 0``), so following it needs feedback.
 
 The bounds are cached on disk (``.npz``), keyed by a SHA-256 of everything they depend on: the
 plant's matrices, nonlinearity and basis names, the reference's times and states, the actuators,
@@ -51,11 +50,12 @@ from ..online.sampled import simulate_sampled
 __all__ = ["CACHE_VERSION", "MAX_ITERATIONS", "Replay", "cache_folder", "optimal_bound"]
 
 #: Part of every cache key: change it when the formulation changes.
-CACHE_VERSION = "optimal-3"
+CACHE_VERSION = "optimal-4"
 #: Linear programmes of the sequential convex programme at most (iteration 0 included).
 MAX_ITERATIONS = 4
-#: The programme stops when its simulated and predicted ``wmae`` agree to this share.
-REL_TOL = 1e-3
+#: The programme stops when its trajectory follows the plant to within this share of each state's
+#: span per sample (the largest shooting residual ``|x_{k+1} - F(x_k, u_k)| / span``).
+RESIDUAL_TOL = 1e-4
 
 
 def cache_folder() -> Path:
@@ -254,23 +254,29 @@ def _scp(plant: Plant, reference: ReferenceTrajectory, actuators: Actuators, x0:
     span = np.ptp(reference.x_ref, axis=0)
     g = _frozen_at_reference(plant, reference)
     history: list[dict[str, float]] = []
-    best: tuple[float, int, np.ndarray, np.ndarray, float] | None = None
+    best: tuple[float, int, TrackingBound, float] | None = None
     status = ""
     for it in range(max_iterations):
         bound = tracking_bound(plant.model, reference, actuators, x0=x0, disturbance=g, span=span, method=method)
         status = bound.status
-        x, u = _simulate(plant, reference, actuators, bound.u, x0)
-        w = weighted_mae(np.mean(np.abs(x - reference.x_ref), axis=0), span)
-        history.append({"wmae_simulated": w, "wmae_lp": bound.wmae})
-        if best is None or w < best[0]:
-            best = (w, it, x, u, bound.wmae)
-        if abs(w - bound.wmae) <= REL_TOL * max(w, 1e-3):
-            break  # self-consistent: the programme's trajectory is the plant's
-        g = _shooting_defects(plant, reference.t, bound.x, bound.u)
+        g_new = _shooting_defects(plant, reference.t, bound.x, bound.u)
+        # how far the programme's trajectory is from one the plant follows: x_{k+1} - F(x_k, u_k) = g - g_new
+        residual = float(np.max(np.abs(g - g_new) / span))
+        history.append({"wmae_lp": bound.wmae, "residual": residual})
+        if best is None or residual < best[3]:
+            best = (bound.wmae, it, bound, residual)
+        if residual <= RESIDUAL_TOL:
+            break
+        g = g_new
     assert best is not None
-    w, it, x, u, lp = best
-    mae = np.mean(np.abs(x - reference.x_ref), axis=0)
-    record = {"wmae": w, "mae": mae.tolist(), "span": span.tolist(), "method": "scp", "status": status,
-              "kind": "achievable (upper bound): the best iterate of a fixed-point sequential convex programme",
-              "iterations": history, "best_iteration": it, "gap": w - lp}
+    w, it, bound, residual = best
+    x, u = bound.x, bound.u
+    # the same inputs open loop through the package's integrator, for information: the matched sin(x)
+    # makes the plant locally unstable, so an open-loop replay drifts from the programme's trajectory
+    xs, _ = _simulate(plant, reference, actuators, u, x0)
+    record = {"wmae": w, "mae": bound.mae.tolist(), "span": span.tolist(), "method": "scp", "status": status,
+              "kind": ("local optimum of a fixed-point sequential convex programme (multiple shooting): the "
+                       "trajectory follows the plant to within `residual` per sample"),
+              "iterations": history, "best_iteration": it, "residual": residual, "gap": residual,
+              "wmae_open_loop_replay": weighted_mae(np.mean(np.abs(xs - reference.x_ref), axis=0), span)}
     return record, x, u
