@@ -415,12 +415,13 @@ def test_report_sentences_follow_the_numbers(short):
     # equal tracking: the cheapest per step wins; an MPC made cheapest wins then
     for n in names:
         _set(doc, "no_disturbance", "feasible", "1s", 1.5, n, wmae=0.5)
-    _set(doc, "no_disturbance", "feasible", "1s", 1.5, "mpc_oracle", cpu_s=0.0, step_s={"median": 1e-9, "p99": 1e-9})
+    _set(doc, "no_disturbance", "feasible", "1s", 1.5, "mpc_nominal", cpu_s=0.0, step_s={"median": 1e-9, "p99": 1e-9})
     c = rep.deploy_choice(doc, "no_disturbance", 1.5)
-    assert c["controller"] == "mpc_oracle" and set(c["equally_good"]) == set(names)
-    # a diverged run is never the one to deploy
-    _set(doc, "no_disturbance", "feasible", "1s", 1.5, "mpc_oracle", diverged=True)
-    assert rep.deploy_choice(doc, "no_disturbance", 1.5)["controller"] != "mpc_oracle"
+    assert c["controller"] == "mpc_nominal" and set(c["equally_good"]) == set(names) - {"mpc_oracle"}
+    # a diverged run is never the one to deploy, and the oracle (the true model) never is
+    _set(doc, "no_disturbance", "feasible", "1s", 1.5, "mpc_nominal", diverged=True)
+    _set(doc, "no_disturbance", "feasible", "1s", 1.5, "mpc_oracle", wmae=1e-9)
+    assert rep.deploy_choice(doc, "no_disturbance", 1.5)["controller"] not in ("mpc_nominal", "mpc_oracle")
 
     # above the feasible band: who keeps the task and who loses it
     sweep = rep._sweep_index(doc)
@@ -447,3 +448,6 @@ def test_sweep_figure_draws_the_ratio_to_the_limit(short):
                 assert y == (r["wmae_ratio"] if key == name else r["wmae"])
                 assert (key == name) == (r["wmae_ratio"] is not None)
     assert "optimal" not in {k.split(" ")[0] for by in tr.values() for k in by}
+    # only where the bound was computed: a point without it is not drawn
+    doc = {"sweep": [r for r in short.metrics["sweep"] if not (r["controller"] == "optimal" and r["multiplier"] == 1.0)]}
+    assert all(mu != 1.0 for by in sweep_ratio_traces(doc).values() for pts in by.values() for mu, _ in pts)

@@ -105,13 +105,14 @@ def sweep_ratio_traces(metrics: dict[str, Any]) -> dict[str, dict[str, list[tupl
     """What the sweep figure draws: per case, per controller, ``(mu, y)`` on the feasible reference at 1 s.
 
     ``y`` is the ``wmae_ratio`` (``wmae`` over ``optimal``'s) where the bound is non-zero, and the
-    absolute ``wmae`` where it is zero (drawn as hollow markers; spec section 8); controllers without
-    either are left out.
+    absolute ``wmae`` where it is zero (drawn as hollow markers; spec section 8); points where
+    ``optimal`` was not computed are left out.
     """
     sweep = [r for r in metrics["sweep"] if r["reference"] == "feasible" and r["rate"] == "1s"]
+    bounds = {(r["case"], r["multiplier"]) for r in sweep if r["controller"] == "optimal"}
     out: dict[str, dict[str, list[tuple[float, float]]]] = {}
     for r in sweep:
-        if r["controller"] in ("optimal", "lqr_nominal"):
+        if r["controller"] in ("optimal", "lqr_nominal") or (r["case"], r["multiplier"]) not in bounds:
             continue
         y = r["wmae_ratio"] if r.get("wmae_ratio") is not None else r.get("wmae")
         if y is None:

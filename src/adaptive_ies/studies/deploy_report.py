@@ -94,9 +94,10 @@ def _targets(doc: dict[str, Any]) -> list[str]:
         out.append(f"- **{'met' if e['met'] else 'missed'}**: {e['rule']}.")
         for p in e["points"]:
             if p["case"] == "no_disturbance" or not p["met"]:
-                ratio = f"{_f(p['wmae_ratio'])}x" if p["wmae_ratio"] is not None else "optimal 0"
+                ratio = (f"{_f(p['wmae_ratio'])}x optimal's {_f(p['optimal_wmae'])}" if p["wmae_ratio"] is not None
+                         else f"optimal {_f(p['optimal_wmae'])}")
                 out.append(f"  - {p['case']}, mu = {p['multiplier']:g}, {p['controller']}: wmae {_f(p['wmae'])} "
-                           f"({ratio}; optimal {_f(p['optimal_wmae'])}): {'met' if p['met'] else 'missed'}.")
+                           f"({ratio}): {'met' if p['met'] else 'missed'}.")
     if "runtime" in t:
         r = t["runtime"]
         out.append(f"- **{'met' if r['met'] else 'missed'}**: {r['rule']}: {r['seconds']:.1f} s ({r['note']}).")
@@ -138,6 +139,9 @@ LOST, KEEPS = 0.9, 0.5
 #: :data:`CHOICE_FLOOR` of it, where the best is near zero) count as tracking equally well, and
 #: among them the one with the least compute per step (then the least travel) is named.
 CHOICE_FACTOR, CHOICE_FLOOR = 1.2, 1e-3
+#: Rows that are no candidate to deploy: the clairvoyant bound and the MPC with the true model know
+#: the perturbed plant, and ``lqr_nominal`` runs on the nominal plant.
+NOT_DEPLOYABLE = ("optimal", "mpc_oracle", "lqr_nominal")
 
 
 def _mean(v: list[Any] | None) -> float | None:
@@ -244,15 +248,15 @@ def deploy_choice(doc: dict[str, Any], case: str, mu: float, reference: str = "f
                   rate: str = "1s") -> dict[str, Any] | None:
     """The controller to deploy at one point, from the numbers, and why.
 
-    Candidates: every controller of the point but ``optimal`` and ``lqr_nominal`` (the nominal
-    plant's), not diverged. The best tracker has the least ``wmae``; the candidates within
+    Candidates: every controller of the point but those of :data:`NOT_DEPLOYABLE` (``optimal``
+    and ``mpc_oracle`` know the true plant, ``lqr_nominal`` runs on the nominal one), not diverged. The best tracker has the least ``wmae``; the candidates within
     :data:`CHOICE_FACTOR` of it (or :data:`CHOICE_FLOOR` above it) track equally well, and among
     them the least compute per step wins, then the least travel (the worst input's ratio to
     ``lqr_nominal``'s). Returns ``None`` where the point has no candidate.
     """
     rows = {r["controller"]: r for r in doc["sweep"] if (r["case"], r["reference"], r["rate"], r["multiplier"])
             == (case, reference, rate, mu)}
-    cands = {n: r for n, r in rows.items() if n not in ("optimal", "lqr_nominal") and not r["diverged"]}
+    cands = {n: r for n, r in rows.items() if n not in NOT_DEPLOYABLE and not r["diverged"]}
     if not cands:
         return None
     n_samples = int(doc["data"]["n_samples"])
@@ -282,7 +286,8 @@ def deploy_choice(doc: dict[str, Any], case: str, mu: float, reference: str = "f
 def _choice_lines(doc: dict[str, Any]) -> list[str]:
     """Per case and mu (feasible reference, 1 s): the controller to deploy and why."""
     mus = sorted({r["multiplier"] for r in doc["sweep"] if r["reference"] == "feasible" and r["rate"] == "1s"})
-    out = [(f"Rule: among the controllers that do not diverge, those whose wmae is within {CHOICE_FACTOR:g}x of the "
+    out = [(f"Rule: among the controllers a designer could deploy (not `optimal` or `mpc_oracle`, which know the "
+            "true plant) that do not diverge, those whose wmae is within {CHOICE_FACTOR:g}x of the "
             f"best (or {CHOICE_FLOOR:g} above it) track equally well; of those, the least compute per step wins, "
             "then the least travel (worst input, over `lqr_nominal`'s). Feasible reference, 1 s."), ""]
     for case in ("no_disturbance", "matched_disturbance"):
