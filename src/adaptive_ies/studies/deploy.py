@@ -13,7 +13,8 @@ behind the GHX actuators (:func:`~adaptive_ies.models.actuators.ghx_actuators`) 
 * eight controllers (:data:`CONTROLLERS`); the two MPCs and ``mrac_cl`` run at ``1s`` only
   (:data:`SAMPLED_ONLY`);
 
-how well each tracks, what it asks of the actuators, whether exact tracking is possible at all
+how well each tracks (``wmae`` against ``optimal``, the clairvoyant bound of :mod:`.optimal`), what
+it asks of the actuators, whether exact tracking is possible at all
 (:func:`~adaptive_ies.control.feasibility.feasibility`) and, for the three adaptive laws
 (:data:`ADAPTIVE_LAWS`), how close their estimates come to the ideal ones
 (:func:`parameter_traces`). ``mu = 1.5`` is the main point and the sweep runs ``mu`` over
