@@ -186,3 +186,23 @@ def test_bad_input_is_refused_with_a_clear_error():
         tracking_bound(model, flat, Actuators([0, 0.15], [1, 0.85]))
     with pytest.raises(ValidationError, match="disturbance"):
         tracking_bound(model, ref, Actuators([0, 0.15], [1, 0.85]), disturbance=np.zeros((3, 2)))
+
+
+def test_optimal_bound_and_the_deploy_mpc_refuse_bad_input():
+    from adaptive_ies.models.actuators import ghx_actuators
+    from adaptive_ies.studies.deploy import mpc_settings
+
+    model = ghx_model()
+    t = np.arange(5, dtype=float)
+    ref = ReferenceTrajectory(t, np.column_stack([0.1 * t, 100 + t]), np.full((5, 2), 0.5))
+    act = Actuators([0, 0.15], [1, 0.85])
+    with pytest.raises(ValidationError, match="Plant"):
+        optimal_bound(model, ref, act, cache=False)
+    with pytest.raises(ValidationError, match="max_iterations"):
+        optimal_bound(Plant.nominal_plant(model), ref, act, cache=False, max_iterations=0)
+    with pytest.raises(ValidationError, match="x0"):
+        optimal_bound(Plant.nominal_plant(model), ref, act, cache=False, x0=[np.nan, 1.0])
+    with pytest.raises(ValidationError, match="span"):
+        mpc_settings(ghx_actuators(), [1.0, 0.0])
+    with pytest.raises(ValidationError, match="finite magnitude"):
+        mpc_settings(Actuators([-np.inf, 0.15], [1, 0.85]), [1.0, 300.0])
