@@ -29,7 +29,7 @@ sample's input reaches no sample, so it is set equal to the one before it.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -113,7 +113,6 @@ class TrackingBound:
     solve_s: float
     n_variables: int
     n_constraints: int
-    info: dict[str, Any] = field(default_factory=dict)
 
 
 def _linear_model(plant: Plant | LinearModel) -> LinearModel:
