@@ -15,8 +15,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Run every controller (LQR, MRAC, protected MRAC, concurrent-learning MRAC, L1, MPC) behind the "
                     "GHX actuators on the paper's and the feasible reference, continuous and at 1 s (the MPCs and "
                     "the concurrent-learning MRAC at 1 s only), at mu = 1.5 and over the sweep of mu from 1.0 to "
-                    "2.0; compare the adaptive laws' parameters with the ideal ones; write metrics.json, figures "
-                    "and report.md into DIR. Without --data it uses the embedded SYNTHETIC experiment.",
+                    "2.0, beside the physical limit of tracking (optimal: the clairvoyant bound within the actuators, "
+                    "cached on disk under $ADAPTIVE_IES_CACHE or ~/.cache/adaptive-ies); compare the adaptive laws' "
+                    "parameters with the ideal ones; write metrics.json, figures and report.md (with the controller "
+                    "to deploy per case and mu) into DIR. Without --data it uses the embedded SYNTHETIC experiment.",
     )
     p.add_argument("--data", metavar="CSV", help="TEDS-format CSV, e.g. ../shared/data/teds/experiment_ghx_formatted.csv "
                    "(default: the embedded synthetic experiment)")
