@@ -80,6 +80,8 @@ nav:
       - Identification: identification.md
       - Reproducing the paper: reproduce.md
       - Monte Carlo: montecarlo.md
+      - The controller as an FMU: fmu.md
+      - Gymnasium environments: gym.md
       - Performance: performance.md
   - API:
       - api/base.md
@@ -88,6 +90,8 @@ nav:
       - api/simulation.md
       - api/online.md
       - api/studies.md
+      - api/envs.md
+      - api/fmu.md
       - api/cli.md
       - api/internals.md
   - Changelog: changelog.md
