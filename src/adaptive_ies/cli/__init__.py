@@ -21,7 +21,8 @@ from ..exceptions import AdaptiveIESError
 __all__ = ["main", "entry", "build_parser"]
 
 #: Sub-command modules, in the order ``--help`` lists them.
-COMMANDS = ("check", "simulate", "reproduce", "deploy", "tune", "identify", "montecarlo", "replay")
+COMMANDS = ("check", "simulate", "reproduce", "deploy", "tune", "identify", "montecarlo", "replay", "plant", "run",
+            "certs")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -443,6 +443,28 @@ class OnlineController:
                 at, n = self._off["l1"], self.n
                 self._S[at + n:at + 2 * n] = self._S[self._off["x_good"]:self._off["x_good"] + n]
 
+    def freeze(self, frozen: bool = True) -> None:
+        """Hold the estimates (``frozen``), e.g. while an operator sets the inputs by hand, or let them
+        adapt again (not while the supervisor holds the nominal controller)."""
+        tripped = self.supervisor is not None and self.supervisor.tripped
+        self._C[4] = 0.0 if (frozen or tripped) else float(self.controller.adaptive)
+
+    @property
+    def frozen(self) -> bool:
+        """True while the estimates are held (by :meth:`freeze` or the supervisor)."""
+        return self.controller.adaptive and self._C[4] == 0.0
+
+    def restore_supervisor(self, record: dict[str, Any]) -> None:
+        """Restore the supervisor's record (``SupervisorRecord.to_dict()``) after loading a checkpoint:
+        a tripped supervisor keeps the nominal controller (adaptation frozen, no L1 input)."""
+        if self.supervisor is None:
+            return
+        self.supervisor = SupervisorRecord(tripped=bool(record.get("tripped")),
+                                           events=[dict(e) for e in record.get("events", [])])
+        if self.supervisor.tripped:
+            self._C[4] = 0.0
+            self._F[L1] = 0
+
     # ------------------------------------------------------------------ checkpoints
     def _get_state(self) -> ControllerState:
         """The state vector as a :class:`ControllerState` (Python floats, exactly)."""

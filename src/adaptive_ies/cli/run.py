@@ -1,0 +1,70 @@
+"""``adaptive-ies run RUN.toml``: the controller on a live plant (OPC UA runtime with dashboard)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``run`` sub-command."""
+    p = subparsers.add_parser("run", help="run the controller on a live plant over OPC UA",
+                              description="Tick the online controller against the plant of RUN.toml: read every "
+                              "measurement in one request, refuse bad, stale or non-finite values, step the "
+                              "controller, log one JSON line per tick (fsync'd), write the checkpoint atomically and "
+                              "the commands. Resumes from the checkpoint after a crash. See docs/runtime.md.")
+    p.add_argument("run_file", metavar="RUN.toml", help="run file (endpoint, nodes, controller, reference, files)")
+    p.add_argument("--duration", type=float, metavar="SECONDS",
+                   help="stop after this many seconds of plant time (from the run's start), exit status 0")
+    p.add_argument("--insecure", action="store_true", help="no security (loopback addresses only)")
+    p.add_argument("--fresh", action="store_true", help="ignore the checkpoint and start afresh")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Load the run file (all checks first), then run until --duration or an interrupt."""
+    import asyncio
+    import logging
+
+    from ..exceptions import ValidationError
+    from .plant import require_plant_extra
+
+    require_plant_extra()
+    from ..runtime.config import load_run_config
+    from ..runtime.journal import read_checkpoint
+    from ..runtime.loop import Runtime
+
+    if args.duration is not None and not args.duration > 0:
+        raise ValidationError(f"--duration must be > 0 seconds, got {args.duration}")
+    cfg = load_run_config(args.run_file, insecure=args.insecure)
+    if cfg.security.secure:
+        cfg.security.password()
+    if cfg.dashboard and cfg.token() is None:
+        print("run: no dashboard token configured (dashboard.token_env / token_file): the page is read-only",
+              file=sys.stderr)
+    doc = None if args.fresh else read_checkpoint(cfg.checkpoint)  # a corrupt checkpoint fails here
+    logging.getLogger("asyncua").setLevel(logging.CRITICAL)
+
+    async def main() -> int:
+        rt = Runtime(cfg)
+        if doc is not None:
+            rt.load_checkpoint(doc)  # refused here (status 2) before anything is written
+            rt = Runtime(cfg)
+        dash = None
+        if cfg.dashboard:
+            from ..runtime.dashboard import Dashboard
+
+            dash = Dashboard(rt, cfg.dashboard, cfg.token())
+            await dash.start()
+            print(f"run: dashboard at http://{cfg.dashboard}/", file=sys.stderr, flush=True)
+        try:
+            code = await rt.run(args.duration, resume=not args.fresh)
+        finally:
+            if dash is not None:
+                await dash.stop()
+        j = rt.jitter()
+        print(f"run: {rt.tick} ticks, lateness p50 {j['late_p50_ms']:.2f} ms p99 {j['late_p99_ms']:.2f} ms, tick "
+              f"p50 {j['tick_p50_ms']:.2f} ms p99 {j['tick_p99_ms']:.2f} ms, {j['missed']} missed", file=sys.stderr)
+        return code
+
+    return asyncio.run(main())

@@ -1,0 +1,464 @@
+"""The runtime's tick loop: read, refuse, step, log, checkpoint, write; modes and watchdog.
+
+Each tick ``k`` at controller time ``t_k = t_0 + k T``:
+
+1. every measurement is read in one request (:meth:`PlantIO.read <adaptive_ies.runtime.adapter.PlantIO.read>`);
+   a value whose status is bad is refused as missing; one older than two periods
+   (``age * speed``, or in lockstep a plant that has not reached tick ``k``) as stale; a
+   non-finite or out-of-range one is refused by the controller itself (its fault handling:
+   adaptation frozen, counted by kind);
+2. the adaptive controller and the nominal one (the LQR alone) are stepped, each told the input the
+   actuators applied;
+3. the command comes from the mode (``auto``: the adaptive law; ``nominal``: the nominal law;
+   ``manual``: the operator's inputs, adaptation frozen) or from the watchdog (a bad tick holds the
+   last command for up to ``hold_periods`` periods, then the safe action: the nominal law on the last
+   good state, or fixed safe inputs). A change of source is bumpless: the gap between the last
+   command and the new source's is an offset that shrinks by ``input_rate * T`` a period;
+4. the record is appended to the log (fsync'd) and the checkpoint written atomically, *then* the
+   command (and in lockstep the tick counter ``k + 1``) is written in one request. A crash at any
+   point therefore resumes at the checkpoint's next tick: in lockstep a plant still at tick ``k``
+   gets the checkpointed command again (the write that did not happen), and the run goes on as if
+   uninterrupted.
+
+A lost connection is re-opened in the background with exponential back-off (``reconnect_min`` to
+``reconnect_max`` seconds); meanwhile every tick is bad (the watchdog's safe action is what is
+written once the plant is back).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from ..exceptions import ScenarioError, ValidationError
+from ..online.controller import FaultSettings, OnlineController
+from .adapter import OpcUaIO, PlantIO, PlantIOError, Reading
+from .config import RunConfig
+from .journal import TickLog, clean_json, read_checkpoint, write_durable_json
+
+__all__ = ["Runtime", "MODES", "fault_settings", "run_runtime"]
+
+#: Operating modes.
+MODES = ("auto", "nominal", "manual")
+CHECKPOINT_FORMAT = "adaptive-ies/runtime-checkpoint"
+CHECKPOINT_VERSION = 1
+
+
+def _hex(a: Any) -> list[str]:
+    return [float.hex(float(v)) for v in np.ravel(a)]
+
+
+def _unhex(a: Any) -> np.ndarray:
+    return np.array([float.fromhex(v) for v in a])
+
+
+def fault_settings(config: RunConfig) -> FaultSettings:
+    """The controllers' fault settings: the run file's state limits, stale beyond two periods, hold."""
+    rate = config.input_rate
+    return FaultSettings(lower=config.state_lower.tolist(), upper=config.state_upper.tolist(),
+                         max_age=2.0 * config.period, fallback="hold",
+                         rate_limit=rate.tolist() if np.all(np.isfinite(rate)) else None)
+
+
+class Runtime:
+    """The runtime of a run file against a plant.
+
+    Parameters
+    ----------
+    config : RunConfig
+        The run file.
+    io : PlantIO, optional
+        The transport (OPC UA from the run file if omitted).
+    """
+
+    def __init__(self, config: RunConfig, io: PlantIO | None = None):
+        self.config = config
+        self.io = io if io is not None else OpcUaIO(config)
+        sc = config.scenario
+        ctl = sc.controller
+        nominal = sc.baseline if sc.baseline is not None else (ctl if not ctl.adaptive else None)
+        if nominal is None:
+            raise ScenarioError("controller: the runtime needs a nominal controller (an LQR tracker: reference kind "
+                                "'lqr') for the nominal mode and the safe action")
+        self.n, self.m, self.k = sc.nominal.n_states, sc.nominal.n_inputs, sc.nominal.n_exogenous
+        self.state_names, self.input_names = sc.nominal.state_names, sc.nominal.input_names
+        faults = fault_settings(config)
+        self.ctl = OnlineController(ctl, faults)
+        nominal_faults = FaultSettings(lower=faults.lower, upper=faults.upper, max_age=faults.max_age,
+                                       fallback="nominal")
+        self.nominal = OnlineController(nominal, nominal_faults)
+        self.T = config.period
+        self.t0 = float(config.reference.t[0]) if config.reference is not None else 0.0
+        self.tick = 0
+        self.mode = config.mode
+        self.source: str | None = None
+        self.offset = np.zeros(self.m)
+        self.last_cmd: np.ndarray | None = None
+        self.manual_u: np.ndarray | None = None
+        self.set_points = None if config.set_points is None else (config.set_points[0].copy(),
+                                                                    config.set_points[1].copy())
+        self.bad_ticks = 0
+        self.last_w = np.zeros(self.k)
+        self.missed = 0
+        self.events: deque[dict[str, Any]] = deque(maxlen=200)
+        self.history: deque[dict[str, Any]] = deque(maxlen=max(10, int(config.history / config.period) + 1))
+        self.timing: deque[float] = deque(maxlen=10000)
+        self.durations: deque[float] = deque(maxlen=10000)
+        self.last_read_wall = -math.inf
+        self.resumed = False
+        self._pending: list[tuple[str, Any]] = []
+        self._reconnect_task: asyncio.Task[None] | None = None
+        self._backoff = config.reconnect_min
+        self._stop = False
+        self.log: TickLog | None = None
+
+    # ------------------------------------------------------------------ references and modes
+    def reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """``x_ref``, ``u_ref`` at controller time ``t`` [s] (the CSV linear in between; held past its end)."""
+        if self.set_points is not None:
+            return self.set_points[0].copy(), self.set_points[1].copy()
+        ref = self.config.reference
+        tt = ref.t
+        j = int(np.searchsorted(tt, t))
+        if j < tt.size and tt[j] == t:
+            return ref.x_ref[j].copy(), ref.u_ref[j].copy()
+        xr = np.array([np.interp(t, tt, ref.x_ref[:, i]) for i in range(self.n)])
+        ur = np.array([np.interp(t, tt, ref.u_ref[:, i]) for i in range(self.m)])
+        return xr, ur
+
+    def request_mode(self, mode: str, manual_u: Any = None, who: str = "api") -> None:
+        """Ask for ``mode`` from the next tick on (``manual_u``: the operator's inputs in manual)."""
+        if mode not in MODES:
+            raise ValidationError(f"mode: expected one of {', '.join(MODES)}, got {mode!r}")
+        u = None
+        if manual_u is not None:
+            u = np.asarray(manual_u, dtype=float).reshape(-1)
+            if u.size != self.m or not np.all(np.isfinite(u)):
+                raise ValidationError(f"manual inputs: expected {self.m} finite numbers")
+            u = np.clip(u, self.config.input_lower, self.config.input_upper)
+        self._pending.append(("mode", (mode, u, who)))
+
+    def request_set_points(self, x_ref: Any, u_ref: Any, who: str = "api") -> None:
+        """New set points from the next tick on (a run with set points only)."""
+        if self.set_points is None:
+            raise ValidationError("set points: this run follows a reference CSV, not set points")
+        xr, ur = np.asarray(x_ref, float).reshape(-1), np.asarray(u_ref, float).reshape(-1)
+        if xr.size != self.n or ur.size != self.m or not (np.all(np.isfinite(xr)) and np.all(np.isfinite(ur))):
+            raise ValidationError(f"set points: expected {self.n} x_ref and {self.m} u_ref finite numbers")
+        self._pending.append(("set_points", (xr, ur, who)))
+
+    def event(self, kind: str, **info: Any) -> None:
+        """Log an event (and keep it for the dashboard)."""
+        rec = {"tick": self.tick, "t": self.t0 + self.tick * self.T, "event": kind, "wall": time.time(), **info}
+        self.events.append(clean_json(rec))
+        if self.log is not None:
+            self.log.append(rec)
+
+    def _apply_pending(self) -> None:
+        for what, value in self._pending:
+            if what == "mode":
+                mode, u, who = value
+                if u is not None:
+                    self.manual_u = u
+                if mode == "manual" and self.manual_u is None:
+                    self.manual_u = self.last_cmd.copy() if self.last_cmd is not None else \
+                        np.clip(self.reference(self.t0 + self.tick * self.T)[1], self.config.input_lower,
+                                self.config.input_upper)
+                if mode != self.mode or u is not None:
+                    self.event("mode", old=self.mode, new=mode, by=who,
+                               **({"manual_u": self.manual_u.tolist()} if mode == "manual" else {}))
+                self.mode = mode
+            else:
+                xr, ur, who = value
+                self.set_points = (xr, ur)
+                self.event("set_points", x_ref=xr.tolist(), u_ref=ur.tolist(), by=who)
+        self._pending.clear()
+
+    # ------------------------------------------------------------------ checkpoint
+    def checkpoint_dict(self) -> dict[str, Any]:
+        """Everything a resumed run needs: the controllers, the mode, the bumpless offset, the watchdog."""
+        ctl_sup = None if self.ctl.supervisor is None else self.ctl.supervisor.to_dict()
+        return {
+            "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "next_tick": self.tick + 1,
+            "t0": float.hex(self.t0), "period": float.hex(self.T), "mode": self.mode, "source": self.source,
+            "offset": _hex(self.offset), "last_cmd": None if self.last_cmd is None else _hex(self.last_cmd),
+            "manual_u": None if self.manual_u is None else _hex(self.manual_u),
+            "set_points": None if self.set_points is None else [_hex(self.set_points[0]), _hex(self.set_points[1])],
+            "bad_ticks": self.bad_ticks, "last_w": _hex(self.last_w), "missed": self.missed,
+            "controller": self.ctl.state_dict(), "nominal": self.nominal.state_dict(), "supervisor": ctl_sup,
+            "frozen": bool(self.ctl.frozen),
+        }
+
+    def load_checkpoint(self, doc: dict[str, Any]) -> None:
+        """Resume from :meth:`checkpoint_dict` (refuses another period or another controller design)."""
+        from ..exceptions import CheckpointError
+
+        if doc.get("version") != CHECKPOINT_VERSION:
+            raise CheckpointError(f"runtime checkpoint version {doc.get('version')!r} is not {CHECKPOINT_VERSION}")
+        try:
+            if float.fromhex(doc["period"]) != self.T:
+                raise CheckpointError("the checkpoint was written with another period; move it away to start afresh")
+            self.ctl.load_state_dict(doc["controller"])
+            self.nominal.load_state_dict(doc["nominal"])
+            if doc.get("supervisor") is not None:
+                self.ctl.restore_supervisor(doc["supervisor"])
+            self.t0 = float.fromhex(doc["t0"])
+            self.tick = int(doc["next_tick"])
+            self.mode = doc["mode"]
+            self.source = doc["source"]
+            self.offset = _unhex(doc["offset"])
+            self.last_cmd = None if doc["last_cmd"] is None else _unhex(doc["last_cmd"])
+            self.manual_u = None if doc["manual_u"] is None else _unhex(doc["manual_u"])
+            if doc["set_points"] is not None:
+                self.set_points = (_unhex(doc["set_points"][0]), _unhex(doc["set_points"][1]))
+            self.bad_ticks = int(doc["bad_ticks"])
+            self.last_w = _unhex(doc["last_w"])
+            self.missed = int(doc["missed"])
+            self.ctl.freeze(bool(doc["frozen"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CheckpointError(f"runtime checkpoint: missing or malformed entry ({exc}); move it away to start "
+                                  "afresh") from None
+        self.resumed = True
+
+    # ------------------------------------------------------------------ one tick
+    def _measurement(self, reading: Reading | None, t: float) -> tuple[Any, float | None, dict[str, str]]:
+        """The controller's ``x`` (None: missing) and ``t_meas``, and the refused states with the reason."""
+        refused: dict[str, str] = {}
+        if reading is None:
+            return None, None, {name: "no connection" for name in self.state_names}
+        bad = [self.state_names[i] for i in range(self.n) if not reading.good[i]]
+        if bad:
+            return None, None, {name: "bad status" for name in bad}
+        if self.config.lockstep:
+            lag = (self.tick - reading.tick_ack) * self.T
+            age = lag if lag != 0 else 0.0
+        else:
+            age = float(np.max(reading.age)) * self.config.speed
+        x = reading.x
+        for i, name in enumerate(self.state_names):
+            v = x[i]
+            if not math.isfinite(v):
+                refused[name] = "not finite"
+            elif not self.config.state_lower[i] <= v <= self.config.state_upper[i]:
+                refused[name] = "out of range"
+        if age > 2.0 * self.T:
+            refused.update({name: "stale" for name in self.state_names})
+            return x, t - age, refused
+        return x, None, refused
+
+    def _next_command(self, u_auto: np.ndarray, u_nom: np.ndarray, bad: bool) -> tuple[np.ndarray, str]:
+        """The command and its source (``auto``, ``nominal``, ``manual``, ``hold``, ``safe``)."""
+        cfg = self.config
+        self.bad_ticks = self.bad_ticks + 1 if bad else 0
+        if self.mode == "manual":
+            return self.manual_u.copy(), "manual"
+        if bad and self.bad_ticks <= cfg.hold_periods and self.last_cmd is not None:
+            return self.last_cmd.copy(), "hold"
+        if bad:
+            src, value = "safe", (cfg.safe_inputs.copy() if cfg.safe_action == "fixed" else u_nom)
+        elif self.mode == "nominal":
+            src, value = "nominal", u_nom
+        else:
+            src, value = "auto", u_auto
+        if self.last_cmd is not None and self.source is not None and src != self.source:
+            self.offset = self.last_cmd - value  # bumpless: the gap closes at the rate limit
+        step = cfg.input_rate * self.T
+        if np.any(self.offset != 0.0):
+            self.offset = np.sign(self.offset) * np.maximum(np.abs(self.offset) - np.where(np.isfinite(step), step,
+                                                                                           np.inf), 0.0)
+        return value + self.offset, src
+
+    async def run_tick(self) -> dict[str, Any]:
+        """One tick: read, step, command, log, checkpoint, write. Returns the log record."""
+        cfg = self.config
+        wall0 = time.perf_counter()
+        self._apply_pending()
+        t = self.t0 + self.tick * self.T
+        reading: Reading | None = None
+        io_error = None
+        if getattr(self.io, "connected", True):
+            try:
+                if cfg.lockstep and self.last_cmd is not None:
+                    reading = await self.io.read()
+                    if reading.tick_ack == self.tick - 1:  # the write of the last tick did not reach the plant
+                        await self.io.write(self.last_cmd, self.tick)
+                        self.event("resent", command=self.last_cmd.tolist())
+                        reading = await self.io.read()
+                else:
+                    reading = await self.io.read()
+                self.last_read_wall = time.monotonic()
+            except PlantIOError as exc:
+                io_error = str(exc)
+                reading = None
+                self.event("connection_lost", error=io_error)
+                self._start_reconnect()
+        else:
+            io_error = "not connected"
+            self._start_reconnect()
+        x, t_meas, refused = self._measurement(reading, t)
+        xr, ur = self.reference(t)
+        w = None
+        if self.k:
+            if reading is not None and np.all(np.isfinite(reading.w)):
+                self.last_w = reading.w.copy()
+            else:
+                x, refused = None, {**refused, "w": "exogenous input not finite or bad"}
+            w = self.last_w
+        ua = None
+        if self.ctl.t is not None and reading is not None and np.all(np.isfinite(reading.u_applied)):
+            ua = reading.u_applied
+        self.ctl.freeze(self.mode == "manual")
+        u_auto = self.ctl.step(t, x, xr, ur, t_meas=t_meas, w=w, u_applied=ua)
+        u_nom = self.nominal.step(t, x, xr, ur, t_meas=t_meas, w=w, u_applied=ua)
+        bad = x is None or bool(refused) or self.ctl.mode == "fault"
+        cmd, src = self._next_command(u_auto, u_nom, bad)
+        if src != self.source and self.source is not None and src in ("hold", "safe"):
+            self.event("watchdog", action=src, bad_ticks=self.bad_ticks, refused=refused)
+        elif src != self.source and self.source in ("hold", "safe"):
+            self.event("watchdog", action="recovered", source=src)
+        self.source = src
+        self.last_cmd = cmd
+        sup = self.ctl.supervisor
+        rec = {
+            "tick": self.tick, "t": t, "wall": time.time(), "mode": self.mode, "source": src,
+            "x": None if x is None else np.asarray(x, float), "x_ref": xr, "x_r": self.ctl.x_r, "u_cmd": cmd,
+            "u_auto": u_auto, "u_nominal": u_nom,
+            "u_applied": None if reading is None else reading.u_applied,
+            "w": None if not self.k else w, "plant_time": None if reading is None else reading.plant_time,
+            "refused": refused, "controller_mode": self.ctl.mode, "faults": self.ctl.faults,
+            "supervisor": {"tripped": bool(sup.tripped) if sup is not None else False},
+            "watchdog": {"bad_ticks": self.bad_ticks, "connected": reading is not None,
+                         "action": src if src in ("hold", "safe") else "ok"},
+        }
+        rec["timing"] = {"late_ms": self._late_ms, "missed": self.missed,
+                         "compute_ms": (time.perf_counter() - wall0) * 1e3}
+        if self.log is not None:
+            self.log.append(rec)
+        write_durable_json(cfg.checkpoint, self.checkpoint_dict())
+        if reading is not None:
+            try:
+                await self.io.write(cmd, self.tick + 1 if cfg.lockstep else None)
+            except PlantIOError as exc:
+                self.event("write_failed", error=str(exc))
+                self._start_reconnect()
+        self.durations.append((time.perf_counter() - wall0) * 1e3)
+        self.history.append(clean_json(rec))
+        self.tick += 1
+        return rec
+
+    _late_ms = 0.0
+
+    # ------------------------------------------------------------------ connection
+    def _start_reconnect(self) -> None:
+        if self._reconnect_task is None or self._reconnect_task.done():
+            self._reconnect_task = asyncio.ensure_future(self._reconnect())
+
+    async def _reconnect(self) -> None:
+        await self.io.close()
+        while not self._stop:
+            try:
+                await self.io.connect()
+                self.event("connected", endpoint=self.config.endpoint)
+                self._backoff = self.config.reconnect_min
+                return
+            except PlantIOError as exc:
+                self.event("reconnect_failed", error=str(exc), retry_in=self._backoff)
+                await asyncio.sleep(self._backoff)
+                self._backoff = min(self._backoff * 2.0, self.config.reconnect_max)
+
+    # ------------------------------------------------------------------ the loop
+    async def run(self, duration: float | None = None, *, resume: bool = True, on_tick: Any = None) -> int:
+        """Tick until plant time ``t_0 + duration`` (forever if None) or :meth:`stop`; returns 0.
+
+        Resumes from the checkpoint when one exists (``resume``); otherwise starts afresh.
+        """
+        cfg = self.config
+        doc = read_checkpoint(cfg.checkpoint) if resume else None
+        if doc is not None:
+            self.load_checkpoint(doc)
+        self.log = TickLog(cfg.log, self.tick if doc is not None else None)
+        self.event("start", resumed=doc is not None, next_tick=self.tick, mode=self.mode, endpoint=cfg.endpoint,
+                   dropped_records=self.log.dropped)
+        try:
+            try:
+                await self.io.connect()
+                self.event("connected", endpoint=cfg.endpoint)
+            except PlantIOError as exc:
+                self.event("connection_lost", error=str(exc))
+                self._start_reconnect()
+            step_wall = self.T / cfg.speed
+            origin = time.monotonic() - 0.0
+            origin_tick = self.tick
+            t_end = None if duration is None else self.t0 + duration
+            while not self._stop:
+                t = self.t0 + self.tick * self.T
+                if t_end is not None and t > t_end + 1e-9 * self.T:
+                    break
+                due = origin + (self.tick - origin_tick) * step_wall
+                now = time.monotonic()
+                if now < due:
+                    await asyncio.sleep(due - now)
+                    now = time.monotonic()
+                late = now - due
+                if late > step_wall and not cfg.lockstep:  # missed deadlines: skip to the current period
+                    skip = int(late // step_wall)
+                    self.missed += skip
+                    self.tick += skip
+                    self.event("missed_deadline", skipped=skip)
+                    late -= skip * step_wall
+                    if t_end is not None and self.t0 + self.tick * self.T > t_end + 1e-9 * self.T:
+                        break
+                self._late_ms = late * 1e3
+                self.timing.append(late * 1e3)
+                rec = await self.run_tick()
+                if on_tick is not None:
+                    on_tick(self, rec)
+                await asyncio.sleep(0)
+            self.event("stop", ticks=self.tick, **self.jitter())
+        finally:
+            self._stop = True
+            if self._reconnect_task is not None:
+                self._reconnect_task.cancel()
+            await self.io.close()
+            self.log.close()
+        return 0
+
+    def stop(self) -> None:
+        """End the loop after the current tick."""
+        self._stop = True
+
+    def jitter(self) -> dict[str, float]:
+        """Tick start lateness p50 and p99 [ms], the tick's own duration p50 and p99 [ms], missed deadlines."""
+        late = np.array(self.timing) if self.timing else np.zeros(1)
+        dur = np.array(self.durations) if self.durations else np.zeros(1)
+        return {"late_p50_ms": float(np.percentile(late, 50)), "late_p99_ms": float(np.percentile(late, 99)),
+                "tick_p50_ms": float(np.percentile(dur, 50)), "tick_p99_ms": float(np.percentile(dur, 99)),
+                "missed": int(self.missed)}
+
+    def health(self) -> str:
+        """``"live"`` when the last good read is under two periods old (wall, at the run's speed), else ``"stale"``."""
+        age = (time.monotonic() - self.last_read_wall) * self.config.speed
+        last = self.history[-1] if self.history else None
+        ok = last is not None and last["watchdog"]["connected"] and not last["refused"]
+        return "live" if ok and age <= 2.0 * self.T + 1.0 * self.config.speed else "stale"
+
+
+async def run_runtime(config: RunConfig, duration: float | None = None) -> int:
+    """Run a :class:`Runtime` with its dashboard (when the run file names an address)."""
+    rt = Runtime(config)
+    dash = None
+    if config.dashboard:
+        from .dashboard import Dashboard
+
+        dash = Dashboard(rt, config.dashboard, config.token())
+        await dash.start()
+    try:
+        return await rt.run(duration)
+    finally:
+        if dash is not None:
+            await dash.stop()
