@@ -115,3 +115,50 @@ address = "{dashboard}"
 def tick_records(records: list[dict]) -> list[dict]:
     """The tick records of a log (not the events)."""
     return [r for r in records if "event" not in r]
+
+
+class ServerThread:
+    """A :class:`~adaptive_ies.runtime.plant.PlantServer` in a thread with its own event loop."""
+
+    def __init__(self, plant_file: Path, *, lockstep: bool = True, insecure: bool = True):
+        import asyncio
+        import threading
+
+        from adaptive_ies.runtime.config import load_plant_config
+        from adaptive_ies.runtime.plant import PlantServer
+
+        self.server = PlantServer(load_plant_config(plant_file, insecure=insecure), lockstep=lockstep)
+        self._loop = asyncio.new_event_loop()
+        self._stop = None
+        started = threading.Event()
+        self.error: BaseException | None = None
+
+        async def main() -> None:
+            self._stop = asyncio.Event()
+            try:
+                await self.server.start()
+            except BaseException as exc:  # reported to the test below
+                self.error = exc
+                started.set()
+                return
+            started.set()
+            await self._stop.wait()
+            await self.server.stop()
+
+        self._thread = threading.Thread(target=self._loop.run_until_complete, args=(main(),), daemon=True)
+        self._thread.start()
+        if not started.wait(60):
+            raise TimeoutError("the plant server did not start within 60 s")
+        if self.error is not None:
+            raise self.error
+
+    def stop(self) -> None:
+        """Stop the server and its thread."""
+        self._loop.call_soon_threadsafe(self._stop.set)
+        self._thread.join(30)
+
+    def __enter__(self) -> "ServerThread":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

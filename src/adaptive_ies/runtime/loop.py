@@ -417,7 +417,9 @@ class Runtime:
                 self.timing.append(late * 1e3)
                 rec = await self.run_tick()
                 if on_tick is not None:
-                    on_tick(self, rec)
+                    done = on_tick(self, rec)
+                    if asyncio.iscoroutine(done):
+                        await done
                 await asyncio.sleep(0)
             self.event("stop", ticks=self.tick, **self.jitter())
         finally:
