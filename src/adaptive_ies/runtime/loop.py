@@ -285,9 +285,11 @@ class Runtime:
             try:
                 if cfg.lockstep and self.last_cmd is not None:
                     reading = await self.io.read()
-                    if reading.tick_ack == self.tick - 1:  # the write of the last tick did not reach the plant
-                        await self.io.write(self.last_cmd, self.tick)
-                        self.event("resent", command=self.last_cmd.tolist())
+                    behind = self.tick - reading.tick_ack
+                    if 0 < behind <= self.tick:  # writes that did not reach the plant (a crash, an outage):
+                        for j in range(reading.tick_ack + 1, self.tick + 1):  # it runs on under the last command
+                            await self.io.write(self.last_cmd, j)
+                        self.event("resent", command=self.last_cmd.tolist(), periods=behind)
                         reading = await self.io.read()
                 else:
                     reading = await self.io.read()
@@ -327,7 +329,7 @@ class Runtime:
         rec = {
             "tick": self.tick, "t": t, "wall": time.time(), "mode": self.mode, "source": src,
             "x": None if x is None else np.asarray(x, float), "x_ref": xr, "x_r": self.ctl.x_r, "u_cmd": cmd,
-            "u_auto": u_auto, "u_nominal": u_nom,
+            "u_auto": u_auto, "u_nominal": u_nom, "theta": self.ctl.theta.reshape(-1), "frozen": self.ctl.frozen,
             "u_applied": None if reading is None else reading.u_applied,
             "w": None if not self.k else w, "plant_time": None if reading is None else reading.plant_time,
             "refused": refused, "controller_mode": self.ctl.mode, "faults": self.ctl.faults,
