@@ -135,41 +135,66 @@ class PlantSimulator:
         self.measured = self._measure()
 
 
-class _Users:
-    """asyncua user manager: one user name and password, compared in constant time."""
+def _der_set(paths: tuple[Path, ...]) -> set[bytes]:
+    """The DER bytes of the certificates in ``paths`` (DER or PEM files)."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives.serialization import Encoding
 
-    def __init__(self, user: str, password: str):
-        self._user, self._password = user.encode(), password.encode()
+    out = set()
+    for p in paths:
+        try:
+            data = p.read_bytes()
+        except OSError as exc:
+            raise ScenarioError(f"security.peer_certificates: cannot read {p} ({exc})") from None
+        try:
+            cert = x509.load_pem_x509_certificate(data) if data.lstrip().startswith(b"-----") else \
+                x509.load_der_x509_certificate(data)
+        except ValueError as exc:
+            raise ScenarioError(f"security.peer_certificates: {p} is not a certificate ({exc})") from None
+        out.add(cert.public_bytes(Encoding.DER))
+    return out
+
+
+class _Users:
+    """asyncua user manager: one user name and password (compared in constant time), accepted only over
+    a secure channel opened with a trusted client certificate.
+
+    asyncua opens a no-security channel for endpoint discovery even when no such endpoint is offered,
+    and would let a session be activated over it with a plain-text password; the channel's peer
+    certificate (None on such a channel) is checked here, so that session is refused.
+    """
+
+    def __init__(self, user: str, password: str, trusted: set[bytes]):
+        self._user, self._password, self._trusted = user.encode(), password.encode(), trusted
 
     def get_user(self, iserver: Any, username: str | None = None, password: Any = None, certificate: Any = None) -> Any:
         from asyncua.crypto.permission_rules import User, UserRole
 
-        if username is None or password is None:
+        if username is None or password is None or certificate is None:
+            return None
+        if _der(certificate) not in self._trusted:
             return None
         pw = password if isinstance(password, bytes) else str(password).encode()
         ok = hmac.compare_digest(username.encode(), self._user) & hmac.compare_digest(pw, self._password)
         return User(role=UserRole.User, name=username) if ok else None
 
 
-def _trust_validator(paths: tuple[Path, ...]) -> Any:
-    """A certificate validator that accepts exactly the certificates in ``paths`` (by DER bytes)."""
-    from asyncua import ua
-    from asyncua.common.utils import ServiceError
-    from cryptography import x509
+def _der(certificate: Any) -> bytes:
+    """A certificate (DER bytes or a cryptography certificate) as DER bytes."""
+    if isinstance(certificate, (bytes, bytearray)):
+        return bytes(certificate)
     from cryptography.hazmat.primitives.serialization import Encoding
 
-    trusted = set()
-    for p in paths:
-        try:
-            data = p.read_bytes()
-        except OSError as exc:
-            raise ScenarioError(f"security.peer_certificates: cannot read {p} ({exc})") from None
-        cert = x509.load_pem_x509_certificate(data) if data.lstrip().startswith(b"-----") else \
-            x509.load_der_x509_certificate(data)
-        trusted.add(cert.public_bytes(Encoding.DER))
+    return certificate.public_bytes(Encoding.DER)
+
+
+def _trust_validator(trusted: set[bytes]) -> Any:
+    """A certificate validator that accepts exactly the ``trusted`` certificates (by DER bytes)."""
+    from asyncua import ua
+    from asyncua.common.utils import ServiceError
 
     async def validate(cert: Any, app_description: Any) -> None:
-        if cert.public_bytes(Encoding.DER) not in trusted:
+        if _der(cert) not in trusted:
             raise ServiceError(ua.StatusCodes.BadCertificateUntrusted)
 
     return validate
@@ -205,7 +230,8 @@ class PlantServer:
         from asyncua.common.callback import CallbackType
 
         cfg, sec = self.config, self.config.security
-        users = _Users(sec.user, sec.password()) if sec.secure else None
+        trusted = _der_set(sec.peer_certificates) if sec.secure else set()
+        users = _Users(sec.user, sec.password(), trusted) if sec.secure else None
         server = Server(user_manager=users)
         await server.init()
         server.set_endpoint(cfg.endpoint)
@@ -216,7 +242,7 @@ class PlantServer:
             await server.load_private_key(str(sec.private_key))
             server.set_security_policy([ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt])
             server.set_identity_tokens([ua.UserNameIdentityToken])
-            server.set_certificate_validator(_trust_validator(sec.peer_certificates))
+            server.set_certificate_validator(_trust_validator(trusted))
         else:
             server.set_security_policy([ua.SecurityPolicyType.NoSecurity])
             server.set_identity_tokens([ua.AnonymousIdentityToken])
