@@ -142,7 +142,10 @@ class ServerThread:
                 started.set()
                 return
             started.set()
+            ticking = None if lockstep else asyncio.ensure_future(self.server.run())  # free running: its timer
             await self._stop.wait()
+            if ticking is not None:
+                ticking.cancel()
             await self.server.stop()
 
         self._thread = threading.Thread(target=self._loop.run_until_complete, args=(main(),), daemon=True)
