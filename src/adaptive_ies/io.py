@@ -1,9 +1,16 @@
-"""Atomic file output: a failed run leaves no half-written file behind."""
+"""Atomic file output: a failed run leaves no half-written file behind.
+
+Temporaries sit beside the output (``.<name>.XXXXXXXX``) and hold an advisory lock (``flock``) for
+as long as the process writing them lives. A run killed mid-write (``kill -9``) leaves its temporary
+behind with the lock released; the next run writing the same output removes such stale temporaries
+of its own output name, and never one whose lock is held (a run still going).
+"""
 
 from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Callable
@@ -12,7 +19,67 @@ from typing import Any
 
 from .exceptions import ValidationError
 
-__all__ = ["atomic_write", "atomic_folder", "write_json", "write_text", "read_json"]
+__all__ = ["atomic_write", "atomic_folder", "write_json", "write_text", "read_json", "remove_stale_temporaries"]
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: no locks, and no clean-up of stale temporaries
+    fcntl = None  # type: ignore[assignment]
+
+
+def _lock(path: str) -> int | None:
+    """Open ``path`` and hold an exclusive lock on it; the descriptor (None without ``fcntl``)."""
+    if fcntl is None:
+        return None
+    fd = os.open(path, os.O_RDONLY)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    return fd
+
+
+def _unlock(fd: int | None) -> None:
+    if fd is not None:
+        os.close(fd)
+
+
+def remove_stale_temporaries(path: str | os.PathLike[str], *, folder: bool = False) -> list[Path]:
+    """Remove the temporaries of ``path`` (``.<name>.XXXXXXXX[suffix]`` beside it; no suffix for a
+    ``folder``) that no live process holds.
+
+    Returns
+    -------
+    list of Path
+        What was removed.
+    """
+    if fcntl is None:
+        return []
+    path = Path(path)
+    pattern = re.compile(re.escape(f".{path.name}.") + r"[A-Za-z0-9_]{8}" + re.escape("" if folder else path.suffix) + "$")
+    removed = []
+    try:
+        siblings = list(path.parent.iterdir())
+    except OSError:
+        return []
+    for cand in siblings:
+        if not pattern.match(cand.name) or cand.is_symlink():
+            continue
+        try:
+            fd = os.open(cand, os.O_RDONLY)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:  # held: a run still writing it
+            os.close(fd)
+            continue
+        try:
+            if cand.is_dir():
+                shutil.rmtree(cand, ignore_errors=True)
+            else:
+                cand.unlink(missing_ok=True)
+            removed.append(cand)
+        finally:
+            os.close(fd)
+    return removed
 
 
 def atomic_write(path: str | os.PathLike[str], writer: Callable[[str], None]) -> Path:
@@ -27,8 +94,10 @@ def atomic_write(path: str | os.PathLike[str], writer: Callable[[str], None]) ->
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
     os.close(fd)
+    lock = _lock(tmp)
     try:
         writer(tmp)
         # mkstemp makes the file private (0600); give it the permissions a plain open() would
@@ -40,6 +109,8 @@ def atomic_write(path: str | os.PathLike[str], writer: Callable[[str], None]) ->
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+    finally:
+        _unlock(lock)
     return path
 
 
@@ -55,7 +126,9 @@ def atomic_folder(out_dir: str | os.PathLike[str], fill: Callable[[Path], Any]) 
     """
     out = Path(out_dir)
     out.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(out, folder=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    lock = _lock(str(tmp))
     try:
         fill(tmp)
         out.mkdir(parents=True, exist_ok=True)
@@ -66,6 +139,7 @@ def atomic_folder(out_dir: str | os.PathLike[str], fill: Callable[[Path], Any]) 
         return written
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+        _unlock(lock)
 
 
 def write_text(path: str | os.PathLike[str], text: str) -> Path:

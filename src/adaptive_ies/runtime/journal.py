@@ -3,8 +3,10 @@
 The log holds one JSON object a line, written, flushed and fsync'd before the tick goes on. When a
 run resumes from its checkpoint, a torn last line (a crash mid-write) is cut off and every record
 of a tick at or after the checkpoint's next tick is dropped (that tick runs again), so the log has
-no torn and no duplicated record. The checkpoint is written to a temporary file, fsync'd, renamed
-over the old one and the folder fsync'd: a crash leaves either the old or the new checkpoint.
+no torn and no duplicated record. The checkpoint is written to a temporary file, fsync'd and renamed
+over the old one: a crash leaves either the old or the new checkpoint. (The folder is not fsync'd: if
+a power loss undoes the rename, the run resumes from the older checkpoint and the log's later records
+are dropped as above, so the pair stays consistent.)
 """
 
 from __future__ import annotations
@@ -12,11 +14,11 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from ..exceptions import CheckpointError
+from ..io import atomic_write
 
 __all__ = ["TickLog", "write_durable_json", "read_checkpoint", "read_log", "clean_json"]
 
@@ -34,37 +36,18 @@ def clean_json(obj: Any) -> Any:
     return obj
 
 
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
 def write_durable_json(path: str | os.PathLike[str], obj: Any) -> Path:
-    """Write ``obj`` as JSON to ``path``: temporary file, fsync, rename, fsync of the folder."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Write ``obj`` as JSON to ``path``: a temporary file beside it, fsync, rename
+    (:func:`~adaptive_ies.io.atomic_write`, which also removes a killed run's stale temporaries)."""
     data = (json.dumps(obj, allow_nan=False, separators=(",", ":")) + "\n").encode()
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
+
+    def writer(tmp: str) -> None:
+        with open(tmp, "wb") as fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(path.parent)
-    return path
+
+    return atomic_write(path, writer)
 
 
 def read_checkpoint(path: Path) -> dict[str, Any] | None:

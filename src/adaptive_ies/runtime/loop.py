@@ -338,7 +338,8 @@ class Runtime:
                          "action": src if src in ("hold", "safe") else "ok"},
         }
         rec["timing"] = {"late_ms": self._late_ms, "missed": self.missed,
-                         "compute_ms": (time.perf_counter() - wall0) * 1e3}
+                         "compute_ms": (time.perf_counter() - wall0) * 1e3,
+                         "last_tick_ms": self.durations[-1] if self.durations else None}
         if self.log is not None:
             self.log.append(rec)
         write_durable_json(cfg.checkpoint, self.checkpoint_dict())

@@ -20,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import datetime
 import hmac
+import math
 import json
 import logging
 import time
@@ -40,6 +41,9 @@ __all__ = ["PlantSimulator", "PlantServer", "serve_plant", "SERVER_URI"]
 SERVER_URI = "urn:adaptive-ies:plant-server"
 
 _log = logging.getLogger(__name__)
+
+#: Free running, the state file is written at most this often [wall s] (each advance in lockstep).
+STATE_EVERY = 0.25
 
 
 class PlantSimulator:
@@ -223,6 +227,7 @@ class PlantServer:
         self._tick_id: Any = None
         self._lock = asyncio.Lock()
         self.writes = 0
+        self._saved = -math.inf
 
     async def start(self) -> None:
         """Create the namespace and start listening."""
@@ -307,8 +312,10 @@ class PlantServer:
             cmd = np.array([self._server.read_attribute_value(nid).Value.Value for nid in self._cmd_ids], dtype=float)
             self.sim.advance(cmd)
             await self._publish()
-            if self.config.state_file is not None:
+            now = time.monotonic()
+            if self.config.state_file is not None and (self.lockstep or now - self._saved >= STATE_EVERY):
                 write_json(self.config.state_file, self.sim.state_dict())
+                self._saved = now
 
     async def _on_write(self, event: Any, dispatcher: Any) -> None:
         """PostWrite: ``Tick = TickAck + 1`` advances one period before the write returns."""
