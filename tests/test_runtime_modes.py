@@ -159,3 +159,23 @@ def test_a_lost_server_is_reconnected_with_back_off_and_the_run_resumes(tmp_path
     assert all(recs[k]["plant_time"] == k for k in range(80, 151))
     # the plant, restarted from its state file, went on where it stopped: one advance per tick written
     assert rt.tick == 151
+
+
+def test_the_supervisor_hands_over_to_the_nominal_gains_and_a_resumed_run_keeps_it_so(tmp_path):
+    plant_file, run_file = write_files(tmp_path, port=free_port(), n_samples=101,
+                                       extra_run="[supervisor]\nmax_error = [0.05, 5.0]\n")
+    rt = asyncio.run(_run(plant_file, run_file, 60.0))
+    records = read_log(tmp_path / "out" / "run.jsonl")
+    trips = [r for r in records if r.get("event") == "supervisor"]
+    assert len(trips) == 1 and "tracking error" in trips[0]["reason"]
+    recs = {r["tick"]: r for r in tick_records(records)}
+    k = trips[0]["tick"]
+    assert not recs[k - 1]["supervisor"]["tripped"] and recs[k]["supervisor"]["tripped"]
+    # from the trip on: the nominal gains, adaptation frozen
+    nominal = rt.ctl._theta_nominal
+    assert all(np.array_equal(recs[j]["theta"], nominal) and recs[j]["frozen"] for j in range(k, 61))
+    # a run resumed from the checkpoint keeps the supervisor's hand-over
+    again = Runtime(load_run_config(run_file, insecure=True))
+    again.load_checkpoint(rt.checkpoint_dict())
+    assert again.ctl.supervisor.tripped and again.ctl.frozen
+    assert np.array_equal(again.ctl.theta.reshape(-1), nominal)

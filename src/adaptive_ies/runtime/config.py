@@ -299,6 +299,7 @@ class RunConfig:
     token_file: Path | None
     history: float
     mode: str = "auto"
+    supervisor: Any = None  # SupervisorSettings or None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def token(self) -> str | None:
@@ -335,7 +336,7 @@ def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False) -> 
     base = path.parent
     doc = read_toml(path, "run file")
     allowed = {"run": dict, "endpoint": dict, "nodes": dict, "reference": dict, "limits": dict, "watchdog": dict,
-               "files": dict, "dashboard": dict, **{t: dict for t in _SCENARIO_TABLES}}
+               "files": dict, "dashboard": dict, "supervisor": dict, **{t: dict for t in _SCENARIO_TABLES}}
     _check_keys(doc, allowed, "run file")
     run = doc.get("run", {})
     _check_keys(run, _RUN_KEYS, "run")
@@ -420,6 +421,19 @@ def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False) -> 
         host, _, port = address.rpartition(":")
         if not host or not port.isdigit():
             raise _err("dashboard.address", f"expected host:port (e.g. 127.0.0.1:8765), got {address!r}; \"\" turns it off")
+    sup = None
+    if "supervisor" in doc:
+        from ..online.supervisor import SupervisorSettings
+
+        st = doc["supervisor"]
+        _check_keys(st, {"max_error": (list, int, float), "max_theta": _NUM}, "supervisor")
+        sup = SupervisorSettings(max_error=_vector("supervisor.max_error", st.get("max_error", math.inf), n,
+                                                   allow_inf=True),
+                                 max_theta=float(st.get("max_theta", math.inf)))
+        try:
+            sup.resolved(n)
+        except ValueError as exc:
+            raise ScenarioError(str(exc)) from None
     mode = run.get("mode", "auto")
     if mode not in ("auto", "nominal", "manual"):
         raise _err("run.mode", f"expected 'auto', 'nominal' or 'manual', got {mode!r}")
@@ -431,7 +445,7 @@ def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False) -> 
         log=base / files.get("log", "run.jsonl"), checkpoint=base / files.get("checkpoint", "run.checkpoint.json"),
         dashboard=address, token_env=dash.get("token_env"),
         token_file=base / dash["token_file"] if "token_file" in dash else None,
-        history=_positive("dashboard.history", dash.get("history", 600.0)), mode=mode)
+        history=_positive("dashboard.history", dash.get("history", 600.0)), mode=mode, supervisor=sup)
 
 
 def reference_to_csv(path: str | os.PathLike[str], ref: ReferenceTrajectory, state_names: tuple[str, ...],

@@ -88,7 +88,7 @@ class Runtime:
         self.n, self.m, self.k = sc.nominal.n_states, sc.nominal.n_inputs, sc.nominal.n_exogenous
         self.state_names, self.input_names = sc.nominal.state_names, sc.nominal.input_names
         faults = fault_settings(config)
-        self.ctl = OnlineController(ctl, faults)
+        self.ctl = OnlineController(ctl, faults, supervisor=config.supervisor)
         nominal_faults = FaultSettings(lower=faults.lower, upper=faults.upper, max_age=faults.max_age,
                                        fallback="nominal")
         self.nominal = OnlineController(nominal, nominal_faults)
@@ -116,6 +116,7 @@ class Runtime:
         self._backoff = config.reconnect_min
         self._stop = False
         self.log: TickLog | None = None
+        self._late_ms = 0.0
 
     # ------------------------------------------------------------------ references and modes
     def reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -315,7 +316,11 @@ class Runtime:
         if self.ctl.t is not None and reading is not None and np.all(np.isfinite(reading.u_applied)):
             ua = reading.u_applied
         self.ctl.freeze(self.mode == "manual")
+        sup = self.ctl.supervisor
+        tripped_before = sup is not None and sup.tripped
         u_auto = self.ctl.step(t, x, xr, ur, t_meas=t_meas, w=w, u_applied=ua)
+        if sup is not None and sup.tripped and not tripped_before:
+            self.event("supervisor", **sup.events[-1])
         u_nom = self.nominal.step(t, x, xr, ur, t_meas=t_meas, w=w, u_applied=ua)
         bad = x is None or bool(refused) or self.ctl.mode == "fault"
         cmd, src = self._next_command(u_auto, u_nom, bad)
@@ -325,7 +330,6 @@ class Runtime:
             self.event("watchdog", action="recovered", source=src)
         self.source = src
         self.last_cmd = cmd
-        sup = self.ctl.supervisor
         rec = {
             "tick": self.tick, "t": t, "wall": time.time(), "mode": self.mode, "source": src,
             "x": None if x is None else np.asarray(x, float), "x_ref": xr, "x_r": self.ctl.x_r, "u_cmd": cmd,
@@ -353,8 +357,6 @@ class Runtime:
         self.history.append(clean_json(rec))
         self.tick += 1
         return rec
-
-    _late_ms = 0.0
 
     # ------------------------------------------------------------------ connection
     def _start_reconnect(self) -> None:
