@@ -72,6 +72,8 @@ def test_the_page_is_live_plots_the_plant_and_switches_the_mode(tmp_path):
             # writes need the token
             assert _post(base + "/api/mode", {"mode": "nominal"}) == 401
             assert _post(base + "/api/mode", {"mode": "nominal"}, token="wrong") == 401
+            # a run that follows a reference CSV has no set points to change: a clear refusal
+            assert _post(base + "/api/set_points", {"x_ref": [0.4, 150.0], "u_ref": [0.6, 0.7]}, token=TOKEN) == 400
             with sync_playwright() as pw:
                 browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
                 page = browser.new_page()

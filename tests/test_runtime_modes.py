@@ -179,3 +179,24 @@ def test_the_supervisor_hands_over_to_the_nominal_gains_and_a_resumed_run_keeps_
     again.load_checkpoint(rt.checkpoint_dict())
     assert again.ctl.supervisor.tripped and again.ctl.frozen
     assert np.array_equal(again.ctl.theta.reshape(-1), nominal)
+
+
+def test_set_points_changed_while_running_are_followed_and_logged(tmp_path):
+    plant_file, run_file = write_files(tmp_path, port=free_port(), n_samples=101, set_points=True)
+    new_x, new_u = [0.3, 200.0], [0.7486, 0.7132]
+
+    def on_tick(rt, rec, holder):
+        if rec["tick"] == 20:
+            rt.request_set_points(new_x, new_u, who="test")
+
+    asyncio.run(_run(plant_file, run_file, 40.0, on_tick))
+    records = read_log(tmp_path / "out" / "run.jsonl")
+    recs = {r["tick"]: r for r in tick_records(records)}
+    assert recs[20]["x_ref"] == [0.4, 150.0] and recs[21]["x_ref"] == new_x
+    model = ghx_model()
+    K = LQRTracker(model, 10.0, 1000.0).K
+    x = np.array(recs[21]["x"])
+    np.testing.assert_allclose(recs[21]["u_nominal"], -K @ (x - np.array(new_x)) + np.array(new_u), rtol=1e-9,
+                               atol=1e-9)
+    (ev,) = [r for r in records if r.get("event") == "set_points"]
+    assert ev["x_ref"] == new_x and ev["by"] == "test"

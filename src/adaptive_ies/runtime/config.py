@@ -352,7 +352,7 @@ def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False) -> 
     tables["reference"] = {"kind": "lqr", "t_end": 10 * period, "dt": period}
     sc = parse_scenario(tables, base)
     model = sc.nominal
-    n, m, k = model.n_states, model.n_inputs, model.n_exogenous
+    n, m = model.n_states, model.n_inputs
     ep = doc.get("endpoint", {})
     _check_keys(ep, _ENDPOINT_KEYS, "endpoint")
     url = ep.get("url", "opc.tcp://127.0.0.1:48400/adaptive-ies/")

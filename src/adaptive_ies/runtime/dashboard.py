@@ -142,6 +142,9 @@ button{margin-right:4px}
 <button id="mode-nominal" onclick="setMode('nominal')">nominal</button>
 <button id="mode-manual" onclick="setMode('manual')">manual</button>
 manual inputs: <input id="manual" size="16" placeholder="u1, u2"> <span id="reply"></span></p>
+<p id="setpoints">Set points x_ref: <input id="sp-x" size="18" placeholder="x1, x2"> u_ref:
+<input id="sp-u" size="18" placeholder="u1, u2"> <button id="sp-send" onclick="setPoints()">set</button>
+<span id="sp-now"></span></p>
 <div id="charts"></div>
 <h3>Events</h3><div id="events"></div>
 <script>
@@ -187,6 +190,8 @@ async function refresh() {
   document.getElementById("tick").textContent = s.tick;
   document.getElementById("jitter").textContent = s.timing.late_p50_ms.toFixed(2) + " / " + s.timing.late_p99_ms.toFixed(2);
   document.getElementById("missed").textContent = s.timing.missed;
+  document.getElementById("setpoints").style.display = s.set_points === null ? "none" : "";
+  if (s.set_points !== null) document.getElementById("sp-now").textContent = "now " + JSON.stringify(s.set_points);
   const H = s.history, col = (k, i) => H.map(r => r[k] === null ? null : r[k][i]);
   s.state_names.forEach((n, i) => draw(document.getElementById("state-" + i), [col("x", i), col("x_ref", i), col("x_r", i)],
     ["measured", "reference", "reference model"], [s.limits.state_lower[i], s.limits.state_upper[i]]));
@@ -201,6 +206,13 @@ async function setMode(mode) {
   if (mode === "manual" && m) body.manual_u = m.split(",").map(Number);
   const r = await fetch("/api/mode", {method: "POST", headers: {"Content-Type": "application/json",
     "Authorization": "Bearer " + document.getElementById("token").value}, body: JSON.stringify(body)});
+  document.getElementById("reply").textContent = r.ok ? "sent" : "refused (" + r.status + ")";
+}
+async function setPoints() {
+  const nums = id => document.getElementById(id).value.split(",").map(Number);
+  const r = await fetch("/api/set_points", {method: "POST", headers: {"Content-Type": "application/json",
+    "Authorization": "Bearer " + document.getElementById("token").value},
+    body: JSON.stringify({x_ref: nums("sp-x"), u_ref: nums("sp-u")})});
   document.getElementById("reply").textContent = r.ok ? "sent" : "refused (" + r.status + ")";
 }
 refresh(); setInterval(refresh, 500);
