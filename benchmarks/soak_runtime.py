@@ -156,9 +156,19 @@ def soak(out: Path, plant_seconds: float, speed: float, *, stop_at: float = 0.25
                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     wall = plant_seconds / speed
     stopped_at = restarted_at = restart_s = None
+    def connected() -> bool:
+        """Whether the runtime has connected once (the stop and the restart come after that)."""
+        try:
+            with open(log, "rb") as fh:
+                return b'"event":"connected"' in fh.read(1 << 20)
+        except OSError:
+            return False
+
+    seen = False
     try:
         while runtime.poll() is None and time.monotonic() - wall0 < 5 * wall + 120:
-            t = plant_time()
+            seen = seen or connected()
+            t = plant_time() if seen else -1.0
             if stopped_at is None and t > stop_at * plant_seconds:  # stopped for ten periods
                 os.kill(server.pid, signal.SIGSTOP)
                 time.sleep(10 * 1.0 / speed)

@@ -96,8 +96,12 @@ def atomic_write(path: str | os.PathLike[str], writer: Callable[[str], None]) ->
     path.parent.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    lock = _lock(tmp)
+    if fcntl is not None:  # locked from its creation: no other run takes it for a stale one
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        lock: int | None = fd
+    else:
+        os.close(fd)
+        lock = None
     try:
         writer(tmp)
         # mkstemp makes the file private (0600); give it the permissions a plain open() would
