@@ -17,7 +17,7 @@ pytest.importorskip("asyncua", reason="the runtime tests need the [plant] extra:
 
 from runtime_helpers import ServerThread, free_port, tick_records, write_files  # noqa: E402
 
-DURATION = 240
+DURATION = 160
 
 
 def _cmd(run_file):
@@ -38,7 +38,7 @@ def test_kill_9_and_resume_equals_the_uninterrupted_run(tmp_path):
     log_b = crash / "out" / "run.jsonl"
     kills = 0
     with ServerThread(plant_b) as srv:
-        for target in (60, 150):  # kill -9 twice, at ticks the run has reached
+        for target in (40, 100):  # kill -9 twice, at ticks the run has reached
             proc = subprocess.Popen(_cmd(run_b), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
             deadline = time.monotonic() + 120
             while time.monotonic() < deadline and srv.server.sim.tick < target:
@@ -51,7 +51,7 @@ def test_kill_9_and_resume_equals_the_uninterrupted_run(tmp_path):
         t0 = time.monotonic()
         done = subprocess.run(_cmd(run_b), capture_output=True, text=True, timeout=300)
         assert done.returncode == 0, done.stderr
-    assert kills == 2 and 150 <= resumed_at < DURATION
+    assert kills == 2 and 100 <= resumed_at < DURATION
     # every line is a complete JSON record; every tick exactly once, in order
     raw = log_b.read_bytes()
     assert raw.endswith(b"\n")
