@@ -51,6 +51,8 @@ def _post(url, body, token=None):
 
 
 def test_the_page_is_live_plots_the_plant_and_switches_the_mode(tmp_path):
+    if _missing:  # in CI (.ci/run installs them) a missing browser is a failure, not a skip
+        pytest.fail("the dashboard test needs: " + "; ".join(_missing))
     dash_port = free_port()
     plant_file, run_file = write_files(tmp_path, port=free_port(), lockstep=False, speed=20.0, n_samples=3000,
                                        dashboard=f"127.0.0.1:{dash_port}",

@@ -45,11 +45,11 @@ def run(args: argparse.Namespace) -> int:
     doc = None if args.fresh else read_checkpoint(cfg.checkpoint)  # a corrupt checkpoint fails here
     logging.getLogger("asyncua").setLevel(logging.CRITICAL)
 
+    if doc is not None:
+        Runtime(cfg).load_checkpoint(doc)  # a checkpoint of another design is refused here, before any I/O
+
     async def main() -> int:
         rt = Runtime(cfg)
-        if doc is not None:
-            rt.load_checkpoint(doc)  # refused here (status 2) before anything is written
-            rt = Runtime(cfg)
         dash = None
         if cfg.dashboard:
             from ..runtime.dashboard import Dashboard
