@@ -1,8 +1,9 @@
 """Soak of the live runtime: plant server and runtime as two processes over OPC UA on loopback.
 
 Run: ``python benchmarks/soak_runtime.py --plant-seconds 20000 --speed 200 --out DIR``. The plant
-server (``adaptive-ies plant serve``, free running at ``--speed``) injects a NaN, an infinity, an
-out-of-range value and five periods of bad status every 1000 plant seconds; at a quarter of the
+server (``adaptive-ies plant serve``, free running at ``--speed``) injects five periods each of a
+NaN, an infinity, an out-of-range value and a bad status every 1000 plant seconds (five, so that a
+runtime skipping missed deadlines still reads them); at a quarter of the
 run it is stopped (SIGSTOP) for ten periods, at half of it killed (SIGKILL) and started again from
 its state file. The runtime (``adaptive-ies run --duration``) must keep running, take the safe
 action where it must and lose nothing in its log. The last line printed is one JSON object: the
@@ -111,7 +112,7 @@ def _port() -> int:
 def _injections(seconds: float) -> str:
     out = []
     for base in range(0, int(seconds), 1000):
-        for dt, state, value, periods in ((100, 0, '"nan"', 1), (200, 1, '"inf"', 1), (300, 1, "1e6", 1),
+        for dt, state, value, periods in ((100, 0, '"nan"', 5), (200, 1, '"inf"', 5), (300, 1, "1e6", 5),
                                           (400, 0, '"bad"', 5)):
             out.append(f"\n[[server.inject]]\nt = {base + dt}.0\nstate = {state}\nvalue = {value}\nperiods = {periods}\n")
     return "".join(out)
