@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from . import args as A
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``certs`` sub-command."""
@@ -13,8 +15,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               "(the runtime's) into DIR: RSA-2048 keys, self-signed X.509 certificates with the "
                               "application URIs, localhost and 127.0.0.1. For a test bed only; a plant uses its "
                               "site's certificate authority.")
-    p.add_argument("--out", metavar="DIR", default="certs", help="output folder (default: certs)")
-    p.add_argument("--days", type=int, default=365, help="validity in days (default 365)")
+    p.add_argument("--out", metavar="DIR", default="certs", type=A.output_dir(), help="output folder (default: certs)")
+    p.add_argument("--days", type=A.integer(1, 3650), default=365, help="validity in days (default 365)")
     p.set_defaults(func=run)
 
 

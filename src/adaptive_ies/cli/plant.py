@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from . import args as A
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``plant`` sub-command (``plant serve``)."""
@@ -17,12 +19,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        "<input>_cmd per command, the applied inputs, PlantTime, Tick/TickAck and Status under one "
                        "object. Security: Basic256Sha256 SignAndEncrypt, certificates and a user/password; no "
                        "security only with --insecure and on a loopback address.")
-    s.add_argument("plant", metavar="PLANT.toml", help="plant file (a scenario with a [server] table)")
-    s.add_argument("--endpoint", metavar="URL", help="opc.tcp://host:port/path (overrides server.endpoint)")
-    s.add_argument("--speed", type=float, metavar="S", help="times real time (overrides server.speed)")
+    s.add_argument("plant", metavar="PLANT.toml", type=A.input_file(suffixes=(".toml",)),
+                   help="plant file (a scenario with a [server] table)")
+    s.add_argument("--endpoint", metavar="URL", type=A.name(pattern=r"opc\.tcp://[^\s]+"),
+                   help="opc.tcp://host:port/path (overrides server.endpoint)")
+    s.add_argument("--speed", type=A.real(0.0, 1e6, strict_min=True), metavar="S",
+                   help="times real time (overrides server.speed)")
     s.add_argument("--lockstep", action="store_true", help="advance one period per Tick write (deterministic runs)")
     s.add_argument("--insecure", action="store_true", help="no security (loopback addresses only)")
-    s.add_argument("--duration", type=float, metavar="SECONDS", help="stop after this many wall seconds")
+    s.add_argument("--duration", type=A.real(0.0, 1e9, strict_min=True), metavar="SECONDS",
+                   help="stop after this many wall seconds")
     s.set_defaults(func=run)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 

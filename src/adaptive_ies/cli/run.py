@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from . import args as A
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``run`` sub-command."""
@@ -13,8 +15,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               "measurement in one request, refuse bad, stale or non-finite values, step the "
                               "controller, log one JSON line per tick (fsync'd), write the checkpoint atomically and "
                               "the commands. Resumes from the checkpoint after a crash. See docs/runtime.md.")
-    p.add_argument("run_file", metavar="RUN.toml", help="run file (endpoint, nodes, controller, reference, files)")
-    p.add_argument("--duration", type=float, metavar="SECONDS",
+    p.add_argument("run_file", metavar="RUN.toml", type=A.input_file(suffixes=(".toml",)),
+                   help="run file (endpoint, nodes, controller, reference, files)")
+    p.add_argument("--duration", type=A.real(0.0, 1e12, strict_min=True), metavar="SECONDS",
                    help="stop after this many seconds of plant time (from the run's start), exit status 0")
     p.add_argument("--insecure", action="store_true", help="no security (loopback addresses only)")
     p.add_argument("--fresh", action="store_true", help="ignore the checkpoint and start afresh")
