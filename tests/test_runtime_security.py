@@ -50,7 +50,7 @@ def _snapshot(server):
 
 async def _attack(url, *, cert=None, key=None, server_cert=None, user=None, password=None):
     """Connect as told and try to write a command and advance the plant; the exception if refused."""
-    client = Client(url, timeout=3)
+    client = Client(url, timeout=15)
     client.application_uri = RUNTIME_URI
     if user is not None:
         client.set_user(user)
@@ -77,7 +77,7 @@ async def _attack(url, *, cert=None, key=None, server_cert=None, user=None, pass
 async def _plaintext_login(url):
     """A hand-rolled no-security client: a None channel (the one asyncua opens for endpoint discovery),
     a session, the right user name and password in plain text, then a write of the tick counter."""
-    client = Client(url, timeout=3)
+    client = Client(url, timeout=15)
     try:
         await client.connect_socket()
         await client.send_hello()
