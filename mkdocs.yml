@@ -82,6 +82,7 @@ nav:
       - Monte Carlo: montecarlo.md
       - The controller as an FMU: fmu.md
       - Gymnasium environments: gym.md
+      - Running on a plant: runtime.md
       - Performance: performance.md
   - API:
       - api/base.md
@@ -90,6 +91,7 @@ nav:
       - api/simulation.md
       - api/online.md
       - api/studies.md
+      - api/runtime.md
       - api/envs.md
       - api/fmu.md
       - api/cli.md
