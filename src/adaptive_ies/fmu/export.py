@@ -80,6 +80,11 @@ def variables(law: SampledLaw, sample_period: float) -> list[dict[str, object]]:
         add(f"u_ref[{a + 1}]", "input", iu[a], f"feed-forward input (reference) of {law.input_names[a]}")
     for j in range(k):
         add(f"w[{j + 1}]", "input", "", f"measured exogenous input {law.exogenous[j]}")
+    aug = law.gamma_d is not None
+    if aug:
+        for a in range(m):
+            add(f"u_applied[{a + 1}]", "input", iu[a], f"the input {law.input_names[a]} the actuators applied since the "
+                "last communication point (the augmented error adapts on u_applied - u; used when use_u_applied = 1)")
     for a in range(m):
         add(f"u[{a + 1}]", "output", iu[a], f"command {law.input_names[a]}, to hold until the next communication point")
     for i in range(n):
@@ -88,7 +93,14 @@ def variables(law: SampledLaw, sample_period: float) -> list[dict[str, object]]:
         for c in range(q):
             add(f"Theta[{a + 1},{c + 1}]", "local", "", f"estimate of input {law.input_names[a]} on regressor {cols[c]}")
     for i in range(n):
-        add(f"e[{i + 1}]", "local", su[i], f"tracking error x - x_r of {law.state_names[i]}")
+        add(f"e[{i + 1}]", "local", su[i], f"tracking error x - x_r of {law.state_names[i]}"
+            + (" (less e_D: the augmented error e_u)" if aug else ""))
+    if aug:
+        for i in range(n):
+            add(f"e_D[{i + 1}]", "local", su[i], f"augmented error's e_D of {law.state_names[i]}")
+        for a in range(m):
+            for b in range(m):
+                add(f"K_D[{a + 1},{b + 1}]", "local", "", f"augmented error's estimate K_D[{a + 1},{b + 1}]")
     if law.l1 is not None:
         for i in range(n):
             add(f"l1_xhat[{i + 1}]", "local", su[i], f"L1 state predictor of {law.state_names[i]}")
@@ -122,6 +134,26 @@ def variables(law: SampledLaw, sample_period: float) -> list[dict[str, object]]:
             ("Theta_c", law.theta_c, "centre of the leakage"),
             ("x_r0", np.zeros(n) if law.x_r0 is None else law.x_r0,
              "initial reference-model state, used when use_x_r0 = 1 (else the first measurement) [state units]"))
+    # the modifications, in the order of law_mrac.c's P_MU .. P_USEUA (each only where the law has it)
+    if law.e_mod != 0.0:
+        mats += (("e_modification", np.asarray(law.e_mod), "e-modification gain mu: the leakage rate is sigma + "
+                  "mu ||G e|| [1/s per unit of G e]"),)
+    if law.dead_zone_inv is not None:
+        mats += (("dead_zone_inv", law.dead_zone_inv, "inverse 1/e_0 of the dead-zone's error size: no adaptation "
+                  "while ||e / e_0|| <= 1 [1/state unit]"),)
+    if law.proj_radius is not None:
+        mats += (("proj_radius", law.proj_radius, "projection: outer radius of the block's ball around proj_centre "
+                  "(0: the block is not projected)"),
+                 ("proj_eps", np.asarray(law.proj_eps), "projection: boundary-layer width, in (0, 1]"),
+                 ("proj_centre", law.proj_centre, "projection: centre of the balls (the nominal gains)"))
+    if law.crm is not None:
+        mats += (("crm_L", law.crm, "closed-loop reference model: dx_r/dt = A_m x_r + ... - L (x - x_r) [1/s]"),)
+    if aug:
+        mats += (("aug_Gamma_D", law.gamma_d, "augmented error: adaptation gain Gamma_D of K_D"),
+                 ("aug_B_r", law.B_r, "augmented error: nominal input matrix B_r"),
+                 ("aug_P_l_B_r", law.P_l_B_r, "augmented error: P_l B_r"),
+                 ("use_u_applied", np.asarray(1.0), "augmented error: 1: the input u_applied is the applied input; "
+                  "0: the command is taken as applied (du = 0)"))
     if law.l1 is not None:  # in the order of L1Design.packed (the C code's P_L1 block)
         c, at = np.asarray(law.l1, float), 6
         mats += tuple((name, np.asarray(v), desc) for name, v, desc in zip(
@@ -144,16 +176,19 @@ def variables(law: SampledLaw, sample_period: float) -> list[dict[str, object]]:
     for name, arr, desc in mats:
         arr = np.asarray(arr, float)
         if arr.ndim == 0:
-            add(name, "parameter", "", desc, float(arr))
+            add(name, "parameter", "1" if name == "use_u_applied" else "", desc, float(arr))
             continue
         if arr.ndim == 1:
             for i, v in enumerate(arr):
                 unit = su[i] if name == "x_r0" else ("rad/s" if name == "l1_omega" else "")
-                add(f"{name}[{i + 1}]", "parameter", unit, desc, float(v))
+                if name == "dead_zone_inv":
+                    unit = f"1/({su[i]})" if su[i] else ""
+                extra = f" (block {('r', 'phi', 'x', 'bias', 'w')[i]})" if name == "proj_radius" else ""
+                add(f"{name}[{i + 1}]", "parameter", unit, desc + extra, float(v))
         else:
             for i in range(arr.shape[0]):
                 for j in range(arr.shape[1]):
-                    extra = f" (regressor {cols[j]})" if name in ("Theta0", "Theta_c") else ""
+                    extra = f" (regressor {cols[j]})" if name in ("Theta0", "Theta_c", "proj_centre") else ""
                     add(f"{name}[{i + 1},{j + 1}]", "parameter", "", desc + extra, float(arr[i, j]))
     return out
 
@@ -179,7 +214,11 @@ def _guid(law: SampledLaw, sample_period: float, identifier: str) -> str:
     for arr in (law.K_r, law.G, law.A_m, law.B_m, law.d_m, law.E_m, law.theta0, law.theta_c, law.mask, law.plan,
                 np.zeros(0) if law.x_r0 is None else law.x_r0):
         h.update(np.ascontiguousarray(arr).tobytes())
-    h.update(repr((law.sigma, law.rtol, sample_period, identifier, __version__)).encode())
+    for arr in (law.dead_zone_inv, law.proj_radius, law.proj_centre, law.crm, law.gamma_d, law.B_r, law.P_l_B_r):
+        if arr is not None:
+            h.update(np.ascontiguousarray(arr).tobytes())
+    h.update(repr((law.sigma, law.rtol, sample_period, identifier, __version__, law.modifications, law.e_mod,
+                   law.proj_eps)).encode())
     return "{" + str(uuid.UUID(bytes=h.digest()[:16], version=5)) + "}"
 
 
@@ -220,6 +259,8 @@ def c_source(law: SampledLaw, sample_period: float, identifier: str) -> str:
                    f"p = {law.p} basis features, k = {law.k} exogenous inputs",
                    [f"#define NN {law.n}", f"#define NM {law.m}", f"#define NP {law.p}", f"#define NK {law.k}",
                     f"#define NQ {law.q}", f"#define L1 {int(law.l1 is not None)}", f"#define L1ORD {law.l1_order}",
+                    *[f"#define MOD_{key} {int(flag in law.modifications)}" for key, flag in (
+                        ("EMOD", "emod"), ("DZ", "deadzone"), ("PROJ", "proj"), ("CRM", "crm"), ("AUG", "aug"))],
                     f"#define NZMAX {_nz(law)}"], law.plan, variables(law, sample_period),
                    _guid(law, sample_period, identifier), "law_mrac.c")
 

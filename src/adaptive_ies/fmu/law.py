@@ -4,9 +4,11 @@
 (:class:`~adaptive_ies.online.controller.OnlineController`) runs on, from an instance of it, so the
 FMU's numbers are those of the Python law by construction: the command gain ``K_r``, the
 adaptation gain ``G = Gamma B_r^T P_l``, the reference model ``(A_m, B_m, d_m, E_m)``, the initial
-estimates, the adaptation mask, the leakage ``sigma`` and its centre, the basis plan and the
-integration tolerance. Laws the C code does not carry (the modifications other than the leakage,
-concurrent learning, L1, features evaluated in Python) are refused with a clear error.
+estimates, the adaptation mask, the leakage ``sigma`` and its centre, the law's modifications
+(e-modification, dead-zone, projection, closed-loop reference model, augmented error: the run
+constants the online controller's work vector holds), the basis plan and the integration
+tolerance. Laws the C code does not carry (concurrent learning, the L1 augmentation with a
+modification, features evaluated in Python) are refused with a clear error.
 """
 
 from __future__ import annotations
@@ -26,10 +28,20 @@ from ..simulation.equations import (
     CRM,
     DEADZONE,
     EMOD,
+    EPS,
     IDENTITY,
     L1,
     MONOMIAL,
+    MU,
+    O_BR,
+    O_E0,
+    O_GD,
+    O_L,
+    O_PAR,
+    O_PB,
+    O_RAD,
     O_TL,
+    O_TP,
     PROJ,
     SIN,
 )
@@ -73,6 +85,20 @@ class SampledLaw:
         Labels of the nominal model.
     name : str
         The controller's name.
+    e_mod : float
+        e-modification gain ``mu`` (0: off).
+    dead_zone_inv : ndarray (n,) or None
+        ``1 / e_0`` per state of the dead-zone; None: no dead-zone.
+    proj_radius : ndarray (5,) or None
+        Projection radius per block ``r, phi, x, bias, w`` (0: not projected); None: no projection.
+    proj_eps : float
+        The projection's boundary layer.
+    proj_centre : ndarray (m, q) or None
+        The projection's centre (the nominal gains).
+    crm : ndarray (n, n) or None
+        ``L`` of the closed-loop reference model; None: open loop.
+    gamma_d, B_r, P_l_B_r : ndarray or None
+        The augmented error's ``Gamma_D`` (m, m), ``B_r`` (n, m) and ``P_l B_r`` (n, m); None: no augmented error.
     """
 
     n: int
@@ -102,6 +128,22 @@ class SampledLaw:
     input_units: tuple[str, ...]
     exogenous: tuple[str, ...]
     name: str
+    e_mod: float = 0.0
+    dead_zone_inv: np.ndarray | None = None
+    proj_radius: np.ndarray | None = None
+    proj_eps: float = 0.1
+    proj_centre: np.ndarray | None = None
+    crm: np.ndarray | None = None
+    gamma_d: np.ndarray | None = None
+    B_r: np.ndarray | None = None
+    P_l_B_r: np.ndarray | None = None
+
+    @property
+    def modifications(self) -> tuple[str, ...]:
+        """The modifications the law has, by name (``emod``, ``deadzone``, ``proj``, ``crm``, ``aug``)."""
+        return tuple(name for name, on in (("emod", self.e_mod != 0.0), ("deadzone", self.dead_zone_inv is not None),
+                                           ("proj", self.proj_radius is not None), ("crm", self.crm is not None),
+                                           ("aug", self.gamma_d is not None)) if on)
 
 
 def sampled_law(controller: Controller, *, rtol: float = 1e-8, x_r0: np.ndarray | None = None, state_names: tuple[str, ...] = (),
@@ -113,20 +155,22 @@ def sampled_law(controller: Controller, *, rtol: float = 1e-8, x_r0: np.ndarray 
     Raises
     ------
     ValidationError
-        A law the C code does not carry: e-modification, dead-zone, projection, closed-loop
-        reference model, augmented error, concurrent learning, or a basis feature other than
+        A law the C code does not carry: concurrent learning, the L1 augmentation with a
+        modification of the MRAC law, or a basis feature other than
         ``sin(x_i)``, ``cos(x_i)``, ``x_i``, ``1`` and products of up to three ``x_i`` / ``abs(x_i)``.
     """
     if not isinstance(controller, Controller):
         raise ValidationError(f"export: expected a Controller, got {type(controller).__name__}")
     ctl = OnlineController(controller, rtol=rtol, x_r0=x_r0)
     F = ctl._F
-    unsupported = [label for flag, label in ((EMOD, "e-modification"), (DEADZONE, "dead-zone"), (PROJ, "projection"),
-                                             (CRM, "closed-loop reference model"), (AUG, "augmented error"),
-                                             (CL, "concurrent learning")) if F[flag]]
-    if unsupported:
-        raise ValidationError(f"export: the FMU carries the direct MRAC with its leakage and the L1 augmentation; "
-                              f"this law has {', '.join(unsupported)}")
+    mods = [label for flag, label in ((EMOD, "e-modification"), (DEADZONE, "dead-zone"), (PROJ, "projection"),
+                                      (CRM, "closed-loop reference model"), (AUG, "augmented error")) if F[flag]]
+    if F[CL]:
+        raise ValidationError("export: the FMU carries the direct MRAC with its modifications and the L1 augmentation; "
+                              "this law has concurrent learning")
+    if F[L1] and mods:
+        raise ValidationError(f"export: the FMU carries the L1 augmentation without modifications of the MRAC law; "
+                              f"this law has {', '.join(mods)}")
     plan = np.asarray(ctl._plan, dtype=np.int64)
     if plan.size and not np.all(np.isin(plan[:, 0], (SIN, COS, IDENTITY, CONSTANT, MONOMIAL))):
         bad = [controller.basis.names[i] for i in np.flatnonzero(~np.isin(plan[:, 0], (SIN, COS, IDENTITY, CONSTANT,
@@ -136,6 +180,13 @@ def sampled_law(controller: Controller, *, rtol: float = 1e-8, x_r0: np.ndarray 
     n, m, q, k = ctl.n, ctl.m, ctl.q, ctl.k
     ref = controller.reference
     o_tl = int(ctl._I[O_TL])
+    W, I = ctl._W, ctl._I
+
+    def blk(slot: int, *shape: int) -> np.ndarray:  # a block of the work vector's run constants
+        at = int(I[slot])
+        return np.array(W[at:at + int(np.prod(shape))], float).reshape(shape)
+
+    aug = bool(F[AUG])
     return SampledLaw(
         n=n, m=m, p=controller.basis.size, k=k, q=q,
         K_r=np.array(ref.K_r, float).reshape(m, n), G=np.array(controller.G, float).reshape(m, n),
@@ -149,4 +200,10 @@ def sampled_law(controller: Controller, *, rtol: float = 1e-8, x_r0: np.ndarray 
         state_names=tuple(state_names) or tuple(f"x{i}" for i in range(n)),
         input_names=tuple(input_names) or tuple(f"u{i}" for i in range(m)),
         state_units=tuple(state_units) or ("",) * n, input_units=tuple(input_units) or ("",) * m,
-        exogenous=tuple(exogenous) or tuple(f"w{i}" for i in range(k)), name=controller.name)
+        exogenous=tuple(exogenous) or tuple(f"w{i}" for i in range(k)), name=controller.name,
+        e_mod=float(W[int(I[O_PAR]) + MU]) if F[EMOD] else 0.0,
+        dead_zone_inv=blk(O_E0, n) if F[DEADZONE] else None,
+        proj_radius=blk(O_RAD, 5) if F[PROJ] else None, proj_eps=float(W[int(I[O_PAR]) + EPS]),
+        proj_centre=blk(O_TP, m, q) if F[PROJ] else None, crm=blk(O_L, n, n) if F[CRM] else None,
+        gamma_d=blk(O_GD, m, m) if aug else None, B_r=blk(O_BR, n, m) if aug else None,
+        P_l_B_r=blk(O_PB, n, m) if aug else None)
