@@ -81,6 +81,25 @@ basis = ["cos(x0)", "x1"]
 xm0 = [0.7, -5.0]
 """,
 }
+# the MRAC law's modifications on the paper's case (control.modifications), each acting on the experiment:
+# e-modification with leakage towards the nominal gains and a dead-zone about half of the calls lie in
+SCENARIOS["emod_deadzone"] = SCENARIOS["explicit_d"].replace("explicit_d = true", """explicit_d = true
+sigma = 0.001
+e_modification = 0.5
+leak_to = "nominal"
+dead_zone = [0.03, 1.5]""")
+# projection of each block on a ball the estimates reach (x: unprojected they go 8.8 from the centre), and a
+# closed-loop reference model
+SCENARIOS["projection_crm"] = SCENARIOS["explicit_d"].replace("explicit_d = true", """explicit_d = true
+projection = { r = 1.1, phi = 1.8, x = 2.0, bias = 0.81 }
+projection_eps = 0.2
+crm = -0.05""")
+# the augmented error (Karason & Annaswamy), fed an applied input other than the command, with the closed-loop
+# reference model (its + L e_D term)
+SCENARIOS["augmented"] = SCENARIOS["explicit_d"].replace("explicit_d = true", """explicit_d = true
+augmented_error = true
+gamma_d = 2.0
+crm = -0.05""")
 
 
 class Logged:
@@ -145,19 +164,29 @@ def test_fmpy_validation_reports_no_problem(exported, name):
 
 
 def _replay(run, ctl, exp, ref, w, n=None):
-    """Both controllers fed the measured experiment, command by command."""
+    """Both controllers fed the measured experiment, command by command (with the augmented error, an
+    applied input of 0.9 times the last command, as an actuator that falls short); ``run.thetas``: the
+    online controller's estimates after each call."""
     n = ref.t.size if n is None else n
-    vin = run.names("x") + run.names("x_ref") + run.names("u_ref") + run.names("w")
+    ua = run.names("u_applied")
+    vin = run.names("x") + run.names("x_ref") + run.names("u_ref") + run.names("w") + ua
     vout = run.names("u")
     U_fmu, U_py = np.empty((n, 2)), np.empty((n, 2))
+    run.thetas = np.empty((n, ctl.theta.size))
+    applied = np.zeros(2)
     for k in range(n):
         wk = [] if w is None else list(w[k])
+        wk += list(applied) if ua else []
         run.fmu.setReal(vin, list(exp.x[k]) + list(ref.x_ref[k]) + list(ref.u_ref[k]) + wk)
         U_fmu[k] = run.fmu.getReal(vout)
         if k == n - 1:  # the estimates and the reference model of the last call (read before its step)
             run.theta, run.x_r = run.fmu.getReal(run.names("Theta")), run.fmu.getReal(run.names("x_r"))
+            run.locals = {name: run.fmu.getReal(run.names(name)) for name in ("e_D", "K_D") if run.names(name)}
         run.fmu.doStep(float(ref.t[k]), 1.0)
-        U_py[k] = ctl.step(float(ref.t[k]), exp.x[k], ref.x_ref[k], ref.u_ref[k], w=None if w is None else w[k])
+        U_py[k] = ctl.step(float(ref.t[k]), exp.x[k], ref.x_ref[k], ref.u_ref[k], w=None if w is None else w[k],
+                           u_applied=applied if ua else None)
+        run.thetas[k] = ctl.theta.reshape(-1)
+        applied = 0.9 * U_py[k]
     return U_fmu, U_py
 
 
@@ -177,6 +206,21 @@ def test_stepped_by_fmpy_over_the_teds_experiment_it_equals_the_online_controlle
     assert np.max(np.abs(theta - ctl.theta) / np.maximum(1.0, np.abs(ctl.theta))) <= 1e-10
     assert np.allclose(run.x_r, ctl.x_r, rtol=1e-10, atol=1e-12)
     assert np.max(np.abs(ctl.theta - sc.controller.theta0)) > 1e-3  # it adapted
+    assert np.array_equal(U_fmu, U_py)  # measured: bitwise, for every scenario here
+    mods = sc.controller.mods
+    if name == "emod_deadzone":  # inside the dead-zone the estimates stand still, outside they move
+        still = np.all(np.diff(run.thetas, axis=0) == 0.0, axis=1)
+        assert 0.1 < still.mean() < 0.9
+    if name == "projection_crm":  # the projection holds the x block on its ball, which it reaches
+        x_cols = sc.controller.block_slices["x"]
+        th = run.thetas.reshape(-1, *ctl.theta.shape) - mods.proj_centre
+        dist = np.linalg.norm(th[:, :, x_cols], axis=(1, 2))
+        assert 1.9 < dist.max() <= 2.0 * (1 + 1e-12)
+    if name == "augmented":  # the FMU's e_D and K_D are the online controller's, and they moved
+        st = ctl.state_dict()["state"]
+        e_d, k_d = ([float.fromhex(v) for v in st[key]] for key in ("e_d", "k_d"))
+        assert run.locals["e_D"] == e_d and run.locals["K_D"] == k_d
+        assert np.max(np.abs(k_d)) > 1e-6 and np.max(np.abs(e_d)) > 1e-6
     run.close()
 
 
@@ -255,8 +299,9 @@ def test_bad_inputs_calls_and_step_sizes_are_fmi_errors_with_a_log_message(expor
         shutil.rmtree(run.dir, ignore_errors=True)
 
 
-def test_the_included_sources_build_the_same_binary_behaviour(exported, tmp_path):
-    sc, fmu = exported["exogenous"]
+@pytest.mark.parametrize("name", ["exogenous", "emod_deadzone", "projection_crm", "augmented"])
+def test_the_included_sources_build_the_same_binary_behaviour(exported, tmp_path, name):
+    sc, fmu = exported[name]
     d = Path(extract(str(fmu), unzipdir=str(tmp_path / "x")))
     so = d / "binaries" / "linux64" / "adaptive_ies_mrac.so"
     so.unlink()
@@ -269,10 +314,11 @@ def test_the_included_sources_build_the_same_binary_behaviour(exported, tmp_path
     ref = sc.reference
     a, b = Logged(fmu), Logged(rebuilt)
     for run in (a, b):
-        vin = run.names("x") + run.names("x_ref") + run.names("u_ref") + run.names("w")
+        vin = run.names("x") + run.names("x_ref") + run.names("u_ref") + run.names("w") + run.names("u_applied")
         run.u = []
         for k in range(ref.t.size):
-            run.fmu.setReal(vin, list(ref.x_ref[k] * 1.01) + list(ref.x_ref[k]) + list(ref.u_ref[k]) + list(ref.w[k]))
+            extra = (list(ref.w[k]) if run.names("w") else []) + ([0.5, 1.0] if run.names("u_applied") else [])
+            run.fmu.setReal(vin, list(ref.x_ref[k] * 1.01) + list(ref.x_ref[k]) + list(ref.u_ref[k]) + extra)
             run.u.append(run.fmu.getReal(run.names("u")))
             run.fmu.doStep(float(ref.t[k]), 1.0)
     assert a.u == b.u
@@ -280,11 +326,38 @@ def test_the_included_sources_build_the_same_binary_behaviour(exported, tmp_path
 
 def test_a_law_the_fmu_does_not_carry_is_one_line_and_exit_2(tmp_path, capsys):
     path = tmp_path / "s.toml"
-    path.write_text(SCENARIOS["explicit_d"].replace("explicit_d = true", "explicit_d = true\nprojection = 2.0"))
+    path.write_text(SCENARIOS["explicit_d"] + "[controller.concurrent]\nstack_size = 10\n")
     assert main(["export-fmu", str(path), "--out", str(tmp_path / "c.fmu")]) == 2
     err = capsys.readouterr().err.strip()
-    assert "projection" in err and len(err.splitlines()) == 1
+    assert "concurrent learning" in err and len(err.splitlines()) == 1
     assert not (tmp_path / "c.fmu").exists()
+
+
+def test_the_fmu_state_carries_the_augmented_errors_states(exported):
+    """e_D and K_D travel with the estimates in the FMU state (get, set, serialise)."""
+    sc, fmu = exported["augmented"]
+    ref = sc.reference
+    run = Logged(fmu)
+    vin = run.names("x") + run.names("x_ref") + run.names("u_ref") + run.names("u_applied")
+    rng = np.random.default_rng(1)
+    xs = ref.x_ref + rng.normal(scale=[0.05, 5.0], size=ref.x_ref.shape)
+
+    def go(ks):
+        out = []
+        for k in ks:
+            run.fmu.setReal(vin, list(xs[k]) + list(ref.x_ref[k]) + list(ref.u_ref[k]) + [0.3, 1.0])
+            out.append(run.fmu.getReal(run.names("u") + run.names("Theta") + run.names("e_D") + run.names("K_D")))
+            run.fmu.doStep(float(ref.t[k]), 1.0)
+        return np.array(out)
+
+    go(range(20))
+    blob = run.fmu.serializeFMUstate(run.fmu.getFMUstate())
+    first = go(range(20, 40))
+    assert np.max(np.abs(first[:, -4:])) > 0.0  # K_D moved
+    go(range(40, 45))
+    run.fmu.setFMUstate(run.fmu.deSerializeFMUstate(blob))
+    assert np.array_equal(go(range(20, 40)), first)
+    run.close()
 
 
 def test_a_closed_loop_of_the_controller_fmu_and_a_plant_fmu_equals_simulate_sampled(exported, tmp_path):
