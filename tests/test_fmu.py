@@ -162,6 +162,27 @@ def test_fmpy_validation_reports_no_problem(exported, name):
     assert by_name["sample_period"].unit == "s" and float(by_name["sample_period"].start) == 1.0
     assert all(v.description for v in md.modelVariables)
 
+def _closed_loop_equals(controller_fmu, plant_fmu, ref, dt, run):
+    """Step the controller FMU and the plant FMU in a loop with FMPy over ``ref`` and hold the
+    states and commands to ``run`` (``simulate_sampled`` of the same plant and law) to 1e-10."""
+    ctl, pl = Logged(controller_fmu), Logged(plant_fmu, "plant")
+    vin = ctl.names("x") + ctl.names("x_ref") + ctl.names("u_ref")
+    X, U = [], []
+    for k in range(ref.t.size):
+        x = pl.fmu.getReal(pl.names("x"))
+        ctl.fmu.setReal(vin, x + list(ref.x_ref[k]) + list(ref.u_ref[k]))
+        u = ctl.fmu.getReal(ctl.names("u"))
+        pl.fmu.setReal(pl.names("u"), u)
+        X.append(x)
+        U.append(u)
+        ctl.fmu.doStep(float(ref.t[k]), dt)
+        pl.fmu.doStep(float(ref.t[k]), dt)
+    ctl.close()
+    pl.close()
+    assert np.max(np.abs(np.array(X) - run.x) / np.ptp(run.x, axis=0)) <= 1e-10
+    assert np.max(np.abs(np.array(U) - run.u) / np.maximum(1.0, np.abs(run.u))) <= 1e-10
+
+
 
 def _replay(run, ctl, exp, ref, w, n=None):
     """Both controllers fed the measured experiment, command by command (with the augmented error, an
@@ -370,23 +391,8 @@ def test_a_closed_loop_of_the_controller_fmu_and_a_plant_fmu_equals_simulate_sam
     ref = synthetic_experiment().reference().truncate(600)
     plant_fmu = export_plant_fmu(sc.plant, tmp_path / "plant.fmu", x0=ref.x_ref[0])
     assert validate_fmu(str(plant_fmu)) == []
-    ctl, pl = Logged(fmu), Logged(plant_fmu, "plant")
-    vin = ctl.names("x") + ctl.names("x_ref") + ctl.names("u_ref")
-    X, U = [], []
-    for k in range(ref.t.size):
-        x = pl.fmu.getReal(pl.names("x"))
-        ctl.fmu.setReal(vin, x + list(ref.x_ref[k]) + list(ref.u_ref[k]))
-        u = ctl.fmu.getReal(ctl.names("u"))
-        pl.fmu.setReal(pl.names("u"), u)
-        X.append(x)
-        U.append(u)
-        ctl.fmu.doStep(float(ref.t[k]), 1.0)
-        pl.fmu.doStep(float(ref.t[k]), 1.0)
     run = simulate_sampled([sc.plant], [sc.controller], ref).runs[0]
-    assert np.max(np.abs(np.array(X) - run.x) / np.ptp(run.x, axis=0)) <= 1e-10
-    assert np.max(np.abs(np.array(U) - run.u) / np.maximum(1.0, np.abs(run.u))) <= 1e-10
-    ctl.close()
-    pl.close()
+    _closed_loop_equals(fmu, plant_fmu, ref, 1.0, run)
 
 
 def test_parameters_set_before_initialisation_are_the_law_the_fmu_runs(exported):
@@ -446,21 +452,6 @@ def test_the_l1_augmentation_in_a_closed_loop_of_fmus_equals_simulate_sampled(na
     assert validate_fmu(str(tmp_path / "c.fmu")) == []
     x0 = ref.x_ref[0] if sc.x0 is None else sc.x0
     export_plant_fmu(sc.plant, tmp_path / "p.fmu", x0=x0)
-    ctl, pl = Logged(tmp_path / "c.fmu"), Logged(tmp_path / "p.fmu", "plant")
-    vin = ctl.names("x") + ctl.names("x_ref") + ctl.names("u_ref")
-    X, U = [], []
-    for k in range(ref.t.size):
-        x = pl.fmu.getReal(pl.names("x"))
-        ctl.fmu.setReal(vin, x + list(ref.x_ref[k]) + list(ref.u_ref[k]))
-        u = ctl.fmu.getReal(ctl.names("u"))
-        pl.fmu.setReal(pl.names("u"), u)
-        X.append(x)
-        U.append(u)
-        ctl.fmu.doStep(float(ref.t[k]), dt)
-        pl.fmu.doStep(float(ref.t[k]), dt)
     run = simulate_sampled([sc.plant], [sc.controller], ref, x0=x0).runs[0]
-    assert np.max(np.abs(np.array(X) - run.x) / np.ptp(run.x, axis=0)) <= 1e-10
-    assert np.max(np.abs(np.array(U) - run.u) / np.maximum(1.0, np.abs(run.u))) <= 1e-10
+    _closed_loop_equals(tmp_path / "c.fmu", tmp_path / "p.fmu", ref, dt, run)
     assert np.ptp(run.u) > 0.1  # the L1 input acted
-    ctl.close()
-    pl.close()
