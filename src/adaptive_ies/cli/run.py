@@ -40,8 +40,9 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise ValidationError(f"--duration must be > 0 seconds, got {args.duration}")
     cfg = load_run_config(args.run_file, insecure=args.insecure)
-    if cfg.security.secure:
-        cfg.security.password()
+    for sec in (cfg.security, cfg.control_security):
+        if sec is not None and sec.secure:
+            sec.password()
     if cfg.dashboard and cfg.token() is None:
         print("run: no dashboard token configured (dashboard.token_env / token_file): the page is read-only",
               file=sys.stderr)
@@ -60,9 +61,19 @@ def run(args: argparse.Namespace) -> int:
             dash = Dashboard(rt, cfg.dashboard, cfg.token())
             await dash.start()
             print(f"run: dashboard at http://{cfg.dashboard}/", file=sys.stderr, flush=True)
+        control = None
         try:
-            code = await rt.run(args.duration, resume=not args.fresh)
+            if cfg.control_endpoint:
+                from ..runtime.control import ControlServer
+
+                control = ControlServer(rt)
+                await control.start()
+                print(f"run: SetMode served at {cfg.control_endpoint}", file=sys.stderr, flush=True)
+            code = await rt.run(args.duration, resume=not args.fresh,
+                                on_tick=None if control is None else control.publish)
         finally:
+            if control is not None:
+                await control.stop()
             if dash is not None:
                 await dash.stop()
         j = rt.jitter()

@@ -300,6 +300,8 @@ class RunConfig:
     history: float
     mode: str = "auto"
     supervisor: Any = None  # SupervisorSettings or None
+    control_endpoint: str | None = None
+    control_security: Security | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
     def token(self) -> str | None:
@@ -326,6 +328,7 @@ _LIMIT_KEYS: dict[str, Any] = {"state_lower": (list, int, float), "state_upper":
 _WATCHDOG_KEYS: dict[str, Any] = {"hold_periods": int, "safe_action": str, "safe_inputs": list,
                                   "reconnect_min": _NUM, "reconnect_max": _NUM}
 _FILES_KEYS: dict[str, Any] = {"log": str, "checkpoint": str}
+_CONTROL_KEYS: dict[str, Any] = {"endpoint": str, "security": dict}
 _DASH_KEYS: dict[str, Any] = {"address": str, "token_env": str, "token_file": str, "history": _NUM}
 _SCENARIO_TABLES = ("nominal", "plant", "controller", "actuators", "simulation")
 
@@ -336,7 +339,7 @@ def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False) -> 
     base = path.parent
     doc = read_toml(path, "run file")
     allowed = {"run": dict, "endpoint": dict, "nodes": dict, "reference": dict, "limits": dict, "watchdog": dict,
-               "files": dict, "dashboard": dict, "supervisor": dict, **{t: dict for t in _SCENARIO_TABLES}}
+               "files": dict, "dashboard": dict, "supervisor": dict, "control": dict, **{t: dict for t in _SCENARIO_TABLES}}
     _check_keys(doc, allowed, "run file")
     run = doc.get("run", {})
     _check_keys(run, _RUN_KEYS, "run")
@@ -421,6 +424,16 @@ def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False) -> 
         host, _, port = address.rpartition(":")
         if not host or not port.isdigit():
             raise _err("dashboard.address", f"expected host:port (e.g. 127.0.0.1:8765), got {address!r}; \"\" turns it off")
+    ctl_url, ctl_sec = None, None
+    if "control" in doc:
+        ct = doc["control"]
+        _check_keys(ct, _CONTROL_KEYS, "control")
+        if "endpoint" not in ct:
+            raise _err("control.endpoint", "required: the opc.tcp://host:port/ address of the runtime's own server")
+        ctl_url = ct["endpoint"]
+        if urlparse(ctl_url).scheme != "opc.tcp" or not urlparse(ctl_url).hostname:
+            raise _err("control.endpoint", f"expected an opc.tcp://host:port/ address, got {ctl_url!r}")
+        ctl_sec = _security(ct.get("security", {}), base, "control.security", ctl_url, insecure)
     sup = None
     if "supervisor" in doc:
         from ..online.supervisor import SupervisorSettings
@@ -445,7 +458,8 @@ def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False) -> 
         log=base / files.get("log", "run.jsonl"), checkpoint=base / files.get("checkpoint", "run.checkpoint.json"),
         dashboard=address, token_env=dash.get("token_env"),
         token_file=base / dash["token_file"] if "token_file" in dash else None,
-        history=_positive("dashboard.history", dash.get("history", 600.0)), mode=mode, supervisor=sup)
+        history=_positive("dashboard.history", dash.get("history", 600.0)), mode=mode, supervisor=sup,
+        control_endpoint=ctl_url, control_security=ctl_sec)
 
 
 def reference_to_csv(path: str | os.PathLike[str], ref: ReferenceTrajectory, state_names: tuple[str, ...],

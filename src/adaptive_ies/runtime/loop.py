@@ -456,7 +456,8 @@ class Runtime:
 
 
 async def run_runtime(config: RunConfig, duration: float | None = None) -> int:
-    """Run a :class:`Runtime` with its dashboard (when the run file names an address)."""
+    """Run a :class:`Runtime` with its dashboard (when the run file names an address) and its own OPC UA
+    server (``SetMode``, when the run file has a ``[control]`` table)."""
     rt = Runtime(config)
     dash = None
     if config.dashboard:
@@ -464,8 +465,16 @@ async def run_runtime(config: RunConfig, duration: float | None = None) -> int:
 
         dash = Dashboard(rt, config.dashboard, config.token())
         await dash.start()
+    control = None
     try:
-        return await rt.run(duration)
+        if config.control_endpoint:
+            from .control import ControlServer
+
+            control = ControlServer(rt)
+            await control.start()
+        return await rt.run(duration, on_tick=None if control is None else control.publish)
     finally:
+        if control is not None:
+            await control.stop()
         if dash is not None:
             await dash.stop()
