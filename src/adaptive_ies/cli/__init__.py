@@ -30,19 +30,32 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"adaptive-ies: error: {message} (see --help)\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Return the argument parser with every sub-command registered."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """Return the argument parser with every sub-command registered (or only the module ``only``)."""
     parser = _Parser(prog="adaptive-ies", description="Adaptive control (LQR + MRAC) for integrated energy systems.")
     parser.add_argument("--debug", action="store_true", help="show the full traceback on errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
-    for name in COMMANDS:
+    for name in COMMANDS if only is None else (only,):
         importlib.import_module(f"{__name__}.{name}").register(sub)
     return parser
 
 
+def _named_command(argv: Sequence[str]) -> str | None:
+    """The module of the sub-command ``argv`` names (its first word not an option), None if none is named.
+
+    Only that module is imported then: each one imports what its command needs at the top (the studies,
+    the simulation), and a restarted ``adaptive-ies run`` should not wait for the others.
+    """
+    for word in argv:
+        if not word.startswith("-"):
+            name = word.replace("-", "_")
+            return name if name in COMMANDS else None
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status (0 success, 2 error)."""
-    parser = build_parser()
+    parser = build_parser(_named_command(sys.argv[1:] if argv is None else list(argv)))
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # a refused flag (status 2, its line printed) or --help (status 0)

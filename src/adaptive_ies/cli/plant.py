@@ -37,12 +37,12 @@ def require_plant_extra() -> None:
     """One clear line when the [plant] extra is not installed."""
     from ..exceptions import ValidationError
 
-    try:
-        import aiohttp  # noqa: F401
-        import asyncua  # noqa: F401
-    except ImportError as exc:
-        raise ValidationError(f"the live runtime needs the [plant] extra ({exc.name} is missing): "
-                              "pip install 'adaptive-ies[plant]'") from None
+    import importlib.util
+
+    for name in ("aiohttp", "asyncua"):  # found, not imported: each is imported where it is first used
+        if importlib.util.find_spec(name) is None:
+            raise ValidationError(f"the live runtime needs the [plant] extra ({name} is missing): "
+                                  "pip install 'adaptive-ies[plant]'")
 
 
 def run(args: argparse.Namespace) -> int:

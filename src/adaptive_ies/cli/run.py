@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
     require_plant_extra()
     from ..runtime.config import load_run_config
     from ..runtime.journal import read_checkpoint
-    from ..runtime.loop import Runtime
+    from ..runtime.loop import Runtime, run_runtime
 
     if args.duration is not None and not args.duration > 0:
         raise ValidationError(f"--duration must be > 0 seconds, got {args.duration}")
@@ -54,28 +54,9 @@ def run(args: argparse.Namespace) -> int:
 
     async def main() -> int:
         rt = Runtime(cfg)
-        dash = None
-        if cfg.dashboard:
-            from ..runtime.dashboard import Dashboard
-
-            dash = Dashboard(rt, cfg.dashboard, cfg.token())
-            await dash.start()
-            print(f"run: dashboard at http://{cfg.dashboard}/", file=sys.stderr, flush=True)
-        control = None
-        try:
-            if cfg.control_endpoint:
-                from ..runtime.control import ControlServer
-
-                control = ControlServer(rt)
-                await control.start()
-                print(f"run: SetMode served at {cfg.control_endpoint}", file=sys.stderr, flush=True)
-            code = await rt.run(args.duration, resume=not args.fresh,
-                                on_tick=None if control is None else control.publish)
-        finally:
-            if control is not None:
-                await control.stop()
-            if dash is not None:
-                await dash.stop()
+        code = await run_runtime(cfg, args.duration, resume=not args.fresh, runtime=rt,
+                                 announce=lambda what, where: print(f"run: {what} at {where}", file=sys.stderr,
+                                                                    flush=True))
         j = rt.jitter()
         print(f"run: {rt.tick} ticks, lateness p50 {j['late_p50_ms']:.2f} ms p99 {j['late_p99_ms']:.2f} ms, tick "
               f"p50 {j['tick_p50_ms']:.2f} ms p99 {j['tick_p99_ms']:.2f} ms, {j['missed']} missed", file=sys.stderr)

@@ -455,26 +455,45 @@ class Runtime:
         return "live" if ok and age <= 2.0 * self.T + 1.0 * self.config.speed else "stale"
 
 
-async def run_runtime(config: RunConfig, duration: float | None = None) -> int:
+async def run_runtime(config: RunConfig, duration: float | None = None, *, resume: bool = True,
+                      runtime: Runtime | None = None, announce: Any = None) -> int:
     """Run a :class:`Runtime` with its dashboard (when the run file names an address) and its own OPC UA
-    server (``SetMode``, when the run file has a ``[control]`` table)."""
-    rt = Runtime(config)
-    dash = None
-    if config.dashboard:
-        from .dashboard import Dashboard
+    server (``SetMode``, when the run file has a ``[control]`` table).
 
-        dash = Dashboard(rt, config.dashboard, config.token())
-        await dash.start()
+    Both start right after the first tick, not before it: a restarted runtime resumes the loop first
+    (importing aiohttp and building an OPC UA server's address space would delay that tick), and both
+    only show or queue what later ticks apply. ``announce(what, address)`` is called as each starts.
+    """
+    rt = runtime if runtime is not None else Runtime(config)
+    services: list[Any] = []
     control = None
-    try:
-        if config.control_endpoint:
-            from .control import ControlServer
 
-            control = ControlServer(rt)
-            await control.start()
-        return await rt.run(duration, on_tick=None if control is None else control.publish)
-    finally:
+    async def on_tick(runtime: Runtime, rec: dict[str, Any]) -> None:
+        nonlocal control
+        if not services:
+            services.append(None)  # started (or tried) once
+            if config.dashboard:
+                from .dashboard import Dashboard
+
+                dash = Dashboard(rt, config.dashboard, config.token())
+                await dash.start()
+                services.append(dash)
+                if announce is not None:
+                    announce("dashboard", f"http://{config.dashboard}/")
+            if config.control_endpoint:
+                from .control import ControlServer
+
+                control = ControlServer(rt)
+                await control.start()
+                services.append(control)
+                if announce is not None:
+                    announce("SetMode", config.control_endpoint)
         if control is not None:
-            await control.stop()
-        if dash is not None:
-            await dash.stop()
+            await control.publish()
+
+    try:
+        return await rt.run(duration, resume=resume, on_tick=on_tick)
+    finally:
+        for service in reversed(services):
+            if service is not None:
+                await service.stop()
