@@ -148,3 +148,50 @@ def test_the_control_server_needs_insecure_on_loopback_for_no_security(tmp_path)
     run_file.write_text(text + '\n[control]\nendpoint = "opc.tcp://127.0.0.1:48401/"\n', encoding="utf-8")
     with pytest.raises(ScenarioError, match=r"control\.security\.certificate"):
         load_run_config(run_file)
+
+
+def test_run_runtime_serves_set_mode_after_the_first_tick_anonymous_only_with_insecure(tmp_path):
+    from adaptive_ies.runtime.loop import run_runtime
+
+    plant_file, run_file = write_files(tmp_path, port=free_port(), n_samples=50)
+    url = f"opc.tcp://127.0.0.1:{free_port()}/adaptive-ies/runtime/"
+    run_file.write_text(run_file.read_text(encoding="utf-8") + f'\n[control]\nendpoint = "{url}"\n', encoding="utf-8")
+    cfg = load_run_config(run_file, insecure=True)
+    assert not cfg.control_security.secure
+    rt = Runtime(cfg)
+    announced = []
+
+    async def operator():
+        for _ in range(200):  # the server starts after the first tick
+            try:
+                client = await _operator(url, None, secure=False)
+                break
+            except Exception:  # noqa: BLE001 - not listening yet
+                await asyncio.sleep(0.05)
+        try:
+            await _set_mode(client, "nominal")
+            for _ in range(200):
+                if await _read_mode(client) == "nominal":
+                    break
+                await asyncio.sleep(0.02)
+        finally:
+            await client.disconnect()
+            rt.stop()
+
+    async def main():
+        plant = PlantServer(load_plant_config(plant_file, insecure=True), lockstep=True)
+        await plant.start()
+        try:
+            task = asyncio.ensure_future(operator())
+            await asyncio.wait_for(run_runtime(cfg, None, runtime=rt,
+                                               announce=lambda what, where: announced.append(what)), 120)
+            await task
+        finally:
+            await plant.stop()
+
+    asyncio.run(main())
+    assert announced == ["SetMode"] and rt.mode == "nominal"
+    records = read_log(tmp_path / "out" / "run.jsonl")
+    assert [(r["old"], r["new"], r["by"]) for r in records if r.get("event") == "mode"] == [("auto", "nominal", "opcua")]
+    first_nominal = min(r["tick"] for r in tick_records(records) if r["mode"] == "nominal")
+    assert first_nominal > 0
