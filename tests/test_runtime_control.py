@@ -15,18 +15,16 @@ from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256  # noq
 
 from adaptive_ies.exceptions import ScenarioError  # noqa: E402
 from adaptive_ies.models.actuators import ghx_actuators  # noqa: E402
-from adaptive_ies.runtime.adapter import RUNTIME_URI  # noqa: E402
 from adaptive_ies.runtime.config import Security, load_plant_config, load_run_config  # noqa: E402
 from adaptive_ies.runtime.control import CONTROL_NAMESPACE, ControlServer  # noqa: E402
 from adaptive_ies.runtime.journal import read_log  # noqa: E402
 from adaptive_ies.runtime.loop import Runtime  # noqa: E402
 from adaptive_ies.runtime.plant import PlantServer  # noqa: E402
-from adaptive_ies.runtime.security import make_pair  # noqa: E402
+from adaptive_ies.runtime.security import OPERATOR_URI, make_pair, make_test_bed_certificates  # noqa: E402
 
 from runtime_helpers import free_port, tick_records, write_files  # noqa: E402
 
 PASSWORD = "operator's secret"
-OPERATOR_URI = "urn:adaptive-ies:operator"
 RATE = ghx_actuators().rate
 
 
@@ -59,8 +57,7 @@ async def _read_mode(client):
 def test_set_mode_over_opc_ua_is_secured_logged_refuses_bad_names_and_stays_bumpless(tmp_path, monkeypatch):
     plant_file, run_file = write_files(tmp_path, port=free_port(), n_samples=120)
     certs = tmp_path / "certs"
-    make_pair(certs, "runtime", RUNTIME_URI)
-    make_pair(certs, "operator", OPERATOR_URI)
+    make_test_bed_certificates(certs)  # the runtime's pair serves; the operator's calls
     make_pair(tmp_path / "intruder", "operator", OPERATOR_URI)  # a valid certificate the runtime does not trust
     monkeypatch.setenv("AIES_TEST_CONTROL_PASSWORD", PASSWORD)
     url = f"opc.tcp://127.0.0.1:{free_port()}/adaptive-ies/runtime/"

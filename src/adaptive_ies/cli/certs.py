@@ -12,7 +12,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``certs`` sub-command."""
     p = subparsers.add_parser("certs", help="make self-signed OPC UA certificates for a test bed",
                               description="Write plant.der/plant.pem (the plant server's) and runtime.der/runtime.pem "
-                              "(the runtime's) into DIR: RSA-2048 keys, self-signed X.509 certificates with the "
+                              "(the runtime's) and operator.der/operator.pem (an operator's OPC UA client, for the runtime's SetMode) into DIR: RSA-2048 keys, self-signed X.509 certificates with the "
                               "application URIs, localhost and 127.0.0.1. For a test bed only; a plant uses its "
                               "site's certificate authority.")
     p.add_argument("--out", metavar="DIR", default="certs", type=A.output_dir(), help="output folder (default: certs)")
@@ -21,7 +21,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Make both pairs."""
+    """Make the three pairs."""
     from ..exceptions import ValidationError
     from .plant import require_plant_extra
 

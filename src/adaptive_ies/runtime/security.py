@@ -1,4 +1,5 @@
-"""Certificates for a test bed: ``adaptive-ies certs`` makes a self-signed pair for each end.
+"""Certificates for a test bed: ``adaptive-ies certs`` makes a self-signed pair for each end (and one for
+an operator's OPC UA client calling the runtime's ``SetMode``).
 
 Each pair is an RSA-2048 key (PEM, PKCS#8, unencrypted, file mode 0600) and a self-signed X.509
 certificate (DER) for OPC UA (OPC 10000-6 6.2.2: the application URI and the host in the subject
@@ -13,7 +14,7 @@ import os
 import socket
 from pathlib import Path
 
-__all__ = ["make_pair", "make_test_bed_certificates"]
+__all__ = ["make_pair", "make_test_bed_certificates", "OPERATOR_URI"]
 
 
 def make_pair(out_dir: str | os.PathLike[str], name: str, application_uri: str, *, days: int = 365) -> tuple[Path, Path]:
@@ -63,10 +64,16 @@ def make_pair(out_dir: str | os.PathLike[str], name: str, application_uri: str, 
     return cert_path, key_path
 
 
+#: Application URI of an operator's OPC UA client (in the operator pair of a test bed).
+OPERATOR_URI = "urn:adaptive-ies:operator"
+
+
 def make_test_bed_certificates(out_dir: str | os.PathLike[str], *, days: int = 365) -> dict[str, tuple[Path, Path]]:
-    """The plant server's and the runtime's pairs: ``{"plant": (der, pem), "runtime": (der, pem)}``."""
+    """The plant server's, the runtime's and an operator station's pairs (the last for ``SetMode``, the
+    run file's ``[control]``): ``{"plant": (der, pem), "runtime": (der, pem), "operator": (der, pem)}``."""
     from .adapter import RUNTIME_URI
     from .plant import SERVER_URI
 
     return {"plant": make_pair(out_dir, "plant", SERVER_URI, days=days),
-            "runtime": make_pair(out_dir, "runtime", RUNTIME_URI, days=days)}
+            "runtime": make_pair(out_dir, "runtime", RUNTIME_URI, days=days),
+            "operator": make_pair(out_dir, "operator", OPERATOR_URI, days=days)}
