@@ -10,7 +10,8 @@ first resumes from the checkpoint. With ``--src-b`` the rounds alternate between
 same machine at the same moment. From each round's log: ``start`` (the process start to the
 ``start`` event: the interpreter, the imports, the run file, the controllers' design and the
 checkpoint), ``connected`` (the OPC UA connect and secure handshake), ``first_tick`` (the first tick
-record, the resume time). The last line printed is one JSON object with the medians per variant.
+record, the resume time). The last line printed is one JSON object with the medians per variant,
+also written to ``benchmarks/results/runtime_restart.json`` (``benchmarks/_results.py``).
 """
 
 from __future__ import annotations
@@ -29,6 +30,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _results  # noqa: E402
 
 
 def _free_port() -> int:
@@ -75,7 +78,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=6, help="rounds per variant (after one warm-up each)")
     ap.add_argument("--src-b", type=Path, default=None, help="another copy of the package's src folder (B)")
+    ap.add_argument("--label-b", default="B", help="what B is, for the figures (e.g. its commit)")
     ap.add_argument("--timeout", type=float, default=60.0, help="seconds a round may take")
+    _results.add_arguments(ap)
     opts = ap.parse_args()
     variants = {"A": ROOT / "src"}
     if opts.src_b is not None:
@@ -119,7 +124,11 @@ def main() -> None:
     ticks = [r["tick"] for r in _records(folder / "out" / "run.jsonl") if "event" not in r]
     summary["log"] = {"ticks": len(ticks), "duplicated": len(ticks) - len(set(ticks))}
     shutil.rmtree(folder, ignore_errors=True)
+    if "B" in summary:
+        summary[f"B ({opts.label_b})"] = summary.pop("B")
     print(json.dumps(summary))
+    recorded = argparse.Namespace(**{**vars(opts), "src_b": None if opts.src_b is None else "given"})  # no paths
+    _results.write("runtime_restart", summary, recorded)
 
 
 if __name__ == "__main__":

@@ -7,7 +7,8 @@
   OPC UA implementation;
 * :mod:`.loop` is the tick loop (read, refuse, step, log, checkpoint, write), its modes and its
   watchdog; :mod:`.journal` the JSON-lines log and the atomic checkpoint;
-* :mod:`.security` makes certificates and reads passwords; :mod:`.dashboard` serves the live page.
+* :mod:`.security` makes certificates and reads passwords; :mod:`.dashboard` serves the live page;
+  :mod:`.control` serves the operator's ``SetMode`` method over OPC UA.
 
 This layer sits above the studies and needs the ``[plant]`` extra (asyncua, aiohttp).
 """
