@@ -35,13 +35,14 @@ def run(args: argparse.Namespace) -> int:
     require_plant_extra()
     from ..runtime.config import load_run_config
     from ..runtime.journal import read_checkpoint
-    from ..runtime.loop import Runtime
+    from ..runtime.loop import Runtime, run_runtime
 
     if args.duration is not None and not args.duration > 0:
         raise ValidationError(f"--duration must be > 0 seconds, got {args.duration}")
     cfg = load_run_config(args.run_file, insecure=args.insecure)
-    if cfg.security.secure:
-        cfg.security.password()
+    for sec in (cfg.security, cfg.control_security):
+        if sec is not None and sec.secure:
+            sec.password()
     if cfg.dashboard and cfg.token() is None:
         print("run: no dashboard token configured (dashboard.token_env / token_file): the page is read-only",
               file=sys.stderr)
@@ -53,18 +54,9 @@ def run(args: argparse.Namespace) -> int:
 
     async def main() -> int:
         rt = Runtime(cfg)
-        dash = None
-        if cfg.dashboard:
-            from ..runtime.dashboard import Dashboard
-
-            dash = Dashboard(rt, cfg.dashboard, cfg.token())
-            await dash.start()
-            print(f"run: dashboard at http://{cfg.dashboard}/", file=sys.stderr, flush=True)
-        try:
-            code = await rt.run(args.duration, resume=not args.fresh)
-        finally:
-            if dash is not None:
-                await dash.stop()
+        code = await run_runtime(cfg, args.duration, resume=not args.fresh, runtime=rt,
+                                 announce=lambda what, where: print(f"run: {what} at {where}", file=sys.stderr,
+                                                                    flush=True))
         j = rt.jitter()
         print(f"run: {rt.tick} ticks, lateness p50 {j['late_p50_ms']:.2f} ms p99 {j['late_p99_ms']:.2f} ms, tick "
               f"p50 {j['tick_p50_ms']:.2f} ms p99 {j['tick_p99_ms']:.2f} ms, {j['missed']} missed", file=sys.stderr)
