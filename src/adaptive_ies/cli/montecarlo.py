@@ -98,8 +98,8 @@ def run(args: argparse.Namespace) -> int:
     table = _write_table(res.columns(), out)
     _write_figures(res, out)
     s = res.summary()
-    for name, e in s.items():
-        print(f"{name:16s} nMAE[{res.state_names[0]}] p50={_f(e['nmae'][res.state_names[0]]['p50'])} "
+    for controller, e in s.items():
+        print(f"{controller:16s} nMAE[{res.state_names[0]}] p50={_f(e['nmae'][res.state_names[0]]['p50'])} "
               f"nCE p50={_f(e['nce']['p50'])} divergent={e['divergent_fraction']:.3f} "
               f"out-of-bounds={e['out_of_bounds_fraction']:.3f}")
     print(f"wrote {out / 'montecarlo.json'}, {table} and figures to {out}")

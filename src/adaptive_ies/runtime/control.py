@@ -51,28 +51,15 @@ class ControlServer:
 
     async def start(self) -> None:
         """Create the object and its method, start listening."""
-        from asyncua import Server, ua
+        from asyncua import ua
 
-        from .plant import _der_set, _trust_validator, _Users
+        from .plant import secured_server
 
         cfg = self.runtime.config
         sec = cfg.control_security
-        trusted = _der_set(sec.peer_certificates) if sec.secure else set()
-        server = Server(user_manager=_Users(sec.user, sec.password(), trusted) if sec.secure else None)
-        await server.init()
-        server.set_endpoint(cfg.control_endpoint)
-        server.set_server_name("adaptive-ies runtime")
-        await server.set_application_uri(CONTROL_URI)
+        server = await secured_server(sec, cfg.control_endpoint, "adaptive-ies runtime", CONTROL_URI)
         if sec.secure:
-            await server.load_certificate(str(sec.certificate))
-            await server.load_private_key(str(sec.private_key))
-            server.set_security_policy([ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt])
-            server.set_identity_tokens([ua.UserNameIdentityToken])
-            server.set_certificate_validator(_trust_validator(trusted))
             self._who = f"opcua:{sec.user}"
-        else:
-            server.set_security_policy([ua.SecurityPolicyType.NoSecurity])
-            server.set_identity_tokens([ua.AnonymousIdentityToken])
         idx = await server.register_namespace(CONTROL_NAMESPACE)
         obj = await server.nodes.objects.add_object(idx, "Runtime")
         self._mode = await obj.add_variable(idx, "Mode", ua.Variant(self.runtime.mode, ua.VariantType.String))

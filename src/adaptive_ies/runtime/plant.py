@@ -204,6 +204,33 @@ def _trust_validator(trusted: set[bytes]) -> Any:
     return validate
 
 
+async def secured_server(sec: Any, endpoint: str, name: str, uri: str) -> Any:
+    """An initialised asyncua ``Server`` at ``endpoint`` with the security of ``sec``.
+
+    Secure: ``Basic256Sha256`` with ``SignAndEncrypt`` only, user name and password checked by
+    :class:`_Users`, and only the peer certificates of ``sec`` trusted. Otherwise (``--insecure``,
+    loopback only) no security and anonymous clients. The caller adds its nodes and starts it.
+    """
+    from asyncua import Server, ua
+
+    trusted = _der_set(sec.peer_certificates) if sec.secure else set()
+    server = Server(user_manager=_Users(sec.user, sec.password(), trusted) if sec.secure else None)
+    await server.init()
+    server.set_endpoint(endpoint)
+    server.set_server_name(name)
+    await server.set_application_uri(uri)
+    if sec.secure:
+        await server.load_certificate(str(sec.certificate))
+        await server.load_private_key(str(sec.private_key))
+        server.set_security_policy([ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt])
+        server.set_identity_tokens([ua.UserNameIdentityToken])
+        server.set_certificate_validator(_trust_validator(trusted))
+    else:
+        server.set_security_policy([ua.SecurityPolicyType.NoSecurity])
+        server.set_identity_tokens([ua.AnonymousIdentityToken])
+    return server
+
+
 class PlantServer:
     """The OPC UA server of a :class:`PlantSimulator`.
 
@@ -231,26 +258,11 @@ class PlantServer:
 
     async def start(self) -> None:
         """Create the namespace and start listening."""
-        from asyncua import Server, ua
+        from asyncua import ua
         from asyncua.common.callback import CallbackType
 
-        cfg, sec = self.config, self.config.security
-        trusted = _der_set(sec.peer_certificates) if sec.secure else set()
-        users = _Users(sec.user, sec.password(), trusted) if sec.secure else None
-        server = Server(user_manager=users)
-        await server.init()
-        server.set_endpoint(cfg.endpoint)
-        server.set_server_name("adaptive-ies plant simulator")
-        await server.set_application_uri(SERVER_URI)
-        if sec.secure:
-            await server.load_certificate(str(sec.certificate))
-            await server.load_private_key(str(sec.private_key))
-            server.set_security_policy([ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt])
-            server.set_identity_tokens([ua.UserNameIdentityToken])
-            server.set_certificate_validator(_trust_validator(trusted))
-        else:
-            server.set_security_policy([ua.SecurityPolicyType.NoSecurity])
-            server.set_identity_tokens([ua.AnonymousIdentityToken])
+        cfg = self.config
+        server = await secured_server(cfg.security, cfg.endpoint, "adaptive-ies plant simulator", SERVER_URI)
         idx = await server.register_namespace(DEFAULT_NAMESPACE)
         obj = await server.nodes.objects.add_object(idx, cfg.object_name)
         model, sim = cfg.scenario.plant.model, self.sim
