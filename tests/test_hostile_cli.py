@@ -17,7 +17,7 @@ import pytest
 
 from adaptive_ies.cli import build_parser, main
 from adaptive_ies.cli.args import Arg
-from conftest import REPO, TEDS_DIR
+from conftest import REPO, TEDS_DIR, require_teds
 
 SCENARIO = str(REPO / "examples" / "scalar_mrac.toml")
 RUN = str(TEDS_DIR / "simulated_runs" / "ghx_run1.csv")
@@ -58,6 +58,7 @@ def test_every_flag_takes_a_type_of_the_validation_layer():
 
 
 CASES = _cases()
+OPTIONS = _options()
 # the sub-commands' flags that conflict with another flag or do not apply to the chosen kind
 CONFLICTS = [
     ["check", SCENARIO, "--multiplier", "2"], ["check", SCENARIO, "--Q", "5"], ["check", SCENARIO, "--R", "5"],
@@ -89,7 +90,7 @@ def _refused(argv, tmp_path, capsys):
     assert len(lines) == 1 and lines[0].startswith("adaptive-ies: error:") and "Traceback" not in err, (argv, err)
     assert sorted(p.name for p in tmp_path.iterdir()) == before, f"{argv} wrote files"
     # every option the message names exists: in this sub-command, or in the one it names
-    options = _options()
+    options = OPTIONS
     for opt in re.findall(r"(?<![\w-])--[a-z][a-z0-9-]*", lines[0]):
         named = [c for c in options if re.search(rf"\b{c}\b", lines[0]) and opt in options[c]]
         assert opt in options[argv[0]] or named, (argv, opt, lines[0])
@@ -97,19 +98,18 @@ def _refused(argv, tmp_path, capsys):
 
 @pytest.fixture
 def inputs(tmp_path):
-    if not Path(RUN).is_file():
-        from conftest import require_teds
-
-        require_teds()
+    require_teds()  # RUN is a TEDS run
     (tmp_path / "afile.txt").write_text("x")
     return tmp_path
 
 
 @pytest.mark.parametrize("cmd, flag, value", CASES, ids=[f"{c} {f} {v!r}" for c, f, v in CASES])
 def test_a_bad_flag_value_is_refused_in_one_line_before_any_work(cmd, flag, value, inputs, capsys):
-    argv = [cmd, *POSITIONAL.get(cmd, [])]
-    argv = ([cmd, value, *argv[2:]] if not flag.startswith("-") and cmd in POSITIONAL
-            else (argv + [value] if not flag.startswith("-") else argv + [flag, value]))
+    positional = list(POSITIONAL.get(cmd, []))
+    if flag.startswith("-"):
+        argv = [cmd, *positional, flag, value]
+    else:  # the bad value stands in the positional's place (check's scenario is optional)
+        argv = [cmd, value, *positional[1:]]
     _refused(argv, inputs, capsys)
 
 
@@ -222,10 +222,7 @@ def test_a_preset_with_a_misspelled_key_is_refused(tmp_path, capsys):
 
 
 def test_a_data_reference_with_a_gap_in_time_is_refused_before_it_runs(tmp_path, capsys):
-    if not Path(RUN).is_file():
-        from conftest import require_teds
-
-        require_teds()
+    require_teds()
     lines = (TEDS_DIR / "experiment_ghx_formatted.csv").read_text().splitlines()
     del lines[300:310]  # ten seconds missing
     (tmp_path / "gap.csv").write_text("\n".join(lines) + "\n")

@@ -11,7 +11,6 @@ import csv
 import ipaddress
 import math
 import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,9 +20,9 @@ import numpy as np
 
 from ..exceptions import ScenarioError
 from ..models.data import ReferenceTrajectory
-from ..studies.scenario import Scenario, parse_scenario
+from ..studies.scenario import Scenario, parse_scenario, read_toml
 
-__all__ = ["PlantConfig", "RunConfig", "Security", "load_plant_config", "load_run_config", "read_toml",
+__all__ = ["PlantConfig", "RunConfig", "Security", "load_plant_config", "load_run_config",
            "is_loopback", "reference_to_csv", "read_reference_csv", "DEFAULT_NAMESPACE", "SECURE_POLICY"]
 
 #: The namespace URI of the plant server's nodes.
@@ -36,19 +35,6 @@ def _err(path: str, msg: str) -> ScenarioError:
     return ScenarioError(f"{path}: {msg}")
 
 
-def read_toml(path: str | os.PathLike[str], what: str) -> dict[str, Any]:
-    """Parse a TOML file, turning a missing file or bad TOML into one :class:`ScenarioError` line."""
-    p = Path(path)
-    try:
-        return tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ScenarioError(f"{what} not found: {p}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"cannot read {what} {p}: {exc}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{p}: invalid TOML ({exc})") from None
-
-
 def is_loopback(url: str) -> bool:
     """True when the host of ``url`` is a loopback address (127.0.0.0/8, ::1 or ``localhost``)."""
     host = urlparse(url).hostname or ""
@@ -58,6 +44,13 @@ def is_loopback(url: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+def _endpoint(where: str, url: Any) -> str:
+    """An ``opc.tcp://host:port/`` address, or the error that names ``where``."""
+    if not isinstance(url, str) or urlparse(url).scheme != "opc.tcp" or not urlparse(url).hostname:
+        raise _err(where, f"expected an opc.tcp://host:port/ address, got {url!r}")
+    return url
 
 
 def _check_keys(table: dict[str, Any], allowed: dict[str, type | tuple[type, ...]], where: str) -> None:
@@ -226,9 +219,7 @@ def load_plant_config(path: str | os.PathLike[str], *, endpoint: str | None = No
         raise _err("server", "expected a table")
     _check_keys(server, _SERVER_KEYS, "server")
     sc = parse_scenario(doc, path.parent)
-    url = endpoint or server.get("endpoint", "opc.tcp://127.0.0.1:48400/adaptive-ies/")
-    if urlparse(url).scheme != "opc.tcp" or not urlparse(url).hostname:
-        raise _err("server.endpoint", f"expected an opc.tcp://host:port/ address, got {url!r}")
+    url = _endpoint("server.endpoint", endpoint or server.get("endpoint", "opc.tcp://127.0.0.1:48400/adaptive-ies/"))
     n = sc.plant.n_states
     period = _positive("server.period", server.get("period", 1.0))
     spd = _positive("--speed" if speed is not None else "server.speed", speed if speed is not None else server.get("speed", 1.0))
@@ -358,9 +349,7 @@ def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False) -> 
     n, m = model.n_states, model.n_inputs
     ep = doc.get("endpoint", {})
     _check_keys(ep, _ENDPOINT_KEYS, "endpoint")
-    url = ep.get("url", "opc.tcp://127.0.0.1:48400/adaptive-ies/")
-    if urlparse(url).scheme != "opc.tcp" or not urlparse(url).hostname:
-        raise _err("endpoint.url", f"expected an opc.tcp://host:port/ address, got {url!r}")
+    url = _endpoint("endpoint.url", ep.get("url", "opc.tcp://127.0.0.1:48400/adaptive-ies/"))
     sec = _security(ep.get("security", {}), base, "endpoint.security", url, insecure)
     nd = doc.get("nodes", {})
     _check_keys(nd, _NODE_KEYS, "nodes")
@@ -430,9 +419,7 @@ def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False) -> 
         _check_keys(ct, _CONTROL_KEYS, "control")
         if "endpoint" not in ct:
             raise _err("control.endpoint", "required: the opc.tcp://host:port/ address of the runtime's own server")
-        ctl_url = ct["endpoint"]
-        if urlparse(ctl_url).scheme != "opc.tcp" or not urlparse(ctl_url).hostname:
-            raise _err("control.endpoint", f"expected an opc.tcp://host:port/ address, got {ctl_url!r}")
+        ctl_url = _endpoint("control.endpoint", ct["endpoint"])
         ctl_sec = _security(ct.get("security", {}), base, "control.security", ctl_url, insecure)
     sup = None
     if "supervisor" in doc:

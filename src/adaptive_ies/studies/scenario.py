@@ -38,7 +38,7 @@ from ..simulation.signals import as_signal
 from ..validation import as_matrix, as_vector
 from .references import feasible_reference
 
-__all__ = ["Scenario", "load_scenario", "parse_scenario", "SCHEMA"]
+__all__ = ["Scenario", "load_scenario", "parse_scenario", "read_toml", "SCHEMA"]
 
 #: Allowed keys per table, with the type each takes ("matrix", "vector", "number", "str",
 #: "bool", "list[str]", "basis", "initial", "int", "number|vector").
@@ -592,14 +592,20 @@ def load_scenario(path: str | PathLike[str]) -> Scenario:
         starts with the key path, e.g. ``plant.B: expected 2x2, got 2x3``).
     """
     path = Path(path)
+    return parse_scenario(read_toml(path, "scenario file"), path.parent)
+
+
+def read_toml(path: str | PathLike[str], what: str) -> dict[str, Any]:
+    """Parse a TOML file, turning a missing file or bad TOML into one :class:`ScenarioError` line.
+
+    ``what`` names the file in the message ("scenario file", "run file", ...).
+    """
+    p = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        return tomllib.loads(p.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise ScenarioError(f"scenario file not found: {path}") from None
+        raise ScenarioError(f"{what} not found: {p}") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"cannot read scenario file {path}: {exc}") from None
-    try:
-        doc = tomllib.loads(text)
+        raise ScenarioError(f"cannot read {what} {p}: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: invalid TOML ({exc})") from None
-    return parse_scenario(doc, path.parent)
+        raise ScenarioError(f"{p}: invalid TOML ({exc})") from None
