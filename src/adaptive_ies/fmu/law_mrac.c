@@ -367,6 +367,16 @@ static void adaptation_error(const double *x, const double *S, double *ea) {
     }
 }
 
+/* adaptive_ies.simulation.equations.gain_error: G e (m x n times n) */
+static void gain_error(const double *G, const double *ea, double *out) {
+    int a, i;
+    for (a = 0; a < NM; a++) {
+        double s = 0.0;
+        for (i = 0; i < NN; i++) s += G[a * NN + i] * ea[i];
+        out[a] = s;
+    }
+}
+
 static int adaptive_law(const double *par) {
     int i, any_mask = 0, any_g = 0;
     for (i = 0; i < NQ; i++) any_mask |= par[P_MASK + i] != 0.0;
@@ -465,22 +475,14 @@ static void law_step(const double *par, double *S, double t, const double *x, co
 #endif
         for (i = 0; i < NN; i++) ea[i] = S[S_E + i];
         s0 = dead_zone_scale(par, ea);
-        for (a = 0; a < NM; a++) {
-            double s = 0.0;
-            for (i = 0; i < NN; i++) s += G[a * NN + i] * ea[i];
-            g0[a] = s;
-        }
+        gain_error(G, ea, g0);
         lam0 = leak_rate(par, g0);
 #if MOD_AUG
         for (a = 0; a < NM; a++) v0[a] = pb_error(par, ea, a);
 #endif
         adaptation_error(x, S, ea);
         s1 = dead_zone_scale(par, ea);
-        for (a = 0; a < NM; a++) {
-            double s = 0.0;
-            for (i = 0; i < NN; i++) s += G[a * NN + i] * ea[i];
-            ge[a] = s;
-        }
+        gain_error(G, ea, ge);
         lam1 = leak_rate(par, ge);
         a_leak = exp(-(0.5 * (lam0 * s0 + lam1 * s1)) * dt);
 #if MOD_PROJ
