@@ -1,13 +1,8 @@
-"""Independent oracles of the two added adaptive laws, written from the papers with scipy's LSODA.
+"""An independent oracle of the L1 law (concurrent learning: tests/oracle_cl.py), written from the papers with scipy's LSODA.
 
-They share no code with ``adaptive_ies.control.concurrent`` or ``adaptive_ies.control.l1``: the
-stack uses numpy's SVD, the filters and projections are written out again from the texts.
+It shares no code with ``adaptive_ies.control.l1``: the filters and projections are written out
+again from the text.
 
-- :func:`wing_rock_cl`: concurrent-learning MRAC on the wing-rock roll dynamics of Chowdhary &
-  Johnson (CDC 2010, "Concurrent learning for convergence in adaptive control without persistency
-  of excitation"; ACC 2011, "A singular value maximizing data recording algorithm for concurrent
-  learning"). The model error at a recorded point is computed from the *true* state derivative
-  (so the oracle has no smoothing error).
 - :func:`l1_book_example`: the L1 adaptive controller of Hovakimyan & Cao, *L1 Adaptive Control
   Theory* (SIAM 2010), Section 2.1.5 (state feedback, constant unknown parameters).
 """
@@ -18,112 +13,6 @@ import numpy as np
 import scipy.linalg as sla
 from numba import njit
 from scipy.integrate import solve_ivp
-
-# ------------------------------------------------------------------------------------------------
-# Wing rock with concurrent learning
-# ------------------------------------------------------------------------------------------------
-
-W_STAR = np.array([0.8, 0.2314, 0.6918, -0.6245, 0.0095, 0.0214])
-
-
-def wing_rock_basis(x):
-    """Phi(x) = [1, phi, p, |phi| p, |p| p, phi^3]."""
-    phi, p = x
-    return np.array([1.0, phi, p, abs(phi) * p, abs(p) * p, phi ** 3])
-
-
-def pulse_command(t):
-    """+1 on [15, 17] s, -1 on [25, 27] s, 0 elsewhere."""
-    if 15.0 <= t <= 17.0:
-        return 1.0
-    if 25.0 <= t <= 27.0:
-        return -1.0
-    return 0.0
-
-
-def _min_sv(Z):
-    return 0.0 if Z.shape[0] < Z.shape[1] else float(np.linalg.svd(Z, compute_uv=False)[-1])
-
-
-def wing_rock_cl(*, concurrent=True, t_end=40.0, dt_record=0.01, stack_size=30, eps=0.05, gamma_w=1.0,
-                 gamma_c=1.0, kp=1.5, kd=1.3, wn=1.0, zeta=0.5, x0=(1.2, 1.0), xrm0=None,
-                 rtol=1e-9, atol=1e-11):
-    """Simulate Chowdhary & Johnson's wing-rock case; return a dict of samples and the stack.
-
-    Plant ``dphi/dt = p``, ``dp/dt = delta + Delta(x)``, ``Delta = W*^T Phi(x)``; approximate
-    inversion ``delta = nu``; pseudo-control ``nu = nu_rm + nu_pd - nu_ad`` with
-    ``nu_rm = d^2 phi_rm/dt^2``, ``nu_pd = [Kp, Kd] e``, ``e = x_rm - x``, ``nu_ad = W^T Phi(x)``;
-    ``dW/dt = -Gamma_W Phi e^T P B - Gamma_c sum_j Phi_j (W^T Phi_j - Delta_j)``, ``P`` from
-    ``A^T P + P A = -I``, ``A = [[0, 1], [-Kp, -Kd]]``, ``B = [0, 1]``. Data are offered to the
-    stack every ``dt_record`` seconds (between offers LSODA integrates with the stack fixed).
-    """
-    A = np.array([[0.0, 1.0], [-kp, -kd]])
-    Bv = np.array([0.0, 1.0])
-    P = sla.solve_continuous_lyapunov(A.T, -np.eye(2))
-    PB = P @ Bv
-    x0 = np.asarray(x0, float)
-    xrm0 = x0 if xrm0 is None else np.asarray(xrm0, float)
-    Z = np.zeros((0, 6))
-    D = np.zeros(0)
-    last = None
-
-    def controls(t, y):
-        x, xrm, W = y[:2], y[2:4], y[4:]
-        r = pulse_command(t)
-        acc_rm = wn ** 2 * (r - xrm[0]) - 2 * zeta * wn * xrm[1]
-        e = xrm - x
-        ph = wing_rock_basis(x)
-        nu = acc_rm + kp * e[0] + kd * e[1] - W @ ph
-        return x, xrm, W, r, acc_rm, e, ph, nu
-
-    def rhs(t, y, Z, D):
-        x, xrm, W, _r, acc_rm, e, ph, nu = controls(t, y)
-        dx = np.array([x[1], nu + W_STAR @ ph])
-        dxrm = np.array([xrm[1], acc_rm])
-        dW = -gamma_w * ph * (e @ PB)
-        if concurrent and len(D):
-            dW -= gamma_c * Z.T @ (Z @ W - D)
-        return np.concatenate([dx, dxrm, dW])
-
-    y = np.concatenate([x0, xrm0, np.zeros(6)])
-    grid = np.arange(0.0, t_end + 0.5 * dt_record, dt_record)
-    out_t, out_y, sv, rank = [0.0], [y.copy()], [0.0], [0]
-    for k in range(len(grid) - 1):
-        if concurrent:
-            # offer the current point (true Delta from the true derivative: dp/dt - delta)
-            *_, ph, nu = controls(grid[k], y)
-            delta_true = rhs(grid[k], y, Z, D)[1] - nu
-            nph = np.linalg.norm(ph)
-            rank_gain = np.linalg.matrix_rank(np.vstack([Z, ph]), tol=1e-8 * max(1.0, nph)) > (
-                np.linalg.matrix_rank(Z, tol=1e-8 * max(1.0, nph)) if len(Z) else 0)
-            if last is None or np.sum((ph - last) ** 2) / nph >= eps or (len(Z) < 6 and rank_gain):
-                if len(Z) < stack_size:
-                    Z = np.vstack([Z, ph])
-                    D = np.append(D, delta_true)
-                    last = ph
-                else:
-                    old = _min_sv(Z)
-                    trials = []
-                    for j in range(stack_size):
-                        Zj = Z.copy()
-                        Zj[j] = ph
-                        trials.append(_min_sv(Zj))
-                    j = int(np.argmax(trials))
-                    if trials[j] > old:
-                        Z[j] = ph
-                        D[j] = delta_true
-                        last = ph
-        sol = solve_ivp(rhs, (grid[k], grid[k + 1]), y, method="LSODA", args=(Z, D), rtol=rtol, atol=atol)
-        assert sol.success, sol.message
-        y = sol.y[:, -1]
-        out_t.append(grid[k + 1])
-        out_y.append(y.copy())
-        sv.append(_min_sv(Z))
-        rank.append(int(np.linalg.matrix_rank(Z)) if len(Z) else 0)
-    Y = np.array(out_y)
-    return {"t": np.array(out_t), "x": Y[:, :2], "x_rm": Y[:, 2:4], "W": Y[:, 4:], "Z": Z, "Delta": D,
-            "min_sv": np.array(sv), "rank": np.array(rank)}
-
 
 # ------------------------------------------------------------------------------------------------
 # L1 adaptive control, Hovakimyan & Cao (2010), Section 2.1.5

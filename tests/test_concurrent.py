@@ -1,8 +1,7 @@
 """Concurrent learning: the history stack's kernels against numpy, the loop's one definition of the
 law (the leaves ``equations.concurrent_rhs`` and ``laws.cl_sample``) against hand-written sums,
-``np.polyfit`` and the matching conditions, and the wing-rock case of Chowdhary & Johnson against
-an independent LSODA oracle (tests/oracle_laws.py). The wing rock through ``simulate`` is in
-tests/test_laws_in_loop.py."""
+``np.polyfit`` and the matching conditions. The wing rock through ``simulate``, against the
+documented law written again with LSODA (tests/oracle_cl.py), is in tests/test_laws_in_loop.py."""
 
 import numpy as np
 import pytest
@@ -264,20 +263,3 @@ def test_history_stack_class_and_settings_validate():
         cl.ConcurrentSettings(window=5, polyorder=5)
     with pytest.raises(ValidationError, match="record_threshold"):
         cl.ConcurrentSettings(record_threshold=-1.0)
-
-
-# --- wing rock (Chowdhary & Johnson) --------------------------------------------------------
-
-@pytest.fixture(scope="module")
-def oracle_runs():
-    from oracle_laws import W_STAR, wing_rock_cl
-
-    return W_STAR, wing_rock_cl(concurrent=True), wing_rock_cl(concurrent=False)
-
-
-def test_wing_rock_oracle_reaches_the_published_targets(oracle_runs):
-    """Targets at 40 s: ||W - W*|| <= 0.01 with concurrent learning, >= 0.5 without."""
-    W_STAR, with_cl, without = oracle_runs
-    assert np.linalg.norm(with_cl["W"][-1] - W_STAR) <= 0.01
-    assert np.linalg.norm(without["W"][-1] - W_STAR) >= 0.5
-    assert with_cl["rank"][-1] == 6 and with_cl["min_sv"][-1] > 0.1

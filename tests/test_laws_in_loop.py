@@ -1,11 +1,13 @@
 """Concurrent learning and L1 through the package's one loop (simulate), against independent
 oracles (tests/oracle_laws.py, LSODA) and the published wing-rock targets of Chowdhary & Johnson."""
 
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
-from oracle_laws import L1_AM, L1_B, L1_THETA, W_STAR, l1_book_example, pulse_command
+from oracle_cl import W_STAR
+from oracle_laws import L1_AM, L1_B, L1_THETA, l1_book_example
 
 from adaptive_ies.control.l1 import L1Settings
 from adaptive_ies.control.mrac import (
@@ -15,41 +17,39 @@ from adaptive_ies.control.mrac import (
     mrac_controller,
 )
 from adaptive_ies.exceptions import ValidationError
-from adaptive_ies.models.basis import expression_basis
 from adaptive_ies.models.linear import LinearModel
 from adaptive_ies.models.plant import Plant
 from adaptive_ies.simulation.integrate import SolverOptions
 from adaptive_ies.simulation.simulate import simulate
 from adaptive_ies.studies.scenario import load_scenario
 
-WING_BASIS = ["1", "x0", "x1", "abs(x0)*x1", "abs(x1)*x1", "x0**3"]
-
-
-def wing_rock(concurrent):
-    """Chowdhary's wing rock in the package's form: the reference model omega_n = 1, zeta = 0.5 as a
-    closed-loop reference model whose error dynamics are the PD loop (Kp = 1.5, Kd = 1.3); only the
-    basis block adapts (W = -Theta_phi), Gamma_W = 1, Q = I."""
-    basis = expression_basis(WING_BASIS, 2)
-    nom = LinearModel(A=[[0, 1], [0, 0]], B=[[0], [1]])
-    plant = Plant(model=nom, nominal=nom, basis=basis, theta_nl=W_STAR[None, :])
-    ref = ReferenceModel.given([[0, 1], [-1, -1]], [[0], [1]])
-    s = MRACSettings(gamma=1.0, q_lyap=1.0, basis=basis, initial="nominal", fixed_blocks=("r", "x"),
-                     crm=[[0, 0], [-0.5, -0.3]], concurrent=concurrent)
-    ctl = mrac_controller(plant, s, reference=ref)
-    t = np.arange(4001) * 0.01
-    cmd = np.array([pulse_command(v) for v in t])[:, None]
-    return simulate(plant, ctl, t=t, u_ref=cmd, x0=[1.2, 1.0])
-
-
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "wing_rock.toml"
 
 
 @pytest.fixture(scope="module")
-def wing_runs():
-    """With concurrent learning from the shipped scenario file, without from the same loop built in Python."""
-    sc = load_scenario(EXAMPLE)
-    assert sc.controller.concurrent.sizes == (30, 11, 6)
-    return {True: simulate(sc.plant, sc.controller, sc.reference, x0=sc.x0, solver=sc.solver), False: wing_rock(None)}
+def wing_runs(tmp_path_factory):
+    """The shipped scenario file, and the same file with its ``[controller.concurrent]`` table
+    removed (the example's comment: "remove [controller.concurrent] and it is 0.94")."""
+    text = EXAMPLE.read_text()
+    start = text.index("\n[controller.concurrent]\n")
+    without = tmp_path_factory.mktemp("wing") / "wing_rock_plain.toml"
+    without.write_text(text[:start + 1] + text[text.index("\n[simulation]\n", start) + 1:])
+    runs = {}
+    for cl, path in ((True, EXAMPLE), (False, without)):
+        sc = load_scenario(path)
+        assert (sc.controller.concurrent is not None) == cl
+        if cl:
+            assert sc.controller.concurrent.sizes == (30, 11, 6)
+        runs[cl] = simulate(sc.plant, sc.controller, sc.reference, x0=sc.x0, solver=sc.solver)
+    return runs
+
+
+@pytest.fixture(scope="module")
+def wing_oracle():
+    """The package's form of the wing rock, written again from the documented law (tests/oracle_cl.py)."""
+    from oracle_cl import wing_rock_package_form
+
+    return {cl: wing_rock_package_form(concurrent=cl) for cl in (True, False)}
 
 
 def test_wing_rock_weights_converge_only_with_concurrent_learning(wing_runs):
@@ -63,6 +63,45 @@ def test_wing_rock_weights_converge_only_with_concurrent_learning(wing_runs):
     assert cl["stack_min_sv"][np.argmax(cl["stack_rank"] == 6)] > 0.0
     assert "stack_rank" not in wing_runs[False].extra
     assert {"stack_rank", "stack_min_sv", "Theta[u0;phi:abs(x0)*x1]"} <= set(wing_runs[True].columns())
+
+
+def test_wing_rock_trajectories_match_the_oracle_of_the_documented_law(wing_runs, wing_oracle):
+    """``examples/wing_rock.toml`` through ``simulate`` (DOPRI5, rtol 1e-8, atol 1e-10, the scenario's
+    solver) against tests/oracle_cl.py (LSODA, rtol 1e-11, its own history stack, Savitzky-Golay by
+    ``np.polyfit``), sample by sample over the 4,001 samples: x and x_r to 1e-6, Theta to 2e-6
+    (reached: 2.4e-7, 9.6e-8, 5.9e-7; about 5e-8 with the package at rtol 1e-11, so what is left is
+    the package's integration error), the stack's size and rank equal at every sample, its minimum
+    singular value to 1e-6. Without concurrent learning the same to the same tolerances. The docs
+    state no tolerance for this trajectory; these are a few times what is reached."""
+    for cl in (True, False):
+        res, o = wing_runs[cl], wing_oracle[cl]
+        np.testing.assert_array_equal(res.t, o["t"])
+        np.testing.assert_allclose(res.x, o["x"], rtol=0, atol=1e-6, err_msg=f"x, concurrent={cl}")
+        np.testing.assert_allclose(res.x_r, o["x_r"], rtol=0, atol=1e-6, err_msg=f"x_r, concurrent={cl}")
+        np.testing.assert_allclose(res.theta, o["theta"], rtol=0, atol=2e-6, err_msg=f"Theta, concurrent={cl}")
+    ex, o = wing_runs[True].extra, wing_oracle[True]
+    np.testing.assert_array_equal(ex["stack_count"], o["count"])
+    np.testing.assert_array_equal(ex["stack_rank"], o["rank"])
+    np.testing.assert_allclose(ex["stack_min_sv"], o["min_sv"], rtol=0, atol=1e-6)
+    # a stack that holds q points or more may still span less than the regressor space: the rank
+    # test must still record a point in a new direction (it did here at 0.48 s: 7 points of rank 4)
+    assert np.any((o["count"][:-1] >= 6) & (o["rank"][:-1] < 6) & (np.diff(o["rank"]) > 0))
+
+
+def test_wing_rock_figures_in_the_readme_and_the_example_are_the_oracles(wing_runs, wing_oracle):
+    """The README's ||W - W*|| at 40 s and the example's comment (with concurrent learning; without)
+    are the oracle's figures to the digits they print, and the package's equal the oracle's to 1e-5."""
+    err = {cl: np.linalg.norm(-o["theta"][-1, 0, 1:7] - W_STAR) for cl, o in wing_oracle.items()}
+    for cl, res in wing_runs.items():
+        assert np.linalg.norm(-res.theta[-1, 0, 1:7] - W_STAR) == pytest.approx(err[cl], abs=1e-5)
+    readme = (EXAMPLE.parents[1] / "README.md").read_text()
+    got = re.search(r"learns Chowdhary's wing-rock weights to\s+`\|\|W - W\*\|\| = ([0-9.e-]+)`", readme)
+    assert got, "README: the wing-rock figure is gone"
+    assert float(got[1]) == float(f"{err[True]:.1e}")
+    got = re.search(r"at 40 s: ([0-9.e-]+) with concurrent learning; remove \[controller.concurrent\] and it is ([0-9]+\.[0-9]+)",
+                    EXAMPLE.read_text())
+    assert got, "examples/wing_rock.toml: the comment's figures are gone"
+    assert float(got[1]) == float(f"{err[True]:.1e}") and float(got[2]) == round(err[False], 2)
 
 
 def _book(law, Ts, t_end, engine="auto", theta_max=10.0):

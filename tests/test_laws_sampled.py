@@ -7,7 +7,8 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from oracle_laws import L1_AM, L1_B, L1_THETA, W_STAR, l1_book_example
+from oracle_cl import W_STAR
+from oracle_laws import L1_AM, L1_B, L1_THETA, l1_book_example
 from test_laws_in_loop import EXAMPLE
 
 from adaptive_ies.control.l1 import L1Settings

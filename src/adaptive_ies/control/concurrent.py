@@ -313,22 +313,24 @@ def stack_update(Z: np.ndarray, Y: np.ndarray, state: np.ndarray, last: np.ndarr
             d = xi[a] - last[a]
             d2 += d * d
         new = d2 / nxi >= eps_record
-    if not new and count < q:
-        # the rank test: does xi add a direction the stack lacks?
+    if not new:
+        # the rank test: does xi add a direction the stack lacks? Also once the stack holds q
+        # points or more: they may still span less than the regressor space
         r0 = stack_rank(Z, count, q, rank_rtol, G, work, eig)
-        gram_matrix(Z, count, q, G)
-        for a in range(q):
-            for b in range(q):
-                work[q * q + a * q + b] = G[a * q + b] + xi[a] * xi[b]
-        sym_eigenvalues(work[q * q:2 * q * q], q, work, eig)
-        hi = 0.0
-        for i in range(q):
-            hi = max(hi, eig[i])
-        r1 = 0
-        for i in range(q):
-            if eig[i] > rank_rtol * hi:
-                r1 += 1
-        new = r1 > r0
+        if r0 < q:
+            gram_matrix(Z, count, q, G)
+            for a in range(q):
+                for b in range(q):
+                    work[q * q + a * q + b] = G[a * q + b] + xi[a] * xi[b]
+            sym_eigenvalues(work[q * q:2 * q * q], q, work, eig)
+            hi = 0.0
+            for i in range(q):
+                hi = max(hi, eig[i])
+            r1 = 0
+            for i in range(q):
+                if eig[i] > rank_rtol * hi:
+                    r1 += 1
+            new = r1 > r0
     if not new:
         return NOT_RECORDED
     if count < p_max:
