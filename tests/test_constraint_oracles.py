@@ -1,4 +1,7 @@
-"""The constraint-aware adaptation oracles reproduce issue 11's figures; the projection operator's textbook properties."""
+"""The projection operator's textbook properties, against the oracle's formula (tests/oracle_constraints.py).
+
+The scalar example of issue 11 (Karason & Annaswamy) is held to its oracle through the package's
+loop in tests/test_law_modifications.py: protected, unprotected and from beyond the limit."""
 
 import math
 
@@ -9,51 +12,11 @@ from scipy.integrate import solve_ivp
 
 from adaptive_ies.control.projection import check_projection_bounds, projection, projection_f, projection_range
 from adaptive_ies.exceptions import ValidationError
-from oracle_constraints import karason_scalar, proj_oracle
+from oracle_constraints import proj_oracle
 
 PROJ = [pytest.param(projection, id="python"), pytest.param(numba.njit(projection), id="njit")]
 PROJ_F = [pytest.param(projection_f, id="python"), pytest.param(numba.njit(projection_f), id="njit")]
 PROJ_RANGE = [pytest.param(projection_range, id="python"), pytest.param(numba.njit(projection_range), id="njit")]
-
-
-def _window(run, lo, hi):
-    m = (run["t"] >= lo) & (run["t"] <= hi)
-    return np.abs(run["e"][m]).max()
-
-
-@pytest.fixture(scope="module")
-def unprotected():
-    return karason_scalar(False)
-
-
-@pytest.fixture(scope="module")
-def protected():
-    return karason_scalar(True)
-
-
-def test_karason_unprotected_winds_up(unprotected):
-    run = unprotected
-    assert not run["diverged"]
-    assert np.abs(run["u_cmd"]).max() == pytest.approx(520, abs=5)  # "|u_cmd| peaks near 520"
-    assert run["theta"][-1] == pytest.approx(-57, abs=1)  # "theta winds up to about -57 at 40 s"
-    for lo in (10, 20, 30):  # "|e| stays at 2.2-2.7 from 10 to 40 s": its peak in every 10 s window
-        assert 2.2 <= _window(run, lo, lo + 10) <= 2.7
-
-
-def test_karason_augmented_error_protects(protected):
-    run = protected
-    assert not run["diverged"]
-    assert np.abs(run["u_cmd"]).max() <= 28  # "|u_cmd| stays at or below 28"
-    assert run["theta"][-1] == pytest.approx(-2.03, abs=0.005) and run["k"][-1] == pytest.approx(1.01, abs=0.005)
-    assert _window(run, 10, 20) <= 0.24 and _window(run, 30, 40) <= 0.08
-    # the true gains are theta* = (a_m - a_p) / b_p = -2 and k* = b_m / b_p = 1
-    assert abs(run["theta"][-1] + 2) < abs(-2.2 + 2) and abs(run["k"][-1] - 1) < abs(1.1 - 1)
-
-
-def test_karason_from_beyond_the_limit_cannot_be_recovered():
-    # x_p(0) = -10.5: even u = +u_max gives dx_p/dt = -0.5 < 0, so x_p runs away whatever the law does
-    run = karason_scalar(True, x_p0=-10.5, blow_up=1e3)
-    assert run["diverged"] and run["t"][-1] < 40 and np.all(run["u"][run["t"] > 1] == 10.0)
 
 
 @pytest.mark.parametrize("proj", PROJ)
@@ -147,24 +110,3 @@ def test_bad_bounds_are_refused():
     with pytest.raises(ValidationError, match=r"eps must be in \(0, 1\]"):
         check_projection_bounds(1.0, 0.0)
     check_projection_bounds(1.0, 1.0)
-
-
-@pytest.mark.parametrize("protected", [False, True])
-def test_mimo_oracle_reduces_to_the_scalar_example(protected):
-    # n = m = 1, B_r = 1 and P_l = 1 (a_m P + P a_m = -2): the MIMO laws are the scalar ones, with
-    # xi = [r, x_p], Theta = [k, theta], K_D = beta
-    from oracle_constraints import KA_INITIAL, KA_PARAMS, ka_command, mrac_saturated_oracle
-
-    p = KA_PARAMS
-    t = np.linspace(0.0, 40.0, 4001)
-    mimo = mrac_saturated_oracle(
-        [[p["a_p"]]], [[p["b_p"]]], [0.0], [[1.0]], [[p["a_m"]]], [[p["b_m"]]], [0.0], [[1.0]], t,
-        lambda tt: np.array([ka_command(tt)]), [KA_INITIAL["x_p"]], [KA_INITIAL["x_m"]],
-        [[KA_INITIAL["k"], KA_INITIAL["theta"]]], lower=-p["u_max"], upper=p["u_max"],
-        gamma=p["g1"], gamma_d=p["g3"], protected=protected)
-    scalar = karason_scalar(protected, n_out=4001)
-    np.testing.assert_allclose(mimo["theta"][:, 0, 1], scalar["theta"], rtol=1e-6, atol=1e-7)
-    np.testing.assert_allclose(mimo["theta"][:, 0, 0], scalar["k"], rtol=1e-6, atol=1e-7)
-    np.testing.assert_allclose(mimo["u_cmd"][:, 0], scalar["u_cmd"], rtol=1e-6, atol=1e-6)
-    if protected:
-        np.testing.assert_allclose(mimo["K_D"][:, 0, 0], scalar["beta"], rtol=1e-6, atol=1e-7)

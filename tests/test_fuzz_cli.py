@@ -6,7 +6,7 @@ import tempfile
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 HEADER = "time_sec,opening_PV006,mflow_pump_out,T_pump_in,T_heater_out,mflow_GHX_bypass,qghx_kW"
 ROWS = [f"{k},{0.5 * (k > 4)},0.7,10,20,{0.8 - 0.01 * k},{50 + k}" for k in range(12)]
@@ -79,6 +79,10 @@ SCENARIO_LINES = [
     "[controller]", 'kind = "mrac"', "gamma = 2.0", "q_lyap = 1.0", "use_basis = false", 'basis = "none"',
     'initial = "nominal"',
 ]
+# One mutation the fuzzer may or may not draw, given to it as an explicit example so that the
+# divergence branch below always runs: the plant's input sign flipped (B = -3 against the nominal
+# B = 4), on which the adaptive loop diverges and simulate exits 3 with its one-line message.
+DIVERGING = "\n".join("B = [[-3.0]]" if line == "B = [[3.0]]" else line for line in SCENARIO_LINES) + "\n"
 TOML_VALUES = ["1", "-1", "0", "1e400", "nan", "inf", '"abc"', "true", "[]", "[[1.0, 2.0]]", "[[1.0], [2.0]]",
                '["x0"]', '["__import__(\'os\')"]', "{}", '"sin"', "[[nan]]", "1e308"]
 
@@ -104,6 +108,7 @@ def fuzzed_toml(draw):
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture], derandomize=True)
 @given(text=fuzzed_toml())
+@example(text=DIVERGING)
 def test_simulate_on_fuzzed_toml_exits_0_or_2(text, tmp_path, capsys):
     from adaptive_ies.cli import main
 
@@ -115,8 +120,11 @@ def test_simulate_on_fuzzed_toml_exits_0_or_2(text, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code in (0, 2, 3)  # 3: the loop diverged on the fuzzed reference, said in one line
     assert "Traceback" not in err
+    if text == DIVERGING:
+        assert code == 3, err
     if code == 3:
-        assert err.startswith("adaptive-ies simulate: the closed loop diverged") and err.count("\n") == 1
+        assert err.startswith("adaptive-ies simulate: the closed loop diverged at t = ") and err.count("\n") == 1
+        assert "Try:" in err
     if code == 2:
         assert err.startswith("adaptive-ies: error:") and err.count("\n") == 1
         assert not (out / "metrics.json").exists()

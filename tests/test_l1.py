@@ -1,7 +1,8 @@
 """L1 adaptive control: the design condition, the loop's one definition of the law (the leaves
 ``equations.l1_rhs``, ``equations.l1_input`` and ``laws.l1_sample``), and the example of Hovakimyan &
 Cao (*L1 Adaptive Control Theory*, 2010, Section 2.1.5) against the independent oracle in
-tests/oracle_laws.py. The book example through ``simulate`` is in tests/test_laws_in_loop.py.
+tests/oracle_laws.py, the text's properties read off the package's runs (``simulate``); its
+trajectories at Gamma = 1e4 to 1e-6 are in tests/test_laws_in_loop.py.
 
 What is compared with the book: its example (A_m = [[0, 1], [-1, -1.4]], b = [0, 1], c = [1, 0],
 theta = [4, -4.6], Gamma = 10000, C(s) = 160 / (s + 160), step commands) and the properties its
@@ -17,9 +18,13 @@ from oracle_laws import L1_AM, L1_B, L1_THETA, _proj_oracle, l1_book_example
 from scipy.integrate import solve_ivp
 
 from adaptive_ies.control import l1
+from adaptive_ies.control.mrac import ReferenceModel, l1_controller
 from adaptive_ies.exceptions import DesignError, ValidationError
+from adaptive_ies.models.linear import LinearModel
+from adaptive_ies.models.plant import Plant
 from adaptive_ies.simulation import equations as eq
 from adaptive_ies.simulation.laws import l1_sample
+from adaptive_ies.simulation.simulate import simulate
 
 R = 25.0
 
@@ -57,21 +62,39 @@ def test_l1_norm_of_a_second_order_filter_loop_both_branches():
 
 @pytest.fixture(scope="module")
 def book_runs():
-    return {g: l1_book_example(R, gamma=g, rtol=1e-7, atol=1e-9) for g in (1e2, 1e3, 1e4)}
+    """The book's example through the package's loop (``simulate``, the projection law) at three
+    adaptation gains, each with its LSODA oracle (the command unfiltered, as the package's L1
+    augments the nominal controller: ``u = k_g r + C(s)(-thetahat^T x)``), whose closed-loop
+    reference system (theta known) is the text's yardstick."""
+    nom = LinearModel(A=L1_AM, B=L1_B[:, None])
+    plant = Plant(model=LinearModel(A=L1_AM + np.outer(L1_B, L1_THETA), B=L1_B[:, None]), nominal=nom)
+    t = np.linspace(0.0, 10.0, 10001)
+    out = {}
+    for g in (1e2, 1e3, 1e4):
+        ctl = l1_controller(plant, l1.L1Settings(bandwidth=160.0, gain=g, theta_max=10.0, sigma_max=0.0, eps=0.1),
+                            reference=ReferenceModel.given(L1_AM, L1_B[:, None]))
+        res = simulate(plant, ctl, t=t, u_ref=np.full((t.size, 1), R), x0=[0.0, 0.0])
+        out[g] = (ctl, res, l1_book_example(R, gamma=g, n_out=t.size, filter_command=False, rtol=1e-7, atol=1e-9))
+    return out
 
 
 def test_book_example_follows_the_text(book_runs):
-    o = book_runs[1e4]
-    assert o["kg"] == pytest.approx(1.0)
-    # y follows r; at 10 s within 0.2 % of r, and u -> (1 - theta_1) r = -3 r within 1 %
-    assert o["x"][-1, 0] == pytest.approx(R, rel=2e-3)
-    assert o["u"][-1] == pytest.approx((1 - L1_THETA[0]) * R, rel=1e-2)
-    # the distance to the closed-loop reference system falls as 1 / sqrt(Gamma)
-    dist = {g: np.abs(run["x"] - run["x_ref"]).max() for g, run in book_runs.items()}
+    """Hovakimyan & Cao, Sec. 2.1.5, read off the package's runs: y follows r (at 10 s within 0.2 %),
+    u -> (1 - theta_1) r = -3 r (within 1 %), the distance to the closed-loop reference system falls
+    as 1 / sqrt(Gamma) (ratio sqrt(10) per decade within 10 %), projection keeps ||thetahat|| <= 10;
+    each run equals its oracle to 1e-4 in x (reached: 2.3e-5)."""
+    for ctl, res, o in book_runs.values():
+        np.testing.assert_allclose(res.x, o["x"], rtol=0, atol=1e-4)
+        assert ctl.theta0[0, 0] == pytest.approx(o["kg"])  # Theta_r = k_g = -1 / (c^T A_m^-1 b) = 1
+    ctl, res, o = book_runs[1e4]
+    assert res.x[-1, 0] == pytest.approx(R, rel=2e-3)
+    assert res.u[-1, 0] == pytest.approx((1 - L1_THETA[0]) * R, rel=1e-2)
+    dist = {g: np.abs(run.x - o_g["x_ref"]).max() for g, (_, run, o_g) in book_runs.items()}
     assert dist[1e2] / dist[1e3] == pytest.approx(np.sqrt(10), rel=0.1)
     assert dist[1e3] / dist[1e4] == pytest.approx(np.sqrt(10), rel=0.1)
     assert dist[1e4] < 0.002 * R
-    assert np.linalg.norm(o["thetahat"], axis=1).max() <= 10.0 + 1e-9  # projection keeps the ball
+    for _, run, _ in book_runs.values():
+        assert np.linalg.norm(run.extra["l1_theta"], axis=-1).max() <= 10.0 + 1e-9
 
 
 def test_piecewise_constant_gain_matches_the_oracle():

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from oracle_constraints import karason_scalar, mrac_modified_oracle, mrac_saturated_oracle
+from scipy.linalg import solve_continuous_lyapunov
 
 from adaptive_ies import LinearModel, MRACSettings, Plant, mrac_controller, simulate
 from adaptive_ies.control.mrac import ReferenceModel
@@ -36,8 +38,6 @@ def _scalar(a_p=1.0, b_p=1.0, settings=None, theta=(1.1, -2.2)):
 
 # ------------------------------------------------------------------------------------ augmented error
 def test_augmented_error_matches_the_oracle_and_the_published_scalar_figures():
-    from oracle_constraints import mrac_saturated_oracle
-
     plant, ctl = _scalar(settings=dict(augmented_error=True, gamma_d=1.0))
     t = np.linspace(0.0, 40.0, 4001)
     r = 5.0 * np.sin(0.5 * t)
@@ -56,13 +56,42 @@ def test_augmented_error_matches_the_oracle_and_the_published_scalar_figures():
     assert theta_end == pytest.approx(-2.03, abs=0.01) and k_end == pytest.approx(1.01, abs=0.01)
     e = np.abs(res.x[:, 0] - res.x_r[:, 0])
     assert e[(t >= 10) & (t <= 20)].max() <= 0.24 and e[(t >= 30) & (t <= 40)].max() <= 0.08
-    # unprotected, the same loop winds up (issue 11: |u_cmd| near 520, theta near -57 at 40 s)
+    # and the scalar oracle of Karason & Annaswamy's equations (continuous r = 5 sin(0.5 t); the loop's
+    # is linear between the 0.01 s samples, hence 3e-5 rather than 1e-5)
+    want = karason_scalar(True, n_out=t.size)
+    np.testing.assert_allclose(res.x[:, 0], want["x_p"], rtol=0, atol=3e-5)
+    np.testing.assert_allclose(res.x_r[:, 0], want["x_m"], rtol=0, atol=3e-5)
+    np.testing.assert_allclose(res.theta[:, 0, :2], np.column_stack([want["k"], want["theta"]]), rtol=0, atol=2e-6)
+    np.testing.assert_allclose(u_cmd, want["u_cmd"], rtol=0, atol=1e-4)
+
+
+def test_unprotected_law_winds_up_as_the_oracle_and_the_published_scalar_figures():
+    """Without the augmented error the same loop winds up on the saturated input as the scalar oracle
+    does (|u_cmd| 520, 1e-4 of it here), with issue 11's figures read off the package's run: |u_cmd|
+    peaks near 520, theta winds up to about -57 at 40 s, |e| stays at 2.2-2.7 from 10 to 40 s."""
     _, bare = _scalar()
+    plant, _ = _scalar()
+    t = np.linspace(0.0, 40.0, 4001)
+    r = 5.0 * np.sin(0.5 * t)
+    act = Actuators(lower=[-10.0], upper=[10.0], rate=[np.inf], tau=[0.0])
     wound = simulate(plant, bare, t=t, u_ref=r[:, None], x0=[-9.99], xm0=[-9.9], actuators=act, solver=TIGHT)
-    assert np.max(np.abs(wound.extra["u_cmd"])) > 400 and wound.theta[-1, 0, 1] < -50
+    want = karason_scalar(False, n_out=t.size)
+    np.testing.assert_allclose(wound.x[:, 0], want["x_p"], rtol=0, atol=3e-5)
+    np.testing.assert_allclose(wound.x_r[:, 0], want["x_m"], rtol=0, atol=3e-5)
+    np.testing.assert_allclose(wound.theta[:, 0, :2], np.column_stack([want["k"], want["theta"]]), rtol=0, atol=2e-4)
+    u_cmd = wound.extra["u_cmd"][:, 0]
+    np.testing.assert_allclose(u_cmd, want["u_cmd"], rtol=0, atol=2e-3)
+    assert np.abs(u_cmd).max() == pytest.approx(520, abs=5)
+    assert wound.theta[-1, 0, 1] == pytest.approx(-57, abs=1)
+    e = np.abs(wound.x[:, 0] - wound.x_r[:, 0])
+    for lo in (10, 20, 30):  # its peak in every 10 s window
+        assert 2.2 <= e[(t >= lo) & (t <= lo + 10)].max() <= 2.7
 
 
 def test_beyond_the_limit_the_run_is_flagged_with_saturation_as_the_cause():
+    """From x_p(0) = -10.5 even u = +u_max gives dx_p/dt = -0.5 < 0: x_p runs away whatever the law
+    does. The package's run follows the scalar oracle (to 1e-9 of x_p while the oracle runs, |x_p|
+    up to 1e3), holds u at the limit and is flagged with the saturation as the cause."""
     plant, ctl = _scalar(settings=dict(augmented_error=True))
     t = np.linspace(0.0, 40.0, 401)
     act = Actuators(lower=[-10.0], upper=[10.0], rate=[np.inf], tau=[0.0])
@@ -70,11 +99,14 @@ def test_beyond_the_limit_the_run_is_flagged_with_saturation_as_the_cause():
                          actuators=act)
     assert res.diverged[0]
     assert "actuator limit" in res.causes[0]
+    want = karason_scalar(True, x_p0=-10.5, blow_up=1e3, n_out=t.size)
+    assert want["diverged"] and want["t"][-1] < res.divergence_time[0]
+    n = want["t"].size
+    np.testing.assert_allclose(res.runs[0].x[:n, 0], want["x_p"], rtol=1e-9)
+    assert np.all(res.runs[0].u[(t > 1) & (t < res.divergence_time[0]), 0] == 10.0)
 
 
 def test_sampled_augmented_error_at_fine_sampling_protects_as_the_continuous_law():
-    from oracle_constraints import karason_scalar
-
     plant, ctl = _scalar(settings=dict(augmented_error=True, gamma_d=1.0))
     t = np.arange(0.0, 40.0 + 1e-9, 0.01)
     r = 5.0 * np.sin(0.5 * t)
@@ -105,8 +137,6 @@ def _mimo():
 
 
 def _mimo_run(settings, *, t_end=30.0, N=1501, engine="auto"):
-    from oracle_constraints import mrac_modified_oracle
-
     plant, nominal, A_m, B = _mimo()
     rm = ReferenceModel.given(A_m, B)
     base = dict(gamma=2.0, q_lyap=1.0, use_basis=False, basis=named_basis("none", 2), initial="nominal")
@@ -118,18 +148,24 @@ def _mimo_run(settings, *, t_end=30.0, N=1501, engine="auto"):
     res = simulate(plant, ctl, t=t, u_ref=r, x0=x0, solver=TIGHT, engine=engine)
     m, n = 2, 2
     cols = np.r_[0:m, m:m + n]  # [r, x] blocks: no basis, no bias, no w
-    theta0 = ctl.theta0[:, cols]
-    mods = ctl.mods
-    kw = dict(gamma=2.0, sigma=float(ctl.sigma), theta_c=mods.leak_centre[:, cols], mu=mods.e_mod,
-              L=mods.crm if mods.has_crm else None, theta_p=mods.proj_centre[:, cols])
-    if mods.has_dead_zone:
-        kw["e0"] = 1.0 / mods.dead_zone_inv
-    if mods.has_projection:
-        kw["radius"] = [(slice(0, m), mods.proj_radius[0]), (slice(m, m + n), mods.proj_radius[2])]
-        kw["radius"] = [(c, rr) for c, rr in kw["radius"] if rr > 0]
-        kw["eps"] = mods.proj_eps
-    want = mrac_modified_oracle(plant.model.A, plant.model.B, nominal.B, A_m, B, ctl.P_l, t,
-                                lambda tt: [np.interp(tt, t, r[:, 0]), np.interp(tt, t, r[:, 1])], x0, x0, theta0,
+    # the law's constants from the settings' numbers, not from the package's design: the nominal
+    # gains by the matching conditions (B_r Theta_r = B_m, A_r + B_r Theta_x = A_m), P_l by scipy
+    Bp = np.linalg.inv(nominal.B)
+    theta_nom = np.hstack([Bp @ B, Bp @ (A_m - nominal.A)])
+    L = settings.get("crm", 0.0) * np.eye(n)
+    P_l = solve_continuous_lyapunov((A_m + L).T, -np.eye(n))
+    kw = dict(gamma=2.0, sigma=settings.get("sigma", 0.0), mu=settings.get("e_modification", 0.0),
+              theta_c=theta_nom if settings.get("leak_to", "zero") in ("nominal", "initial") else np.zeros((m, m + n)),
+              L=L if "crm" in settings else None, theta_p=theta_nom)
+    if "dead_zone" in settings:
+        kw["e0"] = np.broadcast_to(np.asarray(settings["dead_zone"], float), (n,))
+    if "projection" in settings:
+        radii = settings["projection"]
+        radii = radii if isinstance(radii, dict) else {"r": radii, "x": radii}
+        kw["radius"] = [(c, radii[b]) for b, c in (("r", slice(0, m)), ("x", slice(m, m + n))) if b in radii]
+        kw["eps"] = settings.get("projection_eps", 0.1)
+    want = mrac_modified_oracle(plant.model.A, plant.model.B, nominal.B, A_m, B, P_l, t,
+                                lambda tt: [np.interp(tt, t, r[:, 0]), np.interp(tt, t, r[:, 1])], x0, x0, theta_nom,
                                 **kw)
     return ctl, res, want, cols
 
