@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 from scipy.integrate import solve_ivp
+from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov
 
 
 @njit(cache=True)
@@ -93,6 +94,34 @@ def oracle_run(A, B, D, Ar, Br, Dr, K, t, x_ref, u_ref, *, theta_lr=None, gamma=
         xms.append(xm)
         us.append(u)
     return sol.t, np.array(xs), np.array(xms), np.array(us), sol.y[2 * n:].T.reshape(-1, m, q)
+
+
+def lqr_gain(A, B, q=10.0, r=1000.0):
+    """``K = R^-1 B^T P`` with ``P`` from scipy's Riccati solver, ``Q = q I``, ``R = r I`` (spec 4.1)."""
+    A, B = np.asarray(A, float), np.asarray(B, float)
+    n, m = B.shape
+    P = solve_continuous_are(A, B, q * np.eye(n), r * np.eye(m))
+    return np.linalg.solve(r * np.eye(m), B.T @ P)
+
+
+def lyapunov(A, q):
+    """``P`` of ``A^T P + P A = -q I`` by scipy's Lyapunov solver."""
+    A = np.asarray(A, float)
+    return solve_continuous_lyapunov(A.T, -q * np.eye(A.shape[0]))
+
+
+def paper_initial(Br, B, Dr, D, K, theta_lr, *, explicit_d, lam0=0.8, fraction=0.75):
+    """Theta(0) by the paper's Table 2 over ``[r, phi, x (, bias)]``: ``Lambda_0 = 0.8 Lambda``
+    (``Lambda = B_r^+ B``, ``B = B_r Lambda``), ``Theta_r = Lambda_0^-1``, ``Theta_phi = -Lambda_0^-1
+    (0.75 theta_lr)``, ``Theta_x = -K``, ``theta_1 = -Lambda_0^-1 (0.75 B_r^+ (D - D_r))`` (the
+    reference's ``d_m = D_r``)."""
+    Br, B = np.asarray(Br, float), np.asarray(B, float)
+    Bp = np.linalg.pinv(Br)
+    inv0 = np.linalg.inv(lam0 * Bp @ B)
+    blocks = [inv0, -inv0 @ (fraction * np.asarray(theta_lr, float)), -np.asarray(K, float)]
+    if explicit_d:
+        blocks.append(-inv0 @ (fraction * Bp @ (np.asarray(D, float) - np.asarray(Dr, float)))[:, None])
+    return np.hstack(blocks)
 
 
 def oracle_metrics(t, x, target, u):

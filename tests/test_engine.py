@@ -8,12 +8,12 @@ checks that the compiled per-interval coefficients are right.
 
 import numpy as np
 import pytest
-from oracle import oracle_metrics, oracle_run, random_matched_case, smooth_signals
+from oracle import lqr_gain, lyapunov, oracle_metrics, oracle_run, paper_initial, random_matched_case, smooth_signals
 
 from adaptive_ies.models.basis import expression_basis
 from adaptive_ies.models.data import synthetic_experiment
 from adaptive_ies.exceptions import SimulationDivergedError, ValidationError
-from adaptive_ies.control.lqr import LQRTracker, lyap
+from adaptive_ies.control.lqr import LQRTracker
 from adaptive_ies.models.linear import LinearModel, ghx_model
 from adaptive_ies.control.mrac import MRACSettings, lqr_controller, mrac_controller
 from adaptive_ies.models.plant import Plant, perturb
@@ -61,9 +61,11 @@ def test_numba_matches_lsoda_oracle_on_the_real_experiment(teds_reference):
     plant, ctl = sc.plants["mrac_explicit_d"], sc.controllers["mrac_explicit_d"]
     res = simulate(plant, ctl, ref, engine="numba")
     nom, pert = sc.nominal, sc.perturbed
-    t, x, _, u, th = oracle_run(pert.A, pert.B, pert.D, nom.A, nom.B, nom.D, sc.tracker.K, ref.t, ref.x_ref,
-                                ref.u_ref, theta_lr=plant.theta_nl, gamma=10.0, P_l=lyap(sc.tracker.A_h, 1e-6),
-                                theta0=ctl.theta0, explicit_d=True)
+    K = lqr_gain(nom.A, nom.B)  # the paper's Q = 10 I, R = 1000 I
+    theta0 = paper_initial(nom.B, pert.B, nom.D, pert.D, K, plant.theta_nl, explicit_d=True)
+    t, x, _, u, th = oracle_run(pert.A, pert.B, pert.D, nom.A, nom.B, nom.D, K, ref.t, ref.x_ref,
+                                ref.u_ref, theta_lr=plant.theta_nl, gamma=10.0, P_l=lyapunov(nom.A - nom.B @ K, 1e-6),
+                                theta0=theta0, explicit_d=True)
     mae, itae, ce = oracle_metrics(t, x, ref.x_ref, u)
     np.testing.assert_allclose(res.metrics.mae, mae, rtol=REL)
     np.testing.assert_allclose(res.metrics.itae, itae, rtol=REL)
@@ -84,8 +86,10 @@ def test_three_state_plant_with_cos_basis_matches_lsoda():
     ctl = mrac_controller(plant, MRACSettings(gamma=2.0, q_lyap=1.0, sigma=0.01, explicit_d=True, basis=cos),
                           tracker=tracker)
     res = simulate(plant, ctl, t=t, x_ref=x_ref, u_ref=u_ref, engine="numba")
-    to, xo, _, uo, _ = oracle_run(A, B, D, Ar, Br, Dr, tracker.K, t, x_ref, u_ref, theta_lr=theta_nl, gamma=2.0,
-                                  P_l=lyap(tracker.A_h, 1.0), sigma=0.01, theta0=ctl.theta0, explicit_d=True,
+    K = lqr_gain(Ar, Br, 1.0, 1.0)
+    to, xo, _, uo, _ = oracle_run(A, B, D, Ar, Br, Dr, K, t, x_ref, u_ref, theta_lr=theta_nl, gamma=2.0,
+                                  P_l=lyapunov(Ar - Br @ K, 1.0), sigma=0.01,
+                                  theta0=paper_initial(Br, B, Dr, D, K, theta_nl, explicit_d=True), explicit_d=True,
                                   basis=np.cos)
     mae, itae, ce = oracle_metrics(to, xo, x_ref, uo)
     np.testing.assert_allclose(res.metrics.mae, mae, rtol=REL)

@@ -136,6 +136,13 @@ def _mimo():
     return plant, nominal, A_m, B
 
 
+def _nominal_gains(A_r, B_r, A_m, B_m):
+    """The nominal gains over ``[r, x, bias]`` by the matching conditions: ``B_r Theta_r = B_m``,
+    ``A_r + B_r Theta_x = A_m`` (the leakage and projection centre, written out here)."""
+    Bp = np.linalg.inv(np.asarray(B_r, float))
+    return np.hstack([Bp @ B_m, Bp @ (np.asarray(A_m, float) - A_r), np.zeros((Bp.shape[0], 1))])
+
+
 def _mimo_run(settings, *, t_end=30.0, N=1501, engine="auto"):
     plant, nominal, A_m, B = _mimo()
     rm = ReferenceModel.given(A_m, B)
@@ -150,8 +157,7 @@ def _mimo_run(settings, *, t_end=30.0, N=1501, engine="auto"):
     cols = np.r_[0:m, m:m + n]  # [r, x] blocks: no basis, no bias, no w
     # the law's constants from the settings' numbers, not from the package's design: the nominal
     # gains by the matching conditions (B_r Theta_r = B_m, A_r + B_r Theta_x = A_m), P_l by scipy
-    Bp = np.linalg.inv(nominal.B)
-    theta_nom = np.hstack([Bp @ B, Bp @ (A_m - nominal.A)])
+    theta_nom = _nominal_gains(nominal.A, nominal.B, A_m, B)[:, cols]
     L = settings.get("crm", 0.0) * np.eye(n)
     P_l = solve_continuous_lyapunov((A_m + L).T, -np.eye(n))
     kw = dict(gamma=2.0, sigma=settings.get("sigma", 0.0), mu=settings.get("e_modification", 0.0),
@@ -195,7 +201,8 @@ def test_the_interpreted_driver_runs_the_same_modified_law():
 
 def test_projection_keeps_every_block_in_its_ball_where_the_bare_law_leaves_it():
     ctl, res, _, cols = _mimo_run(dict(projection={"x": 0.08, "r": 0.08}))
-    c = ctl.mods.proj_centre
+    _, nominal, A_m, B = _mimo()
+    c = _nominal_gains(nominal.A, nominal.B, A_m, B)
     sl = ctl.block_slices
     for block, radius in (("x", 0.08), ("r", 0.08)):
         dist = np.linalg.norm((res.theta[:, :, sl[block]] - c[:, sl[block]]).reshape(res.t.size, -1), axis=1)
@@ -221,8 +228,8 @@ def test_leakage_to_the_nominal_gains_decays_to_them_without_error():
                                                   initial=start, sigma=0.3, leak_to=leak_to), reference=rm)
         res = simulate(plant, ctl, t=t, u_ref=r, x0=[0.0, 0.0], solver=TIGHT)
         sl = ctl.block_slices["x"]
-        c = ctl.mods.proj_centre[:, sl] if centre is None else 0.0
-        want = c + np.exp(-0.3 * t)[:, None, None] * (ctl.theta0[:, sl] - c)
+        c = _nominal_gains(A, B, np.diag([-2.0, -1.5]), B)[:, sl] if centre is None else 0.0
+        want = c + np.exp(-0.3 * t)[:, None, None] * (np.array(start["x"]) - c)
         np.testing.assert_allclose(res.theta[:, :, sl], want, rtol=1e-7, atol=1e-9)
         # and the sampled law at 1 s: exact leakage factor per sample
         ref = ReferenceTrajectory(t=t, x_ref=np.zeros((t.size, 2)), u_ref=r)
@@ -244,7 +251,8 @@ def test_e_modification_and_the_dead_zone_leave_the_estimates_alone_without_erro
         ctl = mrac_controller(plant, MRACSettings(gamma=1.0, q_lyap=1.0, use_basis=False, basis=named_basis("none", 2),
                                                   initial={"x": [[0.5, 0.1], [0.0, 0.4]]}, **extra), reference=rm)
         res = simulate(plant, ctl, t=t, u_ref=r, x0=[0.0, 0.0], solver=TIGHT)
-        np.testing.assert_allclose(res.theta, np.broadcast_to(ctl.theta0, res.theta.shape), atol=1e-12)
+        theta0 = np.hstack([np.linalg.solve(B, B), [[0.5, 0.1], [0.0, 0.4]], np.zeros((2, 1))])  # r nominal, x given
+        np.testing.assert_allclose(res.theta, np.broadcast_to(theta0, res.theta.shape), atol=1e-12)
 
 
 def test_sampled_law_with_projection_never_leaves_the_ball_at_one_second():
@@ -256,7 +264,7 @@ def test_sampled_law_with_projection_never_leaves_the_ball_at_one_second():
     r = np.column_stack([np.sin(0.4 * t) + 0.5, np.cos(0.25 * t)])
     ref = ReferenceTrajectory(t=t, x_ref=np.zeros((t.size, 2)), u_ref=r)
     run = simulate_sampled([plant], [ctl], ref, x0=[0.3, -0.2]).runs[0]
-    c = ctl.mods.proj_centre
+    c = _nominal_gains(plant.nominal.A, plant.nominal.B, A_m, B)
     for block in ("r", "x"):
         sl = ctl.block_slices[block]
         dist = np.linalg.norm((run.theta[:, :, sl] - c[:, sl]).reshape(t.size, -1), axis=1)
@@ -303,7 +311,7 @@ def test_supervisor_hands_a_diverging_sampled_loop_to_the_nominal_controller():
     record = run.extra["supervisor"]
     assert record["tripped"] and len(record["events"]) == 1 and "tracking error" in record["events"][0]["reason"]
     k = int(np.searchsorted(t, record["events"][0]["t"]))
-    theta_nom = ctl.mods.proj_centre
+    theta_nom = _nominal_gains(plant.nominal.A, plant.nominal.B, A_m, B)
     np.testing.assert_allclose(run.theta[k:], np.broadcast_to(theta_nom, run.theta[k:].shape))  # frozen, nominal
     # from the trip on, the loop is the nominal controller held over each second: x+ = Phi x + Gam u
     A, Bt = plant.model.A, plant.model.B

@@ -5,12 +5,11 @@ import os
 
 import numpy as np
 import pytest
-from oracle import oracle_metrics, oracle_run
+from oracle import lqr_gain, oracle_metrics, oracle_run
 
 from adaptive_ies.cli import main
 from adaptive_ies.models.data import synthetic_experiment
 from adaptive_ies.exceptions import ValidationError
-from adaptive_ies.control.lqr import LQRTracker
 from adaptive_ies.models.linear import ghx_model
 from adaptive_ies.studies.montecarlo import (MC_CONTROLLERS, MonteCarloSettings, box_uncertainty, gaussian_uncertainty,
                                      load_uncertainty, run_montecarlo)
@@ -82,14 +81,14 @@ def test_normalised_metrics_of_a_draw_match_an_independent_lsoda_run(short_ref):
     nom = ghx_model()
     unc = box_uncertainty(nom, ["A[1,0]", "B[1,1]", "D[1]"], 0.3)
     res = run_montecarlo(short_ref, unc, MonteCarloSettings(samples=3, seed=5, preset=PRESET, chunk_size=2), workers=1)
-    tracker = LQRTracker(nom, PRESET.Q, PRESET.R)
+    K = lqr_gain(nom.A, nom.B, PRESET.Q, PRESET.R)  # scipy's Riccati solver, not the package's tracker
     ref = short_ref
-    _, x0, _, u0, _ = oracle_run(nom.A, nom.B, nom.D, nom.A, nom.B, nom.D, tracker.K, ref.t, ref.x_ref, ref.u_ref)
+    _, x0, _, u0, _ = oracle_run(nom.A, nom.B, nom.D, nom.A, nom.B, nom.D, K, ref.t, ref.x_ref, ref.u_ref)
     mae0, _, ce0 = oracle_metrics(ref.t, x0, ref.x_ref, u0)
     for i in range(3):
         A, B, D = nom.A.copy(), nom.B.copy(), nom.D.copy()
         A[1, 0], B[1, 1], D[1] = res.values[i]
-        _, x, _, u, _ = oracle_run(A, B, D, nom.A, nom.B, nom.D, tracker.K, ref.t, ref.x_ref, ref.u_ref)
+        _, x, _, u, _ = oracle_run(A, B, D, nom.A, nom.B, nom.D, K, ref.t, ref.x_ref, ref.u_ref)
         mae, _, ce = oracle_metrics(ref.t, x, ref.x_ref, u)
         c = MC_CONTROLLERS.index("lqr")
         np.testing.assert_allclose(res.nmae[i, c], mae / mae0, rtol=1e-6)

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from oracle import lqr_gain, lyapunov
 
 from adaptive_ies.exceptions import SimulationDivergedError
 from adaptive_ies.control.lqr import LQRTracker
@@ -33,10 +34,16 @@ def test_lyapunov_function_non_increasing_and_error_decays():
     x_ref = np.zeros((t.size, 2))
     res = simulate(plant, ctl, t=t, x_ref=x_ref, u_ref=u_ref)
     e = res.x - res.x_r
-    cols = np.flatnonzero(ctl.adapt_mask)
-    tilde = res.theta[:, :, cols] - ctl.theta_ideal[:, cols]
+    # the ideal gains by the matching conditions (B Theta_r = B_r, A + B Theta_x = A_r - B_r K) and P_l
+    # by scipy's Riccati and Lyapunov solvers, not the package's design; the adapted blocks are r and x
+    Ar, Br, A, B = plant.nominal.A, plant.nominal.B, plant.model.A, plant.model.B
+    K = lqr_gain(Ar, Br, 1.0, 1.0)
+    ideal = np.hstack([np.linalg.solve(B, Br), np.linalg.solve(B, Ar - Br @ K - A)])
+    cols = np.r_[0:2, 4:6]  # [r (2), phi (2, unused), x (2), bias]
+    np.testing.assert_array_equal(np.flatnonzero(ctl.adapt_mask), cols)
+    tilde = res.theta[:, :, cols] - ideal
     # V = e^T P e + tr(Theta~^T Lambda Gamma^-1 Theta~)  (spec section 6), computed here from the trajectory
-    V = np.einsum("ti,ij,tj->t", e, ctl.P_l, e) + np.einsum("tij,ik,tkj->t", tilde, Lam / gamma, tilde)
+    V = np.einsum("ti,ij,tj->t", e, lyapunov(Ar - Br @ K, 1.0), e) + np.einsum("tij,ik,tkj->t", tilde, Lam / gamma, tilde)
     assert V[0] > 0
     assert np.all(np.diff(V) <= 1e-7 * V[0])
     assert V[-1] < 0.5 * V[0]

@@ -11,7 +11,7 @@ from adaptive_ies.control.mrac import MRACSettings, mrac_controller
 from adaptive_ies.models.plant import Plant
 from adaptive_ies.simulation.simulate import simulate
 
-from oracle import oracle_run
+from oracle import lqr_gain, lyapunov, oracle_run
 
 FAST = settings(max_examples=6, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
 
@@ -52,15 +52,20 @@ def test_lyapunov_non_increasing_and_error_decays(case):
     x0 = rng.uniform(-1, 1, n)
     res = simulate(plant, ctl, t=t, x_ref=np.zeros(n), u_ref=np.zeros(plant.n_inputs), x0=x0)
     # V = e^T P e + tr(Theta~^T Lambda Gamma^-1 Theta~) with the ideal Theta over the adapting blocks
+    # the ideal gains by the matching conditions and P_l by scipy, not the package's design:
+    # B Theta_r = B_r, A + B Theta_x = A_r - B_r K, Theta_phi = -Lambda^-1 theta over [r, phi, x]
     lam = np.linalg.solve(nominal.B.T @ nominal.B, nominal.B.T @ true.B)
-    mask = ctl.adapt_mask > 0
-    ideal = np.nan_to_num(ctl.theta_ideal)
+    K = lqr_gain(nominal.A, nominal.B, 1.0, 1.0)
+    Bp = np.linalg.pinv(true.B)
+    ideal = np.hstack([Bp @ nominal.B, -np.linalg.solve(lam, theta), Bp @ (nominal.A - nominal.B @ K - true.A)])
+    P_l = lyapunov(nominal.A - nominal.B @ K, 1.0)
+    m = nominal.n_inputs
     e = res.x - res.x_r
     V = []
-    gamma_inv = np.linalg.inv(ctl.gamma)
+    gamma_inv = np.eye(m) / 2.0  # Gamma = 2 I
     for k in range(t.size):
-        tt = (res.theta[k] - ideal)[:, mask]
-        V.append(e[k] @ ctl.P_l @ e[k] + np.trace(tt.T @ lam @ gamma_inv @ tt))
+        tt = res.theta[k][:, :ideal.shape[1]] - ideal  # the bias column (not adapted) is last
+        V.append(e[k] @ P_l @ e[k] + np.trace(tt.T @ lam @ gamma_inv @ tt))
     V = np.array(V)
     assert np.all(np.diff(V) <= 1e-6 * max(1.0, V[0]))
     err = np.linalg.norm(e, axis=1)
@@ -93,7 +98,9 @@ def test_simulator_agrees_with_stiff_reference_solver(case):
     x_ref = np.column_stack([np.sin(t / (j + 1)) for j in range(n)])
     u_ref = np.zeros((t.size, m))
     res = simulate(plant, ctl, t=t, x_ref=x_ref, u_ref=u_ref)
-    _, xo, xro, uo, _ = oracle_run(true.A, true.B, true.D, nominal.A, nominal.B, nominal.D, tracker.K, t, x_ref, u_ref,
-                                   theta_lr=theta, gamma=2.0, P_l=ctl.P_l, theta0=ctl.theta0[:, :-1])
+    # the design from scipy (Riccati, Lyapunov); the oracle's default Theta(0) is the nominal [I, 0, -K]
+    K = lqr_gain(nominal.A, nominal.B, 1.0, 1.0)
+    _, xo, xro, uo, _ = oracle_run(true.A, true.B, true.D, nominal.A, nominal.B, nominal.D, K, t, x_ref, u_ref,
+                                   theta_lr=theta, gamma=2.0, P_l=lyapunov(nominal.A - nominal.B @ K, 1.0))
     scale = max(1.0, np.max(np.abs(xo)))
     assert np.max(np.abs(res.x - xo)) <= 1e-5 * scale

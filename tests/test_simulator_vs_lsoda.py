@@ -6,9 +6,9 @@ agree to a relative 1e-6.
 
 import numpy as np
 import pytest
-from oracle import oracle_metrics, oracle_run, random_matched_case, smooth_signals
+from oracle import lqr_gain, lyapunov, oracle_metrics, oracle_run, paper_initial, random_matched_case, smooth_signals
 
-from adaptive_ies.control.lqr import LQRTracker, lyap
+from adaptive_ies.control.lqr import LQRTracker
 from adaptive_ies.models.linear import LinearModel, ghx_model
 from adaptive_ies.control.mrac import MRACSettings, lqr_controller, mrac_controller
 from adaptive_ies.models.plant import Plant, perturb
@@ -31,8 +31,10 @@ def test_ghx_study_every_mae_matches_lsoda(teds_reference, case):
     sc = ghx_case(case, 1.5, preset)
     idx, res = run_cases([sc], ref)
     nom, pert = sc.nominal, sc.perturbed
-    K = sc.tracker.K
+    K = lqr_gain(nom.A, nom.B)  # the paper's Q = 10 I, R = 1000 I
+    np.testing.assert_allclose(sc.tracker.K, K, rtol=1e-9)
     theta_lr = sc.plants["mrac"].theta_nl
+    P_l = lyapunov(nom.A - nom.B @ K, 1e-6)
     for _, name, i in idx:
         if name == "lqr_nominal":
             if case != CASES[0]:
@@ -42,10 +44,10 @@ def test_ghx_study_every_mae_matches_lsoda(teds_reference, case):
             A, B, D, tl = pert.A, pert.B, pert.D, theta_lr
         kw = {}
         if name.startswith("mrac"):
-            c = sc.controllers[name]
             explicit = name == "mrac_explicit_d"
-            theta0 = c.theta0 if explicit else c.theta0[:, :-1]
-            kw = dict(gamma=10.0, P_l=lyap(sc.tracker.A_h, 1e-6), theta0=theta0, explicit_d=explicit)
+            theta0 = paper_initial(nom.B, pert.B, nom.D, pert.D, K, theta_lr, explicit_d=explicit)
+            np.testing.assert_allclose(sc.controllers[name].theta0[:, :theta0.shape[1]], theta0, rtol=1e-9, atol=1e-15)
+            kw = dict(gamma=10.0, P_l=P_l, theta0=theta0, explicit_d=explicit)
         t, x, _, u, _ = oracle_run(A, B, D, nom.A, nom.B, nom.D, K, ref.t, ref.x_ref, ref.u_ref, theta_lr=tl, **kw)
         mae, itae, ce = oracle_metrics(t, x, ref.x_ref, u)
         assert not res.diverged[i]
@@ -62,13 +64,15 @@ def test_random_stable_three_state_two_input_plant_matches_lsoda():
     settings = MRACSettings(gamma=2.0, q_lyap=1.0, sigma=0.01, explicit_d=True)
     ctl = mrac_controller(plant, settings, tracker=tracker)
     res = simulate(plant, ctl, t=t, x_ref=x_ref, u_ref=u_ref)
-    to, xo, _, uo, tho = oracle_run(A, B, D, Ar, Br, Dr, tracker.K, t, x_ref, u_ref, theta_lr=theta_nl, gamma=2.0,
-                                    P_l=lyap(tracker.A_h, 1.0), sigma=0.01, theta0=ctl.theta0, explicit_d=True)
+    K = lqr_gain(Ar, Br, 1.0, 1.0)
+    theta0 = paper_initial(Br, B, Dr, D, K, theta_nl, explicit_d=True)
+    to, xo, _, uo, tho = oracle_run(A, B, D, Ar, Br, Dr, K, t, x_ref, u_ref, theta_lr=theta_nl, gamma=2.0,
+                                    P_l=lyapunov(Ar - Br @ K, 1.0), sigma=0.01, theta0=theta0, explicit_d=True)
     _assert_metrics_close(res.metrics, *oracle_metrics(to, xo, x_ref, uo))
     np.testing.assert_allclose(res.theta[-1], tho[-1], rtol=1e-6, atol=1e-9)
     # and the LQR-alone path of the same plant
     res_lqr = simulate(plant, lqr_controller(tracker), t=t, x_ref=x_ref, u_ref=u_ref)
-    to, xo, _, uo, _ = oracle_run(A, B, D, Ar, Br, Dr, tracker.K, t, x_ref, u_ref, theta_lr=theta_nl)
+    to, xo, _, uo, _ = oracle_run(A, B, D, Ar, Br, Dr, K, t, x_ref, u_ref, theta_lr=theta_nl)
     _assert_metrics_close(res_lqr.metrics, *oracle_metrics(to, xo, x_ref, uo))
 
 
@@ -96,7 +100,10 @@ def test_stiff_adaptive_loop_still_matches_lsoda(teds_reference):
                   controllers=("mrac_explicit_d",))
     plant, ctl = sc.plants["mrac_explicit_d"], sc.controllers["mrac_explicit_d"]
     res = simulate(plant, ctl, ref)
-    t, x, _, u, _ = oracle_run(sc.perturbed.A, sc.perturbed.B, sc.perturbed.D, sc.nominal.A, sc.nominal.B,
-                               sc.nominal.D, sc.tracker.K, ref.t, ref.x_ref, ref.u_ref, theta_lr=plant.theta_nl,
-                               gamma=gamma, P_l=ctl.P_l, theta0=ctl.theta0, explicit_d=True)
+    nom, pert = sc.nominal, sc.perturbed
+    K = lqr_gain(nom.A, nom.B)
+    theta0 = paper_initial(nom.B, pert.B, nom.D, pert.D, K, plant.theta_nl, explicit_d=True)
+    t, x, _, u, _ = oracle_run(pert.A, pert.B, pert.D, nom.A, nom.B, nom.D, K, ref.t, ref.x_ref, ref.u_ref,
+                               theta_lr=plant.theta_nl, gamma=gamma, P_l=lyapunov(nom.A - nom.B @ K, 1e-6),
+                               theta0=theta0, explicit_d=True)
     _assert_metrics_close(res.metrics, *oracle_metrics(t, x, ref.x_ref, u))
