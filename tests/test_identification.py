@@ -263,7 +263,18 @@ def test_cli_end_to_end_on_shared_runs(tmp_path, one_command, capsys):
     _, _, xr = lsim((p.A, np.column_stack([p.B, p.D]), np.eye(2), np.zeros((2, 3))),
                     np.column_stack([e.u, np.ones(e.n_samples)]), e.t, X0=x0, interp=False)
     np.testing.assert_allclose(list(case["mae_reference"].values()), np.abs(xr - e.x).mean(axis=0), rtol=1e-6)
-    assert 0.0 <= case["band_coverage_all"] <= 1.0
+    # and the identified model's MAE on the experiment and on every held-out run, recomputed from the
+    # matrices model.json holds with scipy's lsim (inputs held over each sample, from the smoothed x(0))
+    A, B, D = (np.array(doc[k], dtype=float) for k in ("A", "B", "D"))
+    held = val["held_out"]["cases"]
+    assert [c["source"] for c in held] == doc["data"]["held_out_runs"]
+    for c in [case, *held]:
+        run = e if c is case else load_teds_csv(_teds() / "simulated_runs" / c["source"])
+        x0 = savgol_filter(run.x, 501, 2, axis=0, mode="interp")[0]
+        _, _, xm = lsim((A, np.column_stack([B, D]), np.eye(2), np.zeros((2, 3))),
+                        np.column_stack([run.u, np.ones(run.n_samples)]), run.t, X0=x0, interp=False)
+        np.testing.assert_allclose(list(c["mae"].values()), np.abs(xm - run.x).mean(axis=0), rtol=1e-6)
+        assert 0.0 <= c["band_coverage_all"] <= 1.0  # the band's figure itself: tests/test_identification_claims.py
     report = (out / "report.md").read_text()
     assert "MvG-SINDyC study's are A[1,0], B[1,0], B[1,1], D[1]" in report
     for fig in ("coefficients.png", "prediction_experiment_0.png", "prediction_held_out_0.png"):
