@@ -17,6 +17,8 @@ calling into them, so editing them leaves the cache valid.
 from __future__ import annotations
 
 import hashlib
+import os
+from collections.abc import Iterator
 from pathlib import Path
 
 _ROOT = Path(__file__).resolve().parent
@@ -41,8 +43,38 @@ def source_hash() -> str:
     return h.hexdigest()
 
 
-def ensure_consistent() -> bool:
+def cache_locations(cache_dir: str | None = None) -> tuple[Path, list[Path]]:
+    """The stamp file and the folders where numba caches this package's compiled functions.
+
+    Without ``NUMBA_CACHE_DIR`` numba writes beside the sources (``__pycache__``). With it, numba
+    writes each source folder's functions to ``<cache_dir>/<folder name>_<sha1 of its absolute
+    path>`` (``numba.core.caching``'s user-provided locator), and the stamp is kept in that cache
+    folder: a cache folder written for another version of the source is then cleaned too.
+    """
+    cache_dir = os.environ.get("NUMBA_CACHE_DIR", "") if cache_dir is None else cache_dir
+    if not cache_dir:
+        return _STAMP, [_ROOT]
+    root = os.path.abspath(os.path.dirname(__file__))
+    folders = sorted({os.path.dirname(os.path.abspath(p)) for p in Path(root).rglob("*.py")})
+    tag = hashlib.sha1(root.encode()).hexdigest()[:12]
+    return (Path(cache_dir) / f"adaptive_ies-{tag}-jit-source.sha1",
+            [Path(cache_dir) / f"{os.path.basename(d)}_{hashlib.sha1(d.encode()).hexdigest()}" for d in folders])
+
+
+def _cache_files(folders: list[Path]) -> Iterator[Path]:
+    for folder in folders:
+        if folder.is_dir():
+            for pattern in ("*.nbi", "*.nbc"):
+                yield from folder.rglob(pattern)
+
+
+def ensure_consistent(cache_dir: str | None = None) -> bool:
     """Delete the package's numba cache files when the source changed since they were written.
+
+    Parameters
+    ----------
+    cache_dir : str, optional
+        numba's cache folder (default: ``$NUMBA_CACHE_DIR``, or none: beside the sources).
 
     Returns
     -------
@@ -52,15 +84,15 @@ def ensure_consistent() -> bool:
     """
     try:
         digest = source_hash()
-        if _STAMP.is_file() and _STAMP.read_text().strip() == digest:
+        stamp, folders = cache_locations(cache_dir)
+        if stamp.is_file() and stamp.read_text().strip() == digest:
             return False
         removed = False
-        for pattern in ("*.nbi", "*.nbc"):
-            for path in _ROOT.rglob(pattern):
-                path.unlink(missing_ok=True)
-                removed = True
-        _STAMP.parent.mkdir(exist_ok=True)
-        _STAMP.write_text(digest)
+        for path in _cache_files(folders):
+            path.unlink(missing_ok=True)
+            removed = True
+        stamp.parent.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(digest)
         return removed
     except OSError:
         return False
