@@ -268,17 +268,9 @@ class MPCController:
         band = sp.diags([np.r_[np.full(N - 1, 2.0), 1.0], -np.ones(N - 1), -np.ones(N - 1)], [0, 1, -1])
         Pu = sp.kron(sp.eye(N), self.R) + sp.kron(band, self.S)
         P = sp.block_diag([Px, Pu], format="csc")
-        # dynamics: x_{k+1} - Ad x_k - Bd u_k = c_k (+ Ad x_0 for k = 0)
-        Aeq = sp.hstack([sp.eye(nx) - sp.kron(sp.eye(N, k=-1), Ad), -sp.kron(sp.eye(N), Bd)])
-        rows = [Aeq]
         self._has_box = bool(np.any(np.isfinite(self.lower)) or np.any(np.isfinite(self.upper)))
         self._has_rate = bool(np.any(np.isfinite(self.rate)))
-        if self._has_box:
-            rows.append(sp.hstack([sp.csc_matrix((N * m, nx)), sp.eye(N * m)]))
-        if self._has_rate:
-            diff = sp.eye(N) - sp.eye(N, k=-1)
-            rows.append(sp.hstack([sp.csc_matrix((N * m, nx)), sp.kron(diff, sp.eye(m))]))
-        Acon = sp.vstack(rows, format="csc")
+        Acon = self._constraint_matrix(Ad, Bd)
         self._l = np.empty(Acon.shape[0])
         self._u_bnd = np.empty(Acon.shape[0])
         self._l[:nx] = self._u_bnd[:nx] = 0.0
@@ -306,6 +298,18 @@ class MPCController:
         except (ValueError, TypeError) as exc:
             raise ValidationError(f"MPCSettings.solver: OSQP refused the settings ({exc})") from None
         self.n_variables, self.n_constraints = self._nz, Acon.shape[0]
+
+    def _constraint_matrix(self, Ad: np.ndarray, Bd: np.ndarray) -> sp.csc_matrix:
+        """The QP's constraint rows for the scaled model ``Ad``, ``Bd``: the dynamics
+        ``x_{k+1} - Ad x_k - Bd u_k = c_k`` (+ ``Ad x_0`` for k = 0), then the box and rate rows."""
+        n, m, N, nx = self.n, self.m, self.N, self.N * self.n
+        rows = [sp.hstack([sp.eye(nx) - sp.kron(sp.eye(N, k=-1), Ad), -sp.kron(sp.eye(N), Bd)])]
+        if self._has_box:
+            rows.append(sp.hstack([sp.csc_matrix((N * m, nx)), sp.eye(N * m)]))
+        if self._has_rate:
+            diff = sp.eye(N) - sp.eye(N, k=-1)
+            rows.append(sp.hstack([sp.csc_matrix((N * m, nx)), sp.kron(diff, sp.eye(m))]))
+        return sp.vstack(rows, format="csc")
 
     def _interval(self, dt: float) -> tuple[ZOHModel, np.ndarray]:
         """ZOH model and ``pinv(Gamma)`` for an elapsed interval (cached; ``Ts`` is always there)."""
