@@ -26,6 +26,9 @@ from adaptive_ies.studies.deploy import (
     ADAPTIVE_LAWS,
     CASES,
     CONTROLLERS,
+    GOVERNED_ROWS,
+    ITEM3_ROWS,
+    MPC_ADAPTIVE,
     MPC_CONTROLLERS,
     RATES,
     REFERENCES,
@@ -54,6 +57,8 @@ def test_metrics_structure(short):
             for rate in RATES:
                 ctrls = doc["cases"][case][ref][rate]["controllers"]
                 want = set(CONTROLLERS) | {"optimal"} if rate == "1s" else set(CONTROLLERS) - set(SAMPLED_ONLY)
+                if (ref, rate) == ("feasible", "1s"):  # issue 22 item 3's rows run there, at mu = 1.5 in both cases
+                    want |= set(ITEM3_ROWS)
                 assert set(ctrls) == want  # the MPCs and mrac_cl run at the 1 s rate only
                 assert set(MPC_CONTROLLERS) <= set(SAMPLED_ONLY)
                 for c in ctrls.values():
@@ -451,3 +456,54 @@ def test_sweep_figure_draws_the_ratio_to_the_limit(short):
     # only where the bound was computed: a point without it is not drawn
     doc = {"sweep": [r for r in short.metrics["sweep"] if not (r["controller"] == "optimal" and r["multiplier"] == 1.0)]}
     assert all(mu != 1.0 for by in sweep_ratio_traces(doc).values() for pts in by.values() for mu, _ in pts)
+
+
+def test_governed_and_adaptive_mpc_rows(short):
+    """Issue 22 item 3's rows: where they run, what they carry, and commands within the limits' record."""
+    rows = {(r["case"], r["reference"], r["rate"], r["multiplier"], r["controller"]): r for r in short.metrics["sweep"]}
+    act = ghx_actuators()
+    for case in CASES:
+        for name in ITEM3_ROWS:
+            r = rows[(case, "feasible", "1s", 1.5, name)]
+            assert {"wmae", "wmae_ratio", "u_cmd_min", "u_cmd_max", "travel", "step_s", "feasible_fraction"} <= set(r)
+            run = short.runs[(case, "feasible", "1s", 1.5, name)]
+            # the recorded command range is the run's own command, and the applied input stays in the limits
+            np.testing.assert_allclose(r["u_cmd_min"], run.extra["u_cmd"].min(axis=0))
+            np.testing.assert_allclose(r["u_cmd_max"], run.extra["u_cmd"].max(axis=0))
+            assert np.all(run.u >= act.lower - 1e-12) and np.all(run.u <= act.upper + 1e-12)
+            assert r["step_s"]["count"] == run.t.size
+            if name in GOVERNED_ROWS:
+                g = r["governor"]
+                assert g["admissible"] + g["inadmissible"] == run.t.size
+    assert not any(k[4] in ITEM3_ROWS for k in rows if k[1:3] != ("feasible", "1s"))
+    assert (("matched_disturbance", "feasible", "1s", 1.0, MPC_ADAPTIVE) in rows
+            and ("no_disturbance", "feasible", "1s", 1.0, MPC_ADAPTIVE) not in rows)
+
+
+def test_item3_sentences_follow_the_numbers(short):
+    import copy
+
+    from adaptive_ies.studies import deploy_report as rep
+
+    doc = copy.deepcopy(short.metrics)
+    at = ("no_disturbance", "feasible", "1s", 1.5)
+    _set(doc, *at, "l1", wmae=0.2, u_cmd_min=[-220.0, -10.0], u_cmd_max=[65.0, 3.0], diverged=False)
+    _set(doc, *at, "l1_governed", wmae=0.1, u_cmd_min=[0.0, 0.15], u_cmd_max=[1.0, 0.85], diverged=False)
+    line = next(x for x in rep._item3_lines(doc) if x.startswith("- no_disturbance, mu = 1.5: `l1_governed`"))
+    assert "tracks better than `l1` (wmae 0.1 against 0.2, 2x smaller)" in line
+    assert "its command stays within the bound" in line and "where the ungoverned law's leaves it" in line
+    _set(doc, *at, "l1_governed", wmae=0.4, u_cmd_min=[-5.0, 0.15])
+    line = next(x for x in rep._item3_lines(doc) if x.startswith("- no_disturbance, mu = 1.5: `l1_governed`"))
+    assert "tracks worse than `l1` (wmae 0.4 against 0.2, 2x larger)" in line
+    assert "its command leaves the bound" in line and "as the ungoverned law's does" in line
+    _set(doc, *at, "l1_governed", wmae=0.201)
+    line = next(x for x in rep._item3_lines(doc) if x.startswith("- no_disturbance, mu = 1.5: `l1_governed`"))
+    assert "tracks as well as `l1`" in line
+    # the adaptive MPC against the nominal one, and its compute
+    _set(doc, *at, "mpc_nominal", wmae=0.3, step_s={"median": 1e-3, "p99": 2e-3}, diverged=False)
+    _set(doc, *at, "mpc_adaptive", wmae=0.15, step_s={"median": 3e-3, "p99": 4e-3}, diverged=False)
+    line = next(x for x in rep._item3_lines(doc) if x.startswith("- no_disturbance, mu = 1.5: `mpc_adaptive`"))
+    assert "tracks better than `mpc_nominal` (wmae 0.15 against 0.3, 2x smaller), at 3x its compute" in line
+    _set(doc, *at, "mpc_adaptive", diverged=True)
+    line = next(x for x in rep._item3_lines(doc) if x.startswith("- no_disturbance, mu = 1.5: `mpc_adaptive`"))
+    assert "diverged" in line and "no comparison" in line

@@ -28,15 +28,17 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ..control.concurrent import ConcurrentSettings
 from ..control.feasibility import feasibility
+from ..control.governor import Governed, GovernorSettings, ReferenceGovernor
 from ..control.l1 import L1Settings, check_l1_condition, l1_design
 from ..control.mpc import MPCController, MPCSettings
+from ..control.mpc_adaptive import AdaptiveMPC, RLSSettings
 from ..control.mrac import Controller, MRACSettings, l1_controller, mrac_controller
 from ..exceptions import ValidationError
 from ..models.actuators import Actuators, ghx_actuators
@@ -58,6 +60,11 @@ __all__ = [
     "ADAPTIVE_LAWS",
     "ADDED_LAWS",
     "CASES",
+    "GOVERNED_MUS",
+    "GOVERNED_ROWS",
+    "ITEM3_ROWS",
+    "MPC_ADAPTIVE",
+    "MPC_ADAPTIVE_POINTS",
     "CONTROLLERS",
     "MAIN_MULTIPLIER",
     "MPC_CONTROLLERS",
@@ -73,6 +80,8 @@ __all__ = [
     "ZERO_DIVISOR",
     "DeployResult",
     "concurrent_settings",
+    "deploy_governor",
+    "deploy_rls",
     "deploy_targets",
     "l1_condition",
     "l1_lipschitz",
@@ -149,6 +158,50 @@ ZERO_DIVISOR = 1e-4
 #: The tuning grid of the Pareto figure (``mrac_protected`` around :func:`protected_settings`):
 #: adaptation gains Gamma (with Q_lyap = 1e-6) and sigma-modifications [1/s].
 TUNING_GRID = {"gamma": (0.01, 0.03, 0.1, 0.3, 1.0), "sigma": (0.0, 1e-5)}
+#: Issue 22 item 3: the laws that wear a reference governor (:mod:`adaptive_ies.control.governor`),
+#: each with whether it cancels the matched uncertainty (the governor's prediction of its command):
+#: ``l1`` does within its filter's bandwidth; ``mrac_protected`` adapts over hundreds of seconds and
+#: commands like the nominal LQR meanwhile.
+GOVERNED_ROWS = {"l1_governed": ("l1", True), "mrac_protected_governed": ("mrac_protected", False)}
+#: The mu of the governed rows (``feasible`` reference, 1 s, both cases): each governed run costs a
+#: law's run and a governor's step, and the study's runtime target has room for few.
+GOVERNED_MUS = (MAIN_MULTIPLIER,)
+#: The MPC whose prediction model is learned online (:mod:`adaptive_ies.control.mpc_adaptive`).
+MPC_ADAPTIVE = "mpc_adaptive"
+#: Where ``mpc_adaptive`` runs (``feasible`` reference, 1 s): the matched disturbance it is aimed at,
+#: where that task is exactly feasible (mu = 1) and at the main point, and the main point without it.
+#: An MPC run costs several law runs: these three of the points the other MPCs run at.
+MPC_ADAPTIVE_POINTS = (("matched_disturbance", 1.0), ("matched_disturbance", MAIN_MULTIPLIER),
+                       ("no_disturbance", MAIN_MULTIPLIER))
+#: The rows of issue 22 item 3 (``feasible`` reference, ``1s`` only).
+ITEM3_ROWS = (*GOVERNED_ROWS, MPC_ADAPTIVE)
+
+
+def deploy_governor(compensation: bool) -> GovernorSettings:
+    """The reference governor of the ``*_governed`` rows: the one place that says what it is.
+
+    The scalar governor (:class:`~adaptive_ies.control.governor.ReferenceGovernor`) on the nominal
+    model under the study's nominal LQR, at the 1 s samples, with the actuators' magnitude and rate
+    limits; the automatic horizon (the loop's slow mode, 105 s, decayed to 1 %: 480 samples), a
+    steady-state margin of 1 % of each range, and the matched-uncertainty estimate filtered with gain
+    0.5 (the last error and the one before weigh alike). ``compensation`` per law
+    (:data:`GOVERNED_ROWS`).
+    """
+    return GovernorSettings(compensation=compensation)
+
+
+def deploy_rls() -> RLSSettings:
+    """The estimator of ``mpc_adaptive``: the one place that says what it learns.
+
+    Every regressor block (``x``, ``u``, ``sin`` of each state, a constant: q = 7 per input), so the
+    learned model takes in both the mu error of the Q_ghx row and the matched nonlinearity
+    ``B_r theta_lr sin(x)``; no forgetting (the uncertainty is constant), a prior of weight 1/100 per
+    entry towards the nominal model on the regressor scaled by the reference's span and the
+    actuators' range, and the learned model in the QP after 10 samples. On the real data (matched
+    disturbance, mu = 1.5) its estimate of the ``sin(Q_ghx)`` coefficient on the pump input ends
+    within a few per cent of theta_lr = 0.1.
+    """
+    return RLSSettings()
 
 
 def protected_settings(basis: Any = None, **changes: Any) -> MRACSettings:
@@ -565,6 +618,38 @@ def _mpc_factory(model: Any, settings: MPCSettings, u0: np.ndarray, name: str) -
     return make
 
 
+def _item3_controllers(case: str, mu: float, preset: StudyPreset, actuators: Actuators, u0: np.ndarray,
+                       span: Any) -> dict[str, tuple[Plant, Any]]:
+    """``name -> (plant, factory)`` of the rows of :data:`ITEM3_ROWS` that run at ``(case, mu)``."""
+    names = [n for n, (_, _) in GOVERNED_ROWS.items() if any(np.isclose(mu, g) for g in GOVERNED_MUS)]
+    adaptive = any(c == case and np.isclose(mu, m) for c, m in MPC_ADAPTIVE_POINTS)
+    if not names and not adaptive:
+        return {}
+    c = ghx_case(case, mu, preset, theta_lr=THETA_LR * np.eye(2), controllers=("lqr_perturbed",))
+    laws = _case_controllers(case, mu, preset, [GOVERNED_ROWS[n][0] for n in names], actuators, u0, span)
+    out: dict[str, tuple[Plant, Any]] = {}
+    for name in names:
+        law, compensation = GOVERNED_ROWS[name]
+        plant, ctl = laws[law]
+        supervisor = PROTECTED_SUPERVISOR if law in SUPERVISED else None
+
+        def make(ctl: Any = ctl, compensation: bool = compensation, supervisor: Any = supervisor,
+                 name: str = name) -> Governed:
+            gov = ReferenceGovernor(c.nominal, c.tracker.K, actuators, deploy_governor(compensation))
+            return Governed(ctl, gov, supervisor=supervisor, name=name)
+        out[name] = (plant, make)
+    if adaptive:
+        width = np.asarray(actuators.upper, float) - np.asarray(actuators.lower, float)
+
+        def make_mpc() -> AdaptiveMPC:
+            mpc = AdaptiveMPC(c.nominal, mpc_settings(actuators, span), deploy_rls(), basis=named_basis("sin", 2),
+                              x_scale=span, u_scale=width, u0=u0)
+            mpc.name = MPC_ADAPTIVE
+            return mpc
+        out[MPC_ADAPTIVE] = (c.plants["lqr_perturbed"], make_mpc)
+    return out
+
+
 def _simulate(runs: list[_Run], reference: ReferenceTrajectory, actuators: Actuators, rate: str) -> BatchResult:
     plants = [r.plant for r in runs]
     ctrls = [r.controller if isinstance(r.controller, Controller) else r.controller() for r in runs]
@@ -588,6 +673,8 @@ def _run_doc(res: SimulationResult, metrics: Any, diverged: bool, actuators: Act
         "diverged": bool(bad),
         "cpu_s": float(metrics.cpu_s),
         "feasible_fraction": float(feas),
+        **({"u_cmd_min": np.min(res.extra["u_cmd"], axis=0).tolist(),
+            "u_cmd_max": np.max(res.extra["u_cmd"], axis=0).tolist()} if "u_cmd" in res.extra else {}),
         **({"solver": res.extra["counts"]} if "counts" in res.extra else {}),
         **({"step_s": _step_stats(res.extra["step_s"])} if "step_s" in res.extra else {}),
         **({"supervised": bool(res.extra["supervisor"]["events"]),
@@ -682,10 +769,14 @@ def run_deploy(
                     for name, (plant, ctl) in _case_controllers(case, mu, preset, names, act, u0,
                                                                  spans[ref_name]).items():
                         todo.append(_Run(case, ref_name, rate, mu, name, plant, ctl))
+                    if rate == "1s" and ref_name == "feasible":  # issue 22 item 3's rows
+                        for name, (plant, ctl) in _item3_controllers(case, mu, preset, act, u0,
+                                                                      spans[ref_name]).items():
+                            todo.append(_Run(case, ref_name, rate, mu, name, plant, ctl))
             # lqr_nominal (the LQR on the nominal model) depends on neither the case nor mu
             nom = _case_controllers("no_disturbance", 1.0, preset, ["lqr_nominal"], act, u0)["lqr_nominal"]
             todo.append(_Run("*", ref_name, rate, 1.0, "lqr_nominal", *nom))
-            for name in CONTROLLERS:  # one batch per controller: its cpu_s is its own
+            for name in (*CONTROLLERS, *ITEM3_ROWS):  # one batch per controller: its cpu_s is its own
                 group = [r for r in todo if r.name == name]
                 if not group:
                     continue
@@ -695,6 +786,8 @@ def run_deploy(
                     ff = feas[("nominal", ref_name, 1.0)] if r.name == "lqr_nominal" else feas[(r.case, ref_name, r.mu)]
                     key = (r.case, ref_name, rate, r.mu, r.name)
                     doc_runs[key] = _run_doc(run, res.metrics[i], res.diverged[i], act, ff)
+                    if r.name in GOVERNED_ROWS:  # the governor's counts, not a solver's
+                        doc_runs[key]["governor"] = doc_runs[key].pop("solver")
                     keep = r.name == "lqr_nominal" or np.isclose(r.mu, MAIN_MULTIPLIER) or np.isclose(r.mu, keep_mu[ref_name])
                     if r.name in ADAPTIVE_LAWS:
                         traces = parameter_traces(run, r.plant, r.controller, K, ref)
@@ -792,7 +885,7 @@ def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act:
         return {**rec, "nmae": _nmae(rec["mae"], None if base is None else base["mae"], spans[ref]), "wmae": w,
                 "wmae_ratio": None if name == "lqr_nominal" else ratio(w, case, ref, rate, mu)}
 
-    names = (*CONTROLLERS, OPTIMAL)
+    names = (*CONTROLLERS, *ITEM3_ROWS, OPTIMAL)
     cases: dict[str, Any] = {}
     sweep = []
     for case in CASES:
@@ -813,7 +906,8 @@ def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act:
                                       "wmae_ratio": r["wmae_ratio"], "cpu_s": r["cpu_s"],
                                       "travel": {k: v["travel"] for k, v in r["inputs"].items()},
                                       "feasible_fraction": r["feasible_fraction"], "diverged": r["diverged"],
-                                      **({k: r[k] for k in ("parameters", "supervised", "step_s", "bound") if k in r})})
+                                      **({k: r[k] for k in ("parameters", "supervised", "step_s", "bound", "u_cmd_min",
+                                                            "u_cmd_max", "governor") if k in r})})
     return _finite({
         "data": {"source": experiment.label(), "synthetic": bool(experiment.synthetic),
                  "n_samples": int(refs["paper"].n_samples), "dt": float(np.median(np.diff(refs["paper"].t)))},
@@ -826,6 +920,11 @@ def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act:
                 "state_weights_per_span2": list(MPC_STATE_WEIGHTS), "input_weight_per_range2": MPC_INPUT_WEIGHT,
                 "terminal": "dare", "offset_free": True, "solver": "OSQP",
                 "multipliers": sorted({r["multiplier"] for r in sweep if r["controller"] in MPC_CONTROLLERS})},
+        "governor": {"rows": {n: {"law": law, "compensation": comp} for n, (law, comp) in GOVERNED_ROWS.items()},
+                     "multipliers": list(GOVERNED_MUS), "kind": "scalar",
+                     **{k: v for k, v in asdict(deploy_governor(True)).items() if k != "compensation"}},
+        "mpc_adaptive": {"points": [{"case": c, "multiplier": m} for c, m in MPC_ADAPTIVE_POINTS],
+                         **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(deploy_rls()).items()}},
         "optimal": {"zero": OPTIMAL_ZERO, "spans": {k: v.tolist() for k, v in spans.items()},
                     "points": [{"case": c, "reference": r, "multiplier": mu, **o["record"]}
                                for (c, r, mu), o in sorted(optimal.items())]},

@@ -595,6 +595,99 @@ def _laws_plain_words(doc: dict[str, Any], sw: dict) -> list[str]:
     return out
 
 
+#: Issue 22 item 3: each row beside the row it is compared with (the same law ungoverned, the MPC
+#: with the constant-disturbance observer).
+ITEM3_PAIRS = {"l1_governed": "l1", "mrac_protected_governed": "mrac_protected", "mpc_adaptive": "mpc_nominal"}
+#: The issue's bound on an adaptive law's command: the range widened by this share of it on each side.
+COMMAND_MARGIN = 0.25
+
+
+def _versus(a: float, b: float) -> str:
+    """``a`` against ``b`` (smaller is better) in words: within :data:`FEW_PERCENT` of each other is "as well"."""
+    if a < (1.0 - FEW_PERCENT) * b:
+        return "better"
+    if a > (1.0 + FEW_PERCENT) * b:
+        return "worse"
+    return "as well"
+
+
+def _within_command_range(row: dict[str, Any], doc: dict[str, Any]) -> bool | None:
+    """Whether the row's command stays within the range widened by :data:`COMMAND_MARGIN` of it on each side."""
+    if "u_cmd_min" not in row:
+        return None
+    lo, hi = np.asarray(doc["actuators"]["lower"], float), np.asarray(doc["actuators"]["upper"], float)
+    pad = COMMAND_MARGIN * (hi - lo)
+    return bool(np.all(np.asarray(row["u_cmd_min"]) >= lo - pad) and np.all(np.asarray(row["u_cmd_max"]) <= hi + pad))
+
+
+def _ratio_text(row: dict[str, Any]) -> str:
+    return f"{_f(row['wmae_ratio'])}x optimal" if row.get("wmae_ratio") is not None else "optimal 0"
+
+
+def _item3_lines(doc: dict[str, Any]) -> list[str]:
+    """The governed rows and ``mpc_adaptive`` against the rows they change, every comparison from the numbers."""
+    sw = _sweep_index(doc)
+    pts = sorted({(k[0], k[3]) for k in sw if k[1:3] == ("feasible", "1s") and k[4] in ITEM3_PAIRS},
+                 key=lambda p: (p[0] != "no_disturbance", p[1]))
+    if not pts:
+        return []
+    gov, ad = doc.get("governor", {}), doc.get("mpc_adaptive", {})
+    n_samples = int(doc["data"]["n_samples"])
+    out = [(f"`*_governed`: the law behind a scalar reference governor (`control/governor.py`) on the nominal model "
+            f"under the nominal LQR, every command over the horizon within the actuators' magnitude and rate limits "
+            f"and the steady state within {_f(100 * gov.get('epsilon', 0))} % of each range from its limits, with the "
+            "matched-uncertainty estimate; at each sample the largest step kappa in [0, 1] from the last governed "
+            "reference towards the given one that keeps that so, or, where none does, the step of least violation "
+            "(an 'inadmissible' sample). `mpc_adaptive`: `mpc_nominal` with its prediction model learned online by "
+            f"recursive least squares on the matched uncertainty (regressor {', '.join(ad.get('regressors', []))}) and "
+            "pushed into the OSQP problem. Feasible reference, 1 s. The command bound is the issue's: the range "
+            f"widened by {_f(100 * COMMAND_MARGIN)} % of it on each side."), "",
+           ("| case | mu | row | wmae | against | its wmae | u_cmd min | u_cmd max | command within bound | "
+            "travel / lqr_nominal | ms per step (median / p99) | inadmissible samples |"),
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    words = []
+    for case, mu in pts:
+        nom = sw.get((case, "feasible", "1s", mu, "lqr_nominal")) or next(
+            (r for r in doc["sweep"] if r["controller"] == "lqr_nominal" and r["reference"] == "feasible"
+             and r["rate"] == "1s"), None)
+        for name, base_name in ITEM3_PAIRS.items():
+            r, b = sw.get((case, "feasible", "1s", mu, name)), sw.get((case, "feasible", "1s", mu, base_name))
+            if r is None or b is None:
+                continue
+            st = r.get("step_s") or {}
+            ms = (f"{_f(1e3 * st['median'])} / {_f(1e3 * st['p99'])}" if st else
+                  f"{_f(_per_step_ms(r, n_samples))} (CPU per sample)")
+            g = r.get("governor")
+            inad = "-" if not g else f"{g['inadmissible']} of {g['admissible'] + g['inadmissible']}"
+            inside = _within_command_range(r, doc)
+            out.append(f"| {case} | {mu:g} | {name} | {_f(r['wmae'])} ({_ratio_text(r)}) | {base_name} | "
+                       f"{_f(b['wmae'])} ({_ratio_text(b)}) | {_pair(r.get('u_cmd_min'))} | {_pair(r.get('u_cmd_max'))} | "
+                       f"{_f(inside)} | {_travel_ratio(r, nom)} | {ms} | {inad} |")
+            if r["diverged"] or b["diverged"]:
+                words.append(f"- {case}, mu = {mu:g}: `{name}` {'diverged' if r['diverged'] else 'ran'}, `{base_name}` "
+                             f"{'diverged' if b['diverged'] else 'ran'}: no comparison of tracking.")
+                continue
+            verdict = _versus(r["wmae"], b["wmae"])
+            text = (f"- {case}, mu = {mu:g}: `{name}` tracks {verdict} {'as' if verdict == 'as well' else 'than'} "
+                    f"`{base_name}` (wmae {_f(r['wmae'])} against {_f(b['wmae'])}"
+                    + (f", {b['wmae'] / r['wmae']:.2g}x smaller" if verdict == "better" and r["wmae"] > 0 else
+                       f", {r['wmae'] / b['wmae']:.2g}x larger" if verdict == "worse" and b["wmae"] > 0 else "") + ")")
+            if g:
+                b_inside = _within_command_range(b, doc)
+                text += (f"; its command {'stays within' if inside else 'leaves'} the bound (valve and pump "
+                         f"{_pair(r['u_cmd_min'])} to {_pair(r['u_cmd_max'])}), "
+                         + ("as the ungoverned law's does" if b_inside == inside else
+                            "where the ungoverned law's leaves it" if inside else
+                            "where the ungoverned law's stays within it")
+                         + f"; an admissible reference existed at {g['admissible']} of {g['admissible'] + g['inadmissible']} "
+                         "samples")
+            else:
+                a_ms, b_ms = _per_step_ms(r, n_samples), _per_step_ms(b, n_samples)
+                text += f", at {a_ms / b_ms:.2g}x its compute per step (median)" if b_ms > 0 else ""
+            words.append(text + ".")
+    return out + [""] + words
+
+
 def deploy_report(doc: dict[str, Any], figures: list[Path], path: Path) -> None:
     """Write ``report.md`` for the metrics document ``doc`` and the figure files."""
     d = doc["data"]
@@ -615,6 +708,7 @@ def deploy_report(doc: dict[str, Any], figures: list[Path], path: Path) -> None:
         "## Which controller to deploy", "", *_choice_lines(doc), "",
         "## The physical limit (`optimal`) and how close each controller comes", "", *_limit_lines(doc), "",
         "## Targets", "", *_targets(doc), "",
+        "## A reference governor and an adaptive MPC (issue 22, item 3)", "", *_item3_lines(doc), "",
         "## L1 and concurrent learning against mrac_protected (issue 14)", "", *_laws_section(doc), "",
         "## Feasibility: share of samples whose exact-tracking input is within the limits", "",
         *_feasibility_table(doc), "",
