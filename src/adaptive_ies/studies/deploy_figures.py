@@ -15,7 +15,9 @@ __all__ = ["deploy_figures", "parameter_figure_traces", "pareto_front", "sweep_r
 
 _STYLE = {"lqr_nominal": ("k", "-"), "lqr_perturbed": ("tab:gray", "-"), "mrac": ("tab:red", "-"),
           "mrac_protected": ("tab:blue", "-"), "mrac_cl": ("tab:cyan", "-"), "l1": ("tab:orange", "-."),
-          "mpc_nominal": ("tab:green", "--"), "mpc_oracle": ("tab:purple", ":"), "optimal": ("k", "--")}
+          "mpc_nominal": ("tab:green", "--"), "mpc_oracle": ("tab:purple", ":"), "optimal": ("k", "--"),
+          "l1_governed": ("tab:orange", ":"), "mrac_protected_governed": ("tab:blue", ":"),
+          "mpc_adaptive": ("tab:olive", "--")}
 
 
 def pareto_front(points: list[tuple[float, float]]) -> list[int]:
