@@ -348,8 +348,11 @@ class ReferenceGovernor:
             return float(min(1.0, max(0.0, np.min(-alpha[up] / beta[up])))), True
         fin = np.isfinite(alpha)
         a, b = alpha[fin], beta[fin]
+        # a row whose largest value on [0, 1] is below another row's smallest is never the worst: drop it
+        keep = np.maximum(a, a + b) >= np.max(np.minimum(a, a + b))
+        a, b = a[keep], b[keep]
         lo, hi = 0.0, 1.0
-        for _ in range(60):  # the worst row is convex and piecewise linear in kappa: bisect on its slope
+        for _ in range(40):  # the worst row is convex and piecewise linear in kappa: bisect on its slope
             mid = 0.5 * (lo + hi)
             if b[np.argmax(a + mid * b)] > 0:
                 hi = mid

@@ -39,6 +39,9 @@ from .mpc import MPCController, MPCSettings
 
 __all__ = ["REGRESSOR_BLOCKS", "AdaptiveMPC", "RLSSettings", "RecursiveLeastSquares", "rls_settings"]
 
+#: A learned ``Ad'``, ``Bd'`` is pushed into the QP when an entry has moved by more than this share
+#: since the last push (the estimate settles; the affine part is pushed every sample).
+PUSH_RTOL = 1e-4
 #: The blocks a regressor may hold, in their order in ``xi``.
 REGRESSOR_BLOCKS = ("x", "u", "basis", "bias")
 
@@ -212,6 +215,7 @@ class AdaptiveMPC(MPCController):
         self._gamma_inv = np.linalg.inv(self.zoh.Gamma)
         self.model_updates = 0
         self._elapsed = self.Ts
+        self._pushed: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ the QP's pattern
     def _constraint_matrix(self, Ad: np.ndarray, Bd: np.ndarray) -> sp.csc_matrix:
@@ -276,8 +280,12 @@ class AdaptiveMPC(MPCController):
             Ad, Bd, s0 = self.learned(x0)
             gain = np.eye(self.m) + (self.rls.theta[:, self._blocks["u"]] / self._us[None, :]
                                      if "u" in self._blocks else 0.0)
-            if np.min(np.linalg.svd(gain, compute_uv=False)) >= self.rls_settings.min_input_gain:
+            # push a model that moved (the QP's update and the target's pseudo-inverse are the cost)
+            moved = (self._pushed is None or not np.allclose(Ad, self._pushed[0], rtol=PUSH_RTOL, atol=0.0)
+                     or not np.allclose(Bd, self._pushed[1], rtol=PUSH_RTOL, atol=0.0))
+            if moved and np.min(np.linalg.svd(gain, compute_uv=False)) >= self.rls_settings.min_input_gain:
                 self._push_model(Ad, Bd)
+                self._pushed = (Ad, Bd)
             # the learned constant and nonlinear part, as the MPC's disturbance rate [state units / s]
             self._d = self._gamma_inv @ (z.Bd @ s0)
         return super()._solve(x0, xr, ur, wk, u_prev, max_step)
