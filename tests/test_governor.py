@@ -14,7 +14,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.signal import cont2discrete
 
-from adaptive_ies.control.governor import Governed, GovernorSettings, ReferenceGovernor, governor_settings
+from adaptive_ies.control.governor import GovernorSettings, ReferenceGovernor, governor_settings
 from adaptive_ies.control.lqr import LQRTracker
 from adaptive_ies.control.mrac import lqr_controller
 from adaptive_ies.exceptions import DesignError, ValidationError
@@ -22,6 +22,7 @@ from adaptive_ies.models.actuators import Actuators
 from adaptive_ies.models.data import ReferenceTrajectory
 from adaptive_ies.models.linear import LinearModel
 from adaptive_ies.models.plant import Plant
+from adaptive_ies.online.governed import Governed
 from adaptive_ies.online.sampled import simulate_sampled
 
 A = np.array([[-0.2, 1.0], [0.0, -0.5]])

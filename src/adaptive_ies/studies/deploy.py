@@ -35,7 +35,7 @@ import numpy as np
 
 from ..control.concurrent import ConcurrentSettings
 from ..control.feasibility import feasibility
-from ..control.governor import Governed, GovernorSettings, ReferenceGovernor
+from ..control.governor import GovernorSettings, ReferenceGovernor
 from ..control.l1 import L1Settings, check_l1_condition, l1_design
 from ..control.mpc import MPCController, MPCSettings
 from ..control.mpc_adaptive import AdaptiveMPC, RLSSettings
@@ -45,6 +45,7 @@ from ..models.actuators import Actuators, ghx_actuators
 from ..models.basis import named_basis
 from ..models.data import Experiment, ReferenceTrajectory
 from ..models.plant import Plant
+from ..online.governed import Governed
 from ..online.sampled import simulate_sampled
 from ..online.supervisor import SupervisorSettings
 from ..simulation.actuator_metrics import actuator_metrics
