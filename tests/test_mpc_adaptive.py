@@ -63,7 +63,8 @@ def test_first_move_equals_an_independent_qp():
                            solver={"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iter": 200000, "polishing": True})
     basis = named_basis("sin", 2)
     xs, us, p0 = np.array([2.0, 1.0]), np.array([2.0]), 100.0
-    mpc = AdaptiveMPC(NOMINAL, settings, RLSSettings(min_samples=5, initial_covariance=p0), basis=basis,
+    # push_rtol = 0: the QP holds the model learned up to this sample, as the oracle's does
+    mpc = AdaptiveMPC(NOMINAL, settings, RLSSettings(min_samples=5, initial_covariance=p0, push_rtol=0.0), basis=basis,
                       x_scale=xs, u_scale=us, u0=[0.0])
     # run it on the true plant (with the matched nonlinearity) on an exciting reference
     t = np.arange(30, dtype=float)
@@ -121,7 +122,8 @@ def test_settings_refused_with_clear_errors():
            ({"regressors": "x"}, "mpc_adaptive.regressors: expected a list of x, u, basis, bias"),
            ({"min_samples": 0}, "min_samples: a whole number of samples >= 1"),
            ({"initial_covariance": -1.0}, "initial_covariance"),
-           ({"min_input_gain": True}, "mpc_adaptive.min_input_gain: expected a number")]
+           ({"min_input_gain": True}, "mpc_adaptive.min_input_gain: expected a number"),
+           ({"push_rtol": -1e-3}, "push_rtol")]
     for table, words in bad:
         with pytest.raises(ValidationError) as info:
             rls_settings(table)

@@ -39,9 +39,6 @@ from .mpc import MPCController, MPCSettings
 
 __all__ = ["REGRESSOR_BLOCKS", "AdaptiveMPC", "RLSSettings", "RecursiveLeastSquares", "rls_settings"]
 
-#: A learned ``Ad'``, ``Bd'`` is pushed into the QP when an entry has moved by more than this share
-#: since the last push (the estimate settles; the affine part is pushed every sample).
-PUSH_RTOL = 1e-4
 #: The blocks a regressor may hold, in their order in ``xi``.
 REGRESSOR_BLOCKS = ("x", "u", "basis", "bias")
 
@@ -68,6 +65,11 @@ class RLSSettings:
         In (0, 1]: the learned input gain ``I + Theta_u`` is pushed into the QP only while its
         smallest singular value is at least this (a gain learned near zero or of the wrong sign
         would make the model say the inputs do nothing or the opposite).
+    push_rtol : float
+        ``>= 0``: a learned ``Ad'``, ``Bd'`` is pushed into the QP when it has moved by more than this
+        share of its largest entry since the last push (0: every sample). The QP's update and the
+        target's pseudo-inverse are what an adaptive step costs beyond the MPC's; the affine part
+        is pushed every sample.
     """
 
     regressors: tuple[str, ...] = REGRESSOR_BLOCKS
@@ -75,11 +77,12 @@ class RLSSettings:
     initial_covariance: float = 100.0
     min_samples: int = 10
     min_input_gain: float = 0.2
+    push_rtol: float = 1e-2
 
 
 #: The keys of an ``[mpc_adaptive]`` table and the type each takes (:func:`rls_settings`).
 RLS_KEYS = {"regressors": "list[str]", "forgetting": "number", "initial_covariance": "number", "min_samples": "int",
-            "min_input_gain": "number"}
+            "min_input_gain": "number", "push_rtol": "number"}
 
 
 def _check_rls(s: RLSSettings, path: str = "RLSSettings") -> None:
@@ -96,6 +99,7 @@ def _check_rls(s: RLSSettings, path: str = "RLSSettings") -> None:
     g = as_scalar(f"{path}.min_input_gain", s.min_input_gain, minimum=0.0, strict=True)
     if g > 1:
         raise ValidationError(f"{path}.min_input_gain: must lie in (0, 1], got {g:g}")
+    as_scalar(f"{path}.push_rtol", s.push_rtol, minimum=0.0)
 
 
 def rls_settings(table: dict[str, Any] | None = None, path: str = "mpc_adaptive") -> RLSSettings:
@@ -234,7 +238,8 @@ class AdaptiveMPC(MPCController):
         return sp.csc_matrix((data, pattern.indices.copy(), pattern.indptr.copy()), shape=pattern.shape)
 
     def _push_model(self, Ad: np.ndarray, Bd: np.ndarray) -> None:
-        """The prediction model's ``Ad``, ``Bd`` (unscaled) into the QP and the input target."""
+        """The prediction model's ``Ad``, ``Bd`` (unscaled) into the QP and the input target (they
+        stand until the next push; see :attr:`RLSSettings.push_rtol`)."""
         sc, isc = self._scale, 1.0 / self._scale
         vals = np.concatenate([(sc[:, None] * Ad * isc[None, :]).ravel(), (sc[:, None] * Bd).ravel()])
         data = self._ax_data
@@ -281,8 +286,10 @@ class AdaptiveMPC(MPCController):
             gain = np.eye(self.m) + (self.rls.theta[:, self._blocks["u"]] / self._us[None, :]
                                      if "u" in self._blocks else 0.0)
             # push a model that moved (the QP's update and the target's pseudo-inverse are the cost)
-            moved = (self._pushed is None or not np.allclose(Ad, self._pushed[0], rtol=PUSH_RTOL, atol=0.0)
-                     or not np.allclose(Bd, self._pushed[1], rtol=PUSH_RTOL, atol=0.0))
+            tol = self.rls_settings.push_rtol
+            moved = (self._pushed is None or tol == 0
+                     or np.max(np.abs(Ad - self._pushed[0])) > tol * np.max(np.abs(self._pushed[0]))
+                     or np.max(np.abs(Bd - self._pushed[1])) > tol * np.max(np.abs(self._pushed[1])))
             if moved and np.min(np.linalg.svd(gain, compute_uv=False)) >= self.rls_settings.min_input_gain:
                 self._push_model(Ad, Bd)
                 self._pushed = (Ad, Bd)
