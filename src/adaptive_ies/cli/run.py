@@ -34,7 +34,6 @@ def run(args: argparse.Namespace) -> int:
 
     require_plant_extra()
     from ..runtime.config import load_run_config
-    from ..runtime.journal import read_checkpoint
     from ..runtime.loop import Runtime, run_runtime
 
     if args.duration is not None and not args.duration > 0:
@@ -46,14 +45,11 @@ def run(args: argparse.Namespace) -> int:
     if cfg.dashboard and cfg.token() is None:
         print("run: no dashboard token configured (dashboard.token_env / token_file): the page is read-only",
               file=sys.stderr)
-    doc = None if args.fresh else read_checkpoint(cfg.checkpoint)  # a corrupt checkpoint fails here
     logging.getLogger("asyncua").setLevel(logging.CRITICAL)
-
-    if doc is not None:
-        Runtime(cfg).load_checkpoint(doc)  # a checkpoint of another design is refused here, before any I/O
+    rt = Runtime(cfg)
+    rt.prepare_resume(not args.fresh)  # a corrupt checkpoint or one of another design fails here, before any I/O
 
     async def main() -> int:
-        rt = Runtime(cfg)
         code = await run_runtime(cfg, args.duration, resume=not args.fresh, runtime=rt,
                                  announce=lambda what, where: print(f"run: {what} at {where}", file=sys.stderr,
                                                                     flush=True))

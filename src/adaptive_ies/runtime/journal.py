@@ -1,12 +1,20 @@
-"""The runtime's durable files: the JSON-lines log and the atomic checkpoint.
+"""The runtime's durable files: the JSON-lines log (the write-ahead journal) and the checkpoint.
 
-The log holds one JSON object a line, written, flushed and fsync'd before the tick goes on. When a
-run resumes from its checkpoint, a torn last line (a crash mid-write) is cut off and every record
-of a tick at or after the checkpoint's next tick is dropped (that tick runs again), so the log has
-no torn and no duplicated record. The checkpoint is written to a temporary file, fsync'd and renamed
-over the old one: a crash leaves either the old or the new checkpoint. (The folder is not fsync'd: if
-a power loss undoes the rename, the run resumes from the older checkpoint and the log's later records
-are dropped as above, so the pair stays consistent.)
+The log holds one JSON object a line. Each tick's record carries, under ``"resume"``, everything a
+resumed run needs (the controllers' dynamic states, the mode, the watchdog; see
+:meth:`~adaptive_ies.runtime.loop.Runtime.resume_state`), and is written, flushed and
+``fdatasync``'d before the tick's command leaves: one flush to the disk per tick. Events (mode
+changes, watchdog actions, ...) are written and flushed when they happen and reach the disk with the
+next tick's record (or when the log is closed); an event of a tick that never completed is cut with it.
+
+The checkpoint file holds the same state in full (with the controllers' designs, which a resume
+checks), written atomically (a temporary file, fsync, rename): at the first tick of a fresh run,
+every :data:`CHECKPOINT_REFRESH_S` seconds after the command, and when the run stops. A resumed run
+takes the newer of the checkpoint and the log's last complete record (normally the log's: at most
+one period old). On resume a torn last line and every record of the resumed tick or later are cut,
+found from the end of the file (:meth:`TickLog._repair`), so the log has no torn and no duplicated
+record. (The folder is not fsync'd: if a power loss undoes the checkpoint's rename, the older
+checkpoint and the log's records still give the newest state.)
 """
 
 from __future__ import annotations
@@ -15,12 +23,18 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 from ..exceptions import CheckpointError
 from ..io import atomic_write
 
-__all__ = ["TickLog", "write_durable_json", "read_checkpoint", "read_log", "clean_json"]
+__all__ = ["TickLog", "write_durable_json", "read_checkpoint", "read_log", "last_record", "clean_json",
+           "CHECKPOINT_REFRESH_S"]
+
+#: Wall seconds between rewrites of the checkpoint file (the log's records carry the state in between).
+CHECKPOINT_REFRESH_S = 10.0
+#: How much of a log's end is read at a time when looking for its last records [bytes].
+_TAIL_CHUNK = 1 << 16
 
 
 def clean_json(obj: Any) -> Any:
@@ -78,8 +92,50 @@ def read_log(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
     return out
 
 
+def _tail_lines(fh: Any, size: int) -> Iterator[tuple[int, bytes]]:
+    """The lines of an open binary file of ``size`` bytes, from its end backwards.
+
+    Yields ``(offset, line)``: the last line first (without a newline when the file is torn).
+    """
+    start = size
+    data = b""  # the file's bytes from ``start`` up to the lines already yielded
+    while data or start > 0:
+        cut = data.rfind(b"\n", 0, len(data) - 1) if data else -1
+        if cut < 0 and start > 0:
+            begin = max(0, start - _TAIL_CHUNK)
+            fh.seek(begin)
+            data = fh.read(start - begin) + data
+            start = begin
+            continue
+        yield start + cut + 1, data[cut + 1:]
+        data = data[:cut + 1]
+
+
+def last_record(path: str | os.PathLike[str], key: str) -> dict[str, Any] | None:
+    """The last complete record of the log at ``path`` that has ``key`` (None: no log or none has it).
+
+    Read from the end of the file, so it costs the same for a log of a minute or of a month.
+    """
+    try:
+        fh = open(path, "rb")
+    except FileNotFoundError:
+        return None
+    with fh:
+        size = os.fstat(fh.fileno()).st_size
+        for _, line in _tail_lines(fh, size):
+            if not line.endswith(b"\n") or key.encode() not in line:
+                continue
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            if isinstance(rec, dict) and key in rec:
+                return rec
+    return None
+
+
 class TickLog:
-    """The JSON-lines log, appended and fsync'd one record at a time.
+    """The JSON-lines log: records appended and flushed; :meth:`sync` makes them durable.
 
     Parameters
     ----------
@@ -103,34 +159,41 @@ class TickLog:
         self.records = 0
 
     def _repair(self, next_tick: int) -> None:
-        """Keep the complete records of ticks before ``next_tick``; cut the rest."""
-        keep_bytes = 0
-        with open(self.path, "rb") as fh:
-            for line in fh:
-                if not line.endswith(b"\n"):
-                    self.dropped += 1
-                    break
-                try:
-                    rec = json.loads(line)
-                except json.JSONDecodeError:
-                    self.dropped += 1
-                    break
-                if int(rec.get("tick", -1)) >= next_tick:
-                    self.dropped += 1
-                    break
-                keep_bytes += len(line)
+        """Keep the complete records of ticks before ``next_tick``; cut the rest (found from the end)."""
         with open(self.path, "r+b") as fh:
-            fh.truncate(keep_bytes)
-            fh.flush()
-            os.fsync(fh.fileno())
+            size = os.fstat(fh.fileno()).st_size
+            keep_bytes = 0
+            for offset, line in _tail_lines(fh, size):
+                rec = None
+                if line.endswith(b"\n"):
+                    try:
+                        rec = json.loads(line)
+                    except json.JSONDecodeError:
+                        rec = None
+                if isinstance(rec, dict) and int(rec.get("tick", -1)) < next_tick:
+                    keep_bytes = offset + len(line)
+                    break
+                self.dropped += 1
+            if keep_bytes < size:
+                fh.truncate(keep_bytes)
+                fh.flush()
+                os.fsync(fh.fileno())
 
-    def append(self, record: dict[str, Any]) -> None:
-        """Write one record (strict JSON: NaN as null), flush and fsync."""
+    def append(self, record: dict[str, Any], *, sync: bool = True) -> None:
+        """Write one record (strict JSON: NaN as null) and flush it; with ``sync``, also :meth:`sync`."""
         self._fh.write((json.dumps(clean_json(record), allow_nan=False, separators=(",", ":")) + "\n").encode())
         self._fh.flush()
-        os.fsync(self._fh.fileno())
         self.records += 1
+        if sync:
+            self.sync()
+
+    def sync(self) -> None:
+        """Make every record written so far durable (``fdatasync``: the data and the file's size)."""
+        (getattr(os, "fdatasync", None) or os.fsync)(self._fh.fileno())
 
     def close(self) -> None:
-        """Close the file."""
-        self._fh.close()
+        """Make the records durable and close the file."""
+        if not self._fh.closed:
+            self._fh.flush()
+            self.sync()
+            self._fh.close()

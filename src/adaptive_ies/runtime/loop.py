@@ -14,11 +14,15 @@ Each tick ``k`` at controller time ``t_k = t_0 + k T``:
    last command for up to ``hold_periods`` periods, then the safe action: the nominal law on the last
    good state, or fixed safe inputs). A change of source is bumpless: the gap between the last
    command and the new source's is an offset that shrinks by ``input_rate * T`` a period;
-4. the record is appended to the log (fsync'd) and the checkpoint written atomically, *then* the
-   command (and in lockstep the tick counter ``k + 1``) is written in one request. A crash at any
-   point therefore resumes at the checkpoint's next tick: in lockstep a plant still at tick ``k``
-   gets the checkpointed command again (the write that did not happen), and the run goes on as if
-   uninterrupted.
+4. the record, with the state a resumed run needs (:meth:`Runtime.resume_state`), is appended to
+   the log and made durable (one ``fdatasync``, run in a thread so that the event loop serves the
+   page meanwhile), *then* the command (and in lockstep the tick counter ``k + 1``) is written in
+   one request; the checkpoint file is rewritten atomically now and then, after the command
+   (:mod:`adaptive_ies.runtime.journal`). A crash at any point therefore resumes at the log's last
+   complete record's next tick: in lockstep a plant still at tick ``k`` gets the logged command
+   again (the write that did not happen), and the run goes on as if uninterrupted; free running, the
+   resumed run first skips to the period the plant has reached (the skipped periods counted as
+   missed deadlines), so its time is the plant's again.
 
 A lost connection is re-opened in the background with exponential back-off (``reconnect_min`` to
 ``reconnect_max`` seconds); meanwhile every tick is bad (the watchdog's safe action is what is
@@ -29,6 +33,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
 import time
 from collections import deque
 from typing import Any
@@ -39,7 +44,7 @@ from ..exceptions import ScenarioError, ValidationError
 from ..online.controller import FaultSettings, OnlineController
 from .adapter import OpcUaIO, PlantIO, PlantIOError, Reading
 from .config import RunConfig
-from .journal import TickLog, clean_json, read_checkpoint, write_durable_json
+from .journal import CHECKPOINT_REFRESH_S, TickLog, clean_json, last_record, read_checkpoint, write_durable_json
 
 __all__ = ["Runtime", "MODES", "fault_settings", "run_runtime"]
 
@@ -117,6 +122,13 @@ class Runtime:
         self._stop = False
         self.log: TickLog | None = None
         self._late_ms = 0.0
+        #: Plant time minus controller time at the last good reading [s] (free running: a resumed run
+        #: skips to where the plant is).
+        self.plant_offset: float | None = None
+        self._realign = False
+        self._checkpoint_wall = -math.inf  # when the checkpoint file was last written (monotonic [s])
+        self._origin = (0.0, 0)  # the deadline schedule: (monotonic time, tick) it counts from
+        self._prepared: dict[str, Any] | None | bool = False  # prepare_resume's answer (False: not asked)
 
     # ------------------------------------------------------------------ references and modes
     def reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -158,7 +170,7 @@ class Runtime:
         rec = {"tick": self.tick, "t": self.t0 + self.tick * self.T, "event": kind, "wall": time.time(), **info}
         self.events.append(clean_json(rec))
         if self.log is not None:
-            self.log.append(rec)
+            self.log.append(rec, sync=False)  # durable with the next tick's record
 
     def _apply_pending(self) -> None:
         for what, value in self._pending:
@@ -181,19 +193,61 @@ class Runtime:
         self._pending.clear()
 
     # ------------------------------------------------------------------ checkpoint
-    def checkpoint_dict(self) -> dict[str, Any]:
-        """Everything a resumed run needs: the controllers, the mode, the bumpless offset, the watchdog."""
+    def checkpoint_dict(self, *, full: bool = True, next_tick: int | None = None) -> dict[str, Any]:
+        """Everything a resumed run needs: the controllers, the mode, the bumpless offset, the watchdog.
+
+        ``next_tick``: the tick a resumed run starts with (default: the one after the current tick,
+        as during a tick). ``full=False`` gives :meth:`resume_state`'s form: the controllers' dynamic
+        states only.
+        """
         ctl_sup = None if self.ctl.supervisor is None else self.ctl.supervisor.to_dict()
+        ctl, nominal = self.ctl.state_dict(), self.nominal.state_dict()
+        if not full:
+            ctl, nominal = {"state": ctl["state"]}, {"state": nominal["state"]}
         return {
-            "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "next_tick": self.tick + 1,
+            "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
+            "next_tick": self.tick + 1 if next_tick is None else int(next_tick),
             "t0": float.hex(self.t0), "period": float.hex(self.T), "mode": self.mode, "source": self.source,
             "offset": _hex(self.offset), "last_cmd": None if self.last_cmd is None else _hex(self.last_cmd),
             "manual_u": None if self.manual_u is None else _hex(self.manual_u),
             "set_points": None if self.set_points is None else [_hex(self.set_points[0]), _hex(self.set_points[1])],
             "bad_ticks": self.bad_ticks, "last_w": _hex(self.last_w), "missed": self.missed,
-            "controller": self.ctl.state_dict(), "nominal": self.nominal.state_dict(), "supervisor": ctl_sup,
+            "controller": ctl, "nominal": nominal, "supervisor": ctl_sup,
             "frozen": bool(self.ctl.frozen),
+            "plant_offset": None if self.plant_offset is None else float.hex(self.plant_offset),
         }
+
+    def resume_state(self) -> dict[str, Any]:
+        """The state carried by each tick's log record: :meth:`checkpoint_dict` without the controllers'
+        designs (those stay in the checkpoint file, which a resume checks against the run file)."""
+        return self.checkpoint_dict(full=False)
+
+    def newest_checkpoint(self) -> dict[str, Any] | None:
+        """The checkpoint file's document, brought up to the log's last complete record when that is
+        newer (the usual case); None when there is no checkpoint file (a fresh start)."""
+        cfg = self.config
+        doc = read_checkpoint(cfg.checkpoint)
+        if doc is None:
+            return None
+        rec = last_record(cfg.log, "resume")
+        state = None if rec is None else rec["resume"]
+        if not isinstance(state, dict) or not isinstance(state.get("next_tick"), int) \
+                or state["next_tick"] < int(doc.get("next_tick", 0)):
+            return doc
+        try:
+            return {**doc, **state, "controller": {**doc["controller"], "state": state["controller"]["state"]},
+                    "nominal": {**doc["nominal"], "state": state["nominal"]["state"]}}
+        except (KeyError, TypeError):
+            return doc
+
+    def prepare_resume(self, resume: bool = True) -> dict[str, Any] | None:
+        """Load the newest checkpoint (:meth:`newest_checkpoint`) before any I/O, so that a checkpoint of
+        another design is refused at once; :meth:`run` then goes on from it. Returns it (None: fresh)."""
+        doc = self.newest_checkpoint() if resume else None
+        if doc is not None:
+            self.load_checkpoint(doc)
+        self._prepared = doc
+        return doc
 
     def load_checkpoint(self, doc: dict[str, Any]) -> None:
         """Resume from :meth:`checkpoint_dict` (refuses another period or another controller design)."""
@@ -221,10 +275,13 @@ class Runtime:
             self.last_w = _unhex(doc["last_w"])
             self.missed = int(doc["missed"])
             self.ctl.freeze(bool(doc["frozen"]))
+            offset = doc.get("plant_offset")
+            self.plant_offset = None if offset is None else float.fromhex(offset)
         except (KeyError, TypeError, ValueError) as exc:
             raise CheckpointError(f"runtime checkpoint: missing or malformed entry ({exc}); move it away to start "
                                   "afresh") from None
         self.resumed = True
+        self._realign = not self.config.lockstep and self.plant_offset is not None
 
     # ------------------------------------------------------------------ one tick
     def _measurement(self, reading: Reading | None, t: float) -> tuple[Any, float | None, dict[str, str]]:
@@ -303,6 +360,8 @@ class Runtime:
         else:
             io_error = "not connected"
             self._start_reconnect()
+        if reading is not None and self._realign and math.isfinite(reading.plant_time):
+            t = self._skip_to_plant(reading.plant_time, wall0)
         x, t_meas, refused = self._measurement(reading, t)
         xr, ur = self.reference(t)
         w = None
@@ -330,6 +389,8 @@ class Runtime:
             self.event("watchdog", action="recovered", source=src)
         self.source = src
         self.last_cmd = cmd
+        if reading is not None and math.isfinite(reading.plant_time) and not bad:
+            self.plant_offset = reading.plant_time - t
         rec = {
             "tick": self.tick, "t": t, "wall": time.time(), "mode": self.mode, "source": src,
             "x": None if x is None else np.asarray(x, float), "x_ref": xr, "x_r": self.ctl.x_r, "u_cmd": cmd,
@@ -344,9 +405,12 @@ class Runtime:
         rec["timing"] = {"late_ms": self._late_ms, "missed": self.missed,
                          "compute_ms": (time.perf_counter() - wall0) * 1e3,
                          "last_tick_ms": self.durations[-1] if self.durations else None}
+        clean = clean_json(rec)
         if self.log is not None:
-            self.log.append(rec)
-        write_durable_json(cfg.checkpoint, self.checkpoint_dict())
+            self.log.append({**clean, "resume": self.resume_state()}, sync=False)
+            await asyncio.get_running_loop().run_in_executor(None, self.log.sync)
+        if not math.isfinite(self._checkpoint_wall):  # the file must hold this run's design before a command leaves
+            self.write_checkpoint(self.tick + 1)
         if reading is not None:
             try:
                 await self.io.write(cmd, self.tick + 1 if cfg.lockstep else None)
@@ -354,9 +418,29 @@ class Runtime:
                 self.event("write_failed", error=str(exc))
                 self._start_reconnect()
         self.durations.append((time.perf_counter() - wall0) * 1e3)
-        self.history.append(clean_json(rec))
+        self.history.append(clean)
         self.tick += 1
+        if time.monotonic() - self._checkpoint_wall >= CHECKPOINT_REFRESH_S:
+            self.write_checkpoint(self.tick)  # after the command, in the wait for the next period
         return rec
+
+    def write_checkpoint(self, next_tick: int) -> None:
+        """Rewrite the checkpoint file atomically: the state after the last tick, ``next_tick`` to run next."""
+        write_durable_json(self.config.checkpoint, self.checkpoint_dict(next_tick=next_tick))
+        self._checkpoint_wall = time.monotonic()
+
+    def _skip_to_plant(self, plant_time: float, wall0: float) -> float:
+        """Free running, resumed: skip to the period the plant has reached while the runtime was down
+        (counted as missed deadlines); returns the tick's controller time [s]."""
+        self._realign = False
+        t = self.t0 + self.tick * self.T
+        ahead = int(round((plant_time - self.plant_offset - t) / self.T))
+        if ahead > 0:
+            self.missed += ahead
+            self.tick += ahead
+            self.event("missed_deadline", skipped=ahead, reason="resumed")
+            self._origin = (time.monotonic() - (time.perf_counter() - wall0), self.tick)
+        return self.t0 + self.tick * self.T
 
     # ------------------------------------------------------------------ connection
     def _start_reconnect(self) -> None:
@@ -383,9 +467,11 @@ class Runtime:
         Resumes from the checkpoint when one exists (``resume``); otherwise starts afresh.
         """
         cfg = self.config
-        doc = read_checkpoint(cfg.checkpoint) if resume else None
+        doc = self._prepared if self._prepared is not False else self.prepare_resume(resume)
         if doc is not None:
-            self.load_checkpoint(doc)
+            self._checkpoint_wall = time.monotonic()  # its design is this run's: refreshed later
+        elif cfg.checkpoint.exists():  # a fresh start: an older run's checkpoint must not be taken for this one's
+            os.replace(cfg.checkpoint, cfg.checkpoint.with_name(cfg.checkpoint.name + ".prev"))
         self.log = TickLog(cfg.log, self.tick if doc is not None else None)
         self.event("start", resumed=doc is not None, next_tick=self.tick, mode=self.mode, endpoint=cfg.endpoint,
                    dropped_records=self.log.dropped)
@@ -397,13 +483,13 @@ class Runtime:
                 self.event("connection_lost", error=str(exc))
                 self._start_reconnect()
             step_wall = self.T / cfg.speed
-            origin = time.monotonic() - 0.0
-            origin_tick = self.tick
+            self._origin = (time.monotonic(), self.tick)
             t_end = None if duration is None else self.t0 + duration
             while not self._stop:
                 t = self.t0 + self.tick * self.T
                 if t_end is not None and t > t_end + 1e-9 * self.T:
                     break
+                origin, origin_tick = self._origin
                 due = origin + (self.tick - origin_tick) * step_wall
                 now = time.monotonic()
                 if now < due:
@@ -427,6 +513,8 @@ class Runtime:
                         await done
                 await asyncio.sleep(0)
             self.event("stop", ticks=self.tick, **self.jitter())
+            if self.last_cmd is not None:
+                self.write_checkpoint(self.tick)
         finally:
             self._stop = True
             if self._reconnect_task is not None:
