@@ -21,6 +21,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="stop after this many seconds of plant time (from the run's start), exit status 0")
     p.add_argument("--insecure", action="store_true", help="no security (loopback addresses only)")
     p.add_argument("--fresh", action="store_true", help="ignore the checkpoint and start afresh")
+    p.add_argument("--standby", action="store_true",
+                   help="start everything, connect, then wait until the runtime running on the same files ends "
+                   "(a kill -9 included) and take over from its last record at once")
     p.set_defaults(func=run)
 
 
@@ -46,11 +49,18 @@ def run(args: argparse.Namespace) -> int:
         print("run: no dashboard token configured (dashboard.token_env / token_file): the page is read-only",
               file=sys.stderr)
     logging.getLogger("asyncua").setLevel(logging.CRITICAL)
+    if args.standby and args.fresh:
+        raise ValidationError("--standby takes over a running runtime's files; it cannot start afresh (--fresh)")
     rt = Runtime(cfg)
-    rt.prepare_resume(not args.fresh)  # a corrupt checkpoint or one of another design fails here, before any I/O
+    if args.standby:  # checked now, loaded again (newer) when the lock is free
+        doc = rt.newest_checkpoint()
+        if doc is not None:
+            rt.load_checkpoint(doc)
+    else:
+        rt.prepare_resume(not args.fresh)  # a corrupt checkpoint or one of another design fails here, before any I/O
 
     async def main() -> int:
-        code = await run_runtime(cfg, args.duration, resume=not args.fresh, runtime=rt,
+        code = await run_runtime(cfg, args.duration, resume=not args.fresh, runtime=rt, standby=args.standby,
                                  announce=lambda what, where: print(f"run: {what} at {where}", file=sys.stderr,
                                                                     flush=True))
         j = rt.jitter()

@@ -293,6 +293,7 @@ class RunConfig:
     supervisor: Any = None  # SupervisorSettings or None
     control_endpoint: str | None = None
     control_security: Security | None = None
+    sync: str = "overlapped"
     extra: dict[str, Any] = field(default_factory=dict)
 
     def token(self) -> str | None:
@@ -318,7 +319,11 @@ _LIMIT_KEYS: dict[str, Any] = {"state_lower": (list, int, float), "state_upper":
                                "input_rate": (list, int, float)}
 _WATCHDOG_KEYS: dict[str, Any] = {"hold_periods": int, "safe_action": str, "safe_inputs": list,
                                   "reconnect_min": _NUM, "reconnect_max": _NUM}
-_FILES_KEYS: dict[str, Any] = {"log": str, "checkpoint": str}
+_FILES_KEYS: dict[str, Any] = {"log": str, "checkpoint": str, "sync": str}
+#: When a tick's log record reaches the disk (docs/runtime.md, "Durability"): ``overlapped``, its
+#: fdatasync runs while the command goes out and must end before the next command; ``before_command``,
+#: it ends before the tick's own command.
+SYNC_MODES = ("overlapped", "before_command")
 _CONTROL_KEYS: dict[str, Any] = {"endpoint": str, "security": dict}
 _DASH_KEYS: dict[str, Any] = {"address": str, "token_env": str, "token_file": str, "history": _NUM}
 _SCENARIO_TABLES = ("nominal", "plant", "controller", "actuators", "simulation")
@@ -406,6 +411,9 @@ def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False) -> 
     r_max = _positive("watchdog.reconnect_max", wd.get("reconnect_max", 10.0))
     files = doc.get("files", {})
     _check_keys(files, _FILES_KEYS, "files")
+    sync = files.get("sync", "overlapped")
+    if sync not in SYNC_MODES:
+        raise _err("files.sync", f"expected 'overlapped' or 'before_command', got {sync!r}")
     dash = doc.get("dashboard", {})
     _check_keys(dash, _DASH_KEYS, "dashboard")
     address = dash.get("address", "127.0.0.1:8765") or None
@@ -446,7 +454,7 @@ def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False) -> 
         dashboard=address, token_env=dash.get("token_env"),
         token_file=base / dash["token_file"] if "token_file" in dash else None,
         history=_positive("dashboard.history", dash.get("history", 600.0)), mode=mode, supervisor=sup,
-        control_endpoint=ctl_url, control_security=ctl_sec)
+        control_endpoint=ctl_url, control_security=ctl_sec, sync=sync)
 
 
 def reference_to_csv(path: str | os.PathLike[str], ref: ReferenceTrajectory, state_names: tuple[str, ...],

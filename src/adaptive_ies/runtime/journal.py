@@ -28,7 +28,12 @@ from typing import Any, Iterator
 from ..exceptions import CheckpointError
 from ..io import atomic_write
 
-__all__ = ["TickLog", "write_durable_json", "read_checkpoint", "read_log", "last_record", "clean_json",
+try:
+    import fcntl
+except ImportError:  # not on Windows: no lock, as adaptive_ies.io
+    fcntl = None  # type: ignore[assignment]
+
+__all__ = ["RunLock", "TickLog", "write_durable_json", "read_checkpoint", "read_log", "last_record", "clean_json",
            "CHECKPOINT_REFRESH_S"]
 
 #: Wall seconds between rewrites of the checkpoint file (the log's records carry the state in between).
@@ -197,3 +202,45 @@ class TickLog:
             self._fh.flush()
             self.sync()
             self._fh.close()
+
+
+class RunLock:
+    """The exclusive lock of one run's files (``<checkpoint>.lock``): one runtime ticks on them at a time.
+
+    Held (``flock``) while the runtime runs, and released by the kernel when its process ends, however
+    it ends (a ``kill -9`` included): a standby runtime waiting for it takes over at once.
+    """
+
+    def __init__(self, checkpoint: Path):
+        self.path = Path(checkpoint).with_name(Path(checkpoint).name + ".lock")
+        self._fd: int | None = None
+
+    def try_acquire(self) -> bool:
+        """Take the lock if it is free (True), or leave it to its holder (False)."""
+        if self._fd is not None:
+            return True
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        if fcntl is not None:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                os.close(fd)
+                return False
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._fd = fd
+        return True
+
+    def holder(self) -> str:
+        """The process id written by the lock's holder (``"?"`` when unreadable)."""
+        try:
+            return self.path.read_text(encoding="utf-8").strip() or "?"
+        except OSError:
+            return "?"
+
+    def release(self) -> None:
+        """Let go of the lock."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None

@@ -14,12 +14,14 @@ Each tick ``k`` at controller time ``t_k = t_0 + k T``:
    last command for up to ``hold_periods`` periods, then the safe action: the nominal law on the last
    good state, or fixed safe inputs). A change of source is bumpless: the gap between the last
    command and the new source's is an offset that shrinks by ``input_rate * T`` a period;
-4. the record, with the state a resumed run needs (:meth:`Runtime.resume_state`), is appended to
-   the log and made durable (one ``fdatasync``, run in a thread so that the event loop serves the
-   page meanwhile), *then* the command (and in lockstep the tick counter ``k + 1``) is written in
-   one request; the checkpoint file is rewritten atomically now and then, after the command
-   (:mod:`adaptive_ies.runtime.journal`). A crash at any point therefore resumes at the log's last
-   complete record's next tick: in lockstep a plant still at tick ``k`` gets the logged command
+4. the record, with the state a resumed run needs (:meth:`Runtime.resume_state`), is written to
+   the log, *then* the command (and in lockstep the tick counter ``k + 1``) is written in one
+   request. The record's ``fdatasync`` runs in a thread meanwhile and must end before the next
+   command leaves (``[files] sync = "overlapped"``, the default) or before this one
+   (``"before_command"``); the checkpoint file is rewritten atomically now and then, after the
+   command (:mod:`adaptive_ies.runtime.journal`). A process killed at any point therefore resumes at
+   the log's last complete record's next tick (what it wrote is the kernel's, a ``kill -9`` loses
+   none of it; a power loss at most the last period's record with ``overlapped``): in lockstep a plant still at tick ``k`` gets the logged command
    again (the write that did not happen), and the run goes on as if uninterrupted; free running, the
    resumed run first skips to the period the plant has reached (the skipped periods counted as
    missed deadlines), so its time is the plant's again.
@@ -44,7 +46,7 @@ from ..exceptions import ScenarioError, ValidationError
 from ..online.controller import FaultSettings, OnlineController
 from .adapter import OpcUaIO, PlantIO, PlantIOError, Reading
 from .config import RunConfig
-from .journal import CHECKPOINT_REFRESH_S, TickLog, clean_json, last_record, read_checkpoint, write_durable_json
+from .journal import CHECKPOINT_REFRESH_S, RunLock, TickLog, clean_json, last_record, read_checkpoint, write_durable_json
 
 __all__ = ["Runtime", "MODES", "fault_settings", "run_runtime"]
 
@@ -129,6 +131,8 @@ class Runtime:
         self._checkpoint_wall = -math.inf  # when the checkpoint file was last written (monotonic [s])
         self._origin = (0.0, 0)  # the deadline schedule: (monotonic time, tick) it counts from
         self._prepared: dict[str, Any] | None | bool = False  # prepare_resume's answer (False: not asked)
+        self.lock = RunLock(config.checkpoint)
+        self._syncing: asyncio.Future[None] | None = None  # the log's fdatasync under way (a thread)
 
     # ------------------------------------------------------------------ references and modes
     def reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -240,12 +244,36 @@ class Runtime:
         except (KeyError, TypeError):
             return doc
 
+    def acquire(self) -> None:
+        """Take the run's lock (:class:`~adaptive_ies.runtime.journal.RunLock`), or refuse to start."""
+        if not self.lock.try_acquire():
+            raise ValidationError(f"another runtime (process {self.lock.holder()}) is running on {self.config.checkpoint}; "
+                                  "stop it first, or start this one with --standby to take over when it ends")
+
+    async def wait_for_lock(self, poll: float = 0.002, ready: Any = None) -> None:
+        """A standby: connect now (the session stays open), then wait until the running runtime ends
+        (its lock is free). ``ready()`` is called once connected and waiting."""
+        try:
+            await self.io.connect()
+        except PlantIOError:
+            pass  # the reconnection logic of the loop takes over after the hand-over
+        if ready is not None:
+            ready()
+        while not self.lock.try_acquire():
+            await asyncio.sleep(poll)
+
     def prepare_resume(self, resume: bool = True) -> dict[str, Any] | None:
         """Load the newest checkpoint (:meth:`newest_checkpoint`) before any I/O, so that a checkpoint of
-        another design is refused at once; :meth:`run` then goes on from it. Returns it (None: fresh)."""
-        doc = self.newest_checkpoint() if resume else None
-        if doc is not None:
-            self.load_checkpoint(doc)
+        another design is refused at once; :meth:`run` then goes on from it. Returns it (None: fresh).
+        Takes the run's lock first (:meth:`acquire`)."""
+        self.acquire()
+        try:
+            doc = self.newest_checkpoint() if resume else None
+            if doc is not None:
+                self.load_checkpoint(doc)
+        except BaseException:
+            self.lock.release()
+            raise
         self._prepared = doc
         return doc
 
@@ -349,6 +377,11 @@ class Runtime:
                             await self.io.write(self.last_cmd, j)
                         self.event("resent", command=self.last_cmd.tolist(), periods=behind)
                         reading = await self.io.read()
+                    elif behind < 0:  # the plant took a command whose record a power loss undid (sync overlapped)
+                        self.missed -= behind
+                        self.tick = reading.tick_ack
+                        t = self.t0 + self.tick * self.T
+                        self.event("plant_ahead", periods=-behind)
                 else:
                     reading = await self.io.read()
                 self.last_read_wall = time.monotonic()
@@ -407,8 +440,13 @@ class Runtime:
                          "last_tick_ms": self.durations[-1] if self.durations else None}
         clean = clean_json(rec)
         if self.log is not None:
+            # written (the kernel holds it from here: a kill -9 loses nothing) before the command leaves;
+            # on the disk before the next command (overlapped) or this one (before_command)
             self.log.append({**clean, "resume": self.resume_state()}, sync=False)
-            await asyncio.get_running_loop().run_in_executor(None, self.log.sync)
+            await self._await_sync()
+            self._syncing = asyncio.get_running_loop().run_in_executor(None, self.log.sync)
+            if cfg.sync == "before_command":
+                await self._await_sync()
         if not math.isfinite(self._checkpoint_wall):  # the file must hold this run's design before a command leaves
             self.write_checkpoint(self.tick + 1)
         if reading is not None:
@@ -423,6 +461,12 @@ class Runtime:
         if time.monotonic() - self._checkpoint_wall >= CHECKPOINT_REFRESH_S:
             self.write_checkpoint(self.tick)  # after the command, in the wait for the next period
         return rec
+
+    async def _await_sync(self) -> None:
+        """Wait until the records written so far are on the disk (the fdatasync under way)."""
+        if self._syncing is not None:
+            syncing, self._syncing = self._syncing, None
+            await syncing
 
     def write_checkpoint(self, next_tick: int) -> None:
         """Rewrite the checkpoint file atomically: the state after the last tick, ``next_tick`` to run next."""
@@ -461,12 +505,18 @@ class Runtime:
                 self._backoff = min(self._backoff * 2.0, self.config.reconnect_max)
 
     # ------------------------------------------------------------------ the loop
-    async def run(self, duration: float | None = None, *, resume: bool = True, on_tick: Any = None) -> int:
+    async def run(self, duration: float | None = None, *, resume: bool = True, on_tick: Any = None,
+                  standby: bool = False, on_standby: Any = None) -> int:
         """Tick until plant time ``t_0 + duration`` (forever if None) or :meth:`stop`; returns 0.
 
-        Resumes from the checkpoint when one exists (``resume``); otherwise starts afresh.
+        Resumes from the checkpoint when one exists (``resume``); otherwise starts afresh. ``standby``:
+        first wait, connected, until the runtime holding the run's lock ends, then resume from its
+        newest record (:meth:`wait_for_lock`; ``on_standby()`` is called once it waits).
         """
         cfg = self.config
+        if standby:
+            await self.wait_for_lock(ready=on_standby)
+            self._prepared = False
         doc = self._prepared if self._prepared is not False else self.prepare_resume(resume)
         if doc is not None:
             self._checkpoint_wall = time.monotonic()  # its design is this run's: refreshed later
@@ -477,7 +527,8 @@ class Runtime:
                    dropped_records=self.log.dropped)
         try:
             try:
-                await self.io.connect()
+                if not getattr(self.io, "connected", False):
+                    await self.io.connect()
                 self.event("connected", endpoint=cfg.endpoint)
             except PlantIOError as exc:
                 self.event("connection_lost", error=str(exc))
@@ -519,8 +570,10 @@ class Runtime:
             self._stop = True
             if self._reconnect_task is not None:
                 self._reconnect_task.cancel()
+            await self._await_sync()
             await self.io.close()
             self.log.close()
+            self.lock.release()
         return 0
 
     def stop(self) -> None:
@@ -544,7 +597,7 @@ class Runtime:
 
 
 async def run_runtime(config: RunConfig, duration: float | None = None, *, resume: bool = True,
-                      runtime: Runtime | None = None, announce: Any = None) -> int:
+                      runtime: Runtime | None = None, announce: Any = None, standby: bool = False) -> int:
     """Run a :class:`Runtime` with its dashboard (when the run file names an address) and its own OPC UA
     server (``SetMode``, when the run file has a ``[control]`` table).
 
@@ -580,7 +633,11 @@ async def run_runtime(config: RunConfig, duration: float | None = None, *, resum
             await control.publish()
 
     try:
-        return await rt.run(duration, resume=resume, on_tick=on_tick)
+        def waiting() -> None:
+            if announce is not None:
+                announce("standby", f"{rt.lock.path} (process {rt.lock.holder()} runs; taking over when it ends)")
+
+        return await rt.run(duration, resume=resume, on_tick=on_tick, standby=standby, on_standby=waiting)
     finally:
         for service in reversed(services):
             if service is not None:
