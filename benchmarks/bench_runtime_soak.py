@@ -7,8 +7,12 @@ and killed and restarted mid-run) with ``PYTHONPATH`` pointing at its ``src``, o
 the same machine. Figures per variant: the share of periods missed (skipped because the previous
 tick ran past its deadline), the whole tick's p50/p99 (read, both controller steps, the log record
 made durable, the checkpoint, the command write), the lateness p50/p99, and the soak's checks
-(exit status, torn or duplicated records, every tick accounted for). The last line printed is one
-JSON object, also written to ``benchmarks/results/runtime_soak.json``.
+(exit status, torn or duplicated records, every tick accounted for). Then, for this tree only, the
+tick without OPC UA: the runtime in this process against a transport that answers at once, for
+``--fake-ticks`` periods at the same speed, once per ``[files] sync`` mode (the tick's own work: the
+controller steps, the record, the journal's flush). The last line printed is one JSON object, also
+written to ``benchmarks/results/runtime_soak.json`` (with ``--skip-soak``, the run without OPC UA
+alone, to ``runtime_tick.json``).
 """
 
 from __future__ import annotations
@@ -49,24 +53,77 @@ def _variant(src: Path, plant_seconds: float, speed: float) -> dict:
     return out
 
 
+class _AtOnce:
+    """A transport that answers at once: a fixed good reading, writes taken."""
+
+    connected = True
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    async def connect(self) -> None:
+        pass
+
+    async def close(self) -> None:
+        pass
+
+    async def read(self):
+        import numpy as np
+
+        from adaptive_ies.runtime.adapter import Reading
+
+        self.t += 1.0
+        return Reading(x=np.array([0.4, 150.0]), good=np.ones(2, bool), age=np.zeros(2), w=np.zeros(0),
+                       u_applied=np.array([0.5, 0.5]), plant_time=self.t, tick_ack=0)
+
+    async def write(self, u_cmd, tick) -> None:
+        pass
+
+
+def _fake_transport(ticks: int, speed: float, sync: str) -> dict:
+    """The tick's cost without OPC UA (this tree, in this process)."""
+    import asyncio
+    import dataclasses
+
+    from adaptive_ies.runtime.config import load_run_config
+    from adaptive_ies.runtime.loop import Runtime
+
+    with tempfile.TemporaryDirectory(prefix="aies-tick-") as folder:
+        url = "opc.tcp://127.0.0.1:4840/adaptive-ies/"
+        (Path(folder) / "plant.toml").write_text(soak_runtime.PLANT.format(url=url, speed=speed, inject=""),
+                                                 encoding="utf-8")
+        (Path(folder) / "run.toml").write_text(soak_runtime.RUN.format(url=url, speed=speed), encoding="utf-8")
+        cfg = dataclasses.replace(load_run_config(Path(folder) / "run.toml", insecure=True), sync=sync)
+        rt = Runtime(cfg, io=_AtOnce())
+        asyncio.run(rt.run(ticks - 1.0, resume=False))
+    j = rt.jitter()
+    return {"tick_p50_ms": j["tick_p50_ms"], "tick_p99_ms": j["tick_p99_ms"], "late_p99_ms": j["late_p99_ms"],
+            "missed_share": round(rt.missed / rt.tick, 4)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plant-seconds", type=float, default=20000.0)
     ap.add_argument("--speed", type=float, default=200.0)
     ap.add_argument("--src-b", type=Path, default=None, help="another copy of the package's src folder (B)")
     ap.add_argument("--label-b", default="B", help="what B is, for the figures (e.g. its commit)")
+    ap.add_argument("--fake-ticks", type=int, default=2000, help="periods of the run without OPC UA (0: none)")
+    ap.add_argument("--skip-soak", action="store_true", help="only the run without OPC UA")
     _results.add_arguments(ap)
     opts = ap.parse_args()
     variants = {"A": HERE.parent / "src"}
     if opts.src_b is not None:
         variants[f"B ({opts.label_b})"] = opts.src_b.resolve()
     summary = {}
-    for name, src in variants.items():
+    for name, src in ({} if opts.skip_soak else variants).items():
         summary[name] = _variant(src, opts.plant_seconds, opts.speed)
         print(name, json.dumps(summary[name]), flush=True)
+    for sync in ("overlapped", "before_command") if opts.fake_ticks else ():
+        summary[f"A without OPC UA, sync {sync}"] = _fake_transport(opts.fake_ticks, opts.speed, sync)
+        print(sync, json.dumps(summary[f"A without OPC UA, sync {sync}"]), flush=True)
     print(json.dumps(summary))
     recorded = argparse.Namespace(**{**vars(opts), "src_b": None if opts.src_b is None else "given"})  # no paths
-    _results.write("runtime_soak", summary, recorded)
+    _results.write("runtime_tick" if opts.skip_soak else "runtime_soak", summary, recorded)
 
 
 if __name__ == "__main__":

@@ -33,8 +33,14 @@ def test_bad_input_is_one_line_and_status_2(tmp_path, capsys):
     bad_key = tmp_path / "bad.toml"
     bad_key.write_text(plant_file.read_text(encoding="utf-8").replace("seed = 3", "seed = 3\nspeeed = 2"),
                        encoding="utf-8")
+    bad_sync = tmp_path / "bad_sync.toml"
+    bad_sync.write_text(run_file.read_text(encoding="utf-8").replace(
+        'checkpoint = "out/run.checkpoint.json"', 'checkpoint = "out/run.checkpoint.json"\nsync = "never"'),
+        encoding="utf-8")
     cases = [
         (("run", str(tmp_path / "missing.toml"), "--insecure"), "no such file"),
+        (("run", str(bad_sync), "--insecure"), "files.sync: expected 'overlapped' or 'before_command'"),
+        (("run", str(run_file), "--insecure", "--standby", "--fresh"), "--standby"),
         (("plant", "serve", str(bad_key), "--insecure"), "server.speeed: unknown key"),
         (("plant", "serve", str(plant_file), "--insecure", "--speed", "0"), "--speed"),
         (("run", str(run_file), "--insecure", "--duration", "-1"), "--duration"),

@@ -31,8 +31,10 @@ def test_a_shortened_soak_keeps_running_and_loses_nothing(tmp_path):
     # the log: complete lines, every tick once and in order, the skipped ones counted as missed deadlines
     assert not res["torn_last_line"] and res["ticks_strictly_increasing"] and res["duplicated_ticks"] == 0
     assert res["ticks_accounted"]
-    assert res["last_t"] >= plant_seconds - 2.0
     records = [json.loads(line) for line in (tmp_path / "run.jsonl").read_bytes().splitlines()]
+    # it ran to the end of its duration: the last period was run, or skipped as a missed deadline
+    stop = [r for r in records if r.get("event") == "stop"]
+    assert len(stop) == 1 and stop[0]["ticks"] * 1.0 > plant_seconds and res["last_t"] >= plant_seconds - 50.0
     ticks = [r for r in records if "event" not in r]
     # it took the safe action while the plant was gone, and came back to the adaptive law after
     events = res["events"]

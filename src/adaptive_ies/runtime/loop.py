@@ -133,6 +133,7 @@ class Runtime:
         self._prepared: dict[str, Any] | None | bool = False  # prepare_resume's answer (False: not asked)
         self.lock = RunLock(config.checkpoint)
         self._syncing: asyncio.Future[None] | None = None  # the log's fdatasync under way (a thread)
+        self._refreshing: asyncio.Future[Any] | None = None  # the checkpoint's rewrite under way (a thread)
 
     # ------------------------------------------------------------------ references and modes
     def reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -459,8 +460,21 @@ class Runtime:
         self.history.append(clean)
         self.tick += 1
         if time.monotonic() - self._checkpoint_wall >= CHECKPOINT_REFRESH_S:
-            self.write_checkpoint(self.tick)  # after the command, in the wait for the next period
+            self._refresh_checkpoint()
         return rec
+
+    def _refresh_checkpoint(self) -> None:
+        """Rewrite the checkpoint file in a thread, after the command (the state taken now; one write at a
+        time; a failed write raises here, at the next refresh, or at stop)."""
+        if self._refreshing is not None:
+            if not self._refreshing.done():
+                return
+            refreshing, self._refreshing = self._refreshing, None
+            refreshing.result()
+        doc = self.checkpoint_dict(next_tick=self.tick)
+        self._checkpoint_wall = time.monotonic()
+        self._refreshing = asyncio.get_running_loop().run_in_executor(None, write_durable_json,
+                                                                      self.config.checkpoint, doc)
 
     async def _await_sync(self) -> None:
         """Wait until the records written so far are on the disk (the fdatasync under way)."""
@@ -564,6 +578,9 @@ class Runtime:
                         await done
                 await asyncio.sleep(0)
             self.event("stop", ticks=self.tick, **self.jitter())
+            if self._refreshing is not None:
+                refreshing, self._refreshing = self._refreshing, None
+                await refreshing
             if self.last_cmd is not None:
                 self.write_checkpoint(self.tick)
         finally:

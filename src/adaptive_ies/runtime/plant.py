@@ -261,6 +261,12 @@ class PlantServer:
         from asyncua import ua
         from asyncua.common.callback import CallbackType
 
+        # numba loads the plant's and the actuators' compiled steps now, on a throwaway copy, not inside
+        # the first period (in lockstep the first Tick write, whose client would wait for it)
+        warm = PlantSimulator(self.config)
+        for _ in range(2):
+            warm.advance(warm.u_applied)
+
         cfg = self.config
         server = await secured_server(cfg.security, cfg.endpoint, "adaptive-ies plant simulator", SERVER_URI)
         idx = await server.register_namespace(DEFAULT_NAMESPACE)
