@@ -4,13 +4,15 @@ Run: ``python benchmarks/bench_runtime_soak.py --plant-seconds 20000 --speed 200
 --label-b COMMIT``. Each variant runs the soak of ``benchmarks/soak_runtime.py`` (plant server and
 runtime as two processes over OPC UA on loopback, faults injected, the server stopped for ten periods
 and killed and restarted mid-run) with ``PYTHONPATH`` pointing at its ``src``, one after the other on
-the same machine. Figures per variant: the share of periods missed (skipped because the previous
+the same machine. Figures per variant (``steady_*``: the same over the first quarter, before the
+server is first stopped, where no outage shortens the ticks): the share of periods missed (skipped because the previous
 tick ran past its deadline), the whole tick's p50/p99 (read, both controller steps, the log record
 made durable, the checkpoint, the command write), the lateness p50/p99, and the soak's checks
 (exit status, torn or duplicated records, every tick accounted for). Then, for this tree only, the
 tick without OPC UA: the runtime in this process against a transport that answers at once, for
 ``--fake-ticks`` periods at the same speed, once per ``[files] sync`` mode (the tick's own work: the
-controller steps, the record, the journal's flush). The last line printed is one JSON object, also
+controller steps, the record, the journal's flush), and what one flush to this disk costs (an
+appended record's fdatasync; an atomic checkpoint's fsync and rename). The last line printed is one JSON object, also
 written to ``benchmarks/results/runtime_soak.json`` (with ``--skip-soak``, the run without OPC UA
 alone, to ``runtime_tick.json``).
 """
@@ -22,6 +24,7 @@ import json
 import os
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -31,7 +34,8 @@ import soak_runtime  # noqa: E402
 
 KEYS = ("exit_status", "tick_records", "missed_deadlines", "torn_last_line", "duplicated_ticks", "ticks_accounted",
         "late_p50_ms", "late_p99_ms", "compute_p50_ms", "compute_p99_ms", "tick_p50_ms", "tick_p99_ms", "wall_s",
-        "restart_took_wall_s")
+        "restart_took_wall_s", "steady_periods", "steady_ticks", "steady_missed_share", "steady_tick_p50_ms",
+        "steady_tick_p99_ms")
 
 
 def _variant(src: Path, plant_seconds: float, speed: float) -> dict:
@@ -80,6 +84,33 @@ class _AtOnce:
         pass
 
 
+def _flush_cost(rounds: int = 200) -> dict:
+    """What one flush to the disk costs here [ms]: an appended record's fdatasync, and an atomic
+    checkpoint (temporary file, fsync, rename), p50 and p99, in a folder beside this script."""
+    import numpy as np
+
+    from adaptive_ies.runtime.journal import write_durable_json
+
+    out = {}
+    with tempfile.TemporaryDirectory(prefix=".aies-flush-", dir=HERE) as folder:
+        fd = os.open(Path(folder) / "log", os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+        times = []
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            os.write(fd, b"x" * 3300 + b"\n")
+            (getattr(os, "fdatasync", None) or os.fsync)(fd)
+            times.append((time.perf_counter() - t0) * 1e3)
+        os.close(fd)
+        out["append_fdatasync_p50_ms"], out["append_fdatasync_p99_ms"] = np.percentile(times, [50, 99]).tolist()
+        times = []
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            write_durable_json(Path(folder) / "checkpoint.json", {"x": "y" * 4000})
+            times.append((time.perf_counter() - t0) * 1e3)
+        out["atomic_checkpoint_p50_ms"], out["atomic_checkpoint_p99_ms"] = np.percentile(times, [50, 99]).tolist()
+    return out
+
+
 def _fake_transport(ticks: int, speed: float, sync: str) -> dict:
     """The tick's cost without OPC UA (this tree, in this process)."""
     import asyncio
@@ -118,6 +149,9 @@ def main() -> None:
     for name, src in ({} if opts.skip_soak else variants).items():
         summary[name] = _variant(src, opts.plant_seconds, opts.speed)
         print(name, json.dumps(summary[name]), flush=True)
+    if opts.fake_ticks:
+        summary["disk"] = _flush_cost()
+        print("disk", json.dumps(summary["disk"]), flush=True)
     for sync in ("overlapped", "before_command") if opts.fake_ticks else ():
         summary[f"A without OPC UA, sync {sync}"] = _fake_transport(opts.fake_ticks, opts.speed, sync)
         print(sync, json.dumps(summary[f"A without OPC UA, sync {sync}"]), flush=True)

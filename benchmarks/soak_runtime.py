@@ -8,7 +8,8 @@ run it is stopped (SIGSTOP) for ten periods, at half of it killed (SIGKILL) and 
 its state file. The runtime (``adaptive-ies run --duration``) must keep running, take the safe
 action where it must and lose nothing in its log. The last line printed is one JSON object: the
 checks and the measured figures (tick lateness and duration p50/p99, missed deadlines, records,
-sources, refusals, events). Timings depend on the machine and its load.
+sources, refusals, events; and ``steady_*``: the same before the server is first stopped, the run at
+full speed with no outage in it). Timings depend on the machine and its load.
 """
 
 from __future__ import annotations
@@ -202,6 +203,10 @@ def soak(out: Path, plant_seconds: float, speed: float, *, stop_at: float = 0.25
     refused = Counter(reason for r in ticks for reason in r["refused"].values())
     events = Counter(r["event"] for r in records if "event" in r)
     missed = ticks[-1]["timing"]["missed"] if ticks else 0
+    # before the server is first stopped: the steady state at full speed, with no outage in it
+    steady = [r for r in ticks if stopped_at is not None and r["t"] < stopped_at]
+    steady_periods = int(round(steady[-1]["t"] - ticks[0]["t"])) + 1 if steady else 0
+    steady_tick = np.array([r["timing"]["last_tick_ms"] for r in steady[1:]])
     good = [r for r in ticks if r["source"] == "auto" and not r["refused"]]
     err = np.array([np.abs(np.array(r["x"]) - np.array(r["x_ref"])) for r in good[len(good) // 2:]])
     return {
@@ -214,6 +219,10 @@ def soak(out: Path, plant_seconds: float, speed: float, *, stop_at: float = 0.25
         "late_p50_ms": float(np.percentile(late, 50)), "late_p99_ms": float(np.percentile(late, 99)),
         "compute_p50_ms": float(np.percentile(comp, 50)), "compute_p99_ms": float(np.percentile(comp, 99)),
         "tick_p50_ms": float(np.percentile(whole, 50)), "tick_p99_ms": float(np.percentile(whole, 99)),
+        "steady_periods": steady_periods, "steady_ticks": len(steady),
+        "steady_missed_share": round(1.0 - len(steady) / steady_periods, 4) if steady_periods else None,
+        "steady_tick_p50_ms": float(np.percentile(steady_tick, 50)) if steady_tick.size else None,
+        "steady_tick_p99_ms": float(np.percentile(steady_tick, 99)) if steady_tick.size else None,
         "sources": dict(Counter(r["source"] for r in ticks)), "refused": dict(refused), "events": dict(events),
         "stopped_at_t": stopped_at, "restarted_at_t": restarted_at,
         "restart_took_wall_s": restart_s,
