@@ -1,6 +1,6 @@
-"""A shortened soak (3,000 plant seconds at speed 100, the restart at 20 %: a restarted server
-process needs several wall seconds to listen again; the full run is 20,000 at speed 200, see
-docs/runtime.md): plant server and runtime as two processes, the server stopped for ten periods and
+"""A shortened soak (3,000 plant seconds at speed 50, the restart at 10 %: a restarted server
+process needs 10-40 wall seconds to listen again on a loaded machine, and the run must outlast it;
+the full run is 20,000 at speed 200, see docs/runtime.md): plant server and runtime as two processes, the server stopped for ten periods and
 killed and restarted mid-run, NaN, infinite, out-of-range and bad-status values injected. The runtime
 keeps running, takes the safe action where it must, and its log loses nothing."""
 
@@ -26,7 +26,7 @@ def _soak_module():
 
 def test_a_shortened_soak_keeps_running_and_loses_nothing(tmp_path):
     plant_seconds = 3000.0
-    res = _soak_module().soak(tmp_path, plant_seconds, 100.0, stop_at=0.1, restart_at=0.2)
+    res = _soak_module().soak(tmp_path, plant_seconds, 50.0, stop_at=0.05, restart_at=0.1)
     assert res["exit_status"] == 0, res["stderr_tail"]
     # the log: complete lines, every tick once and in order, the skipped ones counted as missed deadlines
     assert not res["torn_last_line"] and res["ticks_strictly_increasing"] and res["duplicated_ticks"] == 0

@@ -2,14 +2,17 @@
 
 The log holds one JSON object a line. Each tick's record carries, under ``"resume"``, everything a
 resumed run needs (the controllers' dynamic states, the mode, the watchdog; see
-:meth:`~adaptive_ies.runtime.loop.Runtime.resume_state`), and is written, flushed and
-``fdatasync``'d before the tick's command leaves: one flush to the disk per tick. Events (mode
+:meth:`~adaptive_ies.runtime.loop.Runtime.resume_state`); it is written and flushed to the kernel
+before the tick's command leaves (a killed process loses none of it) and ``fdatasync``'d before the
+next command leaves, or before its own with ``[files] sync = "before_command"``: one flush to the
+disk per tick (:meth:`TickLog.sync`, which the loop runs in a thread). Events (mode
 changes, watchdog actions, ...) are written and flushed when they happen and reach the disk with the
 next tick's record (or when the log is closed); an event of a tick that never completed is cut with it.
 
 The checkpoint file holds the same state in full (with the controllers' designs, which a resume
 checks), written atomically (a temporary file, fsync, rename): at the first tick of a fresh run,
-every :data:`CHECKPOINT_REFRESH_S` seconds after the command, and when the run stops. A resumed run
+every :data:`CHECKPOINT_REFRESH_S` seconds in a thread after a tick's command, and when the run
+stops. A resumed run
 takes the newer of the checkpoint and the log's last complete record (normally the log's: at most
 one period old). On resume a torn last line and every record of the resumed tick or later are cut,
 found from the end of the file (:meth:`TickLog._repair`), so the log has no torn and no duplicated
@@ -30,7 +33,7 @@ from ..io import atomic_write
 
 try:
     import fcntl
-except ImportError:  # not on Windows: no lock, as adaptive_ies.io
+except ImportError:  # Windows has no fcntl: no lock there, as in adaptive_ies.io
     fcntl = None  # type: ignore[assignment]
 
 __all__ = ["RunLock", "TickLog", "write_durable_json", "read_checkpoint", "read_log", "last_record", "clean_json",
