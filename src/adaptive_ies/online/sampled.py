@@ -250,6 +250,7 @@ def simulate_sampled(
     max_step: float = 0.25,
     keep_trajectories: bool = True,
     divergence_bound: float = 1e8,
+    measurement_noise: Any = None,
 ) -> BatchResult:
     """Simulate sampled-data loops: the online controller at every sample, the plant in between.
 
@@ -289,6 +290,10 @@ def simulate_sampled(
     divergence_bound : float
         A run whose state leaves ``|x| <= divergence_bound`` or becomes non-finite is frozen
         and flagged.
+    measurement_noise : array_like (runs, N, n) or (N, n), optional
+        Noise [state units] added to the plant state each controller sees at each sample (one
+        array for all runs, or one per run). The plant stays noise-free and the metrics, ``x`` and
+        the divergence check are of the true state.
 
     Returns
     -------
@@ -331,6 +336,15 @@ def simulate_sampled(
     if not np.all(np.isfinite(x)):
         raise ValidationError("x0: give finite numbers")
     N = t.size
+    noise = None
+    if measurement_noise is not None:
+        noise = np.asarray(measurement_noise, dtype=float)
+        if noise.shape not in ((N, n), (b, N, n)):
+            raise ValidationError(f"measurement_noise: expected shape ({N}, {n}) or ({b}, {N}, {n}) (samples, states "
+                                  f"[, runs first]), got {noise.shape}")
+        if not np.all(np.isfinite(noise)):
+            raise ValidationError("measurement_noise: contains non-finite values; give finite numbers")
+        noise = np.broadcast_to(noise, (b, N, n))
     acc = MetricAccumulator(b, n)
     keep = keep_trajectories
     if keep:
@@ -346,14 +360,15 @@ def simulate_sampled(
     for k in range(N):
         tk = float(t[k])
         xr_k, ur_k = xref[k], uref[k]
+        y = x if noise is None else x + noise[:, k]  # what the controllers measure
         for i, ctl in enumerate(ctls):
             if diverged[i]:
                 continue
             if isinstance(ctl, StepControllerLoop):
-                u[i] = ctl.step(k, x[i], None if held is None else held[i])
+                u[i] = ctl.step(k, y[i], None if held is None else held[i])
             else:
                 # the controller is told what the actuators applied over the interval just ended
-                u[i] = ctl.step_list(tk, x[i], xr_k, ur_k, w=w_at(k), u_applied=None if held is None else held[i])
+                u[i] = ctl.step_list(tk, y[i], xr_k, ur_k, w=w_at(k), u_applied=None if held is None else held[i])
         if act is not None:
             U_cmd[:, k] = u
             for i in range(b):
