@@ -451,3 +451,26 @@ def test_sweep_figure_draws_the_ratio_to_the_limit(short):
     # only where the bound was computed: a point without it is not drawn
     doc = {"sweep": [r for r in short.metrics["sweep"] if not (r["controller"] == "optimal" and r["multiplier"] == 1.0)]}
     assert all(mu != 1.0 for by in sweep_ratio_traces(doc).values() for pts in by.values() for mu, _ in pts)
+
+
+def test_noisy_case_has_every_controller_against_the_no_disturbance_bound(short):
+    """The noisy case (issue 22): every controller at mu = 1.5 with wmae computed from its MAE and the
+    reference's spans, the ratio to the no_disturbance bound, and the report's section."""
+    from adaptive_ies.studies.deploy_report import _noisy_lines
+
+    nz = short.metrics["noisy"]
+    rows = {r["controller"]: r for r in nz["rows"] if r["multiplier"] == 1.5 or r["controller"] == "lqr_nominal"}
+    assert set(rows) == set(CONTROLLERS) | {"optimal"}
+    span = np.ptp(short.references["feasible"].x_ref, axis=0)
+    opt = next(p for p in short.metrics["optimal"]["points"]
+               if (p["case"], p["reference"], p["multiplier"]) == ("no_disturbance", "feasible", 1.5))
+    assert rows["optimal"]["wmae"] == pytest.approx(opt["wmae"])
+    for name in CONTROLLERS:
+        r = rows[name]
+        assert r["wmae"] == pytest.approx(np.sum(np.array(r["mae"]) / span))
+        if name != "lqr_nominal" and opt["wmae"] > 1e-6:
+            assert r["wmae_ratio"] == pytest.approx(r["wmae"] / opt["wmae"])
+        assert 0.0 <= r["feasible_fraction"] <= 1.0 and not r["diverged"]
+    assert nz["long"] is None and nz["noise"]["synthetic_data"]
+    text = "\n".join(_noisy_lines(short.metrics))
+    assert "deploy --long" in text and f"{rows['l1']['wmae']:.3g}" in text

@@ -595,6 +595,67 @@ def _laws_plain_words(doc: dict[str, Any], sw: dict) -> list[str]:
     return out
 
 
+def _noisy_lines(doc: dict[str, Any]) -> list[str]:
+    """The ``noisy`` case (issue 22, item 4): the noise model, every controller's ``wmae``, the long run."""
+    nz = doc.get("noisy")
+    if not nz:
+        return ["Not computed."]
+    m = nz["noise"]
+    states = ", ".join(f"`{k}`: AR({v['order']}), std {_f(v['std'])} (residual {_f(v.get('residual_std'))}), innovation "
+                       f"std {_f(v['innovation_std'])}" for k, v in m["states"].items())
+    cc = m["cross_correlation"][0][1] if len(m["cross_correlation"]) > 1 else 0.0
+    out = [(f"Measurement noise on the states the controllers see (the plant and every metric are noise-free), "
+            f"measured on {m['source']}: {m['residual']} fitted per state by an AR model ({m['model']}): {states}. "
+            f"Lag-1 autocorrelation of the residual {_pair(m['lag1_autocorrelation'])}: mostly slow. The states' "
+            f"residuals correlate ({_f(cc, 2)}); the model draws them independently. One seeded draw (seed "
+            f"{m['seed']}) is shared by every controller at a mu. `optimal` is the `no_disturbance` bound: the "
+            "clairvoyant optimum knows the plant, not a measurement, so noise cannot change it."), "",
+           "| mu | controller | wmae | wmae without noise | wmae / optimal | diverged | u_cmd min | u_cmd max |",
+           "|---|---|---|---|---|---|---|---|"]
+    rows = sorted(nz["rows"], key=lambda r: (r["multiplier"], r["wmae"] if r["wmae"] is not None else np.inf))
+    for r in rows:
+        out.append(f"| {r['multiplier']:g} | {r['controller']} | {_f(r['wmae'])} | {_f(r.get('wmae_clean'))} | "
+                   f"{_f(r['wmae_ratio'])} | {_f(r.get('diverged'))} | {_pair(r.get('u_cmd_min'))} | "
+                   f"{_pair(r.get('u_cmd_max'))} |")
+    out.append("")
+    for mu in sorted({r["multiplier"] for r in rows}):
+        ctl = [r for r in rows if r["multiplier"] == mu and r["controller"] not in ("optimal", "lqr_nominal")]
+        if not ctl:
+            continue
+        best = min(ctl, key=lambda r: r["wmae"])
+        hurt = [r for r in ctl if r.get("wmae_clean")]
+        worst = max(hurt, key=lambda r: r["wmae"] / r["wmae_clean"], default=None)
+        text = f"At mu = {mu:g} with noise, `{best['controller']}` tracks best (wmae {_f(best['wmae'])})"
+        if worst is not None:
+            text += (f"; noise costs `{worst['controller']}` the most ({_f(worst['wmae'] / worst['wmae_clean'])}x its "
+                     "wmae without noise)")
+        out.append(text + ".")
+    out.append("")
+    lr = nz.get("long")
+    if not lr:
+        out.append("The long run (the reference repeated ten times) is not in this run: `adaptive-ies deploy --long`.")
+        return out
+    out += [(f"**Long run**: the feasible reference repeated {lr['repeats']} times ({lr['samples']} samples, "
+             f"period {lr['period_s']:g} s), {lr['case']}, {lr['rate']}; parameters: {lr['parameters']}. Drift "
+             f"`||Theta(T) - Theta(T/2)||` at the same phase of the reference; MAE of the first and last period "
+             f"after the first {lr['transient_s']:g} s of each."), "",
+            "| law | mu | supervisor (first trip) | drift | ||Theta(T/2)|| | largest drift from period 1 | wmae first | "
+            "wmae last | last / first | without noise: first, last, drift | diverged |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in lr["rows"]:
+        sup = "no" if not r["supervised"] else (f"yes ({_f(r['supervisor_first_event_s'])} s)"
+                                                  if r["supervisor_first_event_s"] is not None else "yes (never)")
+        free = (f"{_f(r['wmae_first_noise_free'])}, {_f(r['wmae_last_noise_free'])}, {_f(r['drift_noise_free'])}"
+                if "wmae_last_noise_free" in r else "-")
+        out.append(f"| {r['controller']} | {r['multiplier']:g} | {sup} | {_f(r['drift'])} | {_f(r['theta_norm_half'])} | "
+                   f"{_f(max(r['drift_per_period']))} | {_f(r['wmae_first'])} | {_f(r['wmae_last'])} | "
+                   f"{_f(r['wmae_ratio_last_first'])} | {free} | {_f(r['diverged'])} |")
+    out += ["", ("A supervised law's estimates freeze once its supervisor trips (the nominal LQR holds the loop), "
+                 "so its drift there measures the supervisor; the unsupervised rows measure the law's own "
+                 "protections (projection, leakage, augmented error).")]
+    return out
+
+
 def deploy_report(doc: dict[str, Any], figures: list[Path], path: Path) -> None:
     """Write ``report.md`` for the metrics document ``doc`` and the figure files."""
     d = doc["data"]
@@ -616,6 +677,7 @@ def deploy_report(doc: dict[str, Any], figures: list[Path], path: Path) -> None:
         "## The physical limit (`optimal`) and how close each controller comes", "", *_limit_lines(doc), "",
         "## Targets", "", *_targets(doc), "",
         "## L1 and concurrent learning against mrac_protected (issue 14)", "", *_laws_section(doc), "",
+        "## Sensor noise (`noisy`, issue 22)", "", *_noisy_lines(doc), "",
         "## Feasibility: share of samples whose exact-tracking input is within the limits", "",
         *_feasibility_table(doc), "",
         "## The sweep (nMAE per state, m_dot_bypass / Q_ghx)", "",
