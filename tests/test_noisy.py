@@ -110,6 +110,9 @@ def test_repeated_reference_and_boundedness_against_a_hand_computation():
     np.testing.assert_allclose(b["mae_first"], first)
     np.testing.assert_allclose(b["mae_last"], last)
     assert b["wmae_ratio_last_first"] == pytest.approx(np.sum(last / span) / np.sum(first / span))
+    second = np.mean(np.abs(x[60:100] - rep.x_ref[60:100]), axis=0)
+    assert b["wmae_per_period"][1] == pytest.approx(np.sum(second / span))
+    assert b["wmae_ratio_last_second"] == pytest.approx(np.sum(last / span) / np.sum(second / span))
     assert b["drift_per_period"][0] == 0 and b["drift_per_period"][3] == pytest.approx(
         np.linalg.norm(theta[199] - theta[49]))
     with pytest.raises(ValidationError, match="even number of periods"):

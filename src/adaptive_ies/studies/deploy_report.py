@@ -640,8 +640,8 @@ def _noisy_lines(doc: dict[str, Any]) -> list[str]:
              f"`||Theta(T) - Theta(T/2)||` at the same phase of the reference; MAE of the first and last period "
              f"after the first {lr['transient_s']:g} s of each."), "",
             "| law | mu | supervisor (first trip) | drift | ||Theta(T/2)|| | largest drift from period 1 | wmae first | "
-            "wmae last | last / first | without noise: first, last, drift | diverged |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+            "wmae last | last / first | last / second | without noise: first, last, drift | diverged |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in lr["rows"]:
         sup = "no" if not r["supervised"] else (f"yes ({_f(r['supervisor_first_event_s'])} s)"
                                                   if r["supervisor_first_event_s"] is not None else "yes (never)")
@@ -649,8 +649,11 @@ def _noisy_lines(doc: dict[str, Any]) -> list[str]:
                 if "wmae_last_noise_free" in r else "-")
         out.append(f"| {r['controller']} | {r['multiplier']:g} | {sup} | {_f(r['drift'])} | {_f(r['theta_norm_half'])} | "
                    f"{_f(max(r['drift_per_period']))} | {_f(r['wmae_first'])} | {_f(r['wmae_last'])} | "
-                   f"{_f(r['wmae_ratio_last_first'])} | {free} | {_f(r['diverged'])} |")
-    out += ["", ("A supervised law's estimates freeze once its supervisor trips (the nominal LQR holds the loop), "
+                   f"{_f(r['wmae_ratio_last_first'])} | {_f(r['wmae_ratio_last_second'])} | {free} | "
+                   f"{_f(r['diverged'])} |")
+    out += ["", ("The first period starts on the reference; every later one starts where the plant was when the "
+                 "reference jumped back to its start, so `last / second` compares like with like. "
+                 "A supervised law's estimates freeze once its supervisor trips (the nominal LQR holds the loop), "
                  "so its drift there measures the supervisor; the unsupervised rows measure the law's own "
                  "protections (projection, leakage, augmented error).")]
     return out

@@ -105,7 +105,10 @@ def boundedness(t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, theta: np.ndarr
     * ``drift_per_period``: ``||Theta(end of period r) - Theta(end of period 1)||``, r = 1..R: a law
       that drifts grows along it, a bounded one levels off;
     * ``mae_first`` and ``mae_last`` (per state) and their ``wmae``: over the samples of the first and
-      of the last period whose phase is at least ``transient_s`` after the period's start.
+      of the last period whose phase is at least ``transient_s`` after the period's start;
+      ``wmae_per_period`` the same for every period, and ``wmae_ratio_last_second`` the last
+      period's against the second's: the first period starts on the reference, every later one
+      where the plant was when the reference jumped back, so the second is the first like the last.
 
     Parameters
     ----------
@@ -133,14 +136,15 @@ def boundedness(t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, theta: np.ndarr
         raise ValidationError(f"boundedness: transient_s = {transient_s} s leaves nothing of a {P * dt:g} s period")
     theta = np.asarray(theta, float).reshape(N, -1)
     ends = theta[P - 1::P]
-    err = np.abs(np.asarray(x, float) - np.asarray(x_ref, float))
-    first, last = err[skip:P].mean(axis=0), err[N - P + skip:].mean(axis=0)
-    wf, wl = weighted_mae(first, span), weighted_mae(last, span)
+    err = np.abs(np.asarray(x, float) - np.asarray(x_ref, float)).reshape(R, P, -1)[:, skip:].mean(axis=1)
+    w = [float(weighted_mae(e, span)) for e in err]
     return {"drift": float(np.linalg.norm(theta[-1] - theta[N // 2 - 1])),
             "theta_norm_half": float(np.linalg.norm(theta[N // 2 - 1])),
             "drift_per_period": np.linalg.norm(ends - ends[0], axis=1).tolist(),
-            "mae_first": first.tolist(), "mae_last": last.tolist(), "wmae_first": float(wf), "wmae_last": float(wl),
-            "wmae_ratio_last_first": float(wl / wf) if wf > 0 else None, "periods": int(R), "transient_s": float(transient_s)}
+            "mae_first": err[0].tolist(), "mae_last": err[-1].tolist(), "wmae_first": w[0], "wmae_last": w[-1],
+            "wmae_ratio_last_first": w[-1] / w[0] if w[0] > 0 else None, "wmae_per_period": w,
+            "wmae_ratio_last_second": w[-1] / w[1] if w[1] > 0 else None,
+            "periods": int(R), "transient_s": float(transient_s)}
 
 
 def _noise_doc(model: NoiseModel, details: dict[str, Any], synthetic: bool) -> dict[str, Any]:
