@@ -457,8 +457,11 @@ def test_noisy_case_has_every_controller_against_the_no_disturbance_bound(short)
     """The noisy case (issue 22): every controller at mu = 1.5 with wmae computed from its MAE and the
     reference's spans, the ratio to the no_disturbance bound, and the report's section."""
     from adaptive_ies.studies.deploy_report import _noisy_lines
+    from adaptive_ies.studies.noisy import add_noisy_case
+    from adaptive_ies.studies.study import load_preset
 
-    nz = short.metrics["noisy"]
+    nz = add_noisy_case(short, preset=load_preset("tuned"), optimal_cache=False)
+    assert short.metrics["noisy"] is nz
     rows = {r["controller"]: r for r in nz["rows"] if r["multiplier"] == 1.5 or r["controller"] == "lqr_nominal"}
     assert set(rows) == set(CONTROLLERS) | {"optimal"}
     span = np.ptp(short.references["feasible"].x_ref, axis=0)

@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from adaptive_ies.control.kalman import Estimated, SteadyStateKalman
+from adaptive_ies.control.kalman import SteadyStateKalman
 from adaptive_ies.exceptions import ValidationError
 from adaptive_ies.models.data import ReferenceTrajectory
 from adaptive_ies.models.linear import ghx_model
 from adaptive_ies.models.plant import Plant
+from adaptive_ies.online.estimated import Estimated
 from adaptive_ies.online.sampled import simulate_sampled
 
 Q_STD, R_STD = np.array([2e-4, 0.05]), np.array([0.004, 1.5])

@@ -43,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
     from ..models.data import load_teds_csv, synthetic_experiment
     from ..studies.deploy import SWEEP_MULTIPLIERS, run_deploy
     from ..studies.deploy_report import write_deploy
+    from ..studies.noisy import add_noisy_case
     from ..studies.study import load_preset
 
     start = time.perf_counter()
@@ -53,7 +54,8 @@ def run(args: argparse.Namespace) -> int:
     experiment = load_teds_csv(args.data) if args.data else synthetic_experiment()
     result = run_deploy(experiment, preset=preset, n_samples=args.n_samples,
                         multipliers=() if args.no_sweep else SWEEP_MULTIPLIERS, tuning=not args.no_tuning,
-                        clock_start=start, long=args.long)
+                        clock_start=start)
+    add_noisy_case(result, preset=preset, long=args.long, clock_start=start)
     files = write_deploy(result, args.out)
     print(f"wrote {len(files)} files to {args.out} ({experiment.label()}, {time.perf_counter() - start:.1f} s)",
           file=sys.stderr)

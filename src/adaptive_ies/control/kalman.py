@@ -4,13 +4,12 @@ The measured states carry noise (:mod:`adaptive_ies.models.noise`); :class:`Stea
 estimates them from the measurement and the input the plant held, on the nominal model discretised
 exactly for a zero-order hold (:func:`~adaptive_ies.control.discrete.zoh`). Every state is measured
 (``C = I``): the filter's only job is to weigh the model's prediction against the measurement.
-:class:`Estimated` puts it in front of any controller of the sampled loop
-(:func:`~adaptive_ies.online.sampled.simulate_sampled`): the controller sees the estimate.
+:class:`~adaptive_ies.online.estimated.Estimated` puts it in front of any controller of the
+sampled loop (:func:`~adaptive_ies.online.sampled.simulate_sampled`): the controller sees the estimate.
 """
 
 from __future__ import annotations
 
-import inspect
 from typing import Any
 
 import numpy as np
@@ -19,7 +18,7 @@ from ..exceptions import ValidationError
 from ..models.linear import LinearModel
 from .discrete import zoh
 
-__all__ = ["Estimated", "SteadyStateKalman"]
+__all__ = ["SteadyStateKalman"]
 
 
 class SteadyStateKalman:
@@ -80,37 +79,3 @@ class SteadyStateKalman:
             pred = self.Ad @ self.x_hat + self.Bd @ np.asarray(u_held, float).reshape(self.m) + self.dd
             self.x_hat = pred + self.K @ (y - pred)
         return self.x_hat.copy()
-
-
-class Estimated:
-    """``controller`` fed the Kalman estimate instead of the measurement: a ``step()`` controller.
-
-    ``controller`` is a :class:`~adaptive_ies.control.mrac.Controller` (run by its own
-    :class:`~adaptive_ies.online.controller.OnlineController`) or any object with ``step(t, x,
-    x_ref, u_ref, ...)`` (the MPC: its horizon ``N`` and period ``Ts`` are passed on so the loop
-    gives it its preview). The filter is told the input the actuators applied (``u_applied``).
-    """
-
-    def __init__(self, controller: Any, kalman: SteadyStateKalman, *, name: str | None = None,
-                 supervisor: Any = None):
-        from .mrac import Controller
-        from ..online.controller import OnlineController
-
-        if not isinstance(kalman, SteadyStateKalman):
-            raise ValidationError(f"Estimated: kalman must be a SteadyStateKalman, got {type(kalman).__name__}")
-        self.kalman = kalman
-        self._online = isinstance(controller, Controller)
-        self.inner = OnlineController(controller, supervisor=supervisor) if self._online else controller
-        if not self._online and not callable(getattr(controller, "step", None)):
-            raise ValidationError(f"Estimated: the controller needs step(); got {type(controller).__name__}")
-        params = set(inspect.signature(self.inner.step).parameters)
-        self._kw = {k for k in ("w", "u_applied") if k in params}
-        self.N, self.Ts = getattr(controller, "N", 0), getattr(controller, "Ts", 0.0)
-        self.k = getattr(controller, "k", 0)
-        self.name = name or f"{getattr(controller, 'name', type(controller).__name__)}+kalman"
-
-    def step(self, t: float, x: Any, x_ref: Any, u_ref: Any, *, w: Any = None, u_applied: Any = None) -> np.ndarray:
-        """The controller's input at the estimate of ``x`` (the measurement)."""
-        x_hat = self.kalman.update(x, u_applied)
-        kw = {k: v for k, v in (("w", w), ("u_applied", u_applied)) if k in self._kw and v is not None}
-        return np.asarray(self.inner.step(t, x_hat, x_ref, u_ref, **kw), float)

@@ -620,7 +620,6 @@ def run_deploy(
     tuning: bool = True,
     clock_start: float | None = None,
     optimal_cache: Any = True,
-    long: bool = False,
 ) -> DeployResult:
     """Simulate the deployment study on ``experiment``.
 
@@ -643,9 +642,6 @@ def run_deploy(
     optimal_cache : bool or path
         Where the clairvoyant bounds are cached (:func:`~adaptive_ies.studies.optimal.optimal_bound`):
         ``True`` the user cache, a folder, or ``False`` for none.
-    long : bool
-        The ``noisy`` case at :data:`~.noisy.NOISY_SWEEP` (else :data:`~.noisy.NOISY_MULTIPLIERS`) and
-        the long run of the adaptive laws (:func:`~.noisy.long_run`).
 
     Returns
     -------
@@ -716,7 +712,6 @@ def run_deploy(
     doc["l1"] = _finite({"settings": _l1_settings_doc(l1_settings()),
                          "condition": l1_condition(l1_design(tracker, settings=l1_settings()), lipschitz)})
     doc["pareto"] = _finite(pareto)
-    doc["noisy"] = _finite(_noisy_block(experiment, refs["feasible"], preset, act, doc_runs, optimal, optimal_cache, long))
     doc["targets"] = deploy_targets(doc, elapsed_s=time.perf_counter() - start)
     # the nominal plant's runs serve every case: index them under each case for the figures
     for (case, ref_name, rate, mu, name), run in list(kept.items()):
@@ -728,30 +723,6 @@ def run_deploy(
             for c in CASES:
                 params[(c, ref_name, rate, mu, name)] = run
     return DeployResult(experiment, refs, act, doc, kept, pareto, params)
-
-
-def _noisy_block(experiment: Experiment, ref: ReferenceTrajectory, preset: StudyPreset, act: Actuators,
-                 runs: dict, optimal: dict, cache: Any, long: bool) -> dict[str, Any]:
-    """The ``noisy`` case (:func:`~.noisy.noisy_case`) with the ``no_disturbance`` bounds and runs it compares with."""
-    from .noisy import NOISY_MULTIPLIERS, NOISY_SWEEP, noisy_case
-
-    mus = NOISY_SWEEP if long else NOISY_MULTIPLIERS
-    span = np.ptp(ref.x_ref, axis=0)
-    bound = {}
-    for mu in mus:
-        o = optimal.get(("no_disturbance", "feasible", mu))
-        if o is None:  # a mu off the sweep: the bound is one more (cached) linear programme
-            plant = ghx_case("no_disturbance", mu, controllers=("lqr_perturbed",)).plants["lqr_perturbed"]
-            o = {"record": optimal_bound(plant, ref, act, cache=cache)[0]}
-        bound[mu] = float(o["record"]["wmae"])
-    clean = {(mu if c != "*" else 1.0, name): weighted_mae(r["mae"], span)
-             for (c, rf, rate, mu, name), r in runs.items()
-             if rf == "feasible" and rate == "1s" and c in ("no_disturbance", "*")}
-    feas = {mu: feasibility(ghx_case("no_disturbance", mu, controllers=("lqr_perturbed",)).plants["lqr_perturbed"],
-                            ref, act).feasible_fraction for mu in mus}
-    feas["nominal"] = feasibility(ghx_case().nominal, ref, act).feasible_fraction
-    return noisy_case(experiment, ref, preset=preset, actuators=act, multipliers=mus, optimal=bound, clean=clean,
-                      feasible=feas, long=long)
 
 
 def optimal_points(mus: Sequence[float]) -> list[tuple[str, str, float]]:

@@ -13,7 +13,8 @@
   the MAE of the last period against the first, each over the phases after :data:`LONG_TRANSIENT_S`.
 
 The noisy case and the long run are separate from :data:`~.deploy.CASES`, whose every entry runs
-on both references, at both rates and at every mu of the sweep.
+on both references, at both rates and at every mu of the sweep: ``adaptive-ies deploy`` adds them
+to :func:`~.deploy.run_deploy`'s document with :func:`add_noisy_case`.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ __all__ = [
     "NOISY",
     "NOISY_MULTIPLIERS",
     "NOISY_SWEEP",
+    "add_noisy_case",
     "boundedness",
     "law_parameters",
     "long_run",
@@ -145,6 +147,44 @@ def boundedness(t: np.ndarray, x: np.ndarray, x_ref: np.ndarray, theta: np.ndarr
             "wmae_ratio_last_first": w[-1] / w[0] if w[0] > 0 else None, "wmae_per_period": w,
             "wmae_ratio_last_second": w[-1] / w[1] if w[1] > 0 else None,
             "periods": int(R), "transient_s": float(transient_s)}
+
+
+def add_noisy_case(result: Any, *, preset: StudyPreset, long: bool = False, optimal_cache: Any = True,
+                   clock_start: float | None = None) -> dict[str, Any]:
+    """Add the ``noisy`` block to a deployment study's ``metrics.json`` document, and return it.
+
+    ``result`` is :func:`~.deploy.run_deploy`'s :class:`~.deploy.DeployResult`: the block compares
+    with its ``no_disturbance`` rows (``wmae_clean``) and bounds (``optimal``, computed here, cached,
+    for a mu off its sweep). The default has :data:`NOISY_MULTIPLIERS`; ``long`` has
+    :data:`NOISY_SWEEP` and :func:`long_run`. With ``clock_start`` (``time.perf_counter()`` when the
+    command started) the study's runtime target is measured again, the noisy case included.
+    """
+    import time
+
+    from ..control.feasibility import feasibility
+    from .deploy import deploy_targets
+    from .reproduce import _finite
+    from .optimal import optimal_bound
+    from .study import ghx_case
+
+    doc, ref, act = result.metrics, result.references["feasible"], result.actuators
+    mus = NOISY_SWEEP if long else NOISY_MULTIPLIERS
+    rows = [r for r in doc["sweep"] if (r["case"], r["reference"], r["rate"]) == ("no_disturbance", "feasible", "1s")]
+    clean = {(1.0 if r["controller"] == "lqr_nominal" else r["multiplier"], r["controller"]): r["wmae"] for r in rows}
+    points = {p["multiplier"]: p["wmae"] for p in doc["optimal"]["points"]
+              if (p["case"], p["reference"]) == ("no_disturbance", "feasible")}
+    bound, feas = {}, {}
+    for mu in mus:
+        plant = ghx_case("no_disturbance", mu, controllers=("lqr_perturbed",)).plants["lqr_perturbed"]
+        # a mu off the study's sweep: the bound is one more (cached) linear programme
+        bound[mu] = float(points[mu]) if mu in points else float(optimal_bound(plant, ref, act, cache=optimal_cache)[0]["wmae"])
+        feas[mu] = feasibility(plant, ref, act).feasible_fraction
+    feas["nominal"] = feasibility(ghx_case().nominal, ref, act).feasible_fraction
+    doc["noisy"] = _finite(noisy_case(result.experiment, ref, preset=preset, actuators=act, multipliers=mus,
+                                      optimal=bound, clean=clean, feasible=feas, long=long))
+    if clock_start is not None:
+        doc["targets"] = deploy_targets(doc, elapsed_s=time.perf_counter() - clock_start)
+    return doc["noisy"]
 
 
 def _noise_doc(model: NoiseModel, details: dict[str, Any], synthetic: bool) -> dict[str, Any]:
