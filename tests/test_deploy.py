@@ -507,3 +507,28 @@ def test_item3_sentences_follow_the_numbers(short):
     _set(doc, *at, "mpc_adaptive", diverged=True)
     line = next(x for x in rep._item3_lines(doc) if x.startswith("- no_disturbance, mu = 1.5: `mpc_adaptive`"))
     assert "diverged" in line and "no comparison" in line
+
+def test_noisy_case_has_every_controller_against_the_no_disturbance_bound(short):
+    """The noisy case (issue 22): every controller at mu = 1.5 with wmae computed from its MAE and the
+    reference's spans, the ratio to the no_disturbance bound, and the report's section."""
+    from adaptive_ies.studies.deploy_report import _noisy_lines
+    from adaptive_ies.studies.noisy import add_noisy_case
+    from adaptive_ies.studies.study import load_preset
+
+    nz = add_noisy_case(short, preset=load_preset("tuned"), optimal_cache=False)
+    assert short.metrics["noisy"] is nz
+    rows = {r["controller"]: r for r in nz["rows"] if r["multiplier"] == 1.5 or r["controller"] == "lqr_nominal"}
+    assert set(rows) == set(CONTROLLERS) | {"optimal"}
+    span = np.ptp(short.references["feasible"].x_ref, axis=0)
+    opt = next(p for p in short.metrics["optimal"]["points"]
+               if (p["case"], p["reference"], p["multiplier"]) == ("no_disturbance", "feasible", 1.5))
+    assert rows["optimal"]["wmae"] == pytest.approx(opt["wmae"])
+    for name in CONTROLLERS:
+        r = rows[name]
+        assert r["wmae"] == pytest.approx(np.sum(np.array(r["mae"]) / span))
+        if name != "lqr_nominal" and opt["wmae"] > 1e-6:
+            assert r["wmae_ratio"] == pytest.approx(r["wmae"] / opt["wmae"])
+        assert 0.0 <= r["feasible_fraction"] <= 1.0 and not r["diverged"]
+    assert nz["long"] is None and nz["noise"]["synthetic_data"]
+    text = "\n".join(_noisy_lines(short.metrics))
+    assert "deploy --long" in text and f"{rows['l1']['wmae']:.3g}" in text

@@ -31,6 +31,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="simulate only the first N samples (quick looks, tests)")
     p.add_argument("--no-sweep", action="store_true", help="mu = 1.5 only (no sweep over the multiplier)")
     p.add_argument("--no-tuning", action="store_true", help="skip the tuning grid (no Pareto figure)")
+    p.add_argument("--long", action="store_true", help="the noisy case at mu = 1.0, 1.2, 1.5, 2.0 (not only 1.5) and the "
+                   "long run: the adaptive laws over the feasible reference repeated 10 times with measurement noise "
+                   "(parameter drift, first and last period's MAE; several minutes)")
     p.set_defaults(func=run)
 
 
@@ -40,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
     from ..models.data import load_teds_csv, synthetic_experiment
     from ..studies.deploy import SWEEP_MULTIPLIERS, run_deploy
     from ..studies.deploy_report import write_deploy
+    from ..studies.noisy import add_noisy_case
     from ..studies.study import load_preset
 
     start = time.perf_counter()
@@ -51,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
     result = run_deploy(experiment, preset=preset, n_samples=args.n_samples,
                         multipliers=() if args.no_sweep else SWEEP_MULTIPLIERS, tuning=not args.no_tuning,
                         clock_start=start)
+    add_noisy_case(result, preset=preset, long=args.long, clock_start=start)
     files = write_deploy(result, args.out)
     print(f"wrote {len(files)} files to {args.out} ({experiment.label()}, {time.perf_counter() - start:.1f} s)",
           file=sys.stderr)
