@@ -81,6 +81,7 @@ from .kernel import (
     step_packed,
 )
 from .supervisor import SupervisorRecord, SupervisorSettings
+from .supervisor import check as check_supervisor
 from .state import (
     FAULT_KINDS,
     MODES,
@@ -409,29 +410,9 @@ class OnlineController:
         return self._out
 
     def _supervise(self, t: float) -> None:
-        """Leave the adaptive law for the nominal controller when this call left the safe set."""
-        S, off, n = self._S, self._off, self.n
-        max_error, max_theta = self._sup
-        e = S[off["x_good"]:off["x_good"] + n] - S[off["x_r"]:off["x_r"] + n]
-        th = S[off["theta"]:off["theta"] + self.m * self.q]
-        dist = float(np.linalg.norm((th - self._theta_nominal)[self._adapted]))
-        reason = ""
-        if np.any(~(np.abs(e) <= max_error)):
-            i = int(np.argmax(np.abs(e) / max_error))
-            reason = f"tracking error of state {i} is {e[i]:.4g}, beyond the safe bound {max_error[i]:.4g}"
-        elif not dist <= max_theta:
-            reason = f"||Theta - Theta_nominal|| = {dist:.4g}, beyond the safe bound {max_theta:.4g}"
-        if not reason:
-            return
-        # the nominal controller from now on: nominal gains, adaptation frozen, no L1 input
-        th[:] = self._theta_nominal
-        self._C[4] = 0.0
-        self._F[L1] = 0
-        xi = S[off["xi"]:off["xi"] + self.q]
-        self._out[:] = self._theta_nominal.reshape(self.m, self.q) @ xi
-        S[off["u"]:off["u"] + self.m] = self._out
-        self.supervisor.tripped = True
-        self.supervisor.events.append({"t": float(t), "reason": reason, "action": "nominal controller, adaptation frozen"})
+        """Leave the adaptive law for the nominal controller when this call left the safe set
+        (:func:`adaptive_ies.online.supervisor.check`, compiled; the sampled loop's too)."""
+        check_supervisor(self, t)
 
     def rearm(self) -> None:
         """Resume adaptation after the supervisor took over (from the nominal gains)."""

@@ -20,12 +20,10 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from numba import njit
 
 from ..control.mrac import Controller
 from ..control.zoh_loop import is_uniform, reference_preview
 from ..exceptions import SimulationDivergedError, ValidationError
-from ..models.actuators import actuator_step
 from ..models.data import ReferenceTrajectory
 from ..models.plant import Plant
 from ..simulation.equations import (
@@ -45,9 +43,6 @@ from ..simulation.kernel import (
     _instance,
     _rebind,
     dopri5_interval,
-    dopri5_plant,
-    first_plant,
-    start_step_control,
 )
 from ..simulation.loop import basis_plan
 from ..simulation.metrics import MetricAccumulator
@@ -55,6 +50,7 @@ from ..simulation.results import BatchResult, SimulationResult
 from ..simulation.simulate import check_piecewise_period
 from ..validation import as_scalar
 from .controller import FaultSettings, OnlineController
+from .sampled_kernel import _advance_plant, clip_jit, compilable, run_compiled, step_jit
 
 __all__ = ["PlantStepper", "StepControllerLoop", "simulate_sampled"]
 
@@ -135,15 +131,6 @@ class PlantStepper:
                                self.atol)
             out[i] = z
         return out
-
-
-@njit(cache=True)
-def _advance_plant(z, ks, ztmp, dt, P, I, F, W, Brd, rtol, atol):
-    """``z`` (the plant state) over ``dt`` with the input held in ``W`` (compiled plant integrator)."""
-    first_plant(z, ks, P, I, F, W, Brd)
-    ctl = np.empty(6)
-    start_step_control(ctl, z, ks[0], dt, rtol, atol)
-    return dopri5_plant(z, ks, ztmp, 0.0, dt, dt, ctl, *P, I, F, W, Brd, rtol, atol, 1e300, 1e12)
 
 
 def _interpreted_plant_step(st: PlantStepper) -> Any:
@@ -250,6 +237,8 @@ def simulate_sampled(
     max_step: float = 0.25,
     keep_trajectories: bool = True,
     divergence_bound: float = 1e8,
+    measurement_noise: Any = None,
+    engine: str = "auto",
 ) -> BatchResult:
     """Simulate sampled-data loops: the online controller at every sample, the plant in between.
 
@@ -289,6 +278,16 @@ def simulate_sampled(
     divergence_bound : float
         A run whose state leaves ``|x| <= divergence_bound`` or becomes non-finite is frozen
         and flagged.
+    measurement_noise : array_like (N, n) or (runs, N, n), optional
+        Added to the plant state [state units] that each controller sees at each sample (one
+        sequence for every run, or one per run). The plant itself stays noise-free, and the
+        metrics and ``x`` in the results are the true state's.
+    engine : {"auto", "compiled", "python"}
+        ``"auto"``: the compiled loop (:mod:`adaptive_ies.online.sampled_kernel`) when every
+        controller is a :class:`~adaptive_ies.control.mrac.Controller` with a compiled basis and
+        the plants' equations are compiled (no Python basis, no ``d(t)``), else the per-step
+        Python loop; ``"python"``: the per-step loop (the reference); ``"compiled"``: the
+        compiled loop or a ValidationError saying why it cannot run.
 
     Returns
     -------
@@ -320,69 +319,41 @@ def simulate_sampled(
     ctls = [OnlineController(c, faults, x_r0=xm0, supervisor=supervisor) if isinstance(c, Controller)
             else StepControllerLoop(c, t, xref, uref, w) for c in controllers]
     act = actuators
-    if act is not None:
-        if not hasattr(act, "kernel_arrays") or np.size(act.lower) != m:
-            raise ValidationError(f"actuators: expected an Actuators object with {m} inputs "
-                                  "(adaptive_ies.models.actuators.Actuators)")
-        act_lo, act_hi, act_rate, act_tau = act.kernel_arrays()
-        u_app = np.zeros((b, m))
-        U_cmd = np.empty((b, t.size, m))
+    if act is not None and (not hasattr(act, "kernel_arrays") or np.size(act.lower) != m):
+        raise ValidationError(f"actuators: expected an Actuators object with {m} inputs "
+                              "(adaptive_ies.models.actuators.Actuators)")
     x = np.tile(xref[0], (b, 1)) if x0 is None else np.broadcast_to(np.asarray(x0, dtype=float), (b, n)).copy()
     if not np.all(np.isfinite(x)):
         raise ValidationError("x0: give finite numbers")
     N = t.size
+    noise = _noise(measurement_noise, b, N, n)
     acc = MetricAccumulator(b, n)
-    keep = keep_trajectories
-    if keep:
-        X, XR, U = np.empty((b, N, n)), np.empty((b, N, n)), np.empty((b, N, m))
-        TH = [np.empty((N, m, ctl.q)) for ctl in ctls]
-        LAWS: list[dict[str, list[Any]]] = [{} for _ in ctls]  # the added laws' states per sample
-    diverged = np.zeros(b, dtype=bool)
-    div_time = np.full(b, np.nan)
-    causes = [""] * b
-    u = np.zeros((b, m))
-    held = None  # the input each plant held over the last interval (for step() controllers)
+    if engine not in ("auto", "compiled", "python"):
+        raise ValidationError(f"simulate_sampled: engine must be auto, compiled or python, got {engine!r}")
+    fast = engine != "python" and compilable(ctls, stepper)
+    if engine == "compiled" and not fast:
+        raise ValidationError("simulate_sampled: the compiled loop runs Controller objects with compiled bases on "
+                              "plants without a Python basis or d(t); use engine='auto' or 'python'")
     cpu0 = _time.process_time()
-    for k in range(N):
-        tk = float(t[k])
-        xr_k, ur_k = xref[k], uref[k]
-        for i, ctl in enumerate(ctls):
-            if diverged[i]:
-                continue
-            if isinstance(ctl, StepControllerLoop):
-                u[i] = ctl.step(k, x[i], None if held is None else held[i])
-            else:
-                # the controller is told what the actuators applied over the interval just ended
-                u[i] = ctl.step_list(tk, x[i], xr_k, ur_k, w=w_at(k), u_applied=None if held is None else held[i])
-        if act is not None:
-            U_cmd[:, k] = u
-            for i in range(b):
-                if k == 0:  # the actuator starts where the first command puts it, within its limits
-                    u_app[i] = np.clip(u[i], act_lo, act_hi)
-                else:
-                    actuator_step(u_app[i].copy(), u[i].copy(), act_lo, act_hi, act_rate, act_tau,
-                                  float(t[k] - t[k - 1]), u_app[i])
-            u = u_app.copy()
-        held = u.copy()
-        acc.add(tk, x - xr_k, u)
-        if keep:
-            X[:, k], U[:, k] = x, u
-            for i, ctl in enumerate(ctls):
-                XR[i, k], TH[i][k] = ctl.x_r, ctl.theta
-                _record_laws(ctl, LAWS[i])
-        if k + 1 < N:
-            x_new = stepper.advance(tk, float(t[k + 1]), x, u, w_at(k), w_at(k + 1))
-            bad = ~np.all(np.isfinite(x_new) & (np.abs(x_new) <= divergence_bound), axis=1) & ~diverged
-            for i in np.flatnonzero(bad):
-                diverged[i], div_time[i] = True, float(t[k + 1])
-                causes[i] = (f"plant state left |x| <= {divergence_bound:g} at t = {t[k + 1]:.6g} s; the sampled loop "
-                             "is unstable at this sample period (lower the adaptation gain or sample faster)")
-            x = np.where(diverged[:, None], x, x_new)
+    if fast:
+        xref_c, uref_c = np.ascontiguousarray(xref, dtype=float), np.ascontiguousarray(uref, dtype=float)
+        out = run_compiled(ctls, stepper, np.ascontiguousarray(t, dtype=float), xref_c, uref_c, w if kw else None,
+                           x, noise, act, acc, keep_trajectories, divergence_bound)
+        diverged, div_time = out["diverged"], out["div_time"]
+        if keep_trajectories:
+            X, XR, U, TH, LAWS = out["X"], out["XR"], out["U"], out["TH"], out["laws"]
+            U_cmd = out["U_cmd"]
+    else:
+        X, XR, U, TH, LAWS, U_cmd, diverged, div_time = _python_loop(
+            ctls, stepper, t, xref, uref, w_at, x, noise, act, acc, keep_trajectories, divergence_bound)
+    causes = ["" if not d else (f"plant state left |x| <= {divergence_bound:g} at t = {tt:.6g} s; the sampled loop "
+                                "is unstable at this sample period (lower the adaptation gain or sample faster)")
+              for d, tt in zip(diverged, div_time)]
     cpu = _time.process_time() - cpu0
     duration = float(t[-1] - t[0])
     metrics = [acc.result(i, cpu / b, duration) for i in range(b)]
     runs = None
-    if keep:
+    if keep_trajectories:
         runs = [
             SimulationResult(
                 t=t, x=X[i], x_r=XR[i], target=np.asarray(xref), u=U[i], theta=TH[i], metrics=metrics[i],
@@ -401,6 +372,79 @@ def simulate_sampled(
             for i in range(b)
         ]
     return BatchResult(metrics, diverged, div_time, causes, runs, cpu)
+
+
+def _noise(noise: Any, b: int, N: int, n: int) -> np.ndarray | None:
+    """``measurement_noise`` checked: None, or an array (N, n) or (b, N, n) of finite numbers."""
+    if noise is None:
+        return None
+    try:
+        arr = np.asarray(noise, dtype=float)
+    except (TypeError, ValueError):
+        raise ValidationError("measurement_noise: expected an array of numbers [state units]") from None
+    if arr.shape not in ((N, n), (b, N, n)):
+        raise ValidationError(f"measurement_noise: expected shape ({N}, {n}) or ({b}, {N}, {n}) (samples, states; "
+                              f"or runs, samples, states), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValidationError("measurement_noise: contains non-finite values; give finite numbers")
+    return arr
+
+
+def _python_loop(ctls: list[Any], stepper: PlantStepper, t: np.ndarray, xref: np.ndarray, uref: np.ndarray,
+                 w_at: Any, x: np.ndarray, noise: np.ndarray | None, act: Any, acc: MetricAccumulator, keep: bool,
+                 divergence_bound: float) -> tuple[Any, ...]:
+    """The per-step loop: each controller called in Python at each sample (the reference, and the
+    path for controllers with their own ``step()``). Returns ``X, XR, U, TH, LAWS, U_cmd, diverged,
+    div_time`` (the trajectories None without ``keep``, ``U_cmd`` None without actuators)."""
+    b, N, n, m = len(ctls), t.size, xref.shape[1], uref.shape[1]
+    X = XR = U = TH = LAWS = U_cmd = None
+    if act is not None:
+        act_lo, act_hi, act_rate, act_tau = act.kernel_arrays()
+        u_app = np.zeros((b, m))
+        U_cmd = np.empty((b, t.size, m))
+    if keep:
+        X, XR, U = np.empty((b, N, n)), np.empty((b, N, n)), np.empty((b, N, m))
+        TH = [np.empty((N, m, ctl.q)) for ctl in ctls]
+        LAWS = [{} for _ in ctls]  # the added laws' states per sample
+    diverged = np.zeros(b, dtype=bool)
+    div_time = np.full(b, np.nan)
+    u = np.zeros((b, m))
+    held = None  # the input each plant held over the last interval (for step() controllers)
+    for k in range(N):
+        tk = float(t[k])
+        xr_k, ur_k = xref[k], uref[k]
+        xm = x if noise is None else x + (noise[k] if noise.ndim == 2 else noise[:, k])
+        for i, ctl in enumerate(ctls):
+            if diverged[i]:
+                continue
+            if isinstance(ctl, StepControllerLoop):
+                u[i] = ctl.step(k, xm[i], None if held is None else held[i])
+            else:
+                # the controller is told what the actuators applied over the interval just ended
+                u[i] = ctl.step_list(tk, xm[i], xr_k, ur_k, w=w_at(k), u_applied=None if held is None else held[i])
+        if act is not None:
+            U_cmd[:, k] = u
+            for i in range(b):
+                if k == 0:  # the actuator starts where the first command puts it, within its limits
+                    clip_jit(u[i].copy(), act_lo, act_hi, u_app[i])
+                else:
+                    step_jit(u_app[i].copy(), u[i].copy(), act_lo, act_hi, act_rate, act_tau,
+                             float(t[k] - t[k - 1]), u_app[i])
+            u = u_app.copy()
+        held = u.copy()
+        acc.add(tk, x - xr_k, u)
+        if keep:
+            X[:, k], U[:, k] = x, u
+            for i, ctl in enumerate(ctls):
+                XR[i, k], TH[i][k] = ctl.x_r, ctl.theta
+                _record_laws(ctl, LAWS[i])
+        if k + 1 < N:
+            x_new = stepper.advance(tk, float(t[k + 1]), x, u, w_at(k), w_at(k + 1))
+            bad = ~np.all(np.isfinite(x_new) & (np.abs(x_new) <= divergence_bound), axis=1) & ~diverged
+            for i in np.flatnonzero(bad):
+                diverged[i], div_time[i] = True, float(t[k + 1])
+            x = np.where(diverged[:, None], x, x_new)
+    return X, XR, U, TH, LAWS, U_cmd, diverged, div_time
 
 
 def _record_laws(ctl: Any, into: dict[str, list[Any]]) -> None:

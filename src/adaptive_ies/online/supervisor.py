@@ -5,6 +5,12 @@ puts ``Theta`` back to the nominal gains (the nominal controller then acts, ``u 
 freezes adaptation and records the event; it stays so until :meth:`OnlineController.rearm
 <adaptive_ies.online.controller.OnlineController.rearm>`. The checks run on good measurements
 only (a faulted call is handled by the fault ride-through).
+
+The check and the switch to the nominal controller are :func:`supervise`, compiled by numba over
+the controller's packed buffers (:func:`adaptive_ies.online.kernel.pack_buffers`): the online
+controller calls it after each good call (:func:`check`) and the compiled sampled-data loop
+(:mod:`adaptive_ies.online.sampled_kernel`) calls the same function inside its loop, so both paths
+leave the safe set at the same sample with the same record (:func:`event`).
 """
 
 from __future__ import annotations
@@ -14,10 +20,19 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from ..exceptions import ValidationError
+from ..simulation.equations import L1
 
-__all__ = ["SupervisorSettings", "SupervisorRecord"]
+__all__ = ["SupervisorSettings", "SupervisorRecord", "supervise", "supervisor_slots", "event", "check",
+           "INSIDE", "ERROR", "THETA"]
+
+#: :func:`supervise`'s return codes: inside the safe set, a tracking error beyond its bound,
+#: ``Theta`` too far from the nominal gains.
+INSIDE, ERROR, THETA = 0, 1, 2
+#: The action recorded with every event.
+ACTION = "nominal controller, adaptation frozen"
 
 
 @dataclass(frozen=True)
@@ -60,3 +75,116 @@ class SupervisorRecord:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: ``{"tripped": bool, "events": [{"t": s, "reason": str}, ...]}``."""
         return {"tripped": self.tripped, "events": [dict(e) for e in self.events]}
+
+
+def supervisor_slots(ctl: Any) -> np.ndarray:
+    """Where :func:`supervise` finds an online controller's blocks in its packed buffers: the
+    float buffer's ``x_good``, ``x_r``, ``Theta``, ``xi``, ``u`` and output, the adaptation switch
+    (``C[4]``), the int buffer's L1 flag, then ``n``, ``m``, ``q`` (int64, shape (11,))."""
+    def at(view: np.ndarray, base: np.ndarray) -> int:
+        return (view.__array_interface__["data"][0] - base.__array_interface__["data"][0]) // view.itemsize
+
+    B, J, S, off = ctl._B, ctl._J, ctl._S, ctl._off
+    s0 = at(S, B)
+    return np.array([s0 + off["x_good"], s0 + off["x_r"], s0 + off["theta"], s0 + off["xi"], s0 + off["u"],
+                     at(ctl._out, B), at(ctl._C, B) + 4, at(ctl._F, J) + L1, ctl.n, ctl.m, ctl.q], dtype=np.int64)
+
+
+@njit(cache=True)
+def supervise(B, J, at, max_error, max_theta, theta_nominal, adapted, info):
+    """Check the safe set after a good call and, outside it, put the nominal controller in.
+
+    Parameters
+    ----------
+    B, J : ndarray
+        The controller's float and int buffers (:func:`adaptive_ies.online.kernel.pack_buffers`),
+        changed in place on a trip.
+    at : ndarray of int64, shape (11,)
+        :func:`supervisor_slots`.
+    max_error : ndarray, shape (n,)
+        Bound on ``|e_i| = |x_good,i - x_r,i|`` [state units] (inf: unchecked).
+    max_theta : float
+        Bound on the Frobenius norm of ``Theta - Theta_nominal`` over the adapted entries [gain units].
+    theta_nominal : ndarray, shape (m q,)
+        The nominal gains, row-major.
+    adapted : ndarray of bool, shape (m q,)
+        The adapted entries of ``Theta``.
+    info : ndarray, shape (3,)
+        Receives, on a trip, the state's index (``ERROR``), the value beyond the bound (``e_i`` or
+        the distance) and the bound.
+
+    Returns
+    -------
+    int
+        ``INSIDE``, or why it tripped (``ERROR`` before ``THETA``). On a trip ``Theta`` is the
+        nominal gains, adaptation and the L1 input are off, and the output and the held input are
+        the nominal law ``Theta_nominal xi``.
+    """
+    o_xg, o_xr, o_th, o_xi, o_u, o_out, o_ad, o_l1 = at[0], at[1], at[2], at[3], at[4], at[5], at[6], at[7]
+    n, m, q = at[8], at[9], at[10]
+    outside = False
+    for j in range(n):
+        if not abs(B[o_xg + j] - B[o_xr + j]) <= max_error[j]:
+            outside = True
+    code = INSIDE
+    if outside:
+        # the state furthest beyond its bound, relative to it (the first NaN, as numpy's argmax)
+        worst, big = -1, 0.0
+        for j in range(n):
+            v = abs(B[o_xg + j] - B[o_xr + j]) / max_error[j]
+            if math.isnan(v):
+                worst = j
+                break
+            if worst < 0 or v > big:
+                worst, big = j, v
+        info[0], info[1], info[2] = worst, B[o_xg + worst] - B[o_xr + worst], max_error[worst]
+        code = ERROR
+    else:
+        s = 0.0
+        for c in range(m * q):
+            if adapted[c]:
+                d = B[o_th + c] - theta_nominal[c]
+                s += d * d
+        dist = math.sqrt(s)
+        if not dist <= max_theta:
+            info[0], info[1], info[2] = -1.0, dist, max_theta
+            code = THETA
+    if code == INSIDE:
+        return code
+    # the nominal controller from now on: nominal gains, adaptation frozen, no L1 input
+    for c in range(m * q):
+        B[o_th + c] = theta_nominal[c]
+    B[o_ad] = 0.0
+    J[o_l1] = 0
+    for a in range(m):
+        v = 0.0
+        for c in range(q):
+            v += theta_nominal[a * q + c] * B[o_xi + c]
+        B[o_out + a] = v
+        B[o_u + a] = v
+    return code
+
+
+def event(t: float, code: int, info: np.ndarray) -> dict[str, Any]:
+    """The record of a trip at ``t`` [s] from :func:`supervise`'s code and ``info``."""
+    if code == ERROR:
+        i = int(info[0])
+        reason = f"tracking error of state {i} is {info[1]:.4g}, beyond the safe bound {info[2]:.4g}"
+    else:
+        reason = f"||Theta - Theta_nominal|| = {info[1]:.4g}, beyond the safe bound {info[2]:.4g}"
+    return {"t": float(t), "reason": reason, "action": ACTION}
+
+
+def check(ctl: Any, t: float) -> None:
+    """The supervisor of the online controller ``ctl`` after its good call at ``t`` [s]:
+    :func:`supervise`, and the event in ``ctl.supervisor`` on a trip."""
+    slots = ctl.__dict__.get("_supervisor_slots")
+    if slots is None:
+        slots = ctl._supervisor_slots = supervisor_slots(ctl)
+        ctl._supervisor_info = np.zeros(3)
+    max_error, max_theta = ctl._sup
+    code = supervise(ctl._B, ctl._J, slots, max_error, max_theta, ctl._theta_nominal, ctl._adapted,
+                     ctl._supervisor_info)
+    if code != INSIDE:
+        ctl.supervisor.tripped = True
+        ctl.supervisor.events.append(event(t, code, ctl._supervisor_info))

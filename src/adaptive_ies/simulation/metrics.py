@@ -113,6 +113,19 @@ class MetricAccumulator:
         self.count += t.size
         self._t_prev = float(t[-1])
 
+    def buffers(self, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(acc, I, W)`` for a compiled loop that adds every sample itself with :func:`_add`
+        (from the first sample; then call :meth:`mark`): the accumulator (b, ...), its layout and
+        work vector."""
+        if self._acc is None:
+            self._setup(m)
+        return self._acc, self._I, self._W
+
+    def mark(self, t: np.ndarray) -> None:
+        """Record that the samples at times ``t`` [s] were added through :meth:`buffers`."""
+        self.count += int(np.size(t))
+        self._t_prev = float(t[-1])
+
     @property
     def abs_sum(self) -> np.ndarray:
         """``sum |e|`` per run and state."""

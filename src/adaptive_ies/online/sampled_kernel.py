@@ -1,0 +1,284 @@
+"""The compiled sampled-data loop: a batch of online controllers against their plants, in one call.
+
+:func:`run_compiled` runs what :func:`adaptive_ies.online.sampled.simulate_sampled` runs sample by
+sample in Python, for every run of a batch whose controllers are
+:class:`~adaptive_ies.control.mrac.Controller` objects, in one numba-compiled loop over the runs
+and their samples. Each sample of a run is, in order:
+
+1. the controller's call on the measured state (the plant state plus the measurement noise, if
+   any): :data:`adaptive_ies.online.kernel.step_packed` over the run's
+   :class:`~adaptive_ies.online.controller.OnlineController` buffers (fault classification and
+   ride-through, reference model, adaptive law, added laws, control law);
+2. the supervisor after a good call in the ``ok`` mode
+   (:func:`adaptive_ies.online.supervisor.supervise`);
+3. the actuators: the first command clipped to the limits
+   (:func:`~adaptive_ies.models.actuators.actuator_clip`), then lag, rate and magnitude limits over
+   each sample period (:func:`~adaptive_ies.models.actuators.actuator_step`);
+4. the metrics against the reference at the sample
+   (:func:`adaptive_ies.simulation.equations.accumulate`, through the accumulator's own sample
+   function) and, if kept, the sample;
+5. the plant over the interval to the next sample with the input held
+   (:func:`_advance_plant`: the simulator's DOPRI5 over the plant's equations,
+   :data:`adaptive_ies.simulation.kernel.dopri5_plant`), and the divergence check.
+
+Every step is the same compiled function the per-step path calls, so the two agree to rounding
+(``tests/test_sampled_kernel.py`` holds them to 1e-12). The controllers' buffers are stacked
+into one float and one int array (rows padded to the longest) and written back into the
+controllers afterwards, so every :class:`OnlineController` ends in the state the per-step path
+leaves it in.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from ..exceptions import ValidationError
+from ..models.actuators import actuator_clip, actuator_step
+from ..simulation.kernel import dopri5_plant, first_plant, start_step_control
+from ..simulation.metrics import MetricAccumulator, _add
+from .kernel import HAS_E, MODE, step_packed
+from .supervisor import INSIDE, event, supervise, supervisor_slots
+
+__all__ = ["run_compiled"]
+
+#: The actuator functions, compiled for the loop (their one definition is the kernel-style
+#: source in :mod:`adaptive_ies.models.actuators`; the per-step path calls these too).
+clip_jit = njit(cache=True)(actuator_clip)
+step_jit = njit(cache=True)(actuator_step)
+
+
+@njit(cache=True)
+def _advance_plant(z, ks, ztmp, dt, P, I, F, W, Brd, rtol, atol):
+    """``z`` (the plant state) over ``dt`` with the input held in ``W`` (compiled plant integrator)."""
+    first_plant(z, ks, P, I, F, W, Brd)
+    ctl = np.empty(6)
+    start_step_control(ctl, z, ks[0], dt, rtol, atol)
+    return dopri5_plant(z, ks, ztmp, 0.0, dt, dt, ctl, *P, I, F, W, Brd, rtol, atol, 1e300, 1e12)
+
+
+@njit(cache=True, nogil=True)
+def _loop(t, xref, uref, w, noise, x0, B, J, at, io, sup_on, max_error, max_theta, theta_nom, adapted,
+          PA, PB, PE, PD, PBrTh, PF, Am0, G0, mask0, none, pplan, PI, PW, PO, act_on, lo, hi, rate, tau,
+          bound, rtol, atol, acc, accI, accW, keep, X, U, UC, XR, TH, hist, hist_row, diverged, div_time, trip):
+    """The batch's runs over the samples ``t`` (module docstring); returns the first run whose
+    reference was refused by the controller's step (-1: none).
+
+    ``io[i] = (w, u_applied)``: where run ``i``'s controller reads the measured exogenous inputs
+    and the applied input in its float buffer; ``at[i]``: :func:`supervisor_slots`. ``PO`` holds
+    the plant's work-vector slots ``(u, w0, w slope)``. ``noise`` is (0 | 1 | b, N, n); ``trip[i]``
+    receives the sample, code and ``info`` of the supervisor's trip (sample -1: none).
+    """
+    b, N, n = B.shape[0], t.shape[0], xref.shape[1]
+    m, kw = uref.shape[1], w.shape[1]
+    nb = noise.shape[0]
+    x, xm, z = np.empty(n), np.empty(n), np.empty(n)
+    e3 = np.zeros((1, 1, n))
+    u3 = np.zeros((1, 1, m))
+    ucmd, uapp = np.empty(m), np.zeros(m)
+    ks, ztmp, Brd = np.zeros((7, n)), np.zeros(n), np.zeros(n)
+    info = np.zeros(3)
+    for i in range(b):
+        Bi, Ji = B[i], J[i]
+        o_w, o_ua, o_out = io[i, 0], io[i, 1], at[i, 5]
+        mq = at[i, 9] * at[i, 10]
+        for j in range(n):
+            x[j] = x0[i, j]
+        P = (PA[i], PB[i], PE[i], PD[i], PBrTh[i], Am0, G0, mask0, 0.0, none, pplan)
+        Fi = PF[i]
+        tripped = False
+        for k in range(N):
+            tk = t[k]
+            if not diverged[i]:
+                for j in range(n):
+                    xm[j] = x[j] + noise[i if nb > 1 else 0, k, j] if nb else x[j]
+                for j in range(kw):
+                    Bi[o_w + j] = w[k, j]
+                # the controller is told what the actuators applied over the interval just ended
+                if k > 0:
+                    for a in range(m):
+                        Bi[o_ua + a] = uapp[a]
+                code = step_packed(Bi, Ji, tk, xm, True, xref[k], uref[k], tk, False, k > 0)
+                if code != 0:
+                    return i
+                if sup_on and not tripped and Bi[HAS_E] != 0.0 and Bi[MODE] == 0.0:
+                    why = supervise(Bi, Ji, at[i], max_error, max_theta, theta_nom[i], adapted[i], info)
+                    if why != INSIDE:
+                        tripped = True
+                        trip[i, 0], trip[i, 1] = k, why
+                        for c in range(3):
+                            trip[i, 2 + c] = info[c]
+                for a in range(m):
+                    ucmd[a] = Bi[o_out + a]
+            else:  # a frozen run: its last input stays
+                for a in range(m):
+                    ucmd[a] = uapp[a]
+            if act_on:
+                if k == 0:  # the actuator starts where the first command puts it, within its limits
+                    clip_jit(ucmd, lo, hi, uapp)
+                else:
+                    step_jit(uapp, ucmd, lo, hi, rate, tau, t[k] - t[k - 1], uapp)
+            else:
+                for a in range(m):
+                    uapp[a] = ucmd[a]
+            for j in range(n):
+                e3[0, 0, j] = x[j] - xref[k, j]
+            for a in range(m):
+                u3[0, 0, a] = uapp[a]
+            _add(acc[i:i + 1], k, t[k:k + 1], t[k - 1] if k > 0 else tk, e3, u3, accI, accW)
+            if keep:
+                for j in range(n):
+                    X[i, k, j] = x[j]
+                    XR[i, k, j] = Bi[at[i, 1] + j]
+                for a in range(m):
+                    U[i, k, a] = uapp[a]
+                    UC[i, k, a] = ucmd[a]
+                for c in range(mq):
+                    TH[i, k, c] = Bi[at[i, 2] + c]
+                if hist_row[i] >= 0:
+                    for c in range(hist.shape[2]):
+                        hist[hist_row[i], k, c] = Bi[c]
+            if k + 1 < N and not diverged[i]:
+                dt = t[k + 1] - tk
+                for a in range(m):
+                    PW[PO[0] + a] = uapp[a]
+                for j in range(kw):
+                    PW[PO[1] + j] = w[k, j]
+                    PW[PO[2] + j] = (w[k + 1, j] - w[k, j]) / dt
+                for j in range(n):
+                    z[j] = x[j]
+                _advance_plant(z, ks, ztmp, dt, P, PI, Fi, PW, Brd, rtol, atol)
+                bad = False
+                for j in range(n):
+                    if not (np.isfinite(z[j]) and abs(z[j]) <= bound):
+                        bad = True
+                if bad:
+                    diverged[i] = True
+                    div_time[i] = t[k + 1]
+                else:
+                    for j in range(n):
+                        x[j] = z[j]
+    return -1
+
+
+def _stack(rows: list[np.ndarray], dtype: Any) -> np.ndarray:
+    """The 1-D ``rows`` as one C-contiguous 2-D array, each padded with zeros to the longest."""
+    out = np.zeros((len(rows), max(r.size for r in rows)), dtype=dtype)
+    for i, r in enumerate(rows):
+        out[i, :r.size] = r
+    return out
+
+
+def _at(view: np.ndarray, base: np.ndarray) -> int:
+    return (view.__array_interface__["data"][0] - base.__array_interface__["data"][0]) // view.itemsize
+
+
+def compilable(ctls: list[Any], stepper: Any) -> bool:
+    """Whether :func:`run_compiled` runs this batch: every run an online controller whose basis the
+    kernel evaluates, and plants whose equations are compiled (no Python basis, no ``d(t)``)."""
+    from .controller import OnlineController
+
+    return not stepper._python and all(isinstance(c, OnlineController) and c._basis is None and c.k == stepper.k
+                                       for c in ctls)
+
+
+def run_compiled(ctls: list[Any], stepper: Any, t: np.ndarray, xref: np.ndarray, uref: np.ndarray, w: Any,
+                 x: np.ndarray, noise: np.ndarray | None, act: Any, acc: MetricAccumulator, keep: bool,
+                 bound: float) -> dict[str, Any]:
+    """Run the batch in the compiled loop (module docstring).
+
+    Parameters
+    ----------
+    ctls : list of OnlineController
+        One per run (:func:`compilable`); left in their final state.
+    stepper : PlantStepper
+        The runs' plants.
+    t, xref, uref : ndarray
+        Sample times [s] (N,), references (N, n), (N, m).
+    w : ndarray (N, k) or None
+        Measured exogenous inputs at the samples.
+    x : ndarray (b, n)
+        Initial plant states.
+    noise : ndarray (N, n) or (b, N, n), optional
+        Measurement noise [state units], added to the state each controller sees.
+    act : Actuators or None
+    acc : MetricAccumulator
+        Receives the metrics of every sample.
+    keep : bool
+        Return the trajectories.
+    bound : float
+        Divergence bound on ``|x|``.
+
+    Returns
+    -------
+    dict
+        ``diverged``, ``div_time`` (b,), the supervisor's events per run, and with ``keep`` the
+        trajectories ``X``, ``U``, ``U_cmd``, ``XR``, ``TH`` (list of (N, m, q)) and the added laws'
+        states per run (``laws``), as the per-step path records them.
+    """
+    from .sampled import _record_laws
+
+    b, N, n, m = len(ctls), t.size, xref.shape[1], uref.shape[1]
+    B = _stack([c._B for c in ctls], np.float64)
+    J = _stack([c._J for c in ctls], np.int64)
+    at = np.stack([supervisor_slots(c) for c in ctls])
+    io = np.array([[_at(c._w, c._B), _at(c._ua, c._B)] for c in ctls], dtype=np.int64)
+    sup = ctls[0]._sup
+    sup_on = sup is not None
+    max_error, max_theta = sup if sup_on else (np.full(n, np.inf), np.inf)
+    theta_nom = _stack([c._theta_nominal for c in ctls], np.float64)
+    adapted = _stack([c._adapted for c in ctls], np.bool_)
+    P = stepper._P
+    PA, PB, PE, PD, PBrTh = (np.ascontiguousarray(np.stack([p[j] for p in P]), dtype=float) for j in range(5))
+    Am0, G0, mask0, none, pplan = P[0][5], P[0][6], P[0][7], P[0][9], P[0][10]
+    PF = np.ascontiguousarray(np.stack(stepper._F), dtype=np.int64)
+    from ..simulation.equations import O_U, O_W0, O_WS
+
+    PI = stepper._I
+    PO = np.array([PI[O_U], PI[O_W0], PI[O_WS]], dtype=np.int64)
+    kw = stepper.k
+    wv = np.zeros((N, 0)) if not kw else np.ascontiguousarray(w, dtype=float)
+    nz = np.zeros((0, N, n)) if noise is None else np.ascontiguousarray(noise.reshape(-1, N, n), dtype=float)
+    act_on = act is not None
+    lo, hi, rate, tau = act.kernel_arrays() if act_on else (np.zeros(m),) * 4
+    accA, accI, accW = acc.buffers(m)
+    laws = [c._cl_size > 0 or c._l1_size > 0 for c in ctls]
+    hist_row = np.cumsum(laws) - 1
+    hist_row[~np.asarray(laws)] = -1
+    mq = max(c.m * c.q for c in ctls)
+    shape = (b, N) if keep else (0, 0)
+    X, XR, U, UC = np.empty(shape + (n,)), np.empty(shape + (n,)), np.empty(shape + (m,)), np.empty(shape + (m,))
+    TH = np.empty(shape + (mq,))
+    hist = np.empty((int(sum(laws)) if keep else 0, N, B.shape[1]))
+    diverged, div_time = np.zeros(b, dtype=bool), np.full(b, np.nan)
+    trip = np.full((b, 5), -1.0)
+    bad = _loop(t, xref, uref, wv, nz, np.ascontiguousarray(x, dtype=float), B, J, at, io, sup_on,
+                np.ascontiguousarray(max_error, dtype=float), float(max_theta), theta_nom, adapted, PA, PB, PE, PD,
+                PBrTh, PF, Am0, G0, mask0, none, pplan, PI, stepper._W, PO, act_on, lo, hi, rate, tau, float(bound),
+                stepper.rtol, stepper.atol, accA, accI, accW, keep, X, U, UC, XR, TH, hist, hist_row, diverged,
+                div_time, trip)
+    if bad >= 0:
+        raise ValidationError("x_ref / u_ref: contain a non-finite value; give finite numbers")
+    acc.mark(t)
+    for i, c in enumerate(ctls):  # the controllers' final state, as the per-step path leaves them
+        c._B[:] = B[i, :c._B.size]
+        c._J[:] = J[i, :c._J.size]
+        if trip[i, 0] >= 0:
+            c.supervisor.tripped = True
+            c.supervisor.events.append(event(float(t[int(trip[i, 0])]), int(trip[i, 1]), trip[i, 2:]))
+    out: dict[str, Any] = {"diverged": diverged, "div_time": div_time}
+    if keep:
+        out.update(X=X, XR=XR, U=U, U_cmd=UC if act_on else None,
+                   TH=[TH[i, :, :c.m * c.q].reshape(N, c.m, c.q) for i, c in enumerate(ctls)])
+        records: list[dict[str, list[Any]]] = [{} for _ in ctls]
+        for i, c in enumerate(ctls):
+            if hist_row[i] >= 0:  # the added laws' states per sample, read as the controller reads them
+                final = c._B.copy()
+                for k in range(N):
+                    c._B[:] = hist[hist_row[i], k, :c._B.size]
+                    _record_laws(c, records[i])
+                c._B[:] = final
+        out["laws"] = records
+    return out
