@@ -14,6 +14,7 @@ from ..io import atomic_write, write_json
 from ..models.data import load_teds_csv, synthetic_experiment
 from ..models.linear import ghx_model
 from ..studies.montecarlo import (
+    MC_RATES,
     MonteCarloSettings,
     box_uncertainty,
     gaussian_uncertainty,
@@ -51,6 +52,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--horizon", type=integer(2, 10_000_000), default=None, metavar="SAMPLES", help="use only the first SAMPLES samples")
     p.add_argument("--workers", type=integer(1, 256), default=None, help="local processes (default: CPU count)")
     p.add_argument("--chunk-size", type=integer(1, 100_000), default=128, help="draws per task (default 128)")
+    p.add_argument("--rate", default="continuous", type=choice_text(MC_RATES), metavar="continuous|1s",
+                   help="continuous: the continuous-time loop; 1s: the online controllers at the plant's 1 s samples "
+                        "with the GHX actuators (rate and magnitude limits), adding the actuator metrics "
+                        "(default continuous)")
     p.add_argument("--engine", default="auto", choices=("auto", "numba", "python", "numpy"),
                    help="simulation engine (numpy: the former name of python)")
     p.add_argument("--scheduler", metavar="ADDRESS", type=address(), help="run the chunks on a Dask cluster (tcp://HOST:PORT)")
@@ -60,7 +65,7 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the study and write ``montecarlo.json``, the table of draws and two figures."""
+    """Run the study and write ``montecarlo.json``, the table of draws and three figures."""
     if args.uncertainty != "box":
         refuse_given(args, ("fraction",), "--fraction is the half-width of --uncertainty box")
     if args.uncertainty != "gaussian":
@@ -87,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
         unc = load_uncertainty(args.uncertainty, nominal)
     settings = MonteCarloSettings(samples=args.samples, seed=args.seed, preset=load_preset(args.preset),
                                   matched_disturbance=args.matched_disturbance, chunk_size=args.chunk_size,
-                                  engine=args.engine)
+                                  engine="python" if args.engine == "numpy" else args.engine, rate=args.rate)
     res = run_montecarlo(ref, unc, settings, nominal=nominal, workers=args.workers, scheduler=args.scheduler,
                          progress=not args.no_progress and sys.stderr.isatty())
     out = Path(args.out)
@@ -100,14 +105,20 @@ def run(args: argparse.Namespace) -> int:
     s = res.summary()
     for controller, e in s.items():
         print(f"{controller:16s} nMAE[{res.state_names[0]}] p50={_f(e['nmae'][res.state_names[0]]['p50'])} "
-              f"nCE p50={_f(e['nce']['p50'])} divergent={e['divergent_fraction']:.3f} "
+              f"nCE p50={_f(e['nce']['p50'])} wmae p5/p50/p95={_q(e['wmae'])} divergent={e['divergent_fraction']:.3f} "
               f"out-of-bounds={e['out_of_bounds_fraction']:.3f}")
+        for u, metrics in e.get("actuators", {}).items():
+            print(f"{'':16s} {u}: " + ", ".join(f"{k} p50={_f(v['p50'])}" for k, v in metrics.items()))
     print(f"wrote {out / 'montecarlo.json'}, {table} and figures to {out}")
     return 0
 
 
 def _f(v: float | None) -> str:
     return "n/a" if v is None else f"{v:.4g}"
+
+
+def _q(p: dict[str, float | None]) -> str:
+    return "/".join(_f(p[k]) for k in ("p5", "p50", "p95"))
 
 
 def _write_table(cols: dict[str, np.ndarray], out: Path) -> Path:
@@ -146,3 +157,8 @@ def _write_figures(res: Any, out: Path) -> None:
         fig.tight_layout()
         atomic_write(out / f"{stem}.png", lambda tmp: fig.savefig(tmp, format="png", dpi=120))
         plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    res.plot_wmae_cdf(ax=ax)
+    fig.tight_layout()
+    atomic_write(out / "wmae_cdf.png", lambda tmp: fig.savefig(tmp, format="png", dpi=120))
+    plt.close(fig)

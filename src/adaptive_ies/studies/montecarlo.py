@@ -11,6 +11,18 @@ Every draw runs ``lqr`` (the nominal LQR on the perturbed plant), ``mrac`` and
 ``mrac_explicit_d``; metrics are normalised by LQR on the nominal model. Determinism: all draws
 come from one ``numpy.random.Generator(seed)`` before the work is split into chunks of a fixed
 size, so the result is the same whatever the number of local processes or Dask workers.
+
+Two rates (``MonteCarloSettings.rate``):
+
+* ``continuous``: the continuous-time closed loop (:func:`adaptive_ies.simulation.engine.run_loop`);
+* ``1s``: the plant's own rate, each controller an online controller called at every 1 s sample
+  with the GHX actuators (:func:`~adaptive_ies.models.actuators.ghx_actuators`: magnitude and rate
+  limits) between its command and the plant (:func:`adaptive_ies.online.sampled.simulate_sampled`,
+  its compiled loop); the baseline is then the nominal LQR at the same rate and with the same
+  actuators, and each draw also has the actuator metrics of its applied inputs
+  (:mod:`adaptive_ies.simulation.actuator_metrics`).
+
+Both report ``wmae = sum_i MAE_i / span_i`` (spec section 8; ``span`` the reference's range per state).
 """
 
 from __future__ import annotations
@@ -29,11 +41,13 @@ import numpy as np
 
 from ..control.lqr import LQRTracker
 from ..control.mrac import MRACSettings, lqr_controller, mrac_controller
+from ..control.optimal import weighted_mae
 from ..exceptions import ScenarioError, ValidationError
 from ..io import read_json
 from ..models.basis import named_basis
 from ..models.coefficients import CoefficientGaussian
 from ..models.data import ReferenceTrajectory
+from ..models.actuators import Actuators, ghx_actuators
 from ..models.linear import LinearModel, ghx_model
 from ..models.plant import Plant
 from ..simulation.engine import BatchOutput, resolve_engine, run_loop
@@ -44,9 +58,17 @@ from ..validation import unique_names
 from .study import StudyPreset, load_preset
 
 __all__ = ["Uncertainty", "box_uncertainty", "gaussian_uncertainty", "load_uncertainty", "parse_coefficient",
-           "MonteCarloSettings", "MonteCarloResult", "run_montecarlo", "MC_CONTROLLERS", "PAPER_COEFFICIENTS"]
+           "MonteCarloSettings", "MonteCarloResult", "run_montecarlo", "MC_CONTROLLERS", "MC_RATES", "ACTUATOR_METRICS",
+           "PAPER_COEFFICIENTS"]
 
 MC_CONTROLLERS = ("lqr", "mrac", "mrac_explicit_d")
+#: The rates a study runs at: the continuous loop, or the plant's 1 s samples with the actuators.
+MC_RATES = ("continuous", "1s")
+#: The actuator metrics of each draw at the ``1s`` rate, per input (:mod:`adaptive_ies.simulation.actuator_metrics`).
+ACTUATOR_METRICS = ("time_at_limit", "travel", "peak_rate", "hf_share")
+#: Runs simulated together within a chunk at the ``1s`` rate: their applied inputs are kept for
+#: the actuator metrics, so a chunk holds this many trajectories at a time.
+SAMPLED_BATCH = 48
 #: The four coefficients the paper perturbs on the GHX.
 PAPER_COEFFICIENTS = ("A[1,0]", "B[1,0]", "B[1,1]", "D[1]")
 _COEFF = re.compile(r"^\s*([ABDE])\s*\[\s*(\d+)\s*(?:,\s*(\d+)\s*)?\]\s*$")
@@ -207,7 +229,13 @@ class MonteCarloSettings:
     u_bounds : ndarray, shape (m, 2), optional
         Actuator bounds [input units]; default from the reference (see :func:`default_u_bounds`).
     engine : {"auto", "numba", "python"}
-        Simulation engine (resolved once, in the calling process).
+        Simulation engine (resolved once, in the calling process). At the ``1s`` rate ``auto`` and
+        ``numba`` run the compiled sampled loop, ``python`` the per-step one.
+    rate : {"continuous", "1s"}
+        The continuous loop, or the online controllers at the reference's 1 s samples with the GHX
+        actuators (module docstring).
+    actuators : Actuators, optional
+        The actuators at the ``1s`` rate (default :func:`~adaptive_ies.models.actuators.ghx_actuators`).
     """
 
     samples: int = 1000
@@ -217,8 +245,14 @@ class MonteCarloSettings:
     chunk_size: int = 128
     u_bounds: np.ndarray | None = None
     engine: str = "auto"
+    rate: str = "continuous"
+    actuators: Actuators | None = None
 
     def __post_init__(self) -> None:
+        if self.rate not in MC_RATES:
+            raise ValidationError(f"montecarlo rate must be one of {', '.join(MC_RATES)}, got {self.rate!r}")
+        if self.actuators is not None and not isinstance(self.actuators, Actuators):
+            raise ValidationError(f"montecarlo actuators must be an Actuators object, got {type(self.actuators).__name__}")
         for name in ("samples", "chunk_size"):
             v = getattr(self, name)
             if not (isinstance(v, (int, np.integer)) and v >= 1):
@@ -256,6 +290,9 @@ def _chunk(task: dict[str, Any]) -> dict[str, np.ndarray]:
                                  explicit_d=(name == "mrac_explicit_d"), basis=basis)
                 ctrls.append(mrac_controller(plant, s, tracker=tracker, name=name))
             plants.append(plant)
+    if task.get("rate", "continuous") == "1s":
+        return {**_simulate_sampled(plants, ctrls, ref, task["engine"], task["actuators"]),
+                "index": np.asarray(task["index"])}
     out = _simulate(plants, ctrls, ref, task["engine"])
     return {"mae": out.mae, "ce": out.ce_l1, "u_min": out.u_min, "u_max": out.u_max,
             "diverged": out.diverged, "index": np.asarray(task["index"])}
@@ -265,6 +302,35 @@ def _simulate(plants: list[Plant], ctrls: list[Any], ref: ReferenceTrajectory, e
     n, m = plants[0].n_states, plants[0].n_inputs
     loop = build_loop(plants, ctrls, as_signal("x_ref", ref.x_ref, ref.t, n), as_signal("u_ref", ref.u_ref, ref.t, m))
     return run_loop(loop, ref.t, engine=engine)
+
+
+def _simulate_sampled(plants: list[Plant], ctrls: list[Any], ref: ReferenceTrajectory, engine: str,
+                      actuators: Actuators) -> dict[str, np.ndarray]:
+    """The runs at the reference's samples with ``actuators`` (:func:`simulate_sampled`), in batches of
+    :data:`SAMPLED_BATCH`: metrics, input range and actuator metrics per run (``(runs, m)`` each)."""
+    from ..online.sampled import simulate_sampled
+    from ..simulation import actuator_metrics as am
+
+    mode = "python" if engine == "python" else "auto"
+    m = plants[0].n_inputs
+    out: dict[str, list[np.ndarray]] = {k: [] for k in ("mae", "ce", "u_min", "u_max", "diverged", *ACTUATOR_METRICS)}
+    for at in range(0, len(plants), SAMPLED_BATCH):
+        res = simulate_sampled(plants[at:at + SAMPLED_BATCH], ctrls[at:at + SAMPLED_BATCH], ref, actuators=actuators,
+                               engine=mode)
+        # every run's applied inputs side by side (N, runs * m): each metric is per column
+        u = np.concatenate([r.u for r in res.runs], axis=1)
+        b = len(res.runs)
+        lower, upper = np.tile(actuators.lower, b), np.tile(actuators.upper, b)
+        values = {"time_at_limit": am.time_at_limit(u, lower, upper), "travel": am.travel(u),
+                  "peak_rate": am.peak_rate(ref.t, u), "hf_share": am.hf_share(ref.t, u)}
+        for key, v in values.items():
+            out[key].append(v.reshape(b, m))
+        out["mae"].append(np.array([r.metrics.mae for r in res.runs]))
+        out["ce"].append(np.array([r.metrics.ce_l1 for r in res.runs]))
+        out["u_min"].append(u.min(axis=0).reshape(b, m))
+        out["u_max"].append(u.max(axis=0).reshape(b, m))
+        out["diverged"].append(np.asarray(res.diverged, bool))
+    return {k: np.concatenate(v) for k, v in out.items()}
 
 
 @contextmanager
@@ -306,6 +372,10 @@ class MonteCarloResult:
         The largest excursion of any input beyond its bounds [input units] (0 when inside).
     baseline : dict
         Raw MAE and CE of LQR on the nominal model (the normalisation).
+    wmae : ndarray, shape (N, C)
+        ``sum_i MAE_i / span_i`` per draw and controller (spec section 8; NaN for a divergent run).
+    actuator : dict of ndarray, optional
+        At the ``1s`` rate: :data:`ACTUATOR_METRICS` per draw, controller and input, shape (N, C, m).
     """
 
     coefficients: tuple[str, ...]
@@ -318,10 +388,14 @@ class MonteCarloResult:
     state_names: tuple[str, ...]
     baseline: dict[str, Any]
     info: dict[str, Any] = field(default_factory=dict)
+    wmae: np.ndarray | None = None
+    actuator: dict[str, np.ndarray] | None = None
+    input_names: tuple[str, ...] = ()
 
     def summary(self) -> dict[str, Any]:
-        """Per controller: p5/p50/p95 of normalised MAE (per state) and CE over runs that did not
-        diverge, and the fractions of divergent and out-of-bounds runs."""
+        """Per controller: p5/p50/p95 of normalised MAE (per state), CE, ``wmae`` and (``1s``) the
+        actuator metrics (per input) over runs that did not diverge, and the fractions of divergent
+        and out-of-bounds runs."""
         out: dict[str, Any] = {}
         for c, name in enumerate(MC_CONTROLLERS):
             ok = ~self.diverged[:, c]
@@ -332,6 +406,11 @@ class MonteCarloResult:
             entry["nmae"] = {s: q(self.nmae[ok, c, j]) for j, s in enumerate(self.state_names)}
             entry["nce"] = q(self.nce[ok, c])
             entry["bound_excess"] = q(self.bound_excess[ok, c])
+            if self.wmae is not None:
+                entry["wmae"] = q(self.wmae[ok, c])
+            if self.actuator is not None:
+                entry["actuators"] = {u: {key: q(v[ok, c, a]) for key, v in self.actuator.items()}
+                                      for a, u in enumerate(self.input_names)}
             out[name] = entry
         return out
 
@@ -344,6 +423,11 @@ class MonteCarloResult:
         cols += [(f"nmae_{s}", self.nmae[:, :, j].reshape(-1)) for j, s in enumerate(self.state_names)]
         cols += [("nce", self.nce.reshape(-1)), ("diverged", self.diverged.reshape(-1)),
                  ("out_of_bounds", self.out_of_bounds.reshape(-1)), ("bound_excess", self.bound_excess.reshape(-1))]
+        if self.wmae is not None:
+            cols += [("wmae", self.wmae.reshape(-1))]
+        if self.actuator is not None:
+            cols += [(f"{key}_{u}", v[:, :, a].reshape(-1)) for key, v in self.actuator.items()
+                     for a, u in enumerate(self.input_names)]
         unique_names("the Monte Carlo table's columns", [name for name, _ in cols])
         return dict(cols)
 
@@ -357,6 +441,20 @@ class MonteCarloResult:
             v = np.sort(self.nmae[~self.diverged[:, c], c, state])
             ax.step(v, np.arange(1, v.size + 1) / max(v.size, 1), where="post", label=name)
         ax.set_xlabel(f"normalised MAE of {self.state_names[state]}")
+        ax.set_ylabel("fraction of draws")
+        ax.legend(loc="lower right", fontsize=8)
+        return ax
+
+    def plot_wmae_cdf(self, ax: Any = None) -> Any:
+        """Empirical CDF of ``wmae`` per controller; returns the axis."""
+        import matplotlib.pyplot as plt
+
+        if ax is None:
+            _, ax = plt.subplots(figsize=(6, 4))
+        for c, name in enumerate(MC_CONTROLLERS):
+            v = np.sort(self.wmae[~self.diverged[:, c], c])
+            ax.step(v, np.arange(1, v.size + 1) / max(v.size, 1), where="post", label=name)
+        ax.set_xlabel("wmae (sum of MAE / span over the states)")
         ax.set_ylabel("fraction of draws")
         ax.legend(loc="lower right", fontsize=8)
         return ax
@@ -412,38 +510,66 @@ def run_montecarlo(
     n, m = nominal.n_states, nominal.n_inputs
     basis = named_basis("sin", n)
     tracker = LQRTracker(nominal, settings.preset.Q, settings.preset.R)
-    probe = build_loop([Plant.nominal_plant(nominal)], [lqr_controller(tracker, basis)],
-                       as_signal("x_ref", reference.x_ref, reference.t, n), as_signal("u_ref", reference.u_ref, reference.t, m))
-    engine = resolve_engine(settings.engine, probe, SolverOptions())
-    base = run_loop(probe, reference.t, engine=engine)
-    if base.diverged[0]:
+    sampled = settings.rate == "1s"
+    act = (settings.actuators or ghx_actuators()) if sampled else None
+    if sampled:
+        engine = "python" if settings.engine == "python" else "auto"
+        dt = np.diff(reference.t)
+        if dt.size == 0 or np.max(np.abs(dt - 1.0)) > 1e-9:
+            raise ValidationError("montecarlo rate 1s: the reference must be sampled every 1 s (the controller's "
+                                  "period); resample the data or use rate continuous")
+        if act.n_inputs != m:
+            raise ValidationError(f"montecarlo actuators: {act.n_inputs} inputs for a model with {m}")
+        from ..online.sampled import simulate_sampled
+
+        res = simulate_sampled([Plant.nominal_plant(nominal)], [lqr_controller(tracker, basis)], reference,
+                               actuators=act, keep_trajectories=False, engine=engine)
+        base_diverged, base_mae, base_ce = bool(res.diverged[0]), res.metrics[0].mae, res.metrics[0].ce_l1
+    else:
+        probe = build_loop([Plant.nominal_plant(nominal)], [lqr_controller(tracker, basis)],
+                           as_signal("x_ref", reference.x_ref, reference.t, n),
+                           as_signal("u_ref", reference.u_ref, reference.t, m))
+        engine = resolve_engine(settings.engine, probe, SolverOptions())
+        base = run_loop(probe, reference.t, engine=engine)
+        base_diverged, base_mae, base_ce = bool(base.diverged[0]), base.mae[0], float(base.ce_l1[0])
+    if base_diverged:
         raise ValidationError("LQR on the nominal model diverged on this reference; check the data and preset")
     tasks = [{"nominal": nominal, "reference": reference, "preset": settings.preset, "engine": engine,
-              "matched_disturbance": settings.matched_disturbance, "targets": targets,
-              "values": values[i:i + settings.chunk_size], "index": np.arange(i, min(i + settings.chunk_size, settings.samples))}
+              "matched_disturbance": settings.matched_disturbance, "targets": targets, "rate": settings.rate,
+              "actuators": act, "values": values[i:i + settings.chunk_size],
+              "index": np.arange(i, min(i + settings.chunk_size, settings.samples))}
              for i in range(0, settings.samples, settings.chunk_size)]
     parts = _execute(tasks, workers, scheduler, progress)
     C = len(MC_CONTROLLERS)
     N = settings.samples
     mae, ce = np.empty((N, C, n)), np.empty((N, C))
     umin, umax, div = np.empty((N, C, m)), np.empty((N, C, m)), np.empty((N, C), bool)
+    acts = {key: np.empty((N, C, m)) for key in ACTUATOR_METRICS} if sampled else None
     for p in parts:
         idx = p["index"]
         mae[idx] = p["mae"].reshape(idx.size, C, n)
         ce[idx] = p["ce"].reshape(idx.size, C)
         umin[idx], umax[idx] = p["u_min"].reshape(idx.size, C, m), p["u_max"].reshape(idx.size, C, m)
         div[idx] = p["diverged"].reshape(idx.size, C)
+        for key in acts or ():
+            acts[key][idx] = p[key].reshape(idx.size, C, m)
     bounds = default_u_bounds(reference) if settings.u_bounds is None else np.asarray(settings.u_bounds, float)
     excess = np.maximum(np.maximum(bounds[:, 0] - umin, umax - bounds[:, 1]), 0.0).max(axis=2)
     oob = excess > 0
     with np.errstate(divide="ignore", invalid="ignore"):
-        nmae, nce = mae / base.mae[0], ce / base.ce_l1[0]
+        nmae, nce = mae / base_mae, ce / base_ce
+    span = reference.x_ref.max(axis=0) - reference.x_ref.min(axis=0)
+    wmae = np.full((N, C), np.nan)
+    for i, c in zip(*np.nonzero(~div & np.all(np.isfinite(mae), axis=2))):
+        wmae[i, c] = weighted_mae(mae[i, c], span)
     info = {"samples": N, "seed": settings.seed, "preset": {"name": settings.preset.name, **settings.preset.to_dict()},
             "uncertainty": uncertainty.to_dict(), "engine": engine, "chunk_size": settings.chunk_size,
             "matched_disturbance": settings.matched_disturbance, "u_bounds": bounds.tolist(),
-            "n_samples_per_trajectory": int(reference.t.size)}
+            "n_samples_per_trajectory": int(reference.t.size), "rate": settings.rate, "span": span.tolist(),
+            **({"actuators": act.to_dict()} if sampled else {})}
     return MonteCarloResult(tuple(uncertainty.coefficients), values, nmae, nce, div, oob, excess, nominal.state_names,
-                            {"mae": base.mae[0].tolist(), "ce_l1": float(base.ce_l1[0])}, info)
+                            {"mae": np.asarray(base_mae).tolist(), "ce_l1": float(base_ce)}, info, wmae=wmae,
+                            actuator=acts, input_names=nominal.input_names)
 
 
 def _execute(tasks: list[dict[str, Any]], workers: int | None, scheduler: Any,
@@ -453,14 +579,15 @@ def _execute(tasks: list[dict[str, Any]], workers: int | None, scheduler: Any,
     if progress is True:
         from tqdm import tqdm
 
-        bar = tqdm(total=total, unit="chunk", desc="montecarlo")
+        bar = tqdm(total=sum(len(tk["index"]) for tk in tasks), unit="draw", desc="montecarlo")
     done = 0
 
-    def tick() -> None:
+    def tick(part: dict[str, np.ndarray]) -> None:
+        """One chunk finished: the bar moves by its draws, ``progress(chunks done, chunks)``."""
         nonlocal done
         done += 1
         if bar is not None:
-            bar.update(1)
+            bar.update(len(part["index"]))
         elif callable(progress):
             progress(done, total)
 
@@ -471,7 +598,7 @@ def _execute(tasks: list[dict[str, Any]], workers: int | None, scheduler: Any,
         elif (workers or os.cpu_count() or 1) <= 1 or total == 1:
             for tk in tasks:
                 results.append(_chunk(tk))
-                tick()
+                tick(results[-1])
         else:
             import multiprocessing as mp
 
@@ -480,14 +607,15 @@ def _execute(tasks: list[dict[str, Any]], workers: int | None, scheduler: Any,
                 futures = [pool.submit(_chunk, tk) for tk in tasks]
                 for fut in as_completed(futures):
                     results.append(fut.result())
-                    tick()
+                    tick(results[-1])
     finally:
         if bar is not None:
             bar.close()
     return results
 
 
-def _dask(tasks: list[dict[str, Any]], scheduler: Any, tick: Callable[[], None]) -> list[dict[str, np.ndarray]]:
+def _dask(tasks: list[dict[str, Any]], scheduler: Any, tick: Callable[[dict[str, np.ndarray]], None]
+          ) -> list[dict[str, np.ndarray]]:
     try:
         from distributed import Client
         from distributed import as_completed as dask_completed
@@ -503,7 +631,7 @@ def _dask(tasks: list[dict[str, Any]], scheduler: Any, tick: Callable[[], None])
         results = []
         for fut in dask_completed(futures):
             results.append(fut.result())
-            tick()
+            tick(results[-1])
         return results
     finally:
         if own:
