@@ -113,8 +113,11 @@ def main(argv=None) -> int:
     limits = Actuators(act.lower, act.upper, names=act.names)
     simulate(plant, dep, ref, engine=args.engine, actuators=limits)  # compile
     dep_cont, _ = _best(lambda: simulate(plant, dep, ref, engine=args.engine, actuators=limits), 5)
-    simulate_sampled([plant], [dep], ref, actuators=act, supervisor=PROTECTED_SUPERVISOR)
-    dep_1s, _ = _best(lambda: simulate_sampled([plant], [dep], ref, actuators=act, supervisor=PROTECTED_SUPERVISOR), 3)
+    sampled = lambda engine: simulate_sampled([plant], [dep], ref, actuators=act,  # noqa: E731
+                                              supervisor=PROTECTED_SUPERVISOR, engine=engine)
+    sampled("compiled"), sampled("python")  # compile (or load the cache) both
+    dep_1s, _ = _best(lambda: sampled("compiled"), 3)
+    dep_1s_step, _ = _best(lambda: sampled("python"), 1)
 
     nom, pert = sc.nominal, sc.perturbed
     P_l = lyap(sc.tracker.A_h, preset.q_lyap)
@@ -155,7 +158,9 @@ def main(argv=None) -> int:
         ("  time per step", f"{single / steps * 1e6:.3f} us" if steps else "-"),
         ("single trajectory, the same driver interpreted (engine python)", f"{interp_single:.3f} s"),
         ("deployable preset (mrac_protected), continuous, limits (best of 5)", f"{dep_cont * 1e3:.2f} ms"),
-        ("deployable preset, sampled at 1 s, GHX actuators, supervisor (best of 3)", f"{dep_1s * 1e3:.2f} ms"),
+        ("deployable preset, sampled at 1 s, GHX actuators, supervisor, compiled loop (best of 3)",
+         f"{dep_1s * 1e3:.2f} ms"),
+        ("  the same, per-step Python path", f"{dep_1s_step * 1e3:.2f} ms"),
         ("single trajectory, straightforward solve_ivp (LSODA)", f"{ivp_s:.3f} s"),
         ("  speed-up vs solve_ivp", f"{ivp_s / single:.0f}x"),
         ("  max rel. difference of MAE vs solve_ivp", f"{agree:.2e}"),
@@ -182,6 +187,7 @@ def main(argv=None) -> int:
         "interpreted_driver_s": interp_single,
         "deployable_continuous_s": dep_cont,
         "deployable_1s_s": dep_1s,
+        "deployable_1s_per_step_s": dep_1s_step,
         "single_steps": steps,
         "single_rejected": rejected,
         "batch_cpu_s": batch_cpu,
