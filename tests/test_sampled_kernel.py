@@ -174,3 +174,20 @@ def test_bad_measurement_noise_is_refused(noise, match):
     ref = synthetic_experiment().reference().truncate(50)
     with pytest.raises(ValidationError, match=match):
         simulate_sampled([Plant.nominal_plant(nom)], [lqr_controller(LQRTracker(nom))], ref, measurement_noise=noise)
+
+
+def test_compiled_loop_equals_the_per_step_loop_with_measured_exogenous_inputs():
+    from adaptive_ies.control.mrac import MRACSettings
+    from adaptive_ies.models.linear import LinearModel
+
+    nom = ghx_model()
+    E = nom.B @ np.array([[0.02, -0.01], [0.03, 0.05]])
+    with_w = LinearModel(nom.A, nom.B, nom.D, E=E, exogenous=("T_pump_in", "T_heater_out"))
+    ref = synthetic_experiment().reference().truncate(300)
+    w = np.column_stack([20 + 5 * np.sin(ref.t / 50), 60 + 10 * np.cos(ref.t / 80)])
+    plant = Plant.nominal_plant(with_w)
+    tracker = LQRTracker(with_w)
+    ctrls = [lqr_controller(tracker), mrac_controller(plant, MRACSettings(gamma=10.0, q_lyap=1e-6), tracker=tracker)]
+    kw = dict(w=w, actuators=ghx_actuators())
+    _assert_same(simulate_sampled([plant] * 2, ctrls, ref, engine="compiled", **kw),
+                 simulate_sampled([plant] * 2, ctrls, ref, engine="python", **kw))
