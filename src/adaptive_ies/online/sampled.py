@@ -50,7 +50,7 @@ from ..simulation.results import BatchResult, SimulationResult
 from ..simulation.simulate import check_piecewise_period
 from ..validation import as_scalar
 from .controller import FaultSettings, OnlineController
-from .sampled_kernel import _advance_plant, clip_jit, compilable, run_compiled, step_jit
+from .sampled_kernel import _advance_plant, _record_laws, clip_jit, compilable, run_compiled, step_jit
 
 __all__ = ["PlantStepper", "StepControllerLoop", "simulate_sampled"]
 
@@ -445,20 +445,6 @@ def _python_loop(ctls: list[Any], stepper: PlantStepper, t: np.ndarray, xref: np
                 diverged[i], div_time[i] = True, float(t[k + 1])
             x = np.where(diverged[:, None], x, x_new)
     return X, XR, U, TH, LAWS, U_cmd, diverged, div_time
-
-
-def _record_laws(ctl: Any, into: dict[str, list[Any]]) -> None:
-    """Append the added laws' states of ``ctl`` after its call, under the continuous loop's names
-    (:func:`adaptive_ies.simulation.simulate.law_outputs`): ``stack_rank``, ``stack_min_sv``,
-    ``stack_count``, ``l1_xhat``, ``l1_theta``, ``l1_sigma``, ``l1_sigma_full``, ``l1_filter``."""
-    stack = getattr(ctl, "stack", None)
-    if stack is not None:
-        for key in ("rank", "min_sv", "count"):
-            into.setdefault(f"stack_{key}", []).append(stack[key])
-    l1 = getattr(ctl, "l1_states", None)
-    if l1 is not None:
-        for key, value in l1.items():
-            into.setdefault(f"l1_{key}", []).append(value)
 
 
 def _name(loop: Any, controller: Any) -> str:

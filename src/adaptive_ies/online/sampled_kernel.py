@@ -218,8 +218,6 @@ def run_compiled(ctls: list[Any], stepper: Any, t: np.ndarray, xref: np.ndarray,
         trajectories ``X``, ``U``, ``U_cmd``, ``XR``, ``TH`` (list of (N, m, q)) and the added laws'
         states per run (``laws``), as the per-step path records them.
     """
-    from .sampled import _record_laws
-
     b, N, n, m = len(ctls), t.size, xref.shape[1], uref.shape[1]
     B = _stack([c._B for c in ctls], np.float64)
     J = _stack([c._J for c in ctls], np.int64)
@@ -282,3 +280,17 @@ def run_compiled(ctls: list[Any], stepper: Any, t: np.ndarray, xref: np.ndarray,
                 c._B[:] = final
         out["laws"] = records
     return out
+
+
+def _record_laws(ctl: Any, into: dict[str, list[Any]]) -> None:
+    """Append the added laws' states of ``ctl`` after its call, under the continuous loop's names
+    (:func:`adaptive_ies.simulation.simulate.law_outputs`): ``stack_rank``, ``stack_min_sv``,
+    ``stack_count``, ``l1_xhat``, ``l1_theta``, ``l1_sigma``, ``l1_sigma_full``, ``l1_filter``."""
+    stack = getattr(ctl, "stack", None)
+    if stack is not None:
+        for key in ("rank", "min_sv", "count"):
+            into.setdefault(f"stack_{key}", []).append(stack[key])
+    l1 = getattr(ctl, "l1_states", None)
+    if l1 is not None:
+        for key, value in l1.items():
+            into.setdefault(f"l1_{key}", []).append(value)
