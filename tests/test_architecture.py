@@ -8,7 +8,7 @@ import adaptive_ies
 
 ROOT = Path(adaptive_ies.__file__).parent
 # runtime (the plant runtime), envs (Gymnasium) and fmu (the FMU export) sit above the studies
-LAYERS = ["base", "models", "control", "simulation", "online", "studies", "runtime", "envs", "fmu", "cli"]
+LAYERS = ["base", "models", "control", "laws", "simulation", "online", "studies", "runtime", "envs", "fmu", "cli"]
 BASE = {"exceptions", "validation", "io", "_jit_cache", "__init__", "__main__"}
 
 

@@ -8,7 +8,7 @@ package's source and, when the hash differs from the one stored beside the cache
 package's cached functions (they recompile on first use). It costs about a millisecond.
 
 Only the layers that compiled code can reach are hashed: the base modules and the ``models``,
-``control``, ``simulation`` and ``online`` packages. The layers above them (``studies``, ``cli``,
+``control``, ``laws``, ``simulation`` and ``online`` packages. The layers above them (``studies``, ``cli``,
 the plant runtime, the environments, the FMU export) hold no compiled function, and the
 architecture's rule (a layer imports only the layers listed before it) keeps compiled code from
 calling into them, so editing them leaves the cache valid.
@@ -24,7 +24,7 @@ _STAMP = _ROOT / "__pycache__" / "jit-source.sha1"
 
 
 # the sub-packages compiled code can call into; top-level modules are always hashed
-_COMPILED_LAYERS = ("models", "control", "simulation", "online")
+_COMPILED_LAYERS = ("models", "control", "laws", "simulation", "online")
 
 
 def _hashed(path: Path) -> bool:

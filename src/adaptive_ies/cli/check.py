@@ -11,6 +11,7 @@ from ..control.design import check_assumptions
 from ..control.feasibility import FeasibilityReport, feasibility
 from ..control.l1 import check_l1_condition
 from ..control.lqr import LQRTracker
+from ..laws.registry import LAWS
 from ..models.actuators import Actuators, ghx_actuators
 from ..models.linear import ghx_model
 from ..models.plant import perturb
@@ -67,7 +68,7 @@ GHX_DEFAULTS = {"multiplier": 1.5, "Q": 10.0, "R": 1000.0, "data": None}
 
 def run(args: argparse.Namespace) -> int:
     """Run the checks and print the report(s)."""
-    reports, feas, l1_conditions = [], [], []
+    reports, feas, l1_conditions, law_checks = [], [], [], []
     if args.scenario:
         refuse_given(args, tuple(GHX_DEFAULTS), "a scenario file's plant, controller and reference are in the file")
     for key, value in GHX_DEFAULTS.items():
@@ -92,6 +93,11 @@ def run(args: argparse.Namespace) -> int:
         feas.append(items)
         if sc.controller.l1 is not None:  # the L1 design rule (Hovakimyan & Cao, Sec. 2.1)
             l1_conditions.append(check_l1_condition(sc.controller.l1))
+        for law in LAWS:  # the other added laws' own design checks (a failed one raises DesignError)
+            design = law.design(sc.controller)
+            if law.check is not None and design is not None and law.name != "l1":
+                law.check(design, sc.controller, sc.actuators)
+                law_checks.append(f"{law.title}: its design checks pass")
     else:
         nominal = ghx_model()
         tracker = LQRTracker(nominal, args.Q, args.R)
@@ -110,6 +116,8 @@ def run(args: argparse.Namespace) -> int:
             d = r.to_dict()
             d["feasibility"] = [f.to_dict() for f in items]
             docs.append(d)
+        if law_checks:
+            docs[0]["law_checks"] = law_checks
         for c in l1_conditions:
             docs[0]["l1_condition"] = {"norm": c.norm, "lipschitz": c.lipschitz, "value": c.value,
                                        "passed": c.passed, "message": c.message}
@@ -118,6 +126,6 @@ def run(args: argparse.Namespace) -> int:
         blocks = []
         for r, items in zip(reports, feas):
             blocks.append("\n\n".join([r.to_text()] + [f.summary() for f in items]))
-        blocks += [f"L1 design condition: {c.message}" for c in l1_conditions]
+        blocks += [f"L1 design condition: {c.message}" for c in l1_conditions] + law_checks
         print("\n\n".join(blocks))
     return 0

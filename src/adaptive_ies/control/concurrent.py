@@ -588,9 +588,3 @@ def resolve_concurrent(settings: ConcurrentSettings, *, mask: np.ndarray, A_m: n
     return ConcurrentLaw(settings, adapted, BP @ (A_m - nominal.A), BP @ B_m, BP @ (d_m - nominal.D),
                          BP @ (E_m - nominal.E), BP, np.array(nominal.A, float), Br.copy(), np.array(nominal.D, float),
                          np.array(nominal.E, float), coeffs)
-
-
-def none_concurrent_packed(n: int, m: int, k: int, sizes: tuple[int, int, int]) -> np.ndarray:
-    """:meth:`ConcurrentLaw.packed` of a run without concurrent learning in a batch with it (gain 0)."""
-    _, win, qa = sizes
-    return np.zeros(3 + win + qa + 2 * m * n + m * m + m + m * k + n * n + n * m + n + n * k)

@@ -54,7 +54,6 @@ __all__ = [
     "filter_matrices",
     "l1_design",
     "l1_norm",
-    "none_l1_packed",
 ]
 
 
@@ -357,10 +356,3 @@ def check_l1_condition(design_or_Am: Any, B_m: Any = None, *, bandwidth: Any = N
                f"bandwidth (now {np.array2string(w, precision=4)} rad/s), tighten the projection bound "
                "(smaller L) or make the nominal loop faster")
     return L1Condition(norm, L, value, value < 1.0, msg)
-
-
-def none_l1_packed(n: int, m: int) -> np.ndarray:
-    """:meth:`L1Design.packed` of a run without L1 in a batch with it (no gain, no filter)."""
-    out = np.zeros(6 + m + 3 * n * m + n * n + m * n + m * n + m)
-    out[1:4] = (1.0, 1.0, 0.1)  # finite projection bounds, never reached
-    return out

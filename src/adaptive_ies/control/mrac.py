@@ -212,6 +212,9 @@ class Controller:
         Concurrent learning added to the law (None: without).
     l1 : L1Design, optional
         The L1 augmentation of the fixed ``Theta`` (:func:`l1_controller`; None: without).
+    laws : dict
+        The designs of the other added laws it has, by their registered name
+        (:mod:`adaptive_ies.laws.registry`; e.g. ``{"hedging": ...}``).
     """
 
     name: str
@@ -229,6 +232,7 @@ class Controller:
     mods: Modifications | None = None
     concurrent: ConcurrentLaw | None = None
     l1: L1Design | None = None
+    laws: dict[str, Any] = field(default_factory=dict)
 
     @property
     def adaptive(self) -> bool:

@@ -19,10 +19,10 @@ import numpy as np
 
 from ..control.mrac import Controller
 from ..exceptions import ValidationError
+from ..laws.registry import LAWS
 from ..online.controller import OnlineController
 from ..simulation.equations import (
     AUG,
-    CL,
     CONSTANT,
     COS,
     CRM,
@@ -165,9 +165,10 @@ def sampled_law(controller: Controller, *, rtol: float = 1e-8, x_r0: np.ndarray 
     F = ctl._F
     mods = [label for flag, label in ((EMOD, "e-modification"), (DEADZONE, "dead-zone"), (PROJ, "projection"),
                                       (CRM, "closed-loop reference model"), (AUG, "augmented error")) if F[flag]]
-    if F[CL]:
-        raise ValidationError("export: the FMU carries the direct MRAC with its modifications and the L1 augmentation; "
-                              "this law has concurrent learning")
+    for law in LAWS:  # the added laws the generated C code does not carry (each law's declaration says)
+        if not law.in_fmu and law.design(controller) is not None:
+            raise ValidationError("export: the FMU carries the direct MRAC with its modifications and the L1 "
+                                  f"augmentation; this law has {law.title}")
     if F[L1] and mods:
         raise ValidationError(f"export: the FMU carries the L1 augmentation without modifications of the MRAC law; "
                               f"this law has {', '.join(mods)}")

@@ -52,18 +52,19 @@ from ..simulation.equations import (
     W_SIZE,
     Z_CL,
     Z_L1,
-    cl_dynamic_size,
     flags,
     l1_size,
     layout,
     run_constants,
 )
+from ..laws.registry import LAWS, by_name, law_dims
 from ..simulation.laws import COUNT, MIN_SV, RANK
 from ..simulation.simulate import split_l1_states
 from ..simulation.loop import basis_plan
 from .kernel import (
     BAD_SIZE,
     BAD_X_REF,
+    C_ADAPTIVE,
     FAULTS,
     HAS_E,
     HAS_U,
@@ -73,6 +74,7 @@ from .kernel import (
     STEPS,
     T_MEAS,
     T,
+    law_blocks,
     pack_buffers,
     pack_constants,
     ready_step,
@@ -215,29 +217,34 @@ class OnlineController:
         x0 = None if x_r0 is None else _finite_list("x_r0", x_r0, n)
         if not (isinstance(rtol, (int, float)) and 1e-14 <= rtol <= 1e-3):
             raise ValidationError(f"OnlineController: rtol must be a number in [1e-14, 1e-3], got {rtol!r}")
-        cl, l1d = controller.concurrent, controller.l1
-        cl_sizes = None if cl is None else cl.sizes
-        l1_order = 0 if l1d is None else int(l1d.settings.filter_order)
-        self._cl_size = 0 if cl is None else cl_dynamic_size(n, m, q, *cl_sizes)
-        self._l1_size = 0 if l1d is None else l1_size(n, m, l1_order)
+        # the added laws this controller has (:mod:`adaptive_ies.laws`), their designs and layout sizes
+        self._designs = {law.name: law.design(controller) for law in LAWS if law.design(controller) is not None}
+        self._law_layout = {name: tuple(by_name(name).sizes_of(d)) for name, d in self._designs.items()}
+        self._law_dims = {name: law_dims(by_name(name), n, m, p, k, sz) for name, sz in self._law_layout.items()}
+        #: each law's blocks of the state (checkpoint fields) with their sizes, and the checkpoint's sizes
+        self._law_blocks = {name: size for name, size in law_blocks(n, m, q, k, self._law_layout).items() if size}
+        self._checkpoint_sizes = {b.name: b.length(self._law_dims[law.name]) for law in LAWS
+                                  if law.name in self._designs for b in law.checkpoint_sizes}
+        l1_states = self._law_dims["l1"] if "l1" in self._designs else None
+        self._l1_size = 0 if l1_states is None else l1_size(n, m, l1_states["order"])
         self._C = pack_constants(
             n, m, q, p, k, adaptive=controller.adaptive, sigma=self._sigma, max_age=max_age,
             bounded=any(math.isfinite(v) for v in lo + hi), rate=rate, fallback_nominal=fallback == "nominal",
             x_r0=x0, rtol=float(rtol), K_r=ref.K_r, G=controller.G, mask=self._mask, lower=lo, upper=hi,
-            A_m=ref.A_m, B_m=ref.B_m, d_m=ref.d_m, E_m=ref.E_m, cl=self._cl_size, l1=self._l1_size)
-        self._off = state_offsets(n, m, q, k, cl=self._cl_size, l1=self._l1_size)
-        self._I = layout(n, m, p, 1, k, cl=cl_sizes, l1=l1_order)
+            A_m=ref.A_m, B_m=ref.B_m, d_m=ref.d_m, E_m=ref.E_m, laws=self._law_layout)
+        self._off = state_offsets(n, m, q, k, laws=self._law_layout)
+        self._I = layout(n, m, p, 1, k, laws=self._law_layout)
         # the added laws' blocks: the nominal model's rate in a scratch row (Z_CL = 0); the L1
         # states after the measured state in their own vector (Z_L1 = n, see online.kernel)
-        self._I[Z_CL] = 0 if cl is not None else -1
-        self._I[Z_L1] = n if l1d is not None else -1
+        self._I[Z_CL] = 0 if "cl" in self._designs else -1
+        self._I[Z_L1] = n if "l1" in self._designs else -1
         self._W = np.zeros(int(self._I[W_SIZE]) + scratch_size(n, m, q, self._l1_size))
         # the law's modifications: run constants of the work vector and flags, as in the continuous loop
         md = controller.mods
         packed = none_packed(n, m, q) if md is None else md.packed()
         constants = np.concatenate([run_constants(np.full(m, -np.inf), np.full(m, np.inf), np.full(m, np.inf),
                                                   np.zeros(m), packed)]
-                                   + ([] if cl is None else [cl.packed()]) + ([] if l1d is None else [l1d.packed()]))
+                                   + [d.packed() for d in self._designs.values()])  # registry order
         o_lo = int(self._I[O_LO])
         if o_lo + constants.size != int(self._I[O_CLD]):
             raise AssertionError("OnlineController: the law's constants do not fill the work vector's layout")
@@ -245,7 +252,7 @@ class OnlineController:
         on = (lambda name: False) if md is None else (lambda name: bool(getattr(md, name)))  # noqa: E731
         self._F = flags(adaptive=controller.adaptive, leaky=self._sigma != 0.0, emod=on("has_e_mod"),
                         deadzone=on("has_dead_zone"), proj=on("has_projection"), crm=on("has_crm"),
-                        aug=on("augmented"), cl=cl is not None, l1=l1d is not None)
+                        aug=on("augmented"), **{name: True for name in self._designs})
         if supervisor is not None and not isinstance(supervisor, SupervisorSettings):
             raise ValidationError(f"supervisor: expected SupervisorSettings, got {type(supervisor).__name__}")
         self._sup = None if supervisor is None else supervisor.resolved(n)
@@ -288,7 +295,7 @@ class OnlineController:
     @property
     def stack(self) -> dict[str, float] | None:
         """Concurrent learning's history stack: ``{"rank", "min_sv", "count"}`` (None without it)."""
-        if not self._cl_size:
+        if "cl" not in self._designs:
             return None
         at = self._off["cl"]
         return {"rank": float(self._S[at + RANK]), "min_sv": float(self._S[at + MIN_SV]),
@@ -302,7 +309,7 @@ class OnlineController:
         if not self._l1_size:
             return None
         at = self._off["l1"] + self.n  # after the measured state
-        return split_l1_states(self._S[at:at + self._l1_size], self.n, self.m)
+        return split_l1_states(self._S[at:at + self._l1_size], self.n, self.m, self._law_dims["l1"]["order"])
 
     @property
     def faults(self) -> dict[str, int]:
@@ -425,7 +432,7 @@ class OnlineController:
             return
         # the nominal controller from now on: nominal gains, adaptation frozen, no L1 input
         th[:] = self._theta_nominal
-        self._C[4] = 0.0
+        self._C[C_ADAPTIVE] = 0.0
         self._F[L1] = 0
         xi = S[off["xi"]:off["xi"] + self.q]
         self._out[:] = self._theta_nominal.reshape(self.m, self.q) @ xi
@@ -437,7 +444,7 @@ class OnlineController:
         """Resume adaptation after the supervisor took over (from the nominal gains)."""
         if self.supervisor is not None and self.supervisor.tripped:
             self.supervisor.tripped = False
-            self._C[4] = float(self.controller.adaptive)
+            self._C[C_ADAPTIVE] = float(self.controller.adaptive)
             if self._l1_size:  # the L1 predictor restarts at the last good measurement
                 self._F[L1] = 1
                 at, n = self._off["l1"], self.n
@@ -447,12 +454,12 @@ class OnlineController:
         """Hold the estimates (``frozen``), e.g. while an operator sets the inputs by hand, or let them
         adapt again (not while the supervisor holds the nominal controller)."""
         tripped = self.supervisor is not None and self.supervisor.tripped
-        self._C[4] = 0.0 if (frozen or tripped) else float(self.controller.adaptive)
+        self._C[C_ADAPTIVE] = 0.0 if (frozen or tripped) else float(self.controller.adaptive)
 
     @property
     def frozen(self) -> bool:
         """True while the estimates are held (by :meth:`freeze` or the supervisor)."""
-        return self.controller.adaptive and self._C[4] == 0.0
+        return self.controller.adaptive and self._C[C_ADAPTIVE] == 0.0
 
     def restore_supervisor(self, record: dict[str, Any]) -> None:
         """Restore the supervisor's record (``SupervisorRecord.to_dict()``) after loading a checkpoint:
@@ -462,7 +469,7 @@ class OnlineController:
         self.supervisor = SupervisorRecord(tripped=bool(record.get("tripped")),
                                            events=[dict(e) for e in record.get("events", [])])
         if self.supervisor.tripped:
-            self._C[4] = 0.0
+            self._C[C_ADAPTIVE] = 0.0
             self._F[L1] = 0
 
     # ------------------------------------------------------------------ checkpoints
@@ -479,8 +486,7 @@ class OnlineController:
             offset=blk("offset", m) if mode == "recover" else None, faults=self.faults, steps=self.steps,
             w=blk("w", self.k) if self.k else None,
             e_d=blk("e_d", n) if self._F[AUG] else None, k_d=blk("k_d", m * m) if self._F[AUG] else None,
-            cl_s=blk("cl_s", n) if self._cl_size else None, cl=blk("cl", self._cl_size) if self._cl_size else None,
-            l1=blk("l1", n + self._l1_size) if self._l1_size else None)
+            laws={name: blk(name, size) for name, size in self._law_blocks.items()})
 
     def _set_state(self, st: ControllerState) -> None:
         """Load a :class:`ControllerState` into the state vector."""
@@ -494,7 +500,7 @@ class OnlineController:
             S[FAULTS + i] = float(st.faults[k])
         for name, values in (("x_r", st.x_r), ("theta", st.theta), ("r", st.r), ("e", st.e), ("xi", st.xi),
                              ("u", st.u), ("x_good", st.x_good), ("offset", st.offset), ("w", st.w),
-                             ("e_d", st.e_d), ("k_d", st.k_d), ("cl_s", st.cl_s), ("cl", st.cl), ("l1", st.l1)):
+                             ("e_d", st.e_d), ("k_d", st.k_d), *st.laws.items()):
             if values:
                 S[off[name]:off[name] + len(values)] = values
         self._S[:] = S  # in place: the kernel's buffer holds it
@@ -523,15 +529,14 @@ class OnlineController:
                 "t_meas": float.hex(s.t_meas), "mode": s.mode, "offset": _hex_or_none(s.offset),
                 **({"w": _hex_list(s.w)} if s.w is not None else {}),
                 **({"e_d": _hex_list(s.e_d), "k_d": _hex_list(s.k_d)} if s.e_d is not None else {}),
-                **({"cl_s": _hex_list(s.cl_s), "cl": _hex_list(s.cl)} if s.cl is not None else {}),
-                **({"l1": _hex_list(s.l1)} if s.l1 is not None else {}),
+                **{name: _hex_list(values) for name, values in s.laws.items()},
                 "faults": dict(s.faults), "steps": s.steps,
             },
         }
 
     def _law_sizes(self) -> dict[str, int]:
-        """The added laws' state sizes, in the checkpoint's ``sizes`` (absent for plain MRAC)."""
-        return {**({"stack": self._cl_size} if self._cl_size else {}), **({"l1": self._l1_size} if self._l1_size else {})}
+        """The added laws' state sizes, in the checkpoint's ``sizes`` (as each law declares them; absent for plain MRAC)."""
+        return dict(self._checkpoint_sizes)
 
     def load_state_dict(self, doc: Any) -> None:
         """Restore a state from :meth:`state_dict` (refuses other versions, sizes and designs).

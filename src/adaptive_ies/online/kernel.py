@@ -20,9 +20,11 @@ State ``S`` (``HEAD`` scalars at the named slots ``T`` .. ``FAULTS``, then block
     0 t   1 started   2 has_e   3 has_u   4 has_x_good   5 mode (0 ok, 1 fault, 2 recover)
     6 steps   7 t_meas   8..11 fault counts (missing, nonfinite, stale, out_of_range)
     x_r (n) | Theta (m q, row-major) | r (m) | e (n) | xi (q) | u (m) | x_good (n) | offset (m) | w (k)
-    | e_D (n) | K_D (m m) | s (n) | history stack | x (n), L1 states
+    | e_D (n) | K_D (m m) | each registered law's online blocks (adaptive_ies.laws): s (n) | history stack
+    | x (n), L1 states
 
-The last three blocks are empty unless the law has them: concurrent learning's nominal-model
+The laws' blocks are declared by the laws (their ``online`` blocks, :func:`law_blocks`) and empty
+unless the controller has the law: concurrent learning's nominal-model
 integral ``s`` and history stack (:func:`adaptive_ies.simulation.equations.cl_dynamic_size`
 entries, laid out by :func:`~adaptive_ies.simulation.equations.cl_blocks`), and, for the L1
 augmentation, the measured state at the last call followed by the L1 states
@@ -31,8 +33,9 @@ augmentation, the measured state at the last call followed by the L1 states
 
 Constants ``C`` (``CHEAD`` head entries, then blocks)::
 
-    0 n  1 m  2 q  3 p  4 adaptive  5 sigma  6 max_age  7 bounded  8 has_rate  9 fallback_nominal
-    10 has_x_r0  11 rtol  12..20 start of each block of S  21..31 start of each block of C
+    HEAD_FIELDS (n, m, q, p, adaptive, sigma, max_age, bounded, has_rate, fallback_nominal, has_x_r0, rtol:
+    read by their names C_N .. C_RTOL) | the start of each block of S (STATE_BLOCKS, read as C[AT_XR] ..)
+    | the start of each block of C (CONST_BLOCKS, C[AT_KR] ..)
     K_r (m n) | G (m n) | mask (q) | lower (n) | upper (n) | rate (m) | x_r0 (n) | A_m (n n) | B_m (n m)
     d_m (n) | E_m (n k)
 
@@ -68,6 +71,7 @@ compile are evaluated by the caller and passed in ``phi_in``.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numba
 import numpy as np
@@ -78,7 +82,7 @@ from ..simulation.equations import (
     CL,
     CRM,
     L1,
-    L1_ORD,
+    L1_N,
     M_,
     N_,
     P_,
@@ -110,6 +114,7 @@ from ..simulation.equations import (
     control_input,
     dead_zone_scale,
     forcing,
+    forcing_hooks,
     gain_error,
     gd_du,
     kd_input,
@@ -120,6 +125,7 @@ from ..simulation.equations import (
     project_blocks,
     regressor,
 )
+from ..laws.registry import LAWS, law_dims
 from ..simulation.deferred import driver_jit
 from ..simulation.kernel import (
     _layers,
@@ -135,11 +141,24 @@ from ..simulation.laws import RING_COUNT, cl_flow, cl_sample, l1_sample
 # scalar slots of S
 T, STARTED, HAS_E, HAS_U, HAS_X_GOOD, MODE, STEPS, T_MEAS, FAULTS = 0, 1, 2, 3, 4, 5, 6, 7, 8
 HEAD = FAULTS + 4
-STATE_BLOCKS = ("x_r", "theta", "r", "e", "xi", "u", "x_good", "offset", "w", "e_d", "k_d", "cl_s", "cl", "l1")
+#: the loop's own blocks of S, then each registered law's (its ``online`` blocks, registry order)
+CORE_STATE_BLOCKS = ("x_r", "theta", "r", "e", "xi", "u", "x_good", "offset", "w", "e_d", "k_d")
+STATE_BLOCKS = CORE_STATE_BLOCKS + tuple(b.name for law in LAWS for b in law.online)
 CONST_BLOCKS = ("K_r", "G", "mask", "lower", "upper", "rate", "x_r0", "A_m", "B_m", "d_m", "E_m")
-S_AT = 12  # C[S_AT + i]: start of STATE_BLOCKS[i] in S
+#: the scalars at the head of C, by name
+HEAD_FIELDS = ("n", "m", "q", "p", "adaptive", "sigma", "max_age", "bounded", "has_rate", "fallback_nominal",
+               "has_x_r0", "rtol")
+C_N, C_M, C_Q, C_P, C_ADAPTIVE, C_SIGMA, C_MAX_AGE, C_BOUNDED, C_HAS_RATE, C_FALLBACK, C_HAS_XR0, C_RTOL = range(
+    len(HEAD_FIELDS))
+S_AT = len(HEAD_FIELDS)  # C[S_AT + i]: start of STATE_BLOCKS[i] in S
 C_AT = S_AT + len(STATE_BLOCKS)  # C[C_AT + i]: start of CONST_BLOCKS[i] in C
 CHEAD = C_AT + len(CONST_BLOCKS)
+# the slots of C that hold each block's start, by name
+(AT_XR, AT_TH, AT_R, AT_E, AT_XI, AT_U, AT_XG, AT_OFF, AT_W, AT_ED, AT_KD) = (
+    S_AT + STATE_BLOCKS.index(name) for name in CORE_STATE_BLOCKS)
+AT_CL_S, AT_CL, AT_L1 = (S_AT + STATE_BLOCKS.index(name) for name in ("cl_s", "cl", "l1"))
+(AT_KR, AT_G, AT_MASK, AT_LO, AT_HI, AT_RATE, AT_X0, AT_AM, AT_BM, AT_DM, AT_EM) = (
+    C_AT + i for i in range(len(CONST_BLOCKS)))
 MODE_OK, MODE_FAULT, MODE_RECOVER = 0.0, 1.0, 2.0
 # fault kinds, in the order of online.FAULT_KINDS
 MISSING, NONFINITE, STALE, OUT_OF_RANGE = 0, 1, 2, 3
@@ -175,22 +194,31 @@ def _starts(names: tuple[str, ...], sizes: tuple[int, ...], at: int) -> dict[str
     return off
 
 
-def state_offsets(n: int, m: int, q: int, k: int = 0, *, cl: int = 0, l1: int = 0) -> dict[str, int]:
-    """Start index of every block of ``S`` (and ``"size"``); ``cl``: entries of the history stack's
-    storage (0: no concurrent learning), ``l1``: L1 states (0: no L1)."""
-    return _starts(STATE_BLOCKS, (n, m * q, m, n, q, m, n, m, k, n, m * m, n if cl else 0, cl, n + l1 if l1 else 0),
-                   HEAD)
+def law_blocks(n: int, m: int, q: int, k: int = 0, laws: dict[str, Any] | None = None) -> dict[str, int]:
+    """The sizes of the registered laws' blocks of ``S`` (each law's ``online`` blocks, registry order;
+    0 for a law the controller has not). ``laws``: the layout sizes of each law it has, by name."""
+    laws, p = laws or {}, q - m - n - 1 - k
+    return {b.name: (b.length(law_dims(law, n, m, p, k, laws[law.name])) if law.name in laws else 0)
+            for law in LAWS for b in law.online}
+
+
+def state_offsets(n: int, m: int, q: int, k: int = 0, *, laws: dict[str, Any] | None = None) -> dict[str, int]:
+    """Start index of every block of ``S`` (and ``"size"``); ``laws``: the layout sizes of each
+    registered law the controller has, by name (:func:`law_blocks`)."""
+    sizes = (n, m * q, m, n, q, m, n, m, k, n, m * m) + tuple(law_blocks(n, m, q, k, laws).values())
+    return _starts(STATE_BLOCKS, sizes, HEAD)
 
 
 def pack_constants(n: int, m: int, q: int, p: int, k: int, *, adaptive: bool, sigma: float, max_age: float,
                    bounded: bool, rate: list[float] | None, fallback_nominal: bool, x_r0: list[float] | None,
                    rtol: float, K_r: np.ndarray, G: np.ndarray, mask: list[float], lower: list[float],
                    upper: list[float], A_m: np.ndarray, B_m: np.ndarray, d_m: np.ndarray,
-                   E_m: np.ndarray, cl: int = 0, l1: int = 0) -> np.ndarray:
-    """The constant vector ``C`` in the layout of the module docstring (``cl``, ``l1``: the sizes of
-    :func:`state_offsets`)."""
-    head = [n, m, q, p, adaptive, sigma, max_age, bounded, rate is not None, fallback_nominal, x_r0 is not None, rtol]
-    s_off = state_offsets(n, m, q, k, cl=cl, l1=l1)
+                   E_m: np.ndarray, laws: dict[str, Any] | None = None) -> np.ndarray:
+    """The constant vector ``C`` in the layout of the module docstring (``laws``: as :func:`state_offsets`)."""
+    values = dict(n=n, m=m, q=q, p=p, adaptive=adaptive, sigma=sigma, max_age=max_age, bounded=bounded,
+                  has_rate=rate is not None, fallback_nominal=fallback_nominal, has_x_r0=x_r0 is not None, rtol=rtol)
+    head = [values[name] for name in HEAD_FIELDS]
+    s_off = state_offsets(n, m, q, k, laws=laws)
     c_off = _starts(CONST_BLOCKS, (m * n, m * n, q, n, n, m, n, n * n, n * m, n, n * k), CHEAD)
     head += [s_off[key] for key in STATE_BLOCKS] + [c_off[key] for key in CONST_BLOCKS]
     flat = lambda a: np.asarray(a, dtype=float).reshape(-1).tolist()  # noqa: E731
@@ -221,7 +249,7 @@ def _integrate(z, zo, C, I, F, W, dt, n):
 
     Its scratch lies after the work vector (no allocation per call).
     """
-    c_am = int(C[C_AT + 7])
+    c_am = int(C[AT_AM])
     Am = _matrix(C, c_am, n, n)
     at = I[W_SIZE]
     K2 = W[at:at + 7 * n].reshape(7, n)
@@ -235,7 +263,7 @@ def _integrate(z, zo, C, I, F, W, dt, n):
     Bm = _matrix(C, c_am, n, 0)
     P = (Am, Bm, Bm, zero, Bm, Am, Bm, zero, 0.0, none, none)
     first_reference(xr, K2, P, I, F, W, zero)
-    rtol = C[11]
+    rtol = C[C_RTOL]
     start_step_control(ctl, xr, K2[0], dt, rtol, 1e-2 * rtol)
     dopri5_reference(xr, K2, ztmp, 0.0, dt, dt, ctl, *P, I, F, W, zero, rtol, 1e-2 * rtol, 1e300, 1e12)
 
@@ -251,8 +279,8 @@ def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
     augmented error, ``de_D/dt = A_m e_D + L e_D + B_r K_D^T du`` with ``du`` (``W[O_DU:]``) held.
     The L1 states see the same forcing and ``x`` linear from the last good measurement to this one.
     """
-    c_bm, c_dm, c_em = int(C[C_AT + 8]), int(C[C_AT + 9]), int(C[C_AT + 10])
-    s_w, s_xg, s_ed = int(C[S_AT + 8]), int(C[S_AT + 6]), int(C[S_AT + 9])
+    c_bm, c_dm, c_em = int(C[AT_BM]), int(C[AT_DM]), int(C[AT_EM])
+    s_w, s_xg, s_ed = int(C[AT_W]), int(C[AT_XG]), int(C[AT_ED])
     Bm = _matrix(C, c_bm, n, m)
     dm = C[c_dm:c_dm + n]
     Em = _matrix(C, c_em, n, k)
@@ -264,6 +292,7 @@ def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
         W[o_w0 + j] = S[s_w + j]
         W[o_ws + j] = w_now[j] - S[s_w + j]
     forcing(Bm, dm, Em, W, o_r0, o_w0, I[O_F0])
+    forcing_hooks(W, I, F)  # the laws' terms, with du = u_applied - u_cmd held over the interval
     forcing(Bm, dm, Em, W, o_rs, o_ws, o_fs, False)
     for i in range(n):
         W[o_fs + i] = W[o_fs + i] / dt
@@ -283,7 +312,7 @@ def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
             zl[j] = W[I[O_X0] + j]
         _integrate_l1(zl, C, I, F, W, dt)
     if F[AUG] != 0:
-        o_f0, s_kd = I[O_F0], int(C[S_AT + 10])
+        o_f0, s_kd = I[O_F0], int(C[AT_KD])
         for i in range(n):
             W[o_f0 + i] = kd_input(S, s_kd, W, I, i)
             W[o_fs + i] = 0.0
@@ -299,9 +328,8 @@ def _l1_states(S, C, I):
 
     Inlined by numba, as :func:`_matrix`.
     """
-    n, m = I[N_], I[M_]
-    at = int(C[S_AT + 13])
-    return S[at:at + 3 * n + m * n + m + I[L1_ORD] * m]
+    at = int(C[AT_L1])
+    return S[at:at + I[N_] + I[L1_N]]
 
 
 @njit(cache=True)
@@ -309,7 +337,7 @@ def _integrate_l1(zl, C, I, F, W, dt):
     """Advance the L1 block ``zl`` over ``dt`` by :data:`dopri5_l1` (forcing and ``x``'s slope in ``W``)."""
     n, m = I[N_], I[M_]
     size = zl.shape[0]
-    c_am = int(C[C_AT + 7])
+    c_am = int(C[AT_AM])
     Am = _matrix(C, c_am, n, n)
     at = I[W_SIZE] + 9 * n + 6 + 2 * m + 2 * m * I[Q_] + n  # after step_core's scratch
     K = W[at:at + 7 * size].reshape(7, size)
@@ -320,7 +348,7 @@ def _integrate_l1(zl, C, I, F, W, dt):
     empty = ztmp[:0]  # the loop's constants l1_stage does not read
     P = (Am, Bm, Bm, empty, Bm, Am, Bm, empty, 0.0, none, none)
     first_l1(zl, K, P, I, F, W, empty)
-    rtol = C[11]
+    rtol = C[C_RTOL]
     start_step_control(ctl, zl, K[0], dt, rtol, 1e-2 * rtol)
     dopri5_l1(zl, K, ztmp, 0.0, dt, dt, ctl, *P, I, F, W, empty, rtol, 1e-2 * rtol, 1e300, 1e12)
 
@@ -413,17 +441,17 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
     int
         ``OK``, or ``BAD_X_REF`` / ``BAD_U_REF`` for a non-finite reference (``S`` untouched).
     """
-    n = int(C[0])
-    m = int(C[1])
-    q = int(C[2])
-    p = int(C[3])
+    n = int(C[C_N])
+    m = int(C[C_M])
+    q = int(C[C_Q])
+    p = int(C[C_P])
     k = w_now.shape[0]
     # block starts, in the order of STATE_BLOCKS and CONST_BLOCKS (written by pack_constants)
-    s_xr, s_th, s_r, s_e = int(C[S_AT]), int(C[S_AT + 1]), int(C[S_AT + 2]), int(C[S_AT + 3])
-    s_xi, s_u, s_xg, s_off = int(C[S_AT + 4]), int(C[S_AT + 5]), int(C[S_AT + 6]), int(C[S_AT + 7])
-    c_kr, c_g, c_mask, c_lo = int(C[C_AT]), int(C[C_AT + 1]), int(C[C_AT + 2]), int(C[C_AT + 3])
-    c_hi, c_rate, c_x0 = int(C[C_AT + 4]), int(C[C_AT + 5]), int(C[C_AT + 6])
-    s_w = int(C[S_AT + 8])
+    s_xr, s_th, s_r, s_e = int(C[AT_XR]), int(C[AT_TH]), int(C[AT_R]), int(C[AT_E])
+    s_xi, s_u, s_xg, s_off = int(C[AT_XI]), int(C[AT_U]), int(C[AT_XG]), int(C[AT_OFF])
+    c_kr, c_g, c_mask, c_lo = int(C[AT_KR]), int(C[AT_G]), int(C[AT_MASK]), int(C[AT_LO])
+    c_hi, c_rate, c_x0 = int(C[AT_HI]), int(C[AT_RATE]), int(C[AT_X0])
+    s_w = int(C[AT_W])
     o_r, o_r0, o_xi, o_u, o_w = I[O_R], I[O_R0], I[O_XI], I[O_U], I[O_W]
 
     # operator errors first, before anything changes
@@ -449,9 +477,9 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
             if not math.isfinite(x[j]):
                 kind = NONFINITE
                 break
-        if kind < 0 and has_t_meas and not (t_meas > S[T_MEAS] and t_meas <= t and t - t_meas <= C[6]):
+        if kind < 0 and has_t_meas and not (t_meas > S[T_MEAS] and t_meas <= t and t - t_meas <= C[C_MAX_AGE]):
             kind = STALE
-        if kind < 0 and C[7] != 0.0:
+        if kind < 0 and C[C_BOUNDED] != 0.0:
             for j in range(n):
                 if x[j] < C[c_lo + j] or x[j] > C[c_hi + j]:
                     kind = OUT_OF_RANGE
@@ -460,10 +488,10 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
     # reference model over the elapsed interval, r linear between the calls
     started = S[STARTED] != 0.0
     dt = t - S[T] if started else 0.0
-    s_ed, s_kd = int(C[S_AT + 9]), int(C[S_AT + 10])
+    s_ed, s_kd = int(C[AT_ED]), int(C[AT_KD])
     if not started:
         for j in range(n):
-            if C[10] != 0.0:
+            if C[C_HAS_XR0] != 0.0:
                 S[s_xr + j] = C[c_x0 + j]
             elif kind < 0:
                 S[s_xr + j] = x[j]
@@ -479,9 +507,9 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
         l1_done = _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, kind < 0, n, m, k)
     for j in range(k):
         S[s_w + j] = w_now[j]  # the exogenous inputs of this call, for the next interval
-    s_cs, s_cl = int(C[S_AT + 11]), int(C[S_AT + 12])
-    cl_on = F[CL] != 0 and C[4] != 0.0
-    adapting = C[4] != 0.0 and dt > 0.0 and S[HAS_E] != 0.0
+    s_cs, s_cl = int(C[AT_CL_S]), int(C[AT_CL])
+    cl_on = F[CL] != 0 and C[C_ADAPTIVE] != 0.0
+    adapting = C[C_ADAPTIVE] != 0.0 and dt > 0.0 and S[HAS_E] != 0.0
 
     if kind < 0:
         if cl_on and adapting:
@@ -501,7 +529,7 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
                 W[o_ea + i] = S[s_e + i]
             s0 = dead_zone_scale(W, I, F)
             gain_error(G, W, o_ea, W, I)
-            lam0 = leak_rate(W, I, F, C[5])
+            lam0 = leak_rate(W, I, F, C[C_SIGMA])
             for a in range(m):
                 g0[a] = W[o_ge + a]
                 if aug:
@@ -509,7 +537,7 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
             adaptation_error(x, 0, S, s_xr, S, s_ed, W, I, F)  # and now
             s1 = dead_zone_scale(W, I, F)
             gain_error(G, W, o_ea, W, I)
-            lam1 = leak_rate(W, I, F, C[5])
+            lam1 = leak_rate(W, I, F, C[C_SIGMA])
             a_leak = math.exp(-(0.5 * (lam0 * s0 + lam1 * s1)) * dt)
             h = 0.5 * dt
             o_tl = I[O_TL]
@@ -571,7 +599,7 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
         if cl_on:
             S[s_cl + RING_COUNT] = 0.0  # the derivative window restarts after the fault
         S[HAS_E] = 0.0  # freeze: the next interval does not adapt either
-        if C[9] == 0.0 and S[HAS_U] != 0.0:  # hold the last applied input
+        if C[C_FALLBACK] == 0.0 and S[HAS_U] != 0.0:  # hold the last applied input
             for a in range(m):
                 out[a] = S[s_u + a]
         else:  # nominal law u = r - K_r x on the last good measurement (x_ref if none yet)
@@ -584,7 +612,7 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
 
     # rate limit while faulted, and a decaying offset back to the adaptive command afterwards
     faulted = kind >= 0
-    if C[8] == 0.0 or S[HAS_U] == 0.0:
+    if C[C_HAS_RATE] == 0.0 or S[HAS_U] == 0.0:
         S[MODE] = MODE_FAULT if faulted else MODE_OK
     elif faulted:
         S[MODE] = MODE_FAULT
@@ -628,7 +656,7 @@ def _packed(B, J, t, x, has_x, x_ref, u_ref, t_meas, has_t_meas, has_u_app):
     w_now, u_app = B[J[4]:J[5]], B[J[5]:J[6]]
     I, F = J[PACK_HEAD:J[7]], J[J[7]:J[8]]
     plan = J[J[8]:J[9]].reshape(-1, PLAN_WIDTH)
-    if x.shape[0] != int(C[0]) or x_ref.shape[0] != int(C[0]) or u_ref.shape[0] != int(C[1]):
+    if x.shape[0] != int(C[C_N]) or x_ref.shape[0] != int(C[C_N]) or u_ref.shape[0] != int(C[C_M]):
         return BAD_SIZE  # the caller's vectors are checked here, where it costs nothing
     return step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has_t_meas, phi_in, u_app,
                      has_u_app, out)

@@ -40,9 +40,10 @@ class ControllerState:
     w: list[float] | None = None  # measured exogenous inputs at the last call (models with E only)
     e_d: list[float] | None = None  # augmented error's e_D (laws with the augmented error only)
     k_d: list[float] | None = None  # and its gain K_D, row-major m x m
-    cl_s: list[float] | None = None  # concurrent learning: the nominal model's integral s
-    cl: list[float] | None = None  # and the history stack's storage (laws.cl_blocks)
-    l1: list[float] | None = None  # L1: the measured state at the last call, then the L1 states
+    # the added laws' blocks by name, as each declares them (its ``online`` blocks, adaptive_ies.laws):
+    # concurrent learning's ``cl_s`` (the nominal model's integral) and ``cl`` (the history stack's
+    # storage), L1's ``l1`` (the measured state at the last call, then the L1 states)
+    laws: dict[str, list[float]] = field(default_factory=dict)
     faults: dict[str, int] = field(default_factory=lambda: {k: 0 for k in FAULT_KINDS})
     steps: int = 0
 
@@ -135,20 +136,18 @@ def restore_state(ctl: Any, doc: Any) -> ControllerState:
         w=_floats("state.w", st.get("w"), getattr(ctl, "k", 0), optional=True),
         e_d=_floats("state.e_d", st.get("e_d"), n, optional=True),
         k_d=_floats("state.k_d", st.get("k_d"), m * m, optional=True),
-        cl_s=_floats("state.cl_s", st.get("cl_s"), n, optional=True),
-        cl=_floats("state.cl", st.get("cl"), want.get("stack", 0), optional=True),
-        l1=_floats("state.l1", st.get("l1"), n + want.get("l1", 0), optional=True),
+        laws={name: _floats(f"state.{name}", st.get(name), size, optional=True) for name, size in ctl._law_blocks.items()},
         faults=dict(faults),
         steps=steps,
     )
-    values = out.x_r + out.theta + (out.r or []) + (out.e or []) + (out.xi or []) + (out.u or []) + (out.x_good or []) + (out.offset or []) + (out.w or []) + (out.e_d or []) + (out.k_d or []) + (out.cl_s or []) + (out.cl or []) + (out.l1 or [])
+    values = out.x_r + out.theta + (out.r or []) + (out.e or []) + (out.xi or []) + (out.u or []) + (out.x_good or []) + (out.offset or []) + (out.w or []) + (out.e_d or []) + (out.k_d or []) + [v for b in out.laws.values() for v in (b or [])]
     if not all(math.isfinite(v) for v in values) or (t is not None and not math.isfinite(t)):
         raise CheckpointError("checkpoint state holds non-finite numbers; it is corrupt")
     if (mode == "recover") != (out.offset is not None):
         raise CheckpointError("checkpoint state.offset: present exactly when mode is 'recover'")
     if t is not None and out.r is None:
         raise CheckpointError("checkpoint state.r: missing for a started controller")
-    for key, name in (("stack", "cl"), ("l1", "l1")):
-        if key in want and getattr(out, name) is None:
+    for name, values in out.laws.items():
+        if values is None:
             raise CheckpointError(f"checkpoint state.{name}: missing for a controller with this law")
     return out

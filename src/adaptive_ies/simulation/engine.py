@@ -29,7 +29,8 @@ import numpy as np
 from ..exceptions import ValidationError
 from ..models.basis import Basis
 from . import kernel as kn
-from .equations import ACC_SIZE, CL, EX_W, EXTERNAL, L1, O_LO, W_SIZE, acc_layout, flags, layout, run_constants
+from ..laws.registry import LAWS
+from .equations import ACC_SIZE, EX_W, EXTERNAL, LAW_FLAG, LAW_NAMES, O_LO, W_SIZE, acc_layout, flags, layout, run_constants
 from .integrate import SolverOptions, divergence_cause, state_scale
 from .loop import Loop, basis_plan
 from .metrics import Metrics
@@ -120,7 +121,8 @@ def _check_added_laws(loop: Loop, solver: SolverOptions) -> None:
     """Refuse scipy's solvers for the added laws: they act at the samples, which one ``solve_ivp``
     over the whole span does not stop at."""
     lf = loop.law_flags
-    if lf is not None and lf.any() and solver.method != "dopri5":
+    sampling = [j for j, law in enumerate(LAWS) if law.samples]
+    if lf is not None and lf[:, sampling].any() and solver.method != "dopri5":
         raise ValidationError(f"method {solver.method!r}: concurrent learning and L1 act at the samples, which only the "
                               "package's DOPRI5 driver stops at; use method='dopri5'")
 
@@ -182,7 +184,7 @@ class _Run:
         self.status = np.zeros((b, 4))
         shape = (b, N) if keep else (1, 1)
         self.I = layout(n, m, loop.basis.size, loop.BrTheta.shape[2], loop.E.shape[2], aug=loop.augmented,
-                        cl=loop.cl_sizes, l1=loop.l1_order)
+                        laws=loop.law_sizes)
         self.outs = (np.zeros(shape + (n,)), np.zeros(shape + (n,)), np.zeros(shape + (n,)), np.zeros(shape + (m,)),
                      np.zeros(shape + (m * q,)), np.zeros(shape + (m,)), np.zeros(shape + (int(self.I[EX_W]),)))
         self.plan, self.pplan = loop.plan, loop.plant_plan
@@ -200,11 +202,12 @@ class _Run:
                              for i in range(b)])
         self.z0 = np.hstack([loop.z0, np.zeros((b, m))]) if self.lag else loop.z0  # lagged actuators' states
         mf = loop.mod_flags
-        lf = np.zeros((b, 2), bool) if loop.law_flags is None else loop.law_flags
+        lf = np.zeros((b, len(LAW_NAMES)), bool) if loop.law_flags is None else loop.law_flags
         self.F = np.stack([flags(has_nl=bool(loop.has_nonlinearity[i]), adaptive=bool(loop.adaptive[i]),
                                  same_basis=loop.same_basis, has_d=has_d, clip=self.clip, emod=bool(mf[i, 0]),
                                  deadzone=bool(mf[i, 1]), proj=bool(mf[i, 2]), crm=bool(mf[i, 3]),
-                                 aug=loop.augmented, cl=bool(lf[i, 0]), l1=bool(lf[i, 1]), lag=self.lag)
+                                 aug=loop.augmented, lag=self.lag,
+                                 **{name: bool(lf[i, j]) for j, name in enumerate(LAW_NAMES)})
                   for i in range(b)])
 
     def signals(self) -> tuple[np.ndarray, ...]:
@@ -247,9 +250,10 @@ class _Run:
     def _numba(self) -> None:
         lp = self.loop
         f = np.ascontiguousarray
-        key = (int(lp.same_basis), int(np.any(lp.has_nonlinearity)), int(np.any(np.asarray(lp.sigma) != 0)),
-               int(self.clip)) + tuple(int(v) for v in lp.mod_flags.any(axis=0)) \
-            + (int(self.F[:, CL].any()), int(self.F[:, L1].any()), int(self.lag))
+        mods = dict(zip(("emod", "deadzone", "proj", "crm", "aug"), lp.mod_flags.any(axis=0)))
+        key = kn.driver_key(same_basis=lp.same_basis, has_nl=np.any(lp.has_nonlinearity),
+                            leaky=np.any(np.asarray(lp.sigma) != 0), clip=self.clip, lag=self.lag, **mods,
+                            **{name: self.F[:, LAW_FLAG[name]].any() for name in LAW_NAMES})
         plans = (tuple(int(v) for v in self.plan.ravel()), tuple(int(v) for v in self.pplan.ravel()))
         run_one = kn.compiled_driver(tuple(int(v) for v in self.I) + key, plans)
         # the compiled driver adapts every run: a fixed controller's G and sigma are zero there

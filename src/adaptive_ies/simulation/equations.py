@@ -35,6 +35,15 @@ import numpy as np
 from numba import njit
 
 from ..control.projection import projection_block
+from ..laws.base import offsets, rebind, total
+from ..laws.core import (  # noqa: F401  (the loop's slots and flags, re-exported for the package's modules)
+    ADAPTIVE, AUG, CLIP, CORE_FLAGS, CRM, DEADZONE, EMOD, HAS_D, HAS_NL, K_, LAG, LEAKY, M_, N_, O_BR, O_DU, O_E0, O_EA,
+    O_F0, O_FS, O_GD, O_GE, O_HI, O_L, O_LO, O_PAR, O_PB, O_PHIP, O_R, O_R0, O_RAD, O_RATE, O_RS, O_TAU, O_TG, O_TL,
+    O_TP, O_U, O_UC, O_W, O_W0, O_WS, O_X0, O_XC, O_XI, O_XS, P_, PP_, PROJ, Q_, SAME_BASIS, W_SIZE,
+)
+from ..laws.concurrent import CONCURRENT
+from ..laws.l1 import L1 as L1_DECL
+from ..laws.registry import LAWS, NAMES as LAW_NAMES, law_dims, slot_table
 from ..models.actuators import lag_rate
 
 __all__ = [
@@ -45,6 +54,7 @@ __all__ = [
     "leak_rate", "project_blocks", "block_width", "kd_input", "pb_error", "gd_du", "augmented_rhs", "aug_size",
     "lag_rhs", "run_constants", "cl_blocks",
     "concurrent_rhs", "nominal_integral_rhs", "l1_input", "l1_rhs", "l1_size", "cl_dynamic_size",
+    "reference_hooks", "forcing_hooks",
 ]
 
 # feature kinds of a basis plan, and its columns
@@ -68,41 +78,55 @@ inline = njit(cache=True, forceinline=True, no_cfunc_wrapper=True)
 # projection radii and the scalars ``mu`` and ``eps``. One float vector and one int vector
 # instead of tuples of arrays: in the innermost loop every array taken from a tuple costs an
 # atomic reference count, which would dominate the arithmetic of a step.
-N_, M_, P_, PP_, K_, Q_ = range(6)
-(O_R, O_XI, O_U, O_PHIP, O_GE, O_W, O_TG, O_R0, O_RS, O_F0, O_FS, O_W0, O_WS, O_UC, O_DU, O_EA, O_XC, O_X0, O_XS,
- O_LO, O_HI, O_RATE, O_TAU, O_TL, O_TP, O_L, O_BR, O_PB, O_GD, O_E0, O_RAD, O_PAR, W_SIZE) = range(6, 39)
-# Slots appended after ``W_SIZE`` (the laws of issue 14, :mod:`adaptive_ies.simulation.laws`):
-# where the concurrent-learning and L1 states start in ``z`` (-1: none), the history stack's
-# size, the derivative window, the adapted columns ``qa``, the L1 filter order, the width of the
-# extra outputs, and their blocks of ``W``: the concurrent term's constants (scalars, smoothing
-# coefficients, adapted columns, target maps, the nominal model), the L1 constants (scalars,
-# bandwidths, ``P B_m``, ``B_m``, the piecewise gain, ``B_m^+``, the projection centres), then the history stack's
-# storage (:func:`cl_dynamic_size`; after the run constants, so it starts at zero).
-(Z_CL, CL_P, CL_WIN, CL_QA, Z_L1, L1_ORD, EX_W, O_CG, O_CSG, O_CIX, O_CTX, O_CTR, O_CTC, O_CTW, O_CBP, O_CAR, O_CBR,
- O_CDR, O_CER, O_LS, O_LW, O_LPB, O_LBM, O_LPW, O_LBP, O_LTC, O_CLD) = range(39, 66)
-I_SIZE = 66
+# (the slots' numbers: adaptive_ies.laws.core, where the laws' hooks read them too)
+# The added laws' slots, after ``W_SIZE``, derived from their declarations
+# (:mod:`adaptive_ies.laws.registry`): where each law's states start in ``z`` (-1: none) and its
+# outputs' first column, its sizes, its states' offsets within its block, its constants' blocks in
+# ``W`` (after the run constants, in the order of its ``packed()``), then its storage (after every
+# law's constants, so the run constants from ``O_LO`` on are one block). The names below are
+# aliases of those slots that the equations read.
+LAW_SLOTS, EX_W, I_SIZE = slot_table(W_SIZE + 1)
+_CL, _L1 = LAW_SLOTS["cl"], LAW_SLOTS["l1"]
+Z_CL, X_CL, (CL_P, CL_WIN, CL_QA) = _CL.z, _CL.out, (_CL.size[name] for name in CONCURRENT.sizes)
+(O_CG, O_CSG, O_CIX, O_CTX, O_CTR, O_CTC, O_CTW, O_CBP, O_CAR, O_CBR, O_CDR, O_CER) = (
+    _CL.const[b.name] for b in CONCURRENT.constants)
+O_CLD = _CL.store
+#: the history stack's blocks' offsets within its storage (laws.concurrent.STORAGE)
+(CL_RING, CL_Z, CL_Y, CL_LAST, CL_GM, CL_HM, CL_GS, CL_WORK, CL_EIG, CL_XA, CL_YA, CL_DS, CL_LAM, CL_V) = (
+    _CL.storage[name] for name in ("ring", "Z", "Y", "last", "G", "H", "Gs", "work", "eig", "xa", "ya", "ds", "lam", "V"))
+Z_L1, X_L1, L1_N, L1_ORD = _L1.z, _L1.out, _L1.zn, _L1.size["order"]
+(O_LS, O_LW, O_LPB, O_LBM, O_LPW, O_LBP, O_LTC) = (_L1.const[b.name] for b in L1_DECL.constants)
+#: the L1 states' offsets within their block (xhat, Thetahat, sigmahat, sigmahat_full, filter)
+L1_XHAT, L1_THETA, L1_SIGMA, L1_SFULL, L1_FILTER = (_L1.state[b.name] for b in L1_DECL.states)
 #: the scalars at ``O_PAR``: e-modification gain, projection boundary layer
 MU, EPS = 0, 1
 #: the scalars at ``O_CG``: concurrent gain, recording threshold, rank tolerance
 CL_GAIN, CL_EPS, CL_RTOL = 0, 1, 2
 #: the scalars at ``O_LS``: adaptation gain, Theta and sigma bounds, projection eps, filter damping, law
 L1_GAMMA, L1_TMAX, L1_SMAX, L1_EPS, L1_ZETA, L1_LAW = range(6)
-# the run's flags, a separate int vector F
-HAS_NL, ADAPTIVE, SAME_BASIS, HAS_D, LEAKY, CLIP, EMOD, DEADZONE, PROJ, CRM, AUG, CL, L1, LAG = range(14)
+# the run's flags, a separate int vector F: the loop's own (adaptive_ies.laws.core), then one per registered law
+FLAG_NAMES = CORE_FLAGS + LAW_NAMES
+#: each law's flag, by name
+LAW_FLAG = {name: len(CORE_FLAGS) + i for i, name in enumerate(LAW_NAMES)}
+CL, L1 = LAW_FLAG["cl"], LAW_FLAG["l1"]
 
 
 def flags(*, has_nl: bool = False, adaptive: bool = False, same_basis: bool = False, has_d: bool = False,
           leaky: bool = True, clip: bool = False, emod: bool = False, deadzone: bool = False, proj: bool = False,
-          crm: bool = False, aug: bool = False, cl: bool = False, l1: bool = False, lag: bool = False) -> np.ndarray:
+          crm: bool = False, aug: bool = False, lag: bool = False, **laws: bool) -> np.ndarray:
     """The flag vector ``F``: a plant nonlinearity, adaptation, shared bases, a disturbance ``B_r d``,
     sigma-modification (``leaky``: the ``sigma Theta`` term is evaluated), actuator magnitude limits
     (``clip``: the applied input is ``u = clip(Theta xi, lower, upper)``), the law's
     modifications (:mod:`adaptive_ies.control.modifications`): e-modification, dead-zone,
     projection, closed-loop reference model, augmented error, the added laws: concurrent
     learning (``cl``) and the L1 augmentation (``l1``), and lagged actuators (``lag``: the applied
-    inputs with ``tau > 0`` are states of the loop, last in ``z``)."""
-    return np.array([has_nl, adaptive, same_basis, has_d, leaky, clip, emod, deadzone, proj, crm, aug, cl, l1, lag],
-                    dtype=np.int64)
+    inputs with ``tau > 0`` are states of the loop, last in ``z``); ``laws``: a flag per registered
+    law by name (:data:`adaptive_ies.laws.registry.NAMES`), False when not given."""
+    unknown = set(laws) - set(LAW_NAMES)
+    if unknown:
+        raise TypeError(f"flags: no adaptive law {', '.join(sorted(unknown))} (known: {', '.join(LAW_NAMES)})")
+    return np.array([has_nl, adaptive, same_basis, has_d, leaky, clip, emod, deadzone, proj, crm, aug, lag]
+                    + [bool(laws.get(name, False)) for name in LAW_NAMES], dtype=np.int64)
 
 
 def run_constants(lower: Any, upper: Any, rate: Any, tau: Any, mods: np.ndarray) -> np.ndarray:
@@ -117,12 +141,18 @@ def run_constants(lower: Any, upper: Any, rate: Any, tau: Any, mods: np.ndarray)
 
 
 def layout(n: int, m: int, p: int, pp: int, k: int, *, aug: bool = False, cl: tuple[int, int, int] | None = None,
-           l1: int = 0) -> np.ndarray:
-    """The int vector ``I`` of sizes and work-vector offsets (see the comment above ``layout``).
+           l1: int = 0, laws: dict[str, Any] | None = None) -> np.ndarray:
+    """The int vector ``I`` of sizes and work-vector offsets (see the comments above ``layout``).
 
-    ``aug``: the state carries the augmented error's ``e_D``, ``K_D``; ``cl = (stack size, window,
-    adapted columns)`` of concurrent learning; ``l1``: the L1 filter's order (0: no L1 states).
+    ``aug``: the state carries the augmented error's ``e_D``, ``K_D``; ``laws``: the sizes of each
+    registered law a run of the batch has, by name (:mod:`adaptive_ies.laws.registry`); ``cl = (stack
+    size, window, adapted columns)`` and ``l1`` (the filter's order) are short for ``laws["cl"]``, ``laws["l1"]``.
     """
+    laws = dict(laws or {})
+    if cl is not None:
+        laws["cl"] = tuple(cl)
+    if l1:
+        laws["l1"] = (l1,)
     q = m + p + n + 1 + k
     I = np.zeros(I_SIZE, dtype=np.int64)
     I[:6] = (n, m, p, pp, k, q)
@@ -133,37 +163,48 @@ def layout(n: int, m: int, p: int, pp: int, k: int, *, aug: bool = False, cl: tu
                        (O_L, n * n), (O_BR, n * m), (O_PB, n * m), (O_GD, m * m), (O_E0, n), (O_RAD, 5), (O_PAR, 2)):
         I[slot] = at
         at += size
-    P, win, qa = cl if cl is not None else (0, 0, 0)
-    I[CL_P], I[CL_WIN], I[CL_QA], I[L1_ORD] = P, win, qa, l1
-    for slot, size in ((O_CG, 3), (O_CSG, win), (O_CIX, qa), (O_CTX, m * n), (O_CTR, m * m), (O_CTC, m),
-                       (O_CTW, m * k), (O_CBP, m * n), (O_CAR, n * n), (O_CBR, n * m), (O_CDR, n), (O_CER, n * k)):
-        I[slot] = at
-        at += size if cl is not None else 0
-    for slot, size in ((O_LS, 6), (O_LW, m), (O_LPB, n * m), (O_LBM, n * m), (O_LPW, n * n), (O_LBP, m * n),
-                       (O_LTC, m * n + m)):
-        I[slot] = at
-        at += size if l1 else 0
-    I[O_CLD] = at
-    at += cl_dynamic_size(n, m, q, P, win, qa) if cl is not None else 0
+    dims = {law.name: law_dims(law, n, m, p, k, laws.get(law.name)) for law in LAWS}
+    on = {law.name: laws.get(law.name) is not None for law in LAWS}
+    for law in LAWS:
+        sl, d = LAW_SLOTS[law.name], dims[law.name]
+        for name in law.sizes:
+            I[sl.size[name]] = d[name]
+        for name, rel in offsets(law.states, d).items():
+            if name != "size":
+                I[sl.state[name]] = rel
+        for b in law.constants:
+            I[sl.const[b.name]] = at
+            at += b.length(d) if on[law.name] else 0
+    for law in LAWS:
+        sl, d = LAW_SLOTS[law.name], dims[law.name]
+        I[sl.store] = at
+        for name, rel in offsets(law.storage, d).items():
+            if name != "size":
+                I[sl.storage[name]] = rel
+        at += total(law.storage, d) if on[law.name] else 0
     I[W_SIZE] = at
     z_at = 2 * n + m * q + (aug_size(n, m) if aug else 0)
-    I[Z_CL] = z_at if cl is not None else -1
-    z_at += n if cl is not None else 0
-    I[Z_L1] = z_at if l1 else -1
-    I[EX_W] = (3 if cl is not None else 0) + (l1_size(n, m, l1) if l1 else 0)
+    ex = 0
+    for law in LAWS:
+        sl, d = LAW_SLOTS[law.name], dims[law.name]
+        I[sl.z] = z_at if on[law.name] else -1
+        I[sl.zn] = total(law.states, d) if on[law.name] else 0
+        I[sl.out] = ex
+        if on[law.name]:
+            z_at += total(law.states, d)
+            ex += total(law.outputs, d)
+    I[EX_W] = ex
     return I
 
 
 def cl_dynamic_size(n: int, m: int, q: int, P: int, win: int, qa: int) -> int:
-    """Entries of the history stack's storage (see :func:`adaptive_ies.simulation.laws.cl_blocks`)."""
-    return 6 + win * (1 + n + q) + P * qa + P * m + qa + qa * qa + m * qa + qa * qa + 3 * qa * qa + qa + qa + m + n \
-        + qa + qa * qa
+    """Entries of the history stack's storage (its declaration, :data:`adaptive_ies.laws.concurrent.STORAGE`)."""
+    return total(CONCURRENT.storage, {"n": n, "m": m, "q": q, "P": P, "win": win, "qa": qa})
 
 
 def l1_size(n: int, m: int, order: int) -> int:
-    """States the L1 augmentation adds: ``xhat`` (n), ``Thetahat`` (m n), ``sigmahat`` (m), the
-    piecewise law's full ``sigmahat`` (n) and the filter (order m)."""
-    return n + m * n + m + n + order * m
+    """States the L1 augmentation adds (its declaration, :data:`adaptive_ies.laws.l1.STATES`)."""
+    return total(L1_DECL.states, {"n": n, "m": m, "order": order})
 
 
 def aug_size(n: int, m: int) -> int:
@@ -430,22 +471,8 @@ def cl_blocks(I):
     ``(ring, Z, Y, last, G, H, Gs, work, eig, xa, ya, ds, lam, V)``. Before them six counters: points
     in the ring, points in the stack, the last recorded row, the stack's rank, its minimum singular
     value and whether it changed at the last sample."""
-    n, m, q, P, win, qa = I[N_], I[M_], I[Q_], I[CL_P], I[CL_WIN], I[CL_QA]
-    ring = 6
-    zs = ring + win * (1 + n + q)
-    ys = zs + P * qa
-    last = ys + P * m
-    gm = last + qa
-    hm = gm + qa * qa
-    gs = hm + m * qa
-    work = gs + qa * qa
-    eig = work + 3 * qa * qa
-    xa = eig + qa
-    ya = xa + qa
-    ds = ya + m
-    lam = ds + n
-    V = lam + qa
-    return ring, zs, ys, last, gm, hm, gs, work, eig, xa, ya, ds, lam, V
+    return (I[CL_RING], I[CL_Z], I[CL_Y], I[CL_LAST], I[CL_GM], I[CL_HM], I[CL_GS], I[CL_WORK], I[CL_EIG], I[CL_XA],
+            I[CL_YA], I[CL_DS], I[CL_LAM], I[CL_V])
 
 
 @jit
@@ -492,8 +519,8 @@ def nominal_integral_rhs(W, I, out, row):
 @jit
 def l1_input(z, W, I):
     """Add the L1 augmentation's input ``u_ad`` (the filter's output) to ``u`` in ``W``."""
-    n, m, order = I[N_], I[M_], I[L1_ORD]
-    chi, o_u = I[Z_L1] + 2 * n + m * n + m, I[O_U]
+    m, order = I[M_], I[L1_ORD]
+    chi, o_u = I[Z_L1] + I[L1_FILTER], I[O_U]
     for a in range(m):
         W[o_u + a] += z[chi + order * a]
 
@@ -513,7 +540,7 @@ def l1_rhs(Am, z, W, I, dtk, out, row):
     """
     n, m, order = I[N_], I[M_], I[L1_ORD]
     zl = I[Z_L1]
-    th, sg, sf, chi = zl + n, zl + n + m * n, zl + n + m * n + m, zl + 2 * n + m * n + m
+    th, sg, sf, chi = zl + I[L1_THETA], zl + I[L1_SIGMA], zl + I[L1_SFULL], zl + I[L1_FILTER]
     o_ls, o_lw, o_pb, o_bm, o_tc = I[O_LS], I[O_LW], I[O_LPB], I[O_LBM], I[O_LTC]
     piecewise = W[o_ls + L1_LAW] != 0.0
     reference_rhs(Am, z, zl, W, I, dtk, out, row, zl)
@@ -622,6 +649,75 @@ def augmented_rhs(Am, z, edo, W, I, F, out, row, o0):
             out[row, o0 + n + a * m + b] = gd_du(W, I, a) * v
 
 
+# ------------------------------------------------------------------ the laws' hook points
+# Each hook point calls, in the registry's order, the hook of every registered law that has one
+# there, where the run has the law (its flag): one source with HOOK_SLOTS slots, whose globals are
+# rebound per registry (laws.base.rebind) to the laws' hooks and flags, or to a no-op. In a
+# compiled driver the flags are constants, so a law a run has not costs nothing.
+HOOK_SLOTS = 4
+# the slots' globals, bound by _hook_point (these defaults: empty slots, never compiled as they are)
+_F0 = _F1 = _F2 = _F3 = 1
+_C0 = _C1 = _C2 = _C3 = 0
+_H0 = _H1 = _H2 = _H3 = None
+
+
+@jit
+def _no_reference_hook(z, W, I, F, out, row, cb):
+    """An empty slot of :func:`reference_hooks`."""
+    return None
+
+
+@jit
+def _no_forcing_hook(W, I, F, cb):
+    """An empty slot of :func:`forcing_hooks`."""
+    return None
+
+
+def _reference_hooks(z, W, I, F, out, row):
+    """The registered laws' terms of ``dx_r/dt`` into ``out[row, n:2n]`` (hook point ``"reference"``)."""
+    if F[_F0] != 0:
+        _H0(z, W, I, F, out, row, _C0)
+    if F[_F1] != 0:
+        _H1(z, W, I, F, out, row, _C1)
+    if F[_F2] != 0:
+        _H2(z, W, I, F, out, row, _C2)
+    if F[_F3] != 0:
+        _H3(z, W, I, F, out, row, _C3)
+
+
+def _forcing_hooks(W, I, F):
+    """The registered laws' terms of the reference model's forcing at ``W[O_F0:]`` (hook point ``"forcing"``)."""
+    if F[_F0] != 0:
+        _H0(W, I, F, _C0)
+    if F[_F1] != 0:
+        _H1(W, I, F, _C1)
+    if F[_F2] != 0:
+        _H2(W, I, F, _C2)
+    if F[_F3] != 0:
+        _H3(W, I, F, _C3)
+
+
+def _hook_point(template: Any, point: str, none: Any) -> Any:
+    """``template`` with its slots bound to the registered laws' hooks at ``point``, compiled."""
+    users = [law for law in LAWS if point in law.hooks]
+    if len(users) > HOOK_SLOTS:
+        raise RuntimeError(f"more than {HOOK_SLOTS} laws join the hook point {point!r}: raise HOOK_SLOTS")
+    names: dict[str, Any] = {}
+    for i in range(HOOK_SLOTS):
+        law = users[i] if i < len(users) else None
+        # an empty slot tests a flag and calls a no-op: ADAPTIVE's, any will do
+        names[f"_F{i}"] = ADAPTIVE if law is None else LAW_FLAG[law.name]
+        names[f"_H{i}"] = none if law is None else law.hooks[point]
+        consts = () if law is None else law.constants
+        names[f"_C{i}"] = 0 if not consts else LAW_SLOTS[law.name].const[consts[0].name]
+    tag = "_".join(law.name for law in users) or "none"
+    return jit(rebind(template, f"{point}_hooks_{tag}", **names))
+
+
+reference_hooks = _hook_point(_reference_hooks, "reference", _no_reference_hook)
+forcing_hooks = _hook_point(_forcing_hooks, "forcing", _no_forcing_hook)
+
+
 @inline
 def loop_rhs(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W, Brd, out, row):
     """``out[row] = dz/dt`` of one closed loop, ``z = [x; x_r; vec(Theta)]`` (then ``[e_D; vec(K_D)]``
@@ -654,6 +750,7 @@ def loop_rhs(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W,
     reference_rhs(Am, z, n, W, I, dtk, out, row, n)
     if F[CRM] != 0:
         crm_term(W, I, z, 0, z, n, out, row, n)
+    reference_hooks(z, W, I, F, out, row)
     if F[ADAPTIVE] != 0:
         ea = 2 * n + m * I[Q_]  # e_D, when the loop carries the augmented error
         adaptation_error(z, 0, z, n, z, ea, W, I, F)

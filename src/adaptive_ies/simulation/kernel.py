@@ -79,6 +79,10 @@ from .equations import (
     reference_rhs,
     regressor,
 )
+from . import equations as _equations
+from . import laws as _laws
+from ..laws.base import rebind
+from ..laws.registry import LAWS, NAMES as LAW_NAMES
 from .laws import law_sample
 
 __all__ = ["LOOP", "PLANT", "REFERENCE", "L1_STATES", "OK", "BOUND", "TINY_STEP", "TOO_MANY_STEPS",
@@ -294,9 +298,9 @@ def _row0():
 def _rebind(fn: Any, **names: Any) -> types.FunctionType:
     """The Python source of ``fn`` (compiled or not) as a plain function, with global ``names`` rebound."""
     py = getattr(fn, "py_func", fn)
-    glb = dict(py.__globals__)
-    glb.update(names)
-    return types.FunctionType(py.__code__, glb, py.__name__ + "_interpreted", py.__defaults__, py.__closure__)
+    out = rebind(fn, py.__name__ + "_interpreted", **names)
+    out.__qualname__ = py.__qualname__  # the name's only change (as before): callers rename it for the cache
+    return out
 
 
 def _instance(fn: Any, rhs: Any, name: str, compiled: Any = inline) -> Any:
@@ -453,8 +457,23 @@ def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_step
     status[2] = ctl[REJECTED]
 
 
-#: The flags a compiled driver is specialised for, in the order they end its ``layout_key``.
-DRIVER_FLAGS = ("same_basis", "has_nl", "leaky", "clip", "emod", "deadzone", "proj", "crm", "aug", "cl", "l1", "lag")
+#: The flags a compiled driver is specialised for, in the order they end its ``layout_key``: the
+#: loop's own, then one per registered law (:mod:`adaptive_ies.laws.registry`). Build a key with
+#: :func:`driver_key`, by name.
+DRIVER_FLAGS = ("same_basis", "has_nl", "leaky", "clip", "emod", "deadzone", "proj", "crm", "aug", "lag") + LAW_NAMES
+#: The features a driver can leave off, and the compiled functions their stubs replace.
+_MOD_STUBS = {"proj": ("project_blocks",), "aug": ("augmented_rhs",), "crm": ("crm_term",), "lag": ("lag_rhs",),
+              "deadzone": ("dead_zone_scale",)}
+
+
+def driver_key(**on: bool) -> tuple[int, ...]:
+    """The flags' end of a compiled driver's ``layout_key``, in the order of :data:`DRIVER_FLAGS`, from
+    keywords by name (every flag must be given: a missing or unknown one is a TypeError, not a
+    silently shifted key)."""
+    if set(on) != set(DRIVER_FLAGS):
+        missing, unknown = set(DRIVER_FLAGS) - set(on), set(on) - set(DRIVER_FLAGS)
+        raise TypeError(f"driver_key: missing {sorted(missing)}, unknown {sorted(unknown)}")
+    return tuple(int(bool(on[name])) for name in DRIVER_FLAGS)
 
 
 def compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], tuple[int, ...]] = ((), ())
@@ -644,6 +663,10 @@ def _stub_false(k, t, z, I, F, W, keep, oex):
     return False
 
 
+#: the stubs by number of arguments
+_STUBS = {3: _stub3, 4: _stub4, 6: _stub6, 7: _stub7, 9: _stub9}
+
+
 @inline
 def _stub_one(W, I, F):
     """Stands in for the dead-zone's factor (no dead-zone: 1)."""
@@ -651,11 +674,25 @@ def _stub_one(W, I, F):
 
 
 def _features_off(f: dict[str, bool]) -> tuple[str, ...]:
-    """The features a driver with flags ``f`` leaves off (names of :func:`_driver_variant`)."""
-    off = [name for name in ("cl", "l1", "proj", "aug", "crm", "lag", "deadzone") if not f[name]]
-    if not f["cl"] and not f["l1"]:
+    """The features a driver with flags ``f`` leaves off (names of :func:`_driver_variant`): each
+    registered law and each stubbed modification it has not, and ``"laws"`` (their sample-time
+    work) when it has no law that acts at the samples."""
+    # a law without stubs has no variant of its own (its hooks are dead code where its flag is 0)
+    off = [law.name for law in LAWS if law.stubs and not f[law.name]] + [name for name in _MOD_STUBS if not f[name]]
+    if not any(f[law.name] for law in LAWS if law.samples):
         off.append("laws")
     return tuple(off)
+
+
+def _stub_for(name: str) -> Any:
+    """The stub of the compiled function ``name`` (of the equations or the laws' sample-time work):
+    one with its number of arguments, returning what a feature left off gives."""
+    special = {"dead_zone_scale": _stub_one, "law_sample": _stub_false}
+    if name in special:
+        return special[name]
+    fn = getattr(_equations, name, None) or getattr(_laws, name)
+    arity = getattr(fn, "py_func", fn).__code__.co_argcount
+    return _STUBS[arity]
 
 
 @functools.cache
@@ -667,17 +704,10 @@ def _driver_variant(off: tuple[str, ...]) -> tuple[Any, dict[str, Any]]:
     ``internal`` layer (:func:`_layers`): no CPython wrapper, and no optimisation or machine code
     of its own, which the driver's inlining would throw away.
     """
-    stub = {"cl": dict(concurrent_rhs=_stub7, nominal_integral_rhs=_stub4),
-            "l1": dict(l1_input=_stub3, l1_rhs=_stub7),
-            "proj": dict(project_blocks=_stub6),
-            "aug": dict(augmented_rhs=_stub9),
-            "crm": dict(crm_term=_stub9),
-            "lag": dict(lag_rhs=_stub6),
-            "deadzone": dict(dead_zone_scale=_stub_one),
-            "laws": dict(law_sample=_stub_false)}
+    stubbed = {**{law.name: law.stubs for law in LAWS}, **_MOD_STUBS, "laws": ("law_sample",)}
     names: dict[str, Any] = {}
     for feature in off:
-        names.update(stub[feature])
+        names.update({name: _stub_for(name) for name in stubbed[feature]})
     tag, memo = "_".join(("without",) + off), {}
     return (_layers(run_continuous, names, tag, memo)[0],
             {share: _layers(fn, names, tag, memo)[0] for share, fn in _SHARES.items()})

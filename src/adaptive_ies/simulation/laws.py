@@ -49,7 +49,9 @@ from .equations import (
     K_,
     L1,
     L1_LAW,
-    L1_ORD,
+    L1_N,
+    L1_SFULL,
+    L1_SIGMA,
     M_,
     N_,
     O_CBP,
@@ -67,6 +69,8 @@ from .equations import (
     O_XI,
     P_,
     Q_,
+    X_CL,
+    X_L1,
     Z_CL,
     Z_L1,
     cl_blocks,
@@ -76,7 +80,8 @@ __all__ = ["COUNT", "MIN_SV", "RANK", "cl_flow", "cl_sample", "l1_sample", "law_
 
 jit = njit(cache=True)
 
-#: counters at the start of the stack's storage: rank, minimum singular value, points, changed
+#: counters at the start of the stack's storage (its block ``counters``, laws.concurrent.STORAGE): points in
+#: the ring, points in the stack, the last recorded row, rank, minimum singular value, changed
 RING_COUNT, COUNT, LAST_ROW, RANK, MIN_SV, CHANGED = range(6)
 
 
@@ -194,7 +199,7 @@ def l1_sample(x, xh, xho, I, W):
     if W[I[O_LS] + L1_LAW] == 0.0:
         return False
     n, m = I[N_], I[M_]
-    sg, sf = xho + n + m * n, xho + n + m * n + m
+    sg, sf = xho + I[L1_SIGMA], xho + I[L1_SFULL]
     o_pw, o_bp = I[O_LPW], I[O_LBP]
     for i in range(n):
         acc = 0.0
@@ -214,22 +219,20 @@ def law_sample(k, t, z, I, F, W, keep, oex):
     """The added laws at sample ``k`` of the continuous loop (``W`` holds ``xi`` there); stores the
     stack's rank, minimum singular value and size and the L1 states in ``oex[k]`` when ``keep``.
     Returns True when a state or the stack changed (the driver then evaluates ``dz/dt`` again)."""
-    n, m = I[N_], I[M_]
+    n = I[N_]
     changed = False
     if F[CL] != 0:
         changed = cl_sample(t, z, z, I[Z_CL], W, I[O_XI], z, 2 * n, I, W, W, I[O_CLD])
     if F[L1] != 0 and l1_sample(z, z, I[Z_L1], I, W):
         changed = True
     if keep:
-        c = 0
-        if F[CL] != 0:
-            d0 = I[O_CLD]
-            oex[k, 0] = W[d0 + RANK]
-            oex[k, 1] = W[d0 + MIN_SV]
-            oex[k, 2] = W[d0 + COUNT]
-            c = 3
-        if F[L1] != 0:
-            zl = I[Z_L1]
-            for j in range(2 * n + m * n + m + I[L1_ORD] * m):  # l1_size
+        if F[CL] != 0:  # the outputs of laws.concurrent: rank, min_sv, count
+            d0, c = I[O_CLD], I[X_CL]
+            oex[k, c] = W[d0 + RANK]
+            oex[k, c + 1] = W[d0 + MIN_SV]
+            oex[k, c + 2] = W[d0 + COUNT]
+        if F[L1] != 0:  # the outputs of laws.l1: its states
+            zl, c = I[Z_L1], I[X_L1]
+            for j in range(I[L1_N]):
                 oex[k, c + j] = z[zl + j]
     return changed

@@ -17,14 +17,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..control.concurrent import none_concurrent_packed
-from ..control.l1 import none_l1_packed
 from ..control.modifications import none_packed
 from ..control.mrac import Controller
 from ..exceptions import ValidationError
+from ..laws.registry import LAWS, law_dims
 from ..models.basis import Basis
 from ..models.plant import Plant
-from .equations import CONSTANT, COS, EXTERNAL, IDENTITY, MONOMIAL, PLAN_WIDTH, SIN, aug_size, l1_size
+from .equations import CONSTANT, COS, EXTERNAL, IDENTITY, MONOMIAL, PLAN_WIDTH, SIN, aug_size
 from .signals import Signal
 
 __all__ = ["Loop", "build_loop", "basis_plan"]
@@ -120,10 +119,19 @@ class Loop:
     adaptive: np.ndarray  # (b,) bool
     mods: np.ndarray  # (b, R) the law's modifications, packed (Modifications.packed)
     mod_flags: np.ndarray  # (b, 5) bool: e-modification, dead-zone, projection, CRM, augmented error
-    laws: np.ndarray | None = None  # (b, R') the added laws' run constants: concurrent learning, then L1
-    cl_sizes: tuple[int, int, int] | None = None  # (stack size, window, adapted columns) when some run learns concurrently
-    l1_order: int = 0  # the L1 filter's order when some run has L1 (0: none)
-    law_flags: np.ndarray | None = None  # (b, 2) bool: concurrent learning, L1
+    laws: np.ndarray | None = None  # (b, R') the added laws' run constants, in the registry's order
+    law_sizes: dict[str, tuple[int, ...]] | None = None  # each added law some run has: its layout sizes
+    law_flags: np.ndarray | None = None  # (b, len(LAWS)) bool: which run has which law (registry order)
+
+    @property
+    def cl_sizes(self) -> tuple[int, ...] | None:
+        """Concurrent learning's (stack size, window, adapted columns) when some run has it."""
+        return (self.law_sizes or {}).get("cl")
+
+    @property
+    def l1_order(self) -> int:
+        """The L1 filter's order when some run has L1 (0: none)."""
+        return int((self.law_sizes or {}).get("l1", (0,))[0])
 
     @property
     def batch(self) -> int:
@@ -233,11 +241,11 @@ def build_loop(
     parts = [x_init, xm_init, theta0]
     if mod_flags[:, 4].any():  # e_D and K_D start at zero
         parts.append(np.zeros((len(plants), aug_size(n, m))))
-    laws, cl_sizes, l1_order, law_flags = _added_laws(controllers, n, m, k)
-    if cl_sizes is not None:  # the nominal model's integral s starts at zero
-        parts.append(np.zeros((len(plants), n)))
-    if l1_order:  # the predictor starts at the plant's state, the estimates and the filter at zero
-        parts.append(np.hstack([x_init, np.zeros((len(plants), l1_size(n, m, l1_order) - n))]))
+    p = c0.basis.size
+    laws, law_sizes, law_flags = _added_laws(controllers, n, m, p, k)
+    for law in LAWS:  # each added law's states at the start (declared by the law)
+        if law.name in law_sizes:
+            parts.append(law.initial_states(x_init, law_dims(law, n, m, p, k, law_sizes[law.name])))
     return Loop(
         n=n,
         m=m,
@@ -268,33 +276,33 @@ def build_loop(
         mods=packed,
         mod_flags=mod_flags,
         laws=laws,
-        cl_sizes=cl_sizes,
-        l1_order=l1_order,
+        law_sizes=law_sizes,
         law_flags=law_flags,
     )
 
 
-def _added_laws(controllers: Sequence[Controller], n: int, m: int, k: int
-                ) -> tuple[np.ndarray, tuple[int, int, int] | None, int, np.ndarray]:
-    """The added laws' run constants per run, the stack's sizes, the L1 filter order and the flags."""
-    cls = [c.concurrent for c in controllers]
-    l1s = [c.l1 for c in controllers]
-    sizes = {c.sizes for c in cls if c is not None}
-    orders = {d.settings.filter_order for d in l1s if d is not None}
-    if len(sizes) > 1:
-        raise ValidationError(f"build_loop: the runs of a batch learn concurrently with different stack sizes, windows "
-                              f"or adapted columns {sorted(sizes)}; give them the same, or simulate them apart")
-    if len(orders) > 1:
-        raise ValidationError("build_loop: the runs of a batch use L1 filters of different orders; simulate them apart")
-    cl_sizes = sizes.pop() if sizes else None
-    order = orders.pop() if orders else 0
+def _added_laws(controllers: Sequence[Controller], n: int, m: int, p: int, k: int
+                ) -> tuple[np.ndarray, dict[str, tuple[int, ...]], np.ndarray]:
+    """The added laws' run constants per run (registry order), the layout sizes of each law some run
+    has, and which run has which law."""
+    designs = {law.name: [law.design(c) for c in controllers] for law in LAWS}
+    law_sizes = {}
+    for law in LAWS:
+        sizes = {tuple(law.sizes_of(d)) for d in designs[law.name] if d is not None}
+        if len(sizes) > 1:
+            raise ValidationError(f"build_loop: the runs of a batch use {law.title} with different sizes "
+                                  f"({', '.join(law.sizes)}: {sorted(sizes)}); give them the same, or simulate them apart")
+        if sizes:
+            law_sizes[law.name] = sizes.pop()
     rows = []
-    for c, d in zip(cls, l1s):
+    for i in range(len(controllers)):
         row = []
-        if cl_sizes is not None:
-            row.append(none_concurrent_packed(n, m, k, cl_sizes) if c is None else c.packed())
-        if order:
-            row.append(none_l1_packed(n, m) if d is None else d.packed())
+        for law in LAWS:
+            if law.name in law_sizes:
+                d = designs[law.name][i]
+                row.append(law.constants_off(law_dims(law, n, m, p, k, law_sizes[law.name])) if d is None
+                           else d.packed())
         rows.append(np.concatenate(row) if row else np.zeros(0))
-    flags = np.array([[c is not None, d is not None] for c, d in zip(cls, l1s)], dtype=bool).reshape(-1, 2)
-    return np.stack(rows), cl_sizes, order, flags
+    flags = np.array([[designs[law.name][i] is not None for law in LAWS] for i in range(len(controllers))],
+                     dtype=bool).reshape(-1, len(LAWS))
+    return np.stack(rows), law_sizes, flags

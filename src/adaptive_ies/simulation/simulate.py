@@ -9,6 +9,9 @@ import numpy as np
 
 from ..control.mrac import Controller
 from ..exceptions import SimulationDivergedError, ValidationError
+from ..laws.base import total
+from ..laws.l1 import L1 as L1_DECL
+from ..laws.registry import LAWS, law_dims, split
 from ..models.data import ReferenceTrajectory
 from ..models.plant import Plant
 from ..validation import as_time_grid
@@ -50,30 +53,27 @@ def check_piecewise_period(controllers: Sequence[Controller], t: np.ndarray) -> 
 
 
 def law_outputs(loop: Any, controller: Controller, ex: np.ndarray | None) -> dict[str, np.ndarray]:
-    """A run's added-law outputs by name (``SimulationResult.extra``): the history stack's
-    ``stack_rank``, ``stack_min_sv`` and ``stack_count`` per sample, and the L1 states
-    ``l1_xhat`` (N, n), ``l1_theta`` (N, m, n), ``l1_sigma`` (N, m), ``l1_sigma_full`` (N, n) and
-    ``l1_filter`` (N, order m)."""
+    """A run's added-law outputs by name (``SimulationResult.extra``), as each registered law
+    declares them (:mod:`adaptive_ies.laws`): the history stack's ``stack_rank``, ``stack_min_sv``
+    and ``stack_count`` per sample, the L1 states ``l1_xhat`` (N, n), ``l1_theta`` (N, m, n),
+    ``l1_sigma`` (N, m), ``l1_sigma_full`` (N, n) and ``l1_filter`` (N, order m), ..."""
     if ex is None:
         return {}
-    out, c, n, m = {}, 0, loop.n, loop.m
-    if loop.cl_sizes is not None:
-        if controller.concurrent is not None:
-            out.update(stack_rank=ex[:, 0].copy(), stack_min_sv=ex[:, 1].copy(), stack_count=ex[:, 2].copy())
-        c = 3
-    if loop.l1_order and controller.l1 is not None:
-        out.update({f"l1_{k}": v for k, v in split_l1_states(ex[:, c:], n, m).items()})
+    out, at, sizes = {}, 0, loop.law_sizes or {}
+    for law in LAWS:  # the outputs' columns, in the registry's order, for the laws some run has
+        if law.name not in sizes:
+            continue
+        d = law_dims(law, loop.n, loop.m, loop.basis.size, loop.E.shape[2], sizes[law.name])
+        if law.design(controller) is not None:
+            out.update(split(law.outputs, ex[:, at:at + total(law.outputs, d)], d, law.output_prefix))
+        at += total(law.outputs, d)
     return out
 
 
-def split_l1_states(e: np.ndarray, n: int, m: int) -> dict[str, np.ndarray]:
-    """The L1 states ``[xhat; vec(Thetahat); sigmahat; sigmahat_full; filter]`` along the last axis
-    of ``e`` (the layout of :func:`~adaptive_ies.simulation.equations.l1_rhs`), as copies:
-    ``xhat`` (n), ``theta`` (m, n), ``sigma`` (m), ``sigma_full`` (n), ``filter`` (order m)."""
-    lead = e.shape[:-1]
-    return {"xhat": e[..., :n].copy(), "theta": e[..., n:n + m * n].reshape(*lead, m, n).copy(),
-            "sigma": e[..., n + m * n:n + m * n + m].copy(), "sigma_full": e[..., n + m * n + m:2 * n + m * n + m].copy(),
-            "filter": e[..., 2 * n + m * n + m:].copy()}
+def split_l1_states(e: np.ndarray, n: int, m: int, order: int) -> dict[str, np.ndarray]:
+    """The L1 states along the last axis of ``e`` (their declaration, :data:`adaptive_ies.laws.l1.STATES`),
+    as copies: ``xhat`` (n), ``theta`` (m, n), ``sigma`` (m), ``sigma_full`` (n), ``filter`` (order m)."""
+    return split(L1_DECL.states, e, {"n": n, "m": m, "order": order})
 
 
 def simulate_batch(

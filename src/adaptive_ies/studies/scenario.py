@@ -28,6 +28,7 @@ from ..control.mrac import (
     mrac_controller,
 )
 from ..exceptions import AdaptiveIESError, ScenarioError
+from ..laws.registry import LAWS
 from ..models.actuators import Actuators, ghx_actuators
 from ..models.basis import Basis, expression_basis, named_basis, parse_expression
 from ..models.data import ReferenceTrajectory, load_teds_csv, synthetic_experiment
@@ -66,6 +67,9 @@ SCHEMA: dict[str, dict[str, str]] = {
     "actuators": {"preset": "str", "lower": "number|vector", "upper": "number|vector", "rate": "number|vector",
                   "tau": "number|vector"},
 }
+# each registered law's keys of [controller] (adaptive_ies.laws), declared by the law
+for _law in LAWS:
+    SCHEMA["controller"].update(_law.scenario_keys)
 
 
 @dataclass(frozen=True, eq=False)
@@ -515,6 +519,7 @@ def parse_scenario(doc: dict[str, Any], base_dir: str | PathLike[str] = ".") -> 
                 fixed_blocks=tuple(ctl.get("fixed_blocks", ())), concurrent=_concurrent(ctl.get("concurrent")),
             )
             controller = mrac_controller(plant, settings, tracker=tracker, reference=reference_model)
+        controller = _added_laws(ctl, controller, nominal, actuators)
     except ScenarioError:
         raise
     except AdaptiveIESError as exc:
@@ -546,6 +551,19 @@ def parse_scenario(doc: dict[str, Any], base_dir: str | PathLike[str] = ".") -> 
         synthetic=synthetic,
         actuators=actuators,
     )
+
+
+def _added_laws(ctl: dict[str, Any], controller: Any, nominal: LinearModel, actuators: Actuators | None) -> Any:
+    """``controller`` with the registered laws its ``[controller]`` keys turn on (each law's
+    ``from_scenario``, which runs its design checks; :mod:`adaptive_ies.laws`)."""
+    designs = {}
+    for law in LAWS:
+        keys = {k: ctl[k] for k in law.scenario_keys if k in ctl}
+        if keys and law.from_scenario is not None and controller is not None:
+            design = law.from_scenario(keys, controller, nominal, actuators)
+            if design is not None:
+                designs[law.name] = design
+    return replace(controller, laws={**controller.laws, **designs}) if designs else controller
 
 
 _CONCURRENT_KEYS = {"stack_size": "int", "record_threshold": "number", "gain": "number", "window": "int",

@@ -1,0 +1,95 @@
+"""The registry of the loop's added laws, and everything positional derived from their declarations.
+
+:data:`LAWS` is the ordered list of :class:`~adaptive_ies.laws.base.Law` declarations; its order
+is the order of their blocks in every layout. From it this module derives the slots of the int
+layout vector ``I`` (:func:`slot_table`: for each law where its states start in ``z``, where its
+outputs start, its sizes, its states' offsets within its block, its constants' offsets in the
+work vector and its storage's), the sizes of each layout, the result splitting
+(:func:`split`). Adding a law: declare it in its own module and append it here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .base import Block, Dims, Law, offsets
+from .concurrent import CONCURRENT
+from .l1 import L1
+
+__all__ = ["LAWS", "NAMES", "LawSlots", "slot_table", "law_dims", "split", "by_name"]
+
+#: The added laws, in the order of their blocks in every layout.
+LAWS: tuple[Law, ...] = (CONCURRENT, L1)
+#: Their names (flags and keywords).
+NAMES: tuple[str, ...] = tuple(law.name for law in LAWS)
+
+
+def by_name(name: str) -> Law:
+    """The registered law called ``name``."""
+    for law in LAWS:
+        if law.name == name:
+            return law
+    raise KeyError(f"no adaptive law {name!r} is registered (known: {', '.join(NAMES)})")
+
+
+@dataclass(frozen=True)
+class LawSlots:
+    """Slots of ``I`` that belong to one law (indices into ``I``, not offsets).
+
+    ``z``: its states' start in ``z`` (-1: the run has none); ``zn``: how many; ``out``: its outputs' first column;
+    ``size[name]``: its sizes; ``state[name]``: each state block's start relative to ``z``;
+    ``const[name]``: each constant block's start in the work vector; ``store``: its storage's
+    start in the work vector; ``storage[name]``: each storage block's start relative to ``store``.
+    """
+
+    z: int
+    zn: int
+    out: int
+    size: dict[str, int]
+    state: dict[str, int]
+    const: dict[str, int]
+    store: int
+    storage: dict[str, int]
+
+
+def slot_table(start: int) -> tuple[dict[str, LawSlots], int, int]:
+    """Every law's :class:`LawSlots` numbered from ``start``, the slot of the outputs' width and the
+    length of ``I``.
+
+    Each law's slots are contiguous, in the registry's order, and the outputs' width comes last:
+    appending a law leaves every existing slot's number as it was (compiled code of the other
+    laws stays valid).
+    """
+    at, slots = start, {}
+    for law in LAWS:
+        z, zn, out = at, at + 1, at + 2
+        at += 3
+        size = {name: at + i for i, name in enumerate(law.sizes)}
+        at += len(law.sizes)
+        state = {b.name: at + i for i, b in enumerate(law.states)}
+        at += len(law.states)
+        const = {b.name: at + i for i, b in enumerate(law.constants)}
+        at += len(law.constants)
+        store = at
+        storage = {b.name: at + 1 + i for i, b in enumerate(law.storage)}
+        at += 1 + len(law.storage)
+        slots[law.name] = LawSlots(z, zn, out, size, state, const, store, storage)
+    return slots, at, at + 1
+
+
+def law_dims(law: Law, n: int, m: int, p: int, k: int, sizes: Any) -> dict[str, int]:
+    """:meth:`Law.dims` with ``q = m + p + n + 1 + k``."""
+    return law.dims(n, m, p, k, m + p + n + 1 + k, sizes)
+
+
+def split(blocks: tuple[Block, ...], e: np.ndarray, d: Dims, prefix: str = "") -> dict[str, np.ndarray]:
+    """The blocks laid out along the last axis of ``e`` by name (``prefix + name``), as copies in
+    their declared shapes."""
+    lead, off, out = e.shape[:-1], offsets(blocks, d), {}
+    for b in blocks:
+        v = e[..., off[b.name]:off[b.name] + b.length(d)]
+        out[prefix + b.name] = (v.reshape(*lead, *b.shape(d)) if b.shape is not None else v).copy()
+    return out
