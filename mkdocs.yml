@@ -70,6 +70,7 @@ nav:
       - Your own plant in TOML: howto/own-plant.md
       - Identification from data: howto/identification.md
       - The deploy study: howto/deploy-study.md
+      - Add an adaptive law: howto/add-a-law.md
   - Reference:
       - Architecture: architecture.md
       - Scenario files: scenarios.md

@@ -17,12 +17,13 @@ import numpy as np
 
 from .base import Block, Dims, Law, offsets
 from .concurrent import CONCURRENT
+from .hedging import HEDGING
 from .l1 import L1
 
 __all__ = ["LAWS", "NAMES", "LawSlots", "slot_table", "law_dims", "split", "by_name"]
 
 #: The added laws, in the order of their blocks in every layout.
-LAWS: tuple[Law, ...] = (CONCURRENT, L1)
+LAWS: tuple[Law, ...] = (CONCURRENT, L1, HEDGING)
 #: Their names (flags and keywords).
 NAMES: tuple[str, ...] = tuple(law.name for law in LAWS)
 
