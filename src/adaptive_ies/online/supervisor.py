@@ -24,6 +24,7 @@ from numba import njit
 
 from ..exceptions import ValidationError
 from ..simulation.equations import L1
+from .kernel import C_ADAPTIVE
 
 __all__ = ["SupervisorSettings", "SupervisorRecord", "supervise", "supervisor_slots", "event", "check",
            "INSIDE", "ERROR", "THETA"]
@@ -80,14 +81,14 @@ class SupervisorRecord:
 def supervisor_slots(ctl: Any) -> np.ndarray:
     """Where :func:`supervise` finds an online controller's blocks in its packed buffers: the
     float buffer's ``x_good``, ``x_r``, ``Theta``, ``xi``, ``u`` and output, the adaptation switch
-    (``C[4]``), the int buffer's L1 flag, then ``n``, ``m``, ``q`` (int64, shape (11,))."""
+    (``C[C_ADAPTIVE]``), the int buffer's L1 flag, then ``n``, ``m``, ``q`` (int64, shape (11,))."""
     def at(view: np.ndarray, base: np.ndarray) -> int:
         return (view.__array_interface__["data"][0] - base.__array_interface__["data"][0]) // view.itemsize
 
     B, J, S, off = ctl._B, ctl._J, ctl._S, ctl._off
     s0 = at(S, B)
     return np.array([s0 + off["x_good"], s0 + off["x_r"], s0 + off["theta"], s0 + off["xi"], s0 + off["u"],
-                     at(ctl._out, B), at(ctl._C, B) + 4, at(ctl._F, J) + L1, ctl.n, ctl.m, ctl.q], dtype=np.int64)
+                     at(ctl._out, B), at(ctl._C, B) + C_ADAPTIVE, at(ctl._F, J) + L1, ctl.n, ctl.m, ctl.q], dtype=np.int64)
 
 
 @njit(cache=True)
