@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 from scipy.integrate import solve_ivp
-from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov
+from scipy.linalg import expm, solve_continuous_are, solve_continuous_lyapunov
 
 
 @njit(cache=True)
@@ -157,3 +157,29 @@ def smooth_signals(t):
     x_ref = np.column_stack([np.sin(0.3 * t), np.cos(0.2 * t), 0.5 * np.sin(0.7 * t + 1)])
     u_ref = np.column_stack([0.2 * np.cos(0.5 * t), 0.1 * np.sin(0.9 * t)])
     return x_ref, u_ref
+
+
+def zoh_lqr_through_actuators(A, B, D, K, t, x_ref, u_ref, lower, upper, rate, noise=None):
+    """A sampled LQR loop ``u_cmd = -K (x + noise_k - x_ref,k) + u_ref,k`` through hand-written
+    actuators (the first command clipped, later ones rate-limited over the sample then clipped),
+    the plant ``dx/dt = A x + B u + D`` advanced exactly over each sample by scipy's matrix
+    exponential with the input held. Returns the states and applied inputs at the samples."""
+    A, B, D = np.asarray(A, float), np.asarray(B, float), np.asarray(D, float)
+    n, m = B.shape
+    M = np.zeros((n + m + 1, n + m + 1))
+    M[:n, :n], M[:n, n:n + m], M[:n, -1] = A, B, D
+    noise = np.zeros((len(t), n)) if noise is None else np.asarray(noise, float)
+    x, u_prev, xs, us = np.array(x_ref[0], float), None, [], []
+    for k, tk in enumerate(t):
+        u_cmd = -K @ (x + noise[k] - x_ref[k]) + u_ref[k]
+        if u_prev is None:
+            u = np.clip(u_cmd, lower, upper)
+        else:
+            dt = tk - t[k - 1]
+            u = np.clip(u_prev + np.clip(u_cmd - u_prev, -rate * dt, rate * dt), lower, upper)
+        xs.append(x)
+        us.append(u)
+        u_prev = u
+        if k + 1 < len(t):
+            x = (expm(M * (t[k + 1] - tk)) @ np.concatenate([x, u, [1.0]]))[:n]
+    return np.array(xs), np.array(us)

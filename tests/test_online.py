@@ -12,6 +12,8 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
+from oracle import lqr_gain, zoh_lqr_through_actuators
+
 from adaptive_ies.models.data import load_teds_csv
 from adaptive_ies.exceptions import ValidationError
 from adaptive_ies.online.controller import FaultSettings, OnlineController
@@ -385,24 +387,8 @@ def test_sampled_loop_with_actuators_matches_an_independent_zoh_oracle():
     ref = teds_reference(600)
     design = lqr_controller(LQRTracker(nom))
     got = simulate_sampled([Plant.nominal_plant(nom)], [design], ref, actuators=act).runs[0]
-    n, m = 2, 2
-    M = np.zeros((n + m + 1, n + m + 1))
-    M[:n, :n], M[:n, n:n + m], M[:n, -1] = nom.A, nom.B, nom.D
-    x, u_prev, xs, us = ref.x_ref[0].copy(), None, [], []
-    K = LQRTracker(nom).K
-    for k, tk in enumerate(ref.t):
-        u_cmd = -K @ (x - ref.x_ref[k]) + ref.u_ref[k]
-        if u_prev is None:
-            u = np.clip(u_cmd, act.lower, act.upper)
-        else:
-            dt = tk - ref.t[k - 1]
-            u = np.clip(u_prev + np.clip(u_cmd - u_prev, -act.rate * dt, act.rate * dt), act.lower, act.upper)
-        xs.append(x)
-        us.append(u)
-        u_prev = u
-        if k + 1 < ref.n_samples:
-            x = (expm(M * (ref.t[k + 1] - tk)) @ np.concatenate([x, u, [1.0]]))[:n]
-    xs, us = np.array(xs), np.array(us)
+    xs, us = zoh_lqr_through_actuators(nom.A, nom.B, nom.D, lqr_gain(nom.A, nom.B), ref.t, ref.x_ref, ref.u_ref,
+                                       act.lower, act.upper, act.rate)
     np.testing.assert_allclose(got.u, us, rtol=1e-8, atol=1e-10)
     rel = np.max(np.abs(got.x - xs), axis=0) / np.max(np.abs(xs), axis=0)
     assert np.all(rel < 1e-7), rel

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.linalg import expm
+
+from oracle import lqr_gain, zoh_lqr_through_actuators
 
 from adaptive_ies.control.lqr import LQRTracker
 from adaptive_ies.control.mrac import l1_controller, lqr_controller, mrac_controller
@@ -139,24 +140,8 @@ def test_measurement_noise_reaches_the_controller_only(engine):
     noise = np.random.default_rng(3).normal(0.0, 1.0, (ref.n_samples, 2)) * np.array([0.01, 2.0])
     got = simulate_sampled([Plant.nominal_plant(nom)], [lqr_controller(LQRTracker(nom))], ref, actuators=act,
                            measurement_noise=noise, engine=engine).runs[0]
-    n, m = 2, 2
-    M = np.zeros((n + m + 1, n + m + 1))
-    M[:n, :n], M[:n, n:n + m], M[:n, -1] = nom.A, nom.B, nom.D
-    K = LQRTracker(nom).K
-    x, u_prev, xs, us = ref.x_ref[0].copy(), None, [], []
-    for k, tk in enumerate(ref.t):
-        u_cmd = -K @ (x + noise[k] - ref.x_ref[k]) + ref.u_ref[k]
-        if u_prev is None:
-            u = np.clip(u_cmd, act.lower, act.upper)
-        else:
-            dt = tk - ref.t[k - 1]
-            u = np.clip(u_prev + np.clip(u_cmd - u_prev, -act.rate * dt, act.rate * dt), act.lower, act.upper)
-        xs.append(x)
-        us.append(u)
-        u_prev = u
-        if k + 1 < ref.n_samples:
-            x = (expm(M * (ref.t[k + 1] - tk)) @ np.concatenate([x, u, [1.0]]))[:n]
-    xs, us = np.array(xs), np.array(us)
+    xs, us = zoh_lqr_through_actuators(nom.A, nom.B, nom.D, lqr_gain(nom.A, nom.B), ref.t, ref.x_ref, ref.u_ref,
+                                       act.lower, act.upper, act.rate, noise)
     np.testing.assert_allclose(got.u, us, rtol=1e-8, atol=1e-9)
     rel = np.max(np.abs(got.x - xs), axis=0) / np.max(np.abs(xs), axis=0)
     assert np.all(rel < 1e-7), rel

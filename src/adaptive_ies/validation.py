@@ -9,14 +9,15 @@ from __future__ import annotations
 
 import math
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
 from .exceptions import ValidationError
 
-__all__ = ["as_matrix", "as_vector", "as_scalar", "as_time_grid", "as_square_weight", "unique_names"]
+__all__ = ["as_matrix", "as_vector", "as_scalar", "as_time_grid", "as_square_weight", "unique_names",
+           "settings_table"]
 
 
 def _as_float_array(name: str, value: Any) -> np.ndarray:
@@ -182,3 +183,51 @@ def unique_names(what: str, names: Sequence[str]) -> None:
             f"{what} has two entries named {', '.join(repr(s) for s in twice)}: every column must have its "
             "own name; rename the states, inputs, basis features or exogenous inputs so that they differ"
         )
+
+
+#: What each kind of :func:`settings_table` value accepts, and how an error names it.
+_KINDS = {
+    "bool": (lambda v: isinstance(v, bool), "true or false"),
+    "int": (lambda v: isinstance(v, int) and not isinstance(v, bool), "a whole number"),
+    "number": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool), "a number"),
+    "list[str]": (lambda v: isinstance(v, (list, tuple)) and all(isinstance(e, str) for e in v), "a list of names"),
+}
+
+
+def settings_table(path: str, table: Any, keys: Mapping[str, str], words: Mapping[str, str] | None = None
+                   ) -> dict[str, Any]:
+    """A settings table (a scenario's ``[governor]``, ``[mpc_adaptive]``, ...) checked key by key.
+
+    Parameters
+    ----------
+    path : str
+        The table's name in error messages.
+    table : mapping or None
+        The given keys (None: none given).
+    keys : mapping
+        Allowed key -> its kind: ``"bool"``, ``"int"``, ``"number"`` or ``"list[str]"``.
+    words : mapping, optional
+        Kind -> how an error message describes it, where the default words say too little.
+
+    Returns
+    -------
+    dict
+        A copy of the table (lists as tuples), for the settings' dataclass.
+
+    Raises
+    ------
+    ValidationError
+        Not a table, an unknown key (the message lists the allowed ones), or a value of the wrong kind.
+    """
+    if table is not None and not isinstance(table, Mapping):
+        raise ValidationError(f"{path}: expected a table of settings, got {type(table).__name__}")
+    out = dict(table or {})
+    for key, value in out.items():
+        if key not in keys:
+            raise ValidationError(f"{path}.{key}: unknown key; allowed keys: {', '.join(keys)}")
+        accepts, text = _KINDS[keys[key]]
+        if not accepts(value):
+            raise ValidationError(f"{path}.{key}: expected {(words or {}).get(keys[key], text)}, got {value!r}")
+        if isinstance(value, list):
+            out[key] = tuple(value)
+    return out

@@ -55,7 +55,7 @@ import numpy as np
 from ..exceptions import DesignError, ValidationError
 from ..models.actuators import Actuators
 from ..models.linear import LinearModel
-from ..validation import as_matrix, as_scalar, as_step_time, as_vector
+from ..validation import as_matrix, as_scalar, as_step_time, as_vector, settings_table
 from .discrete import ZOHModel, zoh
 
 __all__ = ["GOVERNOR_KEYS", "GovernorSettings", "ReferenceGovernor", "governor_settings"]
@@ -115,19 +115,7 @@ def governor_settings(table: Mapping[str, Any] | None = None, path: str = "gover
     ValidationError
         An unknown key (the message lists the allowed ones), a value of the wrong type, or out of range.
     """
-    if table is not None and not isinstance(table, Mapping):
-        raise ValidationError(f"{path}: expected a table of settings, got {type(table).__name__}")
-    table = dict(table or {})
-    for key, v in table.items():
-        if key not in GOVERNOR_KEYS:
-            raise ValidationError(f"{path}.{key}: unknown key; allowed keys: {', '.join(GOVERNOR_KEYS)}")
-        want = GOVERNOR_KEYS[key]
-        ok = (isinstance(v, bool) if want == "bool" else
-              (isinstance(v, int) and not isinstance(v, bool)) if want == "int" else
-              isinstance(v, (int, float)) and not isinstance(v, bool))
-        if not ok:
-            words = {"bool": "true or false", "int": "a whole number of samples", "number": "a number"}[want]
-            raise ValidationError(f"{path}.{key}: expected {words}, got {v!r}")
+    table = settings_table(path, table, GOVERNOR_KEYS, {"int": "a whole number of samples"})
     s = GovernorSettings(**table)
     _check_settings(s, path)
     return s

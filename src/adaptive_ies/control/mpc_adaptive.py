@@ -33,7 +33,7 @@ import scipy.sparse as sp
 from ..exceptions import ValidationError
 from ..models.basis import Basis
 from ..models.linear import LinearModel
-from ..validation import as_scalar, as_vector
+from ..validation import as_scalar, as_vector, settings_table
 from .discrete import ZOHModel
 from .mpc import MPCController, MPCSettings
 
@@ -110,22 +110,7 @@ def rls_settings(table: dict[str, Any] | None = None, path: str = "mpc_adaptive"
     ValidationError
         An unknown key (the message lists the allowed ones), a value of the wrong type, or out of range.
     """
-    if table is not None and not isinstance(table, dict):
-        raise ValidationError(f"{path}: expected a table of settings, got {type(table).__name__}")
-    table = dict(table or {})
-    for key, v in table.items():
-        if key not in RLS_KEYS:
-            raise ValidationError(f"{path}.{key}: unknown key; allowed keys: {', '.join(RLS_KEYS)}")
-        want = RLS_KEYS[key]
-        ok = (isinstance(v, (list, tuple)) and all(isinstance(e, str) for e in v) if want == "list[str]" else
-              (isinstance(v, int) and not isinstance(v, bool)) if want == "int" else
-              isinstance(v, (int, float)) and not isinstance(v, bool))
-        if not ok:
-            words = {"list[str]": f"a list of {', '.join(REGRESSOR_BLOCKS)}", "int": "a whole number",
-                     "number": "a number"}[want]
-            raise ValidationError(f"{path}.{key}: expected {words}, got {v!r}")
-    if "regressors" in table:
-        table["regressors"] = tuple(table["regressors"])
+    table = settings_table(path, table, RLS_KEYS, {"list[str]": f"a list of {', '.join(REGRESSOR_BLOCKS)}"})
     s = RLSSettings(**table)
     _check_rls(s, path)
     return s

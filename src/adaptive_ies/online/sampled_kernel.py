@@ -242,7 +242,7 @@ def run_compiled(ctls: list[Any], stepper: Any, t: np.ndarray, xref: np.ndarray,
     act_on = act is not None
     lo, hi, rate, tau = act.kernel_arrays() if act_on else (np.zeros(m),) * 4
     accA, accI, accW = acc.buffers(m)
-    laws = [c._cl_size > 0 or c._l1_size > 0 for c in ctls]
+    laws = [bool(c._law_blocks) for c in ctls]  # an added law with states: its record is kept per sample
     hist_row = np.cumsum(laws) - 1
     hist_row[~np.asarray(laws)] = -1
     mq = max(c.m * c.q for c in ctls)
