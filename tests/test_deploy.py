@@ -15,6 +15,7 @@ import pytest
 
 from adaptive_ies.cli import main
 from adaptive_ies.control.mpc import MPCController, MPCSettings
+from adaptive_ies.exceptions import ValidationError
 from adaptive_ies.control.pid import PIDController, ghx_pid_settings
 from adaptive_ies.control.zoh_loop import simulate_zoh
 from adaptive_ies.models.actuators import ghx_actuators
@@ -532,3 +533,36 @@ def test_noisy_case_has_every_controller_against_the_no_disturbance_bound(short)
     assert nz["long"] is None and nz["noise"]["synthetic_data"]
     text = "\n".join(_noisy_lines(short.metrics))
     assert "deploy --long" in text and f"{rows['l1']['wmae']:.3g}" in text
+
+
+def _without_timing(v):
+    """``v`` less the fields that measure time (CPU, step wall times, the command's duration)."""
+    if isinstance(v, dict):
+        return {k: _without_timing(x) for k, x in v.items() if k not in ("cpu_s", "step_s", "runtime", "solve_s")}
+    if isinstance(v, list):
+        return [_without_timing(x) for x in v]
+    return v
+
+
+def test_worker_process_gives_the_same_study():
+    """The MPC rows simulated in a worker process (the default on two cores) equal the same rows run
+    in this process: every number of metrics.json but the timings, and the kept trajectories."""
+    one = run_deploy(synthetic_experiment(), n_samples=80, multipliers=(1.0, 1.5), tuning=True, optimal_cache=False,
+                     jobs=1)
+    two = run_deploy(synthetic_experiment(), n_samples=80, multipliers=(1.0, 1.5), tuning=False, optimal_cache=False,
+                     jobs=2)
+    a, b = _without_timing(one.metrics), _without_timing(two.metrics)
+    a.pop("pareto"), b.pop("pareto")
+    a.pop("targets"), b.pop("targets")
+    assert a == b
+    assert one.metrics["targets"]["mpc_optimal"] == two.metrics["targets"]["mpc_optimal"]
+    mpc = [k for k in one.runs if k[-1] in MPC_CONTROLLERS]
+    assert mpc and set(mpc) <= set(two.runs)
+    for k in mpc:
+        np.testing.assert_array_equal(one.runs[k].x, two.runs[k].x)
+        np.testing.assert_array_equal(one.runs[k].u, two.runs[k].u)
+
+
+def test_jobs_must_be_a_count():
+    with pytest.raises(ValidationError, match="jobs must be a whole number"):
+        run_deploy(synthetic_experiment(), n_samples=10, multipliers=(), tuning=False, optimal_cache=False, jobs=0)

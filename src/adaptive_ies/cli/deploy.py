@@ -31,6 +31,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="simulate only the first N samples (quick looks, tests)")
     p.add_argument("--no-sweep", action="store_true", help="mu = 1.5 only (no sweep over the multiplier)")
     p.add_argument("--no-tuning", action="store_true", help="skip the tuning grid (no Pareto figure)")
+    p.add_argument("--jobs", type=integer(1, 64), default=None, metavar="N",
+                   help="processes: N above 1 runs the MPC rows in N - 1 worker processes beside the rest "
+                        "(default: 2 where the machine has two cores or more); the results are the same")
     p.add_argument("--long", action="store_true", help="the noisy case at mu = 1.0, 1.2, 1.5, 2.0 (not only 1.5) and the "
                    "long run: the adaptive laws over the feasible reference repeated 10 times with measurement noise "
                    "(parameter drift, first and last period's MAE; several minutes)")
@@ -54,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     experiment = load_teds_csv(args.data) if args.data else synthetic_experiment()
     result = run_deploy(experiment, preset=preset, n_samples=args.n_samples,
                         multipliers=() if args.no_sweep else SWEEP_MULTIPLIERS, tuning=not args.no_tuning,
-                        clock_start=start)
+                        clock_start=start, jobs=args.jobs)
     add_noisy_case(result, preset=preset, long=args.long, clock_start=start)
     files = write_deploy(result, args.out)
     print(f"wrote {len(files)} files to {args.out} ({experiment.label()}, {time.perf_counter() - start:.1f} s)",

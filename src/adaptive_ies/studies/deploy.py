@@ -26,8 +26,11 @@ show are kept (mu = 1.5, and the last feasible sweep point of the ``feasible`` r
 
 from __future__ import annotations
 
+import multiprocessing
+import os
 import time
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -651,6 +654,83 @@ def _item3_controllers(case: str, mu: float, preset: StudyPreset, actuators: Act
     return out
 
 
+#: The rows whose controllers run in Python at every sample (an OSQP solve each): with ``jobs`` above
+#: 1, :func:`run_deploy` simulates them in worker processes while it runs the compiled rows itself.
+REMOTE_ROWS = (*MPC_CONTROLLERS, MPC_ADAPTIVE)
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """What :func:`run_deploy` simulates: everything a worker process needs to build its runs."""
+
+    refs: dict[str, ReferenceTrajectory]
+    spans: dict[str, np.ndarray]
+    mus: list[float]
+    mpc_mus: dict[tuple[str, str], set[float]]
+    preset: StudyPreset
+    act: Actuators
+
+    def runs(self, ref_name: str, rate: str, *, only: Sequence[str] | None = None,
+             exclude: Sequence[str] = ()) -> list[_Run]:
+        """The runs of ``(ref_name, rate)``, in the study's order, of the rows in ``only`` (all if
+        None) less those in ``exclude``."""
+        def wanted(n: str) -> bool:
+            return (only is None or n in only) and n not in exclude
+
+        act, preset, span = self.act, self.preset, self.spans[ref_name]
+        u0 = act.clip(self.refs[ref_name].u_ref[0])
+        todo: list[_Run] = []
+        for case in CASES:
+            for mu in self.mus:
+                names = [n for n in CONTROLLERS if n != "lqr_nominal" and wanted(n)
+                         and not (n in SAMPLED_ONLY and rate != "1s")
+                         and not (n in MPC_CONTROLLERS and mu not in self.mpc_mus[(ref_name, case)])
+                         and not (n in ADDED_LAWS and rate == "1s" and ref_name == "paper" and mu != MAIN_MULTIPLIER)]
+                if names:
+                    for name, (plant, ctl) in _case_controllers(case, mu, preset, names, act, u0, span).items():
+                        todo.append(_Run(case, ref_name, rate, mu, name, plant, ctl))
+                if rate == "1s" and ref_name == "feasible" and any(wanted(n) for n in ITEM3_ROWS):  # issue 22 item 3
+                    for name, (plant, ctl) in _item3_controllers(case, mu, preset, act, u0, span).items():
+                        if wanted(name):
+                            todo.append(_Run(case, ref_name, rate, mu, name, plant, ctl))
+        if wanted("lqr_nominal"):  # the LQR on the nominal model depends on neither the case nor mu
+            nom = _case_controllers("no_disturbance", 1.0, preset, ["lqr_nominal"], act, u0)["lqr_nominal"]
+            todo.append(_Run("*", ref_name, rate, 1.0, "lqr_nominal", *nom))
+        return todo
+
+
+def _workers(jobs: int | None) -> int:
+    """Worker processes for ``jobs`` (None: one per core beyond this process's, at most one)."""
+    if jobs is None:
+        return min(1, max((os.cpu_count() or 1) - 1, 0))
+    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
+        raise ValidationError(f"run_deploy: jobs must be a whole number of processes >= 1, got {jobs!r}")
+    return int(jobs) - 1
+
+
+def _remote_group(plan: _Plan, key: tuple[str, str, str]) -> tuple[list[_Run], BatchResult]:
+    """A worker process's share: one row's batch at ``key = (reference, rate, row)``.
+
+    Its runs come back without their plants and controllers (only the keys are used, and an MPC's
+    factory does not pickle); :data:`REMOTE_ROWS` holds no adaptive law, whose traces need them.
+    """
+    ref_name, rate, name = key
+    group = plan.runs(ref_name, rate, only=[name])
+    res = _simulate(group, plan.refs[ref_name], plan.act, rate) if group else None
+    return [_Run(r.case, r.reference, r.rate, r.mu, r.name, None, None) for r in group], res
+
+
+def _submit(plan: _Plan, keys: list[tuple[str, str, str]], workers: int) -> dict[tuple[str, str, str], Any]:
+    """Start ``keys``' groups on ``workers`` fresh processes (spawned: no forked solver or thread
+    state); their futures."""
+    if not keys or workers < 1:
+        return {}
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    futures = {k: pool.submit(_remote_group, plan, k) for k in keys}
+    pool.shutdown(wait=False)  # the workers end once their queue is empty
+    return futures
+
+
 def _simulate(runs: list[_Run], reference: ReferenceTrajectory, actuators: Actuators, rate: str) -> BatchResult:
     plants = [r.plant for r in runs]
     ctrls = [r.controller if isinstance(r.controller, Controller) else r.controller() for r in runs]
@@ -708,6 +788,7 @@ def run_deploy(
     tuning: bool = True,
     clock_start: float | None = None,
     optimal_cache: Any = True,
+    jobs: int | None = None,
 ) -> DeployResult:
     """Simulate the deployment study on ``experiment``.
 
@@ -730,12 +811,17 @@ def run_deploy(
     optimal_cache : bool or path
         Where the clairvoyant bounds are cached (:func:`~adaptive_ies.studies.optimal.optimal_bound`):
         ``True`` the user cache, a folder, or ``False`` for none.
+    jobs : int, optional
+        Processes to use: with 2 or more, the MPC rows (:data:`REMOTE_ROWS`) run in a worker process
+        beside this one; 1 runs everything here. None: 2 where the machine has two cores or more.
+        The results are the same either way.
 
     Returns
     -------
     DeployResult
     """
     start = time.perf_counter() if clock_start is None else clock_start
+    workers = _workers(jobs)
     preset = preset or load_preset("tuned")
     act = actuators or ghx_actuators()
     paper = study_reference(experiment, n_samples)
@@ -758,45 +844,45 @@ def run_deploy(
     params: dict[tuple[str, str, str, float, str], dict[str, np.ndarray]] = {}
     tracker = ghx_case("no_disturbance", 1.0, preset, controllers=("lqr_perturbed",)).tracker
     K = tracker.K  # the nominal LQR's gain: the same in every case and at every mu
-    for ref_name, ref in refs.items():
-        u0 = act.clip(ref.u_ref[0])
-        for rate in RATES:
-            todo: list[_Run] = []
-            for case in CASES:
-                for mu in mus:
-                    names = [n for n in CONTROLLERS if n != "lqr_nominal" and not (n in SAMPLED_ONLY and rate != "1s")
-                             and not (n in MPC_CONTROLLERS and mu not in mpc_mus[(ref_name, case)])
-                             and not (n in ADDED_LAWS and rate == "1s" and ref_name == "paper" and mu != MAIN_MULTIPLIER)]
-                    for name, (plant, ctl) in _case_controllers(case, mu, preset, names, act, u0,
-                                                                 spans[ref_name]).items():
-                        todo.append(_Run(case, ref_name, rate, mu, name, plant, ctl))
-                    if rate == "1s" and ref_name == "feasible":  # issue 22 item 3's rows
-                        for name, (plant, ctl) in _item3_controllers(case, mu, preset, act, u0,
-                                                                      spans[ref_name]).items():
-                            todo.append(_Run(case, ref_name, rate, mu, name, plant, ctl))
-            # lqr_nominal (the LQR on the nominal model) depends on neither the case nor mu
-            nom = _case_controllers("no_disturbance", 1.0, preset, ["lqr_nominal"], act, u0)["lqr_nominal"]
-            todo.append(_Run("*", ref_name, rate, 1.0, "lqr_nominal", *nom))
+    plan = _Plan(refs, spans, mus, mpc_mus, preset, act)
+    groups = [(ref_name, rate, name) for ref_name in refs for rate in RATES for name in (*CONTROLLERS, *ITEM3_ROWS)]
+    # the step controllers' groups (Python at every sample, most of the study's time) go to worker
+    # processes while this one runs the compiled rest; every group's result is the same either way
+    remote = [g for g in groups if g[2] in REMOTE_ROWS] if workers else []
+    pending = _submit(plan, remote, workers)
+    try:
+        local: dict[tuple[str, str, str], tuple[list[_Run], BatchResult]] = {}
+        for ref_name, rate in {(g[0], g[1]): None for g in groups}:
+            todo = plan.runs(ref_name, rate, exclude=[g[2] for g in remote if g[:2] == (ref_name, rate)])
             for name in (*CONTROLLERS, *ITEM3_ROWS):  # one batch per controller: its cpu_s is its own
                 group = [r for r in todo if r.name == name]
-                if not group:
-                    continue
-                res = _simulate(group, ref, act, rate)
-                for r, i in zip(group, range(len(group))):
-                    run = res.runs[i]
-                    ff = feas[("nominal", ref_name, 1.0)] if r.name == "lqr_nominal" else feas[(r.case, ref_name, r.mu)]
-                    key = (r.case, ref_name, rate, r.mu, r.name)
-                    doc_runs[key] = _run_doc(run, res.metrics[i], res.diverged[i], act, ff)
-                    if r.name in GOVERNED_ROWS:  # the governor's counts, not a solver's
-                        doc_runs[key]["governor"] = doc_runs[key].pop("solver")
-                    keep = r.name == "lqr_nominal" or np.isclose(r.mu, MAIN_MULTIPLIER) or np.isclose(r.mu, keep_mu[ref_name])
-                    if r.name in ADAPTIVE_LAWS:
-                        traces = parameter_traces(run, r.plant, r.controller, K, ref)
-                        doc_runs[key]["parameters"] = parameter_summary(traces, r.controller, run)
-                        if keep:
-                            params[key] = traces
-                    if keep:
-                        kept[key] = run
+                if group:
+                    local[(ref_name, rate, name)] = (group, _simulate(group, refs[ref_name], act, rate))
+        done = {**local, **{g: f.result() for g, f in pending.items()}}
+    finally:
+        for f in pending.values():
+            f.cancel()
+    for key3 in groups:
+        if key3 not in done:
+            continue
+        ref_name, rate, _ = key3
+        ref = refs[ref_name]
+        group, res = done[key3]
+        for r, i in zip(group, range(len(group))):
+            run = res.runs[i]
+            ff = feas[("nominal", ref_name, 1.0)] if r.name == "lqr_nominal" else feas[(r.case, ref_name, r.mu)]
+            key = (r.case, ref_name, rate, r.mu, r.name)
+            doc_runs[key] = _run_doc(run, res.metrics[i], res.diverged[i], act, ff)
+            if r.name in GOVERNED_ROWS:  # the governor's counts, not a solver's
+                doc_runs[key]["governor"] = doc_runs[key].pop("solver")
+            keep = r.name == "lqr_nominal" or np.isclose(r.mu, MAIN_MULTIPLIER) or np.isclose(r.mu, keep_mu[ref_name])
+            if r.name in ADAPTIVE_LAWS:
+                traces = parameter_traces(run, r.plant, r.controller, K, ref)
+                doc_runs[key]["parameters"] = parameter_summary(traces, r.controller, run)
+                if keep:
+                    params[key] = traces
+            if keep:
+                kept[key] = run
 
     pareto = _tuning_grid(refs["feasible"], keep_mu["feasible"], preset, act, doc_runs) if tuning else []
     doc = _document(experiment, refs, act, preset, mus, feas, doc_runs, optimal)
