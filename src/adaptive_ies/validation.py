@@ -16,7 +16,7 @@ import numpy as np
 
 from .exceptions import ValidationError
 
-__all__ = ["as_matrix", "as_vector", "as_scalar", "as_time_grid", "as_square_weight", "unique_names",
+__all__ = ["as_matrix", "as_vector", "as_scalar", "as_choice", "as_time_grid", "as_square_weight", "unique_names",
            "settings_table"]
 
 
@@ -109,6 +109,13 @@ def as_scalar(name: str, value: Any, *, minimum: float | None = None, strict: bo
     if minimum is not None and (v <= minimum if strict else v < minimum):
         raise ValidationError(f"{name}: must be {'>' if strict else '>='} {minimum}, got {v}")
     return v
+
+
+def as_choice(name: str, value: Any, choices: Sequence[str]) -> str:
+    """Return ``value`` when it is one of the words ``choices``, else raise with the allowed ones."""
+    if not isinstance(value, str) or value not in choices:
+        raise ValidationError(f"{name}: expected one of {', '.join(repr(c) for c in choices)}, got {value!r}")
+    return value
 
 
 def as_time_grid(name: str, value: Any, *, min_len: int = 2) -> np.ndarray:

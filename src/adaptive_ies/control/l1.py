@@ -43,13 +43,14 @@ import numpy as np
 import scipy.linalg as sla
 
 from ..exceptions import DesignError, ValidationError
-from ..validation import as_matrix, as_scalar
+from ..validation import as_choice, as_matrix, as_scalar
 from .lqr import LQRTracker, is_hurwitz, lyap
 
 __all__ = [
     "L1Condition",
     "L1Design",
     "L1Settings",
+    "PREDICTOR_INPUTS",
     "check_l1_condition",
     "filter_matrices",
     "l1_design",
@@ -60,6 +61,9 @@ __all__ = [
 # --------------------------------------------------------------------------------------------
 # Settings and design
 # --------------------------------------------------------------------------------------------
+
+#: What the state predictor integrates as the adaptive input (:attr:`L1Settings.predictor_input`).
+PREDICTOR_INPUTS = ("command", "applied")
 
 @dataclass(frozen=True)
 class L1Settings:
@@ -91,6 +95,13 @@ class L1Settings:
     lipschitz : float, optional
         ``L`` of the design condition; default ``sqrt(n) * theta_max`` (the largest 1-norm of a
         row in the projection ball).
+    predictor_input : {"command", "applied"}
+        The adaptive input the state predictor integrates. ``"command"``: the filter's output
+        ``u_ad`` (the book's law). ``"applied"``: the adaptive share the actuators actually applied,
+        ``u_ad + (u - u_cmd)`` with ``u`` the applied input (magnitude and rate limits, lag), as
+        Hovakimyan & Cao do under saturation. Then the prediction error does not see the
+        actuators' shortfall, so ``sigmahat`` and the filter do not integrate it, and the command
+        does not wind up. Without an actuator model ``u = u_cmd`` and both choices are the same law.
     """
 
     bandwidth: Any = 1.0
@@ -104,6 +115,7 @@ class L1Settings:
     sample_period: float = 0.01
     q_lyap: Any = 1.0
     lipschitz: float | None = None
+    predictor_input: Literal["command", "applied"] = "command"
 
     def __post_init__(self) -> None:
         bw = np.atleast_1d(np.asarray(self.bandwidth, float))
@@ -122,6 +134,7 @@ class L1Settings:
         as_scalar("l1.sample_period", self.sample_period, minimum=0.0, strict=True)
         if self.lipschitz is not None:
             as_scalar("l1.lipschitz", self.lipschitz, minimum=0.0, strict=True)
+        as_choice("l1.predictor_input", self.predictor_input, PREDICTOR_INPUTS)
 
 
 def filter_matrices(bandwidth: Any, m: int, order: int = 1, zeta: float = 0.7071067811865476
@@ -178,15 +191,17 @@ class L1Design:
     settings: L1Settings = field(repr=False)
 
     def packed(self) -> np.ndarray:
-        """The run constants of the loop's work vector from ``O_LS`` to ``O_LTC``
-        (:func:`~adaptive_ies.simulation.equations.layout`): the scalars, bandwidths, ``P B_m``,
-        ``B_m``, the piecewise gain, ``B_m^+`` and the projection centres (zero)."""
+        """The run constants of the loop's work vector from ``O_LS`` on
+        (:func:`~adaptive_ies.simulation.equations.layout`; the blocks of
+        :data:`adaptive_ies.laws.l1.L1`'s ``constants``): the scalars, bandwidths, ``P B_m``,
+        ``B_m``, the piecewise gain, ``B_m^+``, the projection centres (zero) and the predictor's
+        input (1: the applied input, 0: the command)."""
         s = self.settings
         n, m = self.B_m.shape
         f = lambda a: np.asarray(a, dtype=float).reshape(-1)
         return np.concatenate([[s.gain, s.theta_max, s.sigma_max, s.eps, s.zeta, float(s.law == "piecewise")],
                                f(self.omega), f(self.PB), f(self.B_m), f(self.pwc_gain), f(self.B_pinv),
-                               np.zeros(m * n + m)])
+                               np.zeros(m * n + m), [float(s.predictor_input == "applied")]])
 
     @property
     def lipschitz(self) -> float:

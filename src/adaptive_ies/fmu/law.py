@@ -169,6 +169,9 @@ def sampled_law(controller: Controller, *, rtol: float = 1e-8, x_r0: np.ndarray 
         if not law.in_fmu and law.design(controller) is not None:
             raise ValidationError("export: the FMU carries the direct MRAC with its modifications and the L1 "
                                   f"augmentation; this law has {law.title}")
+    if controller.l1 is not None and controller.l1.settings.predictor_input != "command":
+        raise ValidationError("export: the FMU's L1 predictor integrates the command (predictor_input = 'command'); "
+                              "this law's predictor takes the applied input: export it with the default")
     if F[L1] and mods:
         raise ValidationError(f"export: the FMU carries the L1 augmentation without modifications of the MRAC law; "
                               f"this law has {', '.join(mods)}")
@@ -195,7 +198,8 @@ def sampled_law(controller: Controller, *, rtol: float = 1e-8, x_r0: np.ndarray 
         E_m=np.array(ref.E_m, float).reshape(n, k), theta0=np.array(controller.theta0, float).reshape(m, q),
         theta_c=np.array(ctl._W[o_tl:o_tl + m * q]).reshape(m, q), mask=np.array(ctl._mask, float),
         x_r0=None if x_r0 is None else np.array(x_r0, float).reshape(n),
-        l1=None if controller.l1 is None else np.array(controller.l1.packed(), float),
+        # L1Design.packed less its last block (the predictor's input: the command, checked above)
+        l1=None if controller.l1 is None else np.array(controller.l1.packed()[:-1], float),
         l1_order=0 if controller.l1 is None else int(controller.l1.settings.filter_order),
         sigma=float(ctl._sigma), adaptive=bool(controller.adaptive), rtol=float(rtol), plan=plan,
         state_names=tuple(state_names) or tuple(f"x{i}" for i in range(n)),

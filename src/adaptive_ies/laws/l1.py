@@ -29,7 +29,7 @@ L1 = Law(
     title="L1 augmentation",
     sizes=("order",),
     # L1Design.packed: gain, Theta and sigma bounds, projection eps, filter damping, law; the
-    # bandwidths, P B_m, B_m, the piecewise gain, B_m^+ and the projection centres
+    # bandwidths, P B_m, B_m, the piecewise gain, B_m^+, the projection centres and the predictor's input
     constants=(
         Block("scalars", lambda d: 6),
         Block("omega", lambda d: d["m"]),
@@ -38,6 +38,8 @@ L1 = Law(
         Block("pwc", lambda d: d["n"] * d["n"]),
         Block("B_pinv", lambda d: d["m"] * d["n"]),
         Block("centres", lambda d: d["m"] * d["n"] + d["m"]),
+        # 1: the predictor integrates the applied adaptive share u_ad + (u - u_cmd) (L1Settings.predictor_input)
+        Block("input", lambda d: 1),
     ),
     states=STATES,
     # the online controller keeps the measured state at the last call before the L1 states
@@ -45,7 +47,7 @@ L1 = Law(
     checkpoint_sizes=(Block("l1", lambda d: total(STATES, d)),),
     outputs=STATES,
     output_prefix="l1_",
-    stubs=("l1_input", "l1_rhs"),
+    stubs=("l1_input", "l1_shortfall", "l1_rhs"),
     attribute="l1",
     in_fmu=True,
     samples=True,

@@ -53,7 +53,7 @@ __all__ = [
     "loop_rhs", "accumulate", "acc_layout", "actuator_limits", "crm_term", "adaptation_error", "dead_zone_scale",
     "leak_rate", "project_blocks", "block_width", "kd_input", "pb_error", "gd_du", "augmented_rhs", "aug_size",
     "lag_rhs", "run_constants", "cl_blocks",
-    "concurrent_rhs", "nominal_integral_rhs", "l1_input", "l1_rhs", "l1_size", "cl_dynamic_size",
+    "concurrent_rhs", "nominal_integral_rhs", "l1_input", "l1_shortfall", "l1_rhs", "l1_size", "cl_dynamic_size",
     "reference_hooks", "forcing_hooks",
 ]
 
@@ -95,7 +95,7 @@ O_CLD = _CL.store
 (CL_RING, CL_Z, CL_Y, CL_LAST, CL_GM, CL_HM, CL_GS, CL_WORK, CL_EIG, CL_XA, CL_YA, CL_DS, CL_LAM, CL_V) = (
     _CL.storage[name] for name in ("ring", "Z", "Y", "last", "G", "H", "Gs", "work", "eig", "xa", "ya", "ds", "lam", "V"))
 Z_L1, X_L1, L1_N, L1_ORD = _L1.z, _L1.out, _L1.zn, _L1.size["order"]
-(O_LS, O_LW, O_LPB, O_LBM, O_LPW, O_LBP, O_LTC) = (_L1.const[b.name] for b in L1_DECL.constants)
+(O_LS, O_LW, O_LPB, O_LBM, O_LPW, O_LBP, O_LTC, O_LIN) = (_L1.const[b.name] for b in L1_DECL.constants)
 #: the L1 states' offsets within their block (xhat, Thetahat, sigmahat, sigmahat_full, filter)
 L1_XHAT, L1_THETA, L1_SIGMA, L1_SFULL, L1_FILTER = (_L1.state[b.name] for b in L1_DECL.states)
 #: the scalars at ``O_PAR``: e-modification gain, projection boundary layer
@@ -531,6 +531,10 @@ def l1_rhs(Am, z, W, I, dtk, out, row):
 
     * predictor ``dxhat/dt = A_m xhat + f + B_m (u_ad + Thetahat x + sigmahat)`` (``f`` the
       reference model's forcing), with the piecewise law ``A_m xhat + f + B_m u_ad + sigmahat_full``;
+      with the predictor on the applied input (``L1Settings.predictor_input = "applied"``) ``u_ad``
+      is the applied adaptive share ``u_ad + du``, ``du = u - u_cmd`` the actuators' shortfall in
+      ``W[O_DU:]`` (the continuous loop writes it at each stage, the online controller holds the
+      last interval's ``u_applied - u_cmd``);
     * projection law ``dThetahat_a/dt = Gamma Proj(Thetahat_a, -(xtilde^T P B_m)_a x)``,
       ``dsigmahat_a/dt = Gamma Proj(sigmahat_a, -(xtilde^T P B_m)_a)``, ``xtilde = xhat - x``, each
       row and entry on its ball around the centres; with the piecewise law the estimates are held
@@ -543,6 +547,8 @@ def l1_rhs(Am, z, W, I, dtk, out, row):
     th, sg, sf, chi = zl + I[L1_THETA], zl + I[L1_SIGMA], zl + I[L1_SFULL], zl + I[L1_FILTER]
     o_ls, o_lw, o_pb, o_bm, o_tc = I[O_LS], I[O_LW], I[O_LPB], I[O_LBM], I[O_LTC]
     piecewise = W[o_ls + L1_LAW] != 0.0
+    applied = W[I[O_LIN]] != 0.0
+    o_du = I[O_DU]
     reference_rhs(Am, z, zl, W, I, dtk, out, row, zl)
     for i in range(n):
         s = z[sf + i]
@@ -552,7 +558,10 @@ def l1_rhs(Am, z, W, I, dtk, out, row):
                 eta = z[sg + a]
                 for j in range(n):
                     eta += z[th + a * n + j] * z[j]
-            s += W[o_bm + i * m + a] * (z[chi + order * a] + eta)
+            u_ad = z[chi + order * a]
+            if applied:  # the share the actuators applied: the shortfall is not the plant's uncertainty
+                u_ad += W[o_du + a]
+            s += W[o_bm + i * m + a] * (u_ad + eta)
         out[row, zl + i] += s
     gamma, tmax, smax, eps = W[o_ls + L1_GAMMA], W[o_ls + L1_TMAX], W[o_ls + L1_SMAX], W[o_ls + L1_EPS]
     for a in range(m):
@@ -587,6 +596,18 @@ def l1_rhs(Am, z, W, I, dtk, out, row):
             c = chi + 2 * a
             out[row, c] = z[c + 1]
             out[row, c + 1] = w * w * (v - z[c]) - 2.0 * zeta * w * z[c + 1]
+
+
+@jit
+def l1_shortfall(W, I, F):
+    """``du = u - u_cmd`` into ``W[O_DU:]`` for an L1 predictor on the applied input (the continuous
+    loop, after :func:`actuator_limits`): zero without an actuator model, where ``u = u_cmd``."""
+    if W[I[O_LIN]] == 0.0:
+        return
+    o_u, o_uc, o_du = I[O_U], I[O_UC], I[O_DU]
+    limited = F[CLIP] != 0 or F[LAG] != 0  # else u_cmd is not kept, and u is the command
+    for a in range(I[M_]):
+        W[o_du + a] = W[o_u + a] - W[o_uc + a] if limited else 0.0
 
 
 @jit
@@ -764,6 +785,7 @@ def loop_rhs(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W,
     if F[CL] != 0:
         nominal_integral_rhs(W, I, out, row)
     if F[L1] != 0:
+        l1_shortfall(W, I, F)
         l1_rhs(Am, z, W, I, dtk, out, row)
     if F[LAG] != 0:
         lag_rhs(z, uo, W, I, out, row)

@@ -62,7 +62,8 @@ SCHEMA: dict[str, dict[str, str]] = {
                    "projection_eps": "number", "crm": "number|vector", "augmented_error": "bool", "gamma_d": "number",
                    "fixed_blocks": "list[str]", "concurrent": "table", "bandwidth": "number|vector",
                    "filter_order": "int", "zeta": "number", "theta_max": "number", "sigma_max": "number",
-                   "eps": "number", "law": "str", "sample_period": "number", "lipschitz": "number"},
+                   "eps": "number", "law": "str", "sample_period": "number", "lipschitz": "number",
+                   "predictor_input": "str"},
     "simulation": {"method": "str", "rtol": "number", "atol": "number", "x0": "vector", "xm0": "vector"},
     "actuators": {"preset": "str", "lower": "number|vector", "upper": "number|vector", "rate": "number|vector",
                   "tau": "number|vector"},
@@ -505,7 +506,7 @@ def parse_scenario(doc: dict[str, Any], base_dir: str | PathLike[str] = ".") -> 
             controller = l1_controller(plant, _l1_settings(ctl), tracker=tracker, reference=reference_model, basis=basis)
         else:
             l1_only = sorted(set(ctl) & {"bandwidth", "filter_order", "zeta", "theta_max", "sigma_max", "eps", "law",
-                                         "sample_period", "lipschitz"})
+                                         "sample_period", "lipschitz", "predictor_input"})
             if l1_only:
                 raise _err(f"controller.{l1_only[0]}", "is a key of kind = 'l1'; set controller.kind = 'l1' or remove it")
             settings = MRACSettings(
@@ -590,13 +591,15 @@ def _l1_settings(ctl: dict[str, Any]) -> L1Settings:
     """The L1 keys of ``[controller]`` (``gamma`` is the adaptation gain, ``q_lyap`` the predictor's Q)."""
     keys = {"bandwidth": "bandwidth", "filter_order": "filter_order", "zeta": "zeta", "gamma": "gain",
             "theta_max": "theta_max", "sigma_max": "sigma_max", "eps": "eps", "law": "law",
-            "sample_period": "sample_period", "q_lyap": "q_lyap", "lipschitz": "lipschitz"}
+            "sample_period": "sample_period", "q_lyap": "q_lyap", "lipschitz": "lipschitz",
+            "predictor_input": "predictor_input"}
     mrac_only = sorted(set(ctl) & {"sigma", "explicit_d", "use_basis", "initial", "leak_to", "e_modification",
                                    "dead_zone", "projection", "projection_eps", "crm", "augmented_error", "gamma_d",
                                    "fixed_blocks", "concurrent"})
     if mrac_only:
         raise _err(f"controller.{mrac_only[0]}", "is a key of kind = 'mrac'; an L1 controller takes bandwidth, "
-                   "filter_order, zeta, gamma, theta_max, sigma_max, eps, law, sample_period, q_lyap, lipschitz")
+                   "filter_order, zeta, gamma, theta_max, sigma_max, eps, law, sample_period, q_lyap, lipschitz, "
+                   "predictor_input")
     return L1Settings(**{keys[k]: v for k, v in ctl.items() if k in keys})
 
 
