@@ -532,3 +532,87 @@ def test_noisy_case_has_every_controller_against_the_no_disturbance_bound(short)
     assert nz["long"] is None and nz["noise"]["synthetic_data"]
     text = "\n".join(_noisy_lines(short.metrics))
     assert "deploy --long" in text and f"{rows['l1']['wmae']:.3g}" in text
+
+
+def _target_doc():
+    """A hand-made metrics document with one point (no_disturbance, mu = 1.5) that meets issue 22's
+    adaptive-law target: l1_aw at 2x optimal, its command within the widened range, travel 2x, and
+    0.1 ms per step against the MPC's 20 ms."""
+    def row(name, wmae, **kw):
+        base = {"case": "no_disturbance", "reference": "feasible", "rate": "1s", "multiplier": 1.5,
+                "controller": name, "wmae": wmae, "wmae_ratio": wmae / 0.04, "diverged": False,
+                "travel": {"PV006": 2.0, "pump": 2.0}, "cpu_s": 1.0, "u_cmd_min": [0.0, 0.15], "u_cmd_max": [1.0, 0.85]}
+        return {**base, **kw}
+    sweep = [row("optimal", 0.04), row("lqr_nominal", 0.01, travel={"PV006": 1.0, "pump": 1.0}),
+             row("mpc_nominal", 0.045, step_s={"median": 0.02, "p99": 0.03}),
+             row("l1", 0.2, u_cmd_min=[-220.0, -10.0], u_cmd_max=[65.0, 3.0]),
+             row("l1_aw", 0.08, step_s={"median": 1e-4, "p99": 2e-4}),
+             row("mrac_protected", 1.6, u_cmd_min=[-25.0, -12.0])]
+    return {"sweep": sweep, "actuators": {"lower": [0.0, 0.15], "upper": [1.0, 0.85]}, "data": {"n_samples": 5251}}
+
+
+@pytest.mark.parametrize("flip, part", [
+    ({"wmae": 0.13, "wmae_ratio": 3.25}, "tracking"),
+    ({"diverged": True}, "not_diverged"),
+    ({"u_cmd_min": [-0.3, 0.15]}, "command_within_bound"),
+    ({"u_cmd_max": [1.0, 1.03]}, "command_within_bound"),
+    ({"travel": {"PV006": 2.0, "pump": 3.1}}, "travel"),
+    ({"step_s": {"median": 3e-4, "p99": 4e-4}}, "compute"),
+])
+def test_adaptive_target_verdict_follows_the_numbers(flip, part):
+    """Met with the numbers above; each part flipped on the only candidate that met it turns the point
+    to missed, naming that part (the bounds: 3x optimal's 0.04, the range widened by a quarter of its
+    span, i.e. [-0.25, 1.25] and [-0.025, 1.025], 3x lqr_nominal's travel, 1/100 of 20 ms)."""
+    from adaptive_ies.studies.deploy import adaptive_target
+    from adaptive_ies.studies.deploy_report import ADAPTIVE_PARTS, _adaptive_target_lines
+
+    doc = _target_doc()
+    got = adaptive_target(doc, mus=(1.5,))
+    (p,) = got["points"]
+    assert got["met"] and p["met"] and p["best"]["controller"] == "l1_aw"
+    assert p["best"]["wmae_bound"] == pytest.approx(0.12)
+    assert p["goal_ratio"] == pytest.approx(2.0) and p["goal_factor"] == pytest.approx(2.0 / 1.5)
+    line = _adaptive_target_lines(got)[1]
+    assert line.startswith("  - no_disturbance, mu = 1.5: **met**, best `l1_aw` wmae 0.08 (2x optimal's 0.04")
+    next(r for r in doc["sweep"] if r["controller"] == "l1_aw").update(flip)
+    got = adaptive_target(doc, mus=(1.5,))
+    (p,) = got["points"]
+    assert not got["met"] and not p["met"] and part in p["missed"]
+    line = _adaptive_target_lines(got)[1]
+    assert "**missed**" in line and f"misses: {ADAPTIVE_PARTS[part]}" in line
+
+
+def test_adaptive_target_floor_and_missing_bound():
+    """Where optimal's wmae is at most 0.001 the bound is the absolute 0.002; without optimal the point
+    is not met (tracking unmeasured)."""
+    from adaptive_ies.studies.deploy import adaptive_target
+
+    doc = _target_doc()
+    for r in doc["sweep"]:
+        if r["controller"] == "optimal":
+            r["wmae"] = 0.0005
+        if r["controller"] == "l1_aw":
+            r["wmae"] = 0.0019
+    (p,) = adaptive_target(doc, mus=(1.5,))["points"]
+    assert p["met"] and p["best"]["wmae_bound"] == 0.002
+    next(r for r in doc["sweep"] if r["controller"] == "l1_aw")["wmae"] = 0.0021
+    (p,) = adaptive_target(doc, mus=(1.5,))["points"]
+    assert not p["met"] and "tracking" in p["missed"]
+    doc["sweep"] = [r for r in doc["sweep"] if r["controller"] != "optimal"]
+    (p,) = adaptive_target(doc, mus=(1.5,))["points"]
+    assert not p["met"] and p["best"]["parts"]["tracking"] is None
+
+
+def test_antiwindup_rows_where_the_issue_asks(short):
+    """``l1_aw`` at every mu of the sweep and ``mrac_hedged`` at HEDGED_MUS (feasible reference, 1 s, both
+    cases), each timed per step; the target's verdict has a point per case and mu."""
+    from adaptive_ies.studies.deploy import HEDGED_MUS, L1_AW, MRAC_HEDGED
+
+    rows = {(r["case"], r["reference"], r["rate"], r["multiplier"], r["controller"]): r for r in short.metrics["sweep"]}
+    for case in CASES:
+        for mu in (1.0, 1.5):
+            assert {"wmae", "u_cmd_min", "u_cmd_max", "travel", "step_s"} <= set(rows[(case, "feasible", "1s", mu, L1_AW)])
+            assert ((case, "feasible", "1s", mu, MRAC_HEDGED) in rows) == any(np.isclose(mu, h) for h in HEDGED_MUS)
+    assert short.metrics["antiwindup"][L1_AW]["predictor_input"] == "applied"
+    pts = short.metrics["targets"]["adaptive_optimal"]["points"]
+    assert {(p["case"], p["multiplier"]) for p in pts} == {(c, mu) for c in CASES for mu in (1.0, 1.5)}

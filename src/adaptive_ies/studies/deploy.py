@@ -41,10 +41,12 @@ from ..control.mpc import MPCController, MPCSettings
 from ..control.mpc_adaptive import AdaptiveMPC, RLSSettings
 from ..control.mrac import Controller, MRACSettings, l1_controller, mrac_controller
 from ..exceptions import ValidationError
+from ..laws.hedging import with_hedging
 from ..models.actuators import Actuators, ghx_actuators
 from ..models.basis import named_basis
 from ..models.data import Experiment, ReferenceTrajectory
 from ..models.plant import Plant
+from ..online.controller import OnlineController
 from ..online.governed import Governed
 from ..online.sampled import simulate_sampled
 from ..online.supervisor import SupervisorSettings
@@ -83,7 +85,13 @@ __all__ = [
     "concurrent_settings",
     "deploy_governor",
     "deploy_rls",
+    "ADAPTIVE_CANDIDATES",
+    "ANTIWINDUP_ROWS",
+    "HEDGED_MUS",
+    "adaptive_target",
+    "compute_per_step_s",
     "deploy_targets",
+    "l1_aw_settings",
     "l1_condition",
     "l1_lipschitz",
     "l1_settings",
@@ -174,8 +182,32 @@ MPC_ADAPTIVE = "mpc_adaptive"
 #: An MPC run costs several law runs: these three of the points the other MPCs run at.
 MPC_ADAPTIVE_POINTS = (("matched_disturbance", 1.0), ("matched_disturbance", MAIN_MULTIPLIER),
                        ("no_disturbance", MAIN_MULTIPLIER))
+#: Issue 22 item 3's anti-windup rows: ``l1_aw``, ``l1`` with its state predictor on the input the
+#: actuators applied (:func:`l1_aw_settings`), and ``mrac_hedged``, ``mrac_protected`` with
+#: pseudo-control hedging of its reference model by the actuators' shortfall
+#: (:mod:`adaptive_ies.laws.hedging`, ``B_h = B_r``), under the same supervisor
+#: (:data:`PROTECTED_SUPERVISOR`). Each runs as a step controller (an
+#: :class:`~adaptive_ies.online.controller.OnlineController`), so its steps are timed (``step_s``).
+L1_AW, MRAC_HEDGED = "l1_aw", "mrac_hedged"
+ANTIWINDUP_ROWS = (L1_AW, MRAC_HEDGED)
+#: Where ``mrac_hedged`` runs (both cases): a step-timed run costs about 10x a compiled-loop one, and the
+#: sweep of 22 would take a share of the runtime target the study cannot spare; ``l1_aw`` runs at every mu.
+HEDGED_MUS = (MAIN_MULTIPLIER, 2.0)
 #: The rows of issue 22 item 3 (``feasible`` reference, ``1s`` only).
-ITEM3_ROWS = (*GOVERNED_ROWS, MPC_ADAPTIVE)
+ITEM3_ROWS = (*GOVERNED_ROWS, MPC_ADAPTIVE, *ANTIWINDUP_ROWS)
+#: Issue 22's adaptive-law target (:func:`deploy_targets`): the candidates (the MRAC family, the L1
+#: family, concurrent learning; not the MPCs), the ``wmae`` ratio to ``optimal``'s (and the absolute
+#: ``wmae`` where that is at most :data:`MPC_TARGET_FLOOR`), the command's margin beyond the range
+#: (a share of the span per side), the travel ratio to ``lqr_nominal``'s and the share of
+#: ``mpc_nominal``'s compute per step; and the goal beyond the issue.
+ADAPTIVE_CANDIDATES = ("mrac", "mrac_protected", "mrac_cl", MRAC_HEDGED, "mrac_protected_governed", "l1", L1_AW,
+                       "l1_governed")
+ADAPTIVE_TARGET_RATIO = 3.0
+ADAPTIVE_TARGET_FLOOR = 2e-3
+COMMAND_MARGIN = 0.25
+ADAPTIVE_TRAVEL_RATIO = 3.0
+ADAPTIVE_COMPUTE_SHARE = 0.01
+ADAPTIVE_GOAL_RATIO = 1.5
 
 
 def deploy_governor(compensation: bool) -> GovernorSettings:
@@ -312,6 +344,17 @@ def l1_settings(**changes: Any) -> L1Settings:
     values: dict[str, Any] = {"law": "piecewise", "sample_period": 1.0, "bandwidth": 0.3, "filter_order": 1}
     values.update(changes)
     return L1Settings(**values)
+
+
+def l1_aw_settings(**changes: Any) -> L1Settings:
+    """The L1 augmentation of ``l1_aw``: :func:`l1_settings` with the state predictor on the applied input.
+
+    The predictor integrates the adaptive share the actuators applied, ``u_ad + (u - u_cmd)``
+    (``predictor_input = "applied"``, Hovakimyan & Cao's practice under saturation), so the
+    piecewise law's estimate is the plant's uncertainty alone, not the actuators' deficit too, and
+    the filter does not integrate the deficit into the command. Everything else is ``l1``'s.
+    """
+    return l1_settings(**{"predictor_input": "applied", **changes})
 
 
 def _nonlinearity(plant: Plant, x: np.ndarray) -> np.ndarray:
@@ -619,14 +662,31 @@ def _mpc_factory(model: Any, settings: MPCSettings, u0: np.ndarray, name: str) -
     return make
 
 
+def _online_factory(ctl: Controller, name: str, supervisor: Any = None) -> Any:
+    """A factory of ``ctl``'s online controller, run by the sampled loop as a step controller (timed per step)."""
+    def make() -> OnlineController:
+        online = OnlineController(ctl, supervisor=supervisor)
+        online.name = name
+        return online
+    return make
+
+
 def _item3_controllers(case: str, mu: float, preset: StudyPreset, actuators: Actuators, u0: np.ndarray,
                        span: Any) -> dict[str, tuple[Plant, Any]]:
     """``name -> (plant, factory)`` of the rows of :data:`ITEM3_ROWS` that run at ``(case, mu)``."""
     names = [n for n, (_, _) in GOVERNED_ROWS.items() if any(np.isclose(mu, g) for g in GOVERNED_MUS)]
     adaptive = any(c == case and np.isclose(mu, m) for c, m in MPC_ADAPTIVE_POINTS)
-    if not names and not adaptive:
-        return {}
     c = ghx_case(case, mu, preset, theta_lr=THETA_LR * np.eye(2), controllers=("lqr_perturbed",))
+    plant = c.plants["lqr_perturbed"]
+    # the anti-windup rows: l1_aw at every mu of the sweep, mrac_hedged at HEDGED_MUS
+    antiwindup = {L1_AW: (plant, _online_factory(l1_controller(plant, l1_aw_settings(), tracker=c.tracker,
+                                                               name=L1_AW), L1_AW))}
+    if any(np.isclose(mu, h) for h in HEDGED_MUS):
+        hedged = with_hedging(mrac_controller(plant, protected_settings(), tracker=c.tracker, name=MRAC_HEDGED),
+                              c.nominal.B, actuators)
+        antiwindup[MRAC_HEDGED] = (plant, _online_factory(hedged, MRAC_HEDGED, PROTECTED_SUPERVISOR))
+    if not names and not adaptive:
+        return antiwindup
     laws = _case_controllers(case, mu, preset, [GOVERNED_ROWS[n][0] for n in names], actuators, u0, span)
     out: dict[str, tuple[Plant, Any]] = {}
     for name in names:
@@ -648,7 +708,7 @@ def _item3_controllers(case: str, mu: float, preset: StudyPreset, actuators: Act
             mpc.name = MPC_ADAPTIVE
             return mpc
         out[MPC_ADAPTIVE] = (c.plants["lqr_perturbed"], make_mpc)
-    return out
+    return {**out, **antiwindup}
 
 
 def _simulate(runs: list[_Run], reference: ReferenceTrajectory, actuators: Actuators, rate: str) -> BatchResult:
@@ -924,6 +984,10 @@ def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act:
         "governor": {"rows": {n: {"law": law, "compensation": comp} for n, (law, comp) in GOVERNED_ROWS.items()},
                      "multipliers": list(GOVERNED_MUS), "kind": "scalar",
                      **{k: v for k, v in asdict(deploy_governor(True)).items() if k != "compensation"}},
+        "antiwindup": {L1_AW: {"law": "l1", **_l1_settings_doc(l1_aw_settings()),
+                               "predictor_input": l1_aw_settings().predictor_input, "multipliers": "sweep"},
+                       MRAC_HEDGED: {"law": "mrac_protected", "hedging": "B_h = B_r", "multipliers": list(HEDGED_MUS),
+                                     "supervisor_max_error": list(PROTECTED_SUPERVISOR.max_error)}},
         "mpc_adaptive": {"points": [{"case": c, "multiplier": m} for c, m in MPC_ADAPTIVE_POINTS],
                          **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(deploy_rls()).items()}},
         "optimal": {"zero": OPTIMAL_ZERO, "spans": {k: v.tolist() for k, v in spans.items()},
@@ -1075,9 +1139,107 @@ def deploy_targets(doc: dict[str, Any], *, elapsed_s: float | None = None, limit
                                    f"exceeds {MPC_TARGET_FLOOR:g}, else <= {2 * MPC_TARGET_FLOOR:g}, at every sweep point "
                                    "without the disturbance (issue 22)"),
                           "points": e_points, "met": bool(nd) and all(p["met"] for p in nd)}
+    out["adaptive_optimal"] = adaptive_target(doc)
     if elapsed_s is not None:
         out["runtime"] = {"rule": f"the whole deploy command <= {limit_s:g} s", "seconds": float(elapsed_s),
                           "limit_s": limit_s, "met": bool(elapsed_s <= limit_s),
                           "note": "measured up to writing the outputs (the figures and report come after)"}
     return _finite(out)
 
+
+
+def compute_per_step_s(row: dict[str, Any], n_samples: int) -> float:
+    """A row's compute per step [s]: its measured step time (median) where it has one (the step
+    controllers: MPCs, governed laws), else its run's CPU time over its samples (the compiled loop's
+    rows, plant integration included: an upper bound of the controller's share)."""
+    st = row.get("step_s")
+    if st and np.isfinite(st.get("median", np.nan)):
+        return float(st["median"])
+    return float(row["cpu_s"]) / max(int(n_samples), 1)
+
+
+def _adaptive_checks(r: dict[str, Any], opt: float | None, nom: dict[str, Any] | None, mpc_s: float | None,
+                     lower: np.ndarray, upper: np.ndarray, n_samples: int) -> dict[str, Any]:
+    """One candidate row against each part of issue 22's adaptive-law target (None: not measurable)."""
+    pad = COMMAND_MARGIN * (upper - lower)
+    if "u_cmd_min" in r:
+        lo_ok = np.asarray(r["u_cmd_min"], float) >= lower - pad
+        hi_ok = np.asarray(r["u_cmd_max"], float) <= upper + pad
+        command = bool(np.all(lo_ok) and np.all(hi_ok))
+    else:
+        command = None
+    if opt is None:
+        tracking, bound = None, None
+    elif opt > MPC_TARGET_FLOOR:
+        bound = ADAPTIVE_TARGET_RATIO * opt
+        tracking = bool(r["wmae"] <= bound)
+    else:
+        bound = ADAPTIVE_TARGET_FLOOR
+        tracking = bool(r["wmae"] <= bound)
+    ratios = ({k: (r["travel"][k] / nom["travel"][k] if nom["travel"][k] > 0 else None) for k in r["travel"]}
+              if nom is not None else {})
+    travel = (all(v is not None and v <= ADAPTIVE_TRAVEL_RATIO for v in ratios.values()) if ratios else None)
+    step = compute_per_step_s(r, n_samples)
+    compute = None if mpc_s is None or not np.isfinite(mpc_s) else bool(step <= ADAPTIVE_COMPUTE_SHARE * mpc_s)
+    parts = {"tracking": tracking, "not_diverged": not r["diverged"], "command_within_bound": command,
+             "travel": travel, "compute": compute}
+    return {"controller": r["controller"], "wmae": r["wmae"], "wmae_ratio": r.get("wmae_ratio"),
+            "wmae_bound": bound, "u_cmd_min": r.get("u_cmd_min"), "u_cmd_max": r.get("u_cmd_max"),
+            "travel_ratio": ratios, "step_s": step, "parts": parts,
+            "met": all(v is True for v in parts.values())}
+
+
+def adaptive_target(doc: dict[str, Any], candidates: Sequence[str] = ADAPTIVE_CANDIDATES,
+                    mus: Sequence[float] = SWEEP_MULTIPLIERS) -> dict[str, Any]:
+    """Issue 22's target for the best adaptive law, met or missed per case and mu, with the numbers.
+
+    On the ``feasible`` reference at ``1s``, at each case and mu of ``mus`` (1.0 to 2.0), among the
+    ``candidates`` (:data:`ADAPTIVE_CANDIDATES`: the MRAC family, the L1 family, concurrent
+    learning) that ran there: ``wmae`` at most :data:`ADAPTIVE_TARGET_RATIO` x ``optimal``'s where
+    that exceeds :data:`MPC_TARGET_FLOOR`, else at most :data:`ADAPTIVE_TARGET_FLOOR`; not diverged;
+    the command within the range widened by :data:`COMMAND_MARGIN` of its span on each side, per
+    input, at every sample (``u_cmd_min``, ``u_cmd_max``); travel at most
+    :data:`ADAPTIVE_TRAVEL_RATIO` x ``lqr_nominal``'s per input; compute per step
+    (:func:`compute_per_step_s`) at most :data:`ADAPTIVE_COMPUTE_SHARE` of ``mpc_nominal``'s median
+    step time (at the point, else the median over the sweep's ``mpc_nominal`` rows of the case). A
+    point is met when one candidate meets every part; it names that candidate with the least
+    ``wmae``, else the candidate with the least ``wmae`` and the parts it misses. Where ``optimal``
+    was not computed the tracking part is None and the point is not met. ``goal``: how far the best
+    ratio of a candidate that meets every other part is from :data:`ADAPTIVE_GOAL_RATIO`.
+    """
+    sweep = [r for r in doc["sweep"] if r["reference"] == "feasible" and r["rate"] == "1s"]
+    by = {(r["case"], r["multiplier"], r["controller"]): r for r in sweep}
+    lower, upper = np.asarray(doc["actuators"]["lower"], float), np.asarray(doc["actuators"]["upper"], float)
+    n_samples = int(doc["data"]["n_samples"])
+    points = []
+    for case in CASES:
+        nom = by.get((case, 1.0, "lqr_nominal")) or next((r for r in sweep if r["controller"] == "lqr_nominal"), None)
+        mpc_rows = [r for r in sweep if r["case"] == case and r["controller"] == "mpc_nominal"]
+        mpc_median = (float(np.median([compute_per_step_s(r, n_samples) for r in mpc_rows])) if mpc_rows else None)
+        for mu in mus:
+            rows = [by[(case, mu, n)] for n in candidates if (case, mu, n) in by]
+            if not rows:
+                continue
+            o = by.get((case, mu, OPTIMAL))
+            opt = None if o is None else float(o["wmae"])
+            mpc = by.get((case, mu, "mpc_nominal"))
+            mpc_s = compute_per_step_s(mpc, n_samples) if mpc is not None else mpc_median
+            checks = [_adaptive_checks(r, opt, nom, mpc_s, lower, upper, n_samples) for r in rows]
+            meeting = [c for c in checks if c["met"]]
+            best = min(meeting or checks, key=lambda c: c["wmae"])
+            # the goal beyond the issue: the best ratio among candidates that meet every part but tracking
+            usable = [c for c in checks if all(v is True for k, v in c["parts"].items() if k != "tracking")]
+            goal_ratio = min((c["wmae_ratio"] for c in usable if c["wmae_ratio"] is not None), default=None)
+            points.append({"case": case, "multiplier": mu, "optimal_wmae": opt, "mpc_nominal_step_s": mpc_s,
+                           "mpc_step_at_point": mpc is not None, "best": best, "met": bool(best["met"]),
+                           "missed": [k for k, v in best["parts"].items() if v is not True],
+                           "goal_ratio": goal_ratio,
+                           "goal_factor": None if goal_ratio is None else goal_ratio / ADAPTIVE_GOAL_RATIO,
+                           "candidates": checks})
+    return {"rule": (f"the best of {', '.join(candidates)}: wmae <= {ADAPTIVE_TARGET_RATIO:g}x optimal's where that "
+                     f"exceeds {MPC_TARGET_FLOOR:g}, else <= {ADAPTIVE_TARGET_FLOOR:g}; not diverged; u_cmd within the "
+                     f"range widened by {COMMAND_MARGIN:g} of its span per side at every sample; travel <= "
+                     f"{ADAPTIVE_TRAVEL_RATIO:g}x lqr_nominal's per input; compute per step <= "
+                     f"{ADAPTIVE_COMPUTE_SHARE:g} of mpc_nominal's (issue 22; feasible reference, 1 s)"),
+            "goal_ratio": ADAPTIVE_GOAL_RATIO, "points": points,
+            "met": bool(points) and all(p["met"] for p in points)}

@@ -98,6 +98,7 @@ def _targets(doc: dict[str, Any]) -> list[str]:
                          else f"optimal {_f(p['optimal_wmae'])}")
                 out.append(f"  - {p['case']}, mu = {p['multiplier']:g}, {p['controller']}: wmae {_f(p['wmae'])} "
                            f"({ratio}): {'met' if p['met'] else 'missed'}.")
+    out += _adaptive_target_lines(t.get("adaptive_optimal"))
     if "runtime" in t:
         r = t["runtime"]
         out.append(f"- **{'met' if r['met'] else 'missed'}**: {r['rule']}: {r['seconds']:.1f} s ({r['note']}).")
@@ -597,7 +598,8 @@ def _laws_plain_words(doc: dict[str, Any], sw: dict) -> list[str]:
 
 #: Issue 22 item 3: each row beside the row it is compared with (the same law ungoverned, the MPC
 #: with the constant-disturbance observer).
-ITEM3_PAIRS = {"l1_governed": "l1", "mrac_protected_governed": "mrac_protected", "mpc_adaptive": "mpc_nominal"}
+ITEM3_PAIRS = {"l1_governed": "l1", "mrac_protected_governed": "mrac_protected", "mpc_adaptive": "mpc_nominal",
+               "l1_aw": "l1", "mrac_hedged": "mrac_protected"}
 #: The issue's bound on an adaptive law's command: the range widened by this share of it on each side.
 COMMAND_MARGIN = 0.25
 
@@ -631,7 +633,7 @@ def _item3_lines(doc: dict[str, Any]) -> list[str]:
                  key=lambda p: (p[0] != "no_disturbance", p[1]))
     if not pts:
         return []
-    gov, ad = doc.get("governor", {}), doc.get("mpc_adaptive", {})
+    gov, ad, aw = doc.get("governor", {}), doc.get("mpc_adaptive", {}), doc.get("antiwindup", {})
     n_samples = int(doc["data"]["n_samples"])
     out = [(f"`*_governed`: the law behind a scalar reference governor (`control/governor.py`) on the nominal model "
             f"under the nominal LQR, every command over the horizon within the actuators' magnitude and rate limits "
@@ -640,7 +642,12 @@ def _item3_lines(doc: dict[str, Any]) -> list[str]:
             "reference towards the given one that keeps that so, or, where none does, the step of least violation "
             "(an 'inadmissible' sample). `mpc_adaptive`: `mpc_nominal` with its prediction model learned online by "
             f"recursive least squares on the matched uncertainty (regressor {', '.join(ad.get('regressors', []))}) and "
-            "pushed into the OSQP problem. Feasible reference, 1 s. The command bound is the issue's: the range "
+            "pushed into the OSQP problem. "
+            + (f"`l1_aw`: `l1` with its state predictor on the input the actuators applied (predictor_input = "
+               f"'{aw['l1_aw'].get('predictor_input')}'). `mrac_hedged`: `mrac_protected` with pseudo-control hedging "
+               f"({aw['mrac_hedged'].get('hedging')}) at mu = {', '.join(f'{m:g}' for m in aw['mrac_hedged']['multipliers'])}. "
+               if aw else "")
+            + "Feasible reference, 1 s. The command bound is the issue's: the range "
             f"widened by {_f(100 * COMMAND_MARGIN)} % of it on each side."), "",
            ("| case | mu | row | wmae | against | its wmae | u_cmd min | u_cmd max | command within bound | "
             "travel / lqr_nominal | ms per step (median / p99) | inadmissible samples |"),
@@ -686,6 +693,36 @@ def _item3_lines(doc: dict[str, Any]) -> list[str]:
                 text += f", at {a_ms / b_ms:.2g}x its compute per step (median)" if b_ms > 0 else ""
             words.append(text + ".")
     return out + [""] + words
+
+#: The parts of issue 22's adaptive-law target, in words (``deploy_targets``' ``adaptive_optimal``).
+ADAPTIVE_PARTS = {"tracking": "tracking", "not_diverged": "divergence", "command_within_bound": "command bound",
+                  "travel": "travel", "compute": "compute"}
+
+
+def _adaptive_target_lines(a: dict[str, Any] | None) -> list[str]:
+    """Issue 22's adaptive-law target per case and mu, and the distance from the goal, from the numbers."""
+    if not a:
+        return []
+    out = [f"- **{'met' if a['met'] else 'missed'}**: {a['rule']}."]
+    for p in a["points"]:
+        b = p["best"]
+        ratio = (f"{_f(b['wmae_ratio'])}x optimal's {_f(p['optimal_wmae'])}" if b["wmae_ratio"] is not None
+                 else f"optimal {_f(p['optimal_wmae'])}" if p["optimal_wmae"] is not None else "optimal not computed")
+        tv = b["travel_ratio"]
+        text = (f"  - {p['case']}, mu = {p['multiplier']:g}: **{'met' if p['met'] else 'missed'}**, best `{b['controller']}` "
+                f"wmae {_f(b['wmae'])} ({ratio}; bound {_f(b['wmae_bound'])}), u_cmd {_pair(b['u_cmd_min'])} to "
+                f"{_pair(b['u_cmd_max'])}, travel {' / '.join(_f(v) for v in tv.values()) if tv else '-'}x "
+                f"lqr_nominal's, {_f(1e3 * b['step_s'])} ms per step against mpc_nominal's "
+                f"{_f(1e3 * p['mpc_nominal_step_s']) if p['mpc_nominal_step_s'] is not None else '-'}")
+        if p["missed"]:
+            text += "; misses: " + ", ".join(ADAPTIVE_PARTS[k] + (" (not measured)" if b["parts"][k] is None else "")
+                                             for k in p["missed"])
+        goal = ("no candidate meets the other parts" if p["goal_ratio"] is None else
+                f"best ratio of a candidate meeting the other parts {_f(p['goal_ratio'])}x, "
+                f"{_f(p['goal_factor'])}x the {_f(a['goal_ratio'])}x goal")
+        out.append(text + f"; goal: {goal}.")
+    return out
+
 
 def _noisy_lines(doc: dict[str, Any]) -> list[str]:
     """The ``noisy`` case (issue 22, item 4): the noise model, every controller's ``wmae``, the long run."""
@@ -771,7 +808,7 @@ def deploy_report(doc: dict[str, Any], figures: list[Path], path: Path) -> None:
         "## Which controller to deploy", "", *_choice_lines(doc), "",
         "## The physical limit (`optimal`) and how close each controller comes", "", *_limit_lines(doc), "",
         "## Targets", "", *_targets(doc), "",
-        "## A reference governor and an adaptive MPC (issue 22, item 3)", "", *_item3_lines(doc), "",
+        "## A reference governor, an adaptive MPC and anti-windup (issue 22, item 3)", "", *_item3_lines(doc), "",
         "## L1 and concurrent learning against mrac_protected (issue 14)", "", *_laws_section(doc), "",
         "## Sensor noise (`noisy`, issue 22)", "", *_noisy_lines(doc), "",
         "## Feasibility: share of samples whose exact-tracking input is within the limits", "",
