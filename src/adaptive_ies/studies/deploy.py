@@ -662,12 +662,31 @@ def _mpc_factory(model: Any, settings: MPCSettings, u0: np.ndarray, name: str) -
     return make
 
 
+class _TimedOnline:
+    """An :class:`~adaptive_ies.online.controller.OnlineController` as a step controller of the sampled
+    loop that records each call's wall time (``step_times``, as the MPCs and ``Governed`` do)."""
+
+    def __init__(self, ctl: Controller, name: str, supervisor: Any = None):
+        self.online = OnlineController(ctl, supervisor=supervisor)
+        self.name, self.k = name, self.online.k
+        self._step_s: list[float] = []
+
+    @property
+    def step_times(self) -> np.ndarray:
+        return np.array(self._step_s)
+
+    def step(self, t: float, x: Any, x_ref: Any, u_ref: Any, *, w: Any = None, u_applied: Any = None) -> np.ndarray:
+        """The online controller's input at ``t`` (:meth:`OnlineController.step`), timed."""
+        started = time.perf_counter()
+        u = self.online.step(t, x, x_ref, u_ref, w=w, u_applied=u_applied)
+        self._step_s.append(time.perf_counter() - started)
+        return u
+
+
 def _online_factory(ctl: Controller, name: str, supervisor: Any = None) -> Any:
     """A factory of ``ctl``'s online controller, run by the sampled loop as a step controller (timed per step)."""
-    def make() -> OnlineController:
-        online = OnlineController(ctl, supervisor=supervisor)
-        online.name = name
-        return online
+    def make() -> _TimedOnline:
+        return _TimedOnline(ctl, name, supervisor)
     return make
 
 
