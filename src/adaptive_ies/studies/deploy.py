@@ -1223,8 +1223,10 @@ def adaptive_target(doc: dict[str, Any], candidates: Sequence[str] = ADAPTIVE_CA
     step time (at the point, else the median over the sweep's ``mpc_nominal`` rows of the case). A
     point is met when one candidate meets every part; it names that candidate with the least
     ``wmae``, else the candidate with the least ``wmae`` and the parts it misses. Where ``optimal``
-    was not computed the tracking part is None and the point is not met. ``goal``: how far the best
-    ratio of a candidate that meets every other part is from :data:`ADAPTIVE_GOAL_RATIO`.
+    was not computed the tracking part is None and the point is not met. The goal beyond the issue
+    (:data:`ADAPTIVE_GOAL_RATIO`): ``goal_ratio``, the best ratio of a candidate that meets every
+    other part, and ``tracking_only``, the best ratio of any candidate that does not diverge, each
+    with its factor over the goal.
     """
     sweep = [r for r in doc["sweep"] if r["reference"] == "feasible" and r["rate"] == "1s"]
     by = {(r["case"], r["multiplier"], r["controller"]): r for r in sweep}
@@ -1249,11 +1251,17 @@ def adaptive_target(doc: dict[str, Any], candidates: Sequence[str] = ADAPTIVE_CA
             # the goal beyond the issue: the best ratio among candidates that meet every part but tracking
             usable = [c for c in checks if all(v is True for k, v in c["parts"].items() if k != "tracking")]
             goal_ratio = min((c["wmae_ratio"] for c in usable if c["wmae_ratio"] is not None), default=None)
+            # and on tracking alone: the best ratio of a candidate that does not diverge
+            tracked = [c for c in checks if c["parts"]["not_diverged"] and c["wmae_ratio"] is not None]
+            best_tracking = min(tracked, key=lambda c: c["wmae_ratio"], default=None)
             points.append({"case": case, "multiplier": mu, "optimal_wmae": opt, "mpc_nominal_step_s": mpc_s,
                            "mpc_step_at_point": mpc is not None, "best": best, "met": bool(best["met"]),
                            "missed": [k for k, v in best["parts"].items() if v is not True],
                            "goal_ratio": goal_ratio,
                            "goal_factor": None if goal_ratio is None else goal_ratio / ADAPTIVE_GOAL_RATIO,
+                           "tracking_only": None if best_tracking is None else {
+                               "controller": best_tracking["controller"], "wmae_ratio": best_tracking["wmae_ratio"],
+                               "goal_factor": best_tracking["wmae_ratio"] / ADAPTIVE_GOAL_RATIO},
                            "candidates": checks})
     return {"rule": (f"the best of {', '.join(candidates)}: wmae <= {ADAPTIVE_TARGET_RATIO:g}x optimal's where that "
                      f"exceeds {MPC_TARGET_FLOOR:g}, else <= {ADAPTIVE_TARGET_FLOOR:g}; not diverged; u_cmd within the "

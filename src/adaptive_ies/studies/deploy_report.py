@@ -720,6 +720,10 @@ def _adaptive_target_lines(a: dict[str, Any] | None) -> list[str]:
         goal = ("no candidate meets the other parts" if p["goal_ratio"] is None else
                 f"best ratio of a candidate meeting the other parts {_f(p['goal_ratio'])}x, "
                 f"{_f(p['goal_factor'])}x the {_f(a['goal_ratio'])}x goal")
+        tr = p.get("tracking_only")
+        if tr is not None:
+            goal += (f"; on tracking alone `{tr['controller']}` {_f(tr['wmae_ratio'])}x, {_f(tr['goal_factor'])}x "
+                     "the goal")
         out.append(text + f"; goal: {goal}.")
     return out
 
