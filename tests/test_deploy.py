@@ -572,6 +572,7 @@ def test_adaptive_target_verdict_follows_the_numbers(flip, part):
     assert got["met"] and p["met"] and p["best"]["controller"] == "l1_aw"
     assert p["best"]["wmae_bound"] == pytest.approx(0.12)
     assert p["goal_ratio"] == pytest.approx(2.0) and p["goal_factor"] == pytest.approx(2.0 / 1.5)
+    assert p["tracking_only"]["controller"] == "l1_aw" and p["tracking_only"]["wmae_ratio"] == pytest.approx(2.0)
     line = _adaptive_target_lines(got)[1]
     assert line.startswith("  - no_disturbance, mu = 1.5: **met**, best `l1_aw` wmae 0.08 (2x optimal's 0.04")
     next(r for r in doc["sweep"] if r["controller"] == "l1_aw").update(flip)

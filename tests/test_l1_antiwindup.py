@@ -150,3 +150,13 @@ def test_scenario_key_predictor_input():
     assert sc.controller.l1.settings.predictor_input == "applied"
     with pytest.raises(ValidationError, match="predictor_input"):
         parse_scenario(tomllib.loads(_l1_toml("measured")))
+
+
+def test_fmu_export_takes_the_default_predictor_only():
+    from adaptive_ies.fmu.law import sampled_law
+
+    _, A_m, _, plant = _case(10)
+    law = sampled_law(_controller(plant, A_m, "command"))
+    assert law.l1 is not None and law.l1_order == 1
+    with pytest.raises(ValidationError, match="predictor_input"):
+        sampled_law(_controller(plant, A_m, "applied"))
