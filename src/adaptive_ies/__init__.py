@@ -1,65 +1,42 @@
 """adaptive-ies: model-reference adaptive control for integrated energy systems.
 
 The names below are the public API; submodules hold the rest (``adaptive_ies.control.design``,
-``adaptive_ies.studies.study``, ``adaptive_ies.models.identification``, ...).
+``adaptive_ies.studies.study``, ``adaptive_ies.models.identification``, ...). Each name's module is
+imported the first time the name is used (:mod:`adaptive_ies._lazy`), so that a command imports only
+what it runs (a restarted ``adaptive-ies run`` none of scipy, osqp or the studies).
 """
 
 from . import _jit_cache  # noqa: F401  (first: it clears a stale numba cache before anything loads from it)
-from .control.design import check_assumptions, controllability
-from .control.lqr import LQRTracker, lqr, lyap
-from .control.mrac import (
-    Controller,
-    MRACSettings,
-    ReferenceModel,
-    lqr_controller,
-    mrac_controller,
-)
-from .exceptions import (
-    AdaptiveIESError,
-    BasisExpressionError,
-    DataError,
-    DesignError,
-    ScenarioError,
-    SimulationDivergedError,
-    ValidationError,
-)
-from .models.basis import Basis, expression_basis, named_basis
-from .models.data import (
-    Experiment,
-    ReferenceTrajectory,
-    load_teds_csv,
-    synthetic_experiment,
-)
-from .models.linear import LinearModel, ghx_model
-from .models.plant import EntryScaling, Plant, perturb
-from .simulation.integrate import SolverOptions
-from .simulation.metrics import Metrics
-from .simulation.results import BatchResult, SimulationResult
-from .simulation.simulate import simulate, simulate_batch
-from .studies.scenario import Scenario, load_scenario
+from ._lazy import lazy_exports
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "AdaptiveIESError", "BasisExpressionError", "BatchResult", "Basis", "Controller", "DataError", "DesignError",
-    "EntryScaling", "Experiment", "LQRTracker", "LinearModel", "MRACSettings", "Metrics", "Plant",
-    "ReferenceModel", "ReferenceTrajectory", "Scenario", "ScenarioError", "SimulationDivergedError",
-    "SimulationResult", "SolverOptions", "ValidationError", "check_assumptions", "controllability",
-    "expression_basis", "ghx_model", "load_scenario", "load_teds_csv", "lqr", "lqr_controller", "lyap",
-    "mrac_controller", "named_basis", "perturb", "simulate", "simulate_batch", "synthetic_experiment",
-    "__version__",
-]
+#: Public name -> the module that defines it.
+_EXPORTS = {
+    **dict.fromkeys(("check_assumptions", "controllability"), ".control.design"),
+    **dict.fromkeys(("LQRTracker", "lqr", "lyap"), ".control.lqr"),
+    **dict.fromkeys(("Controller", "MRACSettings", "ReferenceModel", "lqr_controller", "mrac_controller"),
+                    ".control.mrac"),
+    **dict.fromkeys(("AdaptiveIESError", "BasisExpressionError", "DataError", "DesignError", "ScenarioError",
+                     "SimulationDivergedError", "ValidationError"), ".exceptions"),
+    **dict.fromkeys(("Basis", "expression_basis", "named_basis"), ".models.basis"),
+    **dict.fromkeys(("Experiment", "ReferenceTrajectory", "load_teds_csv", "synthetic_experiment"), ".models.data"),
+    **dict.fromkeys(("LinearModel", "ghx_model"), ".models.linear"),
+    **dict.fromkeys(("EntryScaling", "Plant", "perturb"), ".models.plant"),
+    "SolverOptions": ".simulation.integrate",
+    "Metrics": ".simulation.metrics",
+    **dict.fromkeys(("BatchResult", "SimulationResult"), ".simulation.results"),
+    **dict.fromkeys(("simulate", "simulate_batch"), ".simulation.simulate"),
+    **dict.fromkeys(("Scenario", "load_scenario"), ".studies.scenario"),
+    # Deployment (issue 11): actuators, feasibility of a task within their limits, per-input metrics.
+    **dict.fromkeys(("FeasibilityReport", "feasibility"), ".control.feasibility"),
+    **dict.fromkeys(("Actuators", "ghx_actuators"), ".models.actuators"),
+    **dict.fromkeys(("ActuatorMetrics", "actuator_metrics"), ".simulation.actuator_metrics"),
+    "feasible_reference": ".studies.references",
+    # Any policy as the nominal controller of the MRAC augmentation (issue 24).
+    **dict.fromkeys(("PolicyController", "policy_controller"), ".online.policy"),
+}
 
-# Deployment (issue 11): actuators, feasibility of a task within their limits, per-input metrics.
-from .control.feasibility import FeasibilityReport, feasibility  # noqa: E402
-from .models.actuators import Actuators, ghx_actuators  # noqa: E402
-from .simulation.actuator_metrics import ActuatorMetrics, actuator_metrics  # noqa: E402
-from .studies.references import feasible_reference  # noqa: E402
+__all__ = sorted(_EXPORTS) + ["__version__"]
 
-__all__ += ["ActuatorMetrics", "Actuators", "FeasibilityReport", "actuator_metrics", "feasibility",
-            "feasible_reference", "ghx_actuators"]
-
-# Any policy as the nominal controller of the MRAC augmentation (issue 24).
-from .online.policy import PolicyController, policy_controller  # noqa: E402
-
-__all__ += ["PolicyController", "policy_controller"]
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())

@@ -41,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.duration is not None and not args.duration > 0:
         raise ValidationError(f"--duration must be > 0 seconds, got {args.duration}")
-    cfg = load_run_config(args.run_file, insecure=args.insecure)
+    cfg = load_run_config(args.run_file, insecure=args.insecure, design_memo=True)
     for sec in (cfg.security, cfg.control_security):
         if sec is not None and sec.secure:
             sec.password()
