@@ -9,7 +9,7 @@ import adaptive_ies
 ROOT = Path(adaptive_ies.__file__).parent
 # runtime (the plant runtime), envs (Gymnasium) and fmu (the FMU export) sit above the studies
 LAYERS = ["base", "models", "control", "laws", "simulation", "online", "studies", "runtime", "envs", "fmu", "cli"]
-BASE = {"exceptions", "validation", "io", "_jit_cache", "__init__", "__main__"}
+BASE = {"exceptions", "validation", "io", "_jit_cache", "_lazy", "__init__", "__main__"}
 
 
 def _layer(module: str) -> str:

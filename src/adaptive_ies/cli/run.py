@@ -36,12 +36,18 @@ def run(args: argparse.Namespace) -> int:
     from .plant import require_plant_extra
 
     require_plant_extra()
+    from ..runtime.journal import since_process_start  # light: before the heavy imports
+
+    startup = {"entered": since_process_start()}  # the phases of a (re)start, logged when it has connected
     from ..runtime.config import load_run_config
     from ..runtime.loop import Runtime, run_runtime
 
+    startup["imported"] = since_process_start()
+
     if args.duration is not None and not args.duration > 0:
         raise ValidationError(f"--duration must be > 0 seconds, got {args.duration}")
-    cfg = load_run_config(args.run_file, insecure=args.insecure, design_memo=True)
+    cfg = load_run_config(args.run_file, insecure=args.insecure)
+    startup["configured"] = since_process_start()
     for sec in (cfg.security, cfg.control_security):
         if sec is not None and sec.secure:
             sec.password()
@@ -58,6 +64,8 @@ def run(args: argparse.Namespace) -> int:
             rt.load_checkpoint(doc)
     else:
         rt.prepare_resume(not args.fresh)  # a corrupt checkpoint or one of another design fails here, before any I/O
+        startup["built"] = since_process_start()  # the compiled step loaded from numba's cache, the checkpoint
+        rt.startup = {k: round(v, 4) for k, v in startup.items() if v is not None}
 
     async def main() -> int:
         code = await run_runtime(cfg, args.duration, resume=not args.fresh, runtime=rt, standby=args.standby,

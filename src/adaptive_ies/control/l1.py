@@ -40,10 +40,10 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
+import scipy.linalg as sla
 
 from ..exceptions import DesignError, ValidationError
 from ..validation import as_matrix, as_scalar
-from . import linalg as sla  # scipy.linalg's solvers, imported when first called
 from .lqr import LQRTracker, is_hurwitz, lyap
 
 __all__ = [

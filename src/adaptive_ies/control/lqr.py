@@ -6,11 +6,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import scipy.linalg as sla
 
 from ..exceptions import DesignError
 from ..models.linear import LinearModel
 from ..validation import as_matrix, as_square_weight
-from . import linalg as sla  # scipy.linalg's solvers, imported when first called (and memoised by a restart)
 
 __all__ = ["lqr", "lyap", "LQRTracker", "is_hurwitz"]
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import ipaddress
-import json
 import math
 import os
 from dataclasses import dataclass, field
@@ -20,18 +19,14 @@ from urllib.parse import urlparse
 import numpy as np
 
 from ..exceptions import ScenarioError
-from ..io import write_json
 from ..models.data import ReferenceTrajectory
 from ..studies.scenario import Scenario, parse_scenario, read_toml
 
 __all__ = ["PlantConfig", "RunConfig", "Security", "load_plant_config", "load_run_config",
-           "is_loopback", "reference_to_csv", "read_reference_csv", "design_memo_path", "DEFAULT_NAMESPACE",
-           "SECURE_POLICY"]
+           "is_loopback", "reference_to_csv", "read_reference_csv", "DEFAULT_NAMESPACE", "SECURE_POLICY"]
 
 #: The namespace URI of the plant server's nodes.
 DEFAULT_NAMESPACE = "urn:adaptive-ies:plant"
-#: The ``format`` of ``<checkpoint>.design.json`` (:func:`design_memo_path`).
-DESIGN_MEMO_FORMAT = "adaptive-ies/design-memo-1"
 #: The only secure policy offered and accepted: Basic256Sha256 with SignAndEncrypt.
 SECURE_POLICY = "Basic256Sha256_SignAndEncrypt"
 
@@ -334,13 +329,8 @@ _DASH_KEYS: dict[str, Any] = {"address": str, "token_env": str, "token_file": st
 _SCENARIO_TABLES = ("nominal", "plant", "controller", "actuators", "simulation")
 
 
-def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False, design_memo: bool = False) -> RunConfig:
-    """Read ``RUN.toml`` (see ``docs/runtime.md``).
-
-    ``design_memo``: design the controllers with the solvers' results recorded beside the
-    checkpoint (``<checkpoint>.design.json``, :func:`adaptive_ies.control.linalg.memo`), and record
-    the ones it lacks: a restart with the same files then imports no scipy (``adaptive-ies run``).
-    """
+def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False) -> RunConfig:
+    """Read ``RUN.toml`` (see ``docs/runtime.md``)."""
     path = Path(path)
     base = path.parent
     doc = read_toml(path, "run file")
@@ -349,9 +339,6 @@ def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False, des
     _check_keys(doc, allowed, "run file")
     run = doc.get("run", {})
     _check_keys(run, _RUN_KEYS, "run")
-    files = doc.get("files", {})
-    _check_keys(files, _FILES_KEYS, "files")
-    checkpoint = base / files.get("checkpoint", "run.checkpoint.json")
     # the controller: a scenario's tables (from run.scenario, overridden by this file's own)
     tables: dict[str, Any] = {}
     if "scenario" in run:
@@ -362,7 +349,7 @@ def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False, des
     tables.pop("simulation", None)
     period = _positive("run.period", run.get("period", 1.0))
     tables["reference"] = {"kind": "lqr", "t_end": 10 * period, "dt": period}
-    sc = _designed(tables, base, checkpoint if design_memo else None)
+    sc = parse_scenario(tables, base)
     model = sc.nominal
     n, m = model.n_states, model.n_inputs
     ep = doc.get("endpoint", {})
@@ -422,6 +409,8 @@ def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False, des
         safe = _vector("watchdog.safe_inputs", wd["safe_inputs"], m)
     r_min = _positive("watchdog.reconnect_min", wd.get("reconnect_min", 0.5))
     r_max = _positive("watchdog.reconnect_max", wd.get("reconnect_max", 10.0))
+    files = doc.get("files", {})
+    _check_keys(files, _FILES_KEYS, "files")
     sync = files.get("sync", "overlapped")
     if sync not in SYNC_MODES:
         raise _err("files.sync", f"expected 'overlapped' or 'before_command', got {sync!r}")
@@ -461,40 +450,11 @@ def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False, des
         lockstep=bool(run.get("lockstep", False)), nodes=nodes, security=sec, reference=traj, set_points=sp,
         state_lower=s_lo, state_upper=s_hi, input_lower=i_lo, input_upper=i_hi, input_rate=i_rate,
         hold_periods=int(hold), safe_action=action, safe_inputs=safe, reconnect_min=r_min, reconnect_max=r_max,
-        log=base / files.get("log", "run.jsonl"), checkpoint=checkpoint,
+        log=base / files.get("log", "run.jsonl"), checkpoint=base / files.get("checkpoint", "run.checkpoint.json"),
         dashboard=address, token_env=dash.get("token_env"),
         token_file=base / dash["token_file"] if "token_file" in dash else None,
         history=_positive("dashboard.history", dash.get("history", 600.0)), mode=mode, supervisor=sup,
         control_endpoint=ctl_url, control_security=ctl_sec, sync=sync)
-
-
-def design_memo_path(checkpoint: Path) -> Path:
-    """Where a run records its designs' solver results: ``<checkpoint>.design.json``."""
-    return checkpoint.with_name(checkpoint.name + ".design.json")
-
-
-def _designed(tables: dict[str, Any], base: Path, checkpoint: Path | None) -> Scenario:
-    """The run file's scenario, designed under the memo beside ``checkpoint`` (none: plain)."""
-    if checkpoint is None:
-        return parse_scenario(tables, base)
-    from ..control.linalg import memo
-
-    where = design_memo_path(checkpoint)
-    try:
-        recorded = json.loads(where.read_text(encoding="utf-8"))
-    except (OSError, ValueError):  # none yet, or unreadable: designed with scipy and recorded
-        recorded = {}
-    if not isinstance(recorded, dict) or recorded.get("format") != DESIGN_MEMO_FORMAT:
-        recorded = {}
-    entries = recorded.get("entries") if isinstance(recorded.get("entries"), dict) else {}
-    with memo(entries) as table:
-        sc = parse_scenario(tables, base)
-    if table != entries:
-        try:
-            write_json(where, {"format": DESIGN_MEMO_FORMAT, "entries": table})
-        except OSError:  # a read-only folder: the run goes on, its restarts import scipy
-            pass
-    return sc
 
 
 def reference_to_csv(path: str | os.PathLike[str], ref: ReferenceTrajectory, state_names: tuple[str, ...],

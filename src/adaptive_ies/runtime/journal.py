@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -36,7 +37,7 @@ try:
 except ImportError:  # Windows has no fcntl: no lock there, as in adaptive_ies.io
     fcntl = None  # type: ignore[assignment]
 
-__all__ = ["RunLock", "TickLog", "write_durable_json", "read_checkpoint", "read_log", "last_record", "clean_json",
+__all__ = ["RunLock", "TickLog", "since_process_start", "write_durable_json", "read_checkpoint", "read_log", "last_record", "clean_json",
            "CHECKPOINT_REFRESH_S"]
 
 #: Wall seconds between rewrites of the checkpoint file (the log's records carry the state in between).
@@ -247,3 +248,13 @@ class RunLock:
         if self._fd is not None:
             os.close(self._fd)
             self._fd = None
+
+
+def since_process_start() -> float | None:
+    """Seconds since this process started (Linux: ``/proc/self/stat``, to the kernel's clock tick), or None."""
+    try:
+        with open("/proc/self/stat", encoding="ascii") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        return time.clock_gettime(time.CLOCK_BOOTTIME) - int(fields[19]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError, AttributeError):
+        return None

@@ -46,7 +46,8 @@ from ..exceptions import ScenarioError, ValidationError
 from ..online.controller import FaultSettings, OnlineController
 from .adapter import OpcUaIO, PlantIO, PlantIOError, Reading
 from .config import RunConfig
-from .journal import CHECKPOINT_REFRESH_S, RunLock, TickLog, clean_json, last_record, read_checkpoint, write_durable_json
+from .journal import (CHECKPOINT_REFRESH_S, RunLock, TickLog, clean_json, last_record, read_checkpoint,
+                      since_process_start, write_durable_json)
 
 __all__ = ["Runtime", "MODES", "fault_settings", "run_runtime"]
 
@@ -134,6 +135,10 @@ class Runtime:
         self.lock = RunLock(config.checkpoint)
         self._syncing: asyncio.Future[None] | None = None  # the log's fdatasync under way (a thread)
         self._refreshing: asyncio.Future[Any] | None = None  # the checkpoint's rewrite under way (a thread)
+        #: Seconds from the process's start to each phase of this start (``adaptive-ies run`` fills it:
+        #: ``entered``, ``imported``, ``configured``, ``built``), logged with the first ``connected``
+        #: event, which adds ``connected`` (:func:`~adaptive_ies.runtime.journal.since_process_start`).
+        self.startup: dict[str, float] = {}
 
     # ------------------------------------------------------------------ references and modes
     def reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -543,7 +548,10 @@ class Runtime:
             try:
                 if not getattr(self.io, "connected", False):
                     await self.io.connect()
-                self.event("connected", endpoint=cfg.endpoint)
+                if self.startup:
+                    now = since_process_start()
+                    self.startup = {**self.startup, **({"connected": round(now, 4)} if now is not None else {})}
+                self.event("connected", endpoint=cfg.endpoint, **({"startup": self.startup} if self.startup else {}))
             except PlantIOError as exc:
                 self.event("connection_lost", error=str(exc))
                 self._start_reconnect()

@@ -18,8 +18,8 @@ tracks it exactly; a perturbed plant needs more, which is what the feasibility c
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import expm
 
-from ..control.linalg import expm  # scipy's, imported when first called
 from ..exceptions import ValidationError
 from ..models.actuators import Actuators
 from ..models.data import ReferenceTrajectory
