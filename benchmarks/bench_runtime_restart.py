@@ -1,23 +1,26 @@
-"""How long a restarted runtime takes to resume: process start to the first tick it logs; and how long
-a standby runtime (``run --standby``) takes to take over a killed one.
+"""How long a runtime killed with ``kill -9`` takes to come back: a cold restart (a new ``adaptive-ies run``
+process) from the SIGKILL to its first tick; and a standby runtime (``run --standby``) taking over.
 
-Run: ``python benchmarks/bench_runtime_restart.py --rounds 6 [--src-b OTHER/src]``. The shipped pair of
-``examples/live/`` (secure: Basic256Sha256 SignAndEncrypt, user and password) is copied into a
-temporary folder with fresh certificates and free loopback ports; the plant server runs free at
-speed 1 (a 1 s period). Each round starts ``adaptive-ies run`` (``python -m adaptive_ies``), waits
-for its first tick record after the resume, and kills it with SIGKILL, so every round after the
-first resumes from the checkpoint. With ``--src-b`` the rounds alternate between this tree's
-``src`` (A) and another copy of the package (B, e.g. ``git archive`` of an older commit), on the
-same machine at the same moment. From each round's log: ``start`` (the process start to the
-``start`` event: the interpreter, the imports, the run file, the controllers' design and the
-checkpoint), ``connected`` (the OPC UA connect and secure handshake), ``first_tick`` (the first tick
-record, the resume time), and ``skipped`` (the periods the resumed run skipped to rejoin the plant's
-clock, from its ``missed_deadline`` event). Then ``--failover`` rounds of this tree only: a runtime
-and a standby beside it; the running one is killed with SIGKILL after a tick and ``failover`` is the
-wall time from the kill to the standby's first tick record (the standby then runs on, and a new
-standby is started beside it for the next round). The last line printed is one JSON object with the
-medians per variant, also written to ``benchmarks/results/runtime_restart.json``
-(``benchmarks/_results.py``).
+Run: ``python benchmarks/bench_runtime_restart.py --rounds 8 [--src-b OTHER/src --label-b main-SHA]``. The
+shipped pair of ``examples/live/`` (secure: Basic256Sha256 SignAndEncrypt, user and password,
+dashboard on) is copied into a temporary folder with fresh certificates and free loopback ports;
+the plant server runs free at speed 1 (a 1 s period). Each variant first starts once (numba's cache
+filled, the run's design memo written). Then the cold restarts: a runtime runs; at a random moment
+of a period (seeded, ``--seed``) it is killed with SIGKILL and a new process is started at once,
+alternating between this tree's ``src`` (A) and, with ``--src-b``, another copy of the package (B,
+e.g. ``git archive main src``), so both are measured on the same machine at the same moment, each
+resuming from the checkpoint and log the other left. From each restart's log, in seconds from the
+SIGKILL: ``first_tick`` (its first tick record: the time the plant holds the last command),
+``start`` (its ``start`` event), ``connected``; ``skipped`` (the periods it skipped to rejoin the
+plant's clock); and, where the tree logs them (``startup`` in the first ``connected`` event), the
+phases in seconds from the process's own start: ``entered`` (interpreter and command line),
+``imported`` (numpy, numba and the package), ``configured`` (the run file and the controllers'
+designs), ``built`` (the compiled step loaded from numba's cache, the checkpoint), ``connected``
+(asyncua imported, the secure session open, the nodes resolved). Then ``--failover`` rounds of this
+tree only: a runtime and a standby beside it; the running one is killed with SIGKILL after a tick
+and ``failover`` is the wall time from the kill to the standby's first tick record. The last line
+printed is one JSON object with the medians and maxima per variant, also written to
+``benchmarks/results/runtime_restart.json`` (``benchmarks/_results.py``, with the load average).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import random
 import shutil
 import signal
 import socket
@@ -58,33 +62,73 @@ def _records(log: Path) -> list[dict]:
     return out
 
 
-def _round(folder: Path, src: Path, env: dict, timeout: float) -> dict:
-    log = folder / "out" / "run.jsonl"
-    t0 = time.time()  # records from before (a resume may cut some) are told apart by their wall time
-    proc = subprocess.Popen([sys.executable, "-m", "adaptive_ies", "run", "run.toml", "--duration", "1e9"],
-                            cwd=folder, env={**env, "PYTHONPATH": str(src)}, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    marks: dict[str, float] = {}
-    try:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and "first_tick" not in marks:
-            for rec in (r for r in _records(log) if r["wall"] >= t0):
-                key = rec.get("event", "first_tick") if rec.get("event") in ("start", "connected", None) else None
-                if key is not None and key not in marks:
-                    marks[key] = rec["wall"] - t0
-                if rec.get("event") == "missed_deadline" and rec.get("reason") == "resumed":
-                    marks["skipped"] = rec["skipped"]
-            time.sleep(0.02)
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
+def _first_tick(log: Path, after: float, timeout: float) -> dict:
+    """The marks of the runtime started after wall time ``after``: seconds from ``after`` to its ``start`` and
+    ``connected`` events and its first tick record, the periods it skipped, and its start's phases."""
+    marks: dict = {}
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and "first_tick" not in marks:
+        for rec in (r for r in _records(log) if r["wall"] >= after):
+            key = rec.get("event", "first_tick") if rec.get("event") in ("start", "connected", None) else None
+            if key is not None and key not in marks:
+                marks[key] = rec["wall"] - after
+            if rec.get("event") == "connected" and "startup" in rec:
+                marks.setdefault("startup", rec["startup"])
+            if rec.get("event") == "missed_deadline" and rec.get("reason") == "resumed":
+                marks.setdefault("skipped", rec["skipped"])
+        time.sleep(0.01)
     return marks
+
+
+def _cold(folder: Path, variants: dict[str, Path], env: dict, rounds: int, timeout: float, seed: int) -> dict:
+    """Cold restarts: the running runtime is killed with SIGKILL at a random moment of a period, and a new
+    process (the next variant, alternating) is started at once; each round's figures are from the kill."""
+    log = folder / "out" / "run.jsonl"
+    rng = random.Random(seed)
+    results: dict[str, list[dict]] = {k: [] for k in variants}
+    names = list(variants)
+    started = time.time()
+    active = _start(folder, variants[names[-1]], env)
+    try:
+        if "first_tick" not in _first_tick(log, started, timeout):
+            raise RuntimeError("the first runtime never ticked")
+        for i in range(rounds):
+            for name in (names if i % 2 == 0 else names[::-1]):
+                time.sleep(rng.uniform(0.0, 1.0))  # a random moment of the 1 s period
+                killed = time.time()
+                active.send_signal(signal.SIGKILL)
+                active.wait()
+                active = _start(folder, variants[name], env)
+                marks = _first_tick(log, killed, timeout)
+                results[name].append(marks)
+                print(name, json.dumps(marks), flush=True)
+                if "first_tick" not in marks:
+                    raise RuntimeError(f"variant {name} never ticked after a restart")
+    finally:
+        active.send_signal(signal.SIGKILL)
+        active.wait()
+    return results
+
+
+def _summary(rows: list[dict]) -> dict:
+    """Median and max of each mark over the rounds (the start's phases: their medians)."""
+    out: dict = {"rounds": len(rows), "missing_first_tick": sum("first_tick" not in r for r in rows)}
+    for key in ("first_tick", "start", "connected", "skipped"):
+        values = [r[key] for r in rows if key in r]
+        if values:
+            out[key] = round(statistics.median(values), 3)
+            out[f"{key}_max"] = round(max(values), 3)
+    phases = [r["startup"] for r in rows if "startup" in r]
+    if phases:
+        out["startup"] = {k: round(statistics.median(p[k] for p in phases if k in p), 3)
+                          for k in phases[0] if all(k in p for p in phases)}
+    return out
 
 
 def _start(folder: Path, src: Path, env: dict, *extra: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "adaptive_ies", "run", "run.toml", "--duration", "1e9", *extra],
                             cwd=folder, env={**env, "PYTHONPATH": str(src)}, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE if extra else subprocess.DEVNULL, text=True)
 
 
 def _failover(folder: Path, src: Path, env: dict, rounds: int, timeout: float) -> list[float]:
@@ -126,6 +170,9 @@ def main() -> None:
     ap.add_argument("--src-b", type=Path, default=None, help="another copy of the package's src folder (B)")
     ap.add_argument("--label-b", default="B", help="what B is, for the figures (e.g. its commit)")
     ap.add_argument("--timeout", type=float, default=60.0, help="seconds a round may take")
+    ap.add_argument("--warmup", type=float, default=600.0,
+                    help="seconds the first start of each variant may take (numba compiles a new tree's step)")
+    ap.add_argument("--seed", type=int, default=23, help="seed of the moments the runtimes are killed at")
     ap.add_argument("--failover", type=int, default=6, help="standby take-over rounds (this tree only)")
     _results.add_arguments(ap)
     opts = ap.parse_args()
@@ -144,17 +191,19 @@ def main() -> None:
                    stdout=subprocess.DEVNULL)
     plant = subprocess.Popen([sys.executable, "-m", "adaptive_ies", "plant", "serve", "plant.toml"], cwd=folder, env=env,
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    results: dict[str, list[dict]] = {k: [] for k in variants}
+    load_start = list(os.getloadavg())
     try:
         time.sleep(3.0)
-        for name, src in variants.items():  # warm-up: the first start of each (a fresh run, numba's cache filled)
-            _round(folder, src, env, opts.timeout)
-        for i in range(opts.rounds):
-            order = list(variants) if i % 2 == 0 else list(variants)[::-1]
-            for name in order:
-                marks = _round(folder, variants[name], env, opts.timeout)
-                results[name].append(marks)
-                print(name, json.dumps({k: round(v, 3) for k, v in marks.items()}), flush=True)
+        for src in variants.values():  # warm-up: a first start of each (numba's cache filled, the design memo written)
+            began = time.time()
+            proc = _start(folder, src, env)
+            try:
+                if "first_tick" not in _first_tick(folder / "out" / "run.jsonl", began, opts.warmup):
+                    raise RuntimeError(f"the warm-up of {src} never ticked")
+            finally:
+                proc.send_signal(signal.SIGKILL)
+                proc.wait()
+        results = _cold(folder, variants, env, opts.rounds, opts.timeout, opts.seed)
         failover = _failover(folder, variants["A"], env, opts.failover, opts.timeout) if opts.failover else []
     finally:
         plant.send_signal(signal.SIGTERM)
@@ -163,18 +212,14 @@ def main() -> None:
         except subprocess.TimeoutExpired:
             plant.kill()
             plant.wait()
-    summary = {}
-    for name, rows in results.items():
-        summary[name] = {k: round(statistics.median(r[k] for r in rows if k in r), 3)
-                         for k in ("start", "connected", "first_tick", "skipped") if any(k in r for r in rows)}
-        summary[name]["rounds"] = len(rows)
-        summary[name]["missing_first_tick"] = sum("first_tick" not in r for r in rows)
+    summary = {name: _summary(rows) for name, rows in results.items()}
     if failover:
         summary["A"]["failover"] = round(statistics.median(failover), 3)
         summary["A"]["failover_max"] = round(max(failover), 3)
         summary["A"]["failover_rounds"] = len(failover)
     ticks = [r["tick"] for r in _records(folder / "out" / "run.jsonl") if "event" not in r]
     summary["log"] = {"ticks": len(ticks), "duplicated": len(ticks) - len(set(ticks))}
+    summary["load_average_at_start"] = [round(v, 2) for v in load_start]  # the end's is in "machine"
     shutil.rmtree(folder, ignore_errors=True)
     if "B" in summary:
         summary[f"B ({opts.label_b})"] = summary.pop("B")
