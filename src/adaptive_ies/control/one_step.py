@@ -1,0 +1,857 @@
+"""Constrained one-step-ahead adaptive control (Goodwin & Sin), with the actuators in the input choice.
+
+The plant is sampled at ``Ts`` with the input held (zero-order hold,
+:func:`~adaptive_ies.control.discrete.zoh`) and predicted one sample ahead as the nominal model with
+a matched uncertainty in input units,
+
+    x_{k+1} = Ad x_k + Bd (u_k + sigma_k) + Gamma (D + E w_k),      sigma_k = diag(us) Theta xi_k,
+
+``xi = [x / xs, u / us, phi(x), 1]`` (the blocks chosen by :attr:`OneStepSettings.regressors`;
+``xs`` the state scale, ``us`` the inputs' ranges). At each sample the controller picks the input
+that minimises the span-weighted absolute one-step prediction error within the actuators,
+
+    min_u  sum_i |x^pred_{k+1,i}(u) - r_{k+1,i}| / span_i  +  eps sum_j |u_j - u_{k-1,j}| / us_j
+    s.t.   max(lower, u_{k-1} - rate Ts) <= u <= min(upper, u_{k-1} + rate Ts),
+
+the one-sample horizon of the clairvoyant bound's cost (spec section 8): Goodwin & Sin's
+one-step-ahead control (*Adaptive Filtering, Prediction and Control*, 1984, ch. 5-6) with the
+input constraint in the choice rather than a clip after it. ``eps`` (:attr:`~OneStepSettings.smoothing`)
+is a tie-break far below the error's slopes: among inputs of equal error it takes the one that moves least.
+
+**The linear programme in closed form (two inputs).** The cost is convex and piecewise linear in
+``u``; on the box its minimum lies at a vertex of the arrangement of its kink lines
+(``x^pred_i(u) = r_i`` for each state, ``u_j = u_{k-1,j}`` for the tie-break) restricted to the box:
+a box corner, a kink line's crossing of a box edge, or two kink lines' crossing inside the box.
+:func:`lp2_box` evaluates every such point (at most ``4 + 4 L + L (L - 1) / 2`` for ``L`` lines) and
+keeps the best, so the solution is exact, not iterated; zero rows, parallel or coincident lines and a
+box collapsed to a segment or a point need no special case (a line without a crossing contributes no
+point; the corners stay). Other input counts solve the same programme with HiGHS
+(:func:`scipy.optimize.linprog`).
+
+**Adaptation (``adapt = True``).** ``Theta`` (m, q) is estimated by recursive least squares from
+the nominal model's one-step error in scaled input units,
+``y_k = diag(us)^-1 Bd^+ (x_{k+1} - Ad x_k - Bd u_k - Gamma (D + E w_k)) = Theta xi_k`` (``u_k`` the
+*applied* input, so the actuators' shortfall is not learned as plant), with exponential forgetting
+``lambda`` and the covariance's trace bounded by :attr:`~OneStepSettings.max_covariance`. Why least
+squares and not the projection (normalised gradient) algorithm of Goodwin & Sin's section 6.2: the
+regressor's blocks differ by orders of magnitude in excitation (the bias and the slowly moving
+states against the inputs), which a scalar gain adapts along at one rate; least squares equalises
+them through ``P``, and with ``lambda = 1`` (the study's constant uncertainty) ``P`` only decreases,
+so the estimate is the regularised least-squares fit of every sample so far (no windup). With
+``lambda < 1`` an unexcited direction's covariance grows as ``lambda^-k``: the trace bound stops
+it (Goodwin & Sin's section 3.7 covariance modifications), so forgetting stays safe in the long
+quiet stretches of a plant's operation. The prediction model uses the estimate once it has
+:attr:`~OneStepSettings.min_samples` samples.
+
+**Projection.** The learned input gain ``Bd' = Bd diag(us) Lambda diag(us)^-1`` with
+``Lambda = I + Theta_u`` is kept invertible and sign-correct by keeping ``Lambda`` strictly row
+diagonally dominant with a positive diagonal, ``Lambda_jj - sum_{i != j} |Lambda_ji| >= delta``
+(:attr:`~OneStepSettings.dominance`): by Gershgorin's theorem every eigenvalue of ``Lambda`` then
+has a real part of at least ``delta``, so no input direction is learned as doing nothing or the
+opposite of the nominal model. The set is a convex polytope (``2^(m-1)`` half-spaces per row), it
+contains the GHX's true gains over the whole study (``mu`` up to 2: margins 0.26 and 0.81), and each
+row of ``Theta`` is projected onto it in the metric ``P^-1`` of the least-squares criterion, the
+projection that keeps least squares' convergence properties (Goodwin & Sin, section 3.7); the small
+quadratic programme is solved exactly by trying every active set (:func:`project_dominant`).
+
+The step is one compiled call (:func:`_step_kernel`) over flat arrays: no solver, a few
+microseconds.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from ..exceptions import ValidationError
+from ..models.actuators import Actuators
+from ..models.basis import Basis
+from ..models.linear import LinearModel
+from ..validation import as_scalar, as_step_time, as_vector, settings_table
+from .discrete import zoh
+
+__all__ = ["ONE_STEP_BLOCKS", "ONE_STEP_KEYS", "OneStepController", "OneStepSettings", "lp2_box", "lp_box_linprog",
+           "one_step_settings", "project_dominant", "rls_update"]
+
+#: The blocks the regressor may hold, in their order in ``xi``.
+ONE_STEP_BLOCKS = ("x", "u", "basis", "bias")
+
+
+@dataclass(frozen=True)
+class OneStepSettings:
+    """Design of :class:`OneStepController`.
+
+    Parameters
+    ----------
+    sample_time : float
+        ``Ts`` [s] of the prediction and of the rate limits (1 s for TEDS).
+    adapt : bool
+        Learn the matched uncertainty (False: the nominal model, no estimate).
+    regressors : tuple of str
+        Blocks of ``xi`` (:data:`ONE_STEP_BLOCKS`); ``u`` is required when adapting (it carries the
+        input gain that the projection keeps sign-correct).
+    forgetting : float
+        ``lambda`` in (0, 1] (1: none forgotten).
+    initial_covariance : float
+        ``P_0 = p_0 I`` (> 0) on the scaled regressor: the prior's weight ``1 / p_0`` per entry of
+        ``Theta``, towards the nominal model (``Theta = 0``).
+    max_covariance : float
+        Bound on ``trace(P) / q`` (>= ``initial_covariance``): beyond it ``P`` is scaled down.
+    min_samples : int
+        Samples before the learned model replaces the nominal one (>= 1).
+    dominance : float
+        ``delta`` in (0, 1): the row diagonal dominance margin of the learned input gain ``Lambda``.
+    smoothing : float
+        ``eps >= 0``: the tie-break weight on ``|u - u_prev| / us`` (far below the error's slopes).
+    error_pole : float
+        ``alpha`` in [0, 1): the one-step target is ``r_{k+1} + alpha (x_k - r_k)``, so the predicted
+        error decays as ``alpha^k`` instead of in one sample (0: deadbeat).
+    dead_band : float
+        ``beta`` in [0, 1): a predicted error within ``+-beta span_i`` costs nothing, so the input
+        does not chase errors smaller than that (the cost is ``max(|e_i| - beta span_i, 0) / span_i``;
+        0: none). Trades up to about ``n beta`` of ``wmae`` for travel where an unpredicted fast
+        disturbance would make the input chase it.
+    """
+
+    sample_time: float = 1.0
+    adapt: bool = True
+    regressors: tuple[str, ...] = ("x", "u", "bias")
+    forgetting: float = 1.0
+    initial_covariance: float = 100.0
+    max_covariance: float = 1e4
+    min_samples: int = 5
+    dominance: float = 0.1
+    smoothing: float = 1e-6
+    error_pole: float = 0.0
+    dead_band: float = 0.0
+
+
+#: The keys of a ``[one_step]`` table and the kind each takes (:func:`one_step_settings`).
+ONE_STEP_KEYS = {"sample_time": "number", "adapt": "bool", "regressors": "list[str]", "forgetting": "number",
+                 "initial_covariance": "number", "max_covariance": "number", "min_samples": "int",
+                 "dominance": "number", "smoothing": "number", "error_pole": "number",
+                 "dead_band": "number"}
+
+
+def _check_settings(s: OneStepSettings, path: str = "OneStepSettings") -> None:
+    as_scalar(f"{path}.sample_time", s.sample_time, minimum=0.0, strict=True)
+    regs = tuple(s.regressors) if isinstance(s.regressors, (list, tuple)) else None
+    if not regs or any(r not in ONE_STEP_BLOCKS for r in regs) or len(set(regs)) != len(regs):
+        raise ValidationError(f"{path}.regressors: give one or more distinct blocks of {', '.join(ONE_STEP_BLOCKS)}, "
+                              f"got {s.regressors!r}")
+    if s.adapt and "u" not in regs:
+        raise ValidationError(f"{path}.regressors: adapting needs the 'u' block (the learned input gain), got {regs}")
+    lam = as_scalar(f"{path}.forgetting", s.forgetting, minimum=0.0, strict=True)
+    if lam > 1:
+        raise ValidationError(f"{path}.forgetting: must lie in (0, 1], got {lam:g}")
+    p0 = as_scalar(f"{path}.initial_covariance", s.initial_covariance, minimum=0.0, strict=True)
+    pm = as_scalar(f"{path}.max_covariance", s.max_covariance, minimum=0.0, strict=True)
+    if pm < p0:
+        raise ValidationError(f"{path}.max_covariance: must be >= initial_covariance ({p0:g}), got {pm:g}")
+    if isinstance(s.min_samples, bool) or not isinstance(s.min_samples, (int, np.integer)) or s.min_samples < 1:
+        raise ValidationError(f"{path}.min_samples: a whole number of samples >= 1, got {s.min_samples!r}")
+    d = as_scalar(f"{path}.dominance", s.dominance, minimum=0.0, strict=True)
+    if d >= 1:
+        raise ValidationError(f"{path}.dominance: must lie in (0, 1) (the nominal gain's margin is 1), got {d:g}")
+    as_scalar(f"{path}.smoothing", s.smoothing, minimum=0.0)
+    a = as_scalar(f"{path}.error_pole", s.error_pole, minimum=0.0)
+    if a >= 1:
+        raise ValidationError(f"{path}.error_pole: must lie in [0, 1), got {a:g}")
+    beta = as_scalar(f"{path}.dead_band", s.dead_band, minimum=0.0)
+    if beta >= 1:
+        raise ValidationError(f"{path}.dead_band: must lie in [0, 1) (a share of each state's span), got {beta:g}")
+
+
+def one_step_settings(table: dict[str, Any] | None = None, path: str = "one_step") -> OneStepSettings:
+    """:class:`OneStepSettings` from a mapping (a scenario's ``[one_step]`` table), every key checked.
+
+    Raises
+    ------
+    ValidationError
+        An unknown key (the message lists the allowed ones), a value of the wrong kind, or out of range.
+    """
+    table = settings_table(path, table, ONE_STEP_KEYS, {"list[str]": f"a list of {', '.join(ONE_STEP_BLOCKS)}"})
+    s = OneStepSettings(**table)
+    _check_settings(s, path)
+    return s
+
+
+# ---------------------------------------------------------------------------------------------- kernels
+@njit(cache=True)
+def _lp_cost(G, h, w, band, up, eps, u0, u1):
+    f = 0.0
+    for i in range(G.shape[0]):
+        f += w[i] * max(abs(G[i, 0] * u0 + G[i, 1] * u1 - h[i]) - band[i], 0.0)
+    return f + eps[0] * abs(u0 - up[0]) + eps[1] * abs(u1 - up[1])
+
+
+@njit(cache=True)
+def lp2_box(G, h, w, band, up, eps, lo, hi, out):
+    """Exact minimiser of ``sum_i w_i max(|G_i u - h_i| - band_i, 0) + sum_j eps_j |u_j - up_j|`` over
+    ``lo <= u <= hi`` (2 inputs).
+
+    Parameters
+    ----------
+    G : ndarray (n, 2)
+        The prediction's input matrix [state units per input unit].
+    h : ndarray (n,)
+        The target less the prediction's input-free part [state units].
+    w : ndarray (n,)
+        Weights (>= 0) [1 / state units].
+    band : ndarray (n,)
+        Dead bands (>= 0) [state units]: a predicted error within ``+-band_i`` costs nothing.
+    up, eps : ndarray (2,)
+        The tie-break's centre [input units] and weights (>= 0) [1 / input units].
+    lo, hi : ndarray (2,)
+        The box, finite, ``lo <= hi``.
+    out : ndarray (2,)
+        Receives the minimiser.
+
+    Returns
+    -------
+    float
+        The minimum.
+
+    Notes
+    -----
+    Every vertex of the arrangement of the kink lines within the box is evaluated (module
+    docstring); among equal costs the first found wins (corners, then edges, then crossings).
+    """
+    n = G.shape[0]
+    L = 2 * n + 2
+    # the kink lines a . u = b: the states' (weight and row nonzero; two with a dead band), then
+    # the tie-break's axes
+    a = np.empty((L, 2))
+    b = np.empty(L)
+    nl = 0
+    for i in range(n):
+        if w[i] > 0.0 and (G[i, 0] != 0.0 or G[i, 1] != 0.0):
+            if band[i] > 0.0:
+                a[nl, 0], a[nl, 1], b[nl] = G[i, 0], G[i, 1], h[i] + band[i]
+                nl += 1
+                a[nl, 0], a[nl, 1], b[nl] = G[i, 0], G[i, 1], h[i] - band[i]
+            else:
+                a[nl, 0], a[nl, 1], b[nl] = G[i, 0], G[i, 1], h[i]
+            nl += 1
+    for j in range(2):
+        if eps[j] > 0.0:
+            a[nl, 0], a[nl, 1], b[nl] = 1.0 if j == 0 else 0.0, 1.0 if j == 1 else 0.0, up[j]
+            nl += 1
+    tol0 = 1e-12 * (1.0 + abs(lo[0]) + abs(hi[0]))
+    tol1 = 1e-12 * (1.0 + abs(lo[1]) + abs(hi[1]))
+    best = math.inf
+    b0 = lo[0]
+    b1 = lo[1]
+    # corners
+    for c in range(4):
+        u0 = lo[0] if (c & 1) == 0 else hi[0]
+        u1 = lo[1] if (c & 2) == 0 else hi[1]
+        f = _lp_cost(G, h, w, band, up, eps, u0, u1)
+        if f < best:
+            best, b0, b1 = f, u0, u1
+    # each line's crossings of the four edges
+    for k in range(nl):
+        for e in range(2):
+            v = lo[0] if e == 0 else hi[0]  # edge u0 = v
+            if a[k, 1] != 0.0:
+                u1 = (b[k] - a[k, 0] * v) / a[k, 1]
+                if lo[1] - tol1 <= u1 <= hi[1] + tol1:
+                    u1 = min(max(u1, lo[1]), hi[1])
+                    f = _lp_cost(G, h, w, band, up, eps, v, u1)
+                    if f < best:
+                        best, b0, b1 = f, v, u1
+            v = lo[1] if e == 0 else hi[1]  # edge u1 = v
+            if a[k, 0] != 0.0:
+                u0 = (b[k] - a[k, 1] * v) / a[k, 0]
+                if lo[0] - tol0 <= u0 <= hi[0] + tol0:
+                    u0 = min(max(u0, lo[0]), hi[0])
+                    f = _lp_cost(G, h, w, band, up, eps, u0, v)
+                    if f < best:
+                        best, b0, b1 = f, u0, v
+    # two lines' crossings inside the box (parallel lines have none; coincident ones are on the edges)
+    for k in range(nl):
+        for l in range(k + 1, nl):
+            det = a[k, 0] * a[l, 1] - a[k, 1] * a[l, 0]
+            scale = math.hypot(a[k, 0], a[k, 1]) * math.hypot(a[l, 0], a[l, 1])
+            if abs(det) <= 1e-13 * scale:
+                continue
+            u0 = (b[k] * a[l, 1] - a[k, 1] * b[l]) / det
+            u1 = (a[k, 0] * b[l] - b[k] * a[l, 0]) / det
+            if lo[0] - tol0 <= u0 <= hi[0] + tol0 and lo[1] - tol1 <= u1 <= hi[1] + tol1:
+                u0 = min(max(u0, lo[0]), hi[0])
+                u1 = min(max(u1, lo[1]), hi[1])
+                f = _lp_cost(G, h, w, band, up, eps, u0, u1)
+                if f < best:
+                    best, b0, b1 = f, u0, u1
+    out[0], out[1] = b0, b1
+    return best
+
+
+def lp_box_linprog(G: np.ndarray, h: np.ndarray, w: np.ndarray, band: np.ndarray, up: np.ndarray, eps: np.ndarray,
+                   lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, float]:
+    """:func:`lp2_box`'s programme for any number of inputs, by HiGHS (:func:`scipy.optimize.linprog`).
+
+    Variables ``[u (m), p (n), s (m)]``: ``min w.p + eps.s`` s.t. ``-p - band <= G u - h <= p + band``,
+    ``p >= 0``, ``-s <= u - up <= s``, ``lo <= u <= hi``. Returns ``(u, cost)``.
+    """
+    from scipy.optimize import linprog
+
+    n, m = G.shape
+    c = np.concatenate([np.zeros(m), w, eps])
+    In, Im = np.eye(n), np.eye(m)
+    A = np.block([[G, -In, np.zeros((n, m))], [-G, -In, np.zeros((n, m))],
+                  [Im, np.zeros((m, n)), -Im], [-Im, np.zeros((m, n)), -Im]])
+    bub = np.concatenate([h + band, band - h, up, -up])
+    bounds = [(float(lo[j]), float(hi[j])) for j in range(m)] + [(0, None)] * (n + m)
+    res = linprog(c, A_ub=A, b_ub=bub, bounds=bounds, method="highs")
+    if res.status != 0:
+        raise ValidationError(f"one-step programme: HiGHS did not solve it ({res.message})")
+    return res.x[:m].copy(), float(res.fun)
+
+
+@njit(cache=True)
+def _mv(A, x, out, sign):
+    """``out += sign * A x`` by loops (BLAS's call costs more than these sizes' work)."""
+    for i in range(A.shape[0]):
+        v = 0.0
+        for j in range(A.shape[1]):
+            v += A[i, j] * x[j]
+        out[i] += sign * v
+
+
+@njit(cache=True)
+def _dot(a, b):
+    v = 0.0
+    for i in range(a.size):
+        v += a[i] * b[i]
+    return v
+
+
+@njit(cache=True)
+def rls_update(theta, P, xi, y, lam, trace_max):
+    """One sample of multi-output recursive least squares ``y ~ theta xi`` (shared ``P``), in place.
+
+    ``theta`` (p, q), ``P`` (q, q), ``xi`` (q,), ``y`` (p,); forgetting ``lam`` in (0, 1]; after the
+    update ``P`` is scaled down where its trace exceeds ``trace_max`` (the covariance bound).
+    """
+    q = xi.size
+    Pxi = np.zeros(q)
+    _mv(P, xi, Pxi, 1.0)
+    den = lam + _dot(xi, Pxi)
+    for r in range(theta.shape[0]):
+        err = y[r]
+        for j in range(q):
+            err -= theta[r, j] * xi[j]
+        for j in range(q):
+            theta[r, j] += err * Pxi[j] / den
+    tr = 0.0
+    for i in range(q):
+        for j in range(q):
+            P[i, j] = (P[i, j] - Pxi[i] * Pxi[j] / den) / lam
+        tr += P[i, i]
+    for i in range(q):  # symmetric against round-off
+        for j in range(i + 1, q):
+            v = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = v
+            P[j, i] = v
+    if tr > trace_max:
+        P *= trace_max / tr
+
+
+@njit(cache=True)
+def _solve_small(M, r, out):
+    """``out = M^-1 r`` by Gaussian elimination with partial pivoting; False when ``M`` is singular."""
+    k = r.size
+    A = M.copy()
+    x = r.copy()
+    for c in range(k):
+        p = c
+        for i in range(c + 1, k):
+            if abs(A[i, c]) > abs(A[p, c]):
+                p = i
+        if abs(A[p, c]) <= 1e-14 * (1.0 + np.abs(A).max()):
+            return False
+        if p != c:
+            for j in range(k):
+                A[c, j], A[p, j] = A[p, j], A[c, j]
+            x[c], x[p] = x[p], x[c]
+        for i in range(c + 1, k):
+            f = A[i, c] / A[c, c]
+            for j in range(c, k):
+                A[i, j] -= f * A[c, j]
+            x[i] -= f * x[c]
+    for c in range(k - 1, -1, -1):
+        s = x[c]
+        for j in range(c + 1, k):
+            s -= A[c, j] * out[j]
+        out[c] = s / A[c, c]
+    return True
+
+
+@njit(cache=True)
+def project_dominant(theta, P, iu, delta):
+    """Project each row of ``theta`` in the metric ``P^-1`` onto the row-dominance polytope, in place.
+
+    Row ``j``'s input-gain coordinates ``theta[j, iu:iu+m]`` give ``Lambda_j = e_j + theta[j, iu:iu+m]``;
+    the set is ``Lambda_jj - sum_{i != j} s_i Lambda_ji >= delta`` for every sign pattern ``s``. The
+    quadratic programme ``min (t - theta_j) P^-1 (t - theta_j)^T`` over the set is solved exactly:
+    every subset of at most ``m`` constraints is tried as active and the feasible point of least cost
+    kept. Returns the number of rows moved.
+    """
+    m = theta.shape[0]
+    q = theta.shape[1]
+    nc = 1 << (m - 1)
+    # constraint c of row j: A[c] . theta[j, iu:iu+m] >= bb
+    A = np.zeros((nc, m))
+    moved = 0
+    for j in range(m):
+        for c in range(nc):
+            bit = 0
+            for i in range(m):
+                if i == j:
+                    A[c, i] = 1.0
+                else:
+                    A[c, i] = -1.0 if ((c >> bit) & 1) == 0 else 1.0
+                    bit += 1
+        bb = delta - 1.0
+        th = theta[j, iu:iu + m]
+        feasible = True
+        for c in range(nc):
+            if _dot(A[c], th) < bb - 1e-15:
+                feasible = False
+                break
+        if feasible:
+            continue
+        Pss = P[iu:iu + m, iu:iu + m]
+        best = math.inf
+        best_step = np.zeros(q)
+        for mask in range(1, 1 << nc):
+            k = 0
+            for c in range(nc):
+                if (mask >> c) & 1:
+                    k += 1
+            if k > m:
+                continue
+            Aa = np.empty((k, m))
+            r = np.empty(k)
+            at = 0
+            for c in range(nc):
+                if (mask >> c) & 1:
+                    Aa[at] = A[c]
+                    r[at] = bb - A[c] @ th
+                    at += 1
+            M = Aa @ Pss @ Aa.T
+            lam = np.empty(k)
+            if not _solve_small(M, r, lam):
+                continue
+            cost = r @ lam
+            step_s = Pss @ (Aa.T @ lam)
+            cand = th + step_s
+            ok = True
+            for c in range(nc):
+                if A[c] @ cand < bb - 1e-9 * (1.0 + abs(bb)):
+                    ok = False
+                    break
+            if ok and cost < best:
+                best = cost
+                best_step = P[:, iu:iu + m] @ (Aa.T @ lam)  # the full row's step: P^-1-metric projection
+        if best < math.inf:
+            for i in range(q):
+                theta[j, i] += best_step[i]
+            moved += 1
+    return moved
+
+
+# index layout of the integer array of :func:`_step_kernel`
+_I_N, _I_M, _I_Q, _I_IX, _I_IU, _I_IB, _I_IP, _I_NP, _I_ADAPT, _I_MIN, _I_COUNT, _I_HAVE, _I_PROJ, _I_LEARN = range(14)
+#: The float arrays of the step, packed into one (the compiled call's cost grows with its arguments):
+#: their offsets follow the integers above in the integer array, in this order.
+_FIELDS = ("Ad", "Bd", "Bpinv", "c", "xs", "us", "w", "band", "eps", "lower", "upper", "step", "theta", "P", "last", "pars",
+           "G", "h", "out", "phi", "ua")
+_I_SIZE = 14 + len(_FIELDS)
+(_AD, _BD, _BPINV, _C, _XS, _US, _W, _BAND, _EPS, _LOWER, _UPPER, _STEP, _THETA, _P, _LAST, _PARS, _G, _H, _OUT, _PHI,
+ _UA) = range(len(_FIELDS))
+
+
+@njit(cache=True)
+def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, lower, upper, step, theta, P, last,
+                 pars, iv, G, h, out):
+    """One sample: learn from the interval just ended, build the prediction, solve the programme.
+
+    ``last`` holds ``[x_{k-1} (n), phi_{k-1} (np), u_{k-1} (m)]``; ``ua`` the applied input since
+    then (``u_{k-1}``, with ``iv[_I_HAVE]`` set when there was a previous call); ``pars`` is
+    ``[lambda, trace_max, delta]``. ``G``, ``h`` receive the prediction (for the caller's LP when
+    the input count is not 2). Returns 1 when the closed form solved it, 0 when the caller must.
+    """
+    n, m, q = iv[_I_N], iv[_I_M], iv[_I_Q]
+    ix, iu, ib, ip, npp = iv[_I_IX], iv[_I_IU], iv[_I_IB], iv[_I_IP], iv[_I_NP]
+    xl = last[:n]
+    phl = last[n:n + npp]
+    have = iv[_I_HAVE] == 1
+    xi = np.zeros(q)
+    if iv[_I_ADAPT] == 1 and have and learn:
+        # the nominal model's one-step error, in scaled input units
+        e = x - c
+        _mv(Ad, xl, e, -1.0)
+        _mv(Bd, ua, e, -1.0)
+        y = np.zeros(m)
+        _mv(Bpinv, e, y, 1.0)
+        y /= us
+        if ix >= 0:
+            xi[ix:ix + n] = xl / xs
+        if iu >= 0:
+            xi[iu:iu + m] = ua / us
+        if ip >= 0:
+            xi[ip:ip + npp] = phl
+        if ib >= 0:
+            xi[ib] = 1.0
+        rls_update(theta, P, xi, y, pars[0], pars[1])
+        if iu >= 0:
+            iv[_I_PROJ] += project_dominant(theta, P, iu, pars[2])
+        iv[_I_COUNT] += 1
+    # the prediction x+ = Ad x + c + Bd diag(us) (Theta_x x / xs + Theta_phi phi + theta_0) + G u
+    h[:] = r - c
+    _mv(Ad, x, h, -1.0)
+    G[:, :] = Bd
+    if iv[_I_ADAPT] == 1 and iv[_I_COUNT] >= iv[_I_MIN]:
+        s0 = np.zeros(m)
+        for a in range(m):
+            v = 0.0
+            if ix >= 0:
+                for i in range(n):
+                    v += theta[a, ix + i] * x[i] / xs[i]
+            if ip >= 0:
+                for i in range(npp):
+                    v += theta[a, ip + i] * phi[i]
+            if ib >= 0:
+                v += theta[a, ib]
+            s0[a] = us[a] * v
+        _mv(Bd, s0, h, -1.0)
+        if iu >= 0:
+            # G = Bd diag(us) (I + Theta_u) diag(us)^-1
+            for i in range(n):
+                for a in range(m):
+                    g = 0.0
+                    for bb in range(m):
+                        g += Bd[i, bb] * us[bb] * theta[bb, iu + a]
+                    G[i, a] += g / us[a]
+    # the box: magnitude and rate limits around the input held since the last sample
+    lo = np.empty(m)
+    hi = np.empty(m)
+    up = ua if have else np.zeros(m)
+    ew = eps if have else np.zeros(m)
+    for a in range(m):
+        if have:
+            lo[a] = max(lower[a], up[a] - step[a])
+            hi[a] = min(upper[a], up[a] + step[a])
+            if lo[a] > hi[a]:  # held outside the range by more than a step: move towards it at full rate
+                v = min(max(min(max(up[a], lower[a]), upper[a]), up[a] - step[a]), up[a] + step[a])
+                lo[a] = v
+                hi[a] = v
+        else:
+            lo[a] = lower[a]
+            hi[a] = upper[a]
+    last[:n] = x
+    last[n:n + npp] = phi
+    iv[_I_HAVE] = 1
+    if m == 2:
+        lp2_box(G, h, w, band, up, ew, lo, hi, out)
+        last[n + npp:] = out
+        return 1
+    out[:] = lo  # the caller solves the programme from G, h and its own box (OneStepController._box)
+    return 0
+
+
+@njit(cache=True)
+def _v1(F, iv, f, rows):
+    at = iv[14 + f]
+    return F[at:at + rows]
+
+
+@njit(cache=True)
+def _v2(F, iv, f, rows, cols):
+    at = iv[14 + f]
+    return F[at:at + rows * cols].reshape((rows, cols))
+
+
+@njit(cache=True)
+def _step_packed(x, r0, r1, F, iv):
+    """:func:`_step_kernel` on the packed arrays (``F`` at the offsets of ``iv``, :data:`_FIELDS`).
+
+    Returns -1 when ``x``, ``r`` or the applied input is not finite (nothing is changed), else
+    :func:`_step_kernel`'s result.
+    """
+    n, m, q, npp = iv[_I_N], iv[_I_M], iv[_I_Q], iv[_I_NP]
+    ua = _v1(F, iv, _UA, m)
+    pars = _v1(F, iv, _PARS, 4)
+    r = np.empty(n)
+    for i in range(n):
+        if not (math.isfinite(x[i]) and math.isfinite(r0[i]) and math.isfinite(r1[i])):
+            return -1
+        r[i] = r1[i] + pars[3] * (x[i] - r0[i])  # the error's pole alpha: e_{k+1} = alpha e_k
+    for a in range(m):
+        if not math.isfinite(ua[a]):
+            return -1
+    return _step_kernel(x, r, _v1(F, iv, _PHI, npp), ua, iv[_I_LEARN] == 1, _v2(F, iv, _AD, n, n),
+                        _v2(F, iv, _BD, n, m), _v2(F, iv, _BPINV, m, n), _v1(F, iv, _C, n), _v1(F, iv, _XS, n),
+                        _v1(F, iv, _US, m), _v1(F, iv, _W, n), _v1(F, iv, _BAND, n), _v1(F, iv, _EPS, m),
+                        _v1(F, iv, _LOWER, m), _v1(F, iv, _UPPER, m), _v1(F, iv, _STEP, m), _v2(F, iv, _THETA, m, q),
+                        _v2(F, iv, _P, q, q), _v1(F, iv, _LAST, n + npp + m), pars, iv, _v2(F, iv, _G, n, m),
+                        _v1(F, iv, _H, n), _v1(F, iv, _OUT, m))
+
+
+class OneStepController:
+    """Constrained one-step-ahead (adaptive) controller: the step interface of the deploy study.
+
+    Parameters
+    ----------
+    model : LinearModel
+        The nominal model (the prediction model before any learning).
+    actuators : Actuators
+        Magnitude and rate limits; every input must have a finite range or a finite rate limit
+        (the programme's box must be bounded). A lag, if any, is not predicted (the adaptation sees
+        its effect through the applied input).
+    settings : OneStepSettings
+        The design (:attr:`OneStepSettings.adapt` False: the nominal constrained controller).
+    span : array_like (n,), optional
+        The cost's state scales [state units] (``wmae``'s: the reference's range per state); ones if
+        omitted. Also the regressor's state scale ``xs``.
+    basis : Basis, optional
+        ``phi`` for the ``basis`` block (evaluated in Python at each sample: it costs a few
+        microseconds more).
+    u0 : array_like (m,), optional
+        The input held before the first call; it sets the first rate limit (without it the first
+        input is limited in magnitude only).
+
+    Examples
+    --------
+    >>> osa = OneStepController(ghx_model(), ghx_actuators(), span=[1.0, 337.0])  # doctest: +SKIP
+    >>> u = osa.step(0.0, x, x_ref_preview, u_ref)  # x_ref at t and t + Ts  # doctest: +SKIP
+    """
+
+    #: One sample of preview: :class:`~adaptive_ies.online.sampled.StepControllerLoop` passes
+    #: ``x_ref`` at ``t`` and ``t + Ts``.
+    N = 1
+
+    def __init__(self, model: LinearModel, actuators: Actuators, settings: OneStepSettings = OneStepSettings(), *,
+                 span: Any = None, basis: Basis | None = None, u0: Any = None):
+        if not isinstance(model, LinearModel):
+            raise ValidationError(f"OneStepController: model must be a LinearModel, got {type(model).__name__}")
+        if not isinstance(actuators, Actuators):
+            raise ValidationError(f"OneStepController: actuators must be an Actuators object, got {type(actuators).__name__}")
+        if not isinstance(settings, OneStepSettings):
+            raise ValidationError(f"OneStepController: settings must be OneStepSettings, got {type(settings).__name__}")
+        _check_settings(settings)
+        n, m, k = model.n_states, model.n_inputs, model.n_exogenous
+        if actuators.n_inputs != m:
+            raise ValidationError(f"OneStepController: the actuators have {actuators.n_inputs} inputs, the model {m}")
+        regs = tuple(settings.regressors)
+        if settings.adapt and "basis" in regs and basis is None:
+            raise ValidationError("OneStepController: the regressor has the 'basis' block; give basis= "
+                                  "(e.g. named_basis('sin', n))")
+        self.model, self.actuators, self.settings = model, actuators, settings
+        self.n, self.m, self.k = n, m, k
+        self.Ts = float(settings.sample_time)
+        self.basis = basis if (settings.adapt and "basis" in regs) else None
+        span = np.ones(n) if span is None else as_vector("span", span, n)
+        if np.any(~(span > 0)) or not np.all(np.isfinite(span)):
+            raise ValidationError(f"OneStepController: span must be {n} positive finite numbers, got {span.tolist()}")
+        lower, upper = np.asarray(actuators.lower, float), np.asarray(actuators.upper, float)
+        rate = np.asarray(actuators.rate, float)
+        step = rate * self.Ts
+        width = upper - lower
+        bounded = np.isfinite(width) | np.isfinite(step)
+        if not np.all(bounded):
+            raise ValidationError("OneStepController: every input needs a finite range or a finite rate limit (the "
+                                  f"programme's box must be bounded); input {int(np.argmin(bounded))} has neither")
+        if u0 is None and not np.all(np.isfinite(width)):
+            raise ValidationError("OneStepController: an input without a finite range needs u0 (the first input's "
+                                  "box is its rate limit around u0)")
+        # the input scale: the range, else what the rate limit moves in 100 samples
+        us = np.where(np.isfinite(width), width, 100.0 * step)
+        z = zoh(model, self.Ts)
+        self.zoh = z
+        npp = 0 if self.basis is None else len(self.basis.names)
+        at, blocks = 0, {}
+        if settings.adapt:
+            sizes = {"x": n, "u": m, "basis": npp, "bias": 1}
+            for b in regs:
+                blocks[b] = at
+                at += sizes[b]
+        q = max(at, 1)
+        self.blocks = blocks
+        iv = np.zeros(_I_SIZE, dtype=np.int64)
+        iv[_I_N], iv[_I_M], iv[_I_Q], iv[_I_NP] = n, m, q, npp
+        iv[_I_IX], iv[_I_IU], iv[_I_IB], iv[_I_IP] = (blocks.get(b, -1) for b in ("x", "u", "bias", "basis"))
+        iv[_I_ADAPT], iv[_I_MIN] = int(bool(settings.adapt)), int(settings.min_samples)
+        self._iv = iv
+        shapes = {"Ad": (n, n), "Bd": (n, m), "Bpinv": (m, n), "c": (n,), "xs": (n,), "us": (m,), "w": (n,),
+                  "band": (n,), "eps": (m,), "lower": (m,), "upper": (m,), "step": (m,), "theta": (m, q), "P": (q, q),
+                  "last": (n + npp + m,), "pars": (4,), "G": (n, m), "h": (n,), "out": (m,), "phi": (npp,), "ua": (m,)}
+        sizes = [int(np.prod(shapes[name])) for name in _FIELDS]
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        iv[14:] = offsets[:-1]
+        self._F = F = np.zeros(int(offsets[-1]))
+        views = {name: F[offsets[i]:offsets[i + 1]].reshape(shapes[name]) for i, name in enumerate(_FIELDS)}
+        self._v = views  # numpy views of F: what the compiled step reads and writes
+        views["Ad"][...], views["Bd"][...] = z.Ad, z.Bd
+        views["Bpinv"][...] = np.linalg.pinv(z.Bd)
+        views["c"][...] = z.Gamma @ model.D
+        views["xs"][...], views["us"][...], views["w"][...] = span, us, 1.0 / span
+        views["eps"][...] = float(settings.smoothing) / us
+        views["band"][...] = float(settings.dead_band) * span
+        views["lower"][...] = np.where(np.isfinite(lower), lower, -1e300)
+        views["upper"][...] = np.where(np.isfinite(upper), upper, 1e300)
+        views["step"][...] = np.where(np.isfinite(step), step, 1e300)
+        views["P"][...] = float(settings.initial_covariance) * np.eye(q)
+        views["pars"][...] = [float(settings.forgetting), float(settings.max_covariance) * q, float(settings.dominance),
+                              float(settings.error_pole)]
+        self.theta_, self.P = views["theta"], views["P"]
+        self._c, self._last, self._phi, self._G, self._h = views["c"], views["last"], views["phi"], views["G"], views["h"]
+        self._out, self._ua, self._w, self._eps = views["out"], views["ua"], views["w"], views["eps"]
+        self._band = views["band"]
+        self._lower, self._upper, self._step = views["lower"], views["upper"], views["step"]
+        self._c_nominal = self._c.copy()
+        if u0 is not None:
+            self._last[n + npp:] = as_vector("u0", u0, m)
+            self._u0 = True
+        else:
+            self._u0 = False
+        self._t: float | None = None
+        self._u: np.ndarray | None = None
+        self._step_s: list[float] = []
+        self._steps = 0
+        self.name = "one_step"
+
+    # ------------------------------------------------------------------ read-only views
+    @property
+    def theta(self) -> np.ndarray:
+        """The estimate ``Theta`` (m, q) on the scaled regressor, in scaled input units."""
+        return self.theta_.copy()
+
+    @property
+    def input_gain(self) -> np.ndarray:
+        """The learned ``Lambda = I + Theta_u`` (m, m) in range-scaled inputs (identity without the ``u`` block)."""
+        if "u" not in self.blocks:
+            return np.eye(self.m)
+        iu = self.blocks["u"]
+        return np.eye(self.m) + self.theta_[:, iu:iu + self.m]
+
+    @property
+    def samples(self) -> int:
+        """Samples the estimate has learned from."""
+        return int(self._iv[_I_COUNT])
+
+    @property
+    def projections(self) -> int:
+        """Rows moved by the projection so far."""
+        return int(self._iv[_I_PROJ])
+
+    @property
+    def step_times(self) -> np.ndarray:
+        """Wall time of each call of :meth:`step` that advanced time [s]."""
+        return np.array(self._step_s)
+
+    @property
+    def steps(self) -> int:
+        """Number of calls to :meth:`step` that advanced time."""
+        return self._steps
+
+    def prediction(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(G, h)`` of the last sample: the predicted error is ``G u - h`` [state units]."""
+        return self._G.copy(), self._h.copy()
+
+    # ------------------------------------------------------------------ the loop
+    def step(self, t: float, x: Any, x_ref: Any, u_ref: Any = None, *, w: Any = None, u_applied: Any = None) -> np.ndarray:
+        """Advance to time ``t`` with the measurement ``x`` and return the input to hold until ``t + Ts``.
+
+        Parameters
+        ----------
+        t : float
+            Controller time [s]; must not go backwards (an equal time returns the last input).
+        x : array_like (n,)
+            Measured state [state units], finite.
+        x_ref : array_like (n,) or (L, n)
+            The state reference to reach at ``t + Ts`` (its second row of a preview at ``t, t + Ts``;
+            a single row is held).
+        u_ref : array_like, optional
+            Unused (the one-step programme needs no input reference); accepted for the step interface.
+        w : array_like (k,) or (L, k), optional
+            Measured exogenous inputs at ``t`` (required when the model has them).
+        u_applied : array_like (m,), optional
+            The input applied since the last call (after the actuators); the last command if omitted.
+
+        Returns
+        -------
+        ndarray (m,)
+            Within the magnitude limits and the rate limit from the held input.
+
+        Raises
+        ------
+        ValidationError
+            Time going backwards, a measurement or reference of the wrong shape or not finite.
+        """
+        t = as_step_time(t, self._t)
+        if self._t is not None and t == self._t and self._u is not None:
+            return self._u.copy()
+        started = time.perf_counter()
+        n, m, iv = self.n, self.m, self._iv
+        xm = np.asarray(x, dtype=float)
+        xr = np.asarray(x_ref, dtype=float)
+        if xr.ndim == 2:
+            r0, r = xr[0], (xr[1] if xr.shape[0] > 1 else xr[0])
+        else:
+            r0 = r = xr
+        if xm.shape != (n,) or r.shape != (n,):
+            raise ValidationError(f"OneStepController.step: x must have shape ({n},) and x_ref ({n},) or (L, {n}), "
+                                  f"got {xm.shape} and {xr.shape}")
+        if self.k:
+            if w is None:
+                raise ValidationError(f"OneStepController.step: the model has exogenous inputs "
+                                      f"({', '.join(self.model.exogenous)}); give w")
+            wk = np.asarray(w, dtype=float)
+            wk = (wk[0] if wk.ndim == 2 else wk).reshape(self.k)
+            self._c[:] = self._c_nominal + self.zoh.Gamma @ (self.model.E @ wk)
+        first = self._t is None
+        have = not first or self._u0
+        if u_applied is not None:
+            ua = np.asarray(u_applied, dtype=float)
+            if ua.shape != (m,):
+                raise ValidationError(f"OneStepController.step: u_applied must have shape ({m},), got {ua.shape}")
+            self._ua[:] = ua
+        elif have:
+            self._ua[:] = self._last[-m:]
+        if first and self._u0:
+            iv[_I_HAVE] = 1  # u0 sets the first box; there is no interval to learn from yet
+        iv[_I_LEARN] = 0 if first else int(abs((t - self._t) - self.Ts) <= 1e-9 * self.Ts)
+        if self.basis is not None:
+            self._phi[:] = np.asarray(self.basis(xm[None, :]), float)[0]
+        solved = _step_packed(xm, r0, r, self._F, iv)
+        if solved < 0:
+            raise ValidationError(f"OneStepController.step: x, x_ref and u_applied must be finite, got x = "
+                                  f"{xm.tolist()}, x_ref = {r.tolist()}, u_applied = {self._ua.tolist()}")
+        if solved == 0:
+            lo, hi = self._box(have)
+            u, _ = lp_box_linprog(self._G, self._h, self._w, self._band, self._ua, self._eps if have else np.zeros(m), lo, hi)
+            self._last[-m:] = u
+        else:
+            u = self._out.copy()
+        self._t, self._u = t, u
+        self._steps += 1
+        self._step_s.append(time.perf_counter() - started)
+        return u.copy()
+
+    def _box(self, have: bool) -> tuple[np.ndarray, np.ndarray]:
+        """The programme's box (as :func:`_step_kernel` builds it), for the HiGHS path."""
+        if not have:
+            return self._lower.copy(), self._upper.copy()
+        up, st = self._ua, self._step
+        lo, hi = np.maximum(self._lower, up - st), np.minimum(self._upper, up + st)
+        bad = lo > hi
+        v = np.clip(np.clip(up, self._lower, self._upper), up - st, up + st)
+        return np.where(bad, v, lo), np.where(bad, v, hi)

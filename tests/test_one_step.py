@@ -1,0 +1,260 @@
+"""The constrained one-step-ahead (adaptive) controller (control/one_step.py).
+
+Oracles, all written here: the one-step linear programme in its own formulation solved by scipy's
+HiGHS (``linprog``); the least-squares estimate by ``numpy.linalg.lstsq`` on the whole (weighted,
+regularised) batch; the projection's quadratic programme by scipy's SLSQP; and the closed loop
+re-implemented sample by sample with scipy's ``cont2discrete`` for the model and the plant and
+``linprog`` for the input.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog, minimize
+from scipy.signal import cont2discrete
+
+from adaptive_ies.control.one_step import (OneStepController, OneStepSettings, lp2_box, one_step_settings,
+                                           project_dominant, rls_update)
+from adaptive_ies.exceptions import ValidationError
+from adaptive_ies.models.actuators import Actuators
+from adaptive_ies.models.data import ReferenceTrajectory
+from adaptive_ies.models.linear import LinearModel
+from adaptive_ies.models.plant import Plant
+from adaptive_ies.online.sampled import simulate_sampled
+
+
+def _oracle_lp(G, h, w, band, up, eps, lo, hi):
+    """``min sum w_i max(|G_i u - h_i| - band_i, 0) + sum eps_j |u_j - up_j|`` on the box, by HiGHS.
+
+    Variables ``[u, t, sp, sn]``: ``t_i >= G_i u - h_i - band_i``, ``t_i >= h_i - G_i u - band_i``,
+    ``t >= 0``, ``u - up = sp - sn`` with ``sp, sn >= 0``.
+    """
+    n, m = G.shape
+    c = np.concatenate([np.zeros(m), w, eps, eps])
+    Z = np.zeros((n, m))
+    A_ub = np.vstack([np.hstack([G, -np.eye(n), Z, Z]), np.hstack([-G, -np.eye(n), Z, Z])])
+    b_ub = np.concatenate([h + band, band - h])
+    A_eq = np.hstack([np.eye(m), np.zeros((m, n)), -np.eye(m), np.eye(m)])
+    bounds = [(lo[j], hi[j]) for j in range(m)] + [(0, None)] * (n + 2 * m)
+    res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=up, bounds=bounds, method="highs")
+    assert res.status == 0, res.message
+    return res.x[:m], res.fun
+
+
+def _cost(G, h, w, band, up, eps, u):
+    return float(np.sum(w * np.maximum(np.abs(G @ u - h) - band, 0.0)) + np.sum(eps * np.abs(u - up)))
+
+
+def _random_problem(rng, case):
+    n = int(rng.integers(1, 5))
+    G = rng.normal(size=(n, 2)) * 10.0 ** rng.uniform(-3, 1, size=(n, 1))
+    lo = rng.uniform(-2, 1, size=2)
+    hi = lo + rng.uniform(0.0, 3.0, size=2)
+    up = rng.uniform(lo, hi)
+    u_t = rng.uniform(lo - 1, hi + 1)  # the exact-tracking input, in or out of the box
+    h = G @ u_t + rng.normal(scale=0.1, size=n) * rng.integers(0, 2)
+    w = rng.uniform(0.1, 10.0, size=n)
+    band = rng.uniform(0, 0.2, size=n) * rng.integers(0, 2, size=n)
+    eps = rng.uniform(0, 1e-3, size=2) * rng.integers(0, 2)
+    if case == 1 and n >= 2:  # parallel rows
+        G[1] = -2.5 * G[0]
+    elif case == 2 and n >= 2:  # coincident lines
+        G[1], h[1] = 3.0 * G[0], 3.0 * h[0]
+    elif case == 3:  # a zero row and a zero weight
+        G[0] = 0.0
+        w[-1] = 0.0
+    elif case == 4:  # the box collapsed to a segment or a point
+        hi[0] = lo[0]
+        if rng.integers(0, 2):
+            hi[1] = lo[1]
+        up = np.clip(up, lo, hi)
+    elif case == 5:  # a line through a corner, and a line along an axis
+        h[0] = G[0] @ hi
+        G[-1] = [0.0, 1.0 + rng.uniform()]
+    return G, h, w, band, up, eps, lo, hi
+
+
+@pytest.mark.parametrize("case", range(6))
+def test_closed_form_lp_matches_highs(case):
+    rng = np.random.default_rng(2200 + case)
+    out = np.zeros(2)
+    for _ in range(150):
+        G, h, w, band, up, eps, lo, hi = _random_problem(rng, case)
+        f = lp2_box(G, h, w, band, up, eps, lo, hi, out)
+        _, f_star = _oracle_lp(G, h, w, band, up, eps, lo, hi)
+        assert np.all(out >= lo) and np.all(out <= hi)
+        assert f == pytest.approx(_cost(G, h, w, band, up, eps, out), rel=1e-12, abs=1e-12)
+        assert f <= f_star + 1e-9 * (1.0 + abs(f_star))
+        assert f >= f_star - 1e-7 * (1.0 + abs(f_star))  # HiGHS's own tolerance
+
+
+def test_rls_equals_batch_least_squares():
+    """Noise-free data: RLS with forgetting equals the weighted, regularised batch fit."""
+    rng = np.random.default_rng(7)
+    q, p, N, p0, lam = 5, 2, 60, 50.0, 0.97
+    theta_true = rng.normal(size=(p, q))
+    Xi = rng.normal(size=(N, q))
+    Y = Xi @ theta_true.T
+    theta, P = np.zeros((p, q)), p0 * np.eye(q)
+    for k in range(N):
+        rls_update(theta, P, Xi[k].copy(), Y[k].copy(), lam, 1e12)
+    # sum_i lam^(N-1-i) ||y_i - Theta xi_i||^2 + lam^N ||Theta||^2 / p0
+    wts = np.sqrt(lam ** (N - 1 - np.arange(N)))
+    A = np.vstack([Xi * wts[:, None], np.sqrt(lam ** N / p0) * np.eye(q)])
+    b = np.vstack([Y * wts[:, None], np.zeros((q, p))])
+    batch = np.linalg.lstsq(A, b, rcond=None)[0].T
+    np.testing.assert_allclose(theta, batch, rtol=1e-8, atol=1e-10)
+    Pinv = A.T @ A
+    np.testing.assert_allclose(P @ Pinv, np.eye(q), atol=1e-7)
+
+
+def test_rls_covariance_bound():
+    rng = np.random.default_rng(8)
+    theta, P = np.zeros((1, 3)), 10.0 * np.eye(3)
+    for _ in range(500):  # one direction excited only: forgetting grows the others' covariance
+        rls_update(theta, P, np.array([1.0, 0.0, 0.0]) * rng.normal(), np.array([0.3]), 0.9, 300.0)
+    assert np.trace(P) <= 300.0 * (1 + 1e-12)
+    assert np.trace(P) > 250.0  # the bound, not a collapse, is what holds it
+
+
+@pytest.mark.parametrize("m", [1, 2, 3])
+def test_projection_matches_slsqp(m):
+    rng = np.random.default_rng(30 + m)
+    q, iu, delta = m + 3, 1, 0.1
+    for _ in range(30):
+        theta = rng.normal(scale=0.8, size=(m, q))
+        L = rng.normal(size=(q, q))
+        P = L @ L.T + 0.1 * np.eye(q)
+        before = theta.copy()
+        project_dominant(theta, P, iu, delta)
+        Pinv = np.linalg.inv(P)
+        for j in range(m):
+            def dominance(t, j=j):
+                lam = np.eye(m)[j] + t[iu:iu + m]
+                return lam[j] - np.sum(np.abs(np.delete(lam, j))) - delta
+            t0 = before[j]
+            if dominance(t0) >= -1e-12:
+                np.testing.assert_array_equal(theta[j], t0)
+                continue
+            # the polytope as its 2^(m-1) half-spaces, for SLSQP
+            cons = []
+            for mask in range(1 << (m - 1)):
+                sgn = [(-1.0 if (mask >> b) & 1 else 1.0) for b in range(m - 1)]
+                def g(t, j=j, sgn=sgn):
+                    lam = np.eye(m)[j] + t[iu:iu + m]
+                    others = np.delete(lam, j)
+                    return lam[j] - np.dot(sgn, others) - delta
+                cons.append({"type": "ineq", "fun": g})
+            res = minimize(lambda t: (t - t0) @ Pinv @ (t - t0), t0 + 0.0, constraints=cons, method="SLSQP",
+                           options={"ftol": 1e-14, "maxiter": 500})
+            assert dominance(theta[j]) >= -1e-9
+            f_ours = (theta[j] - t0) @ Pinv @ (theta[j] - t0)
+            assert f_ours <= res.fun * (1 + 1e-6) + 1e-10
+
+
+# ------------------------------------------------------------------ closed loop against an oracle
+A_C = np.array([[-0.3, 0.1], [0.05, -0.2]])
+B_C = np.array([[0.5, 0.1], [-0.2, 0.8]])
+D_C = np.array([0.02, -0.01])
+NOMINAL = LinearModel(A_C, B_C, D_C)
+TRUE = LinearModel(A_C * np.array([[1.0, 1.0], [1.3, 1.0]]), B_C * np.array([[1.0, 1.0], [0.7, 0.75]]),
+                   D_C * np.array([1.0, 1.6]))
+ACT = Actuators([-1.0, -0.5], [1.0, 1.5], rate=[0.3, 0.2])
+SPAN = np.array([1.0, 2.0])
+
+
+def _disc(model):
+    Ad, BD, *_ = cont2discrete((model.A, np.column_stack([model.B, model.D]), np.eye(2), np.zeros((2, 3))), 1.0,
+                               method="zoh")
+    return Ad, BD[:, :2], BD[:, 2]
+
+
+def _reference(N=80):
+    t = np.arange(N, dtype=float)
+    xr = np.column_stack([0.6 * np.sin(0.08 * t), 1.2 * np.cos(0.05 * t) - 0.3 + 0.5 * (t > 40)])
+    return ReferenceTrajectory(t, xr, np.zeros((N, 2)))
+
+
+def _oracle_loop(ref, settings: OneStepSettings, u0):
+    """The loop re-implemented: scipy's ZOH, the batch least-squares estimate, HiGHS per sample."""
+    Ad, Bd, c = _disc(NOMINAL)
+    Adt, Bdt, ct = _disc(TRUE)
+    us = ACT.upper - ACT.lower
+    eps = settings.smoothing / us
+    band = settings.dead_band * SPAN
+    x, up = ref.x_ref[0].copy(), np.asarray(u0, float)
+    Xi, Y, U = [], [], []
+    x_last = None
+    for k in range(ref.t.size):
+        if settings.adapt and x_last is not None:
+            Xi.append(np.concatenate([x_last / SPAN, up / us, [1.0]]))
+            Y.append(np.linalg.solve(Bd, x - Ad @ x_last - Bd @ up - c) / us)
+        G, h0 = Bd.copy(), Ad @ x + c
+        if settings.adapt and len(Xi) >= settings.min_samples:
+            Xa = np.vstack([np.array(Xi), np.eye(5) / np.sqrt(settings.initial_covariance)])
+            Ya = np.vstack([np.array(Y), np.zeros((5, 2))])
+            th = np.linalg.lstsq(Xa, Ya, rcond=None)[0].T
+            h0 = h0 + Bd @ (us * (th[:, :2] @ (x / SPAN) + th[:, 4]))
+            G = Bd @ np.diag(us) @ (np.eye(2) + th[:, 2:4]) @ np.diag(1 / us)
+        r = ref.x_ref[min(k + 1, ref.t.size - 1)]
+        lo = np.maximum(ACT.lower, up - ACT.rate)
+        hi = np.minimum(ACT.upper, up + ACT.rate)
+        u, _ = _oracle_lp(G, r - h0, 1 / SPAN, band, up, eps, lo, hi)
+        U.append(u)
+        x_last = x
+        x = Adt @ x + Bdt @ u + ct
+        up = u
+    return np.array(U)
+
+
+@pytest.mark.parametrize("adapt,band", [(False, 0.0), (True, 0.0), (False, 0.01)])
+def test_closed_loop_matches_linprog_oracle(adapt, band):
+    ref = _reference()
+    settings = OneStepSettings(adapt=adapt, dead_band=band, smoothing=1e-3, min_samples=6)
+    u0 = np.array([0.0, 0.5])
+    ctl = OneStepController(NOMINAL, ACT, settings, span=SPAN, u0=u0)
+    plant = Plant(TRUE, NOMINAL)
+    res = simulate_sampled([plant], [ctl], ref, actuators=ACT)
+    U = _oracle_loop(ref, settings, u0)
+    assert ctl.projections == 0  # the oracle has no projection: it must not have acted
+    np.testing.assert_allclose(res.runs[0].u, U, atol=2e-6)
+    if adapt:  # the learned input gain moved most of the way from the nominal one to the plant's
+        Lam = np.linalg.solve(_disc(NOMINAL)[1] @ np.diag(ACT.upper - ACT.lower),
+                              _disc(TRUE)[1] @ np.diag(ACT.upper - ACT.lower))
+        assert np.linalg.norm(ctl.input_gain - Lam) < 0.2 * np.linalg.norm(np.eye(2) - Lam)
+
+
+def test_three_inputs_use_highs():
+    """Three inputs: the programme goes to HiGHS; the input equals the oracle's on one sample."""
+    A = -0.2 * np.eye(2)
+    B = np.array([[1.0, 0.2, -0.3], [0.1, 0.7, 0.4]])
+    model = LinearModel(A, B, np.zeros(2))
+    act = Actuators([-1, -1, -1], [1, 1, 1], rate=[0.5, 0.5, 0.5])
+    ctl = OneStepController(model, act, OneStepSettings(adapt=False, smoothing=1e-3), u0=np.zeros(3))
+    x, r = np.array([0.1, -0.2]), np.array([0.4, 0.3])
+    u = ctl.step(0.0, x, np.vstack([x, r]), np.zeros(3))
+    Ad, BD, *_ = cont2discrete((A, B, np.eye(2), np.zeros((2, 3))), 1.0, method="zoh")
+    want, _ = _oracle_lp(BD, r - Ad @ x, np.ones(2), np.zeros(2), np.zeros(3), np.full(3, 1e-3 / 2),
+                         np.full(3, -0.5), np.full(3, 0.5))
+    np.testing.assert_allclose(u, want, atol=1e-7)
+
+
+def test_bad_input_is_refused():
+    ctl = OneStepController(NOMINAL, ACT, OneStepSettings(), span=SPAN, u0=[0.0, 0.0])
+    with pytest.raises(ValidationError, match="finite"):
+        ctl.step(0.0, [np.nan, 0.0], [0.0, 0.0])
+    with pytest.raises(ValidationError, match="shape"):
+        ctl.step(0.0, [0.0, 0.0, 0.0], [0.0, 0.0])
+    ctl.step(1.0, [0.0, 0.0], [0.0, 0.0])
+    with pytest.raises(ValidationError, match="backwards"):
+        ctl.step(0.5, [0.0, 0.0], [0.0, 0.0])
+    with pytest.raises(ValidationError, match="unknown key"):
+        one_step_settings({"forgeting": 0.99})
+    with pytest.raises(ValidationError, match="forgetting"):
+        one_step_settings({"forgetting": 1.5})
+    with pytest.raises(ValidationError, match="'u' block"):
+        one_step_settings({"regressors": ["x", "bias"]})
+    with pytest.raises(ValidationError, match="finite range or a finite rate"):
+        OneStepController(NOMINAL, Actuators([-np.inf, 0], [np.inf, 1]), u0=[0, 0])
+    assert one_step_settings({"dead_band": 0.001, "adapt": False}) == OneStepSettings(dead_band=0.001, adapt=False)
