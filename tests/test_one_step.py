@@ -187,15 +187,18 @@ def _oracle_loop(ref, settings: OneStepSettings, u0):
     Xi, Y, U = [], [], []
     x_last = None
     for k in range(ref.t.size):
+        sin = "sin" in settings.regressors  # the order x, u, [sin], bias
         if settings.adapt and x_last is not None:
-            Xi.append(np.concatenate([x_last / SPAN, up / us, [1.0]]))
+            Xi.append(np.concatenate([x_last / SPAN, up / us] + ([np.sin(x_last)] if sin else []) + [[1.0]]))
             Y.append(np.linalg.solve(Bd, x - Ad @ x_last - Bd @ up - c) / us)
         G, h0 = Bd.copy(), Ad @ x + c
         if settings.adapt and len(Xi) >= settings.min_samples:
-            Xa = np.vstack([np.array(Xi), np.eye(5) / np.sqrt(settings.initial_covariance)])
-            Ya = np.vstack([np.array(Y), np.zeros((5, 2))])
+            q = len(Xi[0])
+            Xa = np.vstack([np.array(Xi), np.eye(q) / np.sqrt(settings.initial_covariance)])
+            Ya = np.vstack([np.array(Y), np.zeros((q, 2))])
             th = np.linalg.lstsq(Xa, Ya, rcond=None)[0].T
-            h0 = h0 + Bd @ (us * (th[:, :2] @ (x / SPAN) + th[:, 4]))
+            s0 = th[:, :2] @ (x / SPAN) + th[:, -1] + (th[:, 4:6] @ np.sin(x) if sin else 0.0)
+            h0 = h0 + Bd @ (us * s0)
             G = Bd @ np.diag(us) @ (np.eye(2) + th[:, 2:4]) @ np.diag(1 / us)
         r = ref.x_ref[min(k + 1, ref.t.size - 1)]
         lo = np.maximum(ACT.lower, up - ACT.rate)
@@ -208,10 +211,12 @@ def _oracle_loop(ref, settings: OneStepSettings, u0):
     return np.array(U)
 
 
-@pytest.mark.parametrize("adapt,band", [(False, 0.0), (True, 0.0), (False, 0.01)])
-def test_closed_loop_matches_linprog_oracle(adapt, band):
+@pytest.mark.parametrize("adapt,band,regs", [(False, 0.0, ()), (True, 0.0, ("x", "u", "bias")),
+                                             (True, 0.0, ("x", "u", "sin", "bias")), (False, 0.01, ())])
+def test_closed_loop_matches_linprog_oracle(adapt, band, regs):
     ref = _reference()
-    settings = OneStepSettings(adapt=adapt, dead_band=band, smoothing=1e-3, min_samples=6)
+    settings = OneStepSettings(adapt=adapt, dead_band=band, smoothing=1e-3, min_samples=6,
+                               **({"regressors": regs} if regs else {}))
     u0 = np.array([0.0, 0.5])
     ctl = OneStepController(NOMINAL, ACT, settings, span=SPAN, u0=u0)
     plant = Plant(TRUE, NOMINAL)

@@ -6,8 +6,9 @@ a matched uncertainty in input units,
 
     x_{k+1} = Ad x_k + Bd (u_k + sigma_k) + Gamma (D + E w_k),      sigma_k = diag(us) Theta xi_k,
 
-``xi = [x / xs, u / us, phi(x), 1]`` (the blocks chosen by :attr:`OneStepSettings.regressors`;
-``xs`` the state scale, ``us`` the inputs' ranges). At each sample the controller picks the input
+``xi = [x / xs, u / us, sin(x), phi(x), 1]`` (the blocks chosen by :attr:`OneStepSettings.regressors`;
+``xs`` the state scale, ``us`` the inputs' ranges; ``sin(x)`` of every state is computed in the compiled
+step, ``phi`` any other basis in Python). At each sample the controller picks the input
 that minimises the span-weighted absolute one-step prediction error within the actuators,
 
     min_u  sum_i |x^pred_{k+1,i}(u) - r_{k+1,i}| / span_i  +  eps sum_j |u_j - u_{k-1,j}| / us_j
@@ -79,7 +80,7 @@ __all__ = ["ONE_STEP_BLOCKS", "ONE_STEP_KEYS", "OneStepController", "OneStepSett
            "one_step_settings", "project_dominant", "rls_update"]
 
 #: The blocks the regressor may hold, in their order in ``xi``.
-ONE_STEP_BLOCKS = ("x", "u", "basis", "bias")
+ONE_STEP_BLOCKS = ("x", "u", "sin", "basis", "bias")
 
 
 @dataclass(frozen=True)
@@ -93,8 +94,10 @@ class OneStepSettings:
     adapt : bool
         Learn the matched uncertainty (False: the nominal model, no estimate).
     regressors : tuple of str
-        Blocks of ``xi`` (:data:`ONE_STEP_BLOCKS`); ``u`` is required when adapting (it carries the
-        input gain that the projection keeps sign-correct).
+        Blocks of ``xi`` (:data:`ONE_STEP_BLOCKS`), in the order given: ``x`` and ``u`` learn the model's
+        state and input matrices in the matched directions, ``sin`` a matched ``sin`` of every state
+        (the study's nonlinearity), ``basis`` the controller's basis, ``bias`` a constant. ``u`` is
+        required when adapting (it carries the input gain that the projection keeps sign-correct).
     forgetting : float
         ``lambda`` in (0, 1] (1: none forgotten).
     initial_covariance : float
@@ -468,12 +471,12 @@ def project_dominant(theta, P, iu, delta):
 
 
 # index layout of the integer array of :func:`_step_kernel`
-_I_N, _I_M, _I_Q, _I_IX, _I_IU, _I_IB, _I_IP, _I_NP, _I_ADAPT, _I_MIN, _I_COUNT, _I_HAVE, _I_PROJ, _I_LEARN = range(14)
+_I_N, _I_M, _I_Q, _I_IX, _I_IU, _I_IB, _I_IP, _I_NP, _I_ADAPT, _I_MIN, _I_COUNT, _I_HAVE, _I_PROJ, _I_LEARN, _I_IS = range(15)
 #: The float arrays of the step, packed into one (the compiled call's cost grows with its arguments):
 #: their offsets follow the integers above in the integer array, in this order.
 _FIELDS = ("Ad", "Bd", "Bpinv", "c", "xs", "us", "w", "band", "eps", "lower", "upper", "step", "theta", "P", "last", "pars",
            "G", "h", "out", "phi", "ua")
-_I_SIZE = 14 + len(_FIELDS)
+_I_SIZE = 15 + len(_FIELDS)
 (_AD, _BD, _BPINV, _C, _XS, _US, _W, _BAND, _EPS, _LOWER, _UPPER, _STEP, _THETA, _P, _LAST, _PARS, _G, _H, _OUT, _PHI,
  _UA) = range(len(_FIELDS))
 
@@ -508,6 +511,9 @@ def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, l
             xi[iu:iu + m] = ua / us
         if ip >= 0:
             xi[ip:ip + npp] = phl
+        if iv[_I_IS] >= 0:
+            for i in range(n):
+                xi[iv[_I_IS] + i] = math.sin(xl[i])
         if ib >= 0:
             xi[ib] = 1.0
         rls_update(theta, P, xi, y, pars[0], pars[1])
@@ -528,6 +534,9 @@ def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, l
             if ip >= 0:
                 for i in range(npp):
                     v += theta[a, ip + i] * phi[i]
+            if iv[_I_IS] >= 0:
+                for i in range(n):
+                    v += theta[a, iv[_I_IS] + i] * math.sin(x[i])
             if ib >= 0:
                 v += theta[a, ib]
             s0[a] = us[a] * v
@@ -569,13 +578,13 @@ def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, l
 
 @njit(cache=True)
 def _v1(F, iv, f, rows):
-    at = iv[14 + f]
+    at = iv[15 + f]
     return F[at:at + rows]
 
 
 @njit(cache=True)
 def _v2(F, iv, f, rows, cols):
-    at = iv[14 + f]
+    at = iv[15 + f]
     return F[at:at + rows * cols].reshape((rows, cols))
 
 
@@ -679,7 +688,7 @@ class OneStepController:
         npp = 0 if self.basis is None else len(self.basis.names)
         at, blocks = 0, {}
         if settings.adapt:
-            sizes = {"x": n, "u": m, "basis": npp, "bias": 1}
+            sizes = {"x": n, "u": m, "sin": n, "basis": npp, "bias": 1}
             for b in regs:
                 blocks[b] = at
                 at += sizes[b]
@@ -687,7 +696,7 @@ class OneStepController:
         self.blocks = blocks
         iv = np.zeros(_I_SIZE, dtype=np.int64)
         iv[_I_N], iv[_I_M], iv[_I_Q], iv[_I_NP] = n, m, q, npp
-        iv[_I_IX], iv[_I_IU], iv[_I_IB], iv[_I_IP] = (blocks.get(b, -1) for b in ("x", "u", "bias", "basis"))
+        iv[_I_IX], iv[_I_IU], iv[_I_IB], iv[_I_IP], iv[_I_IS] = (blocks.get(b, -1) for b in ("x", "u", "bias", "basis", "sin"))
         iv[_I_ADAPT], iv[_I_MIN] = int(bool(settings.adapt)), int(settings.min_samples)
         self._iv = iv
         shapes = {"Ad": (n, n), "Bd": (n, m), "Bpinv": (m, n), "c": (n,), "xs": (n,), "us": (m,), "w": (n,),
@@ -695,7 +704,7 @@ class OneStepController:
                   "last": (n + npp + m,), "pars": (4,), "G": (n, m), "h": (n,), "out": (m,), "phi": (npp,), "ua": (m,)}
         sizes = [int(np.prod(shapes[name])) for name in _FIELDS]
         offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-        iv[14:] = offsets[:-1]
+        iv[15:] = offsets[:-1]
         self._F = F = np.zeros(int(offsets[-1]))
         views = {name: F[offsets[i]:offsets[i + 1]].reshape(shapes[name]) for i, name in enumerate(_FIELDS)}
         self._v = views  # numpy views of F: what the compiled step reads and writes
