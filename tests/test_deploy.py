@@ -532,3 +532,59 @@ def test_noisy_case_has_every_controller_against_the_no_disturbance_bound(short)
     assert nz["long"] is None and nz["noise"]["synthetic_data"]
     text = "\n".join(_noisy_lines(short.metrics))
     assert "deploy --long" in text and f"{rows['l1']['wmae']:.3g}" in text
+
+
+def test_one_step_rows_everywhere_and_their_targets(short):
+    """The ``osa_*`` rows: at every mu, both cases, feasible reference, 1 s only; the recorded command
+    range is the run's own; the applied input within the limits; the target checks recomputed here."""
+    from adaptive_ies.studies.deploy import ONE_STEP_ROWS
+
+    rows = {(r["case"], r["reference"], r["rate"], r["multiplier"], r["controller"]): r for r in short.metrics["sweep"]}
+    act = ghx_actuators()
+    for case in CASES:
+        for mu in (1.0, 1.5):
+            for name in ONE_STEP_ROWS:
+                r = rows[(case, "feasible", "1s", mu, name)]
+                assert {"wmae", "wmae_ratio", "u_cmd_min", "u_cmd_max", "travel", "step_s"} <= set(r)
+    assert not any(k[4] in ONE_STEP_ROWS for k in rows if k[1:3] != ("feasible", "1s"))
+    for case in CASES:
+        run = short.runs[(case, "feasible", "1s", 1.5, "osa_adaptive")]
+        r = rows[(case, "feasible", "1s", 1.5, "osa_adaptive")]
+        np.testing.assert_allclose(r["u_cmd_min"], run.extra["u_cmd"].min(axis=0))
+        assert np.all(run.u >= act.lower - 1e-12) and np.all(run.u <= act.upper + 1e-12)
+        # the command is chosen within the limits and the rate limit: the actuators applied it unchanged
+        np.testing.assert_allclose(run.u, run.extra["u_cmd"], atol=1e-12)
+    tg = short.metrics["targets"]["one_step"]
+    nom = rows[("no_disturbance", "feasible", "1s", 1.0, "lqr_nominal")]
+    for p in tg["points"]:
+        r = rows[(p["case"], "feasible", "1s", p["multiplier"], p["controller"])]
+        o = rows[(p["case"], "feasible", "1s", p["multiplier"], "optimal")]["wmae"]
+        assert p["met"]["wmae"] == (r["wmae"] <= (3 * o if o > 1e-3 else 2e-3))
+        t_ok = all(r["travel"][k] <= 3 * nom["travel"][k] for k in r["travel"])
+        assert p["met"]["travel"] == t_ok
+
+
+def test_one_step_sentences_follow_the_numbers(short):
+    import copy
+
+    from adaptive_ies.studies import deploy_report as rep
+    from adaptive_ies.studies.deploy import deploy_targets
+
+    doc = copy.deepcopy(short.metrics)
+    at = ("no_disturbance", "feasible", "1s", 1.5)
+    o = next(r["wmae"] for r in doc["sweep"] if (r["case"], r["reference"], r["rate"], r["multiplier"],
+                                                 r["controller"]) == (*at, "optimal"))
+    _set(doc, *at, "osa_nominal", wmae=2.0 * o + 1e-3, diverged=False)
+    _set(doc, *at, "osa_adaptive", wmae=1.1 * o + 1e-4, diverged=False)
+    doc["targets"] = deploy_targets(doc)
+    words = rep._one_step_lines(doc)
+    assert any(x.startswith("- Adaptation: `osa_adaptive` tracks better") and "no_disturbance mu = 1.5" in x
+               for x in words)
+    row = next(x for x in words if x.startswith("| no_disturbance | 1.5 | osa_adaptive |"))
+    assert "not wmae" not in row
+    _set(doc, *at, "osa_adaptive", wmae=4.0 * o + 0.01)
+    doc["targets"] = deploy_targets(doc)
+    words = rep._one_step_lines(doc)
+    row = next(x for x in words if x.startswith("| no_disturbance | 1.5 | osa_adaptive |"))
+    assert "not wmae" in row
+    assert any(x.startswith("- Adaptation:") and "worse at no_disturbance mu = 1.5" in x for x in words)

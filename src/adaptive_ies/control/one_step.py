@@ -74,6 +74,7 @@ from ..models.actuators import Actuators
 from ..models.basis import Basis
 from ..models.linear import LinearModel
 from ..validation import as_scalar, as_step_time, as_vector, settings_table
+from ._jit import kernel
 from .discrete import zoh
 
 __all__ = ["ONE_STEP_BLOCKS", "ONE_STEP_KEYS", "OneStepController", "OneStepSettings", "lp2_box", "lp_box_linprog",
@@ -225,12 +226,16 @@ def lp2_box(G, h, w, band, up, eps, lo, hi, out):
     Every vertex of the arrangement of the kink lines within the box is evaluated (module
     docstring); among equal costs the first found wins (corners, then edges, then crossings).
     """
+    L = 2 * G.shape[0] + 2
+    return _lp2(G, h, w, band, up, eps, lo, hi, out, np.empty((L, 2)), np.empty(L))
+
+
+@njit(cache=True)
+def _lp2(G, h, w, band, up, eps, lo, hi, out, a, b):
+    """:func:`lp2_box` with its scratch ``a`` (2 n + 2, 2) and ``b`` (2 n + 2,) given."""
     n = G.shape[0]
-    L = 2 * n + 2
     # the kink lines a . u = b: the states' (weight and row nonzero; two with a dead band), then
     # the tie-break's axes
-    a = np.empty((L, 2))
-    b = np.empty(L)
     nl = 0
     for i in range(n):
         if w[i] > 0.0 and (G[i, 0] != 0.0 or G[i, 1] != 0.0):
@@ -342,8 +347,14 @@ def rls_update(theta, P, xi, y, lam, trace_max):
     ``theta`` (p, q), ``P`` (q, q), ``xi`` (q,), ``y`` (p,); forgetting ``lam`` in (0, 1]; after the
     update ``P`` is scaled down where its trace exceeds ``trace_max`` (the covariance bound).
     """
+    _rls(theta, P, xi, y, lam, trace_max, np.zeros(xi.size))
+
+
+@njit(cache=True)
+def _rls(theta, P, xi, y, lam, trace_max, Pxi):
+    """:func:`rls_update` with its scratch ``Pxi`` (q,) given."""
     q = xi.size
-    Pxi = np.zeros(q)
+    Pxi[:] = 0.0
     _mv(P, xi, Pxi, 1.0)
     den = lam + _dot(xi, Pxi)
     for r in range(theta.shape[0]):
@@ -409,10 +420,17 @@ def project_dominant(theta, P, iu, delta):
     m = theta.shape[0]
     q = theta.shape[1]
     nc = 1 << (m - 1)
-    # constraint c of row j: A[c] . theta[j, iu:iu+m] >= bb
-    A = np.zeros((nc, m))
     moved = 0
     for j in range(m):
+        # the polytope is Lambda_jj - sum_{i != j} |Lambda_ji| >= delta: check it without the half-spaces
+        margin = 1.0 + theta[j, iu + j]
+        for i in range(m):
+            if i != j:
+                margin -= abs(theta[j, iu + i])
+        if margin >= delta - 1e-15:
+            continue
+        # constraint c of row j: A[c] . theta[j, iu:iu+m] >= bb
+        A = np.zeros((nc, m))
         for c in range(nc):
             bit = 0
             for i in range(m):
@@ -423,13 +441,6 @@ def project_dominant(theta, P, iu, delta):
                     bit += 1
         bb = delta - 1.0
         th = theta[j, iu:iu + m]
-        feasible = True
-        for c in range(nc):
-            if _dot(A[c], th) < bb - 1e-15:
-                feasible = False
-                break
-        if feasible:
-            continue
         Pss = P[iu:iu + m, iu:iu + m]
         best = math.inf
         best_step = np.zeros(q)
@@ -471,38 +482,53 @@ def project_dominant(theta, P, iu, delta):
 
 
 # index layout of the integer array of :func:`_step_kernel`
-_I_N, _I_M, _I_Q, _I_IX, _I_IU, _I_IB, _I_IP, _I_NP, _I_ADAPT, _I_MIN, _I_COUNT, _I_HAVE, _I_PROJ, _I_LEARN, _I_IS = range(15)
+_I_N, _I_M, _I_Q, _I_IX, _I_IU, _I_IB, _I_IP, _I_NP, _I_ADAPT, _I_MIN, _I_COUNT, _I_HAVE, _I_PROJ, _I_CALLS, _I_IS = range(15)
 #: The float arrays of the step, packed into one (the compiled call's cost grows with its arguments):
 #: their offsets follow the integers above in the integer array, in this order.
 _FIELDS = ("Ad", "Bd", "Bpinv", "c", "xs", "us", "w", "band", "eps", "lower", "upper", "step", "theta", "P", "last", "pars",
-           "G", "h", "out", "phi", "ua")
+           "G", "h", "out", "phi", "ua", "t", "r", "work")
 _I_SIZE = 15 + len(_FIELDS)
 (_AD, _BD, _BPINV, _C, _XS, _US, _W, _BAND, _EPS, _LOWER, _UPPER, _STEP, _THETA, _P, _LAST, _PARS, _G, _H, _OUT, _PHI,
- _UA) = range(len(_FIELDS))
+ _UA, _T, _R, _WORK) = range(len(_FIELDS))
+
+
+@kernel
+def _work_size(n: int, m: int, q: int) -> int:
+    """Scratch of :func:`_step_kernel`: ``xi, e, y, P xi, s0, lo, hi, 0`` and the kink lines."""
+    return 2 * q + n + 5 * m + 3 * (2 * n + 2)
 
 
 @njit(cache=True)
 def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, lower, upper, step, theta, P, last,
-                 pars, iv, G, h, out):
+                 pars, iv, G, h, out, work):
     """One sample: learn from the interval just ended, build the prediction, solve the programme.
 
     ``last`` holds ``[x_{k-1} (n), phi_{k-1} (np), u_{k-1} (m)]``; ``ua`` the applied input since
     then (``u_{k-1}``, with ``iv[_I_HAVE]`` set when there was a previous call); ``pars`` is
     ``[lambda, trace_max, delta]``. ``G``, ``h`` receive the prediction (for the caller's LP when
-    the input count is not 2). Returns 1 when the closed form solved it, 0 when the caller must.
+    the input count is not 2). ``work`` is scratch (:func:`_work_size`): the step allocates nothing.
+    Returns 1 when the closed form solved it, 0 when the caller must.
     """
     n, m, q = iv[_I_N], iv[_I_M], iv[_I_Q]
     ix, iu, ib, ip, npp = iv[_I_IX], iv[_I_IU], iv[_I_IB], iv[_I_IP], iv[_I_NP]
+    L = 2 * n + 2
+    xi, e, y, Pxi, s0 = work[:q], work[q:q + n], work[q + n:q + n + m], work[q + n + m:2 * q + n + m], \
+        work[2 * q + n + m:2 * q + n + 2 * m]
+    at = 2 * q + n + 2 * m
+    lo, hi, zm = work[at:at + m], work[at + m:at + 2 * m], work[at + 2 * m:at + 3 * m]
+    at += 3 * m
+    la = work[at:at + 2 * L].reshape((L, 2))
+    lb = work[at + 2 * L:at + 3 * L]
     xl = last[:n]
     phl = last[n:n + npp]
     have = iv[_I_HAVE] == 1
-    xi = np.zeros(q)
     if iv[_I_ADAPT] == 1 and have and learn:
         # the nominal model's one-step error, in scaled input units
-        e = x - c
+        xi[:] = 0.0
+        e[:] = x - c
         _mv(Ad, xl, e, -1.0)
         _mv(Bd, ua, e, -1.0)
-        y = np.zeros(m)
+        y[:] = 0.0
         _mv(Bpinv, e, y, 1.0)
         y /= us
         if ix >= 0:
@@ -516,16 +542,16 @@ def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, l
                 xi[iv[_I_IS] + i] = math.sin(xl[i])
         if ib >= 0:
             xi[ib] = 1.0
-        rls_update(theta, P, xi, y, pars[0], pars[1])
+        _rls(theta, P, xi, y, pars[0], pars[1], Pxi)
         if iu >= 0:
             iv[_I_PROJ] += project_dominant(theta, P, iu, pars[2])
         iv[_I_COUNT] += 1
     # the prediction x+ = Ad x + c + Bd diag(us) (Theta_x x / xs + Theta_phi phi + theta_0) + G u
-    h[:] = r - c
+    for i in range(n):
+        h[i] = r[i] - c[i]
     _mv(Ad, x, h, -1.0)
     G[:, :] = Bd
     if iv[_I_ADAPT] == 1 and iv[_I_COUNT] >= iv[_I_MIN]:
-        s0 = np.zeros(m)
         for a in range(m):
             v = 0.0
             if ix >= 0:
@@ -550,10 +576,9 @@ def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, l
                         g += Bd[i, bb] * us[bb] * theta[bb, iu + a]
                     G[i, a] += g / us[a]
     # the box: magnitude and rate limits around the input held since the last sample
-    lo = np.empty(m)
-    hi = np.empty(m)
-    up = ua if have else np.zeros(m)
-    ew = eps if have else np.zeros(m)
+    zm[:] = 0.0
+    up = ua if have else zm
+    ew = eps if have else zm
     for a in range(m):
         if have:
             lo[a] = max(lower[a], up[a] - step[a])
@@ -569,7 +594,7 @@ def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, l
     last[n:n + npp] = phi
     iv[_I_HAVE] = 1
     if m == 2:
-        lp2_box(G, h, w, band, up, ew, lo, hi, out)
+        _lp2(G, h, w, band, up, ew, lo, hi, out, la, lb)
         last[n + npp:] = out
         return 1
     out[:] = lo  # the caller solves the programme from G, h and its own box (OneStepController._box)
@@ -589,29 +614,45 @@ def _v2(F, iv, f, rows, cols):
 
 
 @njit(cache=True)
-def _step_packed(x, r0, r1, F, iv):
-    """:func:`_step_kernel` on the packed arrays (``F`` at the offsets of ``iv``, :data:`_FIELDS`).
+def _step_packed(t, x, xr, u_applied, F, iv):
+    """One call of the controller at time ``t`` [s]: :func:`_step_kernel` on the packed arrays
+    (``F`` at the offsets of ``iv``, :data:`_FIELDS`).
 
-    Returns -1 when ``x``, ``r`` or the applied input is not finite (nothing is changed), else
-    :func:`_step_kernel`'s result.
+    ``xr`` (L, n) is the reference at ``t`` and (when ``L > 1``) ``t + Ts``; ``u_applied`` the input
+    applied since the last call, or an empty array for the last command. The estimate learns only
+    from an interval of ``Ts``. Returns -1 when ``x``, ``xr`` or the applied input is not finite
+    (nothing is changed), -2 when a shape is wrong, else :func:`_step_kernel`'s result.
     """
     n, m, q, npp = iv[_I_N], iv[_I_M], iv[_I_Q], iv[_I_NP]
+    if x.size != n or xr.shape[1] != n or xr.shape[0] < 1 or (u_applied.size != m and u_applied.size != 0):
+        return -2
     ua = _v1(F, iv, _UA, m)
+    last = _v1(F, iv, _LAST, n + npp + m)
+    tt = _v1(F, iv, _T, 2)
     pars = _v1(F, iv, _PARS, 4)
-    r = np.empty(n)
+    r0 = xr[0]
+    r1 = xr[1] if xr.shape[0] > 1 else xr[0]
+    r = _v1(F, iv, _R, n)
     for i in range(n):
         if not (math.isfinite(x[i]) and math.isfinite(r0[i]) and math.isfinite(r1[i])):
             return -1
         r[i] = r1[i] + pars[3] * (x[i] - r0[i])  # the error's pole alpha: e_{k+1} = alpha e_k
-    for a in range(m):
-        if not math.isfinite(ua[a]):
-            return -1
-    return _step_kernel(x, r, _v1(F, iv, _PHI, npp), ua, iv[_I_LEARN] == 1, _v2(F, iv, _AD, n, n),
+    if u_applied.size == m:
+        for a in range(m):
+            if not math.isfinite(u_applied[a]):
+                return -1
+        ua[:] = u_applied
+    elif iv[_I_HAVE] == 1:
+        ua[:] = last[n + npp:]
+    learn = iv[_I_CALLS] > 0 and abs((t - tt[0]) - tt[1]) <= 1e-9 * tt[1]
+    tt[0] = t
+    iv[_I_CALLS] += 1
+    return _step_kernel(x, r, _v1(F, iv, _PHI, npp), ua, learn, _v2(F, iv, _AD, n, n),
                         _v2(F, iv, _BD, n, m), _v2(F, iv, _BPINV, m, n), _v1(F, iv, _C, n), _v1(F, iv, _XS, n),
                         _v1(F, iv, _US, m), _v1(F, iv, _W, n), _v1(F, iv, _BAND, n), _v1(F, iv, _EPS, m),
                         _v1(F, iv, _LOWER, m), _v1(F, iv, _UPPER, m), _v1(F, iv, _STEP, m), _v2(F, iv, _THETA, m, q),
-                        _v2(F, iv, _P, q, q), _v1(F, iv, _LAST, n + npp + m), pars, iv, _v2(F, iv, _G, n, m),
-                        _v1(F, iv, _H, n), _v1(F, iv, _OUT, m))
+                        _v2(F, iv, _P, q, q), last, pars, iv, _v2(F, iv, _G, n, m),
+                        _v1(F, iv, _H, n), _v1(F, iv, _OUT, m), _v1(F, iv, _WORK, _work_size(n, m, q)))
 
 
 class OneStepController:
@@ -701,7 +742,8 @@ class OneStepController:
         self._iv = iv
         shapes = {"Ad": (n, n), "Bd": (n, m), "Bpinv": (m, n), "c": (n,), "xs": (n,), "us": (m,), "w": (n,),
                   "band": (n,), "eps": (m,), "lower": (m,), "upper": (m,), "step": (m,), "theta": (m, q), "P": (q, q),
-                  "last": (n + npp + m,), "pars": (4,), "G": (n, m), "h": (n,), "out": (m,), "phi": (npp,), "ua": (m,)}
+                  "last": (n + npp + m,), "pars": (4,), "G": (n, m), "h": (n,), "out": (m,), "phi": (npp,), "ua": (m,),
+                  "t": (2,), "r": (n,), "work": (_work_size(n, m, q),)}
         sizes = [int(np.prod(shapes[name])) for name in _FIELDS]
         offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         iv[15:] = offsets[:-1]
@@ -718,6 +760,7 @@ class OneStepController:
         views["upper"][...] = np.where(np.isfinite(upper), upper, 1e300)
         views["step"][...] = np.where(np.isfinite(step), step, 1e300)
         views["P"][...] = float(settings.initial_covariance) * np.eye(q)
+        views["t"][1] = self.Ts
         views["pars"][...] = [float(settings.forgetting), float(settings.max_covariance) * q, float(settings.dominance),
                               float(settings.error_pole)]
         self.theta_, self.P = views["theta"], views["P"]
@@ -726,9 +769,11 @@ class OneStepController:
         self._band = views["band"]
         self._lower, self._upper, self._step = views["lower"], views["upper"], views["step"]
         self._c_nominal = self._c.copy()
+        self._no_input = np.zeros(0)
         if u0 is not None:
             self._last[n + npp:] = as_vector("u0", u0, m)
             self._u0 = True
+            iv[_I_HAVE] = 1  # u0 sets the first box; there is no interval to learn from yet
         else:
             self._u0 = False
         self._t: float | None = None
@@ -806,19 +851,16 @@ class OneStepController:
             Time going backwards, a measurement or reference of the wrong shape or not finite.
         """
         t = as_step_time(t, self._t)
-        if self._t is not None and t == self._t and self._u is not None:
+        if t == self._t and self._u is not None:
             return self._u.copy()
         started = time.perf_counter()
-        n, m, iv = self.n, self.m, self._iv
+        n, m = self.n, self.m
         xm = np.asarray(x, dtype=float)
         xr = np.asarray(x_ref, dtype=float)
-        if xr.ndim == 2:
-            r0, r = xr[0], (xr[1] if xr.shape[0] > 1 else xr[0])
-        else:
-            r0 = r = xr
-        if xm.shape != (n,) or r.shape != (n,):
-            raise ValidationError(f"OneStepController.step: x must have shape ({n},) and x_ref ({n},) or (L, {n}), "
-                                  f"got {xm.shape} and {xr.shape}")
+        if xr.ndim != 2:
+            xr = xr.reshape(1, -1)
+        if xm.ndim != 1:  # the compiled step checks the sizes
+            xm = xm.reshape(-1)
         if self.k:
             if w is None:
                 raise ValidationError(f"OneStepController.step: the model has exogenous inputs "
@@ -826,34 +868,33 @@ class OneStepController:
             wk = np.asarray(w, dtype=float)
             wk = (wk[0] if wk.ndim == 2 else wk).reshape(self.k)
             self._c[:] = self._c_nominal + self.zoh.Gamma @ (self.model.E @ wk)
-        first = self._t is None
-        have = not first or self._u0
-        if u_applied is not None:
+        if u_applied is None:
+            ua = self._no_input
+        else:
             ua = np.asarray(u_applied, dtype=float)
-            if ua.shape != (m,):
-                raise ValidationError(f"OneStepController.step: u_applied must have shape ({m},), got {ua.shape}")
-            self._ua[:] = ua
-        elif have:
-            self._ua[:] = self._last[-m:]
-        if first and self._u0:
-            iv[_I_HAVE] = 1  # u0 sets the first box; there is no interval to learn from yet
-        iv[_I_LEARN] = 0 if first else int(abs((t - self._t) - self.Ts) <= 1e-9 * self.Ts)
+            if ua.ndim != 1:
+                ua = ua.reshape(-1)
         if self.basis is not None:
             self._phi[:] = np.asarray(self.basis(xm[None, :]), float)[0]
-        solved = _step_packed(xm, r0, r, self._F, iv)
+        solved = _step_packed(t, xm, xr, ua, self._F, self._iv)
+        if solved == -2:
+            raise ValidationError(f"OneStepController.step: x must have shape ({n},), x_ref ({n},) or (L, {n}) and "
+                                  f"u_applied ({m},), got {np.shape(x)}, {np.shape(x_ref)} and {np.shape(ua)}")
         if solved < 0:
             raise ValidationError(f"OneStepController.step: x, x_ref and u_applied must be finite, got x = "
-                                  f"{xm.tolist()}, x_ref = {r.tolist()}, u_applied = {self._ua.tolist()}")
+                                  f"{xm.tolist()}, x_ref = {xr.tolist()}, u_applied = {np.ravel(ua).tolist()}")
         if solved == 0:
+            have = bool(self._iv[_I_CALLS] > 1 or self._u0)
             lo, hi = self._box(have)
-            u, _ = lp_box_linprog(self._G, self._h, self._w, self._band, self._ua, self._eps if have else np.zeros(m), lo, hi)
+            u, _ = lp_box_linprog(self._G, self._h, self._w, self._band, self._ua, self._eps if have else np.zeros(m),
+                                  lo, hi)
             self._last[-m:] = u
         else:
             u = self._out.copy()
         self._t, self._u = t, u
         self._steps += 1
         self._step_s.append(time.perf_counter() - started)
-        return u.copy()
+        return u
 
     def _box(self, have: bool) -> tuple[np.ndarray, np.ndarray]:
         """The programme's box (as :func:`_step_kernel` builds it), for the HiGHS path."""

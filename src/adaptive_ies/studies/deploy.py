@@ -40,6 +40,7 @@ from ..control.l1 import L1Settings, check_l1_condition, l1_design
 from ..control.mpc import MPCController, MPCSettings
 from ..control.mpc_adaptive import AdaptiveMPC, RLSSettings
 from ..control.mrac import Controller, MRACSettings, l1_controller, mrac_controller
+from ..control.one_step import OneStepController, OneStepSettings
 from ..exceptions import ValidationError
 from ..models.actuators import Actuators, ghx_actuators
 from ..models.basis import named_basis
@@ -64,6 +65,7 @@ __all__ = [
     "GOVERNED_MUS",
     "GOVERNED_ROWS",
     "ITEM3_ROWS",
+    "ONE_STEP_ROWS",
     "MPC_ADAPTIVE",
     "MPC_ADAPTIVE_POINTS",
     "CONTROLLERS",
@@ -83,6 +85,7 @@ __all__ = [
     "concurrent_settings",
     "deploy_governor",
     "deploy_rls",
+    "deploy_one_step",
     "deploy_targets",
     "l1_condition",
     "l1_lipschitz",
@@ -176,6 +179,37 @@ MPC_ADAPTIVE_POINTS = (("matched_disturbance", 1.0), ("matched_disturbance", MAI
                        ("no_disturbance", MAIN_MULTIPLIER))
 #: The rows of issue 22 item 3 (``feasible`` reference, ``1s`` only).
 ITEM3_ROWS = (*GOVERNED_ROWS, MPC_ADAPTIVE)
+#: The constrained one-step-ahead controllers (:mod:`adaptive_ies.control.one_step`), each with
+#: whether it adapts; at every mu of the sweep, both cases, ``feasible`` reference, ``1s`` only.
+ONE_STEP_ROWS = {"osa_nominal": False, "osa_adaptive": True}
+
+
+#: Issue 22's targets for the best adaptive law, checked for the ``osa_*`` rows (:func:`deploy_targets`):
+#: ``wmae`` at most this multiple of ``optimal``'s where that exceeds :data:`MPC_TARGET_FLOOR` (else at
+#: most twice the floor), travel at most this multiple of ``lqr_nominal``'s per input, the command
+#: within the range widened by this share of it on each side, the median step at most this share of
+#: ``mpc_nominal``'s.
+ADAPTIVE_TARGET_RATIO = 3.0
+ADAPTIVE_TRAVEL_RATIO = 3.0
+ADAPTIVE_COMMAND_MARGIN = 0.25
+ADAPTIVE_COMPUTE_SHARE = 0.01
+
+
+def deploy_one_step(adapt: bool) -> OneStepSettings:
+    """The one-step-ahead controllers of the ``osa_*`` rows: the one place that says what they are.
+
+    Both pick, at each 1 s sample, the input within the actuators' magnitude and rate limits that
+    minimises the one-step prediction's ``wmae`` (the reference's spans), deadbeat (``error_pole``
+    0), no dead band, the tie-break ``1e-6`` per range. ``osa_nominal`` predicts with the nominal
+    model; ``osa_adaptive`` learns the matched uncertainty by recursive least squares on
+    ``[x / span, u / range, sin(x), 1]`` (``sin`` of every state: the matched nonlinearity
+    ``B_r theta_lr sin(x)`` of the second case is in the regressor), no forgetting (the study's
+    uncertainty is constant), a prior of weight 1/100 per entry, the learned model after 5 samples,
+    its input gain kept row diagonally dominant with margin 0.1.
+    """
+    if not adapt:
+        return OneStepSettings(adapt=False)
+    return OneStepSettings(adapt=True, regressors=("x", "u", "sin", "bias"))
 
 
 def deploy_governor(compensation: bool) -> GovernorSettings:
@@ -651,6 +685,20 @@ def _item3_controllers(case: str, mu: float, preset: StudyPreset, actuators: Act
     return out
 
 
+def _one_step_controllers(case: str, mu: float, preset: StudyPreset, actuators: Actuators, u0: np.ndarray,
+                          span: Any) -> dict[str, tuple[Plant, Any]]:
+    """``name -> (plant, factory)`` of the rows of :data:`ONE_STEP_ROWS` at ``(case, mu)`` (they keep state)."""
+    c = ghx_case(case, mu, preset, theta_lr=THETA_LR * np.eye(2), controllers=("lqr_perturbed",))
+    out: dict[str, tuple[Plant, Any]] = {}
+    for name, adapt in ONE_STEP_ROWS.items():
+        def make(adapt: bool = adapt, name: str = name) -> OneStepController:
+            osa = OneStepController(c.nominal, actuators, deploy_one_step(adapt), span=span, u0=u0)
+            osa.name = name
+            return osa
+        out[name] = (c.plants["lqr_perturbed"], make)
+    return out
+
+
 def _simulate(runs: list[_Run], reference: ReferenceTrajectory, actuators: Actuators, rate: str) -> BatchResult:
     plants = [r.plant for r in runs]
     ctrls = [r.controller if isinstance(r.controller, Controller) else r.controller() for r in runs]
@@ -774,10 +822,14 @@ def run_deploy(
                         for name, (plant, ctl) in _item3_controllers(case, mu, preset, act, u0,
                                                                       spans[ref_name]).items():
                             todo.append(_Run(case, ref_name, rate, mu, name, plant, ctl))
+                    if rate == "1s" and ref_name == "feasible":  # the one-step-ahead rows
+                        for name, (plant, ctl) in _one_step_controllers(case, mu, preset, act, u0,
+                                                                         spans[ref_name]).items():
+                            todo.append(_Run(case, ref_name, rate, mu, name, plant, ctl))
             # lqr_nominal (the LQR on the nominal model) depends on neither the case nor mu
             nom = _case_controllers("no_disturbance", 1.0, preset, ["lqr_nominal"], act, u0)["lqr_nominal"]
             todo.append(_Run("*", ref_name, rate, 1.0, "lqr_nominal", *nom))
-            for name in (*CONTROLLERS, *ITEM3_ROWS):  # one batch per controller: its cpu_s is its own
+            for name in (*CONTROLLERS, *ITEM3_ROWS, *ONE_STEP_ROWS):  # one batch per controller: its cpu_s is its own
                 group = [r for r in todo if r.name == name]
                 if not group:
                     continue
@@ -817,6 +869,44 @@ def run_deploy(
             for c in CASES:
                 params[(c, ref_name, rate, mu, name)] = run
     return DeployResult(experiment, refs, act, doc, kept, pareto, params)
+
+
+def _one_step_targets(doc: dict[str, Any], by: dict, mus: list[float]) -> dict[str, Any]:
+    """Issue 22's adaptive-law targets for each ``osa_*`` row at each ``(case, mu)`` with an ``optimal``."""
+    lo, hi = np.asarray(doc["actuators"]["lower"], float), np.asarray(doc["actuators"]["upper"], float)
+    pad = ADAPTIVE_COMMAND_MARGIN * (hi - lo)
+    mpc_medians = [r["step_s"]["median"] for r in by.values() if r["controller"] == "mpc_nominal" and "step_s" in r]
+    points = []
+    for case in CASES:
+        nom = by.get((case, 1.0, "lqr_nominal")) or next((r for r in by.values() if r["controller"] == "lqr_nominal"),
+                                                         None)
+        for mu in mus:
+            opt = by.get((case, mu, OPTIMAL))
+            for name in ONE_STEP_ROWS:
+                r = by.get((case, mu, name))
+                if r is None or opt is None or nom is None:
+                    continue
+                o = float(opt["wmae"])
+                ok_w = r["wmae"] <= (ADAPTIVE_TARGET_RATIO * o if o > MPC_TARGET_FLOOR else 2.0 * MPC_TARGET_FLOOR)
+                travel = {k: (v / nom["travel"][k] if nom["travel"][k] > 0 else None) for k, v in r["travel"].items()}
+                ok_t = all(v is not None and v <= ADAPTIVE_TRAVEL_RATIO for v in travel.values())
+                ok_c = bool(np.all(np.asarray(r["u_cmd_min"]) >= lo - pad) and np.all(np.asarray(r["u_cmd_max"]) <= hi + pad))
+                mpc = by.get((case, mu, "mpc_nominal"))
+                ref_s = mpc["step_s"]["median"] if mpc and "step_s" in mpc else (
+                    float(np.median(mpc_medians)) if mpc_medians else None)
+                share = None if ref_s is None else r["step_s"]["median"] / ref_s
+                ok_s = share is not None and share <= ADAPTIVE_COMPUTE_SHARE
+                points.append({"case": case, "multiplier": mu, "controller": name, "wmae": r["wmae"], "optimal_wmae": o,
+                               "wmae_ratio": r["wmae_ratio"], "travel_ratio": travel, "u_cmd_min": r["u_cmd_min"],
+                               "u_cmd_max": r["u_cmd_max"], "step_share_of_mpc_nominal": share,
+                               "met": {"wmae": bool(ok_w), "not_diverged": not r["diverged"], "command": ok_c,
+                                       "travel": bool(ok_t), "compute": bool(ok_s)}})
+    adaptive = [p for p in points if p["controller"] == "osa_adaptive"]
+    return {"rule": (f"issue 22's adaptive-law targets: wmae <= {ADAPTIVE_TARGET_RATIO:g}x optimal's where that exceeds "
+                     f"{MPC_TARGET_FLOOR:g}, else <= {2 * MPC_TARGET_FLOOR:g}; not diverged; command within the range "
+                     f"widened by {ADAPTIVE_COMMAND_MARGIN:g} of it on each side; travel <= {ADAPTIVE_TRAVEL_RATIO:g}x "
+                     f"lqr_nominal's per input; median step <= {ADAPTIVE_COMPUTE_SHARE:g} of mpc_nominal's"),
+            "points": points, "met": bool(adaptive) and all(all(p["met"].values()) for p in adaptive)}
 
 
 def optimal_points(mus: Sequence[float]) -> list[tuple[str, str, float]]:
@@ -886,7 +976,7 @@ def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act:
         return {**rec, "nmae": _nmae(rec["mae"], None if base is None else base["mae"], spans[ref]), "wmae": w,
                 "wmae_ratio": None if name == "lqr_nominal" else ratio(w, case, ref, rate, mu)}
 
-    names = (*CONTROLLERS, *ITEM3_ROWS, OPTIMAL)
+    names = (*CONTROLLERS, *ITEM3_ROWS, *ONE_STEP_ROWS, OPTIMAL)
     cases: dict[str, Any] = {}
     sweep = []
     for case in CASES:
@@ -926,6 +1016,9 @@ def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act:
                      **{k: v for k, v in asdict(deploy_governor(True)).items() if k != "compensation"}},
         "mpc_adaptive": {"points": [{"case": c, "multiplier": m} for c, m in MPC_ADAPTIVE_POINTS],
                          **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(deploy_rls()).items()}},
+        "one_step": {"rows": {n: {"adapt": a, **{k: (list(v) if isinstance(v, tuple) else v)
+                                                 for k, v in asdict(deploy_one_step(a)).items()}}
+                              for n, a in ONE_STEP_ROWS.items()}, "rates": ["1s"], "reference": "feasible"},
         "optimal": {"zero": OPTIMAL_ZERO, "spans": {k: v.tolist() for k, v in spans.items()},
                     "points": [{"case": c, "reference": r, "multiplier": mu, **o["record"]}
                                for (c, r, mu), o in sorted(optimal.items())]},
@@ -1075,6 +1168,7 @@ def deploy_targets(doc: dict[str, Any], *, elapsed_s: float | None = None, limit
                                    f"exceeds {MPC_TARGET_FLOOR:g}, else <= {2 * MPC_TARGET_FLOOR:g}, at every sweep point "
                                    "without the disturbance (issue 22)"),
                           "points": e_points, "met": bool(nd) and all(p["met"] for p in nd)}
+    out["one_step"] = _one_step_targets(doc, by, mus)
     if elapsed_s is not None:
         out["runtime"] = {"rule": f"the whole deploy command <= {limit_s:g} s", "seconds": float(elapsed_s),
                           "limit_s": limit_s, "met": bool(elapsed_s <= limit_s),

@@ -687,6 +687,65 @@ def _item3_lines(doc: dict[str, Any]) -> list[str]:
             words.append(text + ".")
     return out + [""] + words
 
+def _one_step_lines(doc: dict[str, Any]) -> list[str]:
+    """The ``osa_*`` rows at every sweep point against ``optimal`` and issue 22's adaptive-law targets, from the numbers."""
+    tg = (doc.get("targets") or {}).get("one_step")
+    if not tg or not tg["points"]:
+        return []
+    out = [("`osa_nominal` and `osa_adaptive` (`control/one_step.py`): at each 1 s sample the input within the "
+            "magnitude and rate limits that minimises the one-step prediction's span-weighted absolute error, the "
+            "small linear programme solved exactly in closed form (compiled, no solver); `osa_nominal` predicts with "
+            "the nominal model, `osa_adaptive` learns the matched uncertainty by recursive least squares (regressor "
+            f"{', '.join(doc.get('one_step', {}).get('rows', {}).get('osa_adaptive', {}).get('regressors', []))}) with "
+            "its input gain projected to stay invertible and sign-correct. Feasible reference, 1 s. Targets: "
+            f"{tg['rule']}; where `optimal` was not computed (the matched case between its points) no target is "
+            "checked."), "",
+           ("| case | mu | row | wmae | wmae / optimal | u_cmd min | u_cmd max | travel / lqr_nominal | "
+            "step median / p99 [us] | step / mpc_nominal's | targets met |"),
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    sw = _sweep_index(doc)
+    for p in tg["points"]:
+        r = sw[(p["case"], "feasible", "1s", p["multiplier"], p["controller"])]
+        st = r.get("step_s") or {}
+        missed = [k for k, v in p["met"].items() if not v]
+        out.append(f"| {p['case']} | {p['multiplier']:g} | {p['controller']} | {_f(p['wmae'])} | "
+                   f"{_f(p['wmae_ratio']) if p['wmae_ratio'] is not None else 'optimal 0'} | {_pair(p['u_cmd_min'])} | "
+                   f"{_pair(p['u_cmd_max'])} | {_pair(list(p['travel_ratio'].values()))} | "
+                   f"{_f(1e6 * st['median']) if st else '-'} / {_f(1e6 * st['p99']) if st else '-'} | "
+                   f"{_f(p['step_share_of_mpc_nominal'])} | {'all' if not missed else 'not ' + ', '.join(missed)} |")
+    words = []
+    for name in ("osa_nominal", "osa_adaptive"):
+        pts = [p for p in tg["points"] if p["controller"] == name]
+        if not pts:
+            continue
+        for case in sorted({p["case"] for p in pts}, key=lambda c: c != "no_disturbance"):
+            cp = [p for p in pts if p["case"] == case]
+            ratios = [p["wmae_ratio"] for p in cp if p["wmae_ratio"] is not None and p["optimal_wmae"] > 1e-3]
+            small = [p["wmae"] for p in cp if not p["optimal_wmae"] > 1e-3]
+            missed = sorted({k for p in cp for k, v in p["met"].items() if not v})
+            worst_t = max(max(v for v in p["travel_ratio"].values() if v is not None) for p in cp)
+            text = f"- `{name}`, {case}: "
+            if ratios:
+                text += f"wmae within {max(ratios):.3g}x of optimal's where that exceeds 0.001"
+            if small:
+                text += ("; " if ratios else "") + f"wmae at most {max(small):.2g} where optimal's does not"
+            text += (f"; travel up to {worst_t:.3g}x lqr_nominal's; "
+                     + ("every target met at every checked mu" if not missed else f"missed: {', '.join(missed)}") + ".")
+            words.append(text)
+    a = {(p["case"], p["multiplier"]): p for p in tg["points"] if p["controller"] == "osa_adaptive"}
+    n = {(p["case"], p["multiplier"]): p for p in tg["points"] if p["controller"] == "osa_nominal"}
+    both = sorted(set(a) & set(n), key=lambda k: (k[0] != "no_disturbance", k[1]))
+    better = [k for k in both if a[k]["wmae"] < (1.0 - FEW_PERCENT) * n[k]["wmae"]]
+    worse = [k for k in both if a[k]["wmae"] > (1.0 + FEW_PERCENT) * n[k]["wmae"]]
+    if both:
+        words.append(f"- Adaptation: `osa_adaptive` tracks better than `osa_nominal` (by more than "
+                     f"{_f(100 * FEW_PERCENT)} % of wmae) at {len(better)} of {len(both)} points"
+                     + (f" ({', '.join(f'{c} mu = {m:g}' for c, m in better)})" if better else "")
+                     + (f", worse at {', '.join(f'{c} mu = {m:g}' for c, m in worse)}" if worse else ", worse at none")
+                     + ", as well at the rest.")
+    return out + [""] + words
+
+
 def _noisy_lines(doc: dict[str, Any]) -> list[str]:
     """The ``noisy`` case (issue 22, item 4): the noise model, every controller's ``wmae``, the long run."""
     nz = doc.get("noisy")
@@ -773,6 +832,7 @@ def deploy_report(doc: dict[str, Any], figures: list[Path], path: Path) -> None:
         "## Targets", "", *_targets(doc), "",
         "## A reference governor and an adaptive MPC (issue 22, item 3)", "", *_item3_lines(doc), "",
         "## L1 and concurrent learning against mrac_protected (issue 14)", "", *_laws_section(doc), "",
+        "## Constrained one-step-ahead control (`osa_*`, issue 22)", "", *_one_step_lines(doc), "",
         "## Sensor noise (`noisy`, issue 22)", "", *_noisy_lines(doc), "",
         "## Feasibility: share of samples whose exact-tracking input is within the limits", "",
         *_feasibility_table(doc), "",
