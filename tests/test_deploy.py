@@ -30,6 +30,7 @@ from adaptive_ies.studies.deploy import (
     ITEM3_ROWS,
     MPC_ADAPTIVE,
     MPC_CONTROLLERS,
+    ONE_STEP_ROWS,
     RATES,
     REFERENCES,
     SAMPLED_ONLY,
@@ -59,6 +60,8 @@ def test_metrics_structure(short):
                 want = set(CONTROLLERS) | {"optimal"} if rate == "1s" else set(CONTROLLERS) - set(SAMPLED_ONLY)
                 if (ref, rate) == ("feasible", "1s"):  # issue 22 item 3's rows run there, at mu = 1.5 in both cases
                     want |= set(ITEM3_ROWS)
+                if (ref, rate) == ("feasible", "1s"):  # the one-step-ahead rows run there at every mu
+                    want |= set(ONE_STEP_ROWS)
                 assert set(ctrls) == want  # the MPCs and mrac_cl run at the 1 s rate only
                 assert set(MPC_CONTROLLERS) <= set(SAMPLED_ONLY)
                 for c in ctrls.values():
@@ -537,8 +540,6 @@ def test_noisy_case_has_every_controller_against_the_no_disturbance_bound(short)
 def test_one_step_rows_everywhere_and_their_targets(short):
     """The ``osa_*`` rows: at every mu, both cases, feasible reference, 1 s only; the recorded command
     range is the run's own; the applied input within the limits; the target checks recomputed here."""
-    from adaptive_ies.studies.deploy import ONE_STEP_ROWS
-
     rows = {(r["case"], r["reference"], r["rate"], r["multiplier"], r["controller"]): r for r in short.metrics["sweep"]}
     act = ghx_actuators()
     for case in CASES:

@@ -262,25 +262,22 @@ def _lp2(G, h, w, band, up, eps, lo, hi, out, a, b):
         f = _lp_cost(G, h, w, band, up, eps, u0, u1)
         if f < best:
             best, b0, b1 = f, u0, u1
-    # each line's crossings of the four edges
+    # each line's crossings of the four edges (edge: input `fixed` held at its lower or upper limit)
     for k in range(nl):
-        for e in range(2):
-            v = lo[0] if e == 0 else hi[0]  # edge u0 = v
-            if a[k, 1] != 0.0:
-                u1 = (b[k] - a[k, 0] * v) / a[k, 1]
-                if lo[1] - tol1 <= u1 <= hi[1] + tol1:
-                    u1 = min(max(u1, lo[1]), hi[1])
-                    f = _lp_cost(G, h, w, band, up, eps, v, u1)
+        for fixed in range(2):
+            free = 1 - fixed
+            if a[k, free] == 0.0:
+                continue
+            tol = tol1 if free == 1 else tol0
+            for e in range(2):
+                v = lo[fixed] if e == 0 else hi[fixed]
+                uf = (b[k] - a[k, fixed] * v) / a[k, free]
+                if lo[free] - tol <= uf <= hi[free] + tol:
+                    uf = min(max(uf, lo[free]), hi[free])
+                    u0, u1 = (v, uf) if fixed == 0 else (uf, v)
+                    f = _lp_cost(G, h, w, band, up, eps, u0, u1)
                     if f < best:
-                        best, b0, b1 = f, v, u1
-            v = lo[1] if e == 0 else hi[1]  # edge u1 = v
-            if a[k, 0] != 0.0:
-                u0 = (b[k] - a[k, 1] * v) / a[k, 0]
-                if lo[0] - tol0 <= u0 <= hi[0] + tol0:
-                    u0 = min(max(u0, lo[0]), hi[0])
-                    f = _lp_cost(G, h, w, band, up, eps, u0, v)
-                    if f < best:
-                        best, b0, b1 = f, u0, v
+                        best, b0, b1 = f, u0, u1
     # two lines' crossings inside the box (parallel lines have none; coincident ones are on the edges)
     for k in range(nl):
         for l in range(k + 1, nl):
