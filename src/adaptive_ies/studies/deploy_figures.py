@@ -18,6 +18,7 @@ _STYLE = {"lqr_nominal": ("k", "-"), "lqr_perturbed": ("tab:gray", "-"), "mrac":
           "mpc_nominal": ("tab:green", "--"), "mpc_oracle": ("tab:purple", ":"), "optimal": ("k", "--"),
           "l1_governed": ("tab:orange", ":"), "mrac_protected_governed": ("tab:blue", ":"),
           "mpc_adaptive": ("tab:olive", "--")}
+_STYLE.update({"osa_nominal": ("tab:brown", "--"), "osa_adaptive": ("tab:pink", "-")})  # the one-step-ahead rows
 
 
 def pareto_front(points: list[tuple[float, float]]) -> list[int]:
