@@ -31,6 +31,7 @@ from adaptive_ies.studies.deploy import (
     ITEM3_ROWS,
     MPC_ADAPTIVE,
     MPC_CONTROLLERS,
+    ONE_STEP_ROWS,
     RATES,
     REFERENCES,
     SAMPLED_ONLY,
@@ -60,6 +61,8 @@ def test_metrics_structure(short):
                 want = set(CONTROLLERS) | {"optimal"} if rate == "1s" else set(CONTROLLERS) - set(SAMPLED_ONLY)
                 if (ref, rate) == ("feasible", "1s"):  # issue 22 item 3's rows run there, at mu = 1.5 in both cases
                     want |= set(ITEM3_ROWS)
+                if (ref, rate) == ("feasible", "1s"):  # the one-step-ahead rows run there at every mu
+                    want |= set(ONE_STEP_ROWS)
                 assert set(ctrls) == want  # the MPCs and mrac_cl run at the 1 s rate only
                 assert set(MPC_CONTROLLERS) <= set(SAMPLED_ONLY)
                 for c in ctrls.values():
@@ -651,3 +654,57 @@ def test_antiwindup_rows_where_the_issue_asks(short):
     assert short.metrics["antiwindup"][L1_AW]["predictor_input"] == "applied"
     pts = short.metrics["targets"]["adaptive_optimal"]["points"]
     assert {(p["case"], p["multiplier"]) for p in pts} == {(c, mu) for c in CASES for mu in (1.0, 1.5)}
+
+
+def test_one_step_rows_everywhere_and_their_targets(short):
+    """The ``osa_*`` rows: at every mu, both cases, feasible reference, 1 s only; the recorded command
+    range is the run's own; the applied input within the limits; the target checks recomputed here."""
+    rows = {(r["case"], r["reference"], r["rate"], r["multiplier"], r["controller"]): r for r in short.metrics["sweep"]}
+    act = ghx_actuators()
+    for case in CASES:
+        for mu in (1.0, 1.5):
+            for name in ONE_STEP_ROWS:
+                r = rows[(case, "feasible", "1s", mu, name)]
+                assert {"wmae", "wmae_ratio", "u_cmd_min", "u_cmd_max", "travel", "step_s"} <= set(r)
+    assert not any(k[4] in ONE_STEP_ROWS for k in rows if k[1:3] != ("feasible", "1s"))
+    for case in CASES:
+        run = short.runs[(case, "feasible", "1s", 1.5, "osa_adaptive")]
+        r = rows[(case, "feasible", "1s", 1.5, "osa_adaptive")]
+        np.testing.assert_allclose(r["u_cmd_min"], run.extra["u_cmd"].min(axis=0))
+        assert np.all(run.u >= act.lower - 1e-12) and np.all(run.u <= act.upper + 1e-12)
+        # the command is chosen within the limits and the rate limit: the actuators applied it unchanged
+        np.testing.assert_allclose(run.u, run.extra["u_cmd"], atol=1e-12)
+    tg = short.metrics["targets"]["one_step"]
+    nom = rows[("no_disturbance", "feasible", "1s", 1.0, "lqr_nominal")]
+    for p in tg["points"]:
+        r = rows[(p["case"], "feasible", "1s", p["multiplier"], p["controller"])]
+        o = rows[(p["case"], "feasible", "1s", p["multiplier"], "optimal")]["wmae"]
+        assert p["met"]["tracking"] == (r["wmae"] <= (3 * o if o > 1e-3 else 2e-3))
+        t_ok = all(r["travel"][k] <= 3 * nom["travel"][k] for k in r["travel"])
+        assert p["met"]["travel"] == t_ok
+
+
+def test_one_step_sentences_follow_the_numbers(short):
+    import copy
+
+    from adaptive_ies.studies import deploy_report as rep
+    from adaptive_ies.studies.deploy import deploy_targets
+
+    doc = copy.deepcopy(short.metrics)
+    at = ("no_disturbance", "feasible", "1s", 1.5)
+    o = next(r["wmae"] for r in doc["sweep"] if (r["case"], r["reference"], r["rate"], r["multiplier"],
+                                                 r["controller"]) == (*at, "optimal"))
+    _set(doc, *at, "osa_nominal", wmae=2.0 * o + 1e-3, diverged=False)
+    _set(doc, *at, "osa_adaptive", wmae=1.1 * o + 1e-4, diverged=False)
+    doc["targets"] = deploy_targets(doc)
+    words = rep._one_step_lines(doc)
+    assert any(x.startswith("- Adaptation: `osa_adaptive` tracks better") and "no_disturbance mu = 1.5" in x
+               for x in words)
+    row = next(x for x in words if x.startswith("| no_disturbance | 1.5 | osa_adaptive |"))
+    assert "not tracking" not in row
+    _set(doc, *at, "osa_adaptive", wmae=4.0 * o + 0.01)
+    doc["targets"] = deploy_targets(doc)
+    words = rep._one_step_lines(doc)
+    row = next(x for x in words if x.startswith("| no_disturbance | 1.5 | osa_adaptive |"))
+    assert "not tracking" in row
+    assert any(x.startswith("- Adaptation:") and "worse at no_disturbance mu = 1.5" in x for x in words)

@@ -43,6 +43,7 @@ from ..control.l1 import L1Settings, check_l1_condition, l1_design
 from ..control.mpc import MPCController, MPCSettings
 from ..control.mpc_adaptive import AdaptiveMPC, RLSSettings
 from ..control.mrac import Controller, MRACSettings, l1_controller, mrac_controller
+from ..control.one_step import OneStepController, OneStepSettings
 from ..exceptions import ValidationError
 from ..laws.hedging import with_hedging
 from ..models.actuators import Actuators, ghx_actuators
@@ -69,6 +70,7 @@ __all__ = [
     "GOVERNED_MUS",
     "GOVERNED_ROWS",
     "ITEM3_ROWS",
+    "ONE_STEP_ROWS",
     "MPC_ADAPTIVE",
     "MPC_ADAPTIVE_POINTS",
     "CONTROLLERS",
@@ -93,6 +95,7 @@ __all__ = [
     "HEDGED_MUS",
     "adaptive_target",
     "compute_per_step_s",
+    "deploy_one_step",
     "deploy_targets",
     "l1_aw_settings",
     "l1_condition",
@@ -211,6 +214,26 @@ COMMAND_MARGIN = 0.25
 ADAPTIVE_TRAVEL_RATIO = 3.0
 ADAPTIVE_COMPUTE_SHARE = 0.01
 ADAPTIVE_GOAL_RATIO = 1.5
+#: The constrained one-step-ahead controllers (:mod:`adaptive_ies.control.one_step`), each with
+#: whether it adapts; at every mu of the sweep, both cases, ``feasible`` reference, ``1s`` only.
+ONE_STEP_ROWS = {"osa_nominal": False, "osa_adaptive": True}
+
+
+def deploy_one_step(adapt: bool) -> OneStepSettings:
+    """The one-step-ahead controllers of the ``osa_*`` rows: the one place that says what they are.
+
+    Both pick, at each 1 s sample, the input within the actuators' magnitude and rate limits that
+    minimises the one-step prediction's ``wmae`` (the reference's spans), deadbeat (``error_pole``
+    0), no dead band, the tie-break ``1e-6`` per range. ``osa_nominal`` predicts with the nominal
+    model; ``osa_adaptive`` learns the matched uncertainty by recursive least squares on
+    ``[x / span, u / range, sin(x), 1]`` (``sin`` of every state: the matched nonlinearity
+    ``B_r theta_lr sin(x)`` of the second case is in the regressor), no forgetting (the study's
+    uncertainty is constant), a prior of weight 1/100 per entry, the learned model after 5 samples,
+    its input gain kept row diagonally dominant with margin 0.1.
+    """
+    if not adapt:
+        return OneStepSettings(adapt=False)
+    return OneStepSettings(adapt=True, regressors=("x", "u", "sin", "bias"))
 
 
 def deploy_governor(compensation: bool) -> GovernorSettings:
@@ -772,6 +795,10 @@ class _Plan:
                     for name, (plant, ctl) in _item3_controllers(case, mu, preset, act, u0, span).items():
                         if wanted(name):
                             todo.append(_Run(case, ref_name, rate, mu, name, plant, ctl))
+                if rate == "1s" and ref_name == "feasible" and any(wanted(n) for n in ONE_STEP_ROWS):
+                    for name, (plant, ctl) in _one_step_controllers(case, mu, preset, act, u0, span).items():
+                        if wanted(name):
+                            todo.append(_Run(case, ref_name, rate, mu, name, plant, ctl))
         if wanted("lqr_nominal"):  # the LQR on the nominal model depends on neither the case nor mu
             nom = _case_controllers("no_disturbance", 1.0, preset, ["lqr_nominal"], act, u0)["lqr_nominal"]
             todo.append(_Run("*", ref_name, rate, 1.0, "lqr_nominal", *nom))
@@ -808,6 +835,20 @@ def _submit(plan: _Plan, keys: list[tuple[str, str, str]], workers: int) -> dict
     futures = {k: pool.submit(_remote_group, plan, k) for k in keys}
     pool.shutdown(wait=False)  # the workers end once their queue is empty
     return futures
+
+
+def _one_step_controllers(case: str, mu: float, preset: StudyPreset, actuators: Actuators, u0: np.ndarray,
+                          span: Any) -> dict[str, tuple[Plant, Any]]:
+    """``name -> (plant, factory)`` of the rows of :data:`ONE_STEP_ROWS` at ``(case, mu)`` (they keep state)."""
+    c = ghx_case(case, mu, preset, theta_lr=THETA_LR * np.eye(2), controllers=("lqr_perturbed",))
+    out: dict[str, tuple[Plant, Any]] = {}
+    for name, adapt in ONE_STEP_ROWS.items():
+        def make(adapt: bool = adapt, name: str = name) -> OneStepController:
+            osa = OneStepController(c.nominal, actuators, deploy_one_step(adapt), span=span, u0=u0)
+            osa.name = name
+            return osa
+        out[name] = (c.plants["lqr_perturbed"], make)
+    return out
 
 
 def _simulate(runs: list[_Run], reference: ReferenceTrajectory, actuators: Actuators, rate: str) -> BatchResult:
@@ -924,7 +965,7 @@ def run_deploy(
     tracker = ghx_case("no_disturbance", 1.0, preset, controllers=("lqr_perturbed",)).tracker
     K = tracker.K  # the nominal LQR's gain: the same in every case and at every mu
     plan = _Plan(refs, spans, mus, mpc_mus, preset, act)
-    groups = [(ref_name, rate, name) for ref_name in refs for rate in RATES for name in (*CONTROLLERS, *ITEM3_ROWS)]
+    groups = [(ref_name, rate, name) for ref_name in refs for rate in RATES for name in (*CONTROLLERS, *ITEM3_ROWS, *ONE_STEP_ROWS)]
     # the step controllers' groups (Python at every sample, most of the study's time) go to worker
     # processes while this one runs the compiled rest; every group's result is the same either way
     remote = [g for g in groups if g[2] in REMOTE_ROWS] if workers else []
@@ -933,7 +974,7 @@ def run_deploy(
         local: dict[tuple[str, str, str], tuple[list[_Run], BatchResult]] = {}
         for ref_name, rate in {(g[0], g[1]): None for g in groups}:
             todo = plan.runs(ref_name, rate, exclude=[g[2] for g in remote if g[:2] == (ref_name, rate)])
-            for name in (*CONTROLLERS, *ITEM3_ROWS):  # one batch per controller: its cpu_s is its own
+            for name in (*CONTROLLERS, *ITEM3_ROWS, *ONE_STEP_ROWS):  # one batch per controller: its cpu_s is its own
                 group = [r for r in todo if r.name == name]
                 if group:
                     local[(ref_name, rate, name)] = (group, _simulate(group, refs[ref_name], act, rate))
@@ -982,6 +1023,36 @@ def run_deploy(
             for c in CASES:
                 params[(c, ref_name, rate, mu, name)] = run
     return DeployResult(experiment, refs, act, doc, kept, pareto, params)
+
+
+def _one_step_targets(doc: dict[str, Any], by: dict, mus: list[float]) -> dict[str, Any]:
+    """Issue 22's adaptive-law targets (:func:`_adaptive_checks`) for each ``osa_*`` row at each
+    ``(case, mu)`` with an ``optimal``; ``met`` per part."""
+    lower, upper = np.asarray(doc["actuators"]["lower"], float), np.asarray(doc["actuators"]["upper"], float)
+    n_samples = int(doc["data"]["n_samples"])
+    mpc_all = [compute_per_step_s(r, n_samples) for r in by.values() if r["controller"] == "mpc_nominal"]
+    points = []
+    for case in CASES:
+        nom = by.get((case, 1.0, "lqr_nominal")) or next((r for r in by.values() if r["controller"] == "lqr_nominal"),
+                                                         None)
+        for mu in mus:
+            opt = by.get((case, mu, OPTIMAL))
+            mpc = by.get((case, mu, "mpc_nominal"))
+            mpc_s = compute_per_step_s(mpc, n_samples) if mpc else (float(np.median(mpc_all)) if mpc_all else None)
+            for name in ONE_STEP_ROWS:
+                r = by.get((case, mu, name))
+                if r is None or opt is None or nom is None:
+                    continue
+                c = _adaptive_checks(r, float(opt["wmae"]), nom, mpc_s, lower, upper, n_samples)
+                points.append({**c, "case": case, "multiplier": mu, "optimal_wmae": float(opt["wmae"]),
+                               "step_share_of_mpc_nominal": None if not mpc_s else c["step_s"] / mpc_s,
+                               "met": c["parts"]})
+    adaptive = [p for p in points if p["controller"] == "osa_adaptive"]
+    return {"rule": (f"issue 22's adaptive-law targets: wmae <= {ADAPTIVE_TARGET_RATIO:g}x optimal's where that exceeds "
+                     f"{MPC_TARGET_FLOOR:g}, else <= {ADAPTIVE_TARGET_FLOOR:g}; not diverged; command within the range "
+                     f"widened by {COMMAND_MARGIN:g} of it on each side; travel <= {ADAPTIVE_TRAVEL_RATIO:g}x "
+                     f"lqr_nominal's per input; median step <= {ADAPTIVE_COMPUTE_SHARE:g} of mpc_nominal's"),
+            "points": points, "met": bool(adaptive) and all(all(p["met"].values()) for p in adaptive)}
 
 
 def optimal_points(mus: Sequence[float]) -> list[tuple[str, str, float]]:
@@ -1051,7 +1122,7 @@ def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act:
         return {**rec, "nmae": _nmae(rec["mae"], None if base is None else base["mae"], spans[ref]), "wmae": w,
                 "wmae_ratio": None if name == "lqr_nominal" else ratio(w, case, ref, rate, mu)}
 
-    names = (*CONTROLLERS, *ITEM3_ROWS, OPTIMAL)
+    names = (*CONTROLLERS, *ITEM3_ROWS, *ONE_STEP_ROWS, OPTIMAL)
     cases: dict[str, Any] = {}
     sweep = []
     for case in CASES:
@@ -1095,6 +1166,9 @@ def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act:
                                      "supervisor_max_error": list(PROTECTED_SUPERVISOR.max_error)}},
         "mpc_adaptive": {"points": [{"case": c, "multiplier": m} for c, m in MPC_ADAPTIVE_POINTS],
                          **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(deploy_rls()).items()}},
+        "one_step": {"rows": {n: {"adapt": a, **{k: (list(v) if isinstance(v, tuple) else v)
+                                                 for k, v in asdict(deploy_one_step(a)).items()}}
+                              for n, a in ONE_STEP_ROWS.items()}, "rates": ["1s"], "reference": "feasible"},
         "optimal": {"zero": OPTIMAL_ZERO, "spans": {k: v.tolist() for k, v in spans.items()},
                     "points": [{"case": c, "reference": r, "multiplier": mu, **o["record"]}
                                for (c, r, mu), o in sorted(optimal.items())]},
@@ -1245,6 +1319,7 @@ def deploy_targets(doc: dict[str, Any], *, elapsed_s: float | None = None, limit
                                    "without the disturbance (issue 22)"),
                           "points": e_points, "met": bool(nd) and all(p["met"] for p in nd)}
     out["adaptive_optimal"] = adaptive_target(doc)
+    out["one_step"] = _one_step_targets(doc, by, mus)
     if elapsed_s is not None:
         out["runtime"] = {"rule": f"the whole deploy command <= {limit_s:g} s", "seconds": float(elapsed_s),
                           "limit_s": limit_s, "met": bool(elapsed_s <= limit_s),
