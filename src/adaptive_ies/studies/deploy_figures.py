@@ -17,8 +17,8 @@ _STYLE = {"lqr_nominal": ("k", "-"), "lqr_perturbed": ("tab:gray", "-"), "mrac":
           "mrac_protected": ("tab:blue", "-"), "mrac_cl": ("tab:cyan", "-"), "l1": ("tab:orange", "-."),
           "mpc_nominal": ("tab:green", "--"), "mpc_oracle": ("tab:purple", ":"), "optimal": ("k", "--"),
           "l1_governed": ("tab:orange", ":"), "mrac_protected_governed": ("tab:blue", ":"),
-          "mpc_adaptive": ("tab:olive", "--"), "l1_aw": ("tab:brown", "-."), "mrac_hedged": ("tab:pink", "-")}
-_STYLE.update({"osa_nominal": ("tab:gray", "--"), "osa_adaptive": ("tab:cyan", "-")})  # the one-step-ahead rows
+          "mpc_adaptive": ("tab:olive", "--"), "l1_aw": ("tab:brown", "-."), "mrac_hedged": ("tab:pink", "-"),
+          "osa_nominal": ("tab:gray", "--"), "osa_adaptive": ("tab:cyan", "--")}
 
 
 def pareto_front(points: list[tuple[float, float]]) -> list[int]:
