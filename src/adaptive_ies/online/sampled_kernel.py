@@ -42,7 +42,7 @@ from ..simulation.metrics import MetricAccumulator, _add
 from .kernel import HAS_E, MODE, step_packed
 from .supervisor import INSIDE, event, supervise, supervisor_slots
 
-__all__ = ["run_compiled"]
+__all__ = ["run_compiled", "run_arrays", "plant_arrays"]
 
 #: The actuator functions, compiled for the loop (their one definition is the kernel-style
 #: source in :mod:`adaptive_ies.models.actuators`; the per-step path calls these too).
@@ -218,58 +218,26 @@ def run_compiled(ctls: list[Any], stepper: Any, t: np.ndarray, xref: np.ndarray,
         trajectories ``X``, ``U``, ``U_cmd``, ``XR``, ``TH`` (list of (N, m, q)) and the added laws'
         states per run (``laws``), as the per-step path records them.
     """
-    b, N, n, m = len(ctls), t.size, xref.shape[1], uref.shape[1]
-    B = _stack([c._B for c in ctls], np.float64)
-    J = _stack([c._J for c in ctls], np.int64)
-    at = np.stack([supervisor_slots(c) for c in ctls])
-    io = np.array([[_at(c._w, c._B), _at(c._ua, c._B)] for c in ctls], dtype=np.int64)
-    sup = ctls[0]._sup
-    sup_on = sup is not None
-    max_error, max_theta = sup if sup_on else (np.full(n, np.inf), np.inf)
-    theta_nom = _stack([c._theta_nominal for c in ctls], np.float64)
-    adapted = _stack([c._adapted for c in ctls], np.bool_)
-    P = stepper._P
-    PA, PB, PE, PD, PBrTh = (np.ascontiguousarray(np.stack([p[j] for p in P]), dtype=float) for j in range(5))
-    Am0, G0, mask0, none, pplan = P[0][5], P[0][6], P[0][7], P[0][9], P[0][10]
-    PF = np.ascontiguousarray(np.stack(stepper._F), dtype=np.int64)
-    from ..simulation.equations import O_U, O_W0, O_WS
-
-    PI = stepper._I
-    PO = np.array([PI[O_U], PI[O_W0], PI[O_WS]], dtype=np.int64)
-    kw = stepper.k
-    wv = np.zeros((N, 0)) if not kw else np.ascontiguousarray(w, dtype=float)
-    nz = np.zeros((0, N, n)) if noise is None else np.ascontiguousarray(noise.reshape(-1, N, n), dtype=float)
-    act_on = act is not None
-    lo, hi, rate, tau = act.kernel_arrays() if act_on else (np.zeros(m),) * 4
-    accA, accI, accW = acc.buffers(m)
-    laws = [bool(c._law_blocks) for c in ctls]  # an added law with states: its record is kept per sample
-    hist_row = np.cumsum(laws) - 1
-    hist_row[~np.asarray(laws)] = -1
     mq = max(c.m * c.q for c in ctls)
-    shape = (b, N) if keep else (0, 0)
-    X, XR, U, UC = np.empty(shape + (n,)), np.empty(shape + (n,)), np.empty(shape + (m,)), np.empty(shape + (m,))
-    TH = np.empty(shape + (mq,))
-    hist = np.empty((int(sum(laws)) if keep else 0, N, B.shape[1]))
-    diverged, div_time = np.zeros(b, dtype=bool), np.full(b, np.nan)
-    trip = np.full((b, 5), -1.0)
-    bad = _loop(t, xref, uref, wv, nz, np.ascontiguousarray(x, dtype=float), B, J, at, io, sup_on,
-                np.ascontiguousarray(max_error, dtype=float), float(max_theta), theta_nom, adapted, PA, PB, PE, PD,
-                PBrTh, PF, Am0, G0, mask0, none, pplan, PI, stepper._W, PO, act_on, lo, hi, rate, tau, float(bound),
-                stepper.rtol, stepper.atol, accA, accI, accW, keep, X, U, UC, XR, TH, hist, hist_row, diverged,
-                div_time, trip)
-    if bad >= 0:
-        raise ValidationError("x_ref / u_ref: contain a non-finite value; give finite numbers")
-    acc.mark(t)
+    packed = {"B": _stack([c._B for c in ctls], np.float64), "J": _stack([c._J for c in ctls], np.int64),
+              "at": np.stack([supervisor_slots(c) for c in ctls]),
+              "io": np.array([[_at(c._w, c._B), _at(c._ua, c._B)] for c in ctls], dtype=np.int64),
+              "theta_nom": _stack([c._theta_nominal for c in ctls], np.float64),
+              "adapted": _stack([c._adapted for c in ctls], np.bool_),
+              "laws": np.array([bool(c._law_blocks) for c in ctls], dtype=bool)}
+    out = run_arrays(packed, plant_arrays(stepper), t, xref, uref, w, x, noise, act, acc, keep, bound,
+                     ctls[0]._sup, mq)
+    B, J, trip = packed["B"], packed["J"], out.pop("trip")
+    N = t.size
     for i, c in enumerate(ctls):  # the controllers' final state, as the per-step path leaves them
         c._B[:] = B[i, :c._B.size]
         c._J[:] = J[i, :c._J.size]
         if trip[i, 0] >= 0:
             c.supervisor.tripped = True
             c.supervisor.events.append(event(float(t[int(trip[i, 0])]), int(trip[i, 1]), trip[i, 2:]))
-    out: dict[str, Any] = {"diverged": diverged, "div_time": div_time}
     if keep:
-        out.update(X=X, XR=XR, U=U, U_cmd=UC if act_on else None,
-                   TH=[TH[i, :, :c.m * c.q].reshape(N, c.m, c.q) for i, c in enumerate(ctls)])
+        TH, hist, hist_row = out.pop("TH"), out.pop("hist"), out.pop("hist_row")
+        out["TH"] = [TH[i, :, :c.m * c.q].reshape(N, c.m, c.q) for i, c in enumerate(ctls)]
         records: list[dict[str, list[Any]]] = [{} for _ in ctls]
         for i, c in enumerate(ctls):
             if hist_row[i] >= 0:  # the added laws' states per sample, read as the controller reads them
@@ -279,6 +247,81 @@ def run_compiled(ctls: list[Any], stepper: Any, t: np.ndarray, xref: np.ndarray,
                     _record_laws(c, records[i])
                 c._B[:] = final
         out["laws"] = records
+    return out
+
+
+def plant_arrays(stepper: Any) -> dict[str, Any]:
+    """The plants of a :class:`~adaptive_ies.online.sampled.PlantStepper` as :func:`run_arrays` takes them."""
+    P = stepper._P
+    A, B, E, D, BrTh = (np.ascontiguousarray(np.stack([p[j] for p in P]), dtype=float) for j in range(5))
+    return {"A": A, "B": B, "E": E, "D": D, "BrTh": BrTh, "F": np.ascontiguousarray(np.stack(stepper._F), dtype=np.int64),
+            "spare": P[0][5:11], "I": stepper._I, "W": stepper._W, "rtol": stepper.rtol, "atol": stepper.atol,
+            "k": stepper.k}
+
+
+def run_arrays(ctl: dict[str, np.ndarray], plant: dict[str, Any], t: np.ndarray, xref: np.ndarray, uref: np.ndarray,
+               w: Any, x: np.ndarray, noise: np.ndarray | None, act: Any, acc: MetricAccumulator, keep: bool,
+               bound: float, sup: Any = None, mq: int | None = None) -> dict[str, Any]:
+    """The compiled loop over packed controllers and plant arrays (:func:`run_compiled` packs them
+    from objects, :func:`adaptive_ies.simulation.perturbed.perturbed_online` builds them directly).
+
+    Parameters
+    ----------
+    ctl : dict
+        ``B``, ``J`` (b, ...) the controllers' float and int buffers (updated in place to their final
+        state), ``at`` (b, 11) :func:`supervisor_slots`, ``io`` (b, 2), ``theta_nom`` and
+        ``adapted`` (b, m q) the supervisor's nominal gains and adapted entries, ``laws`` (b,) bool
+        optional: runs with an added law's states.
+    plant : dict
+        :func:`plant_arrays`.
+    sup : tuple, optional
+        The resolved supervisor (``SupervisorSettings.resolved``), None without.
+    mq : int, optional
+        Columns of the recorded ``Theta`` (default: ``theta_nom``'s).
+
+    Returns
+    -------
+    dict
+        ``diverged``, ``div_time`` (b,), ``trip`` (b, 5); with ``keep`` also ``X``, ``XR``, ``U``,
+        ``U_cmd``, ``TH`` (b, N, mq), ``hist``, ``hist_row``.
+    """
+    B, J, at, io = ctl["B"], ctl["J"], ctl["at"], ctl["io"]
+    theta_nom, adapted = ctl["theta_nom"], ctl["adapted"]
+    b, N, n, m = B.shape[0], t.size, xref.shape[1], uref.shape[1]
+    sup_on = sup is not None
+    max_error, max_theta = sup if sup_on else (np.full(n, np.inf), np.inf)
+    Am0, G0, mask0, _, none, pplan = plant["spare"]
+    from ..simulation.equations import O_U, O_W0, O_WS
+
+    PI = plant["I"]
+    PO = np.array([PI[O_U], PI[O_W0], PI[O_WS]], dtype=np.int64)
+    kw = plant["k"]
+    wv = np.zeros((N, 0)) if not kw else np.ascontiguousarray(w, dtype=float)
+    nz = np.zeros((0, N, n)) if noise is None else np.ascontiguousarray(noise.reshape(-1, N, n), dtype=float)
+    act_on = act is not None
+    lo, hi, rate, tau = act.kernel_arrays() if act_on else (np.zeros(m),) * 4
+    accA, accI, accW = acc.buffers(m)
+    laws = ctl.get("laws", np.zeros(b, dtype=bool))  # an added law with states: its record is kept per sample
+    hist_row = np.cumsum(laws) - 1
+    hist_row[~np.asarray(laws)] = -1
+    mq = theta_nom.shape[1] if mq is None else mq
+    shape = (b, N) if keep else (0, 0)
+    X, XR, U, UC = np.empty(shape + (n,)), np.empty(shape + (n,)), np.empty(shape + (m,)), np.empty(shape + (m,))
+    TH = np.empty(shape + (mq,))
+    hist = np.empty((int(np.sum(laws)) if keep else 0, N, B.shape[1]))
+    diverged, div_time = np.zeros(b, dtype=bool), np.full(b, np.nan)
+    trip = np.full((b, 5), -1.0)
+    bad = _loop(t, xref, uref, wv, nz, np.ascontiguousarray(x, dtype=float), B, J, at, io, sup_on,
+                np.ascontiguousarray(max_error, dtype=float), float(max_theta), theta_nom, adapted, plant["A"],
+                plant["B"], plant["E"], plant["D"], plant["BrTh"], plant["F"], Am0, G0, mask0, none, pplan, PI,
+                plant["W"], PO, act_on, lo, hi, rate, tau, float(bound), plant["rtol"], plant["atol"], accA, accI, accW,
+                keep, X, U, UC, XR, TH, hist, hist_row, diverged, div_time, trip)
+    if bad >= 0:
+        raise ValidationError("x_ref / u_ref: contain a non-finite value; give finite numbers")
+    acc.mark(t)
+    out: dict[str, Any] = {"diverged": diverged, "div_time": div_time, "trip": trip}
+    if keep:
+        out.update(X=X, XR=XR, U=U, U_cmd=UC if act_on else None, TH=TH, hist=hist, hist_row=hist_row)
     return out
 
 

@@ -198,17 +198,22 @@ class _Run:
         self.lag = bool(np.any(tau > 0))
         # the run constants of the work vector: actuators, then the law's modifications
         laws = np.zeros((b, 0)) if loop.laws is None else loop.laws  # concurrent learning and L1 constants
-        self.lim = np.stack([np.concatenate([run_constants(lo, hi, rate, tau, loop.mods[i]), laws[i]])
-                             for i in range(b)])
+        # every run's row at once: the actuators' part is shared, the modifications and laws are per run
+        shared = run_constants(lo, hi, rate, tau, np.zeros(0))
+        self.lim = np.concatenate([np.broadcast_to(shared, (b, shared.size)), np.asarray(loop.mods, dtype=float),
+                                   laws], axis=1)
         self.z0 = np.hstack([loop.z0, np.zeros((b, m))]) if self.lag else loop.z0  # lagged actuators' states
         mf = loop.mod_flags
         lf = np.zeros((b, len(LAW_NAMES)), bool) if loop.law_flags is None else loop.law_flags
-        self.F = np.stack([flags(has_nl=bool(loop.has_nonlinearity[i]), adaptive=bool(loop.adaptive[i]),
-                                 same_basis=loop.same_basis, has_d=has_d, clip=self.clip, emod=bool(mf[i, 0]),
-                                 deadzone=bool(mf[i, 1]), proj=bool(mf[i, 2]), crm=bool(mf[i, 3]),
-                                 aug=loop.augmented, lag=self.lag,
-                                 **{name: bool(lf[i, j]) for j, name in enumerate(LAW_NAMES)})
-                  for i in range(b)])
+        # one flags() call per distinct kind of run (a batch has few), then a row per run
+        kinds = np.column_stack([np.asarray(loop.has_nonlinearity, bool), np.asarray(loop.adaptive, bool),
+                                 mf[:, :4], lf]).astype(bool)
+        distinct, which = np.unique(kinds, axis=0, return_inverse=True)
+        rows = np.stack([flags(has_nl=bool(k[0]), adaptive=bool(k[1]), same_basis=loop.same_basis, has_d=has_d,
+                               clip=self.clip, emod=bool(k[2]), deadzone=bool(k[3]), proj=bool(k[4]), crm=bool(k[5]),
+                               aug=loop.augmented, lag=self.lag,
+                               **{name: bool(k[6 + j]) for j, name in enumerate(LAW_NAMES)}) for k in distinct])
+        self.F = np.ascontiguousarray(rows[np.ravel(which)])
 
     def signals(self) -> tuple[np.ndarray, ...]:
         """``(t, x_ref, slopes, u_ref, slopes, w, slopes)`` on the grid (functions give zeros: hooks evaluate them)."""

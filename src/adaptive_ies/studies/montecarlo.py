@@ -53,6 +53,8 @@ from ..models.plant import Plant
 from ..simulation.engine import BatchOutput, resolve_engine, run_loop
 from ..simulation.integrate import SolverOptions
 from ..simulation.loop import build_loop
+from ..simulation.perturbed import (Design, PerturbedPlants, designs_of, perturbed_loop, perturbed_online,
+                                    perturbed_plant_arrays, perturbed_plants)
 from ..simulation.signals import as_signal
 from ..validation import unique_names
 from .study import StudyPreset, load_preset
@@ -268,7 +270,34 @@ def default_u_bounds(reference: ReferenceTrajectory) -> np.ndarray:
 
 
 def _chunk(task: dict[str, Any]) -> dict[str, np.ndarray]:
-    """Simulate one chunk of draws (a top-level function, so processes and Dask can run it)."""
+    """Simulate one chunk of draws (a top-level function, so processes and Dask can run it).
+
+    The draws' plants and controllers are built as arrays (:mod:`adaptive_ies.simulation.perturbed`);
+    ``task["build"] == "objects"`` (and the per-step ``python`` engine at the ``1s`` rate) builds one
+    Plant and one controller per run instead, the reference the arrays are tested against.
+    """
+    sampled = task.get("rate", "continuous") == "1s"
+    if task.get("build") == "objects" or (sampled and task["engine"] == "python"):
+        return _chunk_objects(task)
+    nominal: LinearModel = task["nominal"]
+    ref: ReferenceTrajectory = task["reference"]
+    n, m = nominal.n_states, nominal.n_inputs
+    basis = named_basis("sin", n)
+    tracker = LQRTracker(nominal, task["preset"].Q, task["preset"].R)
+    theta_nl = np.eye(m, n) if task["matched_disturbance"] else np.zeros((m, n))
+    plants = perturbed_plants(nominal, task["targets"], task["values"], theta_nl=theta_nl, basis=basis)
+    designs = designs_of(MC_CONTROLLERS, task["preset"], basis)
+    if sampled:
+        return {**_simulate_arrays(plants, designs, tracker, ref, task["actuators"]), "index": np.asarray(task["index"])}
+    loop = perturbed_loop(plants, designs, tracker, as_signal("x_ref", ref.x_ref, ref.t, n),
+                          as_signal("u_ref", ref.u_ref, ref.t, m))
+    out = run_loop(loop, ref.t, engine=task["engine"])
+    return {"mae": out.mae, "ce": out.ce_l1, "u_min": out.u_min, "u_max": out.u_max,
+            "diverged": out.diverged, "index": np.asarray(task["index"])}
+
+
+def _chunk_objects(task: dict[str, Any]) -> dict[str, np.ndarray]:
+    """:func:`_chunk` with one Plant and one controller object per run (the reference path)."""
     nominal: LinearModel = task["nominal"]
     ref: ReferenceTrajectory = task["reference"]
     preset: StudyPreset = task["preset"]
@@ -309,27 +338,66 @@ def _simulate_sampled(plants: list[Plant], ctrls: list[Any], ref: ReferenceTraje
     """The runs at the reference's samples with ``actuators`` (:func:`simulate_sampled`), in batches of
     :data:`SAMPLED_BATCH`: metrics, input range and actuator metrics per run (``(runs, m)`` each)."""
     from ..online.sampled import simulate_sampled
-    from ..simulation import actuator_metrics as am
 
     mode = "python" if engine == "python" else "auto"
-    m = plants[0].n_inputs
     out: dict[str, list[np.ndarray]] = {k: [] for k in ("mae", "ce", "u_min", "u_max", "diverged", *ACTUATOR_METRICS)}
     for at in range(0, len(plants), SAMPLED_BATCH):
         res = simulate_sampled(plants[at:at + SAMPLED_BATCH], ctrls[at:at + SAMPLED_BATCH], ref, actuators=actuators,
                                engine=mode)
         # every run's applied inputs side by side (N, runs * m): each metric is per column
         u = np.concatenate([r.u for r in res.runs], axis=1)
-        b = len(res.runs)
-        lower, upper = np.tile(actuators.lower, b), np.tile(actuators.upper, b)
-        values = {"time_at_limit": am.time_at_limit(u, lower, upper), "travel": am.travel(u),
-                  "peak_rate": am.peak_rate(ref.t, u), "hf_share": am.hf_share(ref.t, u)}
-        for key, v in values.items():
-            out[key].append(v.reshape(b, m))
-        out["mae"].append(np.array([r.metrics.mae for r in res.runs]))
-        out["ce"].append(np.array([r.metrics.ce_l1 for r in res.runs]))
-        out["u_min"].append(u.min(axis=0).reshape(b, m))
-        out["u_max"].append(u.max(axis=0).reshape(b, m))
-        out["diverged"].append(np.asarray(res.diverged, bool))
+        _sampled_metrics(out, ref, actuators, u, np.array([r.metrics.mae for r in res.runs]),
+                         np.array([r.metrics.ce_l1 for r in res.runs]), res.diverged)
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+def _sampled_metrics(out: dict[str, list[np.ndarray]], ref: ReferenceTrajectory, actuators: Actuators, u: np.ndarray,
+                     mae: np.ndarray, ce: np.ndarray, diverged: Any) -> None:
+    """Append one batch's metrics to ``out``: ``u`` (N, runs * m) the applied inputs side by side."""
+    from ..simulation import actuator_metrics as am
+
+    m = actuators.n_inputs
+    b = u.shape[1] // m
+    lower, upper = np.tile(actuators.lower, b), np.tile(actuators.upper, b)
+    values = {"time_at_limit": am.time_at_limit(u, lower, upper), "travel": am.travel(u),
+              "peak_rate": am.peak_rate(ref.t, u), "hf_share": am.hf_share(ref.t, u)}
+    for key, v in values.items():
+        out[key].append(v.reshape(b, m))
+    out["mae"].append(mae)
+    out["ce"].append(ce)
+    out["u_min"].append(u.min(axis=0).reshape(b, m))
+    out["u_max"].append(u.max(axis=0).reshape(b, m))
+    out["diverged"].append(np.asarray(diverged, bool))
+
+
+def _simulate_arrays(plants: PerturbedPlants, designs: list[Design], tracker: LQRTracker, ref: ReferenceTrajectory,
+                     actuators: Actuators) -> dict[str, np.ndarray]:
+    """:func:`_simulate_sampled` over controllers and plants built as arrays: the compiled sampled
+    loop (:func:`~adaptive_ies.online.sampled_kernel.run_arrays`) in batches of :data:`SAMPLED_BATCH` runs."""
+    from ..online.sampled import simulate_sampled
+    from ..online.sampled_kernel import run_arrays
+    from ..simulation.metrics import MetricAccumulator
+
+    bound = float(simulate_sampled.__kwdefaults__["divergence_bound"])  # the per-run path's bound
+    ctl = perturbed_online(plants, designs, tracker)
+    pl = perturbed_plant_arrays(plants, len(designs))
+    runs, n, m = ctl["B"].shape[0], plants.nominal.n_states, plants.nominal.n_inputs
+    t = np.ascontiguousarray(ref.t, dtype=float)
+    xref, uref = np.ascontiguousarray(ref.x_ref, dtype=float), np.ascontiguousarray(ref.u_ref, dtype=float)
+    duration = float(t[-1] - t[0])
+    out: dict[str, list[np.ndarray]] = {k: [] for k in ("mae", "ce", "u_min", "u_max", "diverged", *ACTUATOR_METRICS)}
+    for at in range(0, runs, SAMPLED_BATCH):
+        rows = slice(at, min(at + SAMPLED_BATCH, runs))
+        b = rows.stop - rows.start
+        part = {key: np.ascontiguousarray(v[rows]) for key, v in ctl.items()}
+        plant = {**pl, **{key: np.ascontiguousarray(pl[key][rows]) for key in ("A", "B", "E", "D", "BrTh", "F")}}
+        acc = MetricAccumulator(b, n)
+        res = run_arrays(part, plant, t, xref, uref, None, np.tile(xref[0], (b, 1)), None, actuators, acc, True,
+                         bound)
+        u = res["U"].transpose(1, 0, 2).reshape(t.size, b * m)
+        metrics = [acc.result(i, float("nan"), duration) for i in range(b)]
+        _sampled_metrics(out, ref, actuators, u, np.array([r.mae for r in metrics]),
+                         np.array([r.ce_l1 for r in metrics]), res["diverged"])
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
