@@ -198,3 +198,28 @@ def test_bad_batches_are_refused_clearly():
         perturbed_loop(perturbed_plants(NOM, targets, values),
                        [Design("mrac", MRACSettings(gamma=1.0, leak_to="initial", sigma=1e-3, basis=basis))],
                        LQRTracker(NOM, 10.0, 1000.0), xs, xs)
+
+
+def test_the_sampled_loop_gives_every_run_the_same_bits_in_one_block_or_three(short_ref):
+    """run_arrays split over threads (its own work vectors per block) against one block, and the
+    applied inputs recorded alone against the full record."""
+    from adaptive_ies.online.sampled_kernel import run_arrays
+    from adaptive_ies.simulation.metrics import MetricAccumulator
+
+    values, targets = _draws("box", size=5, seed=8)
+    pp = perturbed_plants(NOM, targets, values, basis=named_basis("sin", 2))
+    designs = designs_of(mc.MC_CONTROLLERS, PRESET, pp.basis)
+    tracker = LQRTracker(NOM, PRESET.Q, PRESET.R)
+    pl = perturbed_plant_arrays(pp, 3)
+    t, xr, ur = short_ref.t, np.ascontiguousarray(short_ref.x_ref), np.ascontiguousarray(short_ref.u_ref)
+    got = []
+    for threads, keep in ((1, True), (3, True), (3, "u")):
+        ctl = perturbed_online(pp, designs, tracker)
+        acc = MetricAccumulator(15, 2)
+        out = run_arrays(ctl, pl, t, xr, ur, None, np.tile(xr[0], (15, 1)), None, ghx_actuators(), acc, keep, 1e8,
+                         threads=threads)
+        got.append((ctl["B"], out["U"], acc.abs_sum.copy(), acc.ce1.copy(), out["diverged"]))
+    for other in got[1:]:
+        for a, b in zip(got[0], other):
+            assert _bits(a) == _bits(b)
+    assert got[0][1].shape == (15, t.size, 2) and np.ptp(got[0][1]) > 0

@@ -30,8 +30,10 @@ leaves it in.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
+import numba
 import numpy as np
 from numba import njit
 
@@ -62,9 +64,11 @@ def _advance_plant(z, ks, ztmp, dt, P, I, F, W, Brd, rtol, atol):
 @njit(cache=True, nogil=True)
 def _loop(t, xref, uref, w, noise, x0, B, J, at, io, sup_on, max_error, max_theta, theta_nom, adapted,
           PA, PB, PE, PD, PBrTh, PF, Am0, G0, mask0, none, pplan, PI, PW, PO, act_on, lo, hi, rate, tau,
-          bound, rtol, atol, acc, accI, accW, keep, X, U, UC, XR, TH, hist, hist_row, diverged, div_time, trip):
+          bound, rtol, atol, acc, accI, accW, keep, keep_u, X, U, UC, XR, TH, hist, hist_row, diverged, div_time,
+          trip):
     """The batch's runs over the samples ``t`` (module docstring); returns the first run whose
-    reference was refused by the controller's step (-1: none).
+    reference was refused by the controller's step (-1: none). ``keep`` records every trajectory,
+    ``keep_u`` the applied input ``U`` alone (what a Monte Carlo's actuator metrics read).
 
     ``io[i] = (w, u_applied)``: where run ``i``'s controller reads the measured exogenous inputs
     and the applied input in its float buffer; ``at[i]``: :func:`supervisor_slots`. ``PO`` holds
@@ -128,12 +132,14 @@ def _loop(t, xref, uref, w, noise, x0, B, J, at, io, sup_on, max_error, max_thet
             for a in range(m):
                 u3[0, 0, a] = uapp[a]
             _add(acc[i:i + 1], k, t[k:k + 1], t[k - 1] if k > 0 else tk, e3, u3, accI, accW)
+            if keep_u:
+                for a in range(m):
+                    U[i, k, a] = uapp[a]
             if keep:
                 for j in range(n):
                     X[i, k, j] = x[j]
                     XR[i, k, j] = Bi[at[i, 1] + j]
                 for a in range(m):
-                    U[i, k, a] = uapp[a]
                     UC[i, k, a] = ucmd[a]
                 for c in range(mq):
                     TH[i, k, c] = Bi[at[i, 2] + c]
@@ -226,7 +232,7 @@ def run_compiled(ctls: list[Any], stepper: Any, t: np.ndarray, xref: np.ndarray,
               "adapted": _stack([c._adapted for c in ctls], np.bool_),
               "laws": np.array([bool(c._law_blocks) for c in ctls], dtype=bool)}
     out = run_arrays(packed, plant_arrays(stepper), t, xref, uref, w, x, noise, act, acc, keep, bound,
-                     ctls[0]._sup, mq)
+                     ctls[0]._sup, mq, threads=1)
     B, J, trip = packed["B"], packed["J"], out.pop("trip")
     N = t.size
     for i, c in enumerate(ctls):  # the controllers' final state, as the per-step path leaves them
@@ -260,8 +266,8 @@ def plant_arrays(stepper: Any) -> dict[str, Any]:
 
 
 def run_arrays(ctl: dict[str, np.ndarray], plant: dict[str, Any], t: np.ndarray, xref: np.ndarray, uref: np.ndarray,
-               w: Any, x: np.ndarray, noise: np.ndarray | None, act: Any, acc: MetricAccumulator, keep: bool,
-               bound: float, sup: Any = None, mq: int | None = None) -> dict[str, Any]:
+               w: Any, x: np.ndarray, noise: np.ndarray | None, act: Any, acc: MetricAccumulator, keep: bool | str,
+               bound: float, sup: Any = None, mq: int | None = None, threads: int | None = None) -> dict[str, Any]:
     """The compiled loop over packed controllers and plant arrays (:func:`run_compiled` packs them
     from objects, :func:`adaptive_ies.simulation.perturbed.perturbed_online` builds them directly).
 
@@ -274,20 +280,27 @@ def run_arrays(ctl: dict[str, np.ndarray], plant: dict[str, Any], t: np.ndarray,
         optional: runs with an added law's states.
     plant : dict
         :func:`plant_arrays`.
+    keep : bool or "u"
+        Record every trajectory (True), only the applied inputs ``U`` (``"u"``), or nothing.
     sup : tuple, optional
         The resolved supervisor (``SupervisorSettings.resolved``), None without.
     mq : int, optional
         Columns of the recorded ``Theta`` (default: ``theta_nom``'s).
+    threads : int, optional
+        Split the runs into this many contiguous blocks, one per thread (the loop releases the
+        GIL); default numba's thread count. Each run's arithmetic is the same whatever the split
+        (each block has its own work vectors). Runs with an added law's states run in one block.
 
     Returns
     -------
     dict
         ``diverged``, ``div_time`` (b,), ``trip`` (b, 5); with ``keep`` also ``X``, ``XR``, ``U``,
-        ``U_cmd``, ``TH`` (b, N, mq), ``hist``, ``hist_row``.
+        ``U_cmd``, ``TH`` (b, N, mq), ``hist``, ``hist_row``; with ``keep="u"`` ``U``.
     """
     B, J, at, io = ctl["B"], ctl["J"], ctl["at"], ctl["io"]
     theta_nom, adapted = ctl["theta_nom"], ctl["adapted"]
     b, N, n, m = B.shape[0], t.size, xref.shape[1], uref.shape[1]
+    keep_u, keep = bool(keep), keep is True
     sup_on = sup is not None
     max_error, max_theta = sup if sup_on else (np.full(n, np.inf), np.inf)
     Am0, G0, mask0, _, none, pplan = plant["spare"]
@@ -306,22 +319,46 @@ def run_arrays(ctl: dict[str, np.ndarray], plant: dict[str, Any], t: np.ndarray,
     hist_row[~np.asarray(laws)] = -1
     mq = theta_nom.shape[1] if mq is None else mq
     shape = (b, N) if keep else (0, 0)
-    X, XR, U, UC = np.empty(shape + (n,)), np.empty(shape + (n,)), np.empty(shape + (m,)), np.empty(shape + (m,))
+    X, XR, UC = np.empty(shape + (n,)), np.empty(shape + (n,)), np.empty(shape + (m,))
+    U = np.empty(((b, N) if keep_u else (0, 0)) + (m,))
     TH = np.empty(shape + (mq,))
     hist = np.empty((int(np.sum(laws)) if keep else 0, N, B.shape[1]))
     diverged, div_time = np.zeros(b, dtype=bool), np.full(b, np.nan)
     trip = np.full((b, 5), -1.0)
-    bad = _loop(t, xref, uref, wv, nz, np.ascontiguousarray(x, dtype=float), B, J, at, io, sup_on,
-                np.ascontiguousarray(max_error, dtype=float), float(max_theta), theta_nom, adapted, plant["A"],
-                plant["B"], plant["E"], plant["D"], plant["BrTh"], plant["F"], Am0, G0, mask0, none, pplan, PI,
-                plant["W"], PO, act_on, lo, hi, rate, tau, float(bound), plant["rtol"], plant["atol"], accA, accI, accW,
-                keep, X, U, UC, XR, TH, hist, hist_row, diverged, div_time, trip)
-    if bad >= 0:
+    x = np.ascontiguousarray(x, dtype=float)
+    max_error = np.ascontiguousarray(max_error, dtype=float)
+    per_run = nz.shape[0] > 1
+    T = max(1, min(int(numba.get_num_threads() if threads is None else threads), b))
+    if np.any(laws):
+        T = 1
+    edges = np.linspace(0, b, T + 1).astype(int)
+
+    def block(j: int) -> int:
+        r = slice(int(edges[j]), int(edges[j + 1]))
+        # a block's own work vectors: the plant's and the accumulator's scratch
+        PW, aW = (plant["W"], accW) if T == 1 else (plant["W"].copy(), accW.copy())
+        kept = (lambda a: a[r]) if keep else (lambda a: a)  # noqa: E731
+        bad = _loop(t, xref, uref, wv, nz[r] if per_run else nz, x[r], B[r], J[r], at[r], io[r], sup_on, max_error,
+                    float(max_theta), theta_nom[r], adapted[r], plant["A"][r], plant["B"][r], plant["E"][r],
+                    plant["D"][r], plant["BrTh"][r], plant["F"][r], Am0, G0, mask0, none, pplan, PI, PW, PO, act_on,
+                    lo, hi, rate, tau, float(bound), plant["rtol"], plant["atol"], accA[r], accI, aW, keep, keep_u,
+                    kept(X), U[r] if keep_u else U, kept(UC), kept(XR), kept(TH), hist, hist_row[r], diverged[r],
+                    div_time[r], trip[r])
+        return -1 if bad < 0 else int(edges[j]) + bad
+
+    if T == 1:
+        results = [block(0)]
+    else:
+        with ThreadPoolExecutor(T) as pool:
+            results = list(pool.map(block, range(T)))
+    if any(bad >= 0 for bad in results):
         raise ValidationError("x_ref / u_ref: contain a non-finite value; give finite numbers")
     acc.mark(t)
     out: dict[str, Any] = {"diverged": diverged, "div_time": div_time, "trip": trip}
     if keep:
         out.update(X=X, XR=XR, U=U, U_cmd=UC if act_on else None, TH=TH, hist=hist, hist_row=hist_row)
+    elif keep_u:
+        out["U"] = U
     return out
 
 

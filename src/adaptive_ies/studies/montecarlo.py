@@ -392,7 +392,8 @@ def _simulate_arrays(plants: PerturbedPlants, designs: list[Design], tracker: LQ
         part = {key: np.ascontiguousarray(v[rows]) for key, v in ctl.items()}
         plant = {**pl, **{key: np.ascontiguousarray(pl[key][rows]) for key in ("A", "B", "E", "D", "BrTh", "F")}}
         acc = MetricAccumulator(b, n)
-        res = run_arrays(part, plant, t, xref, uref, None, np.tile(xref[0], (b, 1)), None, actuators, acc, True,
+        # only the applied inputs are recorded: the actuator metrics read them, the rest is streamed
+        res = run_arrays(part, plant, t, xref, uref, None, np.tile(xref[0], (b, 1)), None, actuators, acc, "u",
                          bound)
         u = res["U"].transpose(1, 0, 2).reshape(t.size, b * m)
         metrics = [acc.result(i, float("nan"), duration) for i in range(b)]
