@@ -29,6 +29,7 @@ from adaptive_ies.control.lqr import lyap
 from adaptive_ies.studies.montecarlo import PAPER_COEFFICIENTS, box_uncertainty, parse_coefficient
 from adaptive_ies.control.mrac import MRACSettings, mrac_controller
 from adaptive_ies.models.plant import Plant
+from adaptive_ies.simulation.perturbed import Design, perturbed_loop, perturbed_plants
 from adaptive_ies.simulation.signals import as_signal
 from adaptive_ies.simulation.simulate import simulate, simulate_batch
 from adaptive_ies.models.actuators import Actuators, ghx_actuators
@@ -143,6 +144,12 @@ def main(argv=None) -> int:
         plants.append(p)
         ctrls.append(mrac_controller(p, settings, tracker=sc.tracker))
     build_s = time.perf_counter() - t0
+    # the same plants and controllers built as arrays (adaptive_ies.simulation.perturbed), A/B
+    t0 = time.perf_counter()
+    perturbed_loop(perturbed_plants(nom, targets, values, basis=plant.basis), [Design("mrac_explicit_d", settings)],
+                   sc.tracker, as_signal("x_ref", ref.x_ref, ref.t, plant.n_states),
+                   as_signal("u_ref", ref.u_ref, ref.t, plant.n_inputs))
+    build_arrays_s = time.perf_counter() - t0
     t0, c0 = time.perf_counter(), time.process_time()
     out = simulate_batch(plants, ctrls, ref, engine=args.engine, keep_trajectories=False)
     batch_s, batch_cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -164,7 +171,8 @@ def main(argv=None) -> int:
         ("single trajectory, straightforward solve_ivp (LSODA)", f"{ivp_s:.3f} s"),
         ("  speed-up vs solve_ivp", f"{ivp_s / single:.0f}x"),
         ("  max rel. difference of MAE vs solve_ivp", f"{agree:.2e}"),
-        (f"batch of {batch}: building plants + controllers", f"{build_s:.2f} s"),
+        (f"batch of {batch}: building plants + controllers (objects)", f"{build_s:.2f} s"),
+        (f"batch of {batch}: building them as arrays (Loop included)", f"{build_arrays_s * 1e3:.1f} ms"),
         (f"batch of {batch}: simulation wall ({threads} numba threads)", f"{batch_s:.2f} s"),
         (f"batch of {batch}: simulation CPU", f"{batch_cpu:.2f} s"),
         ("  per trajectory in batch (wall)", f"{batch_s / batch * 1e3:.3f} ms"),
@@ -192,6 +200,7 @@ def main(argv=None) -> int:
         "single_rejected": rejected,
         "batch_cpu_s": batch_cpu,
         "batch_build_s": build_s,
+        "batch_build_arrays_s": build_arrays_s,
         "samples": int(ref.n_samples),
         "preset": preset.name,
         "engine": args.engine,
