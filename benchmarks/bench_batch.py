@@ -174,12 +174,12 @@ def main(argv=None) -> int:
     pp = perturbed_plants(nom, targets, values[:n_batch], basis=basis)
     loop = perturbed_loop(pp, mrac_d, tracker, xs, us)
 
+    # each run alone: its own one-run loop, built before the clock starts (as the batch's is)
+    ones = [perturbed_loop(perturbed_plants(nom, targets, values[i:i + 1], basis=basis), mrac_d, tracker, xs, us)
+            for i in range(n_alone)]
+
     def alone_cont():
-        out = []
-        for i in range(n_alone):
-            one = perturbed_plants(nom, targets, values[i:i + 1], basis=basis)
-            out.append(run_loop(perturbed_loop(one, mrac_d, tracker, xs, us), ref.t))
-        return out
+        return [run_loop(one, ref.t) for one in ones]
 
     wa, ca, l0, l1, alone = _timed(alone_cont)
     wb, cb, l2, l3, batch = _timed(lambda: run_loop(loop, ref.t))
@@ -190,7 +190,8 @@ def main(argv=None) -> int:
     run_loop(one_paper, ref.t)
     wp = min(_timed(lambda: run_loop(one_paper, ref.t))[0] for _ in range(3))
     per_a, per_b = wa / n_alone, wb / n_batch
-    figures["continuous"] = {"alone_ms": per_a * 1e3, "alone_cpu_ms": ca / n_alone * 1e3, "batch": n_batch,
+    figures["continuous"] = {"alone_ms": per_a * 1e3, "alone_cpu_ms": ca / n_alone * 1e3, "alone_parallelism": ca / wa,
+                             "batch": n_batch,
                              "batch_wall_s": wb, "batch_ms_per_trajectory": per_b * 1e3,
                              "batch_cpu_ms_per_trajectory": cb / n_batch * 1e3, "ratio_wall": per_b / per_a,
                              "ratio_cpu": (cb / n_batch) / (ca / n_alone), "parallelism": cb / wb,
@@ -199,28 +200,36 @@ def main(argv=None) -> int:
                              "batch_equals_alone": bool(same), "load": [l0, l1, l2, l3]}
     rows += [(f"continuous: alone ({n_alone} runs) / in a batch of {n_batch}, wall per trajectory",
               f"{per_a * 1e3:.2f} / {per_b * 1e3:.2f} ms"),
-             ("  ratio (wall) / ratio (CPU) / CPU over wall of the batch",
-              f"{per_b / per_a:.2f} / {figures['continuous']['ratio_cpu']:.2f} / {cb / wb:.2f}")]
+             ("  ratio (wall) / ratio (CPU) / CPU over wall alone / of the batch",
+              f"{per_b / per_a:.2f} / {figures['continuous']['ratio_cpu']:.2f} / {ca / wa:.2f} / {cb / wb:.2f}")]
     print(rows[-2:], flush=True)
 
     act = ghx_actuators()
     t, xr, ur = (np.ascontiguousarray(a, dtype=float) for a in (ref.t, ref.x_ref, ref.u_ref))
     pla = perturbed_plant_arrays(pp, 1)
 
-    def sampled(rows_, threads):
+    def packed(rows_):
+        """The runs ``rows_`` packed (before the clock starts: the loop mutates its buffers)."""
         ctl = {k: np.ascontiguousarray(a[rows_]) for k, a in perturbed_online(pp, mrac_d, tracker).items()}
         plant = {**pla, **{k: np.ascontiguousarray(pla[k][rows_]) for k in ("A", "B", "E", "D", "BrTh", "F")}}
+        return ctl, plant, MetricAccumulator(ctl["B"].shape[0], 2)
+
+    def sampled(job, threads):
+        ctl, plant, acc = job
         b = ctl["B"].shape[0]
-        acc = MetricAccumulator(b, 2)
         run_arrays(ctl, plant, t, xr, ur, None, np.tile(xr[0], (b, 1)), None, act, acc, "u", 1e8, threads=threads)
         return acc.abs_sum.copy()
 
-    wa, ca, l0, l1, alone_s = _timed(lambda: [sampled(slice(i, i + 1), 1) for i in range(n_alone)])
-    wb1, cb1, l2, l3, _ = _timed(lambda: sampled(slice(0, n_batch), 1))
-    wb, cb, l4, l5, batch_s = _timed(lambda: sampled(slice(0, n_batch), None))
+    jobs = [packed(slice(i, i + 1)) for i in range(n_alone)]
+    wa, ca, l0, l1, alone_s = _timed(lambda: [sampled(job, 1) for job in jobs])
+    job = packed(slice(0, n_batch))
+    wb1, cb1, l2, l3, _ = _timed(lambda: sampled(job, 1))
+    job = packed(slice(0, n_batch))
+    wb, cb, l4, l5, batch_s = _timed(lambda: sampled(job, None))
     same = all(np.array_equal(a[0], batch_s[i]) for i, a in enumerate(alone_s))
     per_a, per_b = wa / n_alone, wb / n_batch
-    figures["sampled_1s"] = {"alone_ms": per_a * 1e3, "alone_cpu_ms": ca / n_alone * 1e3, "batch": n_batch,
+    figures["sampled_1s"] = {"alone_ms": per_a * 1e3, "alone_cpu_ms": ca / n_alone * 1e3, "alone_parallelism": ca / wa,
+                             "batch": n_batch, "batch_one_thread_cpu_ms_per_trajectory": cb1 / n_batch * 1e3,
                              "batch_one_thread_ms_per_trajectory": wb1 / n_batch * 1e3,
                              "batch_wall_s": wb, "batch_ms_per_trajectory": per_b * 1e3,
                              "batch_cpu_ms_per_trajectory": cb / n_batch * 1e3, "ratio_wall": per_b / per_a,
@@ -229,8 +238,8 @@ def main(argv=None) -> int:
                              "batch_equals_alone": bool(same), "load": [l0, l1, l2, l3, l4, l5]}
     rows += [(f"1s sampled: alone / in a batch of {n_batch} (1 thread) / (threads), wall per trajectory",
               f"{per_a * 1e3:.2f} / {wb1 / n_batch * 1e3:.2f} / {per_b * 1e3:.2f} ms"),
-             ("  ratio (wall) / ratio (CPU) / CPU over wall of the batch",
-              f"{per_b / per_a:.2f} / {figures['sampled_1s']['ratio_cpu']:.2f} / {cb / wb:.2f}")]
+             ("  ratio (wall) / ratio (CPU) / CPU over wall alone / of the batch",
+              f"{per_b / per_a:.2f} / {figures['sampled_1s']['ratio_cpu']:.2f} / {ca / wa:.2f} / {cb / wb:.2f}")]
     figures["load_end"] = _load()
     width = max(len(r[0]) for r in rows)
     print("-" * (width + 30))

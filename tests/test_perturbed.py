@@ -11,7 +11,7 @@ import pytest
 import scipy.linalg as sla
 
 from adaptive_ies.control.lqr import LQRTracker
-from adaptive_ies.control.mrac import MRACSettings, lqr_controller, mrac_controller
+from adaptive_ies.control.mrac import MRACSettings, lqr_controller
 from adaptive_ies.exceptions import DesignError, ValidationError
 from adaptive_ies.models.actuators import ghx_actuators
 from adaptive_ies.models.basis import named_basis
@@ -40,24 +40,9 @@ def short_ref():
 
 def _objects(values, targets, matched, preset=PRESET):
     """One Plant and one controller per run, as the Monte Carlo built them before (the reference)."""
-    basis = named_basis("sin", 2)
-    tracker = LQRTracker(NOM, preset.Q, preset.R)
-    theta_nl = np.eye(2) if matched else np.zeros((2, 2))
-    plants, ctrls = [], []
-    for row in values:
-        mats = {"A": NOM.A.copy(), "B": NOM.B.copy(), "D": NOM.D.copy(), "E": NOM.E.copy()}
-        for (mat, idx), v in zip(targets, row):
-            mats[mat][idx] = v
-        plant = Plant(NOM.with_matrices(**mats), NOM, theta_nl=theta_nl, basis=basis, name="draw")
-        for name in mc.MC_CONTROLLERS:
-            if name == "lqr":
-                ctrls.append(lqr_controller(tracker, basis))
-            else:
-                s = MRACSettings(gamma=preset.gamma, q_lyap=preset.q_lyap, sigma=preset.sigma,
-                                 explicit_d=(name == "mrac_explicit_d"), basis=basis)
-                ctrls.append(mrac_controller(plant, s, tracker=tracker, name=name))
-            plants.append(plant)
-    return plants, ctrls, tracker, basis, theta_nl
+    plants, ctrls = mc._draw_objects(NOM, targets, values, preset, matched)
+    return (plants, ctrls, LQRTracker(NOM, preset.Q, preset.R), named_basis("sin", 2),
+            np.eye(2) if matched else np.zeros((2, 2)))
 
 
 def _draws(kind, size=40, seed=3):

@@ -273,13 +273,16 @@ def _chunk(task: dict[str, Any]) -> dict[str, np.ndarray]:
     """Simulate one chunk of draws (a top-level function, so processes and Dask can run it).
 
     The draws' plants and controllers are built as arrays (:mod:`adaptive_ies.simulation.perturbed`);
-    ``task["build"] == "objects"`` (and the per-step ``python`` engine at the ``1s`` rate) builds one
-    Plant and one controller per run instead, the reference the arrays are tested against.
+    ``task["build"] == "objects"`` builds one Plant and one controller per run instead (the reference
+    the arrays are tested against), and so do the per-step ``python`` engine at the ``1s`` rate and
+    a nominal model with exogenous inputs or with ``m != n``.
     """
     sampled = task.get("rate", "continuous") == "1s"
-    if task.get("build") == "objects" or (sampled and task["engine"] == "python"):
-        return _chunk_objects(task)
     nominal: LinearModel = task["nominal"]
+    # the arrays cover square B without exogenous inputs (the GHX)
+    if (task.get("build") == "objects" or (sampled and task["engine"] == "python")
+            or nominal.n_exogenous or nominal.n_inputs != nominal.n_states):
+        return _chunk_objects(task)
     ref: ReferenceTrajectory = task["reference"]
     n, m = nominal.n_states, nominal.n_inputs
     basis = named_basis("sin", n)
@@ -296,19 +299,17 @@ def _chunk(task: dict[str, Any]) -> dict[str, np.ndarray]:
             "diverged": out.diverged, "index": np.asarray(task["index"])}
 
 
-def _chunk_objects(task: dict[str, Any]) -> dict[str, np.ndarray]:
-    """:func:`_chunk` with one Plant and one controller object per run (the reference path)."""
-    nominal: LinearModel = task["nominal"]
-    ref: ReferenceTrajectory = task["reference"]
-    preset: StudyPreset = task["preset"]
+def _draw_objects(nominal: LinearModel, targets: Sequence[tuple[str, tuple[int, ...]]], values: np.ndarray,
+                  preset: StudyPreset, matched_disturbance: bool) -> tuple[list[Plant], list[Any]]:
+    """One Plant and one controller object per run, draw-major (:data:`MC_CONTROLLERS` per draw)."""
     n, m = nominal.n_states, nominal.n_inputs
     basis = named_basis("sin", n)
     tracker = LQRTracker(nominal, preset.Q, preset.R)
-    theta_nl = np.eye(m, n) if task["matched_disturbance"] else np.zeros((m, n))
+    theta_nl = np.eye(m, n) if matched_disturbance else np.zeros((m, n))
     plants, ctrls = [], []
-    for row in task["values"]:
+    for row in values:
         mats = {"A": nominal.A.copy(), "B": nominal.B.copy(), "D": nominal.D.copy(), "E": nominal.E.copy()}
-        for (mat, idx), v in zip(task["targets"], row):
+        for (mat, idx), v in zip(targets, row):
             mats[mat][idx] = v
         plant = Plant(nominal.with_matrices(**mats), nominal, theta_nl=theta_nl, basis=basis, name="draw")
         for name in MC_CONTROLLERS:
@@ -319,6 +320,14 @@ def _chunk_objects(task: dict[str, Any]) -> dict[str, np.ndarray]:
                                  explicit_d=(name == "mrac_explicit_d"), basis=basis)
                 ctrls.append(mrac_controller(plant, s, tracker=tracker, name=name))
             plants.append(plant)
+    return plants, ctrls
+
+
+def _chunk_objects(task: dict[str, Any]) -> dict[str, np.ndarray]:
+    """:func:`_chunk` with one Plant and one controller object per run (the reference path)."""
+    ref: ReferenceTrajectory = task["reference"]
+    plants, ctrls = _draw_objects(task["nominal"], task["targets"], task["values"], task["preset"],
+                                  task["matched_disturbance"])
     if task.get("rate", "continuous") == "1s":
         return {**_simulate_sampled(plants, ctrls, ref, task["engine"], task["actuators"]),
                 "index": np.asarray(task["index"])}
