@@ -16,7 +16,10 @@ synthetic experiment if that folder is missing), the tuned preset, plants drawn 
    ``--alone`` of them simulated one at a time, continuous (the compiled DOPRI5 driver, threads
    over runs) and at 1 s with the GHX actuators (the compiled sampled loop, a block of runs per
    thread, the applied inputs recorded as the Monte Carlo records them). Also the issue's own
-   reference: the paper's perturbed plant (mu = 1.5) alone.
+   reference: the paper's perturbed plant (mu = 1.5) alone. Alone and batch alternate
+   ``--rounds`` times (A, B, A, B), so that a change of the load falls on both. The share of a
+   continuous run spent in Python (holding the GIL) comes from the same batch over two samples;
+   with it, Amdahl's law gives the ratio two free cores would reach.
 
 Wall and process CPU times are both recorded, with the load average before and after each
 measurement: on a shared machine the CPU time per trajectory is the steadier figure, and a
@@ -73,6 +76,21 @@ def _timed(fn):
     return time.perf_counter() - t0, time.process_time() - c0, l0, _load(), out
 
 
+def _alternating(jobs, rounds):
+    """Each ``(prepare, run)`` of ``jobs`` timed in turn, ``rounds`` times over (A, B, A, B, ...), so
+    that a change of the machine's load falls on all of them: per job (wall s, CPU s, loads, last result)."""
+    out = [[0.0, 0.0, [], None] for _ in jobs]
+    for _ in range(rounds):
+        for j, (prepare, run) in enumerate(jobs):
+            arg = prepare()
+            w, c, l0, l1, res = _timed(lambda: run(arg))
+            out[j][0] += w
+            out[j][1] += c
+            out[j][2] += [l0, l1]
+            out[j][3] = res
+    return [tuple(o) for o in out]
+
+
 def _objects(nom, targets, values, designs, tracker, basis):
     """One Plant and one controller object per run (the path the arrays replace)."""
     plants, ctrls = [], []
@@ -96,6 +114,7 @@ def main(argv=None) -> int:
                     help="draws over which the 1s loop's per-run objects are timed (default 1000)")
     ap.add_argument("--batch", type=int, default=None, help="runs in the scaling batch (default 1000)")
     ap.add_argument("--alone", type=int, default=None, help="of them simulated one at a time (default 40)")
+    ap.add_argument("--rounds", type=int, default=2, help="alternations of alone and batch (default 2)")
     _results.add_arguments(ap)
     args = ap.parse_args(argv)
     q = args.quick
@@ -103,6 +122,7 @@ def main(argv=None) -> int:
     n_old_1s = min(args.build_sampled_old or (100 if q else 1000), n_build)
     n_batch = args.batch or (60 if q else 1000)
     n_alone = min(args.alone or (6 if q else 40), n_batch)
+    rounds = max(1, args.rounds)
 
     exp = load_teds_csv(DATA) if DATA.is_file() else synthetic_experiment()
     ref = exp.reference()
@@ -181,8 +201,18 @@ def main(argv=None) -> int:
     def alone_cont():
         return [run_loop(one, ref.t) for one in ones]
 
-    wa, ca, l0, l1, alone = _timed(alone_cont)
-    wb, cb, l2, l3, batch = _timed(lambda: run_loop(loop, ref.t))
+    (wa, ca, la, alone), (wb, cb, lb, batch) = _alternating(
+        [(lambda: None, lambda _: alone_cont()), (lambda: None, lambda _: run_loop(loop, ref.t))], rounds)
+    wa, ca, wb, cb = wa / rounds, ca / rounds, wb / rounds, cb / rounds
+    # the share of a run its thread spends holding the GIL (the Python around the compiled driver):
+    # the same batch over two samples, one thread
+    short = perturbed_loop(pp, mrac_d, tracker, as_signal("x_ref", ref.x_ref[:2], ref.t[:2], 2),
+                           as_signal("u_ref", ref.u_ref[:2], ref.t[:2], 2))
+    numba.set_num_threads(1)
+    run_loop(short, ref.t[:2])
+    _, c_short, _, _, _ = _timed(lambda: run_loop(short, ref.t[:2]))
+    numba.set_num_threads(figures["numba_threads"])
+    serial = (c_short / n_batch) / (cb / n_batch)
     steps_alone = float(np.mean([o.steps[0] for o in alone]))
     same = all(np.array_equal(o.mae[0], batch.mae[i]) for i, o in enumerate(alone))
     sc = ghx_case("no_disturbance", 1.5, preset)
@@ -197,7 +227,9 @@ def main(argv=None) -> int:
                              "ratio_cpu": (cb / n_batch) / (ca / n_alone), "parallelism": cb / wb,
                              "steps_alone_mean": steps_alone, "steps_batch_mean": float(batch.steps.mean()),
                              "paper_plant_alone_ms": wp * 1e3, "ratio_wall_vs_paper_plant": per_b / wp,
-                             "batch_equals_alone": bool(same), "load": [l0, l1, l2, l3]}
+                             "batch_equals_alone": bool(same), "load_alone": la, "load_batch": lb,
+                             "rounds": rounds, "python_share_of_a_run": serial,
+                             "two_free_cores_ratio_amdahl": serial + (1 - serial) / 2}
     rows += [(f"continuous: alone ({n_alone} runs) / in a batch of {n_batch}, wall per trajectory",
               f"{per_a * 1e3:.2f} / {per_b * 1e3:.2f} ms"),
              ("  ratio (wall) / ratio (CPU) / CPU over wall alone / of the batch",
@@ -220,12 +252,11 @@ def main(argv=None) -> int:
         run_arrays(ctl, plant, t, xr, ur, None, np.tile(xr[0], (b, 1)), None, act, acc, "u", 1e8, threads=threads)
         return acc.abs_sum.copy()
 
-    jobs = [packed(slice(i, i + 1)) for i in range(n_alone)]
-    wa, ca, l0, l1, alone_s = _timed(lambda: [sampled(job, 1) for job in jobs])
-    job = packed(slice(0, n_batch))
-    wb1, cb1, l2, l3, _ = _timed(lambda: sampled(job, 1))
-    job = packed(slice(0, n_batch))
-    wb, cb, l4, l5, batch_s = _timed(lambda: sampled(job, None))
+    (wa, ca, la, alone_s), (wb1, cb1, lb1, _), (wb, cb, lb, batch_s) = _alternating(
+        [(lambda: [packed(slice(i, i + 1)) for i in range(n_alone)], lambda jobs: [sampled(j, 1) for j in jobs]),
+         (lambda: packed(slice(0, n_batch)), lambda job: sampled(job, 1)),
+         (lambda: packed(slice(0, n_batch)), lambda job: sampled(job, None))], rounds)
+    wa, ca, wb1, cb1, wb, cb = (v / rounds for v in (wa, ca, wb1, cb1, wb, cb))
     same = all(np.array_equal(a[0], batch_s[i]) for i, a in enumerate(alone_s))
     per_a, per_b = wa / n_alone, wb / n_batch
     figures["sampled_1s"] = {"alone_ms": per_a * 1e3, "alone_cpu_ms": ca / n_alone * 1e3, "alone_parallelism": ca / wa,
@@ -235,7 +266,8 @@ def main(argv=None) -> int:
                              "batch_cpu_ms_per_trajectory": cb / n_batch * 1e3, "ratio_wall": per_b / per_a,
                              "ratio_wall_one_thread": (wb1 / n_batch) / per_a,
                              "ratio_cpu": (cb / n_batch) / (ca / n_alone), "parallelism": cb / wb,
-                             "batch_equals_alone": bool(same), "load": [l0, l1, l2, l3, l4, l5]}
+                             "batch_equals_alone": bool(same), "load_alone": la, "load_batch_one_thread": lb1,
+                             "load_batch": lb, "rounds": rounds}
     rows += [(f"1s sampled: alone / in a batch of {n_batch} (1 thread) / (threads), wall per trajectory",
               f"{per_a * 1e3:.2f} / {wb1 / n_batch * 1e3:.2f} / {per_b * 1e3:.2f} ms"),
              ("  ratio (wall) / ratio (CPU) / CPU over wall alone / of the batch",
