@@ -54,8 +54,8 @@ from adaptive_ies.online.sampled_kernel import _stack, run_arrays
 from adaptive_ies.simulation.engine import run_loop
 from adaptive_ies.simulation.loop import build_loop
 from adaptive_ies.simulation.metrics import MetricAccumulator
-from adaptive_ies.simulation.perturbed import (Design, designs_of, perturbed_loop, perturbed_online,
-                                               perturbed_plant_arrays, perturbed_plants)
+from adaptive_ies.online.perturbed import perturbed_online, perturbed_plant_arrays
+from adaptive_ies.simulation.perturbed import Design, designs_of, perturbed_loop, perturbed_plants
 from adaptive_ies.simulation.signals import as_signal
 from adaptive_ies.studies.montecarlo import MC_CONTROLLERS, PAPER_COEFFICIENTS, box_uncertainty, parse_coefficient
 from adaptive_ies.studies.study import ghx_case, load_preset

@@ -22,8 +22,8 @@ from adaptive_ies.online.controller import OnlineController
 from adaptive_ies.online.sampled import simulate_sampled
 from adaptive_ies.online.supervisor import supervisor_slots
 from adaptive_ies.simulation.loop import build_loop
-from adaptive_ies.simulation.perturbed import (Design, designs_of, perturbed_loop, perturbed_online,
-                                               perturbed_plant_arrays, perturbed_plants)
+from adaptive_ies.online.perturbed import perturbed_online, perturbed_plant_arrays
+from adaptive_ies.simulation.perturbed import Design, designs_of, perturbed_loop, perturbed_plants
 from adaptive_ies.simulation.signals import as_signal
 from adaptive_ies.simulation.simulate import simulate
 from adaptive_ies.studies import montecarlo as mc

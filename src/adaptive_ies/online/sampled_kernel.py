@@ -269,7 +269,7 @@ def run_arrays(ctl: dict[str, np.ndarray], plant: dict[str, Any], t: np.ndarray,
                w: Any, x: np.ndarray, noise: np.ndarray | None, act: Any, acc: MetricAccumulator, keep: bool | str,
                bound: float, sup: Any = None, mq: int | None = None, threads: int | None = None) -> dict[str, Any]:
     """The compiled loop over packed controllers and plant arrays (:func:`run_compiled` packs them
-    from objects, :func:`adaptive_ies.simulation.perturbed.perturbed_online` builds them directly).
+    from objects, :func:`adaptive_ies.online.perturbed.perturbed_online` builds them directly).
 
     Parameters
     ----------

@@ -15,8 +15,8 @@ each run by the same few controller designs. Everything the simulators need is t
   :func:`~adaptive_ies.control.mrac.mrac_controller` on a stack of plants).
 
 :func:`perturbed_loop` fills the continuous simulator's :class:`~adaptive_ies.simulation.loop.Loop`
-directly and :func:`perturbed_online` the compiled sampled loop's packed controller buffers
-(:func:`adaptive_ies.online.sampled_kernel.run_arrays`). Both give the arrays that building one
+directly, and :func:`adaptive_ies.online.perturbed.perturbed_online` the compiled sampled loop's
+packed controller buffers (:func:`adaptive_ies.online.sampled_kernel.run_arrays`). Both give the arrays that building one
 :class:`~adaptive_ies.models.plant.Plant` and one controller per run gives, bit for bit (the same
 operations, batched: ``tests/test_perturbed.py``).
 """
@@ -42,8 +42,8 @@ from .equations import aug_size
 from .loop import Loop
 from .signals import Signal
 
-__all__ = ["PerturbedPlants", "perturbed_plants", "Design", "designs_of", "paper_theta0", "perturbed_loop",
-           "perturbed_online"]
+__all__ = ["PerturbedPlants", "perturbed_plants", "Design", "designs_of", "paper_theta0", "prototypes",
+           "perturbed_loop"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -191,7 +191,7 @@ def paper_theta0(s: MRACSettings, plants: PerturbedPlants, proto: Controller) ->
     return theta
 
 
-def _prototypes(plants: PerturbedPlants, designs: Sequence[Design], tracker: LQRTracker
+def prototypes(plants: PerturbedPlants, designs: Sequence[Design], tracker: LQRTracker
                 ) -> list[tuple[Controller, np.ndarray]]:
     """Each design on the first plant (every design check runs there), and its ``Theta(0)`` per plant."""
     plant0 = plants.plant(0)
@@ -228,7 +228,7 @@ def perturbed_loop(plants: PerturbedPlants, designs: Sequence[Design], tracker: 
     if x_ref.t is None:
         raise ValidationError("perturbed_loop: give sampled references")
     n, m = nominal.n_states, nominal.n_inputs
-    protos = _prototypes(plants, designs, tracker)
+    protos = prototypes(plants, designs, tracker)
     q = protos[0][0].theta0.shape[1]
     runs = b * C
     per_draw = lambda arr: np.repeat(arr, C, axis=0)  # noqa: E731  (b, ...) -> (b C, ...): draw-major
@@ -260,62 +260,3 @@ def perturbed_loop(plants: PerturbedPlants, designs: Sequence[Design], tracker: 
         mod_flags=np.tile(mod_flags, (b, 1)), laws=np.zeros((runs, 0)), law_sizes={},
         law_flags=np.zeros((runs, len(LAWS)), dtype=bool),
     )
-
-
-def perturbed_online(plants: PerturbedPlants, designs: Sequence[Design], tracker: LQRTracker,
-                     faults: Any = None) -> dict[str, np.ndarray]:
-    """The compiled sampled loop's packed controllers of every plant under every design (run order
-    as :func:`perturbed_loop`), as :func:`adaptive_ies.online.sampled_kernel.run_arrays` takes them.
-
-    One :class:`~adaptive_ies.online.controller.OnlineController` per design gives the buffers;
-    each run's copy differs from it only in ``Theta`` (its state's ``theta`` block and, without
-    modifications, the supervisor's nominal gains), which is written in.
-
-    Returns
-    -------
-    dict
-        ``B``, ``J`` (runs, ...) the float and int buffers, ``at``, ``io``, ``theta_nom``,
-        ``adapted`` (as :func:`~adaptive_ies.online.sampled_kernel.run_compiled` stacks them).
-    """
-    from ..online.controller import FaultSettings, OnlineController
-    from ..online.sampled_kernel import _at
-    from ..online.supervisor import supervisor_slots
-
-    b, C = plants.batch, len(designs)
-    protos = _prototypes(plants, designs, tracker)
-    onl = [OnlineController(c, FaultSettings() if faults is None else faults) for c, _ in protos]
-    width, iwidth = max(o._B.size for o in onl), max(o._J.size for o in onl)
-    mq = max(o.m * o.q for o in onl)
-    runs = b * C
-    B, J = np.zeros((b, C, width)), np.zeros((C, iwidth), dtype=np.int64)
-    theta_nom, adapted = np.zeros((b, C, mq)), np.zeros((C, mq), dtype=bool)
-    for c, (o, (proto, theta0)) in enumerate(zip(onl, protos)):
-        B[:, c, :o._B.size] = o._B
-        at, size = o._off["theta"], o.m * o.q
-        B[:, c, at:at + size] = theta0.reshape(b, size)
-        J[c, :o._J.size] = o._J
-        # the supervisor's nominal gains: the projection centre with modifications, else Theta(0)
-        theta_nom[:, c, :size] = (o._theta_nominal if proto.mods is not None else theta0.reshape(b, size))
-        adapted[c, :size] = o._adapted
-    return {"B": B.reshape(runs, width), "J": np.tile(J, (b, 1)),
-            "at": np.tile(np.stack([supervisor_slots(o) for o in onl]), (b, 1)),
-            "io": np.tile(np.array([[_at(o._w, o._B), _at(o._ua, o._B)] for o in onl], dtype=np.int64), (b, 1)),
-            "theta_nom": theta_nom.reshape(runs, mq), "adapted": np.tile(adapted, (b, 1)),
-            "m_q": np.tile(np.array([[o.m, o.q] for o in onl], dtype=np.int64), (b, 1))}
-
-
-def perturbed_plant_arrays(plants: PerturbedPlants, designs: int) -> dict[str, Any]:
-    """The plants of the runs (each plant ``designs`` times in a row) as
-    :func:`adaptive_ies.online.sampled_kernel.run_arrays` takes them, with the tolerances and
-    layout of a :class:`~adaptive_ies.online.sampled.PlantStepper` (one, over the first plant, gives them)."""
-    from ..online.sampled import PlantStepper
-    from ..online.sampled_kernel import plant_arrays
-
-    stepper = PlantStepper([plants.plant(0)])
-    if stepper._python:
-        raise ValidationError("perturbed batches: the plant basis is evaluated in Python; build the runs one by one")
-    one = plant_arrays(stepper)
-    runs = plants.batch * designs
-    per_draw = lambda arr: np.ascontiguousarray(np.repeat(arr, designs, axis=0), dtype=float)  # noqa: E731
-    return {**one, "A": per_draw(plants.A), "B": per_draw(plants.B), "E": per_draw(plants.E), "D": per_draw(plants.D),
-            "BrTh": np.repeat(one["BrTh"], runs, axis=0), "F": np.repeat(one["F"], runs, axis=0)}

@@ -53,8 +53,8 @@ from ..models.plant import Plant
 from ..simulation.engine import BatchOutput, resolve_engine, run_loop
 from ..simulation.integrate import SolverOptions
 from ..simulation.loop import build_loop
-from ..simulation.perturbed import (Design, PerturbedPlants, designs_of, perturbed_loop, perturbed_online,
-                                    perturbed_plant_arrays, perturbed_plants)
+from ..online.perturbed import perturbed_online, perturbed_plant_arrays
+from ..simulation.perturbed import Design, PerturbedPlants, designs_of, perturbed_loop, perturbed_plants
 from ..simulation.signals import as_signal
 from ..validation import unique_names
 from .study import StudyPreset, load_preset
