@@ -118,6 +118,14 @@ def as_choice(name: str, value: Any, choices: Sequence[str]) -> str:
     return value
 
 
+def as_instance(owner: str, name: str, value: Any, cls: type, what: str | None = None) -> Any:
+    """``value`` if it is a ``cls``, else a :class:`ValidationError` that names ``owner``'s argument
+    ``name``, what it must be (``what``, default ``cls``'s name) and the type it got."""
+    if not isinstance(value, cls):
+        raise ValidationError(f"{owner}: {name} must be {what or cls.__name__}, got {type(value).__name__}")
+    return value
+
+
 def as_time_grid(name: str, value: Any, *, min_len: int = 2) -> np.ndarray:
     """Return a finite, strictly increasing 1-D time grid [s]."""
     t = as_vector(name, value)

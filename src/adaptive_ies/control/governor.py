@@ -55,7 +55,7 @@ import numpy as np
 from ..exceptions import DesignError, ValidationError
 from ..models.actuators import Actuators
 from ..models.linear import LinearModel
-from ..validation import as_matrix, as_scalar, as_step_time, as_vector, settings_table
+from ..validation import as_instance, as_matrix, as_scalar, as_step_time, as_vector, settings_table
 from .discrete import ZOHModel, zoh
 
 __all__ = ["GOVERNOR_KEYS", "GovernorSettings", "ReferenceGovernor", "governor_settings"]
@@ -167,12 +167,9 @@ class ReferenceGovernor:
 
     def __init__(self, model: LinearModel, K: Any, actuators: Actuators,
                  settings: GovernorSettings = GovernorSettings()):
-        if not isinstance(model, LinearModel):
-            raise ValidationError(f"ReferenceGovernor: model must be a LinearModel, got {type(model).__name__}")
-        if not isinstance(settings, GovernorSettings):
-            raise ValidationError(f"ReferenceGovernor: settings must be GovernorSettings, got {type(settings).__name__}")
-        if not isinstance(actuators, Actuators):
-            raise ValidationError(f"ReferenceGovernor: actuators must be an Actuators object, got {type(actuators).__name__}")
+        as_instance("ReferenceGovernor", "model", model, LinearModel, "a LinearModel")
+        as_instance("ReferenceGovernor", "settings", settings, GovernorSettings)
+        as_instance("ReferenceGovernor", "actuators", actuators, Actuators, "an Actuators object")
         if model.n_exogenous:
             raise ValidationError("ReferenceGovernor: the prediction model has measured exogenous inputs; the governor "
                                   "holds the reference only (give a model without E)")

@@ -73,7 +73,7 @@ from ..exceptions import ValidationError
 from ..models.actuators import Actuators
 from ..models.basis import Basis
 from ..models.linear import LinearModel
-from ..validation import as_scalar, as_step_time, as_vector, settings_table
+from ..validation import as_instance, as_scalar, as_step_time, as_vector, settings_table
 from ._jit import kernel
 from .discrete import zoh
 
@@ -687,12 +687,9 @@ class OneStepController:
 
     def __init__(self, model: LinearModel, actuators: Actuators, settings: OneStepSettings = OneStepSettings(), *,
                  span: Any = None, basis: Basis | None = None, u0: Any = None):
-        if not isinstance(model, LinearModel):
-            raise ValidationError(f"OneStepController: model must be a LinearModel, got {type(model).__name__}")
-        if not isinstance(actuators, Actuators):
-            raise ValidationError(f"OneStepController: actuators must be an Actuators object, got {type(actuators).__name__}")
-        if not isinstance(settings, OneStepSettings):
-            raise ValidationError(f"OneStepController: settings must be OneStepSettings, got {type(settings).__name__}")
+        as_instance("OneStepController", "model", model, LinearModel, "a LinearModel")
+        as_instance("OneStepController", "actuators", actuators, Actuators, "an Actuators object")
+        as_instance("OneStepController", "settings", settings, OneStepSettings)
         _check_settings(settings)
         n, m, k = model.n_states, model.n_inputs, model.n_exogenous
         if actuators.n_inputs != m:
