@@ -31,6 +31,7 @@ import os
 import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -773,16 +774,16 @@ class _Plan:
     act: Actuators
 
     def runs(self, ref_name: str, rate: str, *, only: Sequence[str] | None = None,
-             exclude: Sequence[str] = ()) -> list[_Run]:
+             exclude: Sequence[str] = (), cases: Sequence[str] = CASES) -> list[_Run]:
         """The runs of ``(ref_name, rate)``, in the study's order, of the rows in ``only`` (all if
-        None) less those in ``exclude``."""
+        None) less those in ``exclude``, in ``cases``."""
         def wanted(n: str) -> bool:
             return (only is None or n in only) and n not in exclude
 
         act, preset, span = self.act, self.preset, self.spans[ref_name]
         u0 = act.clip(self.refs[ref_name].u_ref[0])
         todo: list[_Run] = []
-        for case in CASES:
+        for case in cases:
             for mu in self.mus:
                 names = [n for n in CONTROLLERS if n != "lqr_nominal" and wanted(n)
                          and not (n in SAMPLED_ONLY and rate != "1s")
@@ -814,19 +815,19 @@ def _workers(jobs: int | None) -> int:
     return int(jobs) - 1
 
 
-def _remote_group(plan: _Plan, key: tuple[str, str, str]) -> tuple[list[_Run], BatchResult]:
-    """A worker process's share: one row's batch at ``key = (reference, rate, row)``.
+def _remote_group(plan: _Plan, key: tuple[str, str, str, str]) -> tuple[list[_Run], BatchResult]:
+    """A worker process's share: one row's batch at ``key = (reference, rate, row, case)``.
 
     Its runs come back without their plants and controllers (only the keys are used, and an MPC's
     factory does not pickle); :data:`REMOTE_ROWS` holds no adaptive law, whose traces need them.
     """
-    ref_name, rate, name = key
-    group = plan.runs(ref_name, rate, only=[name])
+    ref_name, rate, name, case = key
+    group = plan.runs(ref_name, rate, only=[name], cases=[case])
     res = _simulate(group, plan.refs[ref_name], plan.act, rate) if group else None
     return [_Run(r.case, r.reference, r.rate, r.mu, r.name, None, None) for r in group], res
 
 
-def _submit(plan: _Plan, keys: list[tuple[str, str, str]], workers: int) -> dict[tuple[str, str, str], Any]:
+def _submit(plan: _Plan, keys: list[tuple[str, str, str, str]], workers: int) -> dict[tuple[str, str, str, str], Any]:
     """Start ``keys``' groups on ``workers`` fresh processes (spawned: no forked solver or thread
     state); their futures."""
     if not keys or workers < 1:
@@ -908,7 +909,7 @@ def run_deploy(
     tuning: bool = True,
     clock_start: float | None = None,
     optimal_cache: Any = True,
-    jobs: int | None = None,
+    jobs: int | None = 1,
 ) -> DeployResult:
     """Simulate the deployment study on ``experiment``.
 
@@ -931,10 +932,12 @@ def run_deploy(
     optimal_cache : bool or path
         Where the clairvoyant bounds are cached (:func:`~adaptive_ies.studies.optimal.optimal_bound`):
         ``True`` the user cache, a folder, or ``False`` for none.
-    jobs : int, optional
-        Processes to use: with 2 or more, the MPC rows (:data:`REMOTE_ROWS`) run in a worker process
-        beside this one; 1 runs everything here. None: 2 where the machine has two cores or more.
-        The results are the same either way.
+    jobs : int or None
+        Processes to use: with 2 or more, the MPC rows (:data:`REMOTE_ROWS`) run in ``jobs - 1``
+        spawned worker processes beside this one (a script that does this must guard its entry with
+        ``if __name__ == "__main__":``, as :mod:`multiprocessing` requires); 1 (the default) runs
+        everything here; None: 2 where the machine has two cores or more (the command line's
+        default). The results are the same either way.
 
     Returns
     -------
@@ -968,8 +971,32 @@ def run_deploy(
     groups = [(ref_name, rate, name) for ref_name in refs for rate in RATES for name in (*CONTROLLERS, *ITEM3_ROWS, *ONE_STEP_ROWS)]
     # the step controllers' groups (Python at every sample, most of the study's time) go to worker
     # processes while this one runs the compiled rest; every group's result is the same either way
-    remote = [g for g in groups if g[2] in REMOTE_ROWS] if workers else []
+    # per case, the feasible reference's (the most runs) first: this process takes over the tail
+    remote = sorted(((*g, c) for g in groups if g[2] in REMOTE_ROWS for c in CASES),
+                    key=lambda k: (k[0] != "feasible", k[2] == MPC_ADAPTIVE)) if workers else []
     pending = _submit(plan, remote, workers)
+
+    def record(done: dict[tuple[str, ...], tuple[list[_Run], BatchResult]]) -> None:
+        """Each run's document, and the trajectories and parameter traces the figures keep."""
+        for key, (group, res) in done.items():
+            ref_name, rate = key[:2]
+            for r, i in zip(group, range(len(group))):
+                run = res.runs[i]
+                ff = feas[("nominal", ref_name, 1.0)] if r.name == "lqr_nominal" else feas[(r.case, ref_name, r.mu)]
+                at = (r.case, ref_name, rate, r.mu, r.name)
+                doc_runs[at] = _run_doc(run, res.metrics[i], res.diverged[i], act, ff)
+                if r.name in GOVERNED_ROWS:  # the governor's counts, not a solver's
+                    doc_runs[at]["governor"] = doc_runs[at].pop("solver")
+                keep = (r.name == "lqr_nominal" or np.isclose(r.mu, MAIN_MULTIPLIER)
+                        or np.isclose(r.mu, keep_mu[ref_name]))
+                if r.name in ADAPTIVE_LAWS:
+                    traces = parameter_traces(run, r.plant, r.controller, K, refs[ref_name])
+                    doc_runs[at]["parameters"] = parameter_summary(traces, r.controller, run)
+                    if keep:
+                        params[at] = traces
+                if keep:
+                    kept[at] = run
+
     try:
         local: dict[tuple[str, str, str], tuple[list[_Run], BatchResult]] = {}
         for ref_name, rate in {(g[0], g[1]): None for g in groups}:
@@ -978,37 +1005,23 @@ def run_deploy(
                 group = [r for r in todo if r.name == name]
                 if group:
                     local[(ref_name, rate, name)] = (group, _simulate(group, refs[ref_name], act, rate))
-        done = {**local, **{g: f.result() for g, f in pending.items()}}
+        record(local)
+        # what needs no remote row runs before the wait (the documents' keys do not depend on the order)
+        pareto = _tuning_grid(refs["feasible"], keep_mu["feasible"], preset, act, doc_runs) if tuning else []
+        lipschitz = {(c, mu): l1_lipschitz(ghx_case(c, mu, preset, theta_lr=THETA_LR * np.eye(2), tracker=tracker,
+                                                   controllers=("lqr_perturbed",)).plants["lqr_perturbed"], K)
+                     for c in CASES for mu in mus}
+        # the remote groups no worker has started yet run here, the last queued first
+        record({k: _remote_group(plan, k) for k in reversed(list(pending)) if pending[k].cancel()})
+        try:
+            record({k: f.result() for k, f in pending.items() if not f.cancelled()})
+        except BrokenProcessPool:
+            raise RuntimeError("run_deploy: a worker process ended abruptly; a script that runs it with jobs > 1 "
+                               "must guard its entry with `if __name__ == \"__main__\":` (or pass jobs=1)") from None
     finally:
         for f in pending.values():
             f.cancel()
-    for key3 in groups:
-        if key3 not in done:
-            continue
-        ref_name, rate, _ = key3
-        ref = refs[ref_name]
-        group, res = done[key3]
-        for r, i in zip(group, range(len(group))):
-            run = res.runs[i]
-            ff = feas[("nominal", ref_name, 1.0)] if r.name == "lqr_nominal" else feas[(r.case, ref_name, r.mu)]
-            key = (r.case, ref_name, rate, r.mu, r.name)
-            doc_runs[key] = _run_doc(run, res.metrics[i], res.diverged[i], act, ff)
-            if r.name in GOVERNED_ROWS:  # the governor's counts, not a solver's
-                doc_runs[key]["governor"] = doc_runs[key].pop("solver")
-            keep = r.name == "lqr_nominal" or np.isclose(r.mu, MAIN_MULTIPLIER) or np.isclose(r.mu, keep_mu[ref_name])
-            if r.name in ADAPTIVE_LAWS:
-                traces = parameter_traces(run, r.plant, r.controller, K, ref)
-                doc_runs[key]["parameters"] = parameter_summary(traces, r.controller, run)
-                if keep:
-                    params[key] = traces
-            if keep:
-                kept[key] = run
-
-    pareto = _tuning_grid(refs["feasible"], keep_mu["feasible"], preset, act, doc_runs) if tuning else []
     doc = _document(experiment, refs, act, preset, mus, feas, doc_runs, optimal)
-    lipschitz = {(c, mu): l1_lipschitz(ghx_case(c, mu, preset, theta_lr=THETA_LR * np.eye(2), tracker=tracker,
-                                               controllers=("lqr_perturbed",)).plants["lqr_perturbed"], K)
-                 for c in CASES for mu in mus}
     doc["l1"] = _finite({"settings": _l1_settings_doc(l1_settings()),
                          "condition": l1_condition(l1_design(tracker, settings=l1_settings()), lipschitz)})
     doc["pareto"] = _finite(pareto)
