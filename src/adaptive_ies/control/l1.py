@@ -65,6 +65,7 @@ __all__ = [
 #: What the state predictor integrates as the adaptive input (:attr:`L1Settings.predictor_input`).
 PREDICTOR_INPUTS = ("command", "applied")
 
+
 @dataclass(frozen=True)
 class L1Settings:
     """Settings of the L1 adaptive augmentation (the ``[controller] kind = "l1"`` keys).

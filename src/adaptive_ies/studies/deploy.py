@@ -72,6 +72,7 @@ __all__ = [
     "GOVERNED_ROWS",
     "ITEM3_ROWS",
     "ONE_STEP_ROWS",
+    "ROWS",
     "MPC_ADAPTIVE",
     "MPC_ADAPTIVE_POINTS",
     "CONTROLLERS",
@@ -218,6 +219,8 @@ ADAPTIVE_GOAL_RATIO = 1.5
 #: The constrained one-step-ahead controllers (:mod:`adaptive_ies.control.one_step`), each with
 #: whether it adapts; at every mu of the sweep, both cases, ``feasible`` reference, ``1s`` only.
 ONE_STEP_ROWS = {"osa_nominal": False, "osa_adaptive": True}
+#: Every simulated row of the study, in its order (one batch each, so each row's ``cpu_s`` is its own).
+ROWS = (*CONTROLLERS, *ITEM3_ROWS, *ONE_STEP_ROWS)
 
 
 def deploy_one_step(adapt: bool) -> OneStepSettings:
@@ -968,10 +971,10 @@ def run_deploy(
     tracker = ghx_case("no_disturbance", 1.0, preset, controllers=("lqr_perturbed",)).tracker
     K = tracker.K  # the nominal LQR's gain: the same in every case and at every mu
     plan = _Plan(refs, spans, mus, mpc_mus, preset, act)
-    groups = [(ref_name, rate, name) for ref_name in refs for rate in RATES for name in (*CONTROLLERS, *ITEM3_ROWS, *ONE_STEP_ROWS)]
+    groups = [(ref_name, rate, name) for ref_name in refs for rate in RATES for name in ROWS]
     # the step controllers' groups (Python at every sample, most of the study's time) go to worker
-    # processes while this one runs the compiled rest; every group's result is the same either way
-    # per case, the feasible reference's (the most runs) first: this process takes over the tail
+    # processes while this one runs the compiled rest, and every group's result is the same either
+    # way; per case, the feasible reference's (the most runs) first: this process takes over the tail
     remote = sorted(((*g, c) for g in groups if g[2] in REMOTE_ROWS for c in CASES),
                     key=lambda k: (k[0] != "feasible", k[2] == MPC_ADAPTIVE)) if workers else []
     pending = _submit(plan, remote, workers)
@@ -999,12 +1002,13 @@ def run_deploy(
 
     try:
         local: dict[tuple[str, str, str], tuple[list[_Run], BatchResult]] = {}
-        for ref_name, rate in {(g[0], g[1]): None for g in groups}:
-            todo = plan.runs(ref_name, rate, exclude=[g[2] for g in remote if g[:2] == (ref_name, rate)])
-            for name in (*CONTROLLERS, *ITEM3_ROWS, *ONE_STEP_ROWS):  # one batch per controller: its cpu_s is its own
-                group = [r for r in todo if r.name == name]
-                if group:
-                    local[(ref_name, rate, name)] = (group, _simulate(group, refs[ref_name], act, rate))
+        for ref_name in refs:
+            for rate in RATES:
+                todo = plan.runs(ref_name, rate, exclude=[g[2] for g in remote if g[:2] == (ref_name, rate)])
+                for name in ROWS:
+                    group = [r for r in todo if r.name == name]
+                    if group:
+                        local[(ref_name, rate, name)] = (group, _simulate(group, refs[ref_name], act, rate))
         record(local)
         # what needs no remote row runs before the wait (the documents' keys do not depend on the order)
         pareto = _tuning_grid(refs["feasible"], keep_mu["feasible"], preset, act, doc_runs) if tuning else []
@@ -1038,33 +1042,22 @@ def run_deploy(
     return DeployResult(experiment, refs, act, doc, kept, pareto, params)
 
 
-def _one_step_targets(doc: dict[str, Any], by: dict, mus: list[float]) -> dict[str, Any]:
-    """Issue 22's adaptive-law targets (:func:`_adaptive_checks`) for each ``osa_*`` row at each
-    ``(case, mu)`` with an ``optimal``; ``met`` per part."""
-    lower, upper = np.asarray(doc["actuators"]["lower"], float), np.asarray(doc["actuators"]["upper"], float)
-    n_samples = int(doc["data"]["n_samples"])
-    mpc_all = [compute_per_step_s(r, n_samples) for r in by.values() if r["controller"] == "mpc_nominal"]
-    points = []
-    for case in CASES:
-        nom = by.get((case, 1.0, "lqr_nominal")) or next((r for r in by.values() if r["controller"] == "lqr_nominal"),
-                                                         None)
-        for mu in mus:
-            opt = by.get((case, mu, OPTIMAL))
-            mpc = by.get((case, mu, "mpc_nominal"))
-            mpc_s = compute_per_step_s(mpc, n_samples) if mpc else (float(np.median(mpc_all)) if mpc_all else None)
-            for name in ONE_STEP_ROWS:
-                r = by.get((case, mu, name))
-                if r is None or opt is None or nom is None:
-                    continue
-                c = _adaptive_checks(r, float(opt["wmae"]), nom, mpc_s, lower, upper, n_samples)
-                points.append({**c, "case": case, "multiplier": mu, "optimal_wmae": float(opt["wmae"]),
-                               "step_share_of_mpc_nominal": None if not mpc_s else c["step_s"] / mpc_s,
-                               "met": c["parts"]})
+def _one_step_targets(doc: dict[str, Any], mus: list[float]) -> dict[str, Any]:
+    """Issue 22's adaptive-law targets for each ``osa_*`` row at each ``(case, mu)`` with an
+    ``optimal``: the candidates' checks of :func:`adaptive_target` over :data:`ONE_STEP_ROWS`, with
+    ``met`` per part."""
+    points = [{**c, "case": p["case"], "multiplier": p["multiplier"], "optimal_wmae": p["optimal_wmae"],
+               "step_share_of_mpc_nominal": (None if not p["mpc_nominal_step_s"]
+                                             else c["step_s"] / p["mpc_nominal_step_s"]),
+               "met": c["parts"]}
+              for p in adaptive_target(doc, candidates=tuple(ONE_STEP_ROWS), mus=mus)["points"]
+              if p["optimal_wmae"] is not None for c in p["candidates"]]
     adaptive = [p for p in points if p["controller"] == "osa_adaptive"]
     return {"rule": (f"issue 22's adaptive-law targets: wmae <= {ADAPTIVE_TARGET_RATIO:g}x optimal's where that exceeds "
                      f"{MPC_TARGET_FLOOR:g}, else <= {ADAPTIVE_TARGET_FLOOR:g}; not diverged; command within the range "
                      f"widened by {COMMAND_MARGIN:g} of it on each side; travel <= {ADAPTIVE_TRAVEL_RATIO:g}x "
-                     f"lqr_nominal's per input; median step <= {ADAPTIVE_COMPUTE_SHARE:g} of mpc_nominal's"),
+                     f"lqr_nominal's per input; median step <= {ADAPTIVE_COMPUTE_SHARE:g} of mpc_nominal's (at the "
+                     "point, else the median of the case's mpc_nominal rows)"),
             "points": points, "met": bool(adaptive) and all(all(p["met"].values()) for p in adaptive)}
 
 
@@ -1135,7 +1128,7 @@ def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act:
         return {**rec, "nmae": _nmae(rec["mae"], None if base is None else base["mae"], spans[ref]), "wmae": w,
                 "wmae_ratio": None if name == "lqr_nominal" else ratio(w, case, ref, rate, mu)}
 
-    names = (*CONTROLLERS, *ITEM3_ROWS, *ONE_STEP_ROWS, OPTIMAL)
+    names = (*ROWS, OPTIMAL)
     cases: dict[str, Any] = {}
     sweep = []
     for case in CASES:
@@ -1332,13 +1325,12 @@ def deploy_targets(doc: dict[str, Any], *, elapsed_s: float | None = None, limit
                                    "without the disturbance (issue 22)"),
                           "points": e_points, "met": bool(nd) and all(p["met"] for p in nd)}
     out["adaptive_optimal"] = adaptive_target(doc)
-    out["one_step"] = _one_step_targets(doc, by, mus)
+    out["one_step"] = _one_step_targets(doc, mus)
     if elapsed_s is not None:
         out["runtime"] = {"rule": f"the whole deploy command <= {limit_s:g} s", "seconds": float(elapsed_s),
                           "limit_s": limit_s, "met": bool(elapsed_s <= limit_s),
                           "note": "measured up to writing the outputs (the figures and report come after)"}
     return _finite(out)
-
 
 
 def compute_per_step_s(row: dict[str, Any], n_samples: int) -> float:
