@@ -96,6 +96,21 @@ def oracle_run(A, B, D, Ar, Br, Dr, K, t, x_ref, u_ref, *, theta_lr=None, gamma=
     return sol.t, np.array(xs), np.array(xms), np.array(us), sol.y[2 * n:].T.reshape(-1, m, q)
 
 
+# the GHX SINDyC model of spec section 2, written out rather than read from the package
+GHX_A = np.array([[-1.27006037e-03, 0.0], [-1.67511974e00, -4.89615042e-03]])
+GHX_B = np.array([[-0.00083076, 0.00462962], [0.51405729, 0.57604899]])
+GHX_D = np.array([-0.0022987, 0.68611759])
+
+
+def ghx_perturbed(mu):
+    """The paper's perturbed plant (spec section 4): ``A[1,0] / mu``, ``B[1,:] / mu``, ``D[1] * mu``."""
+    Ap, Bp, Dp = GHX_A.copy(), GHX_B.copy(), GHX_D.copy()
+    Ap[1, 0] /= mu
+    Bp[1, :] /= mu
+    Dp[1] *= mu
+    return Ap, Bp, Dp
+
+
 def lqr_gain(A, B, q=10.0, r=1000.0):
     """``K = R^-1 B^T P`` with ``P`` from scipy's Riccati solver, ``Q = q I``, ``R = r I`` (spec 4.1)."""
     A, B = np.asarray(A, float), np.asarray(B, float)

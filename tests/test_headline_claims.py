@@ -20,11 +20,9 @@ from scipy.signal import savgol_filter
 
 from adaptive_ies.cli import main
 from conftest import EXPERIMENT_CSV, REPO, require_teds
-from oracle import oracle_metrics, oracle_run
+from oracle import GHX_A, GHX_B, GHX_D, ghx_perturbed, oracle_metrics, oracle_run
 
-A = np.array([[-1.27006037e-03, 0.0], [-1.67511974e00, -4.89615042e-03]])
-B = np.array([[-0.00083076, 0.00462962], [0.51405729, 0.57604899]])
-D = np.array([-0.0022987, 0.68611759])
+A, B, D = GHX_A, GHX_B, GHX_D
 MU = 1.5
 # the shipped tuned preset, as the README states it (Gamma = 100, Q_lyap = 3.16e-6, sigma = 0)
 GAMMA, Q_LYAP = 100.0, 3.16e-6
@@ -58,10 +56,7 @@ def oracle():
     K = np.linalg.solve(R, B.T @ solve_continuous_are(A, B, Q, R))
     A_h = A - B @ K
     P_l = solve_continuous_lyapunov(A_h.T, -Q_LYAP * np.eye(2))
-    Ap, Bp, Dp = A.copy(), B.copy(), D.copy()
-    Ap[1, 0] /= MU
-    Bp[1, :] /= MU
-    Dp[1] *= MU
+    Ap, Bp, Dp = ghx_perturbed(MU)
     lam0_inv = np.linalg.inv(0.8 * np.linalg.solve(B, Bp))  # Table 2: Lambda_0 = 0.8 Lambda
     out = {"lqr_nominal": oracle_metrics(*_xu(oracle_run(A, B, D, A, B, D, K, t, x_ref, u_ref), x_ref))}
     for label, (case, lr) in CASES.items():

@@ -12,7 +12,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
-from oracle import lqr_gain, zoh_lqr_through_actuators
+from oracle import GHX_A, GHX_B, GHX_D, ghx_perturbed, lqr_gain, lyapunov, paper_initial, zoh_lqr_through_actuators
 
 from adaptive_ies.models.data import load_teds_csv
 from adaptive_ies.exceptions import ValidationError
@@ -62,32 +62,38 @@ def test_online_loop_reproduces_sampled_batch_on_ghx(case):
         assert np.max(np.abs(ctl.theta - run.theta[-1])) <= 1e-9 * np.max(np.abs(run.theta[-1]))
 
 
-def _oracle_sampled(plant, design, ref):
-    """The sampled-data definition written out with scipy (expm, trapezoid, LSODA for the plant)."""
-    rm = design.reference
-    theta = design.theta0.copy()
+def _oracle_sampled(case, ref, preset=FAST, mu=1.5):
+    """The sampled-data definition of ``mrac_explicit_d`` on the GHX study's ``case``, written out from
+    the spec with scipy alone (nothing from the package's design): the LQR by scipy's Riccati
+    solver, ``P_l`` by its Lyapunov solver, Theta(0) by the paper's Table 2, the perturbed plant of
+    spec section 4; x_r by LSODA with r linear over the sample, Theta by the trapezoid of the
+    sampled error and regressor (docs/online.md), the plant by LSODA with the input held."""
+    Ap, Bp, Dp = ghx_perturbed(mu)
+    theta_lr = np.zeros((2, 2)) if case == "no_disturbance" else np.eye(2)
+    K = lqr_gain(GHX_A, GHX_B, preset.Q, preset.R)
+    A_m = GHX_A - GHX_B @ K  # the reference system: the nominal model under the LQR (B_m = B_r, d_m = D_r)
+    G = preset.gamma * GHX_B.T @ lyapunov(A_m, preset.q_lyap)
+    theta = paper_initial(GHX_B, Bp, GHX_D, Dp, K, theta_lr, explicit_d=True)
     x = ref.x_ref[0].copy()
     xr = x.copy()
     prev = None
     xs = []
     for k, tk in enumerate(ref.t):
-        r = rm.K_r @ ref.x_ref[k] + ref.u_ref[k]
+        r = K @ ref.x_ref[k] + ref.u_ref[k]
         if prev is not None:
             dt = tk - prev["t"]
-            # x_r exact with r linear in time: integrate the augmented linear system
-            f = lambda s, y: rm.A_m @ y + rm.B_m @ (prev["r"] + (s / dt) * (r - prev["r"])) + rm.d_m  # noqa: E731
+            f = lambda s, y: A_m @ y + GHX_B @ (prev["r"] + (s / dt) * (r - prev["r"])) + GHX_D  # noqa: E731
             xr = solve_ivp(f, (0, dt), xr, method="LSODA", rtol=1e-12, atol=1e-12).y[:, -1]
         xi = np.concatenate([r, np.sin(x), x, [1.0]])
         e = x - xr
         if prev is not None:
-            a = math.exp(-design.sigma * dt)
-            dth = -(dt / 2) * (a * np.outer(design.G @ prev["e"], prev["xi"]) + np.outer(design.G @ e, xi))
-            theta = np.where(design.adapt_mask[None, :] > 0, a * theta + dth, theta)
+            a = math.exp(-preset.sigma * dt)
+            theta = a * theta - (dt / 2) * (a * np.outer(G @ prev["e"], prev["xi"]) + np.outer(G @ e, xi))
         u = theta @ xi
         xs.append(x)
         prev = {"t": tk, "r": r, "e": e, "xi": xi}
         if k + 1 < ref.n_samples:
-            g = lambda s, y: plant.derivative(y, u, s)  # noqa: E731
+            g = lambda s, y: Ap @ y + Bp @ u + Dp + GHX_B @ (theta_lr @ np.sin(y))  # noqa: E731
             x = solve_ivp(g, (tk, ref.t[k + 1]), x, method="LSODA", rtol=1e-11, atol=1e-11).y[:, -1]
     return np.array(xs)
 
@@ -98,7 +104,7 @@ def test_sampled_loop_matches_independent_oracle(case):
     study = ghx_case(case, 1.5, FAST, controllers=("mrac_explicit_d",))
     plant, design = study.plants["mrac_explicit_d"], study.controllers["mrac_explicit_d"]
     run = simulate_sampled([plant], [design], ref, max_step=0.05).runs[0]
-    want = _oracle_sampled(plant, design, ref)
+    want = _oracle_sampled(case, ref)
     assert np.max(np.abs(run.x - want) / np.max(np.abs(want), axis=0)) < 1e-6
 
 
@@ -189,8 +195,8 @@ def test_nominal_fallback_uses_lqr_on_last_good_measurement():
     x_good = ref.x_ref[0] + np.array([0.01, 1.0])
     ctl.step(0.0, x_good, ref.x_ref[0], ref.u_ref[0])
     u = ctl.step(1.0, None, ref.x_ref[1], ref.u_ref[1])
-    K = study.tracker.K
-    np.testing.assert_allclose(u, -K @ (x_good - ref.x_ref[1]) + ref.u_ref[1], rtol=1e-12)
+    K = lqr_gain(GHX_A, GHX_B, FAST.Q, FAST.R)  # scipy's Riccati solution, not the study's tracker
+    np.testing.assert_allclose(u, -K @ (x_good - ref.x_ref[1]) + ref.u_ref[1], rtol=1e-9)
 
 
 def test_recovery_is_rate_limited():
@@ -387,7 +393,8 @@ def test_sampled_loop_with_actuators_matches_an_independent_zoh_oracle():
     ref = teds_reference(600)
     design = lqr_controller(LQRTracker(nom))
     got = simulate_sampled([Plant.nominal_plant(nom)], [design], ref, actuators=act).runs[0]
-    xs, us = zoh_lqr_through_actuators(nom.A, nom.B, nom.D, lqr_gain(nom.A, nom.B), ref.t, ref.x_ref, ref.u_ref,
+    # the oracle takes spec section 2's matrices and scipy's LQR, not ghx_model's or the tracker's
+    xs, us = zoh_lqr_through_actuators(GHX_A, GHX_B, GHX_D, lqr_gain(GHX_A, GHX_B), ref.t, ref.x_ref, ref.u_ref,
                                        act.lower, act.upper, act.rate)
     np.testing.assert_allclose(got.u, us, rtol=1e-8, atol=1e-10)
     rel = np.max(np.abs(got.x - xs), axis=0) / np.max(np.abs(xs), axis=0)
