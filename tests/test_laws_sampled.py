@@ -1,6 +1,7 @@
 """L1 and concurrent learning in their sampled form (the online controller, simulate_sampled),
-against the independent continuous-time oracles of tests/oracle_laws.py (LSODA) and the published
-wing-rock target; and their checkpoints, which resume bit for bit."""
+against the independent continuous-time oracles of tests/oracle_laws.py (LSODA), the oracle of the
+sampled concurrent-learning law (tests/oracle_cl.py) and the published wing-rock target; and their
+checkpoints, which resume bit for bit."""
 
 import json
 from dataclasses import replace
@@ -80,6 +81,35 @@ def test_sampled_concurrent_learning_meets_the_wing_rock_target(wing):
     assert np.all(np.diff(ex["stack_count"]) >= 0)
     assert ex["stack_min_sv"][-1] > 0.0
     assert "stack_rank" not in runs[False].extra
+
+
+def test_sampled_concurrent_learning_follows_the_oracle_of_the_sampled_law(wing):
+    """The wing rock through ``simulate_sampled`` at its 0.01 s grid against tests/oracle_cl.py's
+    ``wing_rock_sampled`` (the documented sampled law written again: x_r and the concurrent term's
+    flow by matrix exponentials, the trapezoids, its own history stack and Savitzky-Golay slope, the
+    plant by Runge-Kutta), sample by sample over the 4,001 samples, with and without the concurrent
+    table: x, x_r and Theta to 2e-8, the stack's size and rank equal at every sample, its minimum
+    singular value to 1e-8, ||W - W*|| at 40 s to 1e-8. Reached: 1.6e-9 in x, 2.7e-9 in Theta; the
+    bound is twice the package's loosest integrator tolerance (the reference model's DOPRI5, rtol
+    1e-8 per interval; the plant's is 1e-10, the oracle's exact or far tighter)."""
+    from oracle_cl import wing_rock_sampled
+
+    _, runs = wing
+    for cl, res in runs.items():
+        o = wing_rock_sampled(concurrent=cl)
+        np.testing.assert_array_equal(res.t, o["t"])
+        for name in ("x", "x_r", "theta"):
+            np.testing.assert_allclose(getattr(res, name), o[name], rtol=0, atol=2e-8, err_msg=f"{name}, concurrent={cl}")
+        err = [np.linalg.norm(-th[-1, 0, 1:7] - W_STAR) for th in (res.theta, o["theta"])]
+        assert err[0] == pytest.approx(err[1], abs=1e-8)
+        if cl:
+            ex = res.extra
+            np.testing.assert_array_equal(ex["stack_count"], o["count"])
+            np.testing.assert_array_equal(ex["stack_rank"], o["rank"])
+            np.testing.assert_allclose(ex["stack_min_sv"], o["min_sv"], rtol=0, atol=1e-8)
+            assert err[1] <= 0.01 and o["count"][-1] == 30 and o["rank"][-1] == 6
+        else:
+            assert err[1] >= 0.5
 
 
 def _replay(ctl, ref, xs, ks, missing=()):
