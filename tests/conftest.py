@@ -8,10 +8,18 @@ needs them is skipped with that message; in CI (``CI=true``) their absence is a 
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
-import matplotlib
-import pytest
+# One BLAS thread per test process, set before numpy and scipy load OpenBLAS (a user's own setting
+# wins): pytest-xdist already runs a process per core, and OpenBLAS's threads on top of them spin
+# against each other on the small matrices the tests use (scipy's expm of a 7x7 in identification),
+# which multiplied the CPU of those tests several times on a loaded machine (CHANGELOG).
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+from pathlib import Path  # noqa: E402
+
+import matplotlib  # noqa: E402
+import pytest  # noqa: E402
 
 matplotlib.use("Agg")
 

@@ -161,3 +161,58 @@ def test_experiment_alone_in_sample_figures_of_the_docs(exogenous, figures):
     paper = np.abs(_zoh(PAPER_A, PAPER_B, np.zeros((2, 0)), PAPER_D, e, x0) - e.x).mean(axis=0)
     np.testing.assert_allclose(got.mae_reference, paper, rtol=1e-9)
     assert [float(f"{v:.3g}") for v in paper] == [0.0987, 33.2]
+
+
+def test_identify_writes_the_coverage_of_its_calibrated_band(tmp_path, monkeypatch):
+    """``adaptive-ies identify`` with the calibration: validation.json's held-out MAE and 95 % band
+    coverage are those of model.json's refined-mean matrices and its calibrated Gaussian
+    (``inflation^2`` times the ensemble covariance, both written there), recomputed here from their
+    definitions (the zero-order-hold recursion, the documented draws from the generator's state as
+    validate received it, numpy's quantiles): the MAE to 1e-9, the coverage to one sample in 10^3.
+    The generator is shared by the whole command, so its state is taken where validate is called."""
+    import json
+
+    from adaptive_ies import cli
+    from adaptive_ies.models import identification
+
+    real, states = identification.validate, []
+
+    def spy(*args, **kw):
+        states.append(kw["rng"].bit_generator.state)
+        return real(*args, **kw)
+
+    monkeypatch.setattr(identification, "validate", spy)
+    monkeypatch.setattr(cli, "COMMANDS", ("identify",))
+    paths = [str(TEDS_DIR / "simulated_runs" / f"ghx_run{i}.csv") for i in range(10)]
+    require_teds()
+    out = tmp_path / "ident"
+    n_band = 100
+    assert cli.main(["identify", *paths, "--exogenous", *W, "--ensemble", "20", "--cv-ensemble", "20",
+                     "--calibrate-folds", "2", "--refine-evals", "0", "--band-samples", str(n_band), "--start",
+                     "measured", "--window-fraction", "1", "--no-figures", "--seed", "5", "--out", str(out)]) == 0
+    doc = json.loads((out / "model.json").read_text())
+    val = json.loads((out / "validation.json").read_text())
+    cal = doc["uncertainty"]["calibration"]
+    assert cal["inflation"] > 1.0  # the band is the calibrated one, not the ensemble's
+    cov = cal["inflation"] ** 2 * np.array(cal["ensemble_covariance"])
+    np.testing.assert_allclose(doc["uncertainty"]["covariance"], cov, rtol=1e-12)
+    A, B, E, D = (np.array(doc[k], float) for k in "ABED")
+    mean = np.concatenate([A.ravel(), B.ravel(), E.ravel(), D])
+    np.testing.assert_allclose(doc["uncertainty"]["mean"], mean, rtol=1e-12)
+    (state,) = states  # held-out runs only: no --experiment
+    gen = np.random.default_rng()
+    gen.bit_generator.state = state
+    w, V = np.linalg.eigh(cov)
+    draws = mean + (gen.standard_normal((n_band, mean.size)) * np.sqrt(np.clip(w, 0, None))) @ V.T
+    dA, dB, dE, dD = np.split(draws, np.cumsum([4, 4, 4]), axis=1)
+    held = val["held_out"]["cases"]
+    assert len(held) == 2 and [c["source"] for c in held] == doc["data"]["held_out_runs"]
+    for c in held:
+        e = load_teds_csv(TEDS_DIR / "simulated_runs" / c["source"], exogenous=W)
+        np.testing.assert_allclose(list(c["mae"].values()), np.abs(_zoh(A, B, E, D, e, e.x[0]) - e.x).mean(axis=0),
+                                   rtol=1e-9)
+        xs = _zoh_many(dA.reshape(-1, 2, 2), dB.reshape(-1, 2, 2), dE.reshape(-1, 2, 2), dD, e, e.x[0])
+        band = np.quantile(xs, [0.025, 0.975], axis=0)
+        inside = (e.x >= band[0]) & (e.x <= band[1])
+        np.testing.assert_allclose(list(c["band_coverage"].values()), inside.mean(axis=0), atol=1e-3)
+        np.testing.assert_allclose(c["band_coverage_all"], inside.mean(), atol=1e-3)
