@@ -14,6 +14,8 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.signal import cont2discrete
 
+from oracle import lqr_gain
+
 from adaptive_ies.control.governor import GovernorSettings, ReferenceGovernor, governor_settings
 from adaptive_ies.control.lqr import LQRTracker
 from adaptive_ies.control.mrac import lqr_controller
@@ -31,7 +33,7 @@ D = np.array([0.05, 0.1])
 ACT = Actuators([-1.0], [1.0], rate=[0.4])
 MODEL = LinearModel(A, B, D)
 TRACKER = LQRTracker(MODEL, Q=1.0, R=3.0)
-K = TRACKER.K
+K = lqr_gain(A, B, 1.0, 3.0)  # scipy's Riccati solution: the oracles' loop does not take the package's design
 
 
 def _zoh(dt: float = 1.0):
