@@ -4,6 +4,7 @@ sampled concurrent-learning law (tests/oracle_cl.py) and the published wing-rock
 checkpoints, which resume bit for bit."""
 
 import json
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -108,6 +109,10 @@ def test_sampled_concurrent_learning_follows_the_oracle_of_the_sampled_law(wing)
             np.testing.assert_array_equal(ex["stack_rank"], o["rank"])
             np.testing.assert_allclose(ex["stack_min_sv"], o["min_sv"], rtol=0, atol=1e-8)
             assert err[1] <= 0.01 and o["count"][-1] == 30 and o["rank"][-1] == 6
+            # docs/laws.md's figure for the sampled loop is the oracle's, to the digits it prints
+            got = re.search(r"sampled at its 0.01 s grid: `\|\|W - W\*\|\|` = ([0-9.e-]+) at 40 s",
+                            (EXAMPLE.parents[1] / "docs" / "laws.md").read_text())
+            assert got and float(got[1]) == float(f"{err[1]:.1e}"), "docs/laws.md: the sampled wing-rock figure"
         else:
             assert err[1] >= 0.5
 
