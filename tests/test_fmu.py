@@ -29,6 +29,7 @@ from adaptive_ies.online.controller import OnlineController  # noqa: E402
 from adaptive_ies.studies.scenario import load_scenario  # noqa: E402
 
 from conftest import EXPERIMENT_CSV  # noqa: E402
+from oracle import GHX_A, GHX_B, lqr_gain  # noqa: E402
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
 
@@ -402,7 +403,7 @@ def test_parameters_set_before_initialisation_are_the_law_the_fmu_runs(exported)
     names = [v.name for v in read_model_description(str(fmu)).modelVariables if v.name.startswith("G[")]
     run = Logged(fmu, "p", params={name: 0.0 for name in names})
     theta0 = np.array(run.fmu.getReal(run.names("Theta0"))).reshape(2, -1)
-    K = sc.controller.reference.K_r
+    K = lqr_gain(GHX_A, GHX_B)  # the scenario's LQR (Q = 10 I, R = 1000 I) by scipy, not the package's design
     vin = run.names("x") + run.names("x_ref") + run.names("u_ref")
     for k in range(10):
         x = ref.x_ref[k] + 0.01
