@@ -541,7 +541,8 @@ def test_noisy_case_has_every_controller_against_the_no_disturbance_bound(short)
 def _without_timing(v):
     """``v`` less the fields that measure time (CPU, step wall times, the command's duration)."""
     if isinstance(v, dict):
-        return {k: _without_timing(x) for k, x in v.items() if k not in ("cpu_s", "step_s", "runtime", "solve_s")}
+        return {k: _without_timing(x) for k, x in v.items() if k not in ("cpu_s", "step_s", "compiled_step_s", "runtime",
+                                                                       "solve_s")}
     if isinstance(v, list):
         return [_without_timing(x) for x in v]
     return v
@@ -708,3 +709,69 @@ def test_one_step_sentences_follow_the_numbers(short):
     row = next(x for x in words if x.startswith("| no_disturbance | 1.5 | osa_adaptive |"))
     assert "not tracking" in row
     assert any(x.startswith("- Adaptation:") and "worse at no_disturbance mu = 1.5" in x for x in words)
+
+
+def test_compute_reads_the_compiled_step_where_measured():
+    """The compute part reads ``compiled_step_s`` where a row has it (COMPUTE_FIGURE), the Python-called
+    step otherwise: l1_aw at 0.1 ms compiled but 0.3 ms Python-called meets 1/100 of 20 ms; at 0.3 ms
+    compiled it misses; both verdicts are written."""
+    from adaptive_ies.studies.deploy import COMPUTE_FIGURE, adaptive_target
+
+    assert COMPUTE_FIGURE == "compiled"
+    doc = _target_doc()
+    aw = next(r for r in doc["sweep"] if r["controller"] == "l1_aw")
+    aw.update(step_s={"median": 3e-4, "p99": 4e-4}, compiled_step_s=1e-4)
+    (p,) = adaptive_target(doc, mus=(1.5,))["points"]
+    b = p["best"]
+    assert p["met"] and b["compute_figure"] == "compiled" and b["compute_compiled"] and b["compute_python"] is False
+    aw["compiled_step_s"] = 3e-4
+    (p,) = adaptive_target(doc, mus=(1.5,))["points"]
+    assert not p["met"] and "compute" in p["missed"]
+
+
+def test_target_lines_name_osa_adaptive_beside_each_point():
+    from adaptive_ies.studies.deploy import adaptive_target
+    from adaptive_ies.studies.deploy_report import _adaptive_target_lines
+
+    doc = _target_doc()
+    osa = {"case": "no_disturbance", "multiplier": 1.5, "controller": "osa_adaptive", "wmae": 0.041,
+           "wmae_ratio": 1.025, "travel_ratio": {"PV006": 2.0, "pump": 9.0}, "step_s": 5e-6, "compiled_step_s": 2e-6,
+           "met": {"tracking": True, "not_diverged": True, "command_within_bound": True, "travel": False,
+                   "compute": True}}
+    lines = _adaptive_target_lines(adaptive_target(doc, mus=(1.5,)), {"points": [osa]})
+    assert "`osa_adaptive`" in lines[1] and "**misses travel**" in lines[1] and "2 us compiled" in lines[1]
+    osa["met"]["travel"] = True
+    lines = _adaptive_target_lines(adaptive_target(doc, mus=(1.5,)), {"points": [osa]})
+    assert "**meets every part**" in lines[1]
+
+
+def test_compiled_steps_and_supervisor_records(short):
+    """Every candidate and one-step row at 1 s on the feasible reference has its compiled step time;
+    ``mrac_hedged`` and ``mrac_protected_governed`` (the rows with a supervisor of their own) have
+    their supervisor's record, ``l1_governed`` (none) has not."""
+    from adaptive_ies.studies.deploy import MRAC_HEDGED, TIMED_COMPILED
+
+    rows = {(r["case"], r["reference"], r["rate"], r["multiplier"], r["controller"]): r for r in short.metrics["sweep"]}
+    for (case, ref, rate, mu, name), r in rows.items():
+        if (ref, rate) == ("feasible", "1s") and name in TIMED_COMPILED:
+            assert 0.0 < r["compiled_step_s"] < 1e-2, name
+    for case in CASES:
+        for name in (MRAC_HEDGED, "mrac_protected_governed"):
+            r = rows[(case, "feasible", "1s", 1.5, name)]
+            assert isinstance(r["supervised"], bool), name
+        assert "supervised" not in rows[(case, "feasible", "1s", 1.5, "l1_governed")]
+
+
+def test_item3_controllers_builds_only_the_wanted_rows(monkeypatch):
+    """The worker that runs mpc_adaptive builds no law: l1_controller and mrac_controller are not called."""
+    from adaptive_ies.studies import deploy
+
+    def boom(*a, **k):
+        raise AssertionError("a law was built")
+
+    monkeypatch.setattr(deploy, "l1_controller", boom)
+    monkeypatch.setattr(deploy, "mrac_controller", boom)
+    act = ghx_actuators()
+    got = deploy._item3_controllers("matched_disturbance", 1.5, deploy.load_preset("tuned"), act,
+                                    act.clip([0.5, 0.5]), np.array([1.0, 337.0]), [deploy.MPC_ADAPTIVE])
+    assert set(got) == {deploy.MPC_ADAPTIVE}

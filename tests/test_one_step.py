@@ -263,3 +263,47 @@ def test_bad_input_is_refused():
     with pytest.raises(ValidationError, match="finite range or a finite rate"):
         OneStepController(NOMINAL, Actuators([-np.inf, 0], [np.inf, 1]), u0=[0, 0])
     assert one_step_settings({"dead_band": 0.001, "adapt": False}) == OneStepSettings(dead_band=0.001, adapt=False)
+
+
+def test_move_penalty_at_the_error_slopes_matches_highs():
+    """The move penalty as a real trade-off, not a tie-break: ``eps_j`` drawn around each input's
+    error slope ``sum_i w_i |G_ij|`` (0.1x to 3x), so the optimum is often to hold an input or to
+    move one alone; the closed form against HiGHS on its own formulation."""
+    rng = np.random.default_rng(2290)
+    out = np.zeros(2)
+    held = 0
+    for _ in range(300):
+        G, h, w, band, up, _, lo, hi = _random_problem(rng, 0)
+        slope = (w[:, None] * np.abs(G)).sum(axis=0)
+        eps = slope * rng.uniform(0.1, 3.0, size=2)
+        f = lp2_box(G, h, w, band, up, eps, lo, hi, out)
+        _, f_star = _oracle_lp(G, h, w, band, up, eps, lo, hi)
+        assert np.all(out >= lo) and np.all(out <= hi)
+        assert f == pytest.approx(_cost(G, h, w, band, up, eps, out), rel=1e-12, abs=1e-12)
+        assert f_star - 1e-7 * (1.0 + abs(f_star)) <= f <= f_star + 1e-9 * (1.0 + abs(f_star))
+        held += int(np.any(out == up))
+    assert held > 30  # the regime the test is for: the penalty holds an input at many draws
+
+
+def test_compiled_replay_takes_the_closed_loop_path():
+    """The compiled replay of a run (the compute figure of the deploy study) steps the same law: replayed
+    through a fresh controller's arrays, its last command is the closed loop's last command, and the
+    controller it was given is left unstepped."""
+    ref = _reference()
+    settings = OneStepSettings(adapt=True, regressors=("x", "u", "sin", "bias"), min_samples=6)
+    u0 = np.array([0.0, 0.5])
+    ctl = OneStepController(NOMINAL, ACT, settings, span=SPAN, u0=u0)
+    run = simulate_sampled([Plant(TRUE, NOMINAL)], [ctl], ref, actuators=ACT).runs[0]
+    fresh = OneStepController(NOMINAL, ACT, settings, span=SPAN, u0=u0)
+    before = fresh._F.copy()
+    sec = fresh.compiled_step_seconds(run.t, run.x, ref.x_ref, run.u, repeats=2)
+    assert 0.0 < sec < 1.0
+    np.testing.assert_array_equal(fresh._F, before)
+    from adaptive_ies.control.one_step import _OUT, _replay
+
+    F, iv = fresh._F.copy(), fresh._iv.copy()
+    assert _replay(run.t, run.x, ref.x_ref, run.u, F, iv) == ref.t.size
+    at = int(iv[15 + _OUT])
+    np.testing.assert_allclose(F[at:at + 2], run.u[-1], atol=1e-12)
+    with pytest.raises(ValidationError, match="shapes|got"):
+        fresh.compiled_step_seconds(run.t, run.x[:-1], ref.x_ref, run.u)

@@ -54,10 +54,23 @@ def run(args: argparse.Namespace) -> int:
         kwargs["actuators"] = Actuators(act.lower, act.upper, names=act.names)
         applied = "magnitude limits" + (" (rate limits and lags are not applied by the continuous simulator)"
                                         if act.has_rate_limit or act.has_lag else "")
-    res = simulate_batch([sc.plant], [sc.controller], **kwargs)
+    if sc.sampled is not None:
+        # [one_step], [mpc_adaptive] or [governor]: a sampled-data controller at the reference's
+        # samples, behind the whole actuator model (rate limits and lags too); the LQR beside it
+        from ..online.sampled import simulate_sampled
+
+        skw = {"x0": sc.x0, "actuators": act}
+        res = simulate_sampled([sc.plant], [sc.sampled.make()], ref, **skw)
+        lqr = sc.baseline if sc.baseline is not None else sc.controller
+        base = simulate_sampled([sc.plant], [lqr], ref, **skw)
+        applied = f"the whole actuator model, sampled every {sc.sampled.sample_time:g} s ({sc.sampled.kind})"
+        name = sc.sampled.name
+    else:
+        res = simulate_batch([sc.plant], [sc.controller], **kwargs)
+        base = simulate_batch([sc.plant], [sc.baseline], **kwargs) if sc.baseline is not None else None
+        name = sc.controller.name
     result = res.runs[0]
     status = run_status(res.diverged[0], res.divergence_time[0], res.causes[0], result.extra)
-    base = simulate_batch([sc.plant], [sc.baseline], **kwargs) if sc.baseline is not None else None
     baseline = base.runs[0] if base is not None else None
     limits = act if act is not None else Actuators.unlimited(sc.plant.n_inputs)
 
@@ -67,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         "scenario": sc.name,
         "source": sc.source,
         "synthetic": sc.synthetic,
-        "controller": sc.controller.name,
+        "controller": name,
         "state_names": list(sc.plant.model.state_names),
         **status,
         "metrics": result.metrics.to_dict(baseline.metrics if baseline else None),
@@ -97,12 +110,12 @@ def run(args: argparse.Namespace) -> int:
     atomic_write(out / "plot.png", lambda p: fig.savefig(p, dpi=110, format="png"))
     plt.close(fig)
     m = result.metrics
-    print(f"{sc.name}: {sc.controller.name}, MAE {', '.join(f'{v:.4g}' for v in m.mae)}, "
+    print(f"{sc.name}: {name}, MAE {', '.join(f'{v:.4g}' for v in m.mae)}, "
           f"CE {m.ce_l1:.4g}, CPU {m.cpu_s:.3g} s -> {out}")
     print(json.dumps(metrics["metrics"]))
     if status["diverged"]:
         hint = ("a smaller adaptation gain (gamma, q_lyap) or sigma > 0 under [controller]"
-                if sc.controller.settings is not None else "the plant and the LQR weights Q, R under [controller]")
+                if sc.sampled is None and sc.controller.settings is not None else "the plant and the LQR weights Q, R under [controller]")
         print(diverged_line("simulate", status, f"{hint}; trajectories.csv holds the run up to the divergence"),
               file=sys.stderr)
         return DIVERGED_EXIT_STATUS

@@ -652,6 +652,18 @@ def _step_packed(t, x, xr, u_applied, F, iv):
                         _v1(F, iv, _H, n), _v1(F, iv, _OUT, m), _v1(F, iv, _WORK, _work_size(n, m, q)))
 
 
+@njit(cache=True)
+def _replay(t, x, xr, u_applied, F, iv):
+    """:func:`_step_packed` at every sample of a recorded run (the reference at ``t_k`` and
+    ``t_{k+1}``, the input applied over the interval before); the sum of the calls' results."""
+    total = 0
+    none = np.zeros(0)
+    N = t.size
+    for k in range(N):
+        total += _step_packed(t[k], x[k], xr[k:min(k + 2, N)], u_applied[k - 1] if k > 0 else none, F, iv)
+    return total
+
+
 class OneStepController:
     """Constrained one-step-ahead (adaptive) controller: the step interface of the deploy study.
 
@@ -809,6 +821,50 @@ class OneStepController:
     def steps(self) -> int:
         """Number of calls to :meth:`step` that advanced time."""
         return self._steps
+
+    def compiled_step_seconds(self, t: Any, x: Any, x_ref: Any, u_applied: Any, repeats: int = 1) -> float:
+        """Wall time per sample [s] of the compiled step over a recorded run, without the Python call.
+
+        Replays the run's measurements through the same compiled step the controller calls
+        (:func:`_step_packed`) in one compiled loop, on a copy of the controller's arrays (the
+        controller is left as it was: give a fresh one), and divides the loop's time by the samples
+        (the median over ``repeats`` replays). The recorded states and applied inputs make the law
+        take the branches it took in the closed loop.
+
+        Parameters
+        ----------
+        t : array_like (N,)
+            Sample times [s].
+        x, x_ref : array_like (N, n)
+            Measured states and the state reference at the samples [state units].
+        u_applied : array_like (N, m)
+            The input applied from each sample to the next [input units].
+        repeats : int
+            Replays, each from the controller's arrays.
+
+        Raises
+        ------
+        ValidationError
+            A model with exogenous inputs or a Python basis (their values are set in Python at each
+            sample), the input count not 2 (the programme goes to HiGHS), or arrays of the wrong shapes.
+        """
+        if self.k or self.basis is not None or self.m != 2:
+            raise ValidationError("compiled_step_seconds: only a 2-input controller without exogenous inputs or a "
+                                  "Python basis has its whole step compiled")
+        t = np.ascontiguousarray(t, dtype=float)
+        x, xr, ua = (np.ascontiguousarray(a, dtype=float) for a in (x, x_ref, u_applied))
+        if x.shape != (t.size, self.n) or xr.shape != (t.size, self.n) or ua.shape != (t.size, self.m):
+            raise ValidationError(f"compiled_step_seconds: give t (N,), x and x_ref (N, {self.n}), u_applied "
+                                  f"(N, {self.m}); got {t.shape}, {x.shape}, {xr.shape}, {ua.shape}")
+        times = []
+        for _ in range(max(int(repeats), 1)):
+            F, iv = self._F.copy(), self._iv.copy()
+            started = time.perf_counter()
+            solved = _replay(t, x, xr, ua, F, iv)
+            times.append((time.perf_counter() - started) / max(t.size, 1))
+            if solved != t.size:
+                raise ValidationError("compiled_step_seconds: a step refused its input (not finite)")
+        return float(np.median(times))
 
     def prediction(self) -> tuple[np.ndarray, np.ndarray]:
         """``(G, h)`` of the last sample: the predicted error is ``G u - h`` [state units]."""

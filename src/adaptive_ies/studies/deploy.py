@@ -97,6 +97,9 @@ __all__ = [
     "HEDGED_MUS",
     "adaptive_target",
     "compute_per_step_s",
+    "compiled_per_step_s",
+    "COMPUTE_FIGURE",
+    "TIMED_COMPILED",
     "deploy_one_step",
     "deploy_targets",
     "l1_aw_settings",
@@ -705,6 +708,11 @@ class _TimedOnline:
     def step_times(self) -> np.ndarray:
         return np.array(self._step_s)
 
+    @property
+    def supervisor(self) -> Any:
+        """The online controller's supervisor record (None without one)."""
+        return self.online.supervisor
+
     def step(self, t: float, x: Any, x_ref: Any, u_ref: Any, *, w: Any = None, u_applied: Any = None) -> np.ndarray:
         """The online controller's input at ``t`` (:meth:`OnlineController.step`), timed."""
         started = time.perf_counter()
@@ -721,16 +729,19 @@ def _online_factory(ctl: Controller, name: str, supervisor: Any = None) -> Any:
 
 
 def _item3_controllers(case: str, mu: float, preset: StudyPreset, actuators: Actuators, u0: np.ndarray,
-                       span: Any) -> dict[str, tuple[Plant, Any]]:
-    """``name -> (plant, factory)`` of the rows of :data:`ITEM3_ROWS` that run at ``(case, mu)``."""
-    names = [n for n, (_, _) in GOVERNED_ROWS.items() if any(np.isclose(mu, g) for g in GOVERNED_MUS)]
-    adaptive = any(c == case and np.isclose(mu, m) for c, m in MPC_ADAPTIVE_POINTS)
+                       span: Any, wanted: Sequence[str] = ITEM3_ROWS) -> dict[str, tuple[Plant, Any]]:
+    """``name -> (plant, factory)`` of the rows of :data:`ITEM3_ROWS` in ``wanted`` that run at
+    ``(case, mu)`` (only those are built: a worker that runs ``mpc_adaptive`` builds no law)."""
+    names = [n for n in GOVERNED_ROWS if n in wanted and any(np.isclose(mu, g) for g in GOVERNED_MUS)]
+    adaptive = MPC_ADAPTIVE in wanted and any(c == case and np.isclose(mu, m) for c, m in MPC_ADAPTIVE_POINTS)
     c = ghx_case(case, mu, preset, theta_lr=THETA_LR * np.eye(2), controllers=("lqr_perturbed",))
     plant = c.plants["lqr_perturbed"]
     # the anti-windup rows: l1_aw at every mu of the sweep, mrac_hedged at HEDGED_MUS
-    antiwindup = {L1_AW: (plant, _online_factory(l1_controller(plant, l1_aw_settings(), tracker=c.tracker,
-                                                               name=L1_AW), L1_AW))}
-    if any(np.isclose(mu, h) for h in HEDGED_MUS):
+    antiwindup: dict[str, tuple[Plant, Any]] = {}
+    if L1_AW in wanted:
+        antiwindup[L1_AW] = (plant, _online_factory(l1_controller(plant, l1_aw_settings(), tracker=c.tracker,
+                                                                  name=L1_AW), L1_AW))
+    if MRAC_HEDGED in wanted and any(np.isclose(mu, h) for h in HEDGED_MUS):
         hedged = with_hedging(mrac_controller(plant, protected_settings(), tracker=c.tracker, name=MRAC_HEDGED),
                               c.nominal.B, actuators)
         antiwindup[MRAC_HEDGED] = (plant, _online_factory(hedged, MRAC_HEDGED, PROTECTED_SUPERVISOR))
@@ -796,7 +807,8 @@ class _Plan:
                     for name, (plant, ctl) in _case_controllers(case, mu, preset, names, act, u0, span).items():
                         todo.append(_Run(case, ref_name, rate, mu, name, plant, ctl))
                 if rate == "1s" and ref_name == "feasible" and any(wanted(n) for n in ITEM3_ROWS):  # issue 22 item 3
-                    for name, (plant, ctl) in _item3_controllers(case, mu, preset, act, u0, span).items():
+                    for name, (plant, ctl) in _item3_controllers(case, mu, preset, act, u0, span,
+                                                                 [n for n in ITEM3_ROWS if wanted(n)]).items():
                         if wanted(name):
                             todo.append(_Run(case, ref_name, rate, mu, name, plant, ctl))
                 if rate == "1s" and ref_name == "feasible" and any(wanted(n) for n in ONE_STEP_ROWS):
@@ -855,12 +867,41 @@ def _one_step_controllers(case: str, mu: float, preset: StudyPreset, actuators: 
     return out
 
 
+#: The rows whose step is also timed inside a compiled loop (:func:`_compiled_step_s`): issue 22's
+#: adaptive-law candidates and the one-step rows (not the governed rows, whose governor steps in Python).
+TIMED_COMPILED = tuple(n for n in (*ADAPTIVE_CANDIDATES, *ONE_STEP_ROWS) if n not in GOVERNED_ROWS)
+
+
+def _compiled_step_s(r: _Run, run: SimulationResult, reference: ReferenceTrajectory) -> float | None:
+    """The row's step inside a compiled loop [s per sample]: its run's measurements replayed through
+    the same compiled step, without the plant or the Python call
+    (:func:`~adaptive_ies.online.step_timing.compiled_step_seconds`,
+    :meth:`~adaptive_ies.control.one_step.OneStepController.compiled_step_seconds`); None where the
+    row has no whole compiled step."""
+    from ..online.step_timing import compiled_step_seconds
+
+    ctl = r.controller if isinstance(r.controller, Controller) else r.controller()
+    if isinstance(ctl, OneStepController):
+        return ctl.compiled_step_seconds(run.t, run.x, reference.x_ref, run.u)
+    online = ctl.online if isinstance(ctl, _TimedOnline) else OnlineController(ctl)
+    if online._basis is not None or online.k:
+        return None
+    return compiled_step_seconds(online, run.t, run.x, reference.x_ref, reference.u_ref, run.u)
+
+
 def _simulate(runs: list[_Run], reference: ReferenceTrajectory, actuators: Actuators, rate: str) -> BatchResult:
     plants = [r.plant for r in runs]
     ctrls = [r.controller if isinstance(r.controller, Controller) else r.controller() for r in runs]
     if rate == "1s":
         supervisor = PROTECTED_SUPERVISOR if all(r.name in SUPERVISED for r in runs) else None
-        return simulate_sampled(plants, ctrls, reference, actuators=actuators, supervisor=supervisor)
+        res = simulate_sampled(plants, ctrls, reference, actuators=actuators, supervisor=supervisor)
+        # a step controller's own supervisor (mrac_hedged's, the governed rows' online law's): the
+        # sampled loop records only the supervisors it runs itself
+        for run, ctl in zip(res.runs or [], ctrls):
+            sup = getattr(ctl, "supervisor", None)
+            if sup is not None and "supervisor" not in run.extra:
+                run.extra["supervisor"] = sup.to_dict()
+        return res
     return simulate_batch(plants, ctrls, reference, actuators=Actuators(actuators.lower, actuators.upper,
                                                                         names=actuators.names))
 
@@ -988,6 +1029,8 @@ def run_deploy(
                 ff = feas[("nominal", ref_name, 1.0)] if r.name == "lqr_nominal" else feas[(r.case, ref_name, r.mu)]
                 at = (r.case, ref_name, rate, r.mu, r.name)
                 doc_runs[at] = _run_doc(run, res.metrics[i], res.diverged[i], act, ff)
+                if rate == "1s" and ref_name == "feasible" and r.name in TIMED_COMPILED:
+                    doc_runs[at]["compiled_step_s"] = _compiled_step_s(r, run, refs[ref_name])
                 if r.name in GOVERNED_ROWS:  # the governor's counts, not a solver's
                     doc_runs[at]["governor"] = doc_runs[at].pop("solver")
                 keep = (r.name == "lqr_nominal" or np.isclose(r.mu, MAIN_MULTIPLIER)
@@ -1049,6 +1092,8 @@ def _one_step_targets(doc: dict[str, Any], mus: list[float]) -> dict[str, Any]:
     points = [{**c, "case": p["case"], "multiplier": p["multiplier"], "optimal_wmae": p["optimal_wmae"],
                "step_share_of_mpc_nominal": (None if not p["mpc_nominal_step_s"]
                                              else c["step_s"] / p["mpc_nominal_step_s"]),
+               "compiled_share_of_mpc_nominal": (None if not p["mpc_nominal_step_s"] or c["compiled_step_s"] is None
+                                                 else c["compiled_step_s"] / p["mpc_nominal_step_s"]),
                "met": c["parts"]}
               for p in adaptive_target(doc, candidates=tuple(ONE_STEP_ROWS), mus=mus)["points"]
               if p["optimal_wmae"] is not None for c in p["candidates"]]
@@ -1056,8 +1101,9 @@ def _one_step_targets(doc: dict[str, Any], mus: list[float]) -> dict[str, Any]:
     return {"rule": (f"issue 22's adaptive-law targets: wmae <= {ADAPTIVE_TARGET_RATIO:g}x optimal's where that exceeds "
                      f"{MPC_TARGET_FLOOR:g}, else <= {ADAPTIVE_TARGET_FLOOR:g}; not diverged; command within the range "
                      f"widened by {COMMAND_MARGIN:g} of it on each side; travel <= {ADAPTIVE_TRAVEL_RATIO:g}x "
-                     f"lqr_nominal's per input; median step <= {ADAPTIVE_COMPUTE_SHARE:g} of mpc_nominal's (at the "
-                     "point, else the median of the case's mpc_nominal rows)"),
+                     f"lqr_nominal's per input; step <= {ADAPTIVE_COMPUTE_SHARE:g} of mpc_nominal's median (at the "
+                     "point, else the median of the case's mpc_nominal rows), the step inside a compiled loop "
+                     "(compute_figure)"),
             "points": points, "met": bool(adaptive) and all(all(p["met"].values()) for p in adaptive)}
 
 
@@ -1149,7 +1195,7 @@ def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act:
                                       "wmae_ratio": r["wmae_ratio"], "cpu_s": r["cpu_s"],
                                       "travel": {k: v["travel"] for k, v in r["inputs"].items()},
                                       "feasible_fraction": r["feasible_fraction"], "diverged": r["diverged"],
-                                      **({k: r[k] for k in ("parameters", "supervised", "step_s", "bound", "u_cmd_min",
+                                      **({k: r[k] for k in ("parameters", "supervised", "step_s", "compiled_step_s", "bound", "u_cmd_min",
                                                             "u_cmd_max", "governor") if k in r})})
     return _finite({
         "data": {"source": experiment.label(), "synthetic": bool(experiment.synthetic),
@@ -1334,13 +1380,30 @@ def deploy_targets(doc: dict[str, Any], *, elapsed_s: float | None = None, limit
 
 
 def compute_per_step_s(row: dict[str, Any], n_samples: int) -> float:
-    """A row's compute per step [s]: its measured step time (median) where it has one (the step
-    controllers: MPCs, governed laws), else its run's CPU time over its samples (the compiled loop's
-    rows, plant integration included: an upper bound of the controller's share)."""
+    """A row's compute per step as called from Python [s]: its measured step time (median) where it
+    has one (the step controllers: MPCs, governed laws, the one-step rows), else its run's CPU time
+    over its samples (the compiled loop's rows, plant integration included: an upper bound of the
+    controller's share)."""
     st = row.get("step_s")
     if st and np.isfinite(st.get("median", np.nan)):
         return float(st["median"])
     return float(row["cpu_s"]) / max(int(n_samples), 1)
+
+
+def compiled_per_step_s(row: dict[str, Any]) -> float | None:
+    """A row's step inside a compiled loop [s per sample] (``compiled_step_s``, :data:`TIMED_COMPILED`),
+    None where it was not measured."""
+    v = row.get("compiled_step_s")
+    return None if v is None or not np.isfinite(v) else float(v)
+
+
+#: Which of a candidate's two compute figures issue 22's compute part reads: ``"compiled"`` (the
+#: law's step inside a compiled loop, :func:`compiled_per_step_s`), falling back to the
+#: Python-called one (:func:`compute_per_step_s`) where a row has none. Why the compiled one: the
+#: target compares a law with ``mpc_nominal``'s OSQP solve, whose work is compiled code too, and the
+#: laws are deployed compiled (the FMU's generated C, the compiled sampled loop), where the
+#: Python call's argument checks and dispatch (most of a Python-called step) are not paid.
+COMPUTE_FIGURE = "compiled"
 
 
 def _adaptive_checks(r: dict[str, Any], opt: float | None, nom: dict[str, Any] | None, mpc_s: float | None,
@@ -1365,12 +1428,18 @@ def _adaptive_checks(r: dict[str, Any], opt: float | None, nom: dict[str, Any] |
               if nom is not None else {})
     travel = (all(v is not None and v <= ADAPTIVE_TRAVEL_RATIO for v in ratios.values()) if ratios else None)
     step = compute_per_step_s(r, n_samples)
-    compute = None if mpc_s is None or not np.isfinite(mpc_s) else bool(step <= ADAPTIVE_COMPUTE_SHARE * mpc_s)
+    compiled = compiled_per_step_s(r)
+    ok_mpc = mpc_s is not None and np.isfinite(mpc_s)
+    python_ok = bool(step <= ADAPTIVE_COMPUTE_SHARE * mpc_s) if ok_mpc else None
+    compiled_ok = bool(compiled <= ADAPTIVE_COMPUTE_SHARE * mpc_s) if (ok_mpc and compiled is not None) else None
+    figure = "compiled" if (COMPUTE_FIGURE == "compiled" and compiled is not None) else "python"
+    compute = compiled_ok if figure == "compiled" else python_ok
     parts = {"tracking": tracking, "not_diverged": not r["diverged"], "command_within_bound": command,
              "travel": travel, "compute": compute}
     return {"controller": r["controller"], "wmae": r["wmae"], "wmae_ratio": r.get("wmae_ratio"),
             "wmae_bound": bound, "u_cmd_min": r.get("u_cmd_min"), "u_cmd_max": r.get("u_cmd_max"),
-            "travel_ratio": ratios, "step_s": step, "parts": parts,
+            "travel_ratio": ratios, "step_s": step, "compiled_step_s": compiled,
+            "compute_figure": figure, "compute_python": python_ok, "compute_compiled": compiled_ok, "parts": parts,
             "met": all(v is True for v in parts.values())}
 
 
@@ -1433,6 +1502,8 @@ def adaptive_target(doc: dict[str, Any], candidates: Sequence[str] = ADAPTIVE_CA
                      f"exceeds {MPC_TARGET_FLOOR:g}, else <= {ADAPTIVE_TARGET_FLOOR:g}; not diverged; u_cmd within the "
                      f"range widened by {COMMAND_MARGIN:g} of its span per side at every sample; travel <= "
                      f"{ADAPTIVE_TRAVEL_RATIO:g}x lqr_nominal's per input; compute per step <= "
-                     f"{ADAPTIVE_COMPUTE_SHARE:g} of mpc_nominal's (issue 22; feasible reference, 1 s)"),
+                     f"{ADAPTIVE_COMPUTE_SHARE:g} of mpc_nominal's median step, the candidate's step inside a "
+                     "compiled loop where measured, else its Python-called step (issue 22; feasible reference, 1 s)"),
+            "compute_figure": COMPUTE_FIGURE,
             "goal_ratio": ADAPTIVE_GOAL_RATIO, "points": points,
             "met": bool(points) and all(p["met"] for p in points)}

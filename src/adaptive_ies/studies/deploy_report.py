@@ -98,7 +98,7 @@ def _targets(doc: dict[str, Any]) -> list[str]:
                          else f"optimal {_f(p['optimal_wmae'])}")
                 out.append(f"  - {p['case']}, mu = {p['multiplier']:g}, {p['controller']}: wmae {_f(p['wmae'])} "
                            f"({ratio}): {'met' if p['met'] else 'missed'}.")
-    out += _adaptive_target_lines(t.get("adaptive_optimal"))
+    out += _adaptive_target_lines(t.get("adaptive_optimal"), t.get("one_step"))
     if "runtime" in t:
         r = t["runtime"]
         out.append(f"- **{'met' if r['met'] else 'missed'}**: {r['rule']}: {r['seconds']:.1f} s ({r['note']}).")
@@ -238,7 +238,11 @@ def _travel_words(doc: dict[str, Any], sweep: dict, mus: list[float]) -> str:
 
 
 def _per_step_ms(row: dict[str, Any], n_samples: int) -> float:
-    """Compute per step [ms]: the MPC's measured step time (median), else the run's CPU over its samples."""
+    """Compute per step [ms]: the step inside a compiled loop where measured (``compiled_step_s``, the
+    adaptive laws and the one-step rows), else the measured Python-called step time (median: the MPCs,
+    the governed rows), else the run's CPU over its samples."""
+    if row.get("compiled_step_s") is not None and np.isfinite(row["compiled_step_s"]):
+        return 1e3 * float(row["compiled_step_s"])
     st = row.get("step_s")
     if st and np.isfinite(st.get("median", np.nan)):
         return 1e3 * float(st["median"])
@@ -289,7 +293,8 @@ def _choice_lines(doc: dict[str, Any]) -> list[str]:
     mus = sorted({r["multiplier"] for r in doc["sweep"] if r["reference"] == "feasible" and r["rate"] == "1s"})
     out = [(f"Rule: among the controllers a designer could deploy (not `optimal` or `mpc_oracle`, which know the "
             "true plant) that do not diverge, those whose wmae is within {CHOICE_FACTOR:g}x of the "
-            f"best (or {CHOICE_FLOOR:g} above it) track equally well; of those, the least compute per step wins, "
+            f"best (or {CHOICE_FLOOR:g} above it) track equally well; of those, the least compute per step wins "
+            "(the step inside a compiled loop where measured, else the Python-called step's median), "
             "then the least travel (worst input, over `lqr_nominal`'s). Feasible reference, 1 s."), ""]
     for case in ("no_disturbance", "matched_disturbance"):
         for mu in mus:
@@ -699,11 +704,33 @@ ADAPTIVE_PARTS = {"tracking": "tracking", "not_diverged": "divergence", "command
                   "travel": "travel", "compute": "compute"}
 
 
-def _adaptive_target_lines(a: dict[str, Any] | None) -> list[str]:
-    """Issue 22's adaptive-law target per case and mu, and the distance from the goal, from the numbers."""
+def _us(v: float | None) -> str:
+    return "-" if v is None else f"{_f(1e6 * v)} us"
+
+
+def _osa_verdict(o: dict[str, Any] | None) -> str:
+    """``osa_adaptive``'s check at a point (``targets.one_step``), in words."""
+    if o is None:
+        return ""
+    missed = [k for k, v in o["met"].items() if v is not True]
+    tv = o["travel_ratio"]
+    return (f"; beside it `osa_adaptive` (one-step-ahead, not one of the issue's candidates) "
+            f"**{'meets every part' if not missed else 'misses ' + ', '.join(ADAPTIVE_PARTS[k] for k in missed)}**: "
+            f"wmae {_f(o['wmae'])}" + (f" ({_f(o['wmae_ratio'])}x)" if o["wmae_ratio"] is not None else "")
+            + f", travel {' / '.join(_f(v) for v in tv.values()) if tv else '-'}x, {_us(o.get('compiled_step_s'))} "
+            f"compiled ({_us(o['step_s'])} Python-called)")
+
+
+def _adaptive_target_lines(a: dict[str, Any] | None, one_step: dict[str, Any] | None = None) -> list[str]:
+    """Issue 22's adaptive-law target per case and mu, and the distance from the goal, from the numbers;
+    with ``one_step`` (``targets.one_step``) ``osa_adaptive``'s check beside each point's."""
     if not a:
         return []
-    out = [f"- **{'met' if a['met'] else 'missed'}**: {a['rule']}."]
+    osa = {(o["case"], o["multiplier"]): o for o in (one_step or {}).get("points", []) if o["controller"] == "osa_adaptive"}
+    out = [f"- **{'met' if a['met'] else 'missed'}**: {a['rule']}. Compute: each candidate's step inside a compiled "
+           "loop (its run's measurements replayed through the same compiled step, no plant, no Python call) where "
+           "measured, the Python-called step's median beside it; the governed rows (whose governor steps in Python) "
+           "have the Python-called figure only."]
     for p in a["points"]:
         b = p["best"]
         ratio = (f"{_f(b['wmae_ratio'])}x optimal's {_f(p['optimal_wmae'])}" if b["wmae_ratio"] is not None
@@ -712,8 +739,9 @@ def _adaptive_target_lines(a: dict[str, Any] | None) -> list[str]:
         text = (f"  - {p['case']}, mu = {p['multiplier']:g}: **{'met' if p['met'] else 'missed'}**, best `{b['controller']}` "
                 f"wmae {_f(b['wmae'])} ({ratio}; bound {_f(b['wmae_bound'])}), u_cmd {_pair(b['u_cmd_min'])} to "
                 f"{_pair(b['u_cmd_max'])}, travel {' / '.join(_f(v) for v in tv.values()) if tv else '-'}x "
-                f"lqr_nominal's, {_f(1e3 * b['step_s'])} ms per step against mpc_nominal's "
-                f"{_f(1e3 * p['mpc_nominal_step_s']) if p['mpc_nominal_step_s'] is not None else '-'}")
+                f"lqr_nominal's, {_us(b.get('compiled_step_s'))} per step compiled ({_us(b['step_s'])} Python-called; "
+                f"the verdict reads the {b.get('compute_figure', 'python')} one) against 1/100 of mpc_nominal's "
+                f"{_us(p['mpc_nominal_step_s'])}")
         if p["missed"]:
             text += "; misses: " + ", ".join(ADAPTIVE_PARTS[k] + (" (not measured)" if b["parts"][k] is None else "")
                                              for k in p["missed"])
@@ -724,7 +752,7 @@ def _adaptive_target_lines(a: dict[str, Any] | None) -> list[str]:
         if tr is not None:
             goal += (f"; on tracking alone `{tr['controller']}` {_f(tr['wmae_ratio'])}x, {_f(tr['goal_factor'])}x "
                      "the goal")
-        out.append(text + f"; goal: {goal}.")
+        out.append(text + f"; goal: {goal}" + _osa_verdict(osa.get((p["case"], p["multiplier"]))) + ".")
     return out
 
 
@@ -742,8 +770,9 @@ def _one_step_lines(doc: dict[str, Any]) -> list[str]:
             f"{tg['rule']}; where `optimal` was not computed (the matched case between its points) no target is "
             "checked."), "",
            ("| case | mu | row | wmae | wmae / optimal | u_cmd min | u_cmd max | travel / lqr_nominal | "
-            "step median / p99 [us] | step / mpc_nominal's | targets met |"),
-           "|---|---|---|---|---|---|---|---|---|---|---|"]
+            "step median / p99 [us] | compiled step [us] | step / mpc_nominal's (Python-called / compiled) | "
+            "targets met |"),
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     sw = _sweep_index(doc)
     for p in tg["points"]:
         r = sw[(p["case"], "feasible", "1s", p["multiplier"], p["controller"])]
@@ -753,7 +782,9 @@ def _one_step_lines(doc: dict[str, Any]) -> list[str]:
                    f"{_f(p['wmae_ratio']) if p['wmae_ratio'] is not None else 'optimal 0'} | {_pair(p['u_cmd_min'])} | "
                    f"{_pair(p['u_cmd_max'])} | {_pair(list(p['travel_ratio'].values()))} | "
                    f"{_f(1e6 * st['median']) if st else '-'} / {_f(1e6 * st['p99']) if st else '-'} | "
-                   f"{_f(p['step_share_of_mpc_nominal'])} | {'all' if not missed else 'not ' + ', '.join(missed)} |")
+                   f"{_f(1e6 * p['compiled_step_s']) if p.get('compiled_step_s') is not None else '-'} | "
+                   f"{_f(p['step_share_of_mpc_nominal'])} / {_f(p.get('compiled_share_of_mpc_nominal'))} | "
+                   f"{'all' if not missed else 'not ' + ', '.join(missed)} |")
     words = []
     for name in ("osa_nominal", "osa_adaptive"):
         pts = [p for p in tg["points"] if p["controller"] == name]

@@ -17,6 +17,10 @@ from typing import Any
 import numpy as np
 
 from ..control.concurrent import ConcurrentSettings
+from ..control.governor import GOVERNOR_KEYS, ReferenceGovernor, governor_settings
+from ..control.mpc import MPCSettings
+from ..control.mpc_adaptive import RLS_KEYS, AdaptiveMPC, rls_settings
+from ..control.one_step import ONE_STEP_KEYS, OneStepController, one_step_settings
 from ..control.l1 import L1Settings
 from ..control.lqr import LQRTracker
 from ..control.mrac import (
@@ -39,7 +43,7 @@ from ..simulation.signals import as_signal
 from ..validation import as_matrix, as_vector
 from .references import feasible_reference
 
-__all__ = ["Scenario", "load_scenario", "parse_scenario", "read_toml", "SCHEMA"]
+__all__ = ["SAMPLED_TABLES", "SCHEMA", "SampledController", "Scenario", "load_scenario", "parse_scenario", "read_toml"]
 
 #: Allowed keys per table, with the type each takes ("matrix", "vector", "number", "str",
 #: "bool", "list[str]", "basis", "initial", "int", "number|vector").
@@ -71,6 +75,13 @@ SCHEMA: dict[str, dict[str, str]] = {
 # each registered law's keys of [controller] (adaptive_ies.laws), declared by the law
 for _law in LAWS:
     SCHEMA["controller"].update(_law.scenario_keys)
+# the sampled-data tables (issue 22): each module declares its keys (their values are checked again,
+# with the ranges, by its own settings function)
+SCHEMA["governor"] = dict(GOVERNOR_KEYS)
+SCHEMA["mpc_adaptive"] = dict(RLS_KEYS)
+SCHEMA["one_step"] = dict(ONE_STEP_KEYS)
+#: The tables that make a scenario a sampled-data loop (:class:`SampledController`).
+SAMPLED_TABLES = ("governor", "mpc_adaptive", "one_step")
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,6 +133,31 @@ class Scenario:
     synthetic: bool
     actuators: Actuators | None = None
     xm0: np.ndarray | None = None
+    sampled: SampledController | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class SampledController:
+    """The sampled-data controller of a scenario with a ``[one_step]``, ``[mpc_adaptive]`` or
+    ``[governor]`` table (:func:`_sampled`): what ``simulate`` runs at the reference's samples with
+    the whole actuator model, in place of :attr:`Scenario.controller`.
+
+    Attributes
+    ----------
+    kind : str
+        ``"one_step"``, ``"mpc_adaptive"`` or ``"governed"``.
+    name : str
+        The controller's name in the outputs.
+    make : callable
+        Returns a fresh step controller (they keep state: one per run).
+    sample_time : float
+        Its period [s]; the reference's sample spacing.
+    """
+
+    kind: str
+    name: str
+    make: Any
+    sample_time: float
 
 
 def _err(path: str, msg: str) -> ScenarioError:
@@ -551,6 +587,7 @@ def parse_scenario(doc: dict[str, Any], base_dir: str | PathLike[str] = ".") -> 
         source=source,
         synthetic=synthetic,
         actuators=actuators,
+        sampled=_sampled(doc, nominal, traj, actuators, tracker, controller, ckind, kind),
     )
 
 
@@ -601,6 +638,100 @@ def _l1_settings(ctl: dict[str, Any]) -> L1Settings:
                    "filter_order, zeta, gamma, theta_max, sigma_max, eps, law, sample_period, q_lyap, lipschitz, "
                    "predictor_input")
     return L1Settings(**{keys[k]: v for k, v in ctl.items() if k in keys})
+
+
+def _sample_time(table: str, traj: ReferenceTrajectory, want: float | None) -> float:
+    """The reference's uniform sample spacing [s], which a sampled-data table's period must equal."""
+    dt = np.diff(traj.t)
+    if dt.size == 0 or not np.allclose(dt, dt[0], rtol=1e-9, atol=0.0):
+        raise _err(table, "a sampled-data controller needs a reference on a uniform time grid")
+    ts = float(dt[0])
+    if want is not None and not math.isclose(float(want), ts, rel_tol=1e-9):
+        raise _err(f"{table}.sample_time", f"must equal the reference's sample spacing ({ts:g} s), got {want:g}")
+    return ts
+
+
+def _sampled(doc: dict[str, Any], nominal: LinearModel, traj: ReferenceTrajectory, actuators: Actuators | None,
+             tracker: LQRTracker | None, controller: Any, ckind: str, kind: str) -> SampledController | None:
+    """The scenario's sampled-data controller from ``[one_step]``, ``[mpc_adaptive]`` or ``[governor]``.
+
+    * ``[one_step]``: the constrained one-step-ahead controller
+      (:class:`~adaptive_ies.control.one_step.OneStepController`) on the nominal model, its cost's
+      spans the reference's range per state (1 where a state's reference is constant), in place of
+      the ``[controller]`` (which must be ``kind = "lqr"``: the baseline it is compared with).
+    * ``[mpc_adaptive]``: the MPC whose prediction model is learned online
+      (:class:`~adaptive_ies.control.mpc_adaptive.AdaptiveMPC`), horizon 10, the discrete Riccati
+      terminal weight, state weights ``1 / span^2`` and input weights ``1e-3 / range^2`` (the units
+      of ``wmae``, as the deploy study's MPCs), offset-free, the actuators' limits; the ``basis``
+      block is ``sin`` of every state. Also in place of a ``kind = "lqr"`` controller.
+    * ``[governor]``: the scalar reference governor
+      (:class:`~adaptive_ies.control.governor.ReferenceGovernor`) on the nominal model under the
+      LQR's gain, worn by the ``[controller]`` (LQR, MRAC or L1).
+
+    Each needs an ``[actuators]`` table (the limits the controller keeps), ``reference.kind = "lqr"``
+    (a state reference) and a reference on a uniform grid whose spacing is the controller's period.
+    """
+    given = [t for t in SAMPLED_TABLES if t in doc]
+    if not given:
+        return None
+    first = given[0]
+    if len(set(given) & {"one_step", "mpc_adaptive"}) > 1:
+        raise _err("mpc_adaptive", "[one_step] and [mpc_adaptive] are two controllers; give one")
+    if "governor" in given and len(given) > 1:
+        raise _err("governor", f"the governor is worn by the [controller]; [{given[0] if given[0] != 'governor' else given[1]}] "
+                   "is a controller with the limits in its own choice; give one of them")
+    if actuators is None:
+        raise _err(first, "needs an [actuators] table (the limits the controller keeps)")
+    if kind != "lqr" or tracker is None:
+        raise _err(first, "needs reference.kind = 'lqr' (a state reference and the LQR's design)")
+    n = nominal.n_states
+    span = np.ptp(traj.x_ref, axis=0)
+    span = np.where(span > 0, span, 1.0)
+    u0 = actuators.clip(traj.u_ref[0])
+    try:
+        if first == "governor":
+            gs = governor_settings(doc["governor"])
+            ts = _sample_time("governor", traj, gs.sample_time)
+            ReferenceGovernor(nominal, tracker.K, actuators, gs)  # its design checks, here
+
+            def make_governed() -> Any:
+                from ..online.governed import Governed
+
+                return Governed(controller, ReferenceGovernor(nominal, tracker.K, actuators, gs))
+            return SampledController("governed", f"{controller.name}_governed", make_governed, ts)
+        if ckind != "lqr":
+            raise _err("controller.kind", f"[{first}] replaces the [controller]; set controller.kind = 'lqr' (the "
+                       f"baseline it is compared with), got {ckind!r}")
+        if first == "one_step":
+            os_ = one_step_settings(doc["one_step"])
+            ts = _sample_time("one_step", traj, os_.sample_time)
+            OneStepController(nominal, actuators, os_, span=span, u0=u0)  # its design checks, here
+
+            def make_one_step() -> Any:
+                c = OneStepController(nominal, actuators, os_, span=span, u0=u0)
+                c.name = "osa_adaptive" if os_.adapt else "osa_nominal"
+                return c
+            return SampledController("one_step", "osa_adaptive" if os_.adapt else "osa_nominal", make_one_step, ts)
+        rls = rls_settings(doc["mpc_adaptive"])
+        ts = _sample_time("mpc_adaptive", traj, None)
+        width = np.asarray(actuators.upper, float) - np.asarray(actuators.lower, float)
+        if not np.all(np.isfinite(width)):
+            raise _err("actuators", "[mpc_adaptive] needs finite lower and upper limits (its input weights are per range)")
+        mpc = MPCSettings(sample_time=ts, horizon=10, Q=1.0 / span ** 2, R=1e-3 / width ** 2, lower=actuators.lower,
+                          upper=actuators.upper, rate=actuators.rate)
+        basis = named_basis("sin", n) if "basis" in rls.regressors else None
+
+        def make_mpc() -> Any:
+            c = AdaptiveMPC(nominal, mpc, rls, basis=basis, x_scale=span, u_scale=width, u0=u0)
+            c.name = "mpc_adaptive"
+            return c
+        make_mpc()  # its design checks, here
+        return SampledController("mpc_adaptive", "mpc_adaptive", make_mpc, ts)
+    except ScenarioError:
+        raise
+    except AdaptiveIESError as exc:
+        msg = str(exc)
+        raise ScenarioError(msg if msg.startswith(f"{first}.") else f"{first}: {msg}") from None
 
 
 def load_scenario(path: str | PathLike[str]) -> Scenario:
