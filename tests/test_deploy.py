@@ -775,3 +775,34 @@ def test_item3_controllers_builds_only_the_wanted_rows(monkeypatch):
     got = deploy._item3_controllers("matched_disturbance", 1.5, deploy.load_preset("tuned"), act,
                                     act.clip([0.5, 0.5]), np.array([1.0, 337.0]), [deploy.MPC_ADAPTIVE])
     assert set(got) == {deploy.MPC_ADAPTIVE}
+
+
+def test_compiled_replay_of_an_online_law_takes_the_closed_loop_path():
+    """``compiled_step_seconds`` replays the law the loop ran: through a copy of a fresh controller's
+    buffers, the replay's last command equals the closed loop's (mrac_protected with the matched
+    disturbance, adapting throughout: a replay that fed the law anything else would end elsewhere),
+    and the controller it was given is left as it was."""
+    from adaptive_ies.control.mrac import mrac_controller
+    from adaptive_ies.online.controller import OnlineController
+    from adaptive_ies.online.sampled import simulate_sampled
+    from adaptive_ies.online.step_timing import _replay, compiled_step_seconds
+    from adaptive_ies.studies.deploy import THETA_LR, protected_settings
+    from adaptive_ies.studies.references import feasible_reference
+    from adaptive_ies.studies.reproduce import study_reference
+    from adaptive_ies.studies.study import ghx_case
+
+    act = ghx_actuators()
+    c = ghx_case("matched_disturbance", 1.2, theta_lr=THETA_LR * np.eye(2), controllers=("lqr_perturbed",))
+    plant = c.plants["lqr_perturbed"]
+    ctl = mrac_controller(plant, protected_settings(), tracker=c.tracker, name="p")
+    ref = feasible_reference(study_reference(synthetic_experiment(), 120), c.nominal, act)
+    run = simulate_sampled([plant], [ctl], ref, actuators=act).runs[0]
+    fresh = OnlineController(ctl)
+    before = fresh._B.copy()
+    assert 0.0 < compiled_step_seconds(fresh, run.t, run.x, ref.x_ref, ref.u_ref, run.u, samples=50) < 1e-2
+    np.testing.assert_array_equal(fresh._B, before)
+    B, J = fresh._B.copy(), fresh._J
+    at = (fresh._ua.__array_interface__["data"][0] - fresh._B.__array_interface__["data"][0]) // B.itemsize
+    assert _replay(B, J, at, run.t, run.x, ref.x_ref, ref.u_ref, run.u) == 0
+    assert np.ptp(run.theta[:, 0, 0]) > 0  # it adapted
+    np.testing.assert_allclose(B[J[3]:J[4]], run.extra["u_cmd"][-1], rtol=1e-12, atol=1e-12)

@@ -822,14 +822,16 @@ class OneStepController:
         """Number of calls to :meth:`step` that advanced time."""
         return self._steps
 
-    def compiled_step_seconds(self, t: Any, x: Any, x_ref: Any, u_applied: Any, repeats: int = 1) -> float:
+    def compiled_step_seconds(self, t: Any, x: Any, x_ref: Any, u_applied: Any, repeats: int = 2,
+                              samples: int | None = None) -> float:
         """Wall time per sample [s] of the compiled step over a recorded run, without the Python call.
 
         Replays the run's measurements through the same compiled step the controller calls
         (:func:`_step_packed`) in one compiled loop, on a copy of the controller's arrays (the
         controller is left as it was: give a fresh one), and divides the loop's time by the samples
-        (the median over ``repeats`` replays). The recorded states and applied inputs make the law
-        take the branches it took in the closed loop.
+        (the least over ``repeats`` replays, after an untimed one of two samples that loads the
+        compiled loop). The recorded states and applied inputs make the law take the branches it
+        took in the closed loop.
 
         Parameters
         ----------
@@ -840,7 +842,9 @@ class OneStepController:
         u_applied : array_like (N, m)
             The input applied from each sample to the next [input units].
         repeats : int
-            Replays, each from the controller's arrays.
+            Timed replays, each from the controller's arrays.
+        samples : int, optional
+            Replay the run's first ``samples`` samples only (all if omitted).
 
         Raises
         ------
@@ -856,6 +860,9 @@ class OneStepController:
         if x.shape != (t.size, self.n) or xr.shape != (t.size, self.n) or ua.shape != (t.size, self.m):
             raise ValidationError(f"compiled_step_seconds: give t (N,), x and x_ref (N, {self.n}), u_applied "
                                   f"(N, {self.m}); got {t.shape}, {x.shape}, {xr.shape}, {ua.shape}")
+        if samples is not None:
+            t, x, xr, ua = (a[:max(int(samples), 1)] for a in (t, x, xr, ua))
+        _replay(t[:2], x[:2], xr[:2], ua[:2], self._F.copy(), self._iv.copy())  # load or compile the loop
         times = []
         for _ in range(max(int(repeats), 1)):
             F, iv = self._F.copy(), self._iv.copy()
@@ -864,7 +871,7 @@ class OneStepController:
             times.append((time.perf_counter() - started) / max(t.size, 1))
             if solved != t.size:
                 raise ValidationError("compiled_step_seconds: a step refused its input (not finite)")
-        return float(np.median(times))
+        return float(min(times))
 
     def prediction(self) -> tuple[np.ndarray, np.ndarray]:
         """``(G, h)`` of the last sample: the predicted error is ``G u - h`` [state units]."""

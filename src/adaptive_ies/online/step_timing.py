@@ -8,7 +8,8 @@ recorded run's measurements through the same compiled step
 (:data:`~adaptive_ies.online.kernel.step_packed`) in one compiled loop, on a copy of the
 controller's buffers (the controller is left as it was), and divides the loop's wall time by the
 samples. The replay feeds the recorded states and applied inputs, so the law takes the branches it
-took in the closed loop (the supervisor, a separate check, is not timed).
+took in the closed loop; the supervisor, a separate check, is not replayed, so where it took the
+loop over in the run the replayed law goes on adapting (its dearer branch).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ def _replay(B, J, ua_at, t, x, x_ref, u_ref, u_applied):
 
 
 def compiled_step_seconds(controller: Any, t: Any, x: Any, x_ref: Any, u_ref: Any, u_applied: Any,
-                          repeats: int = 1) -> float:
+                          repeats: int = 2, samples: int | None = None) -> float:
     """Wall time per sample [s] of ``controller``'s compiled step over a recorded run.
 
     Parameters
@@ -56,7 +57,11 @@ def compiled_step_seconds(controller: Any, t: Any, x: Any, x_ref: Any, u_ref: An
     u_applied : array_like (N, m)
         The input applied from each sample to the next (after the actuators) [input units].
     repeats : int
-        Replays (each from the fresh buffers); the median of their times per sample is returned.
+        Timed replays, each from the fresh buffers, after one untimed replay of two samples (which
+        loads the compiled loop); the least of their times per sample is returned (the one least
+        disturbed by other work on the machine).
+    samples : int, optional
+        Replay the run's first ``samples`` samples only (all if omitted).
 
     Returns
     -------
@@ -77,8 +82,11 @@ def compiled_step_seconds(controller: Any, t: Any, x: Any, x_ref: Any, u_ref: An
     if x.shape != (t.size, n) or x_ref.shape != (t.size, n) or u_ref.shape != (t.size, m) or ua.shape != (t.size, m):
         raise ValidationError(f"compiled_step_seconds: give t (N,), x and x_ref (N, {n}), u_ref and u_applied (N, {m}); "
                               f"got {t.shape}, {x.shape}, {x_ref.shape}, {u_ref.shape}, {ua.shape}")
+    if samples is not None:
+        t, x, x_ref, u_ref, ua = (a[:max(int(samples), 1)] for a in (t, x, x_ref, u_ref, ua))
     B0, J = controller._B, controller._J
     ua_at = (controller._ua.__array_interface__["data"][0] - B0.__array_interface__["data"][0]) // B0.itemsize
+    _replay(B0.copy(), J, ua_at, t[:2], x[:2], x_ref[:2], u_ref[:2], ua[:2])  # load or compile the loop
     times = []
     for _ in range(max(int(repeats), 1)):
         B = B0.copy()
@@ -87,4 +95,4 @@ def compiled_step_seconds(controller: Any, t: Any, x: Any, x_ref: Any, u_ref: An
         times.append((time.perf_counter() - started) / max(t.size, 1))
         if code:
             raise ValidationError(f"compiled_step_seconds: the step refused its input (code {code})")
-    return float(np.median(times))
+    return float(min(times))

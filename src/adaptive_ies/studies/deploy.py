@@ -872,9 +872,14 @@ def _one_step_controllers(case: str, mu: float, preset: StudyPreset, actuators: 
 TIMED_COMPILED = tuple(n for n in (*ADAPTIVE_CANDIDATES, *ONE_STEP_ROWS) if n not in GOVERNED_ROWS)
 
 
+#: The samples each compiled-step timing replays (the run's first ones; two timed replays, the
+#: least kept): enough for a per-sample figure, a fifth of the study's cost of replaying whole runs.
+COMPILED_SAMPLES = 1000
+
+
 def _compiled_step_s(r: _Run, run: SimulationResult, reference: ReferenceTrajectory) -> float | None:
-    """The row's step inside a compiled loop [s per sample]: its run's measurements replayed through
-    the same compiled step, without the plant or the Python call
+    """The row's step inside a compiled loop [s per sample]: its run's first :data:`COMPILED_SAMPLES`
+    measurements replayed through the same compiled step, without the plant or the Python call
     (:func:`~adaptive_ies.online.step_timing.compiled_step_seconds`,
     :meth:`~adaptive_ies.control.one_step.OneStepController.compiled_step_seconds`); None where the
     row has no whole compiled step."""
@@ -882,11 +887,12 @@ def _compiled_step_s(r: _Run, run: SimulationResult, reference: ReferenceTraject
 
     ctl = r.controller if isinstance(r.controller, Controller) else r.controller()
     if isinstance(ctl, OneStepController):
-        return ctl.compiled_step_seconds(run.t, run.x, reference.x_ref, run.u)
+        return ctl.compiled_step_seconds(run.t, run.x, reference.x_ref, run.u, samples=COMPILED_SAMPLES)
     online = ctl.online if isinstance(ctl, _TimedOnline) else OnlineController(ctl)
     if online._basis is not None or online.k:
         return None
-    return compiled_step_seconds(online, run.t, run.x, reference.x_ref, reference.u_ref, run.u)
+    return compiled_step_seconds(online, run.t, run.x, reference.x_ref, reference.u_ref, run.u,
+                                 samples=COMPILED_SAMPLES)
 
 
 def _simulate(runs: list[_Run], reference: ReferenceTrajectory, actuators: Actuators, rate: str) -> BatchResult:
