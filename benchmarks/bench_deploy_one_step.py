@@ -2,7 +2,7 @@
 
 Run from the repository root::
 
-    python benchmarks/bench_deploy_one_step.py [--weights 1e-6,3e-4,1e-3] [--mus 1.0,1.5,2.0]
+    python benchmarks/bench_deploy_one_step.py [--weights 1e-6,3e-4,1e-3,2e-3,4e-3] [--mus 1.0,1.1,1.2,1.5,2.0]
 
 For each move-penalty weight (:attr:`~adaptive_ies.control.one_step.OneStepSettings.smoothing`, on
 ``|u_k - u_{k-1}| / range``) it runs ``osa_adaptive`` (the deploy study's design,
@@ -34,7 +34,7 @@ def _floats(text: str) -> list[float]:
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--weights", default="1e-6,1e-4,3e-4,6e-4,1e-3,2e-3", help="comma-separated move-penalty weights")
+    p.add_argument("--weights", default="1e-6,3e-4,1e-3,2e-3,4e-3", help="comma-separated move-penalty weights")
     p.add_argument("--mus", default="1.0,1.1,1.2,1.5,2.0", help="comma-separated multipliers")
     _results.add_arguments(p)
     args = p.parse_args()

@@ -872,7 +872,7 @@ def _one_step_controllers(case: str, mu: float, preset: StudyPreset, actuators: 
 TIMED_COMPILED = tuple(n for n in (*ADAPTIVE_CANDIDATES, *ONE_STEP_ROWS) if n not in GOVERNED_ROWS)
 
 
-#: The samples each compiled-step timing replays (the run's first ones; two timed replays, the
+#: The samples each compiled-step timing replays (the run's first ones; three timed replays, the
 #: least kept): enough for a per-sample figure, a fifth of the study's cost of replaying whole runs.
 COMPILED_SAMPLES = 1000
 
@@ -887,11 +887,11 @@ def _compiled_step_s(r: _Run, run: SimulationResult, reference: ReferenceTraject
 
     ctl = r.controller if isinstance(r.controller, Controller) else r.controller()
     if isinstance(ctl, OneStepController):
-        return ctl.compiled_step_seconds(run.t, run.x, reference.x_ref, run.u, samples=COMPILED_SAMPLES)
+        return ctl.compiled_step_seconds(run.t, run.x, reference.x_ref, run.u, repeats=3, samples=COMPILED_SAMPLES)
     online = ctl.online if isinstance(ctl, _TimedOnline) else OnlineController(ctl)
     if online._basis is not None or online.k:
         return None
-    return compiled_step_seconds(online, run.t, run.x, reference.x_ref, reference.u_ref, run.u,
+    return compiled_step_seconds(online, run.t, run.x, reference.x_ref, reference.u_ref, run.u, repeats=3,
                                  samples=COMPILED_SAMPLES)
 
 
@@ -1413,8 +1413,13 @@ COMPUTE_FIGURE = "compiled"
 
 
 def _adaptive_checks(r: dict[str, Any], opt: float | None, nom: dict[str, Any] | None, mpc_s: float | None,
-                     lower: np.ndarray, upper: np.ndarray, n_samples: int) -> dict[str, Any]:
-    """One candidate row against each part of issue 22's adaptive-law target (None: not measurable)."""
+                     lower: np.ndarray, upper: np.ndarray, n_samples: int,
+                     compiled_median: float | None = None) -> dict[str, Any]:
+    """One candidate row against each part of issue 22's adaptive-law target (None: not measurable).
+
+    ``compiled_median``: the row's compiled step over the case's points (median), what the compute
+    part reads (one replay of a millisecond or two is easily stretched by other work on the
+    machine; the law's step does not depend on mu); the point's own figure where not given."""
     pad = COMMAND_MARGIN * (upper - lower)
     if "u_cmd_min" in r:
         lo_ok = np.asarray(r["u_cmd_min"], float) >= lower - pad
@@ -1434,7 +1439,7 @@ def _adaptive_checks(r: dict[str, Any], opt: float | None, nom: dict[str, Any] |
               if nom is not None else {})
     travel = (all(v is not None and v <= ADAPTIVE_TRAVEL_RATIO for v in ratios.values()) if ratios else None)
     step = compute_per_step_s(r, n_samples)
-    compiled = compiled_per_step_s(r)
+    compiled = compiled_per_step_s(r) if compiled_median is None else float(compiled_median)
     ok_mpc = mpc_s is not None and np.isfinite(mpc_s)
     python_ok = bool(step <= ADAPTIVE_COMPUTE_SHARE * mpc_s) if ok_mpc else None
     compiled_ok = bool(compiled <= ADAPTIVE_COMPUTE_SHARE * mpc_s) if (ok_mpc and compiled is not None) else None
@@ -1445,6 +1450,7 @@ def _adaptive_checks(r: dict[str, Any], opt: float | None, nom: dict[str, Any] |
     return {"controller": r["controller"], "wmae": r["wmae"], "wmae_ratio": r.get("wmae_ratio"),
             "wmae_bound": bound, "u_cmd_min": r.get("u_cmd_min"), "u_cmd_max": r.get("u_cmd_max"),
             "travel_ratio": ratios, "step_s": step, "compiled_step_s": compiled,
+            "compiled_step_s_at_point": compiled_per_step_s(r),
             "compute_figure": figure, "compute_python": python_ok, "compute_compiled": compiled_ok, "parts": parts,
             "met": all(v is True for v in parts.values())}
 
@@ -1478,6 +1484,11 @@ def adaptive_target(doc: dict[str, Any], candidates: Sequence[str] = ADAPTIVE_CA
         nom = by.get((case, 1.0, "lqr_nominal")) or next((r for r in sweep if r["controller"] == "lqr_nominal"), None)
         mpc_rows = [r for r in sweep if r["case"] == case and r["controller"] == "mpc_nominal"]
         mpc_median = (float(np.median([compute_per_step_s(r, n_samples) for r in mpc_rows])) if mpc_rows else None)
+        compiled = {}
+        for name in candidates:
+            vals = [v for r in sweep if r["case"] == case and r["controller"] == name
+                    and (v := compiled_per_step_s(r)) is not None]
+            compiled[name] = float(np.median(vals)) if vals else None
         for mu in mus:
             rows = [by[(case, mu, n)] for n in candidates if (case, mu, n) in by]
             if not rows:
@@ -1486,7 +1497,8 @@ def adaptive_target(doc: dict[str, Any], candidates: Sequence[str] = ADAPTIVE_CA
             opt = None if o is None else float(o["wmae"])
             mpc = by.get((case, mu, "mpc_nominal"))
             mpc_s = compute_per_step_s(mpc, n_samples) if mpc is not None else mpc_median
-            checks = [_adaptive_checks(r, opt, nom, mpc_s, lower, upper, n_samples) for r in rows]
+            checks = [_adaptive_checks(r, opt, nom, mpc_s, lower, upper, n_samples, compiled[r["controller"]])
+                      for r in rows]
             meeting = [c for c in checks if c["met"]]
             best = min(meeting or checks, key=lambda c: c["wmae"])
             # the goal beyond the issue: the best ratio among candidates that meet every part but tracking
@@ -1509,7 +1521,8 @@ def adaptive_target(doc: dict[str, Any], candidates: Sequence[str] = ADAPTIVE_CA
                      f"range widened by {COMMAND_MARGIN:g} of its span per side at every sample; travel <= "
                      f"{ADAPTIVE_TRAVEL_RATIO:g}x lqr_nominal's per input; compute per step <= "
                      f"{ADAPTIVE_COMPUTE_SHARE:g} of mpc_nominal's median step, the candidate's step inside a "
-                     "compiled loop where measured, else its Python-called step (issue 22; feasible reference, 1 s)"),
+                     "compiled loop where measured (its median over the case's points), else its Python-called "
+                     "step (issue 22; feasible reference, 1 s)"),
             "compute_figure": COMPUTE_FIGURE,
             "goal_ratio": ADAPTIVE_GOAL_RATIO, "points": points,
             "met": bool(points) and all(p["met"] for p in points)}

@@ -728,8 +728,9 @@ def _adaptive_target_lines(a: dict[str, Any] | None, one_step: dict[str, Any] | 
         return []
     osa = {(o["case"], o["multiplier"]): o for o in (one_step or {}).get("points", []) if o["controller"] == "osa_adaptive"}
     out = [f"- **{'met' if a['met'] else 'missed'}**: {a['rule']}. Compute: each candidate's step inside a compiled "
-           "loop (its run's measurements replayed through the same compiled step, no plant, no Python call) where "
-           "measured, the Python-called step's median beside it; the governed rows (whose governor steps in Python) "
+           "loop (its runs' first samples replayed through the same compiled step, no plant, no Python call; the "
+           "median over the case's points, since one replay of a millisecond or two is easily stretched by other "
+           "work on the machine) where measured, the Python-called step's median beside it; the governed rows (whose governor steps in Python) "
            "have the Python-called figure only."]
     for p in a["points"]:
         b = p["best"]
