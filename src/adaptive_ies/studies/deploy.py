@@ -873,8 +873,10 @@ TIMED_COMPILED = tuple(n for n in (*ADAPTIVE_CANDIDATES, *ONE_STEP_ROWS) if n no
 
 
 #: The samples each compiled-step timing replays (the run's first ones; three timed replays, the
-#: least kept): enough for a per-sample figure, a fifth of the study's cost of replaying whole runs.
-COMPILED_SAMPLES = 1000
+#: least kept, where one takes at most :data:`COMPILED_REPEAT_BELOW_S`): enough for a per-sample
+#: figure, a tenth of the study's cost of replaying whole runs.
+COMPILED_SAMPLES = 500
+COMPILED_REPEAT_BELOW_S = 0.01
 
 
 def _compiled_step_s(r: _Run, run: SimulationResult, reference: ReferenceTrajectory) -> float | None:
@@ -887,12 +889,21 @@ def _compiled_step_s(r: _Run, run: SimulationResult, reference: ReferenceTraject
 
     ctl = r.controller if isinstance(r.controller, Controller) else r.controller()
     if isinstance(ctl, OneStepController):
-        return ctl.compiled_step_seconds(run.t, run.x, reference.x_ref, run.u, repeats=3, samples=COMPILED_SAMPLES)
-    online = ctl.online if isinstance(ctl, _TimedOnline) else OnlineController(ctl)
-    if online._basis is not None or online.k:
-        return None
-    return compiled_step_seconds(online, run.t, run.x, reference.x_ref, reference.u_ref, run.u, repeats=3,
-                                 samples=COMPILED_SAMPLES)
+        def replay(repeats: int) -> float:
+            return ctl.compiled_step_seconds(run.t, run.x, reference.x_ref, run.u, repeats=repeats,
+                                             samples=COMPILED_SAMPLES)
+    else:
+        online = ctl.online if isinstance(ctl, _TimedOnline) else OnlineController(ctl)
+        if online._basis is not None or online.k:
+            return None
+
+        def replay(repeats: int) -> float:
+            return compiled_step_seconds(online, run.t, run.x, reference.x_ref, reference.u_ref, run.u,
+                                         repeats=repeats, samples=COMPILED_SAMPLES)
+    first = replay(1)
+    # a short replay is easily stretched by other work: two more, the least kept; a long one
+    # (mrac_cl's, tens of microseconds a step) is timed once, as it would cost the study seconds
+    return first if first * COMPILED_SAMPLES > COMPILED_REPEAT_BELOW_S else min(first, replay(2))
 
 
 def _simulate(runs: list[_Run], reference: ReferenceTrajectory, actuators: Actuators, rate: str) -> BatchResult:
