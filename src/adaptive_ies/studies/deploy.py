@@ -1462,6 +1462,8 @@ def _adaptive_checks(r: dict[str, Any], opt: float | None, nom: dict[str, Any] |
             "wmae_bound": bound, "u_cmd_min": r.get("u_cmd_min"), "u_cmd_max": r.get("u_cmd_max"),
             "travel_ratio": ratios, "step_s": step, "compiled_step_s": compiled,
             "compiled_step_s_at_point": compiled_per_step_s(r),
+            "step_figure": ("python" if (r.get("step_s") or {}).get("median") is not None
+                            and np.isfinite(r["step_s"]["median"]) else "loop_cpu"),
             "compute_figure": figure, "compute_python": python_ok, "compute_compiled": compiled_ok, "parts": parts,
             "met": all(v is True for v in parts.values())}
 

@@ -740,7 +740,9 @@ def _adaptive_target_lines(a: dict[str, Any] | None, one_step: dict[str, Any] | 
         text = (f"  - {p['case']}, mu = {p['multiplier']:g}: **{'met' if p['met'] else 'missed'}**, best `{b['controller']}` "
                 f"wmae {_f(b['wmae'])} ({ratio}; bound {_f(b['wmae_bound'])}), u_cmd {_pair(b['u_cmd_min'])} to "
                 f"{_pair(b['u_cmd_max'])}, travel {' / '.join(_f(v) for v in tv.values()) if tv else '-'}x "
-                f"lqr_nominal's, {_us(b.get('compiled_step_s'))} per step compiled ({_us(b['step_s'])} Python-called; "
+                f"lqr_nominal's, {_us(b.get('compiled_step_s'))} per step compiled ({_us(b['step_s'])} "
+                + ("Python-called" if b.get("step_figure", "python") == "python" else
+                   "the compiled loop's CPU per sample, plant included") + "; "
                 f"the verdict reads the {b.get('compute_figure', 'python')} one) against 1/100 of mpc_nominal's "
                 f"{_us(p['mpc_nominal_step_s'])}")
         if p["missed"]:
