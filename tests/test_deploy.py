@@ -541,7 +541,8 @@ def test_noisy_case_has_every_controller_against_the_no_disturbance_bound(short)
 def _without_timing(v):
     """``v`` less the fields that measure time (CPU, step wall times, the command's duration)."""
     if isinstance(v, dict):
-        return {k: _without_timing(x) for k, x in v.items() if k not in ("cpu_s", "step_s", "runtime", "solve_s")}
+        return {k: _without_timing(x) for k, x in v.items() if k not in ("cpu_s", "step_s", "compiled_step_s", "runtime",
+                                                                       "solve_s")}
     if isinstance(v, list):
         return [_without_timing(x) for x in v]
     return v
@@ -708,3 +709,100 @@ def test_one_step_sentences_follow_the_numbers(short):
     row = next(x for x in words if x.startswith("| no_disturbance | 1.5 | osa_adaptive |"))
     assert "not tracking" in row
     assert any(x.startswith("- Adaptation:") and "worse at no_disturbance mu = 1.5" in x for x in words)
+
+
+def test_compute_reads_the_compiled_step_where_measured():
+    """The compute part reads ``compiled_step_s`` where a row has it (COMPUTE_FIGURE), the Python-called
+    step otherwise: l1_aw at 0.1 ms compiled but 0.3 ms Python-called meets 1/100 of 20 ms; at 0.3 ms
+    compiled it misses; both verdicts are written."""
+    from adaptive_ies.studies.deploy import COMPUTE_FIGURE, adaptive_target
+
+    assert COMPUTE_FIGURE == "compiled"
+    doc = _target_doc()
+    aw = next(r for r in doc["sweep"] if r["controller"] == "l1_aw")
+    aw.update(step_s={"median": 3e-4, "p99": 4e-4}, compiled_step_s=1e-4)
+    (p,) = adaptive_target(doc, mus=(1.5,))["points"]
+    b = p["best"]
+    assert p["met"] and b["compute_figure"] == "compiled" and b["compute_compiled"] and b["compute_python"] is False
+    aw["compiled_step_s"] = 3e-4
+    (p,) = adaptive_target(doc, mus=(1.5,))["points"]
+    assert not p["met"] and "compute" in p["missed"]
+
+
+def test_target_lines_name_osa_adaptive_beside_each_point():
+    from adaptive_ies.studies.deploy import adaptive_target
+    from adaptive_ies.studies.deploy_report import _adaptive_target_lines
+
+    doc = _target_doc()
+    osa = {"case": "no_disturbance", "multiplier": 1.5, "controller": "osa_adaptive", "wmae": 0.041,
+           "wmae_ratio": 1.025, "travel_ratio": {"PV006": 2.0, "pump": 9.0}, "step_s": 5e-6, "compiled_step_s": 2e-6,
+           "met": {"tracking": True, "not_diverged": True, "command_within_bound": True, "travel": False,
+                   "compute": True}}
+    lines = _adaptive_target_lines(adaptive_target(doc, mus=(1.5,)), {"points": [osa]})
+    assert "`osa_adaptive`" in lines[1] and "**misses travel**" in lines[1] and "2 us compiled" in lines[1]
+    osa["met"]["travel"] = True
+    lines = _adaptive_target_lines(adaptive_target(doc, mus=(1.5,)), {"points": [osa]})
+    assert "**meets every part**" in lines[1]
+
+
+def test_compiled_steps_and_supervisor_records(short):
+    """Every candidate and one-step row at 1 s on the feasible reference has its compiled step time;
+    ``mrac_hedged`` and ``mrac_protected_governed`` (the rows with a supervisor of their own) have
+    their supervisor's record, ``l1_governed`` (none) has not."""
+    from adaptive_ies.studies.deploy import MRAC_HEDGED, TIMED_COMPILED
+
+    rows = {(r["case"], r["reference"], r["rate"], r["multiplier"], r["controller"]): r for r in short.metrics["sweep"]}
+    for (case, ref, rate, mu, name), r in rows.items():
+        if (ref, rate) == ("feasible", "1s") and name in TIMED_COMPILED:
+            assert 0.0 < r["compiled_step_s"] < 1e-2, name
+    for case in CASES:
+        for name in (MRAC_HEDGED, "mrac_protected_governed"):
+            r = rows[(case, "feasible", "1s", 1.5, name)]
+            assert isinstance(r["supervised"], bool), name
+        assert "supervised" not in rows[(case, "feasible", "1s", 1.5, "l1_governed")]
+
+
+def test_item3_controllers_builds_only_the_wanted_rows(monkeypatch):
+    """The worker that runs mpc_adaptive builds no law: l1_controller and mrac_controller are not called."""
+    from adaptive_ies.studies import deploy
+
+    def boom(*a, **k):
+        raise AssertionError("a law was built")
+
+    monkeypatch.setattr(deploy, "l1_controller", boom)
+    monkeypatch.setattr(deploy, "mrac_controller", boom)
+    act = ghx_actuators()
+    got = deploy._item3_controllers("matched_disturbance", 1.5, deploy.load_preset("tuned"), act,
+                                    act.clip([0.5, 0.5]), np.array([1.0, 337.0]), [deploy.MPC_ADAPTIVE])
+    assert set(got) == {deploy.MPC_ADAPTIVE}
+
+
+def test_compiled_replay_of_an_online_law_takes_the_closed_loop_path():
+    """``compiled_step_seconds`` replays the law the loop ran: through a copy of a fresh controller's
+    buffers, the replay's last command equals the closed loop's (mrac_protected with the matched
+    disturbance, adapting throughout: a replay that fed the law anything else would end elsewhere),
+    and the controller it was given is left as it was."""
+    from adaptive_ies.control.mrac import mrac_controller
+    from adaptive_ies.online.controller import OnlineController
+    from adaptive_ies.online.sampled import simulate_sampled
+    from adaptive_ies.online.step_timing import _replay, compiled_step_seconds
+    from adaptive_ies.studies.deploy import THETA_LR, protected_settings
+    from adaptive_ies.studies.references import feasible_reference
+    from adaptive_ies.studies.reproduce import study_reference
+    from adaptive_ies.studies.study import ghx_case
+
+    act = ghx_actuators()
+    c = ghx_case("matched_disturbance", 1.2, theta_lr=THETA_LR * np.eye(2), controllers=("lqr_perturbed",))
+    plant = c.plants["lqr_perturbed"]
+    ctl = mrac_controller(plant, protected_settings(), tracker=c.tracker, name="p")
+    ref = feasible_reference(study_reference(synthetic_experiment(), 120), c.nominal, act)
+    run = simulate_sampled([plant], [ctl], ref, actuators=act).runs[0]
+    fresh = OnlineController(ctl)
+    before = fresh._B.copy()
+    assert 0.0 < compiled_step_seconds(fresh, run.t, run.x, ref.x_ref, ref.u_ref, run.u, samples=50) < 1e-2
+    np.testing.assert_array_equal(fresh._B, before)
+    B, J = fresh._B.copy(), fresh._J
+    at = (fresh._ua.__array_interface__["data"][0] - fresh._B.__array_interface__["data"][0]) // B.itemsize
+    assert _replay(B, J, at, run.t, run.x, ref.x_ref, ref.u_ref, run.u) == 0
+    assert np.ptp(run.theta[:, 0, 0]) > 0  # it adapted
+    np.testing.assert_allclose(B[J[3]:J[4]], run.extra["u_cmd"][-1], rtol=1e-12, atol=1e-12)
