@@ -31,6 +31,8 @@ import numpy as np
 
 from .. import __version__
 from ..exceptions import AdaptiveIESError, ValidationError
+from ..laws.base import total
+from ..laws.l1 import L1
 from ..models.plant import Plant
 from ..simulation import kernel as _kernel
 from .law import SampledLaw
@@ -250,7 +252,7 @@ def _source(title: str, defines: list[str], plan: np.ndarray, vs: list[dict[str,
 def _nz(law: SampledLaw) -> int:
     """The largest state the template's DOPRI5 integrates: the reference model, or x with the L1 states."""
     n, m = law.n, law.m
-    return n if law.l1 is None else n + 2 * n + m * n + m + law.l1_order * m
+    return n if law.l1 is None else n + total(L1.states, {"n": n, "m": m, "order": law.l1_order})
 
 
 def c_source(law: SampledLaw, sample_period: float, identifier: str) -> str:

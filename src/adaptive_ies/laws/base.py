@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Block", "Law", "Dims", "HOOK_POINTS", "offsets", "total", "index", "rebind"]
+__all__ = ["Block", "Law", "LawSlots", "Dims", "HOOK_POINTS", "offsets", "total", "index", "rebind", "law_slots"]
 
 #: The loop's hook points a law may join (see :class:`Law`'s ``hooks``).
-HOOK_POINTS = ("reference", "forcing")
+HOOK_POINTS = ("reference", "forcing", "input", "rhs", "sample")
 
 #: The run's dimensions and a law's sizes by name (``n``, ``m``, ``p``, ``k``, ``q``, ...).
 Dims = Mapping[str, int]
@@ -70,9 +70,53 @@ def rebind(fn: Any, name: str, **names: Any) -> Any:
 
 
 def index(blocks: tuple[Block, ...], name: str) -> int:
-    """The position of block ``name`` among ``blocks`` (a law's hook reads its constant block
-    ``name`` at ``I[cb + index(constants, name)]``)."""
+    """The position of block ``name`` among ``blocks`` (e.g. a scalar among a block of named scalars)."""
     return [b.name for b in blocks].index(name)
+
+
+@dataclass(frozen=True)
+class LawSlots:
+    """Slots of ``I`` that belong to one law (indices into ``I``, not offsets).
+
+    ``z``: its states' start in ``z`` (-1: the run has none); ``zn``: how many; ``out``: its outputs' first column;
+    ``size[name]``: its sizes; ``state[name]``: each state block's start relative to ``z``;
+    ``const[name]``: each constant block's start in the work vector; ``store``: its storage's
+    start in the work vector; ``storage[name]``: each storage block's start relative to ``store``;
+    ``end``: the first slot after the law's.
+    """
+
+    z: int
+    zn: int
+    out: int
+    size: dict[str, int]
+    state: dict[str, int]
+    const: dict[str, int]
+    store: int
+    storage: dict[str, int]
+    end: int
+
+
+def law_slots(sizes: tuple[str, ...], states: tuple[Block, ...] = (), constants: tuple[Block, ...] = (),
+              storage: tuple[Block, ...] = (), at: int = 0) -> LawSlots:
+    """A law's :class:`LawSlots` numbered from ``at``, in this order: ``z``, ``zn``, ``out``, its
+    sizes, its states, its constants, ``store``, its storage.
+
+    With ``at = 0`` these are the slots relative to the law's first slot, which is what its
+    compiled hooks receive (``lb``): a hook reads ``I[lb + SLOTS.const["B_h"]]``, so the law's
+    module needs no number the registry gives it.
+    """
+    z, zn, out = at, at + 1, at + 2
+    at += 3
+    size = {name: at + i for i, name in enumerate(sizes)}
+    at += len(sizes)
+    state = {b.name: at + i for i, b in enumerate(states)}
+    at += len(states)
+    const = {b.name: at + i for i, b in enumerate(constants)}
+    at += len(constants)
+    store = at
+    stored = {b.name: at + 1 + i for i, b in enumerate(storage)}
+    at += 1 + len(storage)
+    return LawSlots(z, zn, out, size, state, const, store, stored, at)
 
 
 def total(blocks: tuple[Block, ...], d: Dims) -> int:
@@ -125,11 +169,17 @@ class Law:
     hooks : mapping of str to compiled function
         Its share of the loop at the loop's hook points (:data:`HOOK_POINTS`), each compiled with
         numba and called only when the run has the law: ``"reference"``, ``hook(z, W, I, F, out, row,
-        cb)`` adds to ``dx_r/dt`` in ``out[row, n:2n]`` (the continuous loop; ``W`` holds the applied
-        ``u`` and the command ``u_cmd``); ``"forcing"``, ``hook(W, I, F, cb)`` adds to the reference
+        lb)`` adds to ``dx_r/dt`` in ``out[row, n:2n]`` (the continuous loop; ``W`` holds the applied
+        ``u`` and the command ``u_cmd``); ``"forcing"``, ``hook(W, I, F, lb)`` adds to the reference
         model's forcing at the start of an interval of the online controller (``W[O_F0:]``, with
-        ``du = u_applied - u_cmd`` held over it in ``W[O_DU:]``). ``cb`` is the slot of ``I`` that
-        holds the start of the law's first constant block (the others follow it, in order).
+        ``du = u_applied - u_cmd`` held over it in ``W[O_DU:]``); ``"input"``, ``hook(z, W, I, F, lb)``
+        adds the law's input to ``u`` in ``W[O_U:]`` (after the nominal control, before the
+        actuators); ``"rhs"``, ``hook(Am, z, W, I, F, dtk, out, row, lb)`` writes its states'
+        derivatives into ``out[row]`` (after the loop's own terms); ``"sample"``, ``hook(k, t, z, I,
+        F, W, keep, oex, lb)`` does its work at sample ``k`` of the continuous loop and writes its
+        outputs into ``oex[k]`` when ``keep``, returning True when it changed a state. ``lb`` is the
+        law's first slot of ``I``: its hooks read its slot ``s`` of :func:`law_slots` (numbered from
+        0) at ``I[lb + s]``.
     scenario_keys : mapping of str to str
         Its keys of a scenario's ``[controller]`` table and their types (those of
         :mod:`adaptive_ies.studies.scenario`: ``"bool"``, ``"number"``, ``"str"``, ``"table"``, ...).
@@ -141,6 +191,12 @@ class Law:
     check : callable, optional
         ``check(design, controller, actuators)``: its design checks, raising ``DesignError`` with what
         is wrong and what to do (run by ``from_scenario``'s caller and by ``adaptive-ies check``).
+    kind : str
+        For a law that is a controller of its own (``[controller] kind = "l1"``): that kind; its
+        ``scenario_keys`` are then the kind's keys, and ``from_kind`` builds the controller.
+    from_kind : callable, optional
+        ``from_kind(keys, plant, tracker, reference, basis)``: the controller of kind ``kind`` from
+        its ``scenario_keys`` that are given (``tracker`` or ``reference``: the reference model's source).
     in_fmu : bool
         Whether the FMU's generated C code carries the law (else the export refuses it).
     samples : bool
@@ -168,6 +224,8 @@ class Law:
     scenario_keys: Mapping[str, str] = field(default_factory=dict)
     from_scenario: Callable[[dict[str, Any], Any, Any, Any], Any] | None = None
     check: Callable[[Any, Any, Any], None] | None = None
+    kind: str = ""
+    from_kind: Callable[[dict[str, Any], Any, Any, Any, Any], Any] | None = None
     in_fmu: bool = False
     samples: bool = False
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from .base import Block, Law, total
 
-__all__ = ["CONCURRENT", "STORAGE"]
+__all__ = ["CONCURRENT", "STORAGE", "COUNTERS", "SCALARS"]
 
 #: The history stack's storage (the continuous loop's work vector, the online controller's state):
 #: six counters (points in the ring, points in the stack, the last recorded row, rank, minimum
@@ -19,8 +19,13 @@ __all__ = ["CONCURRENT", "STORAGE"]
 #: xi)``, the stack's regressors ``Z`` and targets ``Y``, the last recorded regressor, the moments
 #: ``G``, ``H``, the eigen-solver's matrix and work, its eigenvalues, the offered sample's ``xi_a``
 #: and ``y``, the Savitzky-Golay derivative, and ``G``'s eigen-decomposition ``lam``, ``V``.
+#: the counters at the start of the storage, by name
+COUNTERS = ("ring_count", "count", "last_row", "rank", "min_sv", "changed")
+#: the scalars of the constant block ``scalars`` (ConcurrentLaw.packed's order): the concurrent
+#: term's gain, the recording threshold and the rank tolerance
+SCALARS = ("gain", "record_threshold", "rank_rtol")
 STORAGE = (
-    Block("counters", lambda d: 6),
+    Block("counters", lambda d: len(COUNTERS)),
     Block("ring", lambda d: d["win"] * (1 + d["n"] + d["q"])),
     Block("Z", lambda d: d["P"] * d["qa"]),
     Block("Y", lambda d: d["P"] * d["m"]),
@@ -44,7 +49,7 @@ CONCURRENT = Law(
     # ConcurrentLaw.packed: gain, recording threshold, rank tolerance; Savitzky-Golay coefficients;
     # adapted columns; the target maps; the nominal model (A_r, B_r, D_r, E_r)
     constants=(
-        Block("scalars", lambda d: 3),
+        Block("scalars", lambda d: len(SCALARS)),
         Block("sg", lambda d: d["win"]),
         Block("ix", lambda d: d["qa"]),
         Block("TX", lambda d: d["m"] * d["n"]),

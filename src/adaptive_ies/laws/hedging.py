@@ -33,7 +33,7 @@ import numpy as np
 from numba import njit
 
 from ..exceptions import DesignError
-from .base import Block, Law, index
+from .base import Block, Law, law_slots
 from .core import CLIP, LAG, M_, N_, O_DU, O_F0, O_U, O_UC
 
 __all__ = ["HEDGING", "Hedging", "with_hedging"]
@@ -42,7 +42,8 @@ jit = njit(cache=True, forceinline=True, no_cfunc_wrapper=True)
 
 #: its run constants: the hedge's input matrix B_h (n m, row-major)
 CONSTANTS = (Block("B_h", lambda d: d["n"] * d["m"], lambda d: (d["n"], d["m"])),)
-B_H = index(CONSTANTS, "B_h")
+#: its slots of ``I`` relative to its first (``lb``, what the hook points pass)
+B_H = law_slots((), (), CONSTANTS).const["B_h"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,12 +92,12 @@ def with_hedging(controller: Any, B_h: Any, actuators: Any = None) -> Any:
 
 
 @jit
-def hedge_reference(z, W, I, F, out, row, cb):
+def hedge_reference(z, W, I, F, out, row, lb):
     """``dx_r/dt += B_h (u - u_cmd)`` in ``out[row, n:2n]`` (the continuous loop; ``u``, ``u_cmd`` in ``W``)."""
     if F[CLIP] == 0 and F[LAG] == 0:
         return  # ideal actuators: u = u_cmd (and u_cmd is not kept)
     n, m = I[N_], I[M_]
-    o_bh, o_u, o_uc = I[cb + B_H], I[O_U], I[O_UC]
+    o_bh, o_u, o_uc = I[lb + B_H], I[O_U], I[O_UC]
     for i in range(n):
         s = 0.0
         for a in range(m):
@@ -105,10 +106,10 @@ def hedge_reference(z, W, I, F, out, row, cb):
 
 
 @jit
-def hedge_forcing(W, I, F, cb):
+def hedge_forcing(W, I, F, lb):
     """The forcing ``f += B_h du`` at ``W[O_F0:]``, ``du = u_applied - u_cmd`` held over the interval (online)."""
     n, m = I[N_], I[M_]
-    o_bh, o_du, o_f0 = I[cb + B_H], I[O_DU], I[O_F0]
+    o_bh, o_du, o_f0 = I[lb + B_H], I[O_DU], I[O_F0]
     for i in range(n):
         s = 0.0
         for a in range(m):

@@ -10,12 +10,11 @@ work vector and its storage's), the sizes of each layout, the result splitting
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from .base import Block, Dims, Law, offsets
+from .base import Block, Dims, Law, LawSlots, law_slots, offsets
 from .concurrent import CONCURRENT
 from .hedging import HEDGING
 from .l1 import L1
@@ -36,26 +35,6 @@ def by_name(name: str) -> Law:
     raise KeyError(f"no adaptive law {name!r} is registered (known: {', '.join(NAMES)})")
 
 
-@dataclass(frozen=True)
-class LawSlots:
-    """Slots of ``I`` that belong to one law (indices into ``I``, not offsets).
-
-    ``z``: its states' start in ``z`` (-1: the run has none); ``zn``: how many; ``out``: its outputs' first column;
-    ``size[name]``: its sizes; ``state[name]``: each state block's start relative to ``z``;
-    ``const[name]``: each constant block's start in the work vector; ``store``: its storage's
-    start in the work vector; ``storage[name]``: each storage block's start relative to ``store``.
-    """
-
-    z: int
-    zn: int
-    out: int
-    size: dict[str, int]
-    state: dict[str, int]
-    const: dict[str, int]
-    store: int
-    storage: dict[str, int]
-
-
 def slot_table(start: int) -> tuple[dict[str, LawSlots], int, int]:
     """Every law's :class:`LawSlots` numbered from ``start``, the slot of the outputs' width and the
     length of ``I``.
@@ -66,18 +45,8 @@ def slot_table(start: int) -> tuple[dict[str, LawSlots], int, int]:
     """
     at, slots = start, {}
     for law in LAWS:
-        z, zn, out = at, at + 1, at + 2
-        at += 3
-        size = {name: at + i for i, name in enumerate(law.sizes)}
-        at += len(law.sizes)
-        state = {b.name: at + i for i, b in enumerate(law.states)}
-        at += len(law.states)
-        const = {b.name: at + i for i, b in enumerate(law.constants)}
-        at += len(law.constants)
-        store = at
-        storage = {b.name: at + 1 + i for i, b in enumerate(law.storage)}
-        at += 1 + len(law.storage)
-        slots[law.name] = LawSlots(z, zn, out, size, state, const, store, storage)
+        slots[law.name] = law_slots(law.sizes, law.states, law.constants, law.storage, at)
+        at = slots[law.name].end
     return slots, at, at + 1
 
 

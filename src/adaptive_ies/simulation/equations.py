@@ -37,12 +37,13 @@ from numba import njit
 from ..control.projection import projection_block
 from ..laws.base import offsets, rebind, total
 from ..laws.core import (  # noqa: F401  (the loop's slots and flags, re-exported for the package's modules)
-    ADAPTIVE, AUG, CLIP, CORE_FLAGS, CRM, DEADZONE, EMOD, HAS_D, HAS_NL, K_, LAG, LEAKY, M_, N_, O_BR, O_DU, O_E0, O_EA,
-    O_F0, O_FS, O_GD, O_GE, O_HI, O_L, O_LO, O_PAR, O_PB, O_PHIP, O_R, O_R0, O_RAD, O_RATE, O_RS, O_TAU, O_TG, O_TL,
-    O_TP, O_U, O_UC, O_W, O_W0, O_WS, O_X0, O_XC, O_XI, O_XS, P_, PP_, PROJ, Q_, SAME_BASIS, W_SIZE,
+    ADAPTIVE, AUG, CLIP, CORE_FLAGS, CRM, DEADZONE, EMOD, EPS, HAS_D, HAS_NL, K_, LAG, LEAKY, M_, MU, N_, O_BR, O_DU,
+    O_E0, O_EA, O_F0, O_FS, O_GD, O_GE, O_HI, O_L, O_LO, O_PAR, O_PB, O_PHIP, O_R, O_R0, O_RAD, O_RATE, O_RS, O_TAU,
+    O_TG, O_TL, O_TP, O_U, O_UC, O_W, O_W0, O_WS, O_X0, O_XC, O_XI, O_XS, P_, PARAMS, PP_, PROJ, Q_, SAME_BASIS, W_SIZE,
+    reference_rhs,
 )
-from ..laws.concurrent import CONCURRENT
-from ..laws.l1 import L1 as L1_DECL
+from ..laws.concurrent import CONCURRENT, SCALARS as CL_SCALARS
+from ..laws.l1 import L1 as L1_DECL, l1_input_at, l1_rhs_at, l1_shortfall_at  # noqa: F401  (L1.stubs names them here)
 from ..laws.registry import LAWS, NAMES as LAW_NAMES, law_dims, slot_table
 from ..models.actuators import lag_rate
 
@@ -53,8 +54,8 @@ __all__ = [
     "loop_rhs", "accumulate", "acc_layout", "actuator_limits", "crm_term", "adaptation_error", "dead_zone_scale",
     "leak_rate", "project_blocks", "block_width", "kd_input", "pb_error", "gd_du", "augmented_rhs", "aug_size",
     "lag_rhs", "run_constants", "cl_blocks",
-    "concurrent_rhs", "nominal_integral_rhs", "l1_input", "l1_shortfall", "l1_rhs", "l1_size", "cl_dynamic_size",
-    "reference_hooks", "forcing_hooks",
+    "concurrent_rhs", "nominal_integral_rhs", "l1_input", "l1_rhs", "l1_size", "cl_dynamic_size",
+    "reference_hooks", "forcing_hooks", "input_hooks", "rhs_hooks", "sample_hooks",
 ]
 
 # feature kinds of a basis plan, and its columns
@@ -94,16 +95,12 @@ O_CLD = _CL.store
 #: the history stack's blocks' offsets within its storage (laws.concurrent.STORAGE)
 (CL_RING, CL_Z, CL_Y, CL_LAST, CL_GM, CL_HM, CL_GS, CL_WORK, CL_EIG, CL_XA, CL_YA, CL_DS, CL_LAM, CL_V) = (
     _CL.storage[name] for name in ("ring", "Z", "Y", "last", "G", "H", "Gs", "work", "eig", "xa", "ya", "ds", "lam", "V"))
+# L1's slots (its equations read them through laws.l1.SLOTS, from its first slot LB_L1)
+LB_L1 = _L1.z
 Z_L1, X_L1, L1_N, L1_ORD = _L1.z, _L1.out, _L1.zn, _L1.size["order"]
-(O_LS, O_LW, O_LPB, O_LBM, O_LPW, O_LBP, O_LTC, O_LIN) = (_L1.const[b.name] for b in L1_DECL.constants)
-#: the L1 states' offsets within their block (xhat, Thetahat, sigmahat, sigmahat_full, filter)
-L1_XHAT, L1_THETA, L1_SIGMA, L1_SFULL, L1_FILTER = (_L1.state[b.name] for b in L1_DECL.states)
-#: the scalars at ``O_PAR``: e-modification gain, projection boundary layer
-MU, EPS = 0, 1
-#: the scalars at ``O_CG``: concurrent gain, recording threshold, rank tolerance
-CL_GAIN, CL_EPS, CL_RTOL = 0, 1, 2
-#: the scalars at ``O_LS``: adaptation gain, Theta and sigma bounds, projection eps, filter damping, law
-L1_GAMMA, L1_TMAX, L1_SMAX, L1_EPS, L1_ZETA, L1_LAW = range(6)
+O_LS, O_LTC = _L1.const["scalars"], _L1.const["centres"]
+#: the scalars at ``O_CG`` by name (laws.concurrent.SCALARS): concurrent gain, recording threshold, rank tolerance
+CL_GAIN, CL_EPS, CL_RTOL = (CL_SCALARS.index(name) for name in ("gain", "record_threshold", "rank_rtol"))
 # the run's flags, a separate int vector F: the loop's own (adaptive_ies.laws.core), then one per registered law
 FLAG_NAMES = CORE_FLAGS + LAW_NAMES
 #: each law's flag, by name
@@ -160,7 +157,8 @@ def layout(n: int, m: int, p: int, pp: int, k: int, *, aug: bool = False, cl: tu
     for slot, size in ((O_R, m), (O_XI, q), (O_U, m), (O_PHIP, max(pp, 1)), (O_GE, m), (O_W, k), (O_TG, n),
                        (O_R0, m), (O_RS, m), (O_F0, n), (O_FS, n), (O_W0, k), (O_WS, k), (O_UC, m), (O_DU, m), (O_EA, n),
                        (O_XC, n), (O_X0, n), (O_XS, n), (O_LO, m), (O_HI, m), (O_RATE, m), (O_TAU, m), (O_TL, m * q), (O_TP, m * q),
-                       (O_L, n * n), (O_BR, n * m), (O_PB, n * m), (O_GD, m * m), (O_E0, n), (O_RAD, 5), (O_PAR, 2)):
+                       (O_L, n * n), (O_BR, n * m), (O_PB, n * m), (O_GD, m * m), (O_E0, n), (O_RAD, 5),
+                       (O_PAR, len(PARAMS))):
         I[slot] = at
         at += size
     dims = {law.name: law_dims(law, n, m, p, k, laws.get(law.name)) for law in LAWS}
@@ -346,17 +344,6 @@ def forcing(Bm, dm, Em, W, r_at, w_at, f_at, drift=True):
 
 
 @jit
-def reference_rhs(Am, z, zo, W, I, dtk, out, row, o0):
-    """``out[row, o0:o0+n] = A_m x_r + f``, ``x_r = z[zo:zo+n]``, forcing linear over the interval: ``f = f0 + dtk fs``."""
-    n, o_f0, o_fs = I[N_], I[O_F0], I[O_FS]
-    for i in range(n):
-        s = W[o_f0 + i] + dtk * W[o_fs + i]
-        for j in range(n):
-            s += Am[i, j] * z[zo + j]
-        out[row, o0 + i] = s
-
-
-@jit
 def crm_term(W, I, x, xo, xr, xro, out, row, o0):
     """The closed-loop reference model's term: ``out[row, o0:o0+n] -= L (x - x_r)`` (``L`` from ``W``)."""
     n, o_l = I[N_], I[O_L]
@@ -517,100 +504,6 @@ def nominal_integral_rhs(W, I, out, row):
 
 
 @jit
-def l1_input(z, W, I):
-    """Add the L1 augmentation's input ``u_ad`` (the filter's output) to ``u`` in ``W``."""
-    m, order = I[M_], I[L1_ORD]
-    chi, o_u = I[Z_L1] + I[L1_FILTER], I[O_U]
-    for a in range(m):
-        W[o_u + a] += z[chi + order * a]
-
-
-@jit
-def l1_rhs(Am, z, W, I, dtk, out, row):
-    """The L1 augmentation's states (Hovakimyan & Cao) into ``out[row, Z_L1:]``, ``x = z[:n]``:
-
-    * predictor ``dxhat/dt = A_m xhat + f + B_m (u_ad + Thetahat x + sigmahat)`` (``f`` the
-      reference model's forcing), with the piecewise law ``A_m xhat + f + B_m u_ad + sigmahat_full``;
-      with the predictor on the applied input (``L1Settings.predictor_input = "applied"``) ``u_ad``
-      is the applied adaptive share ``u_ad + du``, ``du = u - u_cmd`` the actuators' shortfall in
-      ``W[O_DU:]`` (the continuous loop writes it at each stage, the online controller holds the
-      last interval's ``u_applied - u_cmd``);
-    * projection law ``dThetahat_a/dt = Gamma Proj(Thetahat_a, -(xtilde^T P B_m)_a x)``,
-      ``dsigmahat_a/dt = Gamma Proj(sigmahat_a, -(xtilde^T P B_m)_a)``, ``xtilde = xhat - x``, each
-      row and entry on its ball around the centres; with the piecewise law the estimates are held
-      (set at the samples, :func:`adaptive_ies.simulation.laws.l1_sample`);
-    * the filter ``u_ad = C(s) v``, ``v = -(Thetahat x + sigmahat)``: per input
-      ``omega/(s + omega)`` or ``omega^2/(s^2 + 2 zeta omega s + omega^2)`` (DC gain 1).
-    """
-    n, m, order = I[N_], I[M_], I[L1_ORD]
-    zl = I[Z_L1]
-    th, sg, sf, chi = zl + I[L1_THETA], zl + I[L1_SIGMA], zl + I[L1_SFULL], zl + I[L1_FILTER]
-    o_ls, o_lw, o_pb, o_bm, o_tc = I[O_LS], I[O_LW], I[O_LPB], I[O_LBM], I[O_LTC]
-    piecewise = W[o_ls + L1_LAW] != 0.0
-    applied = W[I[O_LIN]] != 0.0
-    o_du = I[O_DU]
-    reference_rhs(Am, z, zl, W, I, dtk, out, row, zl)
-    for i in range(n):
-        s = z[sf + i]
-        for a in range(m):
-            eta = 0.0
-            if not piecewise:  # the piecewise law's estimate enters as sigmahat_full
-                eta = z[sg + a]
-                for j in range(n):
-                    eta += z[th + a * n + j] * z[j]
-            u_ad = z[chi + order * a]
-            if applied:  # the share the actuators applied: the shortfall is not the plant's uncertainty
-                u_ad += W[o_du + a]
-            s += W[o_bm + i * m + a] * (u_ad + eta)
-        out[row, zl + i] += s
-    gamma, tmax, smax, eps = W[o_ls + L1_GAMMA], W[o_ls + L1_TMAX], W[o_ls + L1_SMAX], W[o_ls + L1_EPS]
-    for a in range(m):
-        if piecewise:
-            for j in range(n):
-                out[row, th + a * n + j] = 0.0
-            out[row, sg + a] = 0.0
-            continue
-        s = 0.0
-        for i in range(n):
-            s += (z[zl + i] - z[i]) * W[o_pb + i * m + a]
-        for j in range(n):
-            out[row, th + a * n + j] = -s * z[j]
-        out[row, sg + a] = -s
-        projection_block(z, th, out[row], th, W, o_tc, 1, n, a * n, (a + 1) * n, tmax, eps)
-        if smax > 0.0:
-            projection_block(z, sg, out[row], sg, W, o_tc + m * n, 1, m, a, a + 1, smax, eps)
-        for j in range(n):
-            out[row, th + a * n + j] *= gamma
-        out[row, sg + a] *= gamma if smax > 0.0 else 0.0  # sigma_max = 0: no sigmahat
-    for i in range(n):
-        out[row, sf + i] = 0.0
-    zeta = W[o_ls + L1_ZETA]
-    for a in range(m):
-        v = -z[sg + a]
-        for j in range(n):
-            v -= z[th + a * n + j] * z[j]
-        w = W[o_lw + a]
-        if order == 1:
-            out[row, chi + a] = w * (v - z[chi + a])
-        else:
-            c = chi + 2 * a
-            out[row, c] = z[c + 1]
-            out[row, c + 1] = w * w * (v - z[c]) - 2.0 * zeta * w * z[c + 1]
-
-
-@jit
-def l1_shortfall(W, I, F):
-    """``du = u - u_cmd`` into ``W[O_DU:]`` for an L1 predictor on the applied input (the continuous
-    loop, after :func:`actuator_limits`): zero without an actuator model, where ``u = u_cmd``."""
-    if W[I[O_LIN]] == 0.0:
-        return
-    o_u, o_uc, o_du = I[O_U], I[O_UC], I[O_DU]
-    limited = F[CLIP] != 0 or F[LAG] != 0  # else u_cmd is not kept, and u is the command
-    for a in range(I[M_]):
-        W[o_du + a] = W[o_u + a] - W[o_uc + a] if limited else 0.0
-
-
-@jit
 def kd_input(kd, kdo, W, I, i):
     """``(B_r K_D^T du)_i``, ``K_D = kd[kdo:]`` (m m, row-major), ``du`` at ``O_DU`` of ``W``."""
     m, o_br, o_du = I[M_], I[O_BR], I[O_DU]
@@ -683,13 +576,13 @@ _H0 = _H1 = _H2 = _H3 = None
 
 
 @jit
-def _no_reference_hook(z, W, I, F, out, row, cb):
+def _no_reference_hook(z, W, I, F, out, row, lb):
     """An empty slot of :func:`reference_hooks`."""
     return None
 
 
 @jit
-def _no_forcing_hook(W, I, F, cb):
+def _no_forcing_hook(W, I, F, lb):
     """An empty slot of :func:`forcing_hooks`."""
     return None
 
@@ -718,6 +611,69 @@ def _forcing_hooks(W, I, F):
         _H3(W, I, F, _C3)
 
 
+@jit
+def _no_input_hook(z, W, I, F, lb):
+    """An empty slot of :func:`input_hooks`."""
+    return None
+
+
+@jit
+def _no_rhs_hook(Am, z, W, I, F, dtk, out, row, lb):
+    """An empty slot of :func:`rhs_hooks`."""
+    return None
+
+
+@jit
+def _no_sample_hook(k, t, z, I, F, W, keep, oex, lb):
+    """An empty slot of :func:`sample_hooks`."""
+    return False
+
+
+def _input_hooks(z, W, I, F):
+    """The registered laws' inputs added to ``u`` in ``W`` (hook point ``"input"``, after the
+    nominal control, before the actuators)."""
+    if F[_F0] != 0:
+        _H0(z, W, I, F, _C0)
+    if F[_F1] != 0:
+        _H1(z, W, I, F, _C1)
+    if F[_F2] != 0:
+        _H2(z, W, I, F, _C2)
+    if F[_F3] != 0:
+        _H3(z, W, I, F, _C3)
+
+
+def _rhs_hooks(Am, z, W, I, F, dtk, out, row):
+    """The registered laws' own states' derivatives into ``out[row]`` (hook point ``"rhs"``, after the
+    loop's own terms)."""
+    if F[_F0] != 0:
+        _H0(Am, z, W, I, F, dtk, out, row, _C0)
+    if F[_F1] != 0:
+        _H1(Am, z, W, I, F, dtk, out, row, _C1)
+    if F[_F2] != 0:
+        _H2(Am, z, W, I, F, dtk, out, row, _C2)
+    if F[_F3] != 0:
+        _H3(Am, z, W, I, F, dtk, out, row, _C3)
+
+
+def _sample_hooks(k, t, z, I, F, W, keep, oex):
+    """The registered laws' work at sample ``k`` of the continuous loop and their outputs in ``oex[k]``
+    when ``keep`` (hook point ``"sample"``); True when a law changed a state."""
+    changed = False
+    if F[_F0] != 0:
+        if _H0(k, t, z, I, F, W, keep, oex, _C0):
+            changed = True
+    if F[_F1] != 0:
+        if _H1(k, t, z, I, F, W, keep, oex, _C1):
+            changed = True
+    if F[_F2] != 0:
+        if _H2(k, t, z, I, F, W, keep, oex, _C2):
+            changed = True
+    if F[_F3] != 0:
+        if _H3(k, t, z, I, F, W, keep, oex, _C3):
+            changed = True
+    return changed
+
+
 def _hook_point(template: Any, point: str, none: Any) -> Any:
     """``template`` with its slots bound to the registered laws' hooks at ``point``, compiled."""
     users = [law for law in LAWS if point in law.hooks]
@@ -729,14 +685,29 @@ def _hook_point(template: Any, point: str, none: Any) -> Any:
         # an empty slot tests a flag and calls a no-op: ADAPTIVE's, any will do
         names[f"_F{i}"] = ADAPTIVE if law is None else LAW_FLAG[law.name]
         names[f"_H{i}"] = none if law is None else law.hooks[point]
-        consts = () if law is None else law.constants
-        names[f"_C{i}"] = 0 if not consts else LAW_SLOTS[law.name].const[consts[0].name]
+        # the law's first slot of I (its hooks read I[lb + laws.base.law_slots(...)...])
+        names[f"_C{i}"] = 0 if law is None else LAW_SLOTS[law.name].z
     tag = "_".join(law.name for law in users) or "none"
     return jit(rebind(template, f"{point}_hooks_{tag}", **names))
 
 
 reference_hooks = _hook_point(_reference_hooks, "reference", _no_reference_hook)
 forcing_hooks = _hook_point(_forcing_hooks, "forcing", _no_forcing_hook)
+input_hooks = _hook_point(_input_hooks, "input", _no_input_hook)
+rhs_hooks = _hook_point(_rhs_hooks, "rhs", _no_rhs_hook)
+sample_hooks = _hook_point(_sample_hooks, "sample", _no_sample_hook)
+
+
+@jit
+def l1_input(z, W, I):
+    """:func:`adaptive_ies.laws.l1.l1_input_at` at L1's slots (the online controller and the plant integrator's record)."""
+    l1_input_at(z, W, I, LB_L1)
+
+
+@jit
+def l1_rhs(Am, z, W, I, dtk, out, row):
+    """:func:`adaptive_ies.laws.l1.l1_rhs_at` at L1's slots (the online controller's integration of the L1 states)."""
+    l1_rhs_at(Am, z, I[Z_L1], W, I, dtk, out, row, LB_L1)
 
 
 @inline
@@ -756,8 +727,7 @@ def loop_rhs(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W,
         W[o_w + j] = W[o_w0 + j] + dtk * W[o_ws + j]
     regressor(W, I, plan, z, 0)
     control_input(z, 2 * n, W, I)
-    if F[L1] != 0:
-        l1_input(z, W, I)
+    input_hooks(z, W, I, F)
     uo = z.shape[0] - m  # the lagged actuators' states, last in z (when F[LAG])
     actuator_limits(W, I, F, z, uo)
     if F[HAS_NL] != 0:
@@ -784,9 +754,7 @@ def loop_rhs(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W,
             out[row, idx] = 0.0
     if F[CL] != 0:
         nominal_integral_rhs(W, I, out, row)
-    if F[L1] != 0:
-        l1_shortfall(W, I, F)
-        l1_rhs(Am, z, W, I, dtk, out, row)
+    rhs_hooks(Am, z, W, I, F, dtk, out, row)
     if F[LAG] != 0:
         lag_rhs(z, uo, W, I, out, row)
 

@@ -38,6 +38,8 @@ from ..control.concurrent import (
     stack_update,
     sym_eigh,
 )
+from ..laws.concurrent import COUNTERS
+from ..laws.l1 import l1_sample_at
 from .equations import (
     CL,
     CL_EPS,
@@ -47,11 +49,7 @@ from .equations import (
     CL_RTOL,
     CL_WIN,
     K_,
-    L1,
-    L1_LAW,
-    L1_N,
-    L1_SFULL,
-    L1_SIGMA,
+    LB_L1,
     M_,
     N_,
     O_CBP,
@@ -63,17 +61,13 @@ from .equations import (
     O_CTR,
     O_CTW,
     O_CTX,
-    O_LBP,
-    O_LPW,
-    O_LS,
     O_XI,
     P_,
     Q_,
     X_CL,
-    X_L1,
     Z_CL,
-    Z_L1,
     cl_blocks,
+    sample_hooks,
 )
 
 __all__ = ["COUNT", "MIN_SV", "RANK", "cl_flow", "cl_sample", "l1_sample", "law_sample"]
@@ -82,7 +76,8 @@ jit = njit(cache=True)
 
 #: counters at the start of the stack's storage (its block ``counters``, laws.concurrent.STORAGE): points in
 #: the ring, points in the stack, the last recorded row, rank, minimum singular value, changed
-RING_COUNT, COUNT, LAST_ROW, RANK, MIN_SV, CHANGED = range(6)
+RING_COUNT, COUNT, LAST_ROW, RANK, MIN_SV, CHANGED = (
+    COUNTERS.index(name) for name in ("ring_count", "count", "last_row", "rank", "min_sv", "changed"))
 
 
 @jit
@@ -193,25 +188,8 @@ def cl_flow(th, tho, dt, I, W, D, do):
 
 @jit
 def l1_sample(x, xh, xho, I, W):
-    """The piecewise-constant L1 law at a sample: ``sigmahat_full = -Phi(T_s)^-1 e^{A_m T_s} (xhat - x)``
-    and ``sigmahat = B_m^+ sigmahat_full`` into the L1 states ``xh[xho:]`` (layout of :func:`l1_rhs`).
-    Returns False (and changes nothing) with the projection law."""
-    if W[I[O_LS] + L1_LAW] == 0.0:
-        return False
-    n, m = I[N_], I[M_]
-    sg, sf = xho + I[L1_SIGMA], xho + I[L1_SFULL]
-    o_pw, o_bp = I[O_LPW], I[O_LBP]
-    for i in range(n):
-        acc = 0.0
-        for j in range(n):
-            acc += W[o_pw + i * n + j] * (xh[xho + j] - x[j])
-        xh[sf + i] = acc
-    for a in range(m):
-        acc = 0.0
-        for i in range(n):
-            acc += W[o_bp + a * n + i] * xh[sf + i]
-        xh[sg + a] = acc
-    return True
+    """:func:`adaptive_ies.laws.l1.l1_sample_at` at L1's slots (the online controller)."""
+    return l1_sample_at(x, xh, xho, I, W, LB_L1)
 
 
 @jit
@@ -223,7 +201,7 @@ def law_sample(k, t, z, I, F, W, keep, oex):
     changed = False
     if F[CL] != 0:
         changed = cl_sample(t, z, z, I[Z_CL], W, I[O_XI], z, 2 * n, I, W, W, I[O_CLD])
-    if F[L1] != 0 and l1_sample(z, z, I[Z_L1], I, W):
+    if sample_hooks(k, t, z, I, F, W, keep, oex):  # the registered laws' (laws.l1's: its piecewise law, its states)
         changed = True
     if keep:
         if F[CL] != 0:  # the outputs of laws.concurrent: rank, min_sv, count
@@ -231,8 +209,4 @@ def law_sample(k, t, z, I, F, W, keep, oex):
             oex[k, c] = W[d0 + RANK]
             oex[k, c + 1] = W[d0 + MIN_SV]
             oex[k, c + 2] = W[d0 + COUNT]
-        if F[L1] != 0:  # the outputs of laws.l1: its states
-            zl, c = I[Z_L1], I[X_L1]
-            for j in range(I[L1_N]):
-                oex[k, c + j] = z[zl + j]
     return changed

@@ -17,13 +17,11 @@ from typing import Any
 import numpy as np
 
 from ..control.concurrent import ConcurrentSettings
-from ..control.l1 import L1Settings
 from ..control.lqr import LQRTracker
 from ..control.mrac import (
     Controller,
     MRACSettings,
     ReferenceModel,
-    l1_controller,
     lqr_controller,
     mrac_controller,
 )
@@ -60,17 +58,18 @@ SCHEMA: dict[str, dict[str, str]] = {
                    "basis": "basis", "initial": "initial", "compare_lqr": "bool", "leak_to": "str",
                    "e_modification": "number", "dead_zone": "number|vector", "projection": "number|table",
                    "projection_eps": "number", "crm": "number|vector", "augmented_error": "bool", "gamma_d": "number",
-                   "fixed_blocks": "list[str]", "concurrent": "table", "bandwidth": "number|vector",
-                   "filter_order": "int", "zeta": "number", "theta_max": "number", "sigma_max": "number",
-                   "eps": "number", "law": "str", "sample_period": "number", "lipschitz": "number",
-                   "predictor_input": "str"},
+                   "fixed_blocks": "list[str]", "concurrent": "table"},
     "simulation": {"method": "str", "rtol": "number", "atol": "number", "x0": "vector", "xm0": "vector"},
     "actuators": {"preset": "str", "lower": "number|vector", "upper": "number|vector", "rate": "number|vector",
                   "tau": "number|vector"},
 }
+#: the keys of [controller] that kind = "mrac" reads (the registered laws' follow)
+_MRAC_KEYS = frozenset(SCHEMA["controller"]) - {"kind"}
 # each registered law's keys of [controller] (adaptive_ies.laws), declared by the law
 for _law in LAWS:
     SCHEMA["controller"].update(_law.scenario_keys)
+#: the registered laws that are controller kinds of their own (``kind = "l1"``), by kind
+_KIND_LAWS = {law.kind: law for law in LAWS if law.kind}
 
 
 @dataclass(frozen=True, eq=False)
@@ -478,8 +477,9 @@ def parse_scenario(doc: dict[str, Any], base_dir: str | PathLike[str] = ".") -> 
     traj = _variant(ref, traj, nominal, actuators)
     ctl = doc.get("controller", {})
     ckind = ctl.get("kind", "mrac")
-    if ckind not in ("lqr", "mrac", "l1"):
-        raise _err("controller.kind", f"expected 'lqr', 'mrac' or 'l1', got {ckind!r}")
+    kinds = ("lqr", "mrac", *_KIND_LAWS)
+    if ckind not in kinds:
+        raise _err("controller.kind", f"expected {', '.join(map(repr, kinds[:-1]))} or {kinds[-1]!r}, got {ckind!r}")
     if ckind == "lqr":
         _refuse(ctl, "controller", set(ctl) - {"kind", "Q", "R", "basis"},
                 "controller.kind = 'lqr' is the LQR alone (it takes Q and R)")
@@ -502,13 +502,14 @@ def parse_scenario(doc: dict[str, Any], base_dir: str | PathLike[str] = ".") -> 
         baseline = lqr_controller(tracker, basis) if tracker is not None else None
         if ckind == "lqr":
             controller = baseline
-        elif ckind == "l1":
-            controller = l1_controller(plant, _l1_settings(ctl), tracker=tracker, reference=reference_model, basis=basis)
+        elif ckind in _KIND_LAWS:
+            controller = _kind_controller(_KIND_LAWS[ckind], ctl, plant, tracker, reference_model, basis)
         else:
-            l1_only = sorted(set(ctl) & {"bandwidth", "filter_order", "zeta", "theta_max", "sigma_max", "eps", "law",
-                                         "sample_period", "lipschitz", "predictor_input"})
-            if l1_only:
-                raise _err(f"controller.{l1_only[0]}", "is a key of kind = 'l1'; set controller.kind = 'l1' or remove it")
+            for law in _KIND_LAWS.values():
+                own = sorted(set(ctl) & (set(law.scenario_keys) - _MRAC_KEYS))
+                if own:
+                    raise _err(f"controller.{own[0]}", f"is a key of kind = '{law.kind}'; set controller.kind = "
+                               f"'{law.kind}' or remove it")
             settings = MRACSettings(
                 gamma=ctl.get("gamma", 1e-4), q_lyap=ctl.get("q_lyap", 1e-6), sigma=ctl.get("sigma", 0.0),
                 explicit_d=ctl.get("explicit_d", False), use_basis=ctl.get("use_basis", True), basis=basis,
@@ -542,7 +543,7 @@ def parse_scenario(doc: dict[str, Any], base_dir: str | PathLike[str] = ".") -> 
         nominal=nominal,
         plant=plant,
         controller=controller,
-        baseline=baseline if (ckind in ("mrac", "l1") and ctl.get("compare_lqr", True)) else None,
+        baseline=baseline if (ckind != "lqr" and ctl.get("compare_lqr", True)) else None,
         reference=traj,
         has_state_reference=(kind == "lqr"),
         solver=solver,
@@ -587,20 +588,15 @@ def _concurrent(table: Any) -> ConcurrentSettings | None:
         raise _err("controller.concurrent", str(exc)) from None
 
 
-def _l1_settings(ctl: dict[str, Any]) -> L1Settings:
-    """The L1 keys of ``[controller]`` (``gamma`` is the adaptation gain, ``q_lyap`` the predictor's Q)."""
-    keys = {"bandwidth": "bandwidth", "filter_order": "filter_order", "zeta": "zeta", "gamma": "gain",
-            "theta_max": "theta_max", "sigma_max": "sigma_max", "eps": "eps", "law": "law",
-            "sample_period": "sample_period", "q_lyap": "q_lyap", "lipschitz": "lipschitz",
-            "predictor_input": "predictor_input"}
-    mrac_only = sorted(set(ctl) & {"sigma", "explicit_d", "use_basis", "initial", "leak_to", "e_modification",
-                                   "dead_zone", "projection", "projection_eps", "crm", "augmented_error", "gamma_d",
-                                   "fixed_blocks", "concurrent"})
+def _kind_controller(law: Any, ctl: dict[str, Any], plant: Any, tracker: Any, reference: Any, basis: Any) -> Any:
+    """The controller of a law's own kind (``kind = "l1"``) from its keys of ``[controller]``
+    (:attr:`Law.scenario_keys <adaptive_ies.laws.base.Law.scenario_keys>`; ``basis`` is read here)."""
+    mrac_only = sorted(set(ctl) & (_MRAC_KEYS - set(law.scenario_keys) - {"basis", "compare_lqr", "Q", "R"}))
     if mrac_only:
-        raise _err(f"controller.{mrac_only[0]}", "is a key of kind = 'mrac'; an L1 controller takes bandwidth, "
-                   "filter_order, zeta, gamma, theta_max, sigma_max, eps, law, sample_period, q_lyap, lipschitz, "
-                   "predictor_input")
-    return L1Settings(**{keys[k]: v for k, v in ctl.items() if k in keys})
+        keys = ", ".join(law.scenario_keys)
+        raise _err(f"controller.{mrac_only[0]}", f"is a key of kind = 'mrac'; kind = '{law.kind}' ({law.title}) "
+                   f"takes {keys}")
+    return law.from_kind({k: v for k, v in ctl.items() if k in law.scenario_keys}, plant, tracker, reference, basis)
 
 
 def load_scenario(path: str | PathLike[str]) -> Scenario:
