@@ -42,7 +42,9 @@ from ..laws.core import (  # noqa: F401  (the loop's slots and flags, re-exporte
     O_TG, O_TL, O_TP, O_U, O_UC, O_W, O_W0, O_WS, O_X0, O_XC, O_XI, O_XS, P_, PARAMS, PP_, PROJ, Q_, SAME_BASIS, W_SIZE,
     reference_rhs,
 )
-from ..laws.concurrent import CONCURRENT, SCALARS as CL_SCALARS
+from ..laws.concurrent import (  # noqa: F401  (CONCURRENT.stubs names nominal_integral_rhs_at here)
+    CONCURRENT, SCALARS as CL_SCALARS, cl_blocks_at, concurrent_rhs_at, nominal_integral_rhs_at,
+)
 from ..laws.l1 import L1 as L1_DECL, l1_input_at, l1_rhs_at, l1_shortfall_at  # noqa: F401  (L1.stubs names them here)
 from ..laws.registry import LAWS, NAMES as LAW_NAMES, law_dims, slot_table
 from ..models.actuators import lag_rate
@@ -88,19 +90,16 @@ inline = njit(cache=True, forceinline=True, no_cfunc_wrapper=True)
 # aliases of those slots that the equations read.
 LAW_SLOTS, EX_W, I_SIZE = slot_table(W_SIZE + 1)
 _CL, _L1 = LAW_SLOTS["cl"], LAW_SLOTS["l1"]
-Z_CL, X_CL, (CL_P, CL_WIN, CL_QA) = _CL.z, _CL.out, (_CL.size[name] for name in CONCURRENT.sizes)
-(O_CG, O_CSG, O_CIX, O_CTX, O_CTR, O_CTC, O_CTW, O_CBP, O_CAR, O_CBR, O_CDR, O_CER) = (
-    _CL.const[b.name] for b in CONCURRENT.constants)
-O_CLD = _CL.store
-#: the history stack's blocks' offsets within its storage (laws.concurrent.STORAGE)
-(CL_RING, CL_Z, CL_Y, CL_LAST, CL_GM, CL_HM, CL_GS, CL_WORK, CL_EIG, CL_XA, CL_YA, CL_DS, CL_LAM, CL_V) = (
-    _CL.storage[name] for name in ("ring", "Z", "Y", "last", "G", "H", "Gs", "work", "eig", "xa", "ya", "ds", "lam", "V"))
+# concurrent learning's slots (its equations read them through laws.concurrent.SLOTS, from its first slot LB_CL)
+LB_CL = _CL.z
+Z_CL, X_CL = _CL.z, _CL.out
+O_CG, O_CLD = _CL.const["scalars"], _CL.store
+#: the scalars at ``O_CG`` by name (laws.concurrent.SCALARS): concurrent gain, recording threshold, rank tolerance
+CL_GAIN, CL_EPS, CL_RTOL = (CL_SCALARS.index(name) for name in ("gain", "record_threshold", "rank_rtol"))
 # L1's slots (its equations read them through laws.l1.SLOTS, from its first slot LB_L1)
 LB_L1 = _L1.z
 Z_L1, X_L1, L1_N, L1_ORD = _L1.z, _L1.out, _L1.zn, _L1.size["order"]
 O_LS, O_LTC = _L1.const["scalars"], _L1.const["centres"]
-#: the scalars at ``O_CG`` by name (laws.concurrent.SCALARS): concurrent gain, recording threshold, rank tolerance
-CL_GAIN, CL_EPS, CL_RTOL = (CL_SCALARS.index(name) for name in ("gain", "record_threshold", "rank_rtol"))
 # the run's flags, a separate int vector F: the loop's own (adaptive_ies.laws.core), then one per registered law
 FLAG_NAMES = CORE_FLAGS + LAW_NAMES
 #: each law's flag, by name
@@ -454,53 +453,20 @@ def adaptation_rhs(W, I, F, mask, sigma, th, tho, out, row, o0):
 
 @jit
 def cl_blocks(I):
-    """Offsets of the history stack's storage, relative to its start (``W[O_CLD:]`` or the online state):
-    ``(ring, Z, Y, last, G, H, Gs, work, eig, xa, ya, ds, lam, V)``. Before them six counters: points
-    in the ring, points in the stack, the last recorded row, the stack's rank, its minimum singular
-    value and whether it changed at the last sample."""
-    return (I[CL_RING], I[CL_Z], I[CL_Y], I[CL_LAST], I[CL_GM], I[CL_HM], I[CL_GS], I[CL_WORK], I[CL_EIG], I[CL_XA],
-            I[CL_YA], I[CL_DS], I[CL_LAM], I[CL_V])
+    """:func:`adaptive_ies.laws.concurrent.cl_blocks_at` at the law's slots: the history stack's blocks' offsets."""
+    return cl_blocks_at(I, LB_CL)
 
 
 @jit
 def concurrent_rhs(th, tho, W, I, out, row, o0):
-    """The concurrent-learning term (Chowdhary & Johnson) added to ``dTheta/dt`` in ``out[row, o0:]``:
-    ``-Gamma_c sum_j (Theta xi_j - y_j) xi_j^T = -Gamma_c (Theta_a G - H)`` on the adapted columns,
-    with the history stack's moments ``G = sum xi_j xi_j^T``, ``H = sum y_j xi_j^T`` (in ``W``,
-    refreshed when the stack changes, :mod:`adaptive_ies.simulation.laws`)."""
-    m, q, qa = I[M_], I[Q_], I[CL_QA]
-    o_ix, d0 = I[O_CIX], I[O_CLD]
-    blk = cl_blocks(I)
-    gm, hm = d0 + blk[4], d0 + blk[5]
-    gain = W[I[O_CG] + CL_GAIN]
-    for a in range(m):
-        for kk in range(qa):
-            acc = -W[hm + a * qa + kk]
-            for ll in range(qa):
-                acc += th[tho + a * q + int(W[o_ix + ll])] * W[gm + ll * qa + kk]
-            out[row, o0 + a * q + int(W[o_ix + kk])] -= gain * acc
+    """:func:`adaptive_ies.laws.concurrent.concurrent_rhs_at` at the law's slots (the adaptation law's concurrent term)."""
+    concurrent_rhs_at(th, tho, W, I, out, row, o0, LB_CL)
 
 
 @jit
 def nominal_integral_rhs(W, I, out, row):
-    """``ds/dt = A_r x + B_r u + D_r + E_r w`` (the nominal model, ``u`` applied) into ``out[row, Z_CL:]``.
-
-    ``x - s`` then has the model error ``dx/dt - (A_r x + B_r u + D_r + E_r w)`` as its
-    derivative, smooth where ``u`` jumps: concurrent learning smooths it to estimate the model
-    error at recorded points. ``x`` is read from ``xi`` in ``W``.
-    """
-    n, m, p, k = I[N_], I[M_], I[P_], I[K_]
-    o_ar, o_br, o_dr, o_er, o_u, o_w = I[O_CAR], I[O_CBR], I[O_CDR], I[O_CER], I[O_U], I[O_W]
-    ox, zs = I[O_XI] + m + p, I[Z_CL]
-    for i in range(n):
-        s = W[o_dr + i]
-        for j in range(n):
-            s += W[o_ar + i * n + j] * W[ox + j]
-        for a in range(m):
-            s += W[o_br + i * m + a] * W[o_u + a]
-        for j in range(k):
-            s += W[o_er + i * k + j] * W[o_w + j]
-        out[row, zs + i] = s
+    """:func:`adaptive_ies.laws.concurrent.nominal_integral_rhs_at` into ``out[row, I[Z_CL]:]`` (the online controller)."""
+    nominal_integral_rhs_at(W, I, out, row, I[Z_CL], LB_CL)
 
 
 @jit
@@ -752,8 +718,6 @@ def loop_rhs(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W,
     else:
         for idx in range(2 * n, z.shape[0]):
             out[row, idx] = 0.0
-    if F[CL] != 0:
-        nominal_integral_rhs(W, I, out, row)
     rhs_hooks(Am, z, W, I, F, dtk, out, row)
     if F[LAG] != 0:
         lag_rhs(z, uo, W, I, out, row)
