@@ -7,7 +7,10 @@ scipy.sparse), nor the optimisers, the plotting or data-frame stacks, the studie
 sub-commands (docs/runtime.md, "Resume after kill -9"). scipy.linalg (and numpy.f2py through scipy's
 array-API layer) is still imported, by numba itself: loading any compiled function loads numba's
 CPU target, whose ``numba.np.arraymath`` checks for BLAS with ``import scipy.linalg.cython_blas``.
-The import set is read from ``python -X importtime`` of the real command.
+asyncua is not imported by the runtime's process at all: its transport process
+(:mod:`adaptive_ies.runtime.iohost`, started first) imports it and opens the session meanwhile.
+The import set is read from ``python -X importtime`` of the real command (the flag is the runtime
+process's own: the transport process is another interpreter).
 """
 
 from __future__ import annotations
@@ -61,7 +64,7 @@ def test_a_cold_restart_imports_none_of_the_heavy_modules(tmp_path):
     first, restart = runs
     # the reading sees a whole import tree (numba's own import of scipy.linalg included) and would see
     # a heavy module: the package's eager namespace of before imported the MPC with every command
-    assert {"scipy.linalg", "asyncua", "adaptive_ies.online.kernel"} <= first
+    assert {"scipy.linalg", "adaptive_ies.online.kernel", "adaptive_ies.runtime.iohost"} <= first
     eager = subprocess.run([sys.executable, "-X", "importtime", "-c", "import adaptive_ies.control.mpc"],
                            capture_output=True, text=True, timeout=300)
     assert {"osqp", "jinja2", "scipy.sparse", "adaptive_ies.control.mpc"} <= set(_heavy(_imported(eager.stderr)))
@@ -70,6 +73,8 @@ def test_a_cold_restart_imports_none_of_the_heavy_modules(tmp_path):
     phases = [e["startup"] for e in events if e["event"] == "connected"]
     assert len(phases) == 2 and all(list(p) == ["entered", "imported", "configured", "built", "connected"] and
                                     list(p.values()) == sorted(p.values()) for p in phases)
-    assert "asyncua" in restart and "adaptive_ies.runtime.loop" in restart
+    assert "adaptive_ies.runtime.loop" in restart
+    # the OPC UA stack is the transport process's: the runtime's own process never imports it
+    assert not any(m == "asyncua" or m.startswith("asyncua.") for m in first | restart)
     assert _heavy(restart) == [], {m: HEAVY[next(h for h in HEAVY if m == h or m.startswith(h + "."))]
                                    for m in _heavy(restart)}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 from . import args as A
 
@@ -29,9 +30,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Load the run file (all checks first), then run until --duration or an interrupt."""
-    import asyncio
-    import logging
-
     from ..exceptions import ValidationError
     from .plant import require_plant_extra
 
@@ -39,7 +37,26 @@ def run(args: argparse.Namespace) -> int:
     from ..runtime.journal import since_process_start  # light: before the heavy imports
 
     startup = {"entered": since_process_start()}  # the phases of a (re)start, logged when it has connected
+    if args.standby and args.fresh:
+        raise ValidationError("--standby takes over a running runtime's files; it cannot start afresh (--fresh)")
+    from ..runtime.iohost import ProcessIO
+
+    # first: the transport process imports asyncua and opens the session while this one imports numba
+    io = ProcessIO(args.run_file, args.insecure)
+    try:
+        return _run(args, io, startup)
+    finally:
+        io.terminate()
+
+
+def _run(args: argparse.Namespace, io: Any, startup: dict[str, float | None]) -> int:
+    """:func:`run` once the transport process is started."""
+    import asyncio
+    import logging
+
+    from ..exceptions import ValidationError
     from ..runtime.config import load_run_config
+    from ..runtime.journal import since_process_start
     from ..runtime.loop import Runtime, run_runtime
 
     startup["imported"] = since_process_start()
@@ -55,9 +72,8 @@ def run(args: argparse.Namespace) -> int:
         print("run: no dashboard token configured (dashboard.token_env / token_file): the page is read-only",
               file=sys.stderr)
     logging.getLogger("asyncua").setLevel(logging.CRITICAL)
-    if args.standby and args.fresh:
-        raise ValidationError("--standby takes over a running runtime's files; it cannot start afresh (--fresh)")
-    rt = Runtime(cfg)
+    io.bind(cfg)
+    rt = Runtime(cfg, io)
     if args.standby:  # checked now, loaded again (newer) when the lock is free
         doc = rt.newest_checkpoint()
         if doc is not None:

@@ -3,6 +3,9 @@
 Another transport (Modbus, a vendor API) implements the same four coroutines: ``connect``,
 ``read`` (every measurement in one request, with its status and age), ``write`` (the commands and,
 in lockstep, the tick counter in one request) and ``close``.
+
+The module is light (no numpy, no scenario at import): the transport process of ``adaptive-ies run``
+(:mod:`adaptive_ies.runtime.iohost`) runs :class:`OpcUaIO` before numpy is needed.
 """
 
 from __future__ import annotations
@@ -10,11 +13,12 @@ from __future__ import annotations
 import datetime
 import math
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
-from .config import RunConfig
+    from .config import RunConfig
 
 __all__ = ["Reading", "PlantIO", "PlantIOError", "OpcUaIO", "RUNTIME_URI"]
 
@@ -55,6 +59,17 @@ class Reading:
     u_applied: np.ndarray
     plant_time: float
     tick_ack: int
+
+    @classmethod
+    def from_raw(cls, raw: tuple[Any, ...]) -> Reading:
+        """The reading of :meth:`OpcUaIO.read_raw`'s plain lists (``x, good, age, w, u_applied, plant_time,
+        tick_ack``)."""
+        import numpy as np
+
+        x, good, age, w, u, plant_time, tick = raw
+        return cls(x=np.array(x, dtype=float), good=np.array(good, dtype=bool), age=np.array(age, dtype=float),
+                   w=np.array(w, dtype=float), u_applied=np.array(u, dtype=float), plant_time=float(plant_time),
+                   tick_ack=int(tick))
 
 
 class PlantIO(Protocol):
@@ -104,16 +119,24 @@ class OpcUaIO:
     def __init__(self, config: RunConfig, *, timeout: float = 2.0):
         self.config = config
         self.timeout = timeout
-        self._client: Any = None
+        self._client: Any = None  # the session, once its nodes are resolved
+        self._session: Any = None  # the session, open
         self._read_nodes: list[Any] = []
         self._write_nodes: list[Any] = []
         self._tick_node: Any = None
 
     async def connect(self) -> None:
         """Connect (Basic256Sha256 SignAndEncrypt with user and password unless insecure), resolve the nodes."""
+        await self.open()
+        await self.resolve()
+
+    async def open(self) -> None:
+        """Open the session only (:meth:`resolve` finds the nodes): the transport process opens it before
+        it knows the nodes' browse paths."""
         from asyncua import Client, ua
         from asyncua.crypto.security_policies import SecurityPolicyBasic256Sha256
 
+        await self.close()
         cfg, sec = self.config, self.config.security
         client = Client(cfg.endpoint, timeout=self.timeout)
         client.application_uri = RUNTIME_URI
@@ -129,6 +152,13 @@ class OpcUaIO:
         except Exception as exc:  # asyncua raises OSError, TimeoutError, UaError and its status errors
             await _quiet_disconnect(client)
             raise PlantIOError(f"cannot connect to {cfg.endpoint}: {type(exc).__name__}: {exc}") from None
+        self._session = client
+
+    async def resolve(self) -> None:
+        """Find the run file's nodes on the open session (closes it and raises when one is missing)."""
+        client, cfg = self._session, self.config
+        if client is None:
+            raise PlantIOError("not connected")
         try:
             nd = cfg.nodes
             root = client.nodes.root
@@ -137,7 +167,7 @@ class OpcUaIO:
             self._write_nodes = [await root.get_child(p) for p in nd.commands]
             self._tick_node = await root.get_child(nd.tick)
         except Exception as exc:
-            await _quiet_disconnect(client)
+            await self.close()
             raise PlantIOError(f"{cfg.endpoint}: a node of the run file is not on the server ({exc})") from None
         self._client = client
 
@@ -148,6 +178,10 @@ class OpcUaIO:
 
     async def read(self) -> Reading:
         """Every measurement, exogenous input, applied input, the plant time and tick, in one Read."""
+        return Reading.from_raw(await self.read_raw())
+
+    async def read_raw(self) -> tuple[list[float], list[bool], list[float], list[float], list[float], float, int]:
+        """:meth:`read` as plain lists (``x, good, age, w, u_applied, plant_time, tick_ack``; see :class:`Reading`)."""
         from asyncua import ua
 
         if self._client is None:
@@ -158,19 +192,18 @@ class OpcUaIO:
             await self.close()
             raise PlantIOError(f"read failed: {type(exc).__name__}: {exc}") from None
         now = datetime.datetime.now(datetime.timezone.utc)
-        n, k, m = len(self.config.nodes.states), len(self.config.nodes.exogenous), len(self.config.nodes.applied)
+        nd = self.config.nodes
+        n, k, m = len(nd.states), len(nd.exogenous), len(nd.applied)
         xs = [_number(dv) for dv in dvs[:n]]
         ws = [_number(dv) for dv in dvs[n:n + k]]
         us = [_number(dv) for dv in dvs[n + k:n + k + m]]
         pt, _ = _number(dvs[-2])
         tick = dvs[-1].Value.Value if dvs[-1].Value is not None else -1
-        return Reading(
-            x=np.array([v for v, _ in xs]), good=np.array([g for _, g in xs], dtype=bool),
-            age=np.array([_age(dv, now) for dv in dvs[:n]]),
-            w=np.array([v if g else math.nan for v, g in ws]), u_applied=np.array([v if g else math.nan for v, g in us]),
-            plant_time=pt, tick_ack=int(tick) if isinstance(tick, int) else -1)
+        return ([v for v, _ in xs], [g for _, g in xs], [_age(dv, now) for dv in dvs[:n]],
+                [v if g else math.nan for v, g in ws], [v if g else math.nan for v, g in us], pt,
+                int(tick) if isinstance(tick, int) else -1)
 
-    async def write(self, u_cmd: np.ndarray, tick: int | None) -> None:
+    async def write(self, u_cmd: Any, tick: int | None) -> None:
         """The commands (and the tick) in one Write; a refused write raises :class:`PlantIOError`."""
         from asyncua import ua
 
@@ -193,7 +226,7 @@ class OpcUaIO:
 
     async def close(self) -> None:
         """Disconnect (quietly)."""
-        client, self._client = self._client, None
+        client, self._client, self._session = self._session, None, None
         if client is not None:
             await _quiet_disconnect(client)
 

@@ -8,67 +8,25 @@ Passwords are never read from these files: they name an environment variable or 
 from __future__ import annotations
 
 import csv
-import ipaddress
 import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-from urllib.parse import urlparse
 
 import numpy as np
 
 from ..exceptions import ScenarioError
 from ..models.data import ReferenceTrajectory
 from ..studies.scenario import Scenario, parse_scenario, read_toml
+from .link import (DEFAULT_ENDPOINT, SECURE_POLICY, Nodes, Security, _check_keys, _endpoint, _err, _security, endpoint_of,  # noqa: F401
+                   is_loopback)
 
 __all__ = ["PlantConfig", "RunConfig", "Security", "load_plant_config", "load_run_config",
            "is_loopback", "reference_to_csv", "read_reference_csv", "DEFAULT_NAMESPACE", "SECURE_POLICY"]
 
 #: The namespace URI of the plant server's nodes.
 DEFAULT_NAMESPACE = "urn:adaptive-ies:plant"
-#: The only secure policy offered and accepted: Basic256Sha256 with SignAndEncrypt.
-SECURE_POLICY = "Basic256Sha256_SignAndEncrypt"
-
-
-def _err(path: str, msg: str) -> ScenarioError:
-    return ScenarioError(f"{path}: {msg}")
-
-
-def is_loopback(url: str) -> bool:
-    """True when the host of ``url`` is a loopback address (127.0.0.0/8, ::1 or ``localhost``)."""
-    host = urlparse(url).hostname or ""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
-def _endpoint(where: str, url: Any) -> str:
-    """An ``opc.tcp://host:port/`` address, or the error that names ``where``."""
-    if not isinstance(url, str) or urlparse(url).scheme != "opc.tcp" or not urlparse(url).hostname:
-        raise _err(where, f"expected an opc.tcp://host:port/ address, got {url!r}")
-    return url
-
-
-def _check_keys(table: dict[str, Any], allowed: dict[str, type | tuple[type, ...]], where: str) -> None:
-    for key, value in table.items():
-        if key not in allowed:
-            raise _err(f"{where}.{key}", f"unknown key; allowed keys in [{where}]: {', '.join(allowed)}")
-        want = allowed[key]
-        if isinstance(value, bool) and bool not in (want if isinstance(want, tuple) else (want,)):
-            raise _err(f"{where}.{key}", f"expected {_type_name(want)}, got a boolean")
-        if not isinstance(value, want):
-            raise _err(f"{where}.{key}", f"expected {_type_name(want)}, got {type(value).__name__}")
-
-
-def _type_name(want: type | tuple[type, ...]) -> str:
-    names = {str: "a string", int: "an integer", float: "a number", bool: "true or false", list: "a list",
-             dict: "a table"}
-    ws = want if isinstance(want, tuple) else (want,)
-    return " or ".join(dict.fromkeys(names.get(w, w.__name__) for w in ws))
 
 
 _NUM = (int, float)
@@ -93,90 +51,6 @@ def _vector(where: str, value: Any, size: int, *, allow_inf: bool = False) -> np
     return arr
 
 
-@dataclass(frozen=True)
-class Security:
-    """One end's security material.
-
-    Attributes
-    ----------
-    policy : str
-        ``"Basic256Sha256_SignAndEncrypt"`` or ``"none"`` (the latter only with ``--insecure`` on loopback).
-    certificate, private_key : Path or None
-        This end's certificate (DER or PEM) and private key (PEM).
-    peer_certificates : tuple of Path
-        The other end's certificates this end trusts (the server's, for the runtime; the
-        runtimes', for the plant server).
-    user : str or None
-        User name of the user/password identity.
-    password_env, password_file : str or None
-        Where the password is read from (an environment variable, or a file's first line).
-    """
-
-    policy: str = SECURE_POLICY
-    certificate: Path | None = None
-    private_key: Path | None = None
-    peer_certificates: tuple[Path, ...] = ()
-    user: str | None = None
-    password_env: str | None = None
-    password_file: Path | None = None
-
-    @property
-    def secure(self) -> bool:
-        """True for the encrypted policy."""
-        return self.policy != "none"
-
-    def password(self) -> str:
-        """The password, from the environment variable or the file named (never from the TOML)."""
-        if self.password_env:
-            value = os.environ.get(self.password_env)
-            if value is None:
-                raise ScenarioError(f"security.password_env: the environment variable {self.password_env} is not set")
-            return value
-        if self.password_file is not None:
-            try:
-                lines = self.password_file.read_text(encoding="utf-8").splitlines()
-            except OSError as exc:
-                raise ScenarioError(f"security.password_file: cannot read {self.password_file} ({exc})") from None
-            if not lines or not lines[0]:
-                raise ScenarioError(f"security.password_file: {self.password_file} is empty")
-            return lines[0]
-        raise ScenarioError("security: give password_env or password_file with the user")
-
-
-_SECURITY_KEYS: dict[str, Any] = {"policy": str, "certificate": str, "private_key": str, "peer_certificates": list,
-                                  "user": str, "password_env": str, "password_file": str, "password": str}
-
-
-def _security(table: dict[str, Any], base: Path, where: str, endpoint: str, insecure: bool) -> Security:
-    _check_keys(table, _SECURITY_KEYS, where)
-    if "password" in table:
-        raise _err(f"{where}.password", "a password is never written in the file: give password_env (an "
-                   "environment variable) or password_file")
-    policy = table.get("policy", SECURE_POLICY)
-    if policy not in (SECURE_POLICY, "none"):
-        raise _err(f"{where}.policy", f"expected {SECURE_POLICY!r} or 'none', got {policy!r}")
-    if insecure:
-        policy = "none"
-    if policy == "none":
-        if not insecure:
-            raise _err(f"{where}.policy", "'none' (no security) needs --insecure on the command line")
-        if not is_loopback(endpoint):
-            raise _err(f"{where}.policy", f"no security is allowed on loopback addresses only, not {endpoint}")
-        return Security(policy="none")
-    for key in ("certificate", "private_key"):
-        if key not in table:
-            raise _err(f"{where}.{key}", f"required for {SECURE_POLICY} (make a pair with `adaptive-ies certs`)")
-    peers = table.get("peer_certificates", [])
-    if not peers or not all(isinstance(p, str) for p in peers):
-        raise _err(f"{where}.peer_certificates", "give the other end's certificate files (a list of paths)")
-    if "user" not in table:
-        raise _err(f"{where}.user", "required: the user name of the user/password identity")
-    if "password_env" not in table and "password_file" not in table:
-        raise _err(where, "give password_env or password_file (the password is never written in the file)")
-    return Security(policy=policy, certificate=base / table["certificate"], private_key=base / table["private_key"],
-                    peer_certificates=tuple(base / p for p in peers), user=table["user"],
-                    password_env=table.get("password_env"),
-                    password_file=base / table["password_file"] if "password_file" in table else None)
 
 
 @dataclass(frozen=True)
@@ -219,7 +93,7 @@ def load_plant_config(path: str | os.PathLike[str], *, endpoint: str | None = No
         raise _err("server", "expected a table")
     _check_keys(server, _SERVER_KEYS, "server")
     sc = parse_scenario(doc, path.parent)
-    url = _endpoint("server.endpoint", endpoint or server.get("endpoint", "opc.tcp://127.0.0.1:48400/adaptive-ies/"))
+    url = _endpoint("server.endpoint", endpoint or server.get("endpoint", DEFAULT_ENDPOINT))
     n = sc.plant.n_states
     period = _positive("server.period", server.get("period", 1.0))
     spd = _positive("--speed" if speed is not None else "server.speed", speed if speed is not None else server.get("speed", 1.0))
@@ -247,17 +121,6 @@ def load_plant_config(path: str | os.PathLike[str], *, endpoint: str | None = No
                        state_file=path.parent / server["state_file"] if "state_file" in server else None)
 
 
-@dataclass(frozen=True)
-class Nodes:
-    """Browse paths (``"0:Objects/2:Plant/2:Q_ghx"``) of the plant's nodes, as the run file names them."""
-
-    states: tuple[str, ...]
-    commands: tuple[str, ...]
-    applied: tuple[str, ...]
-    exogenous: tuple[str, ...]
-    tick: str
-    tick_ack: str
-    plant_time: str
 
 
 @dataclass(frozen=True)
@@ -310,7 +173,6 @@ class RunConfig:
 
 
 _RUN_KEYS: dict[str, Any] = {"scenario": str, "period": _NUM, "speed": _NUM, "lockstep": bool, "mode": str}
-_ENDPOINT_KEYS: dict[str, Any] = {"url": str, "security": dict}
 _NODE_KEYS: dict[str, Any] = {"object": str, "namespace": int, "states": list, "commands": list, "applied": list,
                               "exogenous": list, "tick": str, "tick_ack": str, "plant_time": str}
 _REF_KEYS: dict[str, Any] = {"csv": str, "x_ref": list, "u_ref": list}
@@ -352,10 +214,7 @@ def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False) -> 
     sc = parse_scenario(tables, base)
     model = sc.nominal
     n, m = model.n_states, model.n_inputs
-    ep = doc.get("endpoint", {})
-    _check_keys(ep, _ENDPOINT_KEYS, "endpoint")
-    url = _endpoint("endpoint.url", ep.get("url", "opc.tcp://127.0.0.1:48400/adaptive-ies/"))
-    sec = _security(ep.get("security", {}), base, "endpoint.security", url, insecure)
+    url, sec = endpoint_of(doc, base, insecure)
     nd = doc.get("nodes", {})
     _check_keys(nd, _NODE_KEYS, "nodes")
     obj, ns = nd.get("object", "Plant"), nd.get("namespace", 2)

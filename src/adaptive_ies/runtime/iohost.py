@@ -1,0 +1,272 @@
+"""The runtime's plant I/O in a process of its own, started before the controller's imports.
+
+A restarted ``adaptive-ies run`` spends most of the time before its first tick importing: numpy,
+numba and the package on the controller's side, asyncua (its generated protocol classes) and the
+secure session's opening on the plant's side. These are independent, so ``run`` starts this process
+first (:class:`ProcessIO`, its first action): it reads the endpoint and the security of the run file
+(:func:`~adaptive_ies.runtime.link.read_endpoint`, light), imports asyncua and opens the session on a
+second core while the controller's process imports numba and loads its compiled step. When the
+controller has read its run file it sends the nodes' browse paths (and the endpoint and security it
+read, which replace the early ones if they differ), and from then on each tick's read and write is one
+request on the pipe between the two (:class:`~adaptive_ies.runtime.adapter.OpcUaIO` runs here).
+
+The messages are pickled tuples behind a 4-byte length: ``("connect", endpoint, security, nodes,
+timeout)``, ``("read",)``, ``("write", commands, tick)``, ``("close",)``; the answer ``("ok", value)``
+or ``("error", message)``. The process ends when its input closes (the runtime ended, a ``kill -9``
+included), closing the session.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import pickle
+import struct
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .adapter import OpcUaIO, PlantIOError, Reading
+
+__all__ = ["ProcessIO"]
+
+_HEAD = struct.Struct("<I")
+
+
+@dataclass
+class _Link:
+    """What :class:`~adaptive_ies.runtime.adapter.OpcUaIO` reads of a run file: endpoint, security, nodes."""
+
+    endpoint: str
+    security: Any
+    nodes: Any = None
+
+
+def _frame(obj: Any) -> bytes:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    return _HEAD.pack(len(data)) + data
+
+
+async def _receive(reader: asyncio.StreamReader) -> Any:
+    """The next message, or None at the end of the pipe."""
+    try:
+        head = await reader.readexactly(_HEAD.size)
+        return pickle.loads(await reader.readexactly(_HEAD.unpack(head)[0]))
+    except asyncio.IncompleteReadError:
+        return None
+
+
+class ProcessIO:
+    """:class:`~adaptive_ies.runtime.adapter.PlantIO` whose OPC UA session lives in a child process.
+
+    The child is started at once (so that it imports asyncua and opens the session while the caller
+    imports the controller); :meth:`bind` gives it the run file's configuration before
+    :meth:`connect`. A child that ended or stopped answering is replaced at the next :meth:`connect`.
+
+    Parameters
+    ----------
+    run_file : path
+        The run file (the child reads its ``[endpoint]`` table to open the session early).
+    insecure : bool
+        ``--insecure`` (no security; loopback only).
+    timeout : float
+        Seconds each OPC UA request may take (in the child).
+    """
+
+    def __init__(self, run_file: str | os.PathLike[str], insecure: bool = False, *, timeout: float = 2.0):
+        self.run_file, self.insecure, self.timeout = Path(run_file), bool(insecure), float(timeout)
+        self.config: Any = None
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._reader: asyncio.StreamReader | None = None
+        self._connected = False
+        self._spawn()
+
+    def _spawn(self) -> None:
+        argv = [sys.executable, "-m", "adaptive_ies.runtime.iohost", str(self.run_file)]
+        # stderr is the runtime's own: the child's warnings and tracebacks are seen where the runtime's are
+        self._proc = subprocess.Popen(argv + (["--insecure"] if self.insecure else []), stdin=subprocess.PIPE,
+                                      stdout=subprocess.PIPE, bufsize=0)
+        self._reader = None
+
+    def bind(self, config: Any) -> None:
+        """The run file's configuration (:class:`~adaptive_ies.runtime.config.RunConfig`): endpoint,
+        security, nodes."""
+        self.config = config
+
+    @property
+    def connected(self) -> bool:
+        """True after :meth:`connect` until :meth:`close` or a failed request."""
+        return self._connected
+
+    def _kill(self) -> None:
+        proc, self._proc, self._reader = self._proc, None, None
+        self._connected = False
+        if proc is not None:
+            proc.kill()
+            proc.wait()
+            for pipe in (proc.stdin, proc.stdout):
+                if pipe is not None:
+                    pipe.close()
+
+    async def _call(self, message: tuple[Any, ...], wait: float) -> Any:
+        """Send ``message`` and return the child's value (raises :class:`PlantIOError`)."""
+        if self._proc is None or self._proc.poll() is not None:
+            self._kill()
+            self._spawn()
+        proc = self._proc
+        if self._reader is None:
+            self._reader = asyncio.StreamReader()
+            reader = self._reader
+            await asyncio.get_running_loop().connect_read_pipe(lambda: asyncio.StreamReaderProtocol(reader),
+                                                               proc.stdout)
+        try:
+            proc.stdin.write(_frame(message))
+            answer = await asyncio.wait_for(_receive(self._reader), wait)
+        except (OSError, asyncio.TimeoutError) as exc:
+            self._kill()
+            raise PlantIOError(f"the transport process did not answer {message[0]!r} ({type(exc).__name__})") from None
+        if answer is None:
+            code = proc.poll()
+            self._kill()
+            raise PlantIOError(f"the transport process ended (exit status {code})")
+        status, value = answer
+        if status != "ok":
+            self._connected = False
+            raise PlantIOError(value)
+        return value
+
+    async def connect(self) -> None:
+        """Open the session (the child's, if it opened one for the same endpoint and security) and resolve
+        the nodes."""
+        cfg = self.config
+        if cfg is None:
+            raise PlantIOError("ProcessIO: bind(config) before connect()")
+        # each of the session's requests may take the timeout: the whole opening a few of them
+        await self._call(("connect", cfg.endpoint, cfg.security, cfg.nodes, self.timeout), 8.0 * self.timeout + 5.0)
+        self._connected = True
+
+    async def read(self) -> Reading:
+        """Every measurement in one request (:meth:`OpcUaIO.read_raw <adaptive_ies.runtime.adapter.OpcUaIO.read_raw>`)."""
+        if not self._connected:
+            raise PlantIOError("not connected")
+        return Reading.from_raw(await self._call(("read",), self.timeout + 5.0))
+
+    async def write(self, u_cmd: Any, tick: int | None) -> None:
+        """The commands, and the tick counter when not None, in one request."""
+        if not self._connected:
+            raise PlantIOError("not connected")
+        await self._call(("write", [float(v) for v in u_cmd], None if tick is None else int(tick)),
+                         self.timeout + 5.0)
+
+    async def close(self) -> None:
+        """Close the session (the child stays, for the next :meth:`connect`; never raises)."""
+        if self._connected:
+            self._connected = False
+            try:
+                await self._call(("close",), self.timeout + 5.0)
+            except PlantIOError:
+                pass
+
+    def terminate(self) -> None:
+        """End the child (its input closed: it closes the session and exits; killed if it does not)."""
+        proc, self._proc, self._reader = self._proc, None, None
+        self._connected = False
+        if proc is None:
+            return
+        try:
+            proc.stdin.close()
+            proc.wait(self.timeout + 3.0)
+        except (OSError, subprocess.TimeoutExpired):
+            proc.kill()
+            proc.wait()
+        if proc.stdout is not None:
+            proc.stdout.close()
+
+
+async def _serve(run_file: str, insecure: bool) -> None:
+    """The child: open the session early, then answer the runtime's messages until its pipe closes."""
+    loop = asyncio.get_running_loop()
+    reader = asyncio.StreamReader()
+    await loop.connect_read_pipe(lambda: asyncio.StreamReaderProtocol(reader), sys.stdin.buffer)
+    out = os.fdopen(os.dup(sys.stdout.fileno()), "wb", buffering=0)
+    sys.stdout = sys.stderr  # nothing else may write on the pipe
+    io: OpcUaIO | None = None
+    early: asyncio.Task[None] | None = None
+    try:
+        from .link import read_endpoint
+
+        endpoint, security = read_endpoint(run_file, insecure)
+    except Exception:  # noqa: BLE001 - the runtime checks the run file in full and sends what it read
+        pass
+    else:
+        io = OpcUaIO(_Link(endpoint, security))
+        early = asyncio.ensure_future(io.open())
+    try:
+        while True:
+            message = await _receive(reader)
+            if message is None:
+                break
+            try:
+                value = None
+                op = message[0]
+                if op == "connect":
+                    _, endpoint, security, nodes, timeout = message
+                    link = _Link(endpoint, security, nodes)
+                    if early is not None:
+                        task, early = early, None
+                        try:
+                            await task
+                        except PlantIOError:
+                            pass  # opened again below
+                    if io is None or (io.config.endpoint, io.config.security) != (endpoint, security) \
+                            or io.timeout != timeout or io._session is None:
+                        if io is not None:
+                            await io.close()
+                        io = OpcUaIO(link, timeout=timeout)
+                        await io.open()
+                    io.config = link
+                    await io.resolve()
+                elif io is None:
+                    raise PlantIOError("not connected")
+                elif op == "read":
+                    value = await io.read_raw()
+                elif op == "write":
+                    await io.write(message[1], message[2])
+                elif op == "close":
+                    await io.close()
+                else:
+                    raise PlantIOError(f"transport process: unknown message {op!r}")
+                answer: tuple[str, Any] = ("ok", value)
+            except PlantIOError as exc:
+                answer = ("error", str(exc))
+            except Exception as exc:  # noqa: BLE001 - reported to the runtime, which handles it as a lost link
+                answer = ("error", f"transport process: {type(exc).__name__}: {exc}")
+            out.write(_frame(answer))
+    finally:
+        if early is not None:
+            early.cancel()
+        if io is not None:
+            await io.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m adaptive_ies.runtime.iohost RUN.toml [--insecure]`` (started by :class:`ProcessIO`)."""
+    import logging
+    import signal
+
+    args = sys.argv[1:] if argv is None else argv
+    # a Ctrl-C at the terminal reaches the whole process group: the runtime stops after its tick and
+    # closes the pipe, which ends this process (its last write must still find it)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    logging.getLogger("asyncua").setLevel(logging.CRITICAL)
+    try:
+        asyncio.run(_serve(args[0], "--insecure" in args[1:]))
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
