@@ -16,7 +16,10 @@ plant's clock); and, where the tree logs them (``startup`` in the first ``connec
 phases in seconds from the process's own start: ``entered`` (interpreter and command line),
 ``imported`` (numpy, numba and the package), ``configured`` (the run file and the controllers'
 designs), ``built`` (the compiled step loaded from numba's cache, the checkpoint), ``connected``
-(asyncua imported, the secure session open, the nodes resolved). Then ``--failover`` rounds of this
+(the secure session open, the nodes resolved); and where the tree has the transport process
+(``runtime/iohost.py``: asyncua and the session in a child started first, on the other core),
+its own ``transport_imported`` (asyncua imported) and ``transport_opened`` (the session open),
+which run meanwhile. Then ``--failover`` rounds of this
 tree only: a runtime and a standby beside it; the running one is killed with SIGKILL after a tick
 and ``failover`` is the wall time from the kill to the standby's first tick record. The last line
 printed is one JSON object with the medians and maxima per variant, also written to

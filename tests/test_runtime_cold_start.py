@@ -71,8 +71,11 @@ def test_a_cold_restart_imports_none_of_the_heavy_modules(tmp_path):
     events = [r for r in map(json.loads, (tmp_path / "out" / "run.jsonl").read_text().splitlines()) if "event" in r]
     assert [e["resumed"] for e in events if e["event"] == "start"] == [False, True]
     phases = [e["startup"] for e in events if e["event"] == "connected"]
-    assert len(phases) == 2 and all(list(p) == ["entered", "imported", "configured", "built", "connected"] and
-                                    list(p.values()) == sorted(p.values()) for p in phases)
+    chain = ["entered", "imported", "configured", "built", "connected"]  # the runtime's, one after the other
+    assert len(phases) == 2 and all(set(p) == {*chain, "transport_imported", "transport_opened"} for p in phases)
+    for p in phases:  # the transport process's own two, meanwhile: done before the session is used
+        assert [p[k] for k in chain] == sorted(p[k] for k in chain)
+        assert 0 < p["transport_imported"] < p["transport_opened"] < p["connected"]
     assert "adaptive_ies.runtime.loop" in restart
     # the OPC UA stack is the transport process's: the runtime's own process never imports it
     assert not any(m == "asyncua" or m.startswith("asyncua.") for m in first | restart)

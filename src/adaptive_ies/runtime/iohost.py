@@ -24,6 +24,7 @@ import pickle
 import struct
 import subprocess
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -81,6 +82,9 @@ class ProcessIO:
         self._proc: subprocess.Popen[bytes] | None = None
         self._reader: asyncio.StreamReader | None = None
         self._connected = False
+        #: When the child imported asyncua and opened its session (``CLOCK_BOOTTIME`` [s]), from its
+        #: answer to the last :meth:`connect`.
+        self.phases: dict[str, float] = {}
         self._spawn()
 
     def _spawn(self) -> None:
@@ -144,7 +148,9 @@ class ProcessIO:
         if cfg is None:
             raise PlantIOError("ProcessIO: bind(config) before connect()")
         # each of the session's requests may take the timeout: the whole opening a few of them
-        await self._call(("connect", cfg.endpoint, cfg.security, cfg.nodes, self.timeout), 8.0 * self.timeout + 5.0)
+        marks = await self._call(("connect", cfg.endpoint, cfg.security, cfg.nodes, self.timeout),
+                                 8.0 * self.timeout + 5.0)
+        self.phases = {f"transport_{k}": float(v) for k, v in marks.items()}
         self._connected = True
 
     async def read(self) -> Reading:
@@ -194,6 +200,15 @@ async def _serve(run_file: str, insecure: bool) -> None:
     sys.stdout = sys.stderr  # nothing else may write on the pipe
     io: OpcUaIO | None = None
     early: asyncio.Task[None] | None = None
+    marks: dict[str, float] = {}
+
+    def mark(name: str) -> None:
+        marks[name] = time.clock_gettime(time.CLOCK_BOOTTIME)
+
+    async def open_session(target: OpcUaIO) -> None:
+        await target.open()
+        mark("opened")
+
     try:
         from .link import read_endpoint
 
@@ -201,8 +216,11 @@ async def _serve(run_file: str, insecure: bool) -> None:
     except Exception:  # noqa: BLE001 - the runtime checks the run file in full and sends what it read
         pass
     else:
+        import asyncua  # noqa: F401 - the import is most of this process's start
+
+        mark("imported")
         io = OpcUaIO(_Link(endpoint, security))
-        early = asyncio.ensure_future(io.open())
+        early = asyncio.ensure_future(open_session(io))
     try:
         while True:
             message = await _receive(reader)
@@ -225,9 +243,10 @@ async def _serve(run_file: str, insecure: bool) -> None:
                         if io is not None:
                             await io.close()
                         io = OpcUaIO(link, timeout=timeout)
-                        await io.open()
+                        await open_session(io)
                     io.config = link
                     await io.resolve()
+                    value = dict(marks)
                 elif io is None:
                     raise PlantIOError("not connected")
                 elif op == "read":

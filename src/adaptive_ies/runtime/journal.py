@@ -250,11 +250,15 @@ class RunLock:
             self._fd = None
 
 
-def since_process_start() -> float | None:
-    """Seconds since this process started (Linux: ``/proc/self/stat``, to the kernel's clock tick), or None."""
+def since_process_start(at: float | None = None) -> float | None:
+    """Seconds since this process started (Linux: ``/proc/self/stat``, to the kernel's clock tick), or None.
+
+    ``at``: a reading of ``time.clock_gettime(time.CLOCK_BOOTTIME)`` (by any process) instead of now.
+    """
     try:
         with open("/proc/self/stat", encoding="ascii") as fh:
             fields = fh.read().rsplit(")", 1)[1].split()
-        return time.clock_gettime(time.CLOCK_BOOTTIME) - int(fields[19]) / os.sysconf("SC_CLK_TCK")
+        now = time.clock_gettime(time.CLOCK_BOOTTIME) if at is None else at
+        return now - int(fields[19]) / os.sysconf("SC_CLK_TCK")
     except (OSError, ValueError, IndexError, AttributeError):
         return None

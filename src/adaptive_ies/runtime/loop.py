@@ -137,7 +137,9 @@ class Runtime:
         self._refreshing: asyncio.Future[Any] | None = None  # the checkpoint's rewrite under way (a thread)
         #: Seconds from the process's start to each phase of this start (``adaptive-ies run`` fills it:
         #: ``entered``, ``imported``, ``configured``, ``built``), logged with the first ``connected``
-        #: event, which adds ``connected`` (:func:`~adaptive_ies.runtime.journal.since_process_start`).
+        #: event, which adds ``connected`` and the transport's own ``phases`` (its ``CLOCK_BOOTTIME``
+        #: marks, e.g. ``transport_imported``, ``transport_opened``)
+        #: (:func:`~adaptive_ies.runtime.journal.since_process_start`).
         self.startup: dict[str, float] = {}
 
     # ------------------------------------------------------------------ references and modes
@@ -549,8 +551,10 @@ class Runtime:
                 if not getattr(self.io, "connected", False):
                     await self.io.connect()
                 if self.startup:
-                    now = since_process_start()
-                    self.startup = {**self.startup, **({"connected": round(now, 4)} if now is not None else {})}
+                    # a transport in another process (runtime.iohost) reports when it imported and opened
+                    marks = {k: since_process_start(v) for k, v in (getattr(self.io, "phases", None) or {}).items()}
+                    marks["connected"] = since_process_start()
+                    self.startup = {**self.startup, **{k: round(v, 4) for k, v in marks.items() if v is not None}}
                 self.event("connected", endpoint=cfg.endpoint, **({"startup": self.startup} if self.startup else {}))
             except PlantIOError as exc:
                 self.event("connection_lost", error=str(exc))
