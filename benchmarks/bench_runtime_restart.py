@@ -19,7 +19,10 @@ designs), ``built`` (the compiled step loaded from numba's cache, the checkpoint
 (the secure session open, the nodes resolved); and where the tree has the transport process
 (``runtime/iohost.py``: asyncua and the session in a child started first, on the other core),
 its own ``transport_imported`` (asyncua imported) and ``transport_opened`` (the session open),
-which run meanwhile. Then ``--failover`` rounds of this
+which run meanwhile. ``startup_cpu`` (where logged): the CPU seconds the runtime's process
+(``runtime``) and the transport process (``transport``) had used when the session was open, which
+is about what the start takes on an idle machine whatever the load (on a loaded one, the wall
+times are those shares stretched). Then ``--failover`` rounds of this
 tree only: a runtime and a standby beside it; the running one is killed with SIGKILL after a tick
 and ``failover`` is the wall time from the kill to the standby's first tick record. The last line
 printed is one JSON object with the medians and maxima per variant, also written to
@@ -77,6 +80,8 @@ def _first_tick(log: Path, after: float, timeout: float) -> dict:
                 marks[key] = rec["wall"] - after
             if rec.get("event") == "connected" and "startup" in rec:
                 marks.setdefault("startup", rec["startup"])
+                if "startup_cpu" in rec:
+                    marks.setdefault("startup_cpu", rec["startup_cpu"])
             if rec.get("event") == "missed_deadline" and rec.get("reason") == "resumed":
                 marks.setdefault("skipped", rec["skipped"])
         time.sleep(0.01)
@@ -121,10 +126,11 @@ def _summary(rows: list[dict]) -> dict:
         if values:
             out[key] = round(statistics.median(values), 3)
             out[f"{key}_max"] = round(max(values), 3)
-    phases = [r["startup"] for r in rows if "startup" in r]
-    if phases:
-        out["startup"] = {k: round(statistics.median(p[k] for p in phases if k in p), 3)
-                          for k in phases[0] if all(k in p for p in phases)}
+    for key in ("startup", "startup_cpu"):
+        phases = [r[key] for r in rows if key in r]
+        if phases:
+            out[key] = {k: round(statistics.median(p[k] for p in phases if k in p), 3)
+                        for k in phases[0] if all(k in p for p in phases)}
     return out
 
 

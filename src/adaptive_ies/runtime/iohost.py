@@ -85,6 +85,8 @@ class ProcessIO:
         #: When the child imported asyncua and opened its session (``CLOCK_BOOTTIME`` [s]), from its
         #: answer to the last :meth:`connect`.
         self.phases: dict[str, float] = {}
+        #: CPU seconds the child had used when it answered the last :meth:`connect`.
+        self.cpu: float | None = None
         self._spawn()
 
     def _spawn(self) -> None:
@@ -150,6 +152,7 @@ class ProcessIO:
         # each of the session's requests may take the timeout: the whole opening a few of them
         marks = await self._call(("connect", cfg.endpoint, cfg.security, cfg.nodes, self.timeout),
                                  8.0 * self.timeout + 5.0)
+        self.cpu = marks.pop("cpu", None)
         self.phases = {f"transport_{k}": float(v) for k, v in marks.items()}
         self._connected = True
 
@@ -246,7 +249,7 @@ async def _serve(run_file: str, insecure: bool) -> None:
                         await open_session(io)
                     io.config = link
                     await io.resolve()
-                    value = dict(marks)
+                    value = {**marks, "cpu": time.process_time()}
                 elif io is None:
                     raise PlantIOError("not connected")
                 elif op == "read":

@@ -141,6 +141,9 @@ class Runtime:
         #: marks, e.g. ``transport_imported``, ``transport_opened``)
         #: (:func:`~adaptive_ies.runtime.journal.since_process_start`).
         self.startup: dict[str, float] = {}
+        #: CPU seconds used by the runtime's process (``runtime``) and a transport process (``transport``)
+        #: when the first connection was open (logged with :attr:`startup`).
+        self.startup_cpu: dict[str, float] = {}
 
     # ------------------------------------------------------------------ references and modes
     def reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -555,7 +558,11 @@ class Runtime:
                     marks = {k: since_process_start(v) for k, v in (getattr(self.io, "phases", None) or {}).items()}
                     marks["connected"] = since_process_start()
                     self.startup = {**self.startup, **{k: round(v, 4) for k, v in marks.items() if v is not None}}
-                self.event("connected", endpoint=cfg.endpoint, **({"startup": self.startup} if self.startup else {}))
+                    # CPU seconds each process has used by now: what the start costs on an idle machine
+                    cpu = {"runtime": time.process_time(), "transport": getattr(self.io, "cpu", None)}
+                    self.startup_cpu = {k: round(v, 4) for k, v in cpu.items() if v is not None}
+                self.event("connected", endpoint=cfg.endpoint,
+                           **({"startup": self.startup, "startup_cpu": self.startup_cpu} if self.startup else {}))
             except PlantIOError as exc:
                 self.event("connection_lost", error=str(exc))
                 self._start_reconnect()
