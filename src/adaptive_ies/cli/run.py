@@ -73,14 +73,16 @@ def _run(args: argparse.Namespace, io: Any, startup: dict[str, float | None]) ->
               file=sys.stderr)
     logging.getLogger("asyncua").setLevel(logging.CRITICAL)
     io.bind(cfg)
-    rt = Runtime(cfg, io)
+    # a (re)start ticks first with the interpreted step and loads the compiled one after its first tick;
+    # a standby has the time to load it before it waits
+    rt = Runtime(cfg, io, interpreted_start=not args.standby)
     if args.standby:  # checked now, loaded again (newer) when the lock is free
         doc = rt.newest_checkpoint()
         if doc is not None:
             rt.load_checkpoint(doc)
     else:
         rt.prepare_resume(not args.fresh)  # a corrupt checkpoint or one of another design fails here, before any I/O
-        startup["built"] = since_process_start()  # the compiled step loaded from numba's cache, the checkpoint
+        startup["built"] = since_process_start()  # the controllers (the interpreted step) and the checkpoint
         rt.startup = {k: round(v, 4) for k, v in startup.items() if v is not None}
 
     async def main() -> int:

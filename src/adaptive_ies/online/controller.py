@@ -155,7 +155,7 @@ def _bound_list(name: str, value: Any, size: int, default: float) -> list[float]
     return [float(v) for v in arr]
 
 
-ENGINES = ("auto", "numba")
+ENGINES = ("auto", "numba", "interpreted")
 
 
 def _resolve_engine(engine: str) -> str:
@@ -163,7 +163,7 @@ def _resolve_engine(engine: str) -> str:
         return "numba"  # the former interpreted engine: the step is compiled now (numba is a dependency)
     if engine not in ENGINES:
         raise ValidationError(f"OnlineController: engine must be one of {', '.join(ENGINES)}, got {engine!r}")
-    return "numba"
+    return "interpreted" if engine == "interpreted" else "numba"
 
 
 class OnlineController:
@@ -178,10 +178,12 @@ class OnlineController:
     x_r0 : array_like, shape (n,), optional
         Initial reference-model state; the first good measurement if omitted (as the batch
         simulator starts the reference model at the plant's initial state).
-    engine : {"auto", "numba"}
+    engine : {"auto", "numba", "interpreted"}
         The per-call arithmetic is compiled by numba (the first controller of a process compiles
         it or loads it from numba's cache). ``"python"``, the former interpreted engine, is accepted
-        and runs the compiled step.
+        and runs the compiled step. ``"interpreted"`` runs the compiled step's own source in the
+        interpreter (:mod:`adaptive_ies.online.interpreted`: nothing compiled or loaded, a few ms a
+        call) until :meth:`compile`; a restarted runtime's first ticks.
     rtol : float
         Relative tolerance of the reference model's integration between calls (default 1e-8, as
         the continuous simulator's; the absolute tolerance is ``1e-2 rtol``).
@@ -270,8 +272,22 @@ class OnlineController:
             (np.zeros(self._off["size"]), self._C, self._W, self._phi, self._out, np.zeros(k), np.zeros(m)),
             (self._I, self._F, self._plan))
         self._S, self._C, self._W, self._phi, self._out, self._w, self._ua, self._I, self._F, self._plan = views
-        ready_step(self._B, self._J, n, m)
+        self._step = step_packed
+        if self.engine == "interpreted":
+            from .interpreted import interpreted_step
+
+            self._step = interpreted_step()
+        else:
+            ready_step(self._B, self._J, n, m)
         self._set_state(ControllerState(theta=np.asarray(controller.theta0, dtype=float).reshape(-1).tolist()))
+
+    def compile(self) -> None:
+        """From now on the compiled step (loaded from numba's cache, or compiled): the engine
+        ``"interpreted"``'s switch; the state is the buffers both run on, so nothing else changes."""
+        if self._step is not step_packed:
+            ready_step(self._B, self._J, self.n, self.m)
+            self._step = step_packed
+            self.engine = "numba"
 
     # ------------------------------------------------------------------ read-only views
     def _block(self, name: str, size: int) -> list[float]:
@@ -395,8 +411,8 @@ class OnlineController:
                 raise ValidationError(f"u_applied: contains a non-finite value ({list(ua)}); give finite numbers")
             self._ua[:] = ua
         code = BAD_SIZE
-        if self._basis is None:  # float64 vectors go straight in: the kernel checks their sizes
-            try:
+        if self._basis is None and self._step is step_packed:  # float64 vectors go straight in: the kernel checks
+            try:                                                 # their sizes
                 code = step_packed(self._B, self._J, t, x if has_x else self._none_x, has_x, x_ref, u_ref, tm, has_tm,
                                    has_ua)
             except TypeError:  # not float64 contiguous arrays: converted below
@@ -408,7 +424,7 @@ class OnlineController:
             if self._basis is not None and has_x and all(map(math.isfinite, xv)):
                 self._phi[:] = _float_list("phi(x)", self._basis(np.array(xv, dtype=float)[None, :], t)[0],
                                            self._phi.size)
-            code = step_packed(self._B, self._J, t, xv, has_x, xr, ur, tm, has_tm, has_ua)
+            code = self._step(self._B, self._J, t, xv, has_x, xr, ur, tm, has_tm, has_ua)
         if code:
             name, value = ("x_ref", x_ref) if code == BAD_X_REF else ("u_ref", u_ref)
             raise ValidationError(f"{name}: contains a non-finite value ({list(np.ravel(value))}); give finite numbers")

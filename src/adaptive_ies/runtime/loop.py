@@ -82,9 +82,14 @@ class Runtime:
         The run file.
     io : PlantIO, optional
         The transport (OPC UA from the run file if omitted).
+    interpreted_start : bool
+        Build the controllers with the interpreted step (:mod:`adaptive_ies.online.interpreted`:
+        no numba load before the first tick) and load the compiled one in a thread after the first
+        tick of :meth:`run`, which switches to it at the next tick once loaded (an event
+        ``compiled``). False: compiled from the start.
     """
 
-    def __init__(self, config: RunConfig, io: PlantIO | None = None):
+    def __init__(self, config: RunConfig, io: PlantIO | None = None, *, interpreted_start: bool = True):
         self.config = config
         self.io = io if io is not None else OpcUaIO(config)
         sc = config.scenario
@@ -96,10 +101,13 @@ class Runtime:
         self.n, self.m, self.k = sc.nominal.n_states, sc.nominal.n_inputs, sc.nominal.n_exogenous
         self.state_names, self.input_names = sc.nominal.state_names, sc.nominal.input_names
         faults = fault_settings(config)
-        self.ctl = OnlineController(ctl, faults, supervisor=config.supervisor)
+        engine = "interpreted" if interpreted_start else "auto"
+        self.ctl = OnlineController(ctl, faults, supervisor=config.supervisor, engine=engine)
         nominal_faults = FaultSettings(lower=faults.lower, upper=faults.upper, max_age=faults.max_age,
                                        fallback="nominal")
-        self.nominal = OnlineController(nominal, nominal_faults)
+        self.nominal = OnlineController(nominal, nominal_faults, engine=engine)
+        self._compiling: asyncio.Future[float] | None = None  # the compiled step loading in a thread
+        self._compiled_logged = False
         self.T = config.period
         self.t0 = float(config.reference.t[0]) if config.reference is not None else 0.0
         self.tick = 0
@@ -473,6 +481,25 @@ class Runtime:
             self._refresh_checkpoint()
         return rec
 
+    def _load_compiled(self) -> None:
+        """After a tick: start loading the compiled step in a thread (the first time), or log that it
+        has loaded. The controllers switch to it themselves
+        (:meth:`~adaptive_ies.online.controller.OnlineController.compile`): the interpreted step runs
+        the same source on the same buffers, so a tick is the same whichever computes it (to rounding)."""
+        if self._compiling is None:
+            if self.ctl.engine == "interpreted" or self.nominal.engine == "interpreted":
+                began = time.perf_counter()
+
+                def load() -> float:
+                    self.ctl.compile()
+                    self.nominal.compile()
+                    return time.perf_counter() - began
+
+                self._compiling = asyncio.get_running_loop().run_in_executor(None, load)
+        elif self._compiling.done() and not self._compiled_logged:
+            self._compiled_logged = True
+            self.event("compiled", seconds=round(self._compiling.result(), 4))
+
     def _refresh_checkpoint(self) -> None:
         """Rewrite the checkpoint file in a thread, after the command (the state taken now; one write at a
         time; a failed write raises here, at the next refresh, or at stop)."""
@@ -591,11 +618,15 @@ class Runtime:
                 self._late_ms = late * 1e3
                 self.timing.append(late * 1e3)
                 rec = await self.run_tick()
+                self._load_compiled()
                 if on_tick is not None:
                     done = on_tick(self, rec)
                     if asyncio.iscoroutine(done):
                         await done
                 await asyncio.sleep(0)
+            if self._compiling is not None and not self._compiling.cancelled():
+                await self._compiling  # its error, if any, is raised here
+                self._load_compiled()
             self.event("stop", ticks=self.tick, **self.jitter())
             if self._refreshing is not None:
                 refreshing, self._refreshing = self._refreshing, None
