@@ -22,7 +22,9 @@ its own ``transport_imported`` (asyncua imported) and ``transport_opened`` (the 
 which run meanwhile. ``startup_cpu`` (where logged): the CPU seconds the runtime's process
 (``runtime``) and the transport process (``transport``) had used when the session was open, which
 is about what the start takes on an idle machine whatever the load (on a loaded one, the wall
-times are those shares stretched). Then ``--failover`` rounds of this
+times are those shares stretched); and for every variant, read from ``/proc`` when the ``connected``
+event appears, ``cpu`` (the runtime's process) and ``cpu_children`` (its children: the transport
+process). Then ``--failover`` rounds of this
 tree only: a runtime and a standby beside it; the running one is killed with SIGKILL after a tick
 and ``failover`` is the wall time from the kill to the standby's first tick record. The last line
 printed is one JSON object with the medians and maxima per variant, also written to
@@ -68,9 +70,29 @@ def _records(log: Path) -> list[dict]:
     return out
 
 
-def _first_tick(log: Path, after: float, timeout: float) -> dict:
+def _cpu(pid: int) -> tuple[float, float] | None:
+    """CPU seconds (user + system) used so far by process ``pid`` and by its children together (Linux)."""
+    tick = os.sysconf("SC_CLK_TCK")
+
+    def used(p: int) -> float:
+        with open(f"/proc/{p}/stat", encoding="ascii") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / tick
+
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children", encoding="ascii") as f:
+            children = [int(c) for c in f.read().split()]
+        return used(pid), sum(used(c) for c in children)
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _first_tick(log: Path, after: float, timeout: float, pid: int | None = None) -> dict:
     """The marks of the runtime started after wall time ``after``: seconds from ``after`` to its ``start`` and
-    ``connected`` events and its first tick record, the periods it skipped, and its start's phases."""
+    ``connected`` events and its first tick record, the periods it skipped, and its start's phases; with
+    ``pid``, the CPU seconds that process (``cpu``) and its children (``cpu_children``: the transport
+    process) had used when its ``connected`` event was seen (about what the start takes on an idle
+    machine, whatever the load)."""
     marks: dict = {}
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and "first_tick" not in marks:
@@ -78,6 +100,8 @@ def _first_tick(log: Path, after: float, timeout: float) -> dict:
             key = rec.get("event", "first_tick") if rec.get("event") in ("start", "connected", None) else None
             if key is not None and key not in marks:
                 marks[key] = rec["wall"] - after
+                if key == "connected" and pid is not None and (cpu := _cpu(pid)) is not None:
+                    marks["cpu"], marks["cpu_children"] = cpu
             if rec.get("event") == "connected" and "startup" in rec:
                 marks.setdefault("startup", rec["startup"])
                 if "startup_cpu" in rec:
@@ -107,7 +131,7 @@ def _cold(folder: Path, variants: dict[str, Path], env: dict, rounds: int, timeo
                 active.send_signal(signal.SIGKILL)
                 active.wait()
                 active = _start(folder, variants[name], env)
-                marks = _first_tick(log, killed, timeout)
+                marks = _first_tick(log, killed, timeout, active.pid)
                 results[name].append(marks)
                 print(name, json.dumps(marks), flush=True)
                 if "first_tick" not in marks:
@@ -121,7 +145,7 @@ def _cold(folder: Path, variants: dict[str, Path], env: dict, rounds: int, timeo
 def _summary(rows: list[dict]) -> dict:
     """Median and max of each mark over the rounds (the start's phases: their medians)."""
     out: dict = {"rounds": len(rows), "missing_first_tick": sum("first_tick" not in r for r in rows)}
-    for key in ("first_tick", "start", "connected", "skipped"):
+    for key in ("first_tick", "start", "connected", "skipped", "cpu", "cpu_children"):
         values = [r[key] for r in rows if key in r]
         if values:
             out[key] = round(statistics.median(values), 3)
