@@ -7,6 +7,7 @@ path) is documented in ``docs/scenarios.md`` and by the examples in ``examples/`
 
 from __future__ import annotations
 
+import importlib
 import math
 import tomllib
 from dataclasses import dataclass, replace
@@ -17,10 +18,6 @@ from typing import Any
 import numpy as np
 
 from ..control.concurrent import ConcurrentSettings
-from ..control.governor import GOVERNOR_KEYS, ReferenceGovernor, governor_settings
-from ..control.mpc import MPCSettings
-from ..control.mpc_adaptive import RLS_KEYS, AdaptiveMPC, rls_settings
-from ..control.one_step import ONE_STEP_KEYS, OneStepController, one_step_settings
 from ..control.lqr import LQRTracker
 from ..control.mrac import (
     Controller,
@@ -72,13 +69,21 @@ _MRAC_KEYS = frozenset(SCHEMA["controller"]) - {"kind"}
 # each registered law's keys of [controller] (adaptive_ies.laws), declared by the law
 for _law in LAWS:
     SCHEMA["controller"].update(_law.scenario_keys)
-# the sampled-data tables (issue 22): each module declares its keys (their values are checked again,
-# with the ranges, by its own settings function)
-SCHEMA["governor"] = dict(GOVERNOR_KEYS)
-SCHEMA["mpc_adaptive"] = dict(RLS_KEYS)
-SCHEMA["one_step"] = dict(ONE_STEP_KEYS)
 #: The tables that make a scenario a sampled-data loop (:class:`SampledController`).
 SAMPLED_TABLES = ("governor", "mpc_adaptive", "one_step")
+# Each sampled-data table's module declares its keys (their values are checked again, with the ranges,
+# by its own settings function). They are read when a scenario gives the table, because the modules
+# bring the MPC and numba, which a restarted runtime must not load before its first tick.
+_SAMPLED_KEYS = {"governor": ("governor", "GOVERNOR_KEYS"), "mpc_adaptive": ("mpc_adaptive", "RLS_KEYS"),
+                 "one_step": ("one_step", "ONE_STEP_KEYS")}
+
+
+def _schema(table: str) -> dict[str, str] | None:
+    """The keys of ``table`` and their types (None: not a table), a sampled-data table's read from its module."""
+    if table not in SCHEMA and table in _SAMPLED_KEYS:
+        module, name = _SAMPLED_KEYS[table]
+        SCHEMA[table] = dict(getattr(importlib.import_module(f"..control.{module}", __package__), name))
+    return SCHEMA.get(table)
 #: the registered laws that are controller kinds of their own (``kind = "l1"``), by kind
 _KIND_LAWS = {law.kind: law for law in LAWS if law.kind}
 
@@ -191,8 +196,9 @@ def _check_values(path: str, v: Any) -> None:
 
 def _check_types(doc: dict[str, Any]) -> None:
     for table, value in doc.items():
-        if table not in SCHEMA:
-            raise _err(table, f"unknown table; allowed tables: {', '.join(SCHEMA)}")
+        if _schema(table) is None:
+            tables = dict.fromkeys((*SCHEMA, *SAMPLED_TABLES))
+            raise _err(table, f"unknown table; allowed tables: {', '.join(tables)}")
         if not isinstance(value, dict):
             raise _err(table, f"expected a table, got {type(value).__name__}")
         for key, v in value.items():
@@ -670,6 +676,11 @@ def _sampled(doc: dict[str, Any], nominal: LinearModel, traj: ReferenceTrajector
     given = [t for t in SAMPLED_TABLES if t in doc]
     if not given:
         return None
+    from ..control.governor import ReferenceGovernor, governor_settings
+    from ..control.mpc import MPCSettings
+    from ..control.mpc_adaptive import AdaptiveMPC, rls_settings
+    from ..control.one_step import OneStepController, one_step_settings
+
     first = given[0]
     if len(set(given) & {"one_step", "mpc_adaptive"}) > 1:
         raise _err("mpc_adaptive", "[one_step] and [mpc_adaptive] are two controllers; give one")
