@@ -43,6 +43,7 @@ from ..simulation.kernel import (
     _instance,
     _rebind,
     dopri5_interval,
+    zoh_size,
 )
 from ..simulation.loop import basis_plan
 from ..simulation.metrics import MetricAccumulator
@@ -58,9 +59,12 @@ __all__ = ["PlantStepper", "StepControllerLoop", "simulate_sampled"]
 class PlantStepper:
     """Integrates a batch of plants over one sample interval with the input held.
 
-    The plant's right-hand side and the DOPRI5 integrator are the simulator's
+    A linear plant (no matched nonlinearity, no disturbance ``d(t)``) takes the exact step over
+    the interval (:func:`adaptive_ies.simulation.kernel.zoh_coefficients`: the input held, the
+    measured exogenous inputs linear), computed once per plant and interval length. Any other plant
+    is integrated by the simulator's DOPRI5 over its right-hand side
     (:data:`adaptive_ies.simulation.kernel.dopri5_plant`), so a sampled loop and a continuous one
-    share every equation. A plant basis the compiled equations do not evaluate, or a disturbance
+    share every equation; a plant basis the compiled equations do not evaluate, or a disturbance
     ``d(t)``, runs the same integrator interpreted with those evaluated in Python.
 
     Parameters
@@ -68,7 +72,7 @@ class PlantStepper:
     plants : sequence of Plant
         Plants sharing n, m and basis.
     rtol, atol : float
-        Tolerances of the integration over each interval.
+        Tolerances of the DOPRI5 integration over each interval (a nonlinear plant's).
     max_step : float, optional
         Kept for compatibility; the step is chosen by error control.
     """
@@ -98,6 +102,8 @@ class PlantStepper:
         self._I = layout(n, m, 0, pplan.shape[0], k)
         self._W = np.zeros(int(self._I[W_SIZE]))
         self._ks, self._ztmp, self._Brd = np.zeros((7, n)), np.zeros(n), np.zeros(n)
+        # each plant's step cache (the exact step's coefficients for the last interval length)
+        self._Z = [np.full(zoh_size(n, m, k), np.nan) for _ in plants]
         self._python = bool(np.any(pplan[:, 0] == EXTERNAL)) or self.disturbance is not None
         if self._python:
             self._step = _interpreted_plant_step(self)
@@ -128,7 +134,7 @@ class PlantStepper:
                 self._step(z, float(t0), float(t1), i)
             else:
                 _advance_plant(z, self._ks, self._ztmp, dt, self._P[i], I, self._F[i], W, self._Brd, self.rtol,
-                               self.atol)
+                               self.atol, self._Z[i])
             out[i] = z
         return out
 
@@ -158,7 +164,7 @@ def _interpreted_plant_step(st: PlantStepper) -> Any:
 
     def advance(z, t0, t1, i):
         now["t0"], now["i"] = t0, i
-        step(z, st._ks, st._ztmp, t1 - t0, st._P[i], st._I, st._F[i], st._W, st._Brd, st.rtol, st.atol)
+        step(z, st._ks, st._ztmp, t1 - t0, st._P[i], st._I, st._F[i], st._W, st._Brd, st.rtol, st.atol, st._Z[i])
 
     return advance
 

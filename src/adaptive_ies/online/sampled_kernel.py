@@ -39,7 +39,9 @@ from numba import njit
 
 from ..exceptions import ValidationError
 from ..models.actuators import actuator_clip, actuator_step
-from ..simulation.kernel import dopri5_plant, first_plant, start_step_control
+from ..simulation.equations import HAS_D, HAS_NL
+from ..simulation.kernel import (ZOH_HEAD, dopri5_plant, first_plant, start_step_control, zoh_coefficients,
+                                 zoh_size, zoh_step)
 from ..simulation.metrics import MetricAccumulator, _add
 from .kernel import HAS_E, MODE, step_packed
 from .supervisor import INSIDE, event, supervise, supervisor_slots
@@ -53,12 +55,20 @@ step_jit = njit(cache=True)(actuator_step)
 
 
 @njit(cache=True)
-def _advance_plant(z, ks, ztmp, dt, P, I, F, W, Brd, rtol, atol):
-    """``z`` (the plant state) over ``dt`` with the input held in ``W`` (compiled plant integrator)."""
+def _advance_plant(z, ks, ztmp, dt, P, I, F, W, Brd, rtol, atol, Z):
+    """``z`` (the plant state) over ``dt`` with the input held in ``W``: the exact step of a linear
+    plant (no nonlinearity, no ``d(t)``), its coefficients cached in ``Z`` for the last ``dt``
+    (:func:`~adaptive_ies.simulation.kernel.zoh_coefficients`), else the simulator's DOPRI5 over
+    the plant's equations, its step-size controller's state in ``Z`` too (no allocation per sample)."""
+    if F[HAS_NL] == 0 and F[HAS_D] == 0:
+        if Z[0] != dt:  # a new interval length (NaN: none yet)
+            zoh_coefficients(P[0], P[1], P[2], P[3], dt, Z)
+        zoh_step(z, ztmp, Z, W, I)
+        return
     first_plant(z, ks, P, I, F, W, Brd)
-    ctl = np.empty(6)
+    ctl = Z[1:ZOH_HEAD]
     start_step_control(ctl, z, ks[0], dt, rtol, atol)
-    return dopri5_plant(z, ks, ztmp, 0.0, dt, dt, ctl, *P, I, F, W, Brd, rtol, atol, 1e300, 1e12)
+    dopri5_plant(z, ks, ztmp, 0.0, dt, dt, ctl, *P, I, F, W, Brd, rtol, atol, 1e300, 1e12)
 
 
 @njit(cache=True, nogil=True)
@@ -83,6 +93,7 @@ def _loop(t, xref, uref, w, noise, x0, B, J, at, io, sup_on, max_error, max_thet
     u3 = np.zeros((1, 1, m))
     ucmd, uapp = np.empty(m), np.zeros(m)
     ks, ztmp, Brd = np.zeros((7, n)), np.zeros(n), np.zeros(n)
+    Z = np.empty(zoh_size(n, m, kw))  # the plant's step cache, one run at a time
     info = np.zeros(3)
     for i in range(b):
         Bi, Ji = B[i], J[i]
@@ -92,6 +103,7 @@ def _loop(t, xref, uref, w, noise, x0, B, J, at, io, sup_on, max_error, max_thet
             x[j] = x0[i, j]
         P = (PA[i], PB[i], PE[i], PD[i], PBrTh[i], Am0, G0, mask0, 0.0, none, pplan)
         Fi = PF[i]
+        Z[0] = np.nan  # another plant: its step's coefficients are computed at its first interval
         tripped = False
         for k in range(N):
             tk = t[k]
@@ -155,7 +167,7 @@ def _loop(t, xref, uref, w, noise, x0, B, J, at, io, sup_on, max_error, max_thet
                     PW[PO[2] + j] = (w[k + 1, j] - w[k, j]) / dt
                 for j in range(n):
                     z[j] = x[j]
-                _advance_plant(z, ks, ztmp, dt, P, PI, Fi, PW, Brd, rtol, atol)
+                _advance_plant(z, ks, ztmp, dt, P, PI, Fi, PW, Brd, rtol, atol, Z)
                 bad = False
                 for j in range(n):
                     if not (np.isfinite(z[j]) and abs(z[j]) <= bound):

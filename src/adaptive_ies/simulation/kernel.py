@@ -88,7 +88,8 @@ from .laws import law_sample
 __all__ = ["LOOP", "PLANT", "REFERENCE", "L1_STATES", "OK", "BOUND", "TINY_STEP", "TOO_MANY_STEPS",
            "dopri5_interval", "run_continuous", "dopri5_loop", "dopri5_plant", "dopri5_reference", "dopri5_l1",
            "first_l1", "l1_stage", "Hooks", "Interpreted", "record", "interval_coefficients", "initial_step",
-           "start_step_control"]
+           "start_step_control", "ZOH_HEAD", "zoh_size", "expm_taylor", "zoh_coefficients",
+           "zoh_step"]
 
 LOOP, PLANT, REFERENCE, L1_STATES = 0, 1, 2, 3
 # divergence causes
@@ -345,6 +346,123 @@ def start_step_control(ctl, z, f, dt0, rtol, atol):
     ctl[STEPS] = 0.0
     ctl[REJECTED] = 0.0
     ctl[GUARD] = 0.0
+
+
+# ------------------------------------------------------------------ the exact step of a linear plant
+# A plant without the matched nonlinearity and without d(t) is linear with the input held and the
+# exogenous input a ramp over each sample interval, so its state at the next sample is exact:
+# x(h) = Phi x0 + Gamma0 f0 + Gamma1 fs, f0 = B u + E w0 + D and fs = E ws, where
+# [[Phi, Gamma0, Gamma1], ...] = expm([[A, I, 0], [0, 0, I], [0, 0, 0]] h). The sampled loops
+# (adaptive_ies.online.sampled) take this step instead of an adaptive DOPRI5 over the interval.
+
+#: Entries of the plant's step cache (:func:`zoh_size`) before its matrices: ``h``, then the
+#: step-size controller's state of the DOPRI5 a nonlinear plant takes instead.
+ZOH_HEAD = 7
+
+
+@jit
+def zoh_size(n: int, m: int, k: int) -> int:
+    """Length of a plant's step cache: ``[h | DOPRI5 controller (6) | Phi (n n) | Gamma0 B (n m) |
+    Gamma0 E (n k) | Gamma1 E (n k) | Gamma0 D (n)]`` (:func:`zoh_coefficients`)."""
+    return ZOH_HEAD + n * n + n * m + 2 * n * k + n
+
+
+@jit
+def expm_taylor(M):
+    """``exp(M)`` of a small square matrix: scaling by ``2^-s`` until ``||M||_1 <= 1/2``, the Taylor
+    polynomial of degree 18 (its remainder below ``1e-22`` there), then ``s`` squarings."""
+    size = M.shape[0]
+    norm = 0.0
+    for j in range(size):
+        c = 0.0
+        for i in range(size):
+            c += abs(M[i, j])
+        norm = max(norm, c)
+    sq = 0
+    while norm > 0.5:
+        norm *= 0.5
+        sq += 1
+    X = M * (0.5 ** sq)  # a power of two: the scaling is exact
+    P = np.eye(size)
+    T = np.empty((size, size))
+    for d in range(18, 0, -1):  # Horner: P = I + X P / d
+        for i in range(size):
+            for j in range(size):
+                v = 0.0
+                for c in range(size):
+                    v += X[i, c] * P[c, j]
+                T[i, j] = v / d
+        for i in range(size):
+            for j in range(size):
+                P[i, j] = T[i, j] + (1.0 if i == j else 0.0)
+    for _ in range(sq):
+        for i in range(size):
+            for j in range(size):
+                v = 0.0
+                for c in range(size):
+                    v += P[i, c] * P[c, j]
+                T[i, j] = v
+        P[:, :] = T
+    return P
+
+
+@jit
+def zoh_coefficients(A, B, E, D, h, Z):
+    """The exact step over ``h`` [s] of ``dx/dt = A x + B u + E w + D`` (``u`` held, ``w`` a ramp)
+    into the cache ``Z`` (:func:`zoh_size`), ``Z[0] = h``."""
+    n, m, k = A.shape[0], B.shape[1], E.shape[1]
+    M = np.zeros((3 * n, 3 * n))
+    for i in range(n):
+        for j in range(n):
+            M[i, j] = A[i, j] * h
+        M[i, n + i] = h
+        M[n + i, 2 * n + i] = h
+    X = expm_taylor(M)
+    at = ZOH_HEAD
+    for i in range(n):
+        for j in range(n):
+            Z[at + i * n + j] = X[i, j]
+    at += n * n
+    for i in range(n):  # Gamma0 B, Gamma0 E, Gamma1 E, Gamma0 D
+        for a in range(m):
+            v = 0.0
+            for j in range(n):
+                v += X[i, n + j] * B[j, a]
+            Z[at + i * m + a] = v
+        for c in range(k):
+            v0 = 0.0
+            v1 = 0.0
+            for j in range(n):
+                v0 += X[i, n + j] * E[j, c]
+                v1 += X[i, 2 * n + j] * E[j, c]
+            Z[at + n * m + i * k + c] = v0
+            Z[at + n * m + n * k + i * k + c] = v1
+        v = 0.0
+        for j in range(n):
+            v += X[i, n + j] * D[j]
+        Z[at + n * m + 2 * n * k + i] = v
+    Z[0] = h
+
+
+@jit
+def zoh_step(z, ztmp, Z, W, I):
+    """``z`` one cached exact step on (:func:`zoh_coefficients`), ``u``, ``w0`` and ``ws`` read from ``W``."""
+    n, m, k = I[N_], I[M_], I[K_]
+    o_u, o_w0, o_ws = I[O_U], I[O_W0], I[O_WS]
+    at = ZOH_HEAD
+    ob, oe = at + n * n, at + n * n + n * m
+    o1, od = oe + n * k, oe + 2 * n * k
+    for i in range(n):
+        v = Z[od + i]
+        for j in range(n):
+            v += Z[at + i * n + j] * z[j]
+        for a in range(m):
+            v += Z[ob + i * m + a] * W[o_u + a]
+        for c in range(k):
+            v += Z[oe + i * k + c] * W[o_w0 + c] + Z[o1 + i * k + c] * W[o_ws + c]
+        ztmp[i] = v
+    for i in range(n):
+        z[i] = ztmp[i]
 
 
 @internal
