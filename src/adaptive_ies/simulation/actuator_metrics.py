@@ -119,10 +119,18 @@ def hf_share(t: Any, u: Any, f_cut: float = HF_CUTOFF_HZ) -> np.ndarray:
     dt = np.diff(t)
     if dt.max() - dt.min() > 1e-6 * dt.mean():
         raise ValidationError("hf_share: the periodogram needs a uniform sample period; resample the input first")
-    from scipy.signal import periodogram  # imported when used: scipy.signal slows the package's import
-
-    f, p = periodogram(u, fs=1.0 / dt.mean(), window="boxcar", detrend="linear", scaling="spectrum",
-                       return_onesided=True, axis=0)
+    # scipy.signal.periodogram(u, window="boxcar", detrend="linear", scaling="spectrum") written out:
+    # the least-squares line removed in closed form (scipy fits it by an SVD per call), then the
+    # squared modulus of the real FFT, doubled in the bins the one-sided spectrum folds
+    N = u.shape[0]
+    k = np.arange(N, dtype=float)
+    k -= k.mean()
+    d = u - u.mean(axis=0)
+    d -= k[:, None] * ((k[:, None] * d).sum(axis=0) / (k * k).sum())  # sums, not BLAS: no thread pool to wake
+    X = np.fft.rfft(d, axis=0)
+    p = (X.real * X.real + X.imag * X.imag) / float(N) ** 2  # not abs(): its SIMD and scalar loops differ
+    p[1:N // 2 + (N % 2)] *= 2.0  # every bin but 0 and, for an even N, the Nyquist bin
+    f = np.fft.rfftfreq(N, 1.0 / (1.0 / dt.mean()))  # periodogram's frequencies, fs = 1 / dt
     pos = f > 0
     total = p[pos].sum(axis=0)
     high = p[f > f_cut].sum(axis=0)
