@@ -411,23 +411,31 @@ def _simulate_arrays(plants: PerturbedPlants, designs: list[Design], tracker: LQ
     return {k: np.concatenate(v) for k, v in out.items()}
 
 
+#: The thread pools a local worker process keeps to one thread: numba's, and the BLAS's and OpenMP's
+#: (two workers on two cores already use both; a BLAS's spinning threads on top only contend).
+_ONE_THREAD = ("NUMBA_NUM_THREADS", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 @contextmanager
 def _single_thread_numba() -> Iterator[None]:
-    """Each local process is one worker: keep numba in the workers from spawning threads on top.
+    """Each local process is one worker: keep numba (and the BLAS) in the workers from spawning threads on top.
 
     Set while the pool lives (spawned workers inherit the environment), then restored: numba reads
     the variable again at every compilation in this process and refuses a value that differs from
-    its running thread pool, and the engine compiles a kernel per new problem size.
+    its running thread pool, and the engine compiles a kernel per new problem size. A value the
+    caller set is kept.
     """
-    old = os.environ.get("NUMBA_NUM_THREADS")
-    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+    old = {key: os.environ.get(key) for key in _ONE_THREAD}
+    for key in _ONE_THREAD:
+        os.environ.setdefault(key, "1")
     try:
         yield
     finally:
-        if old is None:
-            os.environ.pop("NUMBA_NUM_THREADS", None)
-        else:
-            os.environ["NUMBA_NUM_THREADS"] = old
+        for key, value in old.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
 
 
 @dataclass(frozen=True, eq=False)
