@@ -9,9 +9,12 @@ unless ``--montecarlo 0``, the Monte Carlo study at the ``1s`` rate over that ma
 (the paper's four coefficients, box +-50 %, three controllers per draw, the embedded synthetic
 experiment as the CLI's default) on ``--workers`` local processes, with its progress bar on stderr.
 
-Run ``python benchmarks/bench_sampled.py`` (``--montecarlo 10000`` for the issue's figure). Wall
-and process CPU times are both recorded: on a shared machine the CPU time is the steadier figure.
-The last line printed is one JSON object; no time limit is asserted.
+Run ``python benchmarks/bench_sampled.py`` (``--montecarlo 10000`` for the issue's figure;
+``--no-loop`` runs the Monte Carlo alone, ``--per-step-repeats 1`` shortens the slow per-step
+path). Wall and process CPU times are both recorded: on a shared machine the CPU time is the
+steadier figure. The last line printed is one JSON object; no time limit is asserted. For an A/B
+of two source trees, run the script once per tree (``PYTHONPATH=<tree>/src``, each with its own
+``NUMBA_CACHE_DIR``) back to back, with ``--no-results`` for the other tree.
 """
 
 from __future__ import annotations
@@ -50,14 +53,8 @@ def _best(fn, repeats):
     return wall, cpu
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--montecarlo", type=int, default=0, help="perturbed plants of the 1s Monte Carlo (0: skip)")
-    ap.add_argument("--workers", type=int, default=2, help="local processes of the Monte Carlo (default 2)")
-    ap.add_argument("--repeats", type=int, default=5, help="repeats of the compiled and continuous runs (default 5)")
-    _results.add_arguments(ap)
-    args = ap.parse_args(argv)
-
+def _loop_figures(args) -> dict:
+    """One 5,251-sample run: the continuous loop, the per-step path and the compiled loop."""
     exp = load_teds_csv(DATA) if DATA.is_file() else synthetic_experiment()
     ref = exp.reference()
     preset = load_preset("tuned")
@@ -75,7 +72,7 @@ def main(argv=None) -> int:
     gap = max(float(np.max(np.abs(getattr(fast.runs[0], f) - getattr(slow.runs[0], f)))) for f in ("x", "u", "theta"))
     cont = _best(lambda: simulate(plant, dep, ref, actuators=limits), args.repeats)
     comp = _best(lambda: simulate_sampled([plant], [dep], ref, engine="compiled", **kw), args.repeats)
-    step = _best(lambda: simulate_sampled([plant], [dep], ref, engine="python", **kw), 2)
+    step = _best(lambda: simulate_sampled([plant], [dep], ref, engine="python", **kw), args.per_step_repeats)
     comp_after = _best(lambda: simulate_sampled([plant], [dep], ref, engine="compiled", **kw), args.repeats)
     comp = (min(comp[0], comp_after[0]), min(comp[1], comp_after[1]))  # before and after the per-step runs
     figures = {
@@ -92,7 +89,29 @@ def main(argv=None) -> int:
         print(f"{label:<56s} {w * 1e3:9.2f} ms wall {c * 1e3:9.2f} ms CPU")
     print(f"speed-up {figures['speedup_wall']:.1f}x wall, {figures['speedup_cpu']:.1f}x CPU; "
           f"largest difference {gap:.3g}; load {load_before}")
+    return figures
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--montecarlo", type=int, default=0, help="perturbed plants of the 1s Monte Carlo (0: skip)")
+    ap.add_argument("--workers", type=int, default=2, help="local processes of the Monte Carlo (default 2)")
+    ap.add_argument("--repeats", type=int, default=5, help="repeats of the compiled and continuous runs (default 5)")
+    ap.add_argument("--per-step-repeats", type=int, default=2, help="repeats of the per-step path (default 2)")
+    ap.add_argument("--no-loop", action="store_true", help="skip the single-run figures (the Monte Carlo alone)")
+    _results.add_arguments(ap)
+    args = ap.parse_args(argv)
+
+    # a part not run this time keeps its figures from the last file (its keys listed as not remeasured)
+    previous = args.results_dir / "sampled.json"
+    figures: dict = json.loads(previous.read_text())["figures"] if previous.is_file() else {}
+    measured = []
+    if not args.no_loop:
+        figures.update(_loop_figures(args))
+        measured.append("loop")
     if args.montecarlo:
+        measured.append("montecarlo")
+        preset = load_preset("tuned")
         mc_ref = synthetic_experiment().reference()
         settings = MonteCarloSettings(samples=args.montecarlo, seed=0, preset=preset, rate="1s")
         load0 = list(os.getloadavg())
@@ -104,9 +123,11 @@ def main(argv=None) -> int:
                         "montecarlo_1s_ms_per_run": wall / (3 * args.montecarlo) * 1e3,
                         "montecarlo_1s_load_before": load0, "montecarlo_1s_load_after": list(os.getloadavg()),
                         "montecarlo_1s_divergent_fraction": res.diverged.mean(axis=0).tolist(),
-                        "montecarlo_1s_wmae_p50": {k: v["wmae"]["p50"] for k, v in res.summary().items()}})
+                        "montecarlo_1s_wmae_p50": {k: v["wmae"]["p50"] for k, v in res.summary().items()},
+                        "montecarlo_1s_summary": res.summary()})
         print(f"montecarlo --rate 1s, {args.montecarlo} plants x 3 controllers on {args.workers} processes: "
               f"{wall:.1f} s wall; load {load0} -> {figures['montecarlo_1s_load_after']}")
+    figures["parts_measured_in_this_run"] = measured
     print(json.dumps(figures))
     _results.write("sampled", figures, args)
     return 0
