@@ -2,8 +2,8 @@
 
 :func:`simulate_sampled` is the batch counterpart of a live loop. At every sample the
 :class:`~adaptive_ies.online.controller.OnlineController` of each run sees the plant state and the
-references at that sample and returns an input; the plant is then integrated continuously to the
-next sample with the input held (zero-order hold) by :class:`PlantStepper`. A hand-written loop
+references at that sample and returns an input; the plant then goes to the next sample with the
+input held (zero-order hold) by :class:`PlantStepper` (the exact step of a linear plant, else DOPRI5). A hand-written loop
 that calls ``OnlineController.step`` and ``PlantStepper.advance`` gives the same trajectory.
 
 A controller may also be any object with its own ``step(t, x, x_ref, u_ref, *, w=None,

@@ -18,8 +18,9 @@ and their samples. Each sample of a run is, in order:
    (:func:`adaptive_ies.simulation.equations.accumulate`, through the accumulator's own sample
    function) and, if kept, the sample;
 5. the plant over the interval to the next sample with the input held
-   (:func:`_advance_plant`: the simulator's DOPRI5 over the plant's equations,
-   :data:`adaptive_ies.simulation.kernel.dopri5_plant`), and the divergence check.
+   (:func:`_advance_plant`: the exact step of a linear plant,
+   :func:`adaptive_ies.simulation.kernel.zoh_coefficients`, else the simulator's DOPRI5 over the
+   plant's equations, :data:`adaptive_ies.simulation.kernel.dopri5_plant`), and the divergence check.
 
 Every step is the same compiled function the per-step path calls, so the two agree to rounding
 (``tests/test_sampled_kernel.py`` holds them to 1e-12). The controllers' buffers are stacked
