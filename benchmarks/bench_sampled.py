@@ -114,6 +114,10 @@ def main(argv=None) -> int:
         preset = load_preset("tuned")
         mc_ref = synthetic_experiment().reference()
         settings = MonteCarloSettings(samples=args.montecarlo, seed=0, preset=preset, rate="1s")
+        # the workers' first chunk compiles (or loads numba's cache): a small study first, not timed
+        run_montecarlo(mc_ref, box_uncertainty(ghx_model()), MonteCarloSettings(samples=4, seed=0, preset=preset,
+                                                                               rate="1s", chunk_size=2),
+                       workers=args.workers)
         load0 = list(os.getloadavg())
         t0 = time.perf_counter()
         res = run_montecarlo(mc_ref, box_uncertainty(ghx_model()), settings, workers=args.workers, progress=True)
