@@ -176,3 +176,16 @@ def test_compiled_loop_equals_the_per_step_loop_with_measured_exogenous_inputs()
     kw = dict(w=w, actuators=ghx_actuators())
     _assert_same(simulate_sampled([plant] * 2, ctrls, ref, engine="compiled", **kw),
                  simulate_sampled([plant] * 2, ctrls, ref, engine="python", **kw))
+
+
+def test_compiled_loop_equals_the_per_step_loop_on_a_nonlinear_plant(ref, case):
+    """A matched nonlinearity: the plant keeps the DOPRI5 in both paths (a linear plant beside it takes the exact step)."""
+    lin = case.plants["mrac_explicit_d"]
+    nl = Plant(lin.model, lin.nominal, theta_nl=0.3 * np.eye(2), basis=lin.basis, name="matched")
+    assert nl.has_nonlinearity and not lin.has_nonlinearity
+    ctrl = case.controllers["mrac_explicit_d"]
+    kw = dict(actuators=ghx_actuators())
+    fast = simulate_sampled([nl, lin], [ctrl, ctrl], ref, engine="compiled", **kw)
+    slow = simulate_sampled([nl, lin], [ctrl, ctrl], ref, engine="python", **kw)
+    _assert_same(fast, slow)
+    assert not np.array_equal(fast.runs[0].x, fast.runs[1].x)
