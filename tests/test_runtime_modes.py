@@ -9,11 +9,10 @@ import pytest
 
 pytest.importorskip("asyncua", reason="the runtime tests need the [plant] extra: pip install 'adaptive-ies[plant]'")
 
-from adaptive_ies.control.lqr import LQRTracker  # noqa: E402
 from adaptive_ies.models.actuators import ghx_actuators  # noqa: E402
-from adaptive_ies.models.linear import ghx_model  # noqa: E402
 from adaptive_ies.runtime.config import load_plant_config, load_run_config, read_reference_csv  # noqa: E402
 from adaptive_ies.runtime.journal import read_log  # noqa: E402
+from oracle import GHX_A, GHX_B, lqr_gain  # noqa: E402
 from adaptive_ies.runtime.loop import Runtime  # noqa: E402
 from adaptive_ies.runtime.plant import PlantServer  # noqa: E402
 
@@ -99,8 +98,7 @@ value = 1e6
         assert recs[k]["source"] == "hold" and recs[k]["u_cmd"] == last_good["u_cmd"]
         assert recs[k]["refused"] == {"m_dot_bypass": "bad status"}
     # then the safe action: the nominal law on the last good state, reached at the rate limit
-    model = ghx_model()
-    K = LQRTracker(model, 10.0, 1000.0).K
+    K = lqr_gain(GHX_A, GHX_B)  # spec 4.1's gain from scipy, not the package's design
     ref = read_reference_csv(tmp_path / "reference.csv", 2, 2)
     prev = np.array(last_good["u_cmd"])
     for k in (53, 54, 55):
@@ -193,8 +191,7 @@ def test_set_points_changed_while_running_are_followed_and_logged(tmp_path):
     records = read_log(tmp_path / "out" / "run.jsonl")
     recs = {r["tick"]: r for r in tick_records(records)}
     assert recs[20]["x_ref"] == [0.4, 150.0] and recs[21]["x_ref"] == new_x
-    model = ghx_model()
-    K = LQRTracker(model, 10.0, 1000.0).K
+    K = lqr_gain(GHX_A, GHX_B)  # spec 4.1's gain from scipy, not the package's design
     x = np.array(recs[21]["x"])
     np.testing.assert_allclose(recs[21]["u_nominal"], -K @ (x - np.array(new_x)) + np.array(new_u), rtol=1e-9,
                                atol=1e-9)
