@@ -95,22 +95,28 @@ def test_switching_to_the_compiled_step_mid_run_goes_on_as_the_compiled_run(conf
     assert np.max(np.abs(np.array(got) - np.array(reference)) / np.maximum(1.0, np.abs(np.array(reference)))) <= 1e-12
 
 
-def test_an_interpreted_controller_loads_no_compiled_code(run_file):
+@pytest.mark.parametrize("supervisor", [False, True])
+def test_an_interpreted_controller_loads_no_compiled_code(run_file, supervisor):
     """numba's CPU target (its lowering modules, imported when a process first loads or compiles a
-    function) is not built by an interpreted controller, and is by its switch to the compiled step."""
+    function) is not built by an interpreted controller, its supervisor's check included, and is by
+    its switch to the compiled step."""
     script = """
 import sys
 import numpy as np
 from adaptive_ies.online.controller import OnlineController
+from adaptive_ies.online.supervisor import SupervisorSettings
 from adaptive_ies.runtime.config import load_run_config
 cfg = load_run_config(sys.argv[1], insecure=True)
-ctl = OnlineController(cfg.scenario.controller, engine="interpreted")
+sup = SupervisorSettings(max_error=[1.0, 5.0]) if sys.argv[2] == "1" else None
+ctl = OnlineController(cfg.scenario.controller, engine="interpreted", supervisor=sup)
 for k in range(3):
     ctl.step(float(k), np.array([0.4, 150.0]), np.array([0.4, 150.0]), np.array([0.598, 0.714]))
-print("before", "numba.np.npyimpl" in sys.modules)
+checked = "_supervisor_slots" in ctl.__dict__
+print("before", "numba.np.npyimpl" in sys.modules, checked)
 ctl.compile()
 print("after", ctl.engine, "numba.np.npyimpl" in sys.modules)
 """
-    proc = subprocess.run([sys.executable, "-c", script, str(run_file)], capture_output=True, text=True, timeout=600)
+    proc = subprocess.run([sys.executable, "-c", script, str(run_file), str(int(supervisor))], capture_output=True,
+                          text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert proc.stdout.split() == ["before", "False", "after", "numba", "True"]
+    assert proc.stdout.split() == ["before", "False", str(supervisor), "after", "numba", "True"]

@@ -184,8 +184,23 @@ def check(ctl: Any, t: float) -> None:
         slots = ctl._supervisor_slots = supervisor_slots(ctl)
         ctl._supervisor_info = np.zeros(3)
     max_error, max_theta = ctl._sup
-    code = supervise(ctl._B, ctl._J, slots, max_error, max_theta, ctl._theta_nominal, ctl._adapted,
-                     ctl._supervisor_info)
+    fn = supervise
+    if getattr(ctl, "engine", None) == "interpreted":  # a restarted runtime's first ticks load no compiled code
+        fn = _interpreted_supervise()
+    code = fn(ctl._B, ctl._J, slots, max_error, max_theta, ctl._theta_nominal, ctl._adapted, ctl._supervisor_info)
     if code != INSIDE:
         ctl.supervisor.tripped = True
         ctl.supervisor.events.append(event(t, code, ctl._supervisor_info))
+
+
+_INTERPRETED: list[Any] = []
+
+
+def _interpreted_supervise() -> Any:
+    """:func:`supervise`'s own source run by the interpreter (:mod:`adaptive_ies.online.interpreted`),
+    made once a process: the controller's engine ``"interpreted"`` calls it until its switch."""
+    if not _INTERPRETED:
+        from .interpreted import interpreted
+
+        _INTERPRETED.append(interpreted(supervise))
+    return _INTERPRETED[0]
