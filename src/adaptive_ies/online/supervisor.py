@@ -15,6 +15,7 @@ leave the safe set at the same sample with the same record (:func:`event`).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -193,14 +194,10 @@ def check(ctl: Any, t: float) -> None:
         ctl.supervisor.events.append(event(t, code, ctl._supervisor_info))
 
 
-_INTERPRETED: list[Any] = []
-
-
+@functools.cache
 def _interpreted_supervise() -> Any:
     """:func:`supervise`'s own source run by the interpreter (:mod:`adaptive_ies.online.interpreted`),
     made once a process: the controller's engine ``"interpreted"`` calls it until its switch."""
-    if not _INTERPRETED:
-        from .interpreted import interpreted
+    from .interpreted import interpreted
 
-        _INTERPRETED.append(interpreted(supervise))
-    return _INTERPRETED[0]
+    return interpreted(supervise)

@@ -69,13 +69,13 @@ _MRAC_KEYS = frozenset(SCHEMA["controller"]) - {"kind"}
 # each registered law's keys of [controller] (adaptive_ies.laws), declared by the law
 for _law in LAWS:
     SCHEMA["controller"].update(_law.scenario_keys)
-#: The tables that make a scenario a sampled-data loop (:class:`SampledController`).
-SAMPLED_TABLES = ("governor", "mpc_adaptive", "one_step")
 # Each sampled-data table's module declares its keys (their values are checked again, with the ranges,
 # by its own settings function). They are read when a scenario gives the table, because the modules
 # bring the MPC and numba, which a restarted runtime must not load before its first tick.
 _SAMPLED_KEYS = {"governor": ("governor", "GOVERNOR_KEYS"), "mpc_adaptive": ("mpc_adaptive", "RLS_KEYS"),
                  "one_step": ("one_step", "ONE_STEP_KEYS")}
+#: The tables that make a scenario a sampled-data loop (:class:`SampledController`).
+SAMPLED_TABLES = tuple(_SAMPLED_KEYS)
 
 
 def _schema(table: str) -> dict[str, str] | None:
