@@ -229,14 +229,15 @@ def test_stepped_by_fmpy_over_the_teds_experiment_it_equals_the_online_controlle
     assert np.allclose(run.x_r, ctl.x_r, rtol=1e-10, atol=1e-12)
     assert np.max(np.abs(ctl.theta - sc.controller.theta0)) > 1e-3  # it adapted
     assert np.array_equal(U_fmu, U_py)  # measured: bitwise, for every scenario here
-    mods = sc.controller.mods
     if name == "emod_deadzone":  # inside the dead-zone the estimates stand still, outside they move
         still = np.all(np.diff(run.thetas, axis=0) == 0.0, axis=1)
         assert 0.1 < still.mean() < 0.9
     if name == "projection_crm":  # the projection holds the x block on its ball, which it reaches
-        x_cols = sc.controller.block_slices["x"]
-        th = run.thetas.reshape(-1, *ctl.theta.shape) - mods.proj_centre
-        dist = np.linalg.norm(th[:, :, x_cols], axis=(1, 2))
+        # the ball's centre is the nominal x gain, -K (spec 4.1, Table 2), with K by scipy's Riccati solver;
+        # xi = [r (2), sin(x) (2), x (2), 1], so the x block is columns 4 and 5
+        centre = -lqr_gain(GHX_A, GHX_B)
+        th = run.thetas.reshape(-1, *ctl.theta.shape)[:, :, 4:6] - centre
+        dist = np.linalg.norm(th, axis=(1, 2))
         assert 1.9 < dist.max() <= 2.0 * (1 + 1e-12)
     if name == "augmented":  # the FMU's e_D and K_D are the online controller's, and they moved
         st = ctl.state_dict()["state"]
