@@ -58,8 +58,9 @@ def test_integrator_rate_limit_by_hand():
     np.testing.assert_allclose(b.u[:2, 0], [0.0, 1.0], atol=1e-9)
 
 
-def _independent_lp(A, B, D, t, xr, lower, upper, rate):
-    """The same optimum, condensed: the inputs and an epigraph of the errors, dense, interior point."""
+def _independent_lp(A, B, D, t, xr, lower, upper, rate, travel=None):
+    """The same optimum, condensed: the inputs and an epigraph of the errors, dense, interior point; with
+    ``travel``, an epigraph of the moves ``|u_k - u_(k-1)|`` and their sum per input at most the budget."""
     n, m = B.shape
     N = t.size
     K = N - 1
@@ -88,6 +89,16 @@ def _independent_lp(A, B, D, t, xr, lower, upper, rate):
     b_ub = np.r_[xr[1:].ravel() - free, free - xr[1:].ravel(), np.tile(rate * dt, 2 * (K - 1))]
     bounds = [(lo, hi) for lo, hi in zip(np.tile(lower, K), np.tile(upper, K))] + [(0, None)] * (K * n)
     A_eq = b_eq = None
+    if travel is not None:  # variables [u, p, v ((K - 1) m)]: -v <= R u <= v, sum_k v_kj <= travel_j
+        nv = (K - 1) * m
+        Rm = np.kron(Dm, np.eye(m))
+        A_ub = np.vstack([np.hstack([A_ub, np.zeros((A_ub.shape[0], nv))]),
+                          np.hstack([Rm, np.zeros((nv, K * n)), -np.eye(nv)]),
+                          np.hstack([-Rm, np.zeros((nv, K * n)), -np.eye(nv)]),
+                          np.hstack([np.zeros((m, K * m + K * n)), np.tile(np.eye(m), K - 1)])])
+        b_ub = np.r_[b_ub, np.zeros(2 * nv), travel]
+        c = np.r_[c, np.zeros(nv)]
+        bounds = bounds + [(0, None)] * nv
     res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs-ipm")
     assert res.status == 0
     return res.fun
@@ -205,3 +216,33 @@ def test_optimal_bound_and_the_deploy_mpc_refuse_bad_input():
         mpc_settings(ghx_actuators(), [1.0, 0.0])
     with pytest.raises(ValidationError, match="finite magnitude"):
         mpc_settings(Actuators([-np.inf, 0.15], [1, 0.85]), [1.0, 300.0])
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_travel_budget_equals_an_independent_formulation(seed):
+    """``travel``: the bound with each input's travel at most a budget, against the condensed LP with an
+    epigraph of the moves; the budget binds (the bound rises) and the solution keeps it."""
+    rng = np.random.default_rng(10 + seed)
+    model = perturb(ghx_model(), 1.0 + rng.uniform(0.2, 1.0))
+    T = 25
+    t = np.arange(T, dtype=float)
+    u = np.column_stack([0.5 + 0.4 * np.sin(t / rng.uniform(1, 3)), 0.5 + 0.3 * np.cos(t / rng.uniform(1, 3))])
+    nom = ghx_model()
+    x = np.empty((T, 2))
+    x[0] = [0.4 + 0.1 * rng.standard_normal(), 150.0 + 20 * rng.standard_normal()]
+    for k in range(T - 1):
+        x[k + 1] = x[k] + nom.A @ x[k] + nom.B @ u[k] + nom.D
+    lower, upper, rate = np.array([0.0, 0.15]), np.array([1.0, 0.85]), np.array([0.3, 0.05])
+    act = Actuators(lower, upper, rate=rate)
+    ref = ReferenceTrajectory(t, x, u)
+    free = tracking_bound(model, ref, act)
+    budget = 0.4 * np.sum(np.abs(np.diff(free.u, axis=0)), axis=0)
+    b = tracking_bound(model, ref, act, travel=budget)
+    want = _independent_lp(model.A, model.B, model.D, t, x, lower, upper, rate, travel=budget)
+    assert b.wmae == pytest.approx(want, rel=1e-6, abs=1e-9)
+    assert b.wmae > free.wmae * (1 + 1e-3)
+    assert np.all(np.sum(np.abs(np.diff(b.u, axis=0)), axis=0) <= budget * (1 + 1e-7) + 1e-9)
+    # an infinite budget is none
+    assert tracking_bound(model, ref, act, travel=[np.inf, np.inf]).wmae == pytest.approx(free.wmae, rel=1e-9, abs=1e-12)
+    with pytest.raises(ValidationError, match="travel"):
+        tracking_bound(model, ref, act, travel=[-1.0, 1.0])

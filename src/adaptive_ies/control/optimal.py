@@ -44,7 +44,7 @@ from ..models.plant import Plant
 from ..validation import as_vector
 from .discrete import zoh
 
-__all__ = ["TrackingBound", "tracking_bound", "weighted_mae"]
+__all__ = ["TrackingBound", "tracking_bound", "travel_budget", "weighted_mae"]
 
 
 def weighted_mae(mae: Any, span: Any) -> float:
@@ -136,6 +136,49 @@ def _linear_model(plant: Plant | LinearModel) -> LinearModel:
     return model
 
 
+def travel_budget(travel: Any, m: int) -> np.ndarray:
+    """``travel`` as ``m`` budgets [input units], each ``>= 0`` or ``inf`` (none); ValidationError otherwise."""
+    try:
+        raw = np.array(travel, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValidationError(f"travel: give {m} numbers >= 0 (inf: none), got {travel!r}") from None
+    budget = as_vector("travel", np.where(np.isposinf(raw), 0.0, raw), m)  # the size and NaN checks
+    budget[np.isposinf(raw)] = np.inf
+    if np.any(budget < 0):
+        raise ValidationError(f"travel: must be >= 0 per input (inf: none), got {budget.tolist()}")
+    return budget
+
+
+def _travel_rows(budget: np.ndarray, u_prev: Any, K: int, m: int, nx: int, A_eq: Any, A_ub: Any, b_ub: Any,
+                 cost: np.ndarray, bounds: np.ndarray) -> tuple[Any, Any, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`tracking_bound`'s programme with a travel budget: moves ``s >= |u_k - u_{k-1}|`` appended
+    to the variables and ``sum_k s_kj <= budget_j`` per input with a finite budget."""
+    nu = K * m
+    # rows u_k - u_{k-1}; the first (u_0 alone) is the move from u_prev, none without it
+    diff = sp.kron(sp.eye(K) - sp.eye(K, k=-1), sp.eye(m), format="csr")[(m if u_prev is None else 0):]
+    ns = diff.shape[0]
+    shift = np.zeros(ns)
+    if u_prev is not None:
+        shift[:m] = as_vector("u_prev", u_prev, m)
+    nvar = cost.size
+    zx = sp.csr_matrix((ns, nvar - nu))
+    Is = sp.eye(ns, format="csr")
+    rows = [sp.hstack([diff, zx, -Is]), sp.hstack([-diff, zx, -Is])]
+    rhs = [shift, -shift]
+    finite = np.isfinite(budget)
+    if np.any(finite):
+        per_input = sp.kron(sp.csr_matrix(np.ones((1, ns // m))), sp.eye(m, format="csr"), format="csr")[finite]
+        rows.append(sp.hstack([sp.csr_matrix((int(finite.sum()), nvar)), per_input]))
+        rhs.append(budget[finite])
+    old = [] if A_ub is None else [sp.hstack([A_ub, sp.csr_matrix((A_ub.shape[0], ns))])]
+    A_ub = sp.vstack([*old, *rows], format="csc")
+    b_ub = np.concatenate([*([] if b_ub is None else [b_ub]), *rhs])
+    A_eq = sp.hstack([A_eq, sp.csr_matrix((A_eq.shape[0], ns))], format="csc")
+    cost = np.r_[cost, np.zeros(ns)]
+    bounds = np.vstack([bounds, np.column_stack([np.zeros(ns), np.full(ns, np.inf)])])
+    return A_eq, A_ub, b_ub, cost, bounds
+
+
 def tracking_bound(
     plant: Plant | LinearModel,
     reference: ReferenceTrajectory,
@@ -145,6 +188,7 @@ def tracking_bound(
     u_prev: Any = None,
     disturbance: Any = None,
     span: Any = None,
+    travel: Any = None,
     method: str = "highs",
 ) -> TrackingBound:
     """The lowest ``wmae`` reachable on ``plant`` within ``actuators``, knowing everything in advance.
@@ -166,6 +210,10 @@ def tracking_bound(
         Known additive increments ``g_k`` of the state over each interval [state units].
     span : array_like (n,), optional
         The weights' spans; the reference's range per state if omitted.
+    travel : array_like (m,), optional
+        A budget on each input's travel, ``sum_k |u_k - u_{k-1}| <= travel_j`` [input units] (from
+        ``u_prev`` when given; ``inf``: none): the bound of a controller that may move each input
+        only so far over the run.
     method : {"highs", "highs-ds", "highs-ipm"}
         :func:`scipy.optimize.linprog`'s method.
 
@@ -248,6 +296,9 @@ def tracking_bound(
     cost = np.r_[np.zeros(nu), w, w]
     bounds = np.vstack([np.column_stack([np.tile(lo, K), np.tile(hi, K)]),
                         np.column_stack([np.zeros(2 * nx), np.full(2 * nx, np.inf)])])
+    if travel is not None:
+        A_eq, A_ub, b_ub, cost, bounds = _travel_rows(travel_budget(travel, m), u_prev, K, m, nx, A_eq, A_ub, b_ub,
+                                                      cost, bounds)
     if method not in ("highs", "highs-ds", "highs-ipm"):
         raise ValidationError(f"tracking_bound: method must be 'highs', 'highs-ds' or 'highs-ipm', got {method!r}")
     start = time.perf_counter()
@@ -257,7 +308,7 @@ def tracking_bound(
         raise ValidationError(f"tracking_bound: HiGHS found no optimum ({res.message}); are the limits consistent "
                               "with the initial input (u_prev)?")
     u = np.vstack([res.x[:nu].reshape(K, m), res.x[nu - m:nu][None, :]])
-    e = (res.x[nu:nu + nx] - res.x[nu + nx:]).reshape(K, n)
+    e = (res.x[nu:nu + nx] - res.x[nu + nx:nu + 2 * nx]).reshape(K, n)
     x = np.vstack([x_start[None, :], xr[1:] + e])
     mae = np.mean(np.abs(x - xr), axis=0)
     return TrackingBound(wmae=weighted_mae(mae, span), mae=mae, span=span, t=t, x=x, u=u, status=str(res.message),

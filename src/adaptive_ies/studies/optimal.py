@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from ..control.discrete import zoh
-from ..control.optimal import TrackingBound, tracking_bound, weighted_mae
+from ..control.optimal import TrackingBound, tracking_bound, travel_budget, weighted_mae
 from ..exceptions import ValidationError
 from ..models.actuators import Actuators
 from ..models.data import ReferenceTrajectory
@@ -91,7 +91,7 @@ class Replay:
 
 
 def _key(plant: Plant, reference: ReferenceTrajectory, actuators: Actuators, x0: np.ndarray, method: str,
-         max_iterations: int) -> str:
+         max_iterations: int, travel: np.ndarray | None = None) -> str:
     h = hashlib.sha256(CACHE_VERSION.encode())
     for arr in (plant.model.A, plant.model.B, plant.model.D, plant.nominal.B, plant.theta_nl, reference.t,
                 reference.x_ref, x0, *actuators.kernel_arrays()):
@@ -99,6 +99,8 @@ def _key(plant: Plant, reference: ReferenceTrajectory, actuators: Actuators, x0:
         h.update(str(a.shape).encode())
         h.update(a.tobytes())
     h.update(json.dumps([list(plant.basis.names), method, int(max_iterations) if plant.has_nonlinearity else 0]).encode())
+    if travel is not None:  # absent from the keys of the bounds without a budget, so theirs stay valid
+        h.update(b"travel" + np.ascontiguousarray(travel, float).tobytes())
     return h.hexdigest()[:32]
 
 
@@ -136,6 +138,7 @@ def optimal_bound(
     method: str = "highs",
     max_iterations: int = MAX_ITERATIONS,
     cache: bool | str | os.PathLike[str] = True,
+    travel: Any = None,
 ) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
     """The clairvoyant optimum of ``plant`` on ``reference`` within ``actuators``, cached on disk.
 
@@ -155,6 +158,10 @@ def optimal_bound(
         Linear programmes of the sequential programme at most (>= 1).
     cache : bool or path
         ``True``: the folder of :func:`cache_folder`; a path: that folder; ``False``: no cache.
+    travel : array_like (m,), optional
+        A budget on each input's travel over the run [input units] (``inf``: none): the limit of a
+        controller allowed to move each input only so far
+        (:func:`~adaptive_ies.control.optimal.tracking_bound`'s ``travel``).
 
     Returns
     -------
@@ -187,7 +194,8 @@ def optimal_bound(
         folder = cache_folder()
     elif cache is not False and cache is not None:
         folder = Path(cache)
-    key = _key(plant, reference, actuators, x_start, method, max_iterations)
+    budget = None if travel is None else travel_budget(travel, plant.model.n_inputs)
+    key = _key(plant, reference, actuators, x_start, method, max_iterations, budget)
     path = None if folder is None else folder / f"{key}.npz"
     if path is not None and path.is_file():
         try:
@@ -198,12 +206,14 @@ def optimal_bound(
             pass  # an unreadable entry is computed again and overwritten
     start = time.perf_counter()
     if not plant.has_nonlinearity:
-        bound = tracking_bound(plant.model, reference, actuators, x0=x_start, method=method)
+        bound = tracking_bound(plant.model, reference, actuators, x0=x_start, method=method, travel=budget)
         record = _record(bound, "lp", {"kind": "exact (linear programme)"})
         x, u = bound.x, bound.u
     else:
-        record, x, u = _scp(plant, reference, actuators, x_start, method, int(max_iterations))
+        record, x, u = _scp(plant, reference, actuators, x_start, method, int(max_iterations), budget)
     record["solve_s"] = time.perf_counter() - start
+    if budget is not None:
+        record["travel_budget"] = budget.tolist()
     if path is not None:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -250,14 +260,15 @@ def _increments_linear(plant: Plant, t: np.ndarray, x: np.ndarray, u: np.ndarray
 
 
 def _scp(plant: Plant, reference: ReferenceTrajectory, actuators: Actuators, x0: np.ndarray, method: str,
-         max_iterations: int) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
+         max_iterations: int, travel: np.ndarray | None = None) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
     span = np.ptp(reference.x_ref, axis=0)
     g = _frozen_at_reference(plant, reference)
     history: list[dict[str, float]] = []
     best: tuple[float, int, TrackingBound, float] | None = None
     status = ""
     for it in range(max_iterations):
-        bound = tracking_bound(plant.model, reference, actuators, x0=x0, disturbance=g, span=span, method=method)
+        bound = tracking_bound(plant.model, reference, actuators, x0=x0, disturbance=g, span=span, method=method,
+                               travel=travel)
         status = bound.status
         g_new = _shooting_defects(plant, reference.t, bound.x, bound.u)
         # how far the programme's trajectory is from one the plant follows: x_{k+1} - F(x_k, u_k) = g - g_new
