@@ -177,7 +177,9 @@ def _reference(N=80):
 
 
 def _oracle_loop(ref, settings: OneStepSettings, u0):
-    """The loop re-implemented: scipy's ZOH, the batch least-squares estimate, HiGHS per sample."""
+    """The loop re-implemented: scipy's ZOH, the batch least-squares estimate, HiGHS per sample; with a
+    rejection window, the sin term's mean over the next ``H`` reference rows (the last row held) and
+    the planned deviation of the module docstring, from their definitions."""
     Ad, Bd, c = _disc(NOMINAL)
     Adt, Bdt, ct = _disc(TRUE)
     us = ACT.upper - ACT.lower
@@ -186,6 +188,8 @@ def _oracle_loop(ref, settings: OneStepSettings, u0):
     x, up = ref.x_ref[0].copy(), np.asarray(u0, float)
     Xi, Y, U = [], [], []
     x_last = None
+    delta = np.zeros(2)
+    H, N = settings.rejection_window, ref.t.size
     for k in range(ref.t.size):
         sin = "sin" in settings.regressors  # the order x, u, [sin], bias
         if settings.adapt and x_last is not None:
@@ -200,7 +204,10 @@ def _oracle_loop(ref, settings: OneStepSettings, u0):
             s0 = th[:, :2] @ (x / SPAN) + th[:, -1] + (th[:, 4:6] @ np.sin(x) if sin else 0.0)
             h0 = h0 + Bd @ (us * s0)
             G = Bd @ np.diag(us) @ (np.eye(2) + th[:, 2:4]) @ np.diag(1 / us)
-        r = ref.x_ref[min(k + 1, ref.t.size - 1)]
+            if H:
+                mean = np.mean([np.sin(ref.x_ref[min(k + j, N - 1)]) for j in range(H)], axis=0)
+                delta = settings.deviation_leak * (Ad @ delta + Bd @ (us * (th[:, 4:6] @ (np.sin(x) - mean))))
+        r = ref.x_ref[min(k + 1, ref.t.size - 1)] + delta
         lo = np.maximum(ACT.lower, up - ACT.rate)
         hi = np.minimum(ACT.upper, up + ACT.rate)
         u, _ = _oracle_lp(G, r - h0, 1 / SPAN, band, up, eps, lo, hi)
@@ -228,6 +235,34 @@ def test_closed_loop_matches_linprog_oracle(adapt, band, regs):
         Lam = np.linalg.solve(_disc(NOMINAL)[1] @ np.diag(ACT.upper - ACT.lower),
                               _disc(TRUE)[1] @ np.diag(ACT.upper - ACT.lower))
         assert np.linalg.norm(ctl.input_gain - Lam) < 0.2 * np.linalg.norm(np.eye(2) - Lam)
+
+
+@pytest.mark.parametrize("H,leak", [(7, 0.9), (25, 0.5)])
+def test_rejection_window_matches_oracle(H, leak):
+    """The frequency-selective rejection (window mean, planned deviation, the ring buffer's sums, the
+    preview's end) against the oracle's direct definitions; it changes the inputs (not a no-op)."""
+    ref = _reference()
+    base = OneStepSettings(regressors=("x", "u", "sin", "bias"), smoothing=1e-3, min_samples=6)
+    settings = OneStepSettings(**{**base.__dict__, "rejection_window": H, "deviation_leak": leak})
+    u0 = np.array([0.0, 0.5])
+    ctls = [OneStepController(NOMINAL, ACT, s, span=SPAN, u0=u0) for s in (settings, base)]
+    assert ctls[0].N == H and ctls[1].N == 1
+    res = simulate_sampled([Plant(TRUE, NOMINAL)] * 2, ctls, ref, actuators=ACT)
+    U = _oracle_loop(ref, settings, u0)
+    np.testing.assert_allclose(res.runs[0].u, U, atol=2e-6)
+    assert np.max(np.abs(res.runs[0].u - res.runs[1].u)) > 1e-3
+
+
+def test_rejection_window_settings_are_checked():
+    assert one_step_settings({"rejection_window": 30, "deviation_leak": 0.95,
+                              "regressors": ["x", "u", "sin", "bias"]}).rejection_window == 30
+    for table, match in [({"rejection_window": -1, "regressors": ["x", "u", "sin"]}, "rejection_window"),
+                         ({"rejection_window": 2.5, "regressors": ["x", "u", "sin"]}, "rejection_window"),
+                         ({"rejection_window": 10}, "sin"),
+                         ({"rejection_window": 10, "adapt": False, "regressors": ["sin"]}, "adapt"),
+                         ({"deviation_leak": 1.0}, "deviation_leak"), ({"deviation_leak": -0.1}, "deviation_leak")]:
+        with pytest.raises(ValidationError, match=match):
+            one_step_settings(table)
 
 
 def test_three_inputs_use_highs():
@@ -285,12 +320,14 @@ def test_move_penalty_at_the_error_slopes_matches_highs():
     assert held > 30  # the regime the test is for: the penalty holds an input at many draws
 
 
-def test_compiled_replay_takes_the_closed_loop_path():
+@pytest.mark.parametrize("window", [0, 12])
+def test_compiled_replay_takes_the_closed_loop_path(window):
     """The compiled replay of a run (the compute figure of the deploy study) steps the same law: replayed
     through a fresh controller's arrays, its last command is the closed loop's last command, and the
-    controller it was given is left unstepped."""
+    controller it was given is left unstepped (with a rejection window: the replay's preview too)."""
     ref = _reference()
-    settings = OneStepSettings(adapt=True, regressors=("x", "u", "sin", "bias"), min_samples=6)
+    settings = OneStepSettings(adapt=True, regressors=("x", "u", "sin", "bias"), min_samples=6,
+                               rejection_window=window)
     u0 = np.array([0.0, 0.5])
     ctl = OneStepController(NOMINAL, ACT, settings, span=SPAN, u0=u0)
     run = simulate_sampled([Plant(TRUE, NOMINAL)], [ctl], ref, actuators=ACT).runs[0]
@@ -299,11 +336,11 @@ def test_compiled_replay_takes_the_closed_loop_path():
     sec = fresh.compiled_step_seconds(run.t, run.x, ref.x_ref, run.u, repeats=2)
     assert 0.0 < sec < 1.0
     np.testing.assert_array_equal(fresh._F, before)
-    from adaptive_ies.control.one_step import _OUT, _replay
+    from adaptive_ies.control.one_step import _I_OFF, _OUT, _replay
 
     F, iv = fresh._F.copy(), fresh._iv.copy()
     assert _replay(run.t, run.x, ref.x_ref, run.u, F, iv) == ref.t.size
-    at = int(iv[15 + _OUT])
+    at = int(iv[_I_OFF + _OUT])
     np.testing.assert_allclose(F[at:at + 2], run.u[-1], atol=1e-12)
     with pytest.raises(ValidationError, match="shapes|got"):
         fresh.compiled_step_seconds(run.t, run.x[:-1], ref.x_ref, run.u)

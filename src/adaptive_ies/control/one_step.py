@@ -55,6 +55,21 @@ row of ``Theta`` is projected onto it in the metric ``P^-1`` of the least-square
 projection that keeps least squares' convergence properties (Goodwin & Sin, section 3.7); the small
 quadratic programme is solved exactly by trying every active set (:func:`project_dominant`).
 
+**Frequency-selective rejection (``rejection_window = H > 0``).** A deadbeat one-step law cancels
+the learned matched term ``sigma`` whole, so the input moves with it sample by sample. Where the term
+changes faster than it moves the state (the GHX's ``sin(Q)`` of a heat rate in kW, whose phase turns
+by a radian per kW while the reference ramps), its fast part costs travel and buys almost no
+tracking: the clairvoyant optimum with a travel budget leaves it alone. So the ``sin`` block's part of
+the prediction splits into its mean along the next ``H`` samples of the reference,
+``sigma_bar = diag(us) Theta_sin mean_j sin(r_{k+j})``, which the input cancels, and the rest
+``d_k = diag(us) Theta_sin (sin(x_k) - mean_j sin(r_{k+j}))``, which it lets through: the target
+becomes ``r_{k+1} + delta_{k+1}`` with the planned deviation
+``delta_{k+1} = lambda_d (Ad delta_k + Bd d_k)`` (what ``d`` does to the nominal model's state,
+decaying by ``lambda_d`` per sample so that it stays bounded). On an exact model the input is then
+the reference's input less ``sigma_bar`` and the state leaves the reference by ``delta``: ``H`` sets
+which part of the term is cancelled (its moving mean over ``H`` samples), ``lambda_d`` how far the
+state may drift for what is not.
+
 The step is one compiled call (:func:`_step_kernel`) over flat arrays: no solver, a few
 microseconds.
 """
@@ -120,6 +135,14 @@ class OneStepSettings:
         does not chase errors smaller than that (the cost is ``max(|e_i| - beta span_i, 0) / span_i``;
         0: none). Trades up to about ``n beta`` of ``wmae`` for travel where an unpredicted fast
         disturbance would make the input chase it.
+    rejection_window : int
+        ``H >= 0`` [samples]: cancel only the slow part of the learned ``sin`` term (module docstring,
+        "Frequency-selective rejection"): its mean along the next ``H`` samples of the reference (the
+        controller then takes ``H`` samples of preview), the rest left to move the state along a
+        planned deviation. 0: cancel all of it (one sample of preview). Needs the ``sin`` block.
+    deviation_leak : float
+        ``lambda_d`` in [0, 1): the planned deviation's decay per sample (0: none planned, the
+        deadbeat law's full cancellation).
     """
 
     sample_time: float = 1.0
@@ -133,13 +156,15 @@ class OneStepSettings:
     smoothing: float = 1e-6
     error_pole: float = 0.0
     dead_band: float = 0.0
+    rejection_window: int = 0
+    deviation_leak: float = 0.9
 
 
 #: The keys of a ``[one_step]`` table and the kind each takes (:func:`one_step_settings`).
 ONE_STEP_KEYS = {"sample_time": "number", "adapt": "bool", "regressors": "list[str]", "forgetting": "number",
                  "initial_covariance": "number", "max_covariance": "number", "min_samples": "int",
                  "dominance": "number", "smoothing": "number", "error_pole": "number",
-                 "dead_band": "number"}
+                 "dead_band": "number", "rejection_window": "int", "deviation_leak": "number"}
 
 
 def _check_settings(s: OneStepSettings, path: str = "OneStepSettings") -> None:
@@ -169,6 +194,15 @@ def _check_settings(s: OneStepSettings, path: str = "OneStepSettings") -> None:
     beta = as_scalar(f"{path}.dead_band", s.dead_band, minimum=0.0)
     if beta >= 1:
         raise ValidationError(f"{path}.dead_band: must lie in [0, 1) (a share of each state's span), got {beta:g}")
+    H = s.rejection_window
+    if isinstance(H, bool) or not isinstance(H, (int, np.integer)) or H < 0:
+        raise ValidationError(f"{path}.rejection_window: a whole number of samples >= 0, got {H!r}")
+    if H and not (s.adapt and "sin" in regs):
+        raise ValidationError(f"{path}.rejection_window: filters the learned 'sin' term; it needs adapt = true and the "
+                              f"'sin' block in regressors, got adapt = {s.adapt}, regressors = {list(regs)}")
+    lam = as_scalar(f"{path}.deviation_leak", s.deviation_leak, minimum=0.0)
+    if lam >= 1:
+        raise ValidationError(f"{path}.deviation_leak: must lie in [0, 1), got {lam:g}")
 
 
 def one_step_settings(table: dict[str, Any] | None = None, path: str = "one_step") -> OneStepSettings:
@@ -438,7 +472,9 @@ def project_dominant(theta, P, iu, delta):
                     bit += 1
         bb = delta - 1.0
         th = theta[j, iu:iu + m]
-        Pss = P[iu:iu + m, iu:iu + m]
+        # contiguous copies: numba's @ on a strided slice is slower (and warns)
+        Pss = np.ascontiguousarray(P[iu:iu + m, iu:iu + m])
+        Pcols = np.ascontiguousarray(P[:, iu:iu + m])
         best = math.inf
         best_step = np.zeros(q)
         for mask in range(1, 1 << nc):
@@ -470,7 +506,7 @@ def project_dominant(theta, P, iu, delta):
                     break
             if ok and cost < best:
                 best = cost
-                best_step = P[:, iu:iu + m] @ (Aa.T @ lam)  # the full row's step: P^-1-metric projection
+                best_step = Pcols @ (Aa.T @ lam)  # the full row's step: P^-1-metric projection
         if best < math.inf:
             for i in range(q):
                 theta[j, i] += best_step[i]
@@ -479,31 +515,35 @@ def project_dominant(theta, P, iu, delta):
 
 
 # index layout of the integer array of :func:`_step_kernel`
-_I_N, _I_M, _I_Q, _I_IX, _I_IU, _I_IB, _I_IP, _I_NP, _I_ADAPT, _I_MIN, _I_COUNT, _I_HAVE, _I_PROJ, _I_CALLS, _I_IS = range(15)
+(_I_N, _I_M, _I_Q, _I_IX, _I_IU, _I_IB, _I_IP, _I_NP, _I_ADAPT, _I_MIN, _I_COUNT, _I_HAVE, _I_PROJ, _I_CALLS, _I_IS, _I_WIN,
+ _I_WPOS, _I_WFILL) = range(18)
+_I_OFF = 18
 #: The float arrays of the step, packed into one (the compiled call's cost grows with its arguments):
 #: their offsets follow the integers above in the integer array, in this order.
 _FIELDS = ("Ad", "Bd", "Bpinv", "c", "xs", "us", "w", "band", "eps", "lower", "upper", "step", "theta", "P", "last", "pars",
-           "G", "h", "out", "phi", "ua", "t", "r", "work")
-_I_SIZE = 15 + len(_FIELDS)
+           "G", "h", "out", "phi", "ua", "t", "r", "win", "wsum", "delta", "work")
+_I_SIZE = _I_OFF + len(_FIELDS)
 (_AD, _BD, _BPINV, _C, _XS, _US, _W, _BAND, _EPS, _LOWER, _UPPER, _STEP, _THETA, _P, _LAST, _PARS, _G, _H, _OUT, _PHI,
- _UA, _T, _R, _WORK) = range(len(_FIELDS))
+ _UA, _T, _R, _WIN, _WSUM, _DELTA, _WORK) = range(len(_FIELDS))
 
 
 @kernel
 def _work_size(n: int, m: int, q: int) -> int:
-    """Scratch of :func:`_step_kernel`: ``xi, e, y, P xi, s0, lo, hi, 0`` and the kink lines."""
-    return 2 * q + n + 5 * m + 3 * (2 * n + 2)
+    """Scratch of :func:`_step_kernel`: ``xi, e, y, P xi, s0, lo, hi, 0``, the kink lines, ``sin(x)``."""
+    return 2 * q + 2 * n + 5 * m + 3 * (2 * n + 2)
 
 
 @njit(cache=True)
 def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, lower, upper, step, theta, P, last,
-                 pars, iv, G, h, out, work):
+                 pars, iv, G, h, out, wsum, delta, work):
     """One sample: learn from the interval just ended, build the prediction, solve the programme.
 
     ``last`` holds ``[x_{k-1} (n), phi_{k-1} (np), u_{k-1} (m)]``; ``ua`` the applied input since
     then (``u_{k-1}``, with ``iv[_I_HAVE]`` set when there was a previous call); ``pars`` is
-    ``[lambda, trace_max, delta]``. ``G``, ``h`` receive the prediction (for the caller's LP when
-    the input count is not 2). ``work`` is scratch (:func:`_work_size`): the step allocates nothing.
+    ``[lambda, trace_max, delta, alpha, lambda_d]``. ``G``, ``h`` receive the prediction (for the caller's LP
+    when the input count is not 2). ``wsum`` is the sum of ``sin`` along the rejection window (kept by
+    :func:`_step_packed`), ``delta`` the planned deviation. ``work`` is scratch (:func:`_work_size`): the step
+    allocates nothing.
     Returns 1 when the closed form solved it, 0 when the caller must.
     """
     n, m, q = iv[_I_N], iv[_I_M], iv[_I_Q]
@@ -516,6 +556,7 @@ def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, l
     at += 3 * m
     la = work[at:at + 2 * L].reshape((L, 2))
     lb = work[at + 2 * L:at + 3 * L]
+    sx = work[at + 3 * L:at + 3 * L + n]
     xl = last[:n]
     phl = last[n:n + npp]
     have = iv[_I_HAVE] == 1
@@ -549,6 +590,9 @@ def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, l
     _mv(Ad, x, h, -1.0)
     G[:, :] = Bd
     if iv[_I_ADAPT] == 1 and iv[_I_COUNT] >= iv[_I_MIN]:
+        if iv[_I_IS] >= 0:
+            for i in range(n):
+                sx[i] = math.sin(x[i])
         for a in range(m):
             v = 0.0
             if ix >= 0:
@@ -559,11 +603,26 @@ def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, l
                     v += theta[a, ip + i] * phi[i]
             if iv[_I_IS] >= 0:
                 for i in range(n):
-                    v += theta[a, iv[_I_IS] + i] * math.sin(x[i])
+                    v += theta[a, iv[_I_IS] + i] * sx[i]
             if ib >= 0:
                 v += theta[a, ib]
             s0[a] = us[a] * v
         _mv(Bd, s0, h, -1.0)
+        H = iv[_I_WIN]
+        if H > 0:
+            # frequency-selective rejection: the sin term's part above its window mean is left
+            # uncancelled, and the target moves by the deviation it makes (decaying by lambda_d)
+            for a in range(m):
+                v = 0.0
+                for i in range(n):
+                    v += theta[a, iv[_I_IS] + i] * (sx[i] - wsum[i] / H)
+                s0[a] = us[a] * v
+            e[:] = 0.0
+            _mv(Ad, delta, e, 1.0)
+            _mv(Bd, s0, e, 1.0)
+            for i in range(n):
+                delta[i] = pars[4] * e[i]
+                h[i] += delta[i]
         if iu >= 0:
             # G = Bd diag(us) (I + Theta_u) diag(us)^-1
             for i in range(n):
@@ -600,13 +659,13 @@ def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, l
 
 @njit(cache=True)
 def _v1(F, iv, f, rows):
-    at = iv[15 + f]
+    at = iv[_I_OFF + f]
     return F[at:at + rows]
 
 
 @njit(cache=True)
 def _v2(F, iv, f, rows, cols):
-    at = iv[15 + f]
+    at = iv[_I_OFF + f]
     return F[at:at + rows * cols].reshape((rows, cols))
 
 
@@ -615,7 +674,7 @@ def _step_packed(t, x, xr, u_applied, F, iv):
     """One call of the controller at time ``t`` [s]: :func:`_step_kernel` on the packed arrays
     (``F`` at the offsets of ``iv``, :data:`_FIELDS`).
 
-    ``xr`` (L, n) is the reference at ``t`` and (when ``L > 1``) ``t + Ts``; ``u_applied`` the input
+    ``xr`` (L, n) is the reference at ``t`` and (when ``L > 1``) ``t + Ts``, ...; ``u_applied`` the input
     applied since the last call, or an empty array for the last command. The estimate learns only
     from an interval of ``Ts``. Returns -1 when ``x``, ``xr`` or the applied input is not finite
     (nothing is changed), -2 when a shape is wrong, else :func:`_step_kernel`'s result.
@@ -641,6 +700,27 @@ def _step_packed(t, x, xr, u_applied, F, iv):
         ua[:] = u_applied
     elif iv[_I_HAVE] == 1:
         ua[:] = last[n + npp:]
+    H = iv[_I_WIN]
+    if H > 0:
+        # the window's sum of sin(x_ref) over rows 0..H-1 of the preview (the last row repeated where
+        # fewer are given), advanced by one row per call from a ring buffer
+        win = _v2(F, iv, _WIN, H, n)
+        wsum = _v1(F, iv, _WSUM, n)
+        L = xr.shape[0]
+        if iv[_I_WFILL] == 0:
+            wsum[:] = 0.0
+            for j in range(H):
+                for i in range(n):
+                    win[j, i] = math.sin(xr[min(j, L - 1), i])
+                    wsum[i] += win[j, i]
+            iv[_I_WFILL], iv[_I_WPOS] = 1, 0
+        else:
+            p = iv[_I_WPOS]
+            for i in range(n):
+                v = math.sin(xr[min(H - 1, L - 1), i])
+                wsum[i] += v - win[p, i]
+                win[p, i] = v
+            iv[_I_WPOS] = (p + 1) % H
     learn = iv[_I_CALLS] > 0 and abs((t - tt[0]) - tt[1]) <= 1e-9 * tt[1]
     tt[0] = t
     iv[_I_CALLS] += 1
@@ -649,7 +729,8 @@ def _step_packed(t, x, xr, u_applied, F, iv):
                         _v1(F, iv, _US, m), _v1(F, iv, _W, n), _v1(F, iv, _BAND, n), _v1(F, iv, _EPS, m),
                         _v1(F, iv, _LOWER, m), _v1(F, iv, _UPPER, m), _v1(F, iv, _STEP, m), _v2(F, iv, _THETA, m, q),
                         _v2(F, iv, _P, q, q), last, pars, iv, _v2(F, iv, _G, n, m),
-                        _v1(F, iv, _H, n), _v1(F, iv, _OUT, m), _v1(F, iv, _WORK, _work_size(n, m, q)))
+                        _v1(F, iv, _H, n), _v1(F, iv, _OUT, m), _v1(F, iv, _WSUM, n), _v1(F, iv, _DELTA, n),
+                        _v1(F, iv, _WORK, _work_size(n, m, q)))
 
 
 @njit(cache=True)
@@ -659,8 +740,9 @@ def _replay(t, x, xr, u_applied, F, iv):
     total = 0
     none = np.zeros(0)
     N = t.size
+    rows = 1 + max(iv[_I_WIN], 1)  # the preview the loop passes (StepControllerLoop, N + 1 rows)
     for k in range(N):
-        total += _step_packed(t[k], x[k], xr[k:min(k + 2, N)], u_applied[k - 1] if k > 0 else none, F, iv)
+        total += _step_packed(t[k], x[k], xr[k:min(k + rows, N)], u_applied[k - 1] if k > 0 else none, F, iv)
     return total
 
 
@@ -694,7 +776,7 @@ class OneStepController:
     """
 
     #: One sample of preview: :class:`~adaptive_ies.online.sampled.StepControllerLoop` passes
-    #: ``x_ref`` at ``t`` and ``t + Ts``.
+    #: ``x_ref`` at ``t`` and ``t + Ts`` (an instance with a rejection window reads ``H``).
     N = 1
 
     def __init__(self, model: LinearModel, actuators: Actuators, settings: OneStepSettings = OneStepSettings(), *,
@@ -745,14 +827,18 @@ class OneStepController:
         iv[_I_N], iv[_I_M], iv[_I_Q], iv[_I_NP] = n, m, q, npp
         iv[_I_IX], iv[_I_IU], iv[_I_IB], iv[_I_IP], iv[_I_IS] = (blocks.get(b, -1) for b in ("x", "u", "bias", "basis", "sin"))
         iv[_I_ADAPT], iv[_I_MIN] = int(bool(settings.adapt)), int(settings.min_samples)
+        iv[_I_WIN] = int(settings.rejection_window)
+        #: Samples of reference preview the step reads (the loop passes ``N + 1`` rows from ``t``).
+        self.N = max(int(settings.rejection_window), 1)
         self._iv = iv
         shapes = {"Ad": (n, n), "Bd": (n, m), "Bpinv": (m, n), "c": (n,), "xs": (n,), "us": (m,), "w": (n,),
                   "band": (n,), "eps": (m,), "lower": (m,), "upper": (m,), "step": (m,), "theta": (m, q), "P": (q, q),
-                  "last": (n + npp + m,), "pars": (4,), "G": (n, m), "h": (n,), "out": (m,), "phi": (npp,), "ua": (m,),
-                  "t": (2,), "r": (n,), "work": (_work_size(n, m, q),)}
+                  "last": (n + npp + m,), "pars": (5,), "G": (n, m), "h": (n,), "out": (m,), "phi": (npp,), "ua": (m,),
+                  "t": (2,), "r": (n,), "win": (max(int(settings.rejection_window), 1), n), "wsum": (n,),
+                  "delta": (n,), "work": (_work_size(n, m, q),)}
         sizes = [int(np.prod(shapes[name])) for name in _FIELDS]
         offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-        iv[15:] = offsets[:-1]
+        iv[_I_OFF:] = offsets[:-1]
         self._F = F = np.zeros(int(offsets[-1]))
         views = {name: F[offsets[i]:offsets[i + 1]].reshape(shapes[name]) for i, name in enumerate(_FIELDS)}
         self._v = views  # numpy views of F: what the compiled step reads and writes
@@ -768,7 +854,7 @@ class OneStepController:
         views["P"][...] = float(settings.initial_covariance) * np.eye(q)
         views["t"][1] = self.Ts
         views["pars"][...] = [float(settings.forgetting), float(settings.max_covariance) * q, float(settings.dominance),
-                              float(settings.error_pole)]
+                              float(settings.error_pole), float(settings.deviation_leak)]
         self.theta_, self.P = views["theta"], views["P"]
         self._c, self._last, self._phi, self._G, self._h = views["c"], views["last"], views["phi"], views["G"], views["h"]
         self._out, self._ua, self._w, self._eps = views["out"], views["ua"], views["w"], views["eps"]
