@@ -71,6 +71,7 @@ __all__ = [
     "GOVERNED_MUS",
     "GOVERNED_ROWS",
     "ITEM3_ROWS",
+    "ONE_STEP_REJECTING",
     "ONE_STEP_ROWS",
     "ROWS",
     "MPC_ADAPTIVE",
@@ -101,6 +102,7 @@ __all__ = [
     "COMPUTE_FIGURE",
     "TIMED_COMPILED",
     "deploy_one_step",
+    "one_step_design",
     "deploy_targets",
     "l1_aw_settings",
     "l1_condition",
@@ -221,12 +223,17 @@ ADAPTIVE_COMPUTE_SHARE = 0.01
 ADAPTIVE_GOAL_RATIO = 1.5
 #: The constrained one-step-ahead controllers (:mod:`adaptive_ies.control.one_step`), each with
 #: whether it adapts; at every mu of the sweep, both cases, ``feasible`` reference, ``1s`` only.
-ONE_STEP_ROWS = {"osa_nominal": False, "osa_adaptive": True}
+ONE_STEP_ROWS = {"osa_nominal": False, "osa_adaptive": True, "osa_rejecting": True}
+#: The one-step row with frequency-selective rejection of the learned ``sin`` term (:func:`deploy_one_step`).
+ONE_STEP_REJECTING = "osa_rejecting"
+#: Its rejection window [samples] and deviation leak (``benchmarks/bench_deploy_rejection.py`` measured
+#: the trade over a grid of both).
+REJECTION_WINDOW, DEVIATION_LEAK = 30, 0.95
 #: Every simulated row of the study, in its order (one batch each, so each row's ``cpu_s`` is its own).
 ROWS = (*CONTROLLERS, *ITEM3_ROWS, *ONE_STEP_ROWS)
 
 
-def deploy_one_step(adapt: bool) -> OneStepSettings:
+def deploy_one_step(adapt: bool, rejection: bool = False) -> OneStepSettings:
     """The one-step-ahead controllers of the ``osa_*`` rows: the one place that says what they are.
 
     Both pick, at each 1 s sample, the input within the actuators' magnitude and rate limits that
@@ -236,11 +243,23 @@ def deploy_one_step(adapt: bool) -> OneStepSettings:
     ``[x / span, u / range, sin(x), 1]`` (``sin`` of every state: the matched nonlinearity
     ``B_r theta_lr sin(x)`` of the second case is in the regressor), no forgetting (the study's
     uncertainty is constant), a prior of weight 1/100 per entry, the learned model after 5 samples,
-    its input gain kept row diagonally dominant with margin 0.1.
+    its input gain kept row diagonally dominant with margin 0.1. ``rejection`` (``osa_rejecting``): the
+    same, with the learned ``sin`` term cancelled only in its mean over the next
+    :data:`REJECTION_WINDOW` samples of the reference, the rest left as a planned deviation decaying by
+    :data:`DEVIATION_LEAK` per sample (:attr:`~adaptive_ies.control.one_step.OneStepSettings.rejection_window`):
+    less travel with the matched disturbance, for some tracking.
     """
     if not adapt:
         return OneStepSettings(adapt=False)
+    if rejection:
+        return OneStepSettings(adapt=True, regressors=("x", "u", "sin", "bias"), rejection_window=REJECTION_WINDOW,
+                               deviation_leak=DEVIATION_LEAK)
     return OneStepSettings(adapt=True, regressors=("x", "u", "sin", "bias"))
+
+
+def one_step_design(name: str) -> OneStepSettings:
+    """The settings of the one-step row ``name`` of :data:`ONE_STEP_ROWS`."""
+    return deploy_one_step(ONE_STEP_ROWS[name], rejection=name == ONE_STEP_REJECTING)
 
 
 def deploy_governor(compensation: bool) -> GovernorSettings:
@@ -858,9 +877,9 @@ def _one_step_controllers(case: str, mu: float, preset: StudyPreset, actuators: 
     """``name -> (plant, factory)`` of the rows of :data:`ONE_STEP_ROWS` at ``(case, mu)`` (they keep state)."""
     c = ghx_case(case, mu, preset, theta_lr=THETA_LR * np.eye(2), controllers=("lqr_perturbed",))
     out: dict[str, tuple[Plant, Any]] = {}
-    for name, adapt in ONE_STEP_ROWS.items():
-        def make(adapt: bool = adapt, name: str = name) -> OneStepController:
-            osa = OneStepController(c.nominal, actuators, deploy_one_step(adapt), span=span, u0=u0)
+    for name in ONE_STEP_ROWS:
+        def make(name: str = name) -> OneStepController:
+            osa = OneStepController(c.nominal, actuators, one_step_design(name), span=span, u0=u0)
             osa.name = name
             return osa
         out[name] = (c.plants["lqr_perturbed"], make)
@@ -1236,7 +1255,7 @@ def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act:
         "mpc_adaptive": {"points": [{"case": c, "multiplier": m} for c, m in MPC_ADAPTIVE_POINTS],
                          **{k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(deploy_rls()).items()}},
         "one_step": {"rows": {n: {"adapt": a, **{k: (list(v) if isinstance(v, tuple) else v)
-                                                 for k, v in asdict(deploy_one_step(a)).items()}}
+                                                 for k, v in asdict(one_step_design(n)).items()}}
                               for n, a in ONE_STEP_ROWS.items()}, "rates": ["1s"], "reference": "feasible"},
         "optimal": {"zero": OPTIMAL_ZERO, "spans": {k: v.tolist() for k, v in spans.items()},
                     "points": [{"case": c, "reference": r, "multiplier": mu, **o["record"]}

@@ -769,7 +769,11 @@ def _one_step_lines(doc: dict[str, Any]) -> list[str]:
             "small linear programme solved exactly in closed form (compiled, no solver); `osa_nominal` predicts with "
             "the nominal model, `osa_adaptive` learns the matched uncertainty by recursive least squares (regressor "
             f"{', '.join(doc.get('one_step', {}).get('rows', {}).get('osa_adaptive', {}).get('regressors', []))}) with "
-            "its input gain projected to stay invertible and sign-correct. Feasible reference, 1 s. Targets: "
+            "its input gain projected to stay invertible and sign-correct; `osa_rejecting` is `osa_adaptive` cancelling "
+            "the learned sin term only in its mean over the next "
+            f"{doc.get('one_step', {}).get('rows', {}).get('osa_rejecting', {}).get('rejection_window', '-')} samples "
+            "of the reference (the rest left as a planned deviation: less travel with the matched disturbance). "
+            "Feasible reference, 1 s. Targets: "
             f"{tg['rule']}; where `optimal` was not computed (the matched case between its points) no target is "
             "checked."), "",
            ("| case | mu | row | wmae | wmae / optimal | u_cmd min | u_cmd max | travel / lqr_nominal | "
@@ -789,7 +793,7 @@ def _one_step_lines(doc: dict[str, Any]) -> list[str]:
                    f"{_f(p['step_share_of_mpc_nominal'])} / {_f(p.get('compiled_share_of_mpc_nominal'))} | "
                    f"{'all' if not missed else 'not ' + ', '.join(missed)} |")
     words = []
-    for name in ("osa_nominal", "osa_adaptive"):
+    for name in dict.fromkeys(p["controller"] for p in tg["points"]):
         pts = [p for p in tg["points"] if p["controller"] == name]
         if not pts:
             continue
