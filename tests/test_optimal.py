@@ -104,23 +104,25 @@ def _independent_lp(A, B, D, t, xr, lower, upper, rate, travel=None):
     return res.fun
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2, 3])
-def test_lp_equals_an_independent_condensed_formulation(seed):
-    rng = np.random.default_rng(seed)
-    mu = 1.0 + rng.uniform(0.2, 1.0)
-    model = perturb(ghx_model(), mu)
+def _wandering_task(rng, period=(2, 5)):
+    """A perturbed GHX, 25 samples, and a reference it cannot follow everywhere: the nominal response to
+    inputs that wander past the limits (``period``: their time scales' range [s])."""
+    model = perturb(ghx_model(), 1.0 + rng.uniform(0.2, 1.0))
     T = 25
     t = np.arange(T, dtype=float)
-    # a reference the plant cannot follow everywhere: the nominal response to inputs that wander past the limits
-    u = np.column_stack([0.5 + 0.6 * np.sin(t / rng.uniform(2, 5)), 0.5 + 0.3 * np.cos(t / rng.uniform(2, 5))])
+    u = np.column_stack([0.5 + 0.6 * np.sin(t / rng.uniform(*period)), 0.5 + 0.3 * np.cos(t / rng.uniform(*period))])
     nom = ghx_model()
     x = np.empty((T, 2))
     x[0] = [0.4 + 0.1 * rng.standard_normal(), 150.0 + 20 * rng.standard_normal()]
     for k in range(T - 1):
         x[k + 1] = x[k] + nom.A @ x[k] + nom.B @ u[k] + nom.D
     lower, upper, rate = np.array([0.0, 0.15]), np.array([1.0, 0.85]), np.array([0.3, 0.05])
-    act = Actuators(lower, upper, rate=rate)
-    ref = ReferenceTrajectory(t, x, u)
+    return model, t, x, ReferenceTrajectory(t, x, u), Actuators(lower, upper, rate=rate), (lower, upper, rate)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_lp_equals_an_independent_condensed_formulation(seed):
+    model, t, x, ref, act, (lower, upper, rate) = _wandering_task(np.random.default_rng(seed))
     b = tracking_bound(model, ref, act)
     want = _independent_lp(model.A, model.B, model.D, t, x, lower, upper, rate)
     assert want > 1e-3  # the limits bind: the test is not about a trivially feasible task
@@ -222,19 +224,7 @@ def test_optimal_bound_and_the_deploy_mpc_refuse_bad_input():
 def test_travel_budget_equals_an_independent_formulation(seed):
     """``travel``: the bound with each input's travel at most a budget, against the condensed LP with an
     epigraph of the moves; the budget binds (the bound rises) and the solution keeps it."""
-    rng = np.random.default_rng(10 + seed)
-    model = perturb(ghx_model(), 1.0 + rng.uniform(0.2, 1.0))
-    T = 25
-    t = np.arange(T, dtype=float)
-    u = np.column_stack([0.5 + 0.4 * np.sin(t / rng.uniform(1, 3)), 0.5 + 0.3 * np.cos(t / rng.uniform(1, 3))])
-    nom = ghx_model()
-    x = np.empty((T, 2))
-    x[0] = [0.4 + 0.1 * rng.standard_normal(), 150.0 + 20 * rng.standard_normal()]
-    for k in range(T - 1):
-        x[k + 1] = x[k] + nom.A @ x[k] + nom.B @ u[k] + nom.D
-    lower, upper, rate = np.array([0.0, 0.15]), np.array([1.0, 0.85]), np.array([0.3, 0.05])
-    act = Actuators(lower, upper, rate=rate)
-    ref = ReferenceTrajectory(t, x, u)
+    model, t, x, ref, act, (lower, upper, rate) = _wandering_task(np.random.default_rng(10 + seed), (1, 3))
     free = tracking_bound(model, ref, act)
     budget = 0.4 * np.sum(np.abs(np.diff(free.u, axis=0)), axis=0)
     b = tracking_bound(model, ref, act, travel=budget)
