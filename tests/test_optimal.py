@@ -236,3 +236,28 @@ def test_travel_budget_equals_an_independent_formulation(seed):
     assert tracking_bound(model, ref, act, travel=[np.inf, np.inf]).wmae == pytest.approx(free.wmae, rel=1e-9, abs=1e-12)
     with pytest.raises(ValidationError, match="travel"):
         tracking_bound(model, ref, act, travel=[-1.0, 1.0])
+
+
+def test_travel_budget_in_the_scp_and_its_cache_key(tmp_path):
+    """``optimal_bound``'s travel: the sequential programme keeps the budget on the plant's own
+    trajectory (multiple shooting), and a budgeted bound is its own cache entry beside the plain one."""
+    nom = ghx_model()
+    model = perturb(nom, 1.5)
+    plant = Plant(model, nom, theta_nl=0.1 * np.eye(2), basis=named_basis("sin", 2))
+    T = 30
+    t = np.arange(T, dtype=float)
+    u = np.column_stack([0.5 + 0.3 * np.sin(t / 2), 0.5 + 0.2 * np.cos(t / 3)])
+    x = np.empty((T, 2))
+    x[0] = [0.4, 150.0]
+    for k in range(T - 1):
+        x[k + 1] = x[k] + nom.A @ x[k] + nom.B @ u[k] + nom.D
+    ref = ReferenceTrajectory(t, x, u)
+    act = Actuators([0.0, 0.15], [1.0, 0.85], rate=[0.6, 0.1])
+    free, _, uf = optimal_bound(plant, ref, act, cache=tmp_path)
+    budget = 0.3 * np.sum(np.abs(np.diff(uf, axis=0)), axis=0)
+    rec, _, ub = optimal_bound(plant, ref, act, cache=tmp_path, travel=budget)
+    assert not rec["cached"] and rec["travel_budget"] == pytest.approx(budget.tolist())
+    assert np.all(np.sum(np.abs(np.diff(ub, axis=0)), axis=0) <= budget * (1 + 1e-7) + 1e-9)
+    assert rec["wmae"] > free["wmae"] * (1 + 1e-3) and rec["residual"] <= 1e-4
+    assert optimal_bound(plant, ref, act, cache=tmp_path)[0]["cached"]  # the plain entry is still there
+    assert optimal_bound(plant, ref, act, cache=tmp_path, travel=budget)[0]["cached"]
