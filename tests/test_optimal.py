@@ -146,20 +146,27 @@ def _zoh_lsoda(model, t, u, x0, nonlinear=None):
     return np.array(out)
 
 
-def test_matched_nonlinearity_scp_follows_the_plant_and_is_cached(tmp_path):
+def _matched_task(periods=(4, 6)):
+    """The mu = 1.5 GHX with the matched ``0.1 sin(x)``, 30 samples of the nominal response to two
+    sinusoidal inputs (``periods``' time scales [s]), and the GHX actuators."""
     nom = ghx_model()
     model = perturb(nom, 1.5)
     theta = 0.1 * np.eye(2)
     plant = Plant(model, nom, theta_nl=theta, basis=named_basis("sin", 2))
     T = 30
     t = np.arange(T, dtype=float)
-    u = np.column_stack([0.5 + 0.3 * np.sin(t / 4), 0.5 + 0.2 * np.cos(t / 6)])
+    u = np.column_stack([0.5 + 0.3 * np.sin(t / periods[0]), 0.5 + 0.2 * np.cos(t / periods[1])])
     x = np.empty((T, 2))
     x[0] = [0.4, 150.0]
     for k in range(T - 1):
         x[k + 1] = x[k] + nom.A @ x[k] + nom.B @ u[k] + nom.D
     ref = ReferenceTrajectory(t, x, u)
-    act = Actuators([0.0, 0.15], [1.0, 0.85], rate=[0.6, 0.1])
+    return plant, model, nom, theta, t, x, u, ref, Actuators([0.0, 0.15], [1.0, 0.85], rate=[0.6, 0.1])
+
+
+def test_matched_nonlinearity_scp_follows_the_plant_and_is_cached(tmp_path):
+    plant, model, nom, theta, t, x, u, ref, act = _matched_task()
+    T = t.size
     rec, xs, us = optimal_bound(plant, ref, act, cache=tmp_path)
     assert rec["method"] == "scp" and not rec["cached"] and 1 <= len(rec["iterations"]) <= 4
     # multiple shooting, checked by LSODA: from each x_k with u_k held, the plant reaches x_{k+1}
@@ -241,18 +248,7 @@ def test_travel_budget_equals_an_independent_formulation(seed):
 def test_travel_budget_in_the_scp_and_its_cache_key(tmp_path):
     """``optimal_bound``'s travel: the sequential programme keeps the budget on the plant's own
     trajectory (multiple shooting), and a budgeted bound is its own cache entry beside the plain one."""
-    nom = ghx_model()
-    model = perturb(nom, 1.5)
-    plant = Plant(model, nom, theta_nl=0.1 * np.eye(2), basis=named_basis("sin", 2))
-    T = 30
-    t = np.arange(T, dtype=float)
-    u = np.column_stack([0.5 + 0.3 * np.sin(t / 2), 0.5 + 0.2 * np.cos(t / 3)])
-    x = np.empty((T, 2))
-    x[0] = [0.4, 150.0]
-    for k in range(T - 1):
-        x[k + 1] = x[k] + nom.A @ x[k] + nom.B @ u[k] + nom.D
-    ref = ReferenceTrajectory(t, x, u)
-    act = Actuators([0.0, 0.15], [1.0, 0.85], rate=[0.6, 0.1])
+    plant, *_, ref, act = _matched_task((2, 3))
     free, _, uf = optimal_bound(plant, ref, act, cache=tmp_path)
     budget = 0.3 * np.sum(np.abs(np.diff(uf, axis=0)), axis=0)
     rec, _, ub = optimal_bound(plant, ref, act, cache=tmp_path, travel=budget)
