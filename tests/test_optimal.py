@@ -58,8 +58,9 @@ def test_integrator_rate_limit_by_hand():
     np.testing.assert_allclose(b.u[:2, 0], [0.0, 1.0], atol=1e-9)
 
 
-def _independent_lp(A, B, D, t, xr, lower, upper, rate):
-    """The same optimum, condensed: the inputs and an epigraph of the errors, dense, interior point."""
+def _independent_lp(A, B, D, t, xr, lower, upper, rate, travel=None):
+    """The same optimum, condensed: the inputs and an epigraph of the errors, dense, interior point; with
+    ``travel``, an epigraph of the moves ``|u_k - u_(k-1)|`` and their sum per input at most the budget."""
     n, m = B.shape
     N = t.size
     K = N - 1
@@ -88,28 +89,40 @@ def _independent_lp(A, B, D, t, xr, lower, upper, rate):
     b_ub = np.r_[xr[1:].ravel() - free, free - xr[1:].ravel(), np.tile(rate * dt, 2 * (K - 1))]
     bounds = [(lo, hi) for lo, hi in zip(np.tile(lower, K), np.tile(upper, K))] + [(0, None)] * (K * n)
     A_eq = b_eq = None
+    if travel is not None:  # variables [u, p, v ((K - 1) m)]: -v <= R u <= v, sum_k v_kj <= travel_j
+        nv = (K - 1) * m
+        Rm = np.kron(Dm, np.eye(m))
+        A_ub = np.vstack([np.hstack([A_ub, np.zeros((A_ub.shape[0], nv))]),
+                          np.hstack([Rm, np.zeros((nv, K * n)), -np.eye(nv)]),
+                          np.hstack([-Rm, np.zeros((nv, K * n)), -np.eye(nv)]),
+                          np.hstack([np.zeros((m, K * m + K * n)), np.tile(np.eye(m), K - 1)])])
+        b_ub = np.r_[b_ub, np.zeros(2 * nv), travel]
+        c = np.r_[c, np.zeros(nv)]
+        bounds = bounds + [(0, None)] * nv
     res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs-ipm")
     assert res.status == 0
     return res.fun
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2, 3])
-def test_lp_equals_an_independent_condensed_formulation(seed):
-    rng = np.random.default_rng(seed)
-    mu = 1.0 + rng.uniform(0.2, 1.0)
-    model = perturb(ghx_model(), mu)
+def _wandering_task(rng, period=(2, 5)):
+    """A perturbed GHX, 25 samples, and a reference it cannot follow everywhere: the nominal response to
+    inputs that wander past the limits (``period``: their time scales' range [s])."""
+    model = perturb(ghx_model(), 1.0 + rng.uniform(0.2, 1.0))
     T = 25
     t = np.arange(T, dtype=float)
-    # a reference the plant cannot follow everywhere: the nominal response to inputs that wander past the limits
-    u = np.column_stack([0.5 + 0.6 * np.sin(t / rng.uniform(2, 5)), 0.5 + 0.3 * np.cos(t / rng.uniform(2, 5))])
+    u = np.column_stack([0.5 + 0.6 * np.sin(t / rng.uniform(*period)), 0.5 + 0.3 * np.cos(t / rng.uniform(*period))])
     nom = ghx_model()
     x = np.empty((T, 2))
     x[0] = [0.4 + 0.1 * rng.standard_normal(), 150.0 + 20 * rng.standard_normal()]
     for k in range(T - 1):
         x[k + 1] = x[k] + nom.A @ x[k] + nom.B @ u[k] + nom.D
     lower, upper, rate = np.array([0.0, 0.15]), np.array([1.0, 0.85]), np.array([0.3, 0.05])
-    act = Actuators(lower, upper, rate=rate)
-    ref = ReferenceTrajectory(t, x, u)
+    return model, t, x, ReferenceTrajectory(t, x, u), Actuators(lower, upper, rate=rate), (lower, upper, rate)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_lp_equals_an_independent_condensed_formulation(seed):
+    model, t, x, ref, act, (lower, upper, rate) = _wandering_task(np.random.default_rng(seed))
     b = tracking_bound(model, ref, act)
     want = _independent_lp(model.A, model.B, model.D, t, x, lower, upper, rate)
     assert want > 1e-3  # the limits bind: the test is not about a trivially feasible task
@@ -133,20 +146,27 @@ def _zoh_lsoda(model, t, u, x0, nonlinear=None):
     return np.array(out)
 
 
-def test_matched_nonlinearity_scp_follows_the_plant_and_is_cached(tmp_path):
+def _matched_task(periods=(4, 6)):
+    """The mu = 1.5 GHX with the matched ``0.1 sin(x)``, 30 samples of the nominal response to two
+    sinusoidal inputs (``periods``' time scales [s]), and the GHX actuators."""
     nom = ghx_model()
     model = perturb(nom, 1.5)
     theta = 0.1 * np.eye(2)
     plant = Plant(model, nom, theta_nl=theta, basis=named_basis("sin", 2))
     T = 30
     t = np.arange(T, dtype=float)
-    u = np.column_stack([0.5 + 0.3 * np.sin(t / 4), 0.5 + 0.2 * np.cos(t / 6)])
+    u = np.column_stack([0.5 + 0.3 * np.sin(t / periods[0]), 0.5 + 0.2 * np.cos(t / periods[1])])
     x = np.empty((T, 2))
     x[0] = [0.4, 150.0]
     for k in range(T - 1):
         x[k + 1] = x[k] + nom.A @ x[k] + nom.B @ u[k] + nom.D
     ref = ReferenceTrajectory(t, x, u)
-    act = Actuators([0.0, 0.15], [1.0, 0.85], rate=[0.6, 0.1])
+    return plant, model, nom, theta, t, x, u, ref, Actuators([0.0, 0.15], [1.0, 0.85], rate=[0.6, 0.1])
+
+
+def test_matched_nonlinearity_scp_follows_the_plant_and_is_cached(tmp_path):
+    plant, model, nom, theta, t, x, u, ref, act = _matched_task()
+    T = t.size
     rec, xs, us = optimal_bound(plant, ref, act, cache=tmp_path)
     assert rec["method"] == "scp" and not rec["cached"] and 1 <= len(rec["iterations"]) <= 4
     # multiple shooting, checked by LSODA: from each x_k with u_k held, the plant reaches x_{k+1}
@@ -205,3 +225,35 @@ def test_optimal_bound_and_the_deploy_mpc_refuse_bad_input():
         mpc_settings(ghx_actuators(), [1.0, 0.0])
     with pytest.raises(ValidationError, match="finite magnitude"):
         mpc_settings(Actuators([-np.inf, 0.15], [1, 0.85]), [1.0, 300.0])
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_travel_budget_equals_an_independent_formulation(seed):
+    """``travel``: the bound with each input's travel at most a budget, against the condensed LP with an
+    epigraph of the moves; the budget binds (the bound rises) and the solution keeps it."""
+    model, t, x, ref, act, (lower, upper, rate) = _wandering_task(np.random.default_rng(10 + seed), (1, 3))
+    free = tracking_bound(model, ref, act)
+    budget = 0.4 * np.sum(np.abs(np.diff(free.u, axis=0)), axis=0)
+    b = tracking_bound(model, ref, act, travel=budget)
+    want = _independent_lp(model.A, model.B, model.D, t, x, lower, upper, rate, travel=budget)
+    assert b.wmae == pytest.approx(want, rel=1e-6, abs=1e-9)
+    assert b.wmae > free.wmae * (1 + 1e-3)
+    assert np.all(np.sum(np.abs(np.diff(b.u, axis=0)), axis=0) <= budget * (1 + 1e-7) + 1e-9)
+    # an infinite budget is none
+    assert tracking_bound(model, ref, act, travel=[np.inf, np.inf]).wmae == pytest.approx(free.wmae, rel=1e-9, abs=1e-12)
+    with pytest.raises(ValidationError, match="travel"):
+        tracking_bound(model, ref, act, travel=[-1.0, 1.0])
+
+
+def test_travel_budget_in_the_scp_and_its_cache_key(tmp_path):
+    """``optimal_bound``'s travel: the sequential programme keeps the budget on the plant's own
+    trajectory (multiple shooting), and a budgeted bound is its own cache entry beside the plain one."""
+    plant, *_, ref, act = _matched_task((2, 3))
+    free, _, uf = optimal_bound(plant, ref, act, cache=tmp_path)
+    budget = 0.3 * np.sum(np.abs(np.diff(uf, axis=0)), axis=0)
+    rec, _, ub = optimal_bound(plant, ref, act, cache=tmp_path, travel=budget)
+    assert not rec["cached"] and rec["travel_budget"] == pytest.approx(budget.tolist())
+    assert np.all(np.sum(np.abs(np.diff(ub, axis=0)), axis=0) <= budget * (1 + 1e-7) + 1e-9)
+    assert rec["wmae"] > free["wmae"] * (1 + 1e-3) and rec["residual"] <= 1e-4
+    assert optimal_bound(plant, ref, act, cache=tmp_path)[0]["cached"]  # the plain entry is still there
+    assert optimal_bound(plant, ref, act, cache=tmp_path, travel=budget)[0]["cached"]
