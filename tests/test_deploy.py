@@ -427,6 +427,20 @@ def test_report_sentences_follow_the_numbers(short):
     _set(doc, "no_disturbance", "feasible", "1s", 1.5, "mpc_nominal", cpu_s=0.0, step_s={"median": 1e-9, "p99": 1e-9})
     c = rep.deploy_choice(doc, "no_disturbance", 1.5)
     assert c["controller"] == "mpc_nominal" and set(c["equally_good"]) == set(names) - {"mpc_oracle"}
+    # travel: among equal trackers one within 3x lqr_nominal's travel is preferred to a cheaper one beyond it
+    nom = next(r for r in doc["sweep"] if (r["case"], r["reference"], r["rate"], r["multiplier"], r["controller"])
+               == ("no_disturbance", "feasible", "1s", 1.5, "lqr_nominal"))
+    for n in names:
+        _set(doc, "no_disturbance", "feasible", "1s", 1.5, n, travel={k: 2.0 * v for k, v in nom["travel"].items()})
+    _set(doc, "no_disturbance", "feasible", "1s", 1.5, "mpc_nominal",
+         travel={k: 10.0 * v for k, v in nom["travel"].items()})
+    c = rep.deploy_choice(doc, "no_disturbance", 1.5)
+    assert c["controller"] != "mpc_nominal" and c["travel_ratio"] == pytest.approx(2.0)
+    for n in names:
+        _set(doc, "no_disturbance", "feasible", "1s", 1.5, n, travel={k: 10.0 * v for k, v in nom["travel"].items()})
+    assert rep.deploy_choice(doc, "no_disturbance", 1.5)["controller"] == "mpc_nominal"
+    line = next(x for x in rep._choice_lines(doc) if x.startswith("- no_disturbance, mu = 1.5:"))
+    assert "No controller that tracks as well keeps its travel within 3x." in line
     # a diverged run is never the one to deploy, and the oracle (the true model) never is
     _set(doc, "no_disturbance", "feasible", "1s", 1.5, "mpc_nominal", diverged=True)
     _set(doc, "no_disturbance", "feasible", "1s", 1.5, "mpc_oracle", wmae=1e-9)

@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from .deploy import ADAPTIVE_TRAVEL_RATIO
+
 __all__ = ["deploy_choice", "deploy_report", "write_deploy"]
 
 #: The paper's numbers (spec section 4), without actuator limits, mu = 1.5: raw MAE of the LQR on the
@@ -255,9 +257,11 @@ def deploy_choice(doc: dict[str, Any], case: str, mu: float, reference: str = "f
 
     Candidates: every controller of the point but those of :data:`NOT_DEPLOYABLE` (``optimal``
     and ``mpc_oracle`` know the true plant, ``lqr_nominal`` runs on the nominal one), not diverged. The best tracker has the least ``wmae``; the candidates within
-    :data:`CHOICE_FACTOR` of it (or :data:`CHOICE_FLOOR` above it) track equally well, and among
-    them the least compute per step wins, then the least travel (the worst input's ratio to
-    ``lqr_nominal``'s). Returns ``None`` where the point has no candidate.
+    :data:`CHOICE_FACTOR` of it (or :data:`CHOICE_FLOOR` above it) track equally well. Of those, the
+    ones whose travel (the worst input's ratio to ``lqr_nominal``'s) is within the deploy target's
+    :data:`~adaptive_ies.studies.deploy.ADAPTIVE_TRAVEL_RATIO` are preferred when there are any, since
+    an actuator that wears out is no deployment; among the preferred the least compute per step wins,
+    then the least travel. Returns ``None`` where the point has no candidate.
     """
     rows = {r["controller"]: r for r in doc["sweep"] if (r["case"], r["reference"], r["rate"], r["multiplier"])
             == (case, reference, rate, mu)}
@@ -278,10 +282,11 @@ def deploy_choice(doc: dict[str, Any], case: str, mu: float, reference: str = "f
     wb = cands[best]["wmae"]
     tol = max(CHOICE_FACTOR * wb, wb + CHOICE_FLOOR)
     near = [n for n in cands if cands[n]["wmae"] <= tol]
-    choice = min(near, key=lambda n: (_per_step_ms(cands[n], n_samples), travel(cands[n])))
+    gentle = [n for n in near if travel(cands[n]) <= ADAPTIVE_TRAVEL_RATIO]
+    choice = min(gentle or near, key=lambda n: (_per_step_ms(cands[n], n_samples), travel(cands[n])))
     opt = rows.get("optimal")
     return {"case": case, "reference": reference, "rate": rate, "multiplier": mu, "controller": choice,
-            "best_tracking": best, "equally_good": sorted(near), "tolerance_wmae": tol,
+            "best_tracking": best, "equally_good": sorted(near), "within_travel": sorted(gentle), "tolerance_wmae": tol,
             "wmae": cands[choice]["wmae"], "wmae_ratio": cands[choice].get("wmae_ratio"),
             "optimal_wmae": None if opt is None else opt["wmae"], "travel_ratio": travel(cands[choice]),
             "ms_per_step": _per_step_ms(cands[choice], n_samples),
@@ -293,9 +298,10 @@ def _choice_lines(doc: dict[str, Any]) -> list[str]:
     mus = sorted({r["multiplier"] for r in doc["sweep"] if r["reference"] == "feasible" and r["rate"] == "1s"})
     out = [(f"Rule: among the controllers a designer could deploy (not `optimal` or `mpc_oracle`, which know the "
             "true plant) that do not diverge, those whose wmae is within {CHOICE_FACTOR:g}x of the "
-            f"best (or {CHOICE_FLOOR:g} above it) track equally well; of those, the least compute per step wins "
-            "(the step inside a compiled loop where measured, else the Python-called step's median), "
-            "then the least travel (worst input, over `lqr_nominal`'s). Feasible reference, 1 s."), ""]
+            f"best (or {CHOICE_FLOOR:g} above it) track equally well; of those, the ones whose travel (worst input, "
+            f"over `lqr_nominal`'s) is within {ADAPTIVE_TRAVEL_RATIO:g}x are preferred if there are any; then the "
+            "least compute per step wins (the step inside a compiled loop where measured, else the Python-called "
+            "step's median), then the least travel. Feasible reference, 1 s."), ""]
     for case in ("no_disturbance", "matched_disturbance"):
         for mu in mus:
             c = deploy_choice(doc, case, mu)
@@ -306,9 +312,13 @@ def _choice_lines(doc: dict[str, Any]) -> list[str]:
                    else f"{_f(c['wmae_ratio'])}x the limit {_f(c['optimal_wmae'])}")
             line = (f"- {case}, mu = {mu:g}: deploy `{c['controller']}`: wmae {_f(c['wmae'])} ({lim}), travel "
                     f"{_f(c['travel_ratio'])}x `lqr_nominal`'s, {_f(c['ms_per_step'])} ms per step.")
+            if not c["within_travel"]:
+                line += f" No controller that tracks as well keeps its travel within {ADAPTIVE_TRAVEL_RATIO:g}x."
             if c["controller"] != c["best_tracking"]:
+                why = ("less compute" if c["best_tracking"] in c["within_travel"] or not c["within_travel"]
+                       else f"travel within {ADAPTIVE_TRAVEL_RATIO:g}x")
                 line += (f" `{c['best_tracking']}` tracks best (wmae {_f(c['best_wmae'])}) at {_f(c['best_ms_per_step'])} "
-                         f"ms per step; `{c['controller']}` is within the tolerance at less compute.")
+                         f"ms per step; `{c['controller']}` is within the tolerance at {why}.")
             else:
                 others = [n for n in c["equally_good"] if n != c["controller"]]
                 line += (" It tracks best" + (f"; {', '.join(f'`{n}`' for n in others)} "
