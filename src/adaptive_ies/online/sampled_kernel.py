@@ -16,7 +16,7 @@ and their samples. Each sample of a run is, in order:
    each sample period (:func:`~adaptive_ies.models.actuators.actuator_step`);
 4. the metrics against the reference at the sample
    (:func:`adaptive_ies.simulation.equations.accumulate`, through the accumulator's own sample
-   function) and, if kept, the sample;
+   function :func:`~adaptive_ies.simulation.metrics.add_sample`) and, if kept, the sample;
 5. the plant over the interval to the next sample with the input held
    (:func:`_advance_plant`: the exact step of a linear plant,
    :func:`adaptive_ies.simulation.kernel.zoh_coefficients`, else the simulator's DOPRI5 over the
@@ -43,7 +43,7 @@ from ..models.actuators import actuator_clip, actuator_step
 from ..simulation.equations import HAS_D, HAS_NL
 from ..simulation.kernel import (ZOH_HEAD, dopri5_plant, first_plant, start_step_control, zoh_coefficients,
                                  zoh_size, zoh_step)
-from ..simulation.metrics import MetricAccumulator, _add
+from ..simulation.metrics import MetricAccumulator, add_sample
 from .kernel import HAS_E, MODE, step_packed
 from .supervisor import INSIDE, event, supervise, supervisor_slots
 
@@ -90,14 +90,15 @@ def _loop(t, xref, uref, w, noise, x0, B, J, at, io, sup_on, max_error, max_thet
     m, kw = uref.shape[1], w.shape[1]
     nb = noise.shape[0]
     x, xm, z = np.empty(n), np.empty(n), np.empty(n)
-    e3 = np.zeros((1, 1, n))
-    u3 = np.zeros((1, 1, m))
+    # the sample's references and error in vectors of their own: a view of a row (xref[k]) would
+    # cost an atomic reference count increment and decrement per sample
+    xr_k, ur_k, e_k = np.empty(n), np.empty(m), np.empty(n)
     ucmd, uapp = np.empty(m), np.zeros(m)
     ks, ztmp, Brd = np.zeros((7, n)), np.zeros(n), np.zeros(n)
     Z = np.empty(zoh_size(n, m, kw))  # the plant's step cache, one run at a time
     info = np.zeros(3)
     for i in range(b):
-        Bi, Ji = B[i], J[i]
+        Bi, Ji, acc_i = B[i], J[i], acc[i]
         o_w, o_ua, o_out = io[i, 0], io[i, 1], at[i, 5]
         mq = at[i, 9] * at[i, 10]
         for j in range(n):
@@ -108,6 +109,10 @@ def _loop(t, xref, uref, w, noise, x0, B, J, at, io, sup_on, max_error, max_thet
         tripped = False
         for k in range(N):
             tk = t[k]
+            for j in range(n):
+                xr_k[j] = xref[k, j]
+            for a in range(m):
+                ur_k[a] = uref[k, a]
             if not diverged[i]:
                 for j in range(n):
                     xm[j] = x[j] + noise[i if nb > 1 else 0, k, j] if nb else x[j]
@@ -117,7 +122,7 @@ def _loop(t, xref, uref, w, noise, x0, B, J, at, io, sup_on, max_error, max_thet
                 if k > 0:
                     for a in range(m):
                         Bi[o_ua + a] = uapp[a]
-                code = step_packed(Bi, Ji, tk, xm, True, xref[k], uref[k], tk, False, k > 0)
+                code = step_packed(Bi, Ji, tk, xm, True, xr_k, ur_k, tk, False, k > 0)
                 if code != 0:
                     return i
                 if sup_on and not tripped and Bi[HAS_E] != 0.0 and Bi[MODE] == 0.0:
@@ -141,10 +146,8 @@ def _loop(t, xref, uref, w, noise, x0, B, J, at, io, sup_on, max_error, max_thet
                 for a in range(m):
                     uapp[a] = ucmd[a]
             for j in range(n):
-                e3[0, 0, j] = x[j] - xref[k, j]
-            for a in range(m):
-                u3[0, 0, a] = uapp[a]
-            _add(acc[i:i + 1], k, t[k:k + 1], t[k - 1] if k > 0 else tk, e3, u3, accI, accW)
+                e_k[j] = x[j] - xr_k[j]
+            add_sample(acc_i, k, tk, t[k - 1] if k > 0 else tk, e_k, uapp, accI, accW)
             if keep_u:
                 for a in range(m):
                     U[i, k, a] = uapp[a]

@@ -114,7 +114,7 @@ class MetricAccumulator:
         self._t_prev = float(t[-1])
 
     def buffers(self, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(acc, I, W)`` for a compiled loop that adds every sample itself with :func:`_add`
+        """``(acc, I, W)`` for a compiled loop that adds every sample itself with :func:`add_sample`
         (from the first sample; then call :meth:`mark`): the accumulator (b, ...), its layout and
         work vector."""
         if self._acc is None:
@@ -153,18 +153,25 @@ class MetricAccumulator:
 
 
 @njit(cache=True, no_cfunc_wrapper=True)
+def add_sample(acc, k, t, t_prev, e, u, I, W):
+    """Sample ``k`` of one run: time ``t`` [s] (the previous sample's ``t_prev``), error ``e`` (n,) (the
+    target is zero), input ``u`` (m,) into the run's accumulator row ``acc`` (the compiled sampled loop
+    calls it per sample on whole rows, so it makes no view of a batch per sample)."""
+    for j in range(e.shape[0]):
+        W[I[O_TG] + j] = 0.0
+    for a in range(u.shape[0]):
+        W[I[O_U] + a] = u[a]
+    accumulate(acc, k, t, t_prev, e, 0, W, I)
+
+
+@njit(cache=True, no_cfunc_wrapper=True)
 def _add(acc, k0, t, t_prev, e, u, I, W):
     """Samples ``k0, k0 + 1, ...`` of every run: ``t`` (S,), errors ``e`` (S, b, n) (the target is
     zero), inputs ``u`` (S, b, m); ``t_prev`` is the time of the sample before ``t[0]``."""
-    n, m = e.shape[2], u.shape[2]
     for s in range(t.shape[0]):
         tp = t_prev if s == 0 else t[s - 1]
         for i in range(e.shape[1]):
-            for j in range(n):
-                W[I[O_TG] + j] = 0.0
-            for a in range(m):
-                W[I[O_U] + a] = u[s, i, a]
-            accumulate(acc[i], k0 + s, t[s], tp, e[s, i], 0, W, I)
+            add_sample(acc[i], k0 + s, t[s], tp, e[s, i], u[s, i], I, W)
 
 
 def compute_metrics(t: np.ndarray, x: np.ndarray, target: np.ndarray, u: np.ndarray,
