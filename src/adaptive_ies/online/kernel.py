@@ -244,23 +244,20 @@ def scratch_size(n: int, m: int, q: int = 0, l1: int = 0) -> int:
 
 
 @njit(cache=True)
-def _integrate(z, zo, C, I, F, W, dt, n):
+def _integrate(z, zo, C, I, F, W, dt, n, Am, K2, none, Bm):
     """Advance ``z[zo:zo+n]`` over ``dt`` by :data:`dopri5_reference` with the forcing in ``W``.
 
-    Its scratch lies after the work vector (no allocation per call).
+    Its scratch lies after the work vector (no allocation per call); ``Am``, the stages ``K2``
+    and the empty ``none`` and ``Bm`` are views made once per call by :func:`_reference_interval`,
+    for both of the reference interval's integrations (``reshape`` calls a helper in compiled code).
     """
-    c_am = int(C[AT_AM])
-    Am = _matrix(C, c_am, n, n)
     at = I[W_SIZE]
-    K2 = W[at:at + 7 * n].reshape(7, n)
     ztmp = W[at + 7 * n:at + 8 * n]
     ctl = W[at + 8 * n:at + 8 * n + 6]
     zero = W[at + 8 * n + 6:at + 9 * n + 6]
     for j in range(n):
         zero[j] = 0.0
     xr = z[zo:zo + n]
-    none = I[:0].reshape(0, 1)
-    Bm = _matrix(C, c_am, n, 0)
     P = (Am, Bm, Bm, zero, Bm, Am, Bm, zero, 0.0, none, none)
     first_reference(xr, K2, P, I, F, W, zero)
     rtol = C[C_RTOL]
@@ -303,7 +300,10 @@ def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
             x0 = S[s_xg + j] if held else S[s_xr + j]
             W[o_x0 + j] = x0
             W[o_xs + j] = (x[j] - x0) / dt if (good and held) else 0.0
-    _integrate(S, s_xr, C, I, F, W, dt, n)
+    c_am, at = int(C[AT_AM]), I[W_SIZE]
+    Am, K2 = _matrix(C, c_am, n, n), _matrix(W, at, 7, n)
+    none, Bm0 = I[:0].reshape(0, 1), _matrix(C, c_am, n, 0)
+    _integrate(S, s_xr, C, I, F, W, dt, n, Am, K2, none, Bm0)
     l1_done = False
     if F[L1] != 0 and good and S[HAS_E] != 0.0:
         l1_done = True
@@ -318,7 +318,7 @@ def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
             W[o_fs + i] = 0.0
             W[I[O_X0] + i] = 0.0  # the closed-loop term becomes + L e_D
             W[I[O_XS] + i] = 0.0
-        _integrate(S, s_ed, C, I, F, W, dt, n)
+        _integrate(S, s_ed, C, I, F, W, dt, n, Am, K2, none, Bm0)
     return l1_done
 
 
