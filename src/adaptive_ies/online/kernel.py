@@ -266,7 +266,7 @@ def _integrate(z, zo, C, I, F, W, dt, n, Am, K2, none, Bm):
 
 
 @njit(cache=True)
-def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
+def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k, plan):
     """Advance the reference model ``x_r`` (and ``e_D`` and the L1 states) in ``S`` over ``dt``, ``r`` linear
     between the calls; True when the L1 states were advanced (the interval ran from one good call to another).
 
@@ -275,6 +275,8 @@ def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
     (from the last good measurement to ``x`` when this one is ``good``, else held). With the
     augmented error, ``de_D/dt = A_m e_D + L e_D + B_r K_D^T du`` with ``du`` (``W[O_DU:]``) held.
     The L1 states see the same forcing and ``x`` linear from the last good measurement to this one.
+    ``plan`` is the basis plan, read only for its type (an empty slice of it is an unused argument
+    of the reference's stages).
     """
     c_bm, c_dm, c_em = int(C[AT_BM]), int(C[AT_DM]), int(C[AT_EM])
     s_w, s_xg, s_ed = int(C[AT_W]), int(C[AT_XG]), int(C[AT_ED])
@@ -302,7 +304,7 @@ def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
             W[o_xs + j] = (x[j] - x0) / dt if (good and held) else 0.0
     c_am, at = int(C[AT_AM]), I[W_SIZE]
     Am, K2 = _matrix(C, c_am, n, n), _matrix(W, at, 7, n)
-    none, Bm0 = I[:0].reshape(0, 1), _matrix(C, c_am, n, 0)
+    none, Bm0 = plan[:0], Am[:, :0]  # the placeholders the reference's stages do not read, as slices
     _integrate(S, s_xr, C, I, F, W, dt, n, Am, K2, none, Bm0)
     l1_done = False
     if F[L1] != 0 and good and S[HAS_E] != 0.0:
@@ -504,7 +506,7 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
         W[o_du + a] = (u_app[a] - S[s_u + a]) if (has_u_app and S[HAS_U] != 0.0) else 0.0
     l1_done = False
     if started and dt > 0.0:
-        l1_done = _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, kind < 0, n, m, k)
+        l1_done = _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, kind < 0, n, m, k, plan)
     for j in range(k):
         S[s_w + j] = w_now[j]  # the exogenous inputs of this call, for the next interval
     s_cs, s_cl = int(C[AT_CL_S]), int(C[AT_CL])
