@@ -145,6 +145,7 @@ HEAD = FAULTS + 4
 CORE_STATE_BLOCKS = ("x_r", "theta", "r", "e", "xi", "u", "x_good", "offset", "w", "e_d", "k_d")
 STATE_BLOCKS = CORE_STATE_BLOCKS + tuple(b.name for law in LAWS for b in law.online)
 CONST_BLOCKS = ("K_r", "G", "mask", "lower", "upper", "rate", "x_r0", "A_m", "B_m", "d_m", "E_m")
+assert CONST_BLOCKS[CONST_BLOCKS.index("K_r") + 1] == "G"  # step_core views the two as one block
 #: the scalars at the head of C, by name
 HEAD_FIELDS = ("n", "m", "q", "p", "adaptive", "sigma", "max_age", "bounded", "has_rate", "fallback_nominal",
                "has_x_r0", "rtol")
@@ -451,7 +452,7 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
     # block starts, in the order of STATE_BLOCKS and CONST_BLOCKS (written by pack_constants)
     s_xr, s_th, s_r, s_e = int(C[AT_XR]), int(C[AT_TH]), int(C[AT_R]), int(C[AT_E])
     s_xi, s_u, s_xg, s_off = int(C[AT_XI]), int(C[AT_U]), int(C[AT_XG]), int(C[AT_OFF])
-    c_kr, c_g, c_mask, c_lo = int(C[AT_KR]), int(C[AT_G]), int(C[AT_MASK]), int(C[AT_LO])
+    c_kr, c_mask, c_lo = int(C[AT_KR]), int(C[AT_MASK]), int(C[AT_LO])
     c_hi, c_rate, c_x0 = int(C[AT_HI]), int(C[AT_RATE]), int(C[AT_X0])
     s_w = int(C[AT_W])
     o_r, o_r0, o_xi, o_u, o_w = I[O_R], I[O_R0], I[O_XI], I[O_U], I[O_W]
@@ -463,7 +464,9 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
     for j in range(m):
         if not math.isfinite(u_ref[j]):
             return BAD_U_REF
-    Kr = _matrix(C, c_kr, m, n)
+    # K_r and G lie one after the other in C (CONST_BLOCKS): one view of both, each its rows
+    KG = _matrix(C, c_kr, 2 * m, n)
+    Kr = KG[:m]
     command(Kr, x_ref, 0, u_ref, 0, W, o_r)
     for a in range(m):
         W[o_r0 + a] = S[s_r + a]  # r at the last call
@@ -525,7 +528,7 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
         o_ea, o_ge = I[O_EA], I[O_GE]
         if adapting:
             # trapezoid on the forcing -G e_a xi^T, exact leakage factor a towards Theta_c
-            G = _matrix(C, c_g, m, n)
+            G = KG[m:]
             aug = F[AUG] != 0
             for i in range(n):  # the error at the last call
                 W[o_ea + i] = S[s_e + i]
