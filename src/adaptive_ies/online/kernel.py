@@ -654,9 +654,13 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
     return OK
 
 
-def _packed(B, J, t, x, has_x, x_ref, u_ref, t_meas, has_t_meas, has_u_app):
-    """:func:`step_core` over the buffers of :func:`pack_buffers`: 5 arrays where it takes 13
-    (numba's dispatch checks each argument's type on every call, so fewer arrays cost less)."""
+@njit(cache=True)
+def _unpacked_step(B, J, t, x, has_x, x_ref, u_ref, t_meas, has_t_meas, has_u_app):
+    """:func:`step_core` over the buffers of :func:`pack_buffers` (the views of the ten arrays in them).
+
+    A layer below :func:`_packed` (as step_core is): compiled without numba's reference counts
+    (:mod:`~adaptive_ies.simulation.deferred`), so its ten views of the buffers cost no atomic
+    increment and decrement each per call, as they would in the driver."""
     S, C, W, phi_in, out = B[:J[0]], B[J[0]:J[1]], B[J[1]:J[2]], B[J[2]:J[3]], B[J[3]:J[4]]
     w_now, u_app = B[J[4]:J[5]], B[J[5]:J[6]]
     I, F = J[PACK_HEAD:J[7]], J[J[7]:J[8]]
@@ -667,11 +671,17 @@ def _packed(B, J, t, x, has_x, x_ref, u_ref, t_meas, has_t_meas, has_u_app):
                      has_u_app, out)
 
 
+def _packed(B, J, t, x, has_x, x_ref, u_ref, t_meas, has_t_meas, has_u_app):
+    """:func:`step_core` over the buffers of :func:`pack_buffers`: 5 arrays where it takes 13
+    (numba's dispatch checks each argument's type on every call, so fewer arrays cost less)."""
+    return _unpacked_step(B, J, t, x, has_x, x_ref, u_ref, t_meas, has_t_meas, has_u_app)
+
+
 # The call compiled as the simulator's drivers are (simulation.deferred): step_core and everything it
 # calls as IR-only layers (shared with the drivers where the same), optimised once here. Finalising
 # each function on its own, as plain numba does, would optimise the tree again at every level
 # above it, and the first step would pay for each of those passes.
-step_packed = _rebind(_packed, step_core=_layers(step_core, {}, "online", {})[0])
+step_packed = _rebind(_packed, _unpacked_step=_layers(_unpacked_step, {}, "online", {})[0])
 step_packed.__name__ = step_packed.__qualname__ = "step_packed"
 step_packed = driver_jit(cache=True, no_cfunc_wrapper=True)(step_packed)
 
