@@ -19,7 +19,8 @@ and their samples. Each sample of a run is, in order:
    function :func:`~adaptive_ies.simulation.metrics.add_sample`) and, if kept, the sample;
 5. the plant over the interval to the next sample with the input held
    (:func:`_advance_plant`: the exact step of a linear plant,
-   :func:`adaptive_ies.simulation.kernel.zoh_coefficients`, else the simulator's DOPRI5 over the
+   :func:`adaptive_ies.simulation.kernel.zoh_coefficients`, computed once per plant and interval
+   length and kept for the next run when its plant is the same, else the simulator's DOPRI5 over the
    plant's equations, :data:`adaptive_ies.simulation.kernel.dopri5_plant`), and the divergence check.
 
 Every step is the same compiled function the per-step path calls, so the two agree to rounding
@@ -41,10 +42,11 @@ from numba import njit
 from ..exceptions import ValidationError
 from ..models.actuators import actuator_clip, actuator_step
 from ..simulation.equations import HAS_D, HAS_NL
-from ..simulation.kernel import (ZOH_HEAD, dopri5_plant, first_plant, start_step_control, zoh_coefficients,
-                                 zoh_size, zoh_step)
+from ..simulation.deferred import driver_jit
+from ..simulation.kernel import (ZOH_HEAD, _layers, _rebind, dopri5_plant, first_plant, start_step_control,
+                                 zoh_coefficients, zoh_size, zoh_step)
 from ..simulation.metrics import MetricAccumulator, add_sample
-from .kernel import HAS_E, MODE, step_packed
+from .kernel import HAS_E, MODE, _unpacked_step, step_packed
 from .supervisor import INSIDE, event, supervise, supervisor_slots
 
 __all__ = ["run_compiled", "run_arrays", "plant_arrays"]
@@ -72,7 +74,6 @@ def _advance_plant(z, ks, ztmp, dt, P, I, F, W, Brd, rtol, atol, Z):
     dopri5_plant(z, ks, ztmp, 0.0, dt, dt, ctl, *P, I, F, W, Brd, rtol, atol, 1e300, 1e12)
 
 
-@njit(cache=True, nogil=True)
 def _loop(t, xref, uref, w, noise, x0, B, J, at, io, sup_on, max_error, max_theta, theta_nom, adapted,
           PA, PB, PE, PD, PBrTh, PF, Am0, G0, mask0, none, pplan, PI, PW, PO, act_on, lo, hi, rate, tau,
           bound, rtol, atol, acc, accI, accW, keep, keep_u, X, U, UC, XR, TH, hist, hist_row, diverged, div_time,
@@ -99,13 +100,16 @@ def _loop(t, xref, uref, w, noise, x0, B, J, at, io, sup_on, max_error, max_thet
     info = np.zeros(3)
     for i in range(b):
         Bi, Ji, acc_i = B[i], J[i], acc[i]
+        at_i, theta_nom_i, adapted_i = at[i], theta_nom[i], adapted[i]
         o_w, o_ua, o_out = io[i, 0], io[i, 1], at[i, 5]
         mq = at[i, 9] * at[i, 10]
         for j in range(n):
             x[j] = x0[i, j]
         P = (PA[i], PB[i], PE[i], PD[i], PBrTh[i], Am0, G0, mask0, 0.0, none, pplan)
         Fi = PF[i]
-        Z[0] = np.nan  # another plant: its step's coefficients are computed at its first interval
+        linear = Fi[HAS_NL] == 0 and Fi[HAS_D] == 0
+        if i == 0 or not _same_plant(PA, PB, PE, PD, i):
+            Z[0] = np.nan  # another plant: its step's coefficients are computed at its first interval
         tripped = False
         for k in range(N):
             tk = t[k]
@@ -126,7 +130,7 @@ def _loop(t, xref, uref, w, noise, x0, B, J, at, io, sup_on, max_error, max_thet
                 if code != 0:
                     return i
                 if sup_on and not tripped and Bi[HAS_E] != 0.0 and Bi[MODE] == 0.0:
-                    why = supervise(Bi, Ji, at[i], max_error, max_theta, theta_nom[i], adapted[i], info)
+                    why = supervise(Bi, Ji, at_i, max_error, max_theta, theta_nom_i, adapted_i, info)
                     if why != INSIDE:
                         tripped = True
                         trip[i, 0], trip[i, 1] = k, why
@@ -171,7 +175,12 @@ def _loop(t, xref, uref, w, noise, x0, B, J, at, io, sup_on, max_error, max_thet
                     PW[PO[2] + j] = (w[k + 1, j] - w[k, j]) / dt
                 for j in range(n):
                     z[j] = x[j]
-                _advance_plant(z, ks, ztmp, dt, P, PI, Fi, PW, Brd, rtol, atol, Z)
+                if linear:  # the exact step, as _advance_plant takes it
+                    if Z[0] != dt:
+                        zoh_coefficients(PA[i], PB[i], PE[i], PD[i], dt, Z)
+                    zoh_step(z, ztmp, Z, PW, PI)
+                else:
+                    _advance_plant(z, ks, ztmp, dt, P, PI, Fi, PW, Brd, rtol, atol, Z)
                 bad = False
                 for j in range(n):
                     if not (np.isfinite(z[j]) and abs(z[j]) <= bound):
@@ -183,6 +192,35 @@ def _loop(t, xref, uref, w, noise, x0, B, J, at, io, sup_on, max_error, max_thet
                     for j in range(n):
                         x[j] = z[j]
     return -1
+
+
+@njit(cache=True)
+def _same_row(M, i):
+    """Whether ``M[i]`` equals ``M[i - 1]`` entry by entry."""
+    a, c = M[i].ravel(), M[i - 1].ravel()
+    for j in range(a.shape[0]):
+        if a[j] != c[j]:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _same_plant(A, B, E, D, i):
+    """Whether run ``i``'s plant matrices equal run ``i - 1``'s (a Monte Carlo's controllers of one
+    draw run one after the other): its exact step's coefficients are then the last run's."""
+    return _same_row(A, i) and _same_row(B, i) and _same_row(E, i) and _same_row(D, i)
+
+
+# The loop compiled as the online step is (adaptive_ies.online.kernel): what it calls at every sample
+# (the step, the supervisor, the actuators, the metrics, the exact plant step) as IR-only layers without
+# numba's reference counts, so that their array arguments cost no atomic increment and decrement per
+# call; the driver keeps what allocates (the step's coefficients, the DOPRI5 of a nonlinear plant).
+_loop = _rebind(_loop, step_packed=_layers(_unpacked_step, {}, "online", {})[0],
+                **{name: _layers(fn, {}, "online", {})[0] for name, fn in
+                   (("supervise", supervise), ("clip_jit", actuator_clip), ("step_jit", actuator_step),
+                    ("add_sample", add_sample), ("zoh_step", zoh_step))})
+_loop.__name__ = _loop.__qualname__ = "_loop"
+_loop = driver_jit(cache=True, nogil=True)(_loop)
 
 
 def _stack(rows: list[np.ndarray], dtype: Any) -> np.ndarray:
