@@ -35,7 +35,6 @@ from ..simulation.equations import (
     PLAN_WIDTH,
     W_SIZE,
     flags,
-    layout,
 )
 from ..simulation.kernel import (
     PLANT,
@@ -46,7 +45,7 @@ from ..simulation.kernel import (
     zoh_size,
 )
 from ..simulation.loop import basis_plan
-from ..simulation.metrics import MetricAccumulator
+from ..simulation.metrics import MetricAccumulator, cached_layout
 from ..simulation.results import BatchResult, SimulationResult
 from ..simulation.simulate import check_piecewise_period
 from ..validation import as_scalar
@@ -99,7 +98,7 @@ class PlantStepper:
                     np.zeros((m, n)), np.zeros(1), 0.0, none, pplan) for p in plants]
         self._Br = [p.nominal.B for p in plants]
         self._F = [flags(has_nl=p.has_nonlinearity, has_d=self.disturbance is not None) for p in plants]
-        self._I = layout(n, m, 0, pplan.shape[0], k)
+        self._I = cached_layout(n, m, 0, pplan.shape[0], k)
         self._W = np.zeros(int(self._I[W_SIZE]))
         self._ks, self._ztmp, self._Brd = np.zeros((7, n)), np.zeros(n), np.zeros(n)
         # each plant's step cache (the exact step's coefficients for the last interval length)

@@ -7,6 +7,7 @@ the same metric of a baseline run (the paper: LQR on the nominal model).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -14,6 +15,20 @@ import numpy as np
 from numba import njit
 
 from .equations import ACC_SIZE, O_TG, O_U, W_SIZE, acc_layout, accumulate, layout
+
+
+@functools.lru_cache(maxsize=64)
+def _frozen_layout(n: int, m: int, p: int, pp: int, k: int) -> np.ndarray:
+    """:func:`~adaptive_ies.simulation.equations.layout` of these sizes, read-only, computed once a process."""
+    out = layout(n, m, p, pp, k)
+    out.flags.writeable = False
+    return out
+
+
+def cached_layout(n: int, m: int, p: int, pp: int, k: int) -> np.ndarray:
+    """A copy of :func:`~adaptive_ies.simulation.equations.layout` ``(n, m, p, pp, k)`` (no law's blocks),
+    computed once a process: the sampled loop's plant and metrics ask for the same few at every run."""
+    return _frozen_layout(int(n), int(m), int(p), int(pp), int(k)).copy()
 
 __all__ = ["Metrics", "MetricAccumulator", "compute_metrics"]
 
@@ -88,7 +103,7 @@ class MetricAccumulator:
 
     def _setup(self, m: int) -> None:
         self._m = m
-        self._I = layout(self.n, m, 0, 0, 0)
+        self._I = cached_layout(self.n, m, 0, 0, 0)
         # read-only, as the compiled drivers' constant layout: the same argument types, so
         # accumulate compiled for the simulation serves here too (no third compile of it)
         self._I.flags.writeable = False
