@@ -145,6 +145,7 @@ HEAD = FAULTS + 4
 CORE_STATE_BLOCKS = ("x_r", "theta", "r", "e", "xi", "u", "x_good", "offset", "w", "e_d", "k_d")
 STATE_BLOCKS = CORE_STATE_BLOCKS + tuple(b.name for law in LAWS for b in law.online)
 CONST_BLOCKS = ("K_r", "G", "mask", "lower", "upper", "rate", "x_r0", "A_m", "B_m", "d_m", "E_m")
+assert CONST_BLOCKS[CONST_BLOCKS.index("K_r") + 1] == "G"  # step_core views the two as one block
 #: the scalars at the head of C, by name
 HEAD_FIELDS = ("n", "m", "q", "p", "adaptive", "sigma", "max_age", "bounded", "has_rate", "fallback_nominal",
                "has_x_r0", "rtol")
@@ -244,23 +245,20 @@ def scratch_size(n: int, m: int, q: int = 0, l1: int = 0) -> int:
 
 
 @njit(cache=True)
-def _integrate(z, zo, C, I, F, W, dt, n):
+def _integrate(z, zo, C, I, F, W, dt, n, Am, K2, none, Bm):
     """Advance ``z[zo:zo+n]`` over ``dt`` by :data:`dopri5_reference` with the forcing in ``W``.
 
-    Its scratch lies after the work vector (no allocation per call).
+    Its scratch lies after the work vector (no allocation per call); ``Am``, the stages ``K2``
+    and the empty ``none`` and ``Bm`` are views made once per call by :func:`_reference_interval`,
+    for both of the reference interval's integrations (``reshape`` calls a helper in compiled code).
     """
-    c_am = int(C[AT_AM])
-    Am = _matrix(C, c_am, n, n)
     at = I[W_SIZE]
-    K2 = W[at:at + 7 * n].reshape(7, n)
     ztmp = W[at + 7 * n:at + 8 * n]
     ctl = W[at + 8 * n:at + 8 * n + 6]
     zero = W[at + 8 * n + 6:at + 9 * n + 6]
     for j in range(n):
         zero[j] = 0.0
     xr = z[zo:zo + n]
-    none = I[:0].reshape(0, 1)
-    Bm = _matrix(C, c_am, n, 0)
     P = (Am, Bm, Bm, zero, Bm, Am, Bm, zero, 0.0, none, none)
     first_reference(xr, K2, P, I, F, W, zero)
     rtol = C[C_RTOL]
@@ -269,7 +267,7 @@ def _integrate(z, zo, C, I, F, W, dt, n):
 
 
 @njit(cache=True)
-def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
+def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k, plan):
     """Advance the reference model ``x_r`` (and ``e_D`` and the L1 states) in ``S`` over ``dt``, ``r`` linear
     between the calls; True when the L1 states were advanced (the interval ran from one good call to another).
 
@@ -278,6 +276,8 @@ def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
     (from the last good measurement to ``x`` when this one is ``good``, else held). With the
     augmented error, ``de_D/dt = A_m e_D + L e_D + B_r K_D^T du`` with ``du`` (``W[O_DU:]``) held.
     The L1 states see the same forcing and ``x`` linear from the last good measurement to this one.
+    ``plan`` is the basis plan, read only for its type (an empty slice of it is an unused argument
+    of the reference's stages).
     """
     c_bm, c_dm, c_em = int(C[AT_BM]), int(C[AT_DM]), int(C[AT_EM])
     s_w, s_xg, s_ed = int(C[AT_W]), int(C[AT_XG]), int(C[AT_ED])
@@ -303,7 +303,10 @@ def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
             x0 = S[s_xg + j] if held else S[s_xr + j]
             W[o_x0 + j] = x0
             W[o_xs + j] = (x[j] - x0) / dt if (good and held) else 0.0
-    _integrate(S, s_xr, C, I, F, W, dt, n)
+    c_am, at = int(C[AT_AM]), I[W_SIZE]
+    Am, K2 = _matrix(C, c_am, n, n), _matrix(W, at, 7, n)
+    none, Bm0 = plan[:0], Am[:, :0]  # the placeholders the reference's stages do not read, as slices
+    _integrate(S, s_xr, C, I, F, W, dt, n, Am, K2, none, Bm0)
     l1_done = False
     if F[L1] != 0 and good and S[HAS_E] != 0.0:
         l1_done = True
@@ -318,7 +321,7 @@ def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
             W[o_fs + i] = 0.0
             W[I[O_X0] + i] = 0.0  # the closed-loop term becomes + L e_D
             W[I[O_XS] + i] = 0.0
-        _integrate(S, s_ed, C, I, F, W, dt, n)
+        _integrate(S, s_ed, C, I, F, W, dt, n, Am, K2, none, Bm0)
     return l1_done
 
 
@@ -449,7 +452,7 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
     # block starts, in the order of STATE_BLOCKS and CONST_BLOCKS (written by pack_constants)
     s_xr, s_th, s_r, s_e = int(C[AT_XR]), int(C[AT_TH]), int(C[AT_R]), int(C[AT_E])
     s_xi, s_u, s_xg, s_off = int(C[AT_XI]), int(C[AT_U]), int(C[AT_XG]), int(C[AT_OFF])
-    c_kr, c_g, c_mask, c_lo = int(C[AT_KR]), int(C[AT_G]), int(C[AT_MASK]), int(C[AT_LO])
+    c_kr, c_mask, c_lo = int(C[AT_KR]), int(C[AT_MASK]), int(C[AT_LO])
     c_hi, c_rate, c_x0 = int(C[AT_HI]), int(C[AT_RATE]), int(C[AT_X0])
     s_w = int(C[AT_W])
     o_r, o_r0, o_xi, o_u, o_w = I[O_R], I[O_R0], I[O_XI], I[O_U], I[O_W]
@@ -461,7 +464,9 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
     for j in range(m):
         if not math.isfinite(u_ref[j]):
             return BAD_U_REF
-    Kr = _matrix(C, c_kr, m, n)
+    # K_r and G lie one after the other in C (CONST_BLOCKS): one view of both, each its rows
+    KG = _matrix(C, c_kr, 2 * m, n)
+    Kr = KG[:m]
     command(Kr, x_ref, 0, u_ref, 0, W, o_r)
     for a in range(m):
         W[o_r0 + a] = S[s_r + a]  # r at the last call
@@ -504,7 +509,7 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
         W[o_du + a] = (u_app[a] - S[s_u + a]) if (has_u_app and S[HAS_U] != 0.0) else 0.0
     l1_done = False
     if started and dt > 0.0:
-        l1_done = _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, kind < 0, n, m, k)
+        l1_done = _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, kind < 0, n, m, k, plan)
     for j in range(k):
         S[s_w + j] = w_now[j]  # the exogenous inputs of this call, for the next interval
     s_cs, s_cl = int(C[AT_CL_S]), int(C[AT_CL])
@@ -523,7 +528,7 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
         o_ea, o_ge = I[O_EA], I[O_GE]
         if adapting:
             # trapezoid on the forcing -G e_a xi^T, exact leakage factor a towards Theta_c
-            G = _matrix(C, c_g, m, n)
+            G = KG[m:]
             aug = F[AUG] != 0
             for i in range(n):  # the error at the last call
                 W[o_ea + i] = S[s_e + i]
@@ -649,9 +654,13 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
     return OK
 
 
-def _packed(B, J, t, x, has_x, x_ref, u_ref, t_meas, has_t_meas, has_u_app):
-    """:func:`step_core` over the buffers of :func:`pack_buffers`: 5 arrays where it takes 13
-    (numba's dispatch checks each argument's type on every call, so fewer arrays cost less)."""
+@njit(cache=True)
+def _unpacked_step(B, J, t, x, has_x, x_ref, u_ref, t_meas, has_t_meas, has_u_app):
+    """:func:`step_core` over the buffers of :func:`pack_buffers` (the views of the ten arrays in them).
+
+    A layer below :func:`_packed` (as step_core is): compiled without numba's reference counts
+    (:mod:`~adaptive_ies.simulation.deferred`), so its ten views of the buffers cost no atomic
+    increment and decrement each per call, as they would in the driver."""
     S, C, W, phi_in, out = B[:J[0]], B[J[0]:J[1]], B[J[1]:J[2]], B[J[2]:J[3]], B[J[3]:J[4]]
     w_now, u_app = B[J[4]:J[5]], B[J[5]:J[6]]
     I, F = J[PACK_HEAD:J[7]], J[J[7]:J[8]]
@@ -662,11 +671,17 @@ def _packed(B, J, t, x, has_x, x_ref, u_ref, t_meas, has_t_meas, has_u_app):
                      has_u_app, out)
 
 
+def _packed(B, J, t, x, has_x, x_ref, u_ref, t_meas, has_t_meas, has_u_app):
+    """:func:`step_core` over the buffers of :func:`pack_buffers`: 5 arrays where it takes 13
+    (numba's dispatch checks each argument's type on every call, so fewer arrays cost less)."""
+    return _unpacked_step(B, J, t, x, has_x, x_ref, u_ref, t_meas, has_t_meas, has_u_app)
+
+
 # The call compiled as the simulator's drivers are (simulation.deferred): step_core and everything it
 # calls as IR-only layers (shared with the drivers where the same), optimised once here. Finalising
 # each function on its own, as plain numba does, would optimise the tree again at every level
 # above it, and the first step would pay for each of those passes.
-step_packed = _rebind(_packed, step_core=_layers(step_core, {}, "online", {})[0])
+step_packed = _rebind(_packed, _unpacked_step=_layers(_unpacked_step, {}, "online", {})[0])
 step_packed.__name__ = step_packed.__qualname__ = "step_packed"
 step_packed = driver_jit(cache=True, no_cfunc_wrapper=True)(step_packed)
 
