@@ -20,10 +20,13 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Block", "Law", "LawSlots", "Dims", "HOOK_POINTS", "offsets", "total", "index", "rebind", "law_slots"]
+__all__ = ["Block", "Law", "LawSlots", "Dims", "HOOK_POINTS", "ONLINE_HOOK_POINTS", "offsets", "total", "index",
+           "rebind", "law_slots"]
 
 #: The loop's hook points a law may join (see :class:`Law`'s ``hooks``).
-HOOK_POINTS = ("reference", "forcing", "input", "rhs", "sample")
+HOOK_POINTS = ("reference", "forcing", "input", "rhs", "sample", "adaptation")
+#: The online controller's hook points (:func:`adaptive_ies.online.kernel.step_core`; see :class:`Law`'s ``hooks``).
+ONLINE_HOOK_POINTS = ("online_rhs", "online_interval", "online_adapt", "online_sample", "online_fault", "online_input")
 
 #: The run's dimensions and a law's sizes by name (``n``, ``m``, ``p``, ``k``, ``q``, ...).
 Dims = Mapping[str, int]
@@ -147,6 +150,9 @@ class Law:
         Its blocks of the online controller's state ``S``: each is a checkpoint field of that name.
     checkpoint_sizes : tuple of Block
         The sizes a checkpoint records under ``sizes`` (and checks on restore).
+    online_scratch : callable, optional
+        ``online_scratch(d)``: the work-vector entries its online hook ``"online_interval"`` needs
+        from ``ws`` (0 by default; the integration of ``"online_rhs"`` sizes its own).
     outputs : tuple of Block
         Its per-sample outputs of the continuous loop, in order; ``SimulationResult.extra`` holds
         each as ``output_prefix + name``.
@@ -177,9 +183,30 @@ class Law:
         actuators); ``"rhs"``, ``hook(Am, z, W, I, F, dtk, out, row, lb)`` writes its states'
         derivatives into ``out[row]`` (after the loop's own terms); ``"sample"``, ``hook(k, t, z, I,
         F, W, keep, oex, lb)`` does its work at sample ``k`` of the continuous loop and writes its
-        outputs into ``oex[k]`` when ``keep``, returning True when it changed a state. ``lb`` is the
+        outputs into ``oex[k]`` when ``keep``, returning True when it changed a state;
+        ``"adaptation"``, ``hook(th, tho, W, I, F, out, row, o0, lb)`` adds its term to ``dTheta/dt``
+        in ``out[row, o0:]`` (``Theta = th[tho:]``, before projection). ``lb`` is the
         law's first slot of ``I``: its hooks read its slot ``s`` of :func:`law_slots` (numbered from
         0) at ``I[lb + s]``.
+
+        The online controller's hook points (:data:`ONLINE_HOOK_POINTS`, one controller call of
+        :func:`adaptive_ies.online.kernel.step_core`) also pass ``cb``, the slot of the constant
+        vector ``C`` that holds where the law's first ``online`` block starts in the state ``S``
+        (its ``i``-th block starts at ``int(C[cb + i])``): ``"online_rhs"``, ``hook(Am, z, W, I, F,
+        dtk, out, row, lb)``, its states' derivatives between two calls, ``z`` its first online block
+        ``[x; states]`` (the measured state, linear over the interval, then its states at
+        ``I[lb + z]``), which the controller integrates by DOPRI5 over each good interval (from one
+        accepted measurement to the next); ``"online_interval"``, ``hook(S, C, I, F, W, x, dt, ws, lb,
+        cb)``, its other work over a good interval (``W`` holds the interval's forcing, ``x`` linear
+        from ``W[O_X0:]`` to the measurement ``x``, the input held over it at ``O_U``, ``w`` at the
+        last call at ``O_W0`` and now at ``O_W``; ``W[ws:]`` its scratch, ``online_scratch``
+        entries); ``"online_adapt"``, ``hook(S, th, C, I, F, W, dt, lb, cb)``, its term of the gain
+        update over the interval (``Theta = S[th:]``, after the trapezoid, before projection);
+        ``"online_sample"``, ``hook(S, th, C, I, F, W, t, x, new, advanced, lb, cb)``, its work at an
+        accepted measurement ``x`` (after the adaptation; ``new``: the call is at a new time,
+        ``advanced``: a good interval led to it); ``"online_fault"``, ``hook(S, C, I, F, W, lb, cb)``,
+        at a rejected measurement; ``"online_input"``, ``hook(S, C, I, F, W, lb, cb)``, adds its
+        input to ``u`` in ``W[O_U:]``.
     scenario_keys : mapping of str to str
         Its keys of a scenario's ``[controller]`` table and their types (those of
         :mod:`adaptive_ies.studies.scenario`: ``"bool"``, ``"number"``, ``"str"``, ``"table"``, ...).
@@ -191,6 +218,19 @@ class Law:
     check : callable, optional
         ``check(design, controller, actuators)``: its design checks, raising ``DesignError`` with what
         is wrong and what to do (run by ``from_scenario``'s caller and by ``adaptive-ies check``).
+    condition : callable, optional
+        ``condition(design)``: a design condition that reports a number rather than raising (L1's
+        ``||G||_L1 L < 1``), as ``(key, title, record)``: ``adaptive-ies check`` prints
+        ``title: record["message"]`` and writes ``record`` under ``key`` of its JSON.
+    option : str
+        For a law that is an option of the direct MRAC design (concurrent learning): the name of its
+        table of a scenario's ``[controller]`` (``[controller.concurrent]``), which is also the
+        :class:`~adaptive_ies.control.mrac.MRACSettings` field that ``from_option`` sets.
+    option_keys : mapping of str to str
+        That table's keys and their types (``"int"`` or ``"number"``).
+    from_option : callable, optional
+        ``from_option(keys)``: the settings from the table's keys (types checked by the scenario);
+        raises an ``AdaptiveIESError`` for a bad value.
     kind : str
         For a law that is a controller of its own (``[controller] kind = "l1"``): that kind; its
         ``scenario_keys`` are then the kind's keys, and ``from_kind`` builds the controller.
@@ -213,6 +253,7 @@ class Law:
     states: tuple[Block, ...] = ()
     online: tuple[Block, ...] = ()
     checkpoint_sizes: tuple[Block, ...] = ()
+    online_scratch: Callable[[Dims], int] | None = None
     outputs: tuple[Block, ...] = ()
     output_prefix: str = ""
     stubs: tuple[str, ...] = ()
@@ -224,6 +265,10 @@ class Law:
     scenario_keys: Mapping[str, str] = field(default_factory=dict)
     from_scenario: Callable[[dict[str, Any], Any, Any, Any], Any] | None = None
     check: Callable[[Any, Any, Any], None] | None = None
+    condition: Callable[[Any], tuple[str, str, dict[str, Any]]] | None = None
+    option: str = ""
+    option_keys: Mapping[str, str] = field(default_factory=dict)
+    from_option: Callable[[dict[str, Any]], Any] | None = None
     kind: str = ""
     from_kind: Callable[[dict[str, Any], Any, Any, Any, Any], Any] | None = None
     in_fmu: bool = False
@@ -235,6 +280,16 @@ class Law:
         if self.attribute:
             return getattr(controller, self.attribute, None)
         return (getattr(controller, "laws", None) or {}).get(self.name)
+
+    def online_scratch_size(self, d: Dims) -> int:
+        """Work-vector entries its online hooks need after the controller's own scratch: those of
+        :attr:`online_scratch`, and DOPRI5's (7 stages, a stage state and 6 step-controller entries)
+        over its first online block where it has the hook ``"online_rhs"``."""
+        own = int(self.online_scratch(d)) if self.online_scratch is not None else 0
+        if "online_rhs" in self.hooks:
+            size = self.online[0].length(d)
+            own = max(own, 8 * size + 6)
+        return own
 
     def constants_off(self, d: Dims) -> np.ndarray:
         """The run constants of a run without the law (:attr:`none_constants`)."""

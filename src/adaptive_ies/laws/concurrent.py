@@ -1,8 +1,12 @@
 """Concurrent learning (Chowdhary & Johnson) declared as a law of the loop, with its equations.
 
-* Between the samples: the concurrent term of ``dTheta/dt`` (:func:`concurrent_rhs_at`, called by
-  the direct MRAC's adaptation law where the run has the law) and the nominal model's integral
-  ``s`` (hook ``"rhs"``, :func:`nominal_integral_rhs_at`).
+* Between the samples: the concurrent term of ``dTheta/dt`` (hook ``"adaptation"``,
+  :func:`concurrent_rhs_at`, added by the direct MRAC's adaptation law before projection) and the
+  nominal model's integral ``s`` (hook ``"rhs"``, :func:`nominal_integral_rhs_at`).
+* In the online controller (hooks ``"online_interval"``, ``"online_adapt"``, ``"online_sample"``,
+  ``"online_fault"``): ``s`` over each good interval by the trapezoid rule, the concurrent term's
+  exact flow over the interval (:func:`cl_flow_at`), the accepted measurement offered to the stack,
+  and the derivative window restarted after a gap or a fault.
 * At the samples (hook ``"sample"``, :func:`cl_sample_at`): the sample ``(t, x - s, xi)`` enters a
   ring of the last ``window`` samples; the Savitzky-Golay derivative of ``x - s`` at the ring's
   centre (``s`` the integral of the nominal model, so the derivative is the model error
@@ -29,12 +33,13 @@ import math
 
 from numba import njit
 
-from ..control.concurrent import stack_min_singular_value, stack_moments, stack_rank, stack_update, sym_eigh
+from ..control.concurrent import (ConcurrentSettings, stack_min_singular_value, stack_moments, stack_rank,
+                                  stack_update, sym_eigh)
 from .base import Block, Law, law_slots, total
-from .core import K_, M_, N_, O_U, O_W, O_XI, P_, Q_
+from .core import ADAPTIVE, K_, M_, N_, O_U, O_W, O_W0, O_X0, O_XI, P_, Q_
 
 __all__ = ["CONCURRENT", "STORAGE", "COUNTERS", "SCALARS", "SLOTS", "RING_COUNT", "COUNT", "RANK", "MIN_SV",
-           "cl_blocks_at", "concurrent_rhs_at", "nominal_integral_rhs_at", "cl_sample_at", "cl_flow_at"]
+           "cl_blocks_at", "concurrent_rhs_at", "concurrent_adaptation_at", "nominal_integral_rhs_at", "cl_sample_at", "cl_flow_at"]
 
 jit = njit(cache=True, forceinline=True, no_cfunc_wrapper=True)
 
@@ -125,6 +130,14 @@ def concurrent_rhs_at(th, tho, W, I, out, row, o0, lb):
             for ll in range(qa):
                 acc += th[tho + a * q + int(W[o_ix + ll])] * W[gm + ll * qa + kk]
             out[row, o0 + a * q + int(W[o_ix + kk])] -= gain * acc
+
+
+@jit
+def concurrent_adaptation_at(th, tho, W, I, F, out, row, o0, lb):
+    """:func:`concurrent_rhs_at` at the loop's hook point ``"adaptation"`` (the direct MRAC's law,
+    before projection). Nine arguments: a driver without the law rebinds this name to the stub
+    table's stub of that arity (``stubs``)."""
+    concurrent_rhs_at(th, tho, W, I, out, row, o0, lb)
 
 
 @jit
@@ -256,6 +269,12 @@ def cl_flow_at(th, tho, dt, I, W, D, do, lb):
 
 
 @jit
+def _adaptation_hook(th, tho, W, I, F, out, row, o0, lb):
+    """Hook ``"adaptation"``: the concurrent term of ``dTheta/dt`` (:func:`concurrent_adaptation_at`)."""
+    concurrent_adaptation_at(th, tho, W, I, F, out, row, o0, lb)
+
+
+@jit
 def _rhs_hook(Am, z, W, I, F, dtk, out, row, lb):
     """Hook ``"rhs"``: the nominal model's integral ``s`` (:func:`nominal_integral_rhs_at`)."""
     nominal_integral_rhs_at(W, I, out, row, I[lb + _Z], lb)
@@ -276,6 +295,69 @@ def _sample_hook(k, t, z, I, F, W, keep, oex, lb):
     return changed
 
 
+# ------------------------------------------------------------------ its online form
+# The online controller (adaptive_ies.online.kernel.step_core) learns concurrently only while it
+# adapts (F[ADAPTIVE]); its blocks of the state S are ``cl_s`` (the integral s) at int(C[cb]) and
+# ``cl`` (the stack's storage) at int(C[cb + 1]).
+
+
+@jit
+def _online_interval(S, C, I, F, W, x, dt, ws, lb, cb):
+    """Hook ``"online_interval"``: the nominal model's integral ``s`` over a good interval by the
+    trapezoid rule on :func:`nominal_integral_rhs_at` (affine in ``x``, ``u``, ``w``: evaluated once
+    at the interval's mean ``x`` and ``w``, ``u`` the input held over it), exact for ``x`` and ``w``
+    linear. ``W[ws:]``: the rate (n) and ``w`` now (k)."""
+    if F[ADAPTIVE] == 0:
+        return
+    n, m, k = I[N_], I[M_], I[K_]
+    o_x, o_w, o_w0, o_x0 = I[O_XI] + m + I[P_], I[O_W], I[O_W0], I[O_X0]
+    for j in range(n):  # the last good measurement is where x's line starts
+        W[o_x + j] = 0.5 * (W[o_x0 + j] + x[j])
+    for j in range(k):
+        W[ws + n + j] = W[o_w + j]
+        W[o_w + j] = 0.5 * (W[o_w0 + j] + W[ws + n + j])
+    rate = W[ws:ws + n].reshape(1, n)
+    nominal_integral_rhs_at(W, I, rate, 0, I[lb + _Z], lb)  # I[lb + z] = 0 in the online layout
+    s_cs = int(C[cb])
+    for i in range(n):
+        S[s_cs + i] += dt * rate[0, i]
+    for j in range(k):
+        W[o_w + j] = W[ws + n + j]
+
+
+@jit
+def _online_adapt(S, th, C, I, F, W, dt, lb, cb):
+    """Hook ``"online_adapt"``: the concurrent term's exact flow over the interval (:func:`cl_flow_at`,
+    the stack as it was), before projection as in the continuous law."""
+    cl_flow_at(S, th, dt, I, W, S, int(C[cb + 1]), lb)
+
+
+@jit
+def _online_sample(S, th, C, I, F, W, t, x, new, advanced, lb, cb):
+    """Hook ``"online_sample"``: the accepted measurement at a new time offered to the history stack
+    (:func:`cl_sample_at`, with ``xi`` in ``W``); after a gap (no good interval led to it) the
+    derivative window starts again."""
+    if F[ADAPTIVE] == 0 or not new:
+        return
+    d0 = int(C[cb + 1])
+    if not advanced:
+        S[d0 + RING_COUNT] = 0.0
+    cl_sample_at(t, x, S, int(C[cb]), W, I[O_XI], S, th, I, W, S, d0, lb)
+
+
+@jit
+def _online_fault(S, C, I, F, W, lb, cb):
+    """Hook ``"online_fault"``: the derivative window restarts after the fault."""
+    if F[ADAPTIVE] != 0:
+        S[int(C[cb + 1]) + RING_COUNT] = 0.0
+
+
+#: the keys of ``[controller.concurrent]`` (an option of the direct MRAC design,
+#: ``MRACSettings.concurrent``): :class:`~adaptive_ies.control.concurrent.ConcurrentSettings`' fields
+OPTION_KEYS = {"stack_size": "int", "record_threshold": "number", "gain": "number", "window": "int",
+               "polyorder": "int", "rank_rtol": "number"}
+
+
 CONCURRENT = Law(
     name="cl",
     title="concurrent learning",
@@ -284,15 +366,20 @@ CONCURRENT = Law(
     storage=STORAGE,
     states=STATES,
     online=(Block("cl_s", lambda d: d["n"]), Block("cl", lambda d: total(STORAGE, d))),
+    online_scratch=lambda d: d["n"] + d["k"],
     checkpoint_sizes=(Block("stack", lambda d: total(STORAGE, d)),),
     # one number per sample each (shape (): the result holds a vector (N,))
     outputs=(Block("rank", lambda d: 1, lambda d: ()), Block("min_sv", lambda d: 1, lambda d: ()),
              Block("count", lambda d: 1, lambda d: ())),
     output_prefix="stack_",
-    # a driver without the law rebinds these to stubs (equations.concurrent_rhs: the law's term at its slots)
-    stubs=("concurrent_rhs", "nominal_integral_rhs_at"),
+    # a driver without the law rebinds these to stubs (equations re-exports them by these names)
+    stubs=("concurrent_adaptation_at", "nominal_integral_rhs_at"),
     attribute="concurrent",
     samples=True,
     sizes_of=lambda design: tuple(design.sizes),
-    hooks={"rhs": _rhs_hook, "sample": _sample_hook},
+    option="concurrent",
+    option_keys=OPTION_KEYS,
+    from_option=lambda keys: ConcurrentSettings(**keys),
+    hooks={"adaptation": _adaptation_hook, "rhs": _rhs_hook, "sample": _sample_hook, "online_interval": _online_interval,
+           "online_adapt": _online_adapt, "online_sample": _online_sample, "online_fault": _online_fault},
 )

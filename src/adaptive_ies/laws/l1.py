@@ -229,6 +229,16 @@ def _from_kind(keys: dict[str, Any], plant: Any, tracker: Any, reference: Any, b
     return l1_controller(plant, settings, tracker=tracker, reference=reference, basis=basis)
 
 
+def _condition(design: Any) -> tuple[str, str, dict[str, Any]]:
+    """The L1 design condition ``||G||_L1 L < 1`` (Hovakimyan & Cao, Sec. 2.1) of ``adaptive-ies check``:
+    :func:`~adaptive_ies.control.l1.check_l1_condition`'s numbers and verdict."""
+    from ..control.l1 import check_l1_condition  # the design layer, imported only when checked
+
+    c = check_l1_condition(design)
+    return "l1_condition", "L1 design condition", {"norm": c.norm, "lipschitz": c.lipschitz, "value": c.value,
+                                                   "passed": c.passed, "message": c.message}
+
+
 def _none_constants(d: Dims) -> np.ndarray:
     """The constants of a run without L1 in a batch with it: no gain, no filter, and finite
     projection bounds (never reached)."""
@@ -237,6 +247,41 @@ def _none_constants(d: Dims) -> np.ndarray:
     for name, value in (("theta_max", 1.0), ("sigma_max", 1.0), ("eps", 0.1)):
         out[at + SCALARS.index(name)] = value
     return out
+
+
+# ------------------------------------------------------------------ its online form
+# The online controller (adaptive_ies.online.kernel.step_core) keeps the block ``l1`` =
+# ``[x; L1 states]`` at int(C[cb]): the measured state at the last call, then the states at
+# ``I[lb + z] = n`` (the online layout). It integrates the block over each good interval by DOPRI5
+# over the hook "online_rhs", ``x`` linear between the measurements; during a fault the states are
+# frozen, and the first good call after it restarts the predictor at the measurement.
+
+
+@jit
+def _online_rhs(Am, z, W, I, F, dtk, out, row, lb):
+    """Hook ``"online_rhs"``: :func:`l1_rhs_at` over ``z = [x; L1 states]``, the shortfall ``du`` of
+    the interval just ended held in ``W[O_DU:]``."""
+    l1_rhs_at(Am, z, I[lb + _Z], W, I, dtk, out, row, lb)
+
+
+@jit
+def _online_sample(S, th, C, I, F, W, t, x, new, advanced, lb, cb):
+    """Hook ``"online_sample"``: the measurement into the block, the predictor restarted at it when no
+    good interval led to this call (the first call, or the first good one after a fault), then the
+    piecewise law (:func:`l1_sample_at`)."""
+    n, at = I[N_], int(C[cb])
+    zl = at + I[lb + _Z]
+    for j in range(n):
+        S[at + j] = x[j]
+        if not advanced:
+            S[zl + j] = x[j]
+    l1_sample_at(x, S, zl, I, W, lb)
+
+
+@jit
+def _online_input(S, C, I, F, W, lb, cb):
+    """Hook ``"online_input"``: :func:`l1_input_at` over the block."""
+    l1_input_at(S[int(C[cb]):], W, I, lb)
 
 
 L1 = Law(
@@ -259,8 +304,10 @@ L1 = Law(
     none_constants=_none_constants,
     # the predictor starts at the plant's state, the estimates and the filter at zero
     initial=lambda x0, d: np.hstack([x0, np.zeros((x0.shape[0], total(STATES, d) - d["n"]))]),
-    hooks={"input": _input_hook, "rhs": _rhs_hook, "sample": _sample_hook},
+    hooks={"input": _input_hook, "rhs": _rhs_hook, "sample": _sample_hook, "online_rhs": _online_rhs,
+           "online_sample": _online_sample, "online_input": _online_input},
     kind="l1",
     scenario_keys={key: kind for key, (kind, _) in SCENARIO_KEYS.items()},
     from_kind=_from_kind,
+    condition=_condition,
 )

@@ -241,7 +241,8 @@ class OnlineController:
         # states after the measured state in their own vector (Z_L1 = n, see online.kernel)
         self._I[Z_CL] = 0 if "cl" in self._designs else -1
         self._I[Z_L1] = n if "l1" in self._designs else -1
-        self._W = np.zeros(int(self._I[W_SIZE]) + scratch_size(n, m, q, self._l1_size))
+        laws_scratch = max((by_name(name).online_scratch_size(d) for name, d in self._law_dims.items()), default=0)
+        self._W = np.zeros(int(self._I[W_SIZE]) + scratch_size(n, m, q, laws_scratch))
         # the law's modifications: run constants of the work vector and flags, as in the continuous loop
         md = controller.mods
         packed = none_packed(n, m, q) if md is None else md.packed()

@@ -24,12 +24,8 @@ State ``S`` (``HEAD`` scalars at the named slots ``T`` .. ``FAULTS``, then block
     | x (n), L1 states
 
 The laws' blocks are declared by the laws (their ``online`` blocks, :func:`law_blocks`) and empty
-unless the controller has the law: concurrent learning's nominal-model
-integral ``s`` and history stack (:func:`adaptive_ies.simulation.equations.cl_dynamic_size`
-entries, laid out by :func:`~adaptive_ies.simulation.equations.cl_blocks`), and, for the L1
-augmentation, the measured state at the last call followed by the L1 states
-(:func:`~adaptive_ies.simulation.equations.l1_size`), the vector that
-:data:`adaptive_ies.simulation.kernel.dopri5_l1` integrates.
+unless the controller has the law (concurrent learning's nominal-model integral ``s`` and history
+stack, L1's measured state at the last call followed by its states).
 
 Constants ``C`` (``CHEAD`` head entries, then blocks)::
 
@@ -49,20 +45,14 @@ and dead-zone scale the trapezoid's terms, projection acts on the interval's mea
 model takes ``x`` linear between the calls; ``e_D`` is integrated with ``du = u_applied - u_cmd``
 held over the interval and ``K_D`` by the trapezoid rule.
 
-The added laws (:mod:`adaptive_ies.simulation.laws`) in their sampled form:
-
-* **concurrent learning**: the nominal model's integral ``s`` advances over the interval by the
-  trapezoid rule of :func:`~adaptive_ies.simulation.equations.nominal_integral_rhs` (exact for
-  ``x`` and ``w`` linear and ``u`` held); after the MRAC update the concurrent term's exact flow
-  over the interval (:func:`~adaptive_ies.simulation.laws.cl_flow`, the stack as it was) is applied
-  (before projection, as in the continuous law), then the sample is offered to the stack
-  (:func:`~adaptive_ies.simulation.laws.cl_sample`). A fault or a gap restarts the derivative window.
-* **L1**: the L1 states are integrated over the interval by the loop's DOPRI5 over
-  :func:`~adaptive_ies.simulation.equations.l1_rhs` with ``x`` linear between the measurements and
-  the reference forcing linear (:func:`~adaptive_ies.simulation.kernel.l1_stage`); at the call the
-  piecewise-constant law acts (:func:`~adaptive_ies.simulation.laws.l1_sample`) and the filter's
-  output is added to ``u``. During a fault the L1 states are frozen; the first good call after it
-  restarts the predictor at the measurement.
+The added laws join a call at the online hook points (:data:`adaptive_ies.laws.base.ONLINE_HOOK_POINTS`,
+bound to the registered laws' hooks by :func:`_online_point`; each law's online form is in its own
+module of :mod:`adaptive_ies.laws`): over a good interval (from one accepted measurement to the
+next) each law's first online block is integrated by DOPRI5 over its hook ``"online_rhs"`` and its
+hook ``"online_interval"`` runs (:func:`interval_hooks`, after the reference model); ``"online_adapt"``
+adds its term to the gain update before projection; ``"online_sample"`` runs at an accepted
+measurement after the adaptation, ``"online_fault"`` at a rejected one, and ``"online_input"`` adds
+its input to ``u`` after the control law. No law is named in this module.
 
 The basis is the plan of :func:`adaptive_ies.simulation.loop.basis_plan`; features it does not
 compile are evaluated by the caller and passed in ``phi_in``.
@@ -79,10 +69,7 @@ from numba import njit
 
 from ..simulation.equations import (
     AUG,
-    CL,
-    CRM,
-    L1,
-    L1_N,
+    LAW_SLOTS,
     M_,
     N_,
     P_,
@@ -117,26 +104,26 @@ from ..simulation.equations import (
     forcing_hooks,
     gain_error,
     gd_du,
+    hook_point,
     kd_input,
-    l1_input,
     leak_rate,
-    nominal_integral_rhs,
     pb_error,
     project_blocks,
     regressor,
 )
+from ..laws.base import law_slots, rebind
 from ..laws.registry import LAWS, law_dims
 from ..simulation.deferred import driver_jit
 from ..simulation.kernel import (
+    _instance,
     _layers,
     _rebind,
-    dopri5_l1,
+    dopri5_interval,
     dopri5_reference,
-    first_l1,
     first_reference,
+    first_rhs,
     start_step_control,
 )
-from ..simulation.laws import RING_COUNT, cl_flow, cl_sample, l1_sample
 
 # scalar slots of S
 T, STARTED, HAS_E, HAS_U, HAS_X_GOOD, MODE, STEPS, T_MEAS, FAULTS = 0, 1, 2, 3, 4, 5, 6, 7, 8
@@ -156,7 +143,6 @@ CHEAD = C_AT + len(CONST_BLOCKS)
 # the slots of C that hold each block's start, by name
 (AT_XR, AT_TH, AT_R, AT_E, AT_XI, AT_U, AT_XG, AT_OFF, AT_W, AT_ED, AT_KD) = (
     S_AT + STATE_BLOCKS.index(name) for name in CORE_STATE_BLOCKS)
-AT_CL_S, AT_CL, AT_L1 = (S_AT + STATE_BLOCKS.index(name) for name in ("cl_s", "cl", "l1"))
 (AT_KR, AT_G, AT_MASK, AT_LO, AT_HI, AT_RATE, AT_X0, AT_AM, AT_BM, AT_DM, AT_EM) = (
     C_AT + i for i in range(len(CONST_BLOCKS)))
 MODE_OK, MODE_FAULT, MODE_RECOVER = 0.0, 1.0, 2.0
@@ -237,10 +223,17 @@ def _matrix(C, at, rows, cols):
     return C[at:at + rows * cols].reshape(rows, cols)
 
 
-def scratch_size(n: int, m: int, q: int = 0, l1: int = 0) -> int:
-    """Entries :func:`step_core` needs after the equations' work vector (``I[W_SIZE]``); ``l1``: the L1 states."""
-    zl = n + l1 if l1 else 0
-    return 7 * n + n + 6 + n + 2 * m + m * q + m * q + n + 8 * zl + 6
+def scratch_size(n: int, m: int, q: int = 0, laws: int = 0) -> int:
+    """Entries :func:`step_core` needs after the equations' work vector (``I[W_SIZE]``); ``laws``: the
+    most that one of the controller's laws needs (:meth:`Law.online_scratch_size
+    <adaptive_ies.laws.base.Law.online_scratch_size>`), from :func:`_laws_scratch` on."""
+    return 7 * n + n + 6 + n + 2 * m + m * q + m * q + laws
+
+
+@njit(cache=True, inline="always")
+def _laws_scratch(I, n, m):
+    """Where the laws' scratch starts in ``W``: after the integrator's and :func:`step_core`'s own."""
+    return I[W_SIZE] + 9 * n + 6 + 2 * m + 2 * m * I[Q_]
 
 
 @njit(cache=True)
@@ -268,16 +261,190 @@ def _integrate(z, zo, C, I, F, W, dt, n):
     dopri5_reference(xr, K2, ztmp, 0.0, dt, dt, ctl, *P, I, F, W, zero, rtol, 1e-2 * rtol, 1e300, 1e12)
 
 
+# ------------------------------------------------------------------ the laws' online hook points
+# As the loop's (adaptive_ies.simulation.equations.hook_point): one source per hook point with
+# HOOK_SLOTS slots, bound per registry to each law's hook (or a no-op), its flag (_F), its first
+# slot of I (_C) and the slot of C that holds where its first online block starts in S (_B);
+# the interval's slots also bind _R, the DOPRI5 integration of a law's first online block over its
+# hook "online_rhs" (or a no-op). step_core calls the points; no law is named here.
+_F0 = _F1 = _F2 = _F3 = 1
+_C0 = _C1 = _C2 = _C3 = 0
+_B0 = _B1 = _B2 = _B3 = 0
+_H0 = _H1 = _H2 = _H3 = None
+_R0 = _R1 = _R2 = _R3 = None
+# a law's stage and block integrator's globals, bound per law by _block_integrator
+_RHS: Any = None
+_LB = 0
+_DOPRI: Any = None
+_FIRST: Any = None
+#: the slot of a law's state count, relative to its first slot of I
+_ZN = law_slots(()).zn
+_hook = njit(cache=True, forceinline=True, no_cfunc_wrapper=True)
+
+
+@_hook
+def _no_interval(S, C, I, F, W, x, dt, ws, lb, cb):
+    """An empty slot of :func:`interval_hooks` (``_H``)."""
+    return None
+
+
+@_hook
+def _no_block(S, C, I, F, W, dt, ws, lb, cb):
+    """An empty slot of :func:`interval_hooks` (``_R``): a law without the hook ``"online_rhs"``."""
+    return None
+
+
+@_hook
+def _no_adapt(S, th, C, I, F, W, dt, lb, cb):
+    """An empty slot of :func:`adapt_hooks`."""
+    return None
+
+
+@_hook
+def _no_sample(S, th, C, I, F, W, t, x, new, advanced, lb, cb):
+    """An empty slot of :func:`sample_hooks`."""
+    return None
+
+
+@_hook
+def _no_call(S, C, I, F, W, lb, cb):
+    """An empty slot of :func:`fault_hooks` and :func:`input_hooks`."""
+    return None
+
+
+def _interval_hooks(S, C, I, F, W, x, dt, ws):
+    """The laws' work over a good interval (from one accepted measurement to this one, ``x``): each
+    law's first online block integrated over its hook ``"online_rhs"``, then its hook ``"online_interval"``."""
+    if F[_F0] != 0:
+        _R0(S, C, I, F, W, dt, ws, _C0, _B0)
+        _H0(S, C, I, F, W, x, dt, ws, _C0, _B0)
+    if F[_F1] != 0:
+        _R1(S, C, I, F, W, dt, ws, _C1, _B1)
+        _H1(S, C, I, F, W, x, dt, ws, _C1, _B1)
+    if F[_F2] != 0:
+        _R2(S, C, I, F, W, dt, ws, _C2, _B2)
+        _H2(S, C, I, F, W, x, dt, ws, _C2, _B2)
+    if F[_F3] != 0:
+        _R3(S, C, I, F, W, dt, ws, _C3, _B3)
+        _H3(S, C, I, F, W, x, dt, ws, _C3, _B3)
+
+
+def _adapt_hooks(S, th, C, I, F, W, dt):
+    """The laws' terms of the gain update over the interval, ``Theta = S[th:]`` (hook ``"online_adapt"``)."""
+    if F[_F0] != 0:
+        _H0(S, th, C, I, F, W, dt, _C0, _B0)
+    if F[_F1] != 0:
+        _H1(S, th, C, I, F, W, dt, _C1, _B1)
+    if F[_F2] != 0:
+        _H2(S, th, C, I, F, W, dt, _C2, _B2)
+    if F[_F3] != 0:
+        _H3(S, th, C, I, F, W, dt, _C3, _B3)
+
+
+def _sample_hooks(S, th, C, I, F, W, t, x, new, advanced):
+    """The laws' work at an accepted measurement (hook ``"online_sample"``)."""
+    if F[_F0] != 0:
+        _H0(S, th, C, I, F, W, t, x, new, advanced, _C0, _B0)
+    if F[_F1] != 0:
+        _H1(S, th, C, I, F, W, t, x, new, advanced, _C1, _B1)
+    if F[_F2] != 0:
+        _H2(S, th, C, I, F, W, t, x, new, advanced, _C2, _B2)
+    if F[_F3] != 0:
+        _H3(S, th, C, I, F, W, t, x, new, advanced, _C3, _B3)
+
+
+def _call_hooks(S, C, I, F, W):
+    """The laws' work at a call (hook ``"online_fault"``: a rejected measurement; ``"online_input"``:
+    their inputs added to ``u`` in ``W``)."""
+    if F[_F0] != 0:
+        _H0(S, C, I, F, W, _C0, _B0)
+    if F[_F1] != 0:
+        _H1(S, C, I, F, W, _C1, _B1)
+    if F[_F2] != 0:
+        _H2(S, C, I, F, W, _C2, _B2)
+    if F[_F3] != 0:
+        _H3(S, C, I, F, W, _C3, _B3)
+
+
+def _law_stage(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W, Brd, out, row):
+    """``out[row] = dz/dt`` of a law's first online block ``z = [x; states]`` between two calls: ``x``
+    linear over the interval (its slope ``W[O_XS:]``, integrated exactly), its states by the law's
+    hook ``"online_rhs"`` (``_RHS``, at its first slot ``_LB``)."""
+    o_xs = I[O_XS]
+    for j in range(I[N_]):
+        out[row, j] = W[o_xs + j]
+    _RHS(Am, z, W, I, F, dtk, out, row, _LB)
+
+
+def _law_block(S, C, I, F, W, dt, ws, lb, cb):
+    """Advance a law's first online block ``[x; states]`` over a good interval by DOPRI5 over its
+    stage (:func:`_law_stage`; ``_DOPRI``, ``_FIRST`` bound per law), from ``x`` at the interval's
+    start (``W[O_X0:]``), with the forcing and ``x``'s slope in ``W`` and the scratch from ``W[ws:]``."""
+    n = I[N_]
+    at = int(C[cb])
+    size = n + I[lb + _ZN]
+    zl = S[at:at + size]
+    o_x0 = I[O_X0]
+    for j in range(n):
+        zl[j] = W[o_x0 + j]
+    c_am = int(C[AT_AM])
+    Am = _matrix(C, c_am, n, n)
+    K = W[ws:ws + 7 * size].reshape(7, size)
+    ztmp = W[ws + 7 * size:ws + 8 * size]
+    ctl = W[ws + 8 * size:ws + 8 * size + 6]
+    none = I[:0].reshape(0, 1)
+    Bm = _matrix(C, c_am, n, 0)
+    empty = ztmp[:0]  # the loop's constants the stage does not read
+    P = (Am, Bm, Bm, empty, Bm, Am, Bm, empty, 0.0, none, none)
+    _FIRST(zl, K, P, I, F, W, empty)
+    rtol = C[C_RTOL]
+    start_step_control(ctl, zl, K[0], dt, rtol, 1e-2 * rtol)
+    _DOPRI(zl, K, ztmp, 0.0, dt, dt, ctl, *P, I, F, W, empty, rtol, 1e-2 * rtol, 1e300, 1e12)
+
+
+def _block_integrator(law: Any) -> Any:
+    """:func:`_law_block` for ``law`` (its own DOPRI5 instance over its hook ``"online_rhs"``), or the no-op."""
+    if law is None or "online_rhs" not in law.hooks:
+        return _no_block
+    stage = _hook(rebind(_law_stage, f"online_stage_{law.name}", _RHS=law.hooks["online_rhs"],
+                         _LB=LAW_SLOTS[law.name].z))
+    step = njit(cache=True, no_cfunc_wrapper=True)
+    return njit(cache=True)(rebind(_law_block, f"online_block_{law.name}",
+                                   _DOPRI=_instance(dopri5_interval, stage, f"online_{law.name}", step),
+                                   _FIRST=_instance(first_rhs, stage, f"online_{law.name}", step)))
+
+
+def _online_point(template: Any, point: str, none: Any, users: list[Any] | None = None, **extra: Any) -> Any:
+    """:func:`~adaptive_ies.simulation.equations.hook_point` with each slot's ``_B`` (and ``extra``'s
+    names: a function of the law, or of None for an empty slot)."""
+    def names(law: Any) -> dict[str, Any]:
+        out = {"_B": 0 if law is None else S_AT + STATE_BLOCKS.index(law.online[0].name)}
+        out.update({prefix: fn(law) for prefix, fn in extra.items()})
+        return out
+
+    return hook_point(template, point, none, users, names)
+
+
+interval_hooks = _online_point(_interval_hooks, "online_interval", _no_interval,
+                               [law for law in LAWS if {"online_rhs", "online_interval"} & set(law.hooks)],
+                               _R=_block_integrator)
+adapt_hooks = _online_point(_adapt_hooks, "online_adapt", _no_adapt)
+sample_hooks = _online_point(_sample_hooks, "online_sample", _no_sample)
+fault_hooks = _online_point(_call_hooks, "online_fault", _no_call)
+input_hooks = _online_point(_call_hooks, "online_input", _no_call)
+
+
 @njit(cache=True)
 def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
-    """Advance the reference model ``x_r`` (and ``e_D`` and the L1 states) in ``S`` over ``dt``, ``r`` linear
-    between the calls; True when the L1 states were advanced (the interval ran from one good call to another).
+    """Advance the reference model ``x_r`` (and ``e_D``) in ``S`` over ``dt``, ``r`` linear between the
+    calls, and over a good interval (from one accepted measurement to this one) the laws' states
+    (:func:`interval_hooks`).
 
     ``W[O_R0:]`` holds ``r`` at the last call and ``W[O_R:]`` at this one; the forcing
     ``f = B_m r + d_m + E_m w`` is linear in between, as is ``x`` for a closed-loop reference model
     (from the last good measurement to ``x`` when this one is ``good``, else held). With the
     augmented error, ``de_D/dt = A_m e_D + L e_D + B_r K_D^T du`` with ``du`` (``W[O_DU:]``) held.
-    The L1 states see the same forcing and ``x`` linear from the last good measurement to this one.
+    The laws see the same forcing and ``x`` linear from the last good measurement to this one.
     """
     c_bm, c_dm, c_em = int(C[AT_BM]), int(C[AT_DM]), int(C[AT_EM])
     s_w, s_xg, s_ed = int(C[AT_W]), int(C[AT_XG]), int(C[AT_ED])
@@ -296,21 +463,17 @@ def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
     forcing(Bm, dm, Em, W, o_rs, o_ws, o_fs, False)
     for i in range(n):
         W[o_fs + i] = W[o_fs + i] / dt
-    if F[CRM] != 0 or F[L1] != 0:  # x over the interval: from the last good measurement, linear to this one
-        o_x0, o_xs = I[O_X0], I[O_XS]
-        held = S[HAS_X_GOOD] != 0.0
-        for j in range(n):
-            x0 = S[s_xg + j] if held else S[s_xr + j]
-            W[o_x0 + j] = x0
-            W[o_xs + j] = (x[j] - x0) / dt if (good and held) else 0.0
+    # x over the interval (a closed-loop reference model's, the laws'): from the last good
+    # measurement, linear to this one
+    o_x0, o_xs = I[O_X0], I[O_XS]
+    held = S[HAS_X_GOOD] != 0.0
+    for j in range(n):
+        x0 = S[s_xg + j] if held else S[s_xr + j]
+        W[o_x0 + j] = x0
+        W[o_xs + j] = (x[j] - x0) / dt if (good and held) else 0.0
     _integrate(S, s_xr, C, I, F, W, dt, n)
-    l1_done = False
-    if F[L1] != 0 and good and S[HAS_E] != 0.0:
-        l1_done = True
-        zl = _l1_states(S, C, I)
-        for j in range(n):
-            zl[j] = W[I[O_X0] + j]
-        _integrate_l1(zl, C, I, F, W, dt)
+    if good and S[HAS_E] != 0.0:
+        interval_hooks(S, C, I, F, W, x, dt, _laws_scratch(I, n, m))
     if F[AUG] != 0:
         o_f0, s_kd = I[O_F0], int(C[AT_KD])
         for i in range(n):
@@ -319,38 +482,6 @@ def _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, good, n, m, k):
             W[I[O_X0] + i] = 0.0  # the closed-loop term becomes + L e_D
             W[I[O_XS] + i] = 0.0
         _integrate(S, s_ed, C, I, F, W, dt, n)
-    return l1_done
-
-
-@njit(cache=True, inline="always")
-def _l1_states(S, C, I):
-    """The L1 block of ``S`` as a view: ``[x; xhat; vec(Thetahat); sigmahat; sigmahat_full; filter]`` (``I[Z_L1] = n``).
-
-    Inlined by numba, as :func:`_matrix`.
-    """
-    at = int(C[AT_L1])
-    return S[at:at + I[N_] + I[L1_N]]
-
-
-@njit(cache=True)
-def _integrate_l1(zl, C, I, F, W, dt):
-    """Advance the L1 block ``zl`` over ``dt`` by :data:`dopri5_l1` (forcing and ``x``'s slope in ``W``)."""
-    n, m = I[N_], I[M_]
-    size = zl.shape[0]
-    c_am = int(C[AT_AM])
-    Am = _matrix(C, c_am, n, n)
-    at = I[W_SIZE] + 9 * n + 6 + 2 * m + 2 * m * I[Q_] + n  # after step_core's scratch
-    K = W[at:at + 7 * size].reshape(7, size)
-    ztmp = W[at + 7 * size:at + 8 * size]
-    ctl = W[at + 8 * size:at + 8 * size + 6]
-    none = I[:0].reshape(0, 1)
-    Bm = _matrix(C, c_am, n, 0)
-    empty = ztmp[:0]  # the loop's constants l1_stage does not read
-    P = (Am, Bm, Bm, empty, Bm, Am, Bm, empty, 0.0, none, none)
-    first_l1(zl, K, P, I, F, W, empty)
-    rtol = C[C_RTOL]
-    start_step_control(ctl, zl, K[0], dt, rtol, 1e-2 * rtol)
-    dopri5_l1(zl, K, ztmp, 0.0, dt, dt, ctl, *P, I, F, W, empty, rtol, 1e-2 * rtol, 1e300, 1e12)
 
 
 @njit(cache=True)
@@ -380,27 +511,6 @@ def keep_in_balls(th, tho, W, I):
                         idx = a * q + c
                         th[tho + idx] = W[o_tp + idx] + k * (th[tho + idx] - W[o_tp + idx])
         c0 += width
-
-
-@njit(cache=True)
-def _nominal_integral(S, I, W, s_cs, s_xg, s_u, dt, x, w_now, u_app, has_u_app, n, m, k):
-    """Advance concurrent learning's nominal-model integral ``s`` in ``S`` over ``dt``: the trapezoid
-    rule on :func:`~adaptive_ies.simulation.equations.nominal_integral_rhs` (affine in ``x``, ``u``,
-    ``w``: evaluated once at the interval's mean ``x`` and ``w``, ``u`` the input held over it)."""
-    o_x, o_u, o_w, o_w0 = I[O_XI] + m + I[P_], I[O_U], I[O_W], I[O_W0]
-    for j in range(n):
-        W[o_x + j] = 0.5 * (S[s_xg + j] + x[j])
-    for a in range(m):
-        W[o_u + a] = u_app[a] if has_u_app else S[s_u + a]
-    for j in range(k):
-        W[o_w + j] = 0.5 * (W[o_w0 + j] + w_now[j])
-    at = I[W_SIZE] + 9 * n + 6 + 2 * m + 2 * m * I[Q_]
-    rate = W[at:at + n].reshape(1, n)  # I[Z_CL] = 0 in the online layout
-    nominal_integral_rhs(W, I, rate, 0)
-    for i in range(n):
-        S[s_cs + i] += dt * rate[0, i]
-    for j in range(k):
-        W[o_w + j] = w_now[j]
 
 
 @njit(cache=True)
@@ -502,20 +612,15 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
     o_du = I[O_DU]  # du = u_applied - u_cmd over the interval just ended (the augmented error)
     for a in range(m):
         W[o_du + a] = (u_app[a] - S[s_u + a]) if (has_u_app and S[HAS_U] != 0.0) else 0.0
-    l1_done = False
+        W[o_u + a] = u_app[a] if has_u_app else S[s_u + a]  # the input held over the interval (the laws')
     if started and dt > 0.0:
-        l1_done = _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, kind < 0, n, m, k)
+        _reference_interval(S, C, I, F, W, s_xr, dt, w_now, x, kind < 0, n, m, k)
     for j in range(k):
         S[s_w + j] = w_now[j]  # the exogenous inputs of this call, for the next interval
-    s_cs, s_cl = int(C[AT_CL_S]), int(C[AT_CL])
-    cl_on = F[CL] != 0 and C[C_ADAPTIVE] != 0.0
-    adapting = C[C_ADAPTIVE] != 0.0 and dt > 0.0 and S[HAS_E] != 0.0
+    advanced = dt > 0.0 and S[HAS_E] != 0.0  # a good interval led here (with kind < 0)
+    adapting = C[C_ADAPTIVE] != 0.0 and advanced
 
     if kind < 0:
-        if cl_on and adapting:
-            _nominal_integral(S, I, W, s_cs, s_xg, s_u, dt, x, w_now, u_app, has_u_app, n, m, k)
-        elif cl_on and (dt > 0.0 or not started):
-            S[s_cl + RING_COUNT] = 0.0  # a gap in the samples: the derivative window starts again
         # regressor xi = [r; phi(x); x; 1; w], tracking error e = x - x_r
         for c in range(p):
             W[o_xi + m + c] = phi_in[c]  # EXTERNAL features; compiled ones are overwritten next
@@ -555,8 +660,7 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
                         kk = s_th + a * q + c
                         tc = W[o_tl + a * q + c]
                         S[kk] = (tc + a_leak * (S[kk] - tc)) - (g0a * S[s_xi + c] + g1a * W[o_xi + c])
-            if cl_on:  # the concurrent term's exact flow over the interval, the stack as it was
-                cl_flow(S, s_th, dt, I, W, S, s_cl)
+            adapt_hooks(S, s_th, C, I, F, W, dt)  # the laws' terms, before projection
             if proj:
                 for idx in range(m * q):  # the interval's mean rate, projected
                     Y[idx] = (S[s_th + idx] - old[idx]) / dt
@@ -572,15 +676,7 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
                         S[s_kd + a * m + b] += h * gd_du(W, I, a) * (v0[b] + v1)
         else:
             adaptation_error(x, 0, S, s_xr, S, s_ed, W, I, F)
-        if cl_on and (dt > 0.0 or not started):  # the sample, offered to the history stack
-            cl_sample(t, x, S, s_cs, W, o_xi, S, s_th, I, W, S, s_cl)
-        if F[L1] != 0:
-            zl = _l1_states(S, C, I)
-            for j in range(n):
-                zl[j] = x[j]
-                if not l1_done:  # the first call, or the first good one after a fault: the predictor restarts at x
-                    zl[n + j] = x[j]
-            l1_sample(x, zl, n, I, W)
+        sample_hooks(S, s_th, C, I, F, W, t, x, dt > 0.0 or not started, advanced)
         for j in range(n):
             S[s_e + j] = W[o_ea + j]
             S[s_xg + j] = x[j]
@@ -590,14 +686,12 @@ def step_core(S, C, I, F, W, plan, t, x, has_x, x_ref, u_ref, w_now, t_meas, has
         S[HAS_X_GOOD] = 1.0
         S[T_MEAS] = t_meas if has_t_meas else t
         control_input(S, s_th, W, I)
-        if F[L1] != 0:
-            l1_input(_l1_states(S, C, I), W, I)
+        input_hooks(S, C, I, F, W)
         for a in range(m):
             out[a] = W[o_u + a]
     else:
         S[FAULTS + kind] += 1.0
-        if cl_on:
-            S[s_cl + RING_COUNT] = 0.0  # the derivative window restarts after the fault
+        fault_hooks(S, C, I, F, W)
         S[HAS_E] = 0.0  # freeze: the next interval does not adapt either
         if C[C_FALLBACK] == 0.0 and S[HAS_U] != 0.0:  # hold the last applied input
             for a in range(m):

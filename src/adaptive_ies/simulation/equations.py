@@ -42,8 +42,9 @@ from ..laws.core import (  # noqa: F401  (the loop's slots and flags, re-exporte
     O_TG, O_TL, O_TP, O_U, O_UC, O_W, O_W0, O_WS, O_X0, O_XC, O_XI, O_XS, P_, PARAMS, PP_, PROJ, Q_, SAME_BASIS, W_SIZE,
     reference_rhs,
 )
-from ..laws.concurrent import (  # noqa: F401  (CONCURRENT.stubs names nominal_integral_rhs_at here)
-    CONCURRENT, SCALARS as CL_SCALARS, cl_blocks_at, concurrent_rhs_at, nominal_integral_rhs_at,
+from ..laws.concurrent import (  # noqa: F401  (CONCURRENT.stubs names concurrent_adaptation_at, nominal_integral_rhs_at here)
+    CONCURRENT, SCALARS as CL_SCALARS, cl_blocks_at, concurrent_adaptation_at, concurrent_rhs_at,
+    nominal_integral_rhs_at,
 )
 from ..laws.l1 import L1 as L1_DECL, l1_input_at, l1_rhs_at, l1_shortfall_at  # noqa: F401  (L1.stubs names them here)
 from ..laws.registry import LAWS, NAMES as LAW_NAMES, law_dims, slot_table
@@ -57,7 +58,7 @@ __all__ = [
     "leak_rate", "project_blocks", "block_width", "kd_input", "pb_error", "gd_du", "augmented_rhs", "aug_size",
     "lag_rhs", "run_constants", "cl_blocks",
     "concurrent_rhs", "nominal_integral_rhs", "l1_input", "l1_rhs", "l1_size", "cl_dynamic_size",
-    "reference_hooks", "forcing_hooks", "input_hooks", "rhs_hooks", "sample_hooks",
+    "reference_hooks", "forcing_hooks", "input_hooks", "rhs_hooks", "sample_hooks", "adaptation_hooks", "hook_point",
 ]
 
 # feature kinds of a basis plan, and its columns
@@ -433,7 +434,8 @@ def project_blocks(th, tho, y, yo, W, I):
 def adaptation_rhs(W, I, F, mask, sigma, th, tho, out, row, o0):
     """``out[row, o0:] = dTheta/dt`` (flat row-major), ``Theta = th[tho:]``: the law of
     :mod:`adaptive_ies.control.modifications`,
-    ``s(e_a) Proj(-ge (mask * xi)^T - lambda mask * (Theta - Theta_c))`` (``ge = G e_a`` in ``W``)."""
+    ``s(e_a) Proj(-ge (mask * xi)^T - lambda mask * (Theta - Theta_c) + laws)`` (``ge = G e_a`` in ``W``;
+    ``laws``: the registered laws' terms at the hook point ``"adaptation"``)."""
     m, q, o_ge, o_xi, o_tl = I[M_], I[Q_], I[O_GE], I[O_XI], I[O_TL]
     scale = dead_zone_scale(W, I, F)
     lam = leak_rate(W, I, F, sigma)
@@ -445,8 +447,7 @@ def adaptation_rhs(W, I, F, mask, sigma, th, tho, out, row, o0):
             if leaky:
                 v += lam * (mask[c] * (th[tho + idx] - W[o_tl + idx]))
             out[row, o0 + idx] = -(scale * v)
-    if F[CL] != 0:
-        concurrent_rhs(th, tho, W, I, out, row, o0)
+    adaptation_hooks(th, tho, W, I, F, out, row, o0)  # the laws' terms (concurrent learning's), before projection
     if F[PROJ] != 0:
         project_blocks(th, tho, out[row], o0, W, I)
 
@@ -535,7 +536,7 @@ def augmented_rhs(Am, z, edo, W, I, F, out, row, o0):
 # rebound per registry (laws.base.rebind) to the laws' hooks and flags, or to a no-op. In a
 # compiled driver the flags are constants, so a law a run has not costs nothing.
 HOOK_SLOTS = 4
-# the slots' globals, bound by _hook_point (these defaults: empty slots, never compiled as they are)
+# the slots' globals, bound by hook_point (these defaults: empty slots, never compiled as they are)
 _F0 = _F1 = _F2 = _F3 = 1
 _C0 = _C1 = _C2 = _C3 = 0
 _H0 = _H1 = _H2 = _H3 = None
@@ -640,9 +641,34 @@ def _sample_hooks(k, t, z, I, F, W, keep, oex):
     return changed
 
 
-def _hook_point(template: Any, point: str, none: Any) -> Any:
-    """``template`` with its slots bound to the registered laws' hooks at ``point``, compiled."""
-    users = [law for law in LAWS if point in law.hooks]
+@jit
+def _no_adaptation_hook(th, tho, W, I, F, out, row, o0, lb):
+    """An empty slot of :func:`adaptation_hooks`."""
+    return None
+
+
+def _adaptation_hooks(th, tho, W, I, F, out, row, o0):
+    """The registered laws' terms of ``dTheta/dt`` added to ``out[row, o0:]`` (hook point ``"adaptation"``,
+    before projection)."""
+    if F[_F0] != 0:
+        _H0(th, tho, W, I, F, out, row, o0, _C0)
+    if F[_F1] != 0:
+        _H1(th, tho, W, I, F, out, row, o0, _C1)
+    if F[_F2] != 0:
+        _H2(th, tho, W, I, F, out, row, o0, _C2)
+    if F[_F3] != 0:
+        _H3(th, tho, W, I, F, out, row, o0, _C3)
+
+
+def hook_point(template: Any, point: str, none: Any, users: list[Any] | None = None, extra: Any = None) -> Any:
+    """``template`` with its slots bound to the registered laws' hooks at ``point``, compiled.
+
+    Slot ``i`` binds ``_F{i}`` (the law's flag), ``_H{i}`` (its hook, ``none`` where it has none)
+    and ``_C{i}`` (its first slot of ``I``); ``users``: the laws the slots serve (by default those
+    with a hook at ``point``), ``extra(law)``: more names of a slot by prefix (``{"_B": value}``
+    binds ``_B{i}``; ``law`` None for an empty slot).
+    """
+    users = [law for law in LAWS if point in law.hooks] if users is None else users
     if len(users) > HOOK_SLOTS:
         raise RuntimeError(f"more than {HOOK_SLOTS} laws join the hook point {point!r}: raise HOOK_SLOTS")
     names: dict[str, Any] = {}
@@ -650,18 +676,21 @@ def _hook_point(template: Any, point: str, none: Any) -> Any:
         law = users[i] if i < len(users) else None
         # an empty slot tests a flag and calls a no-op: ADAPTIVE's, any will do
         names[f"_F{i}"] = ADAPTIVE if law is None else LAW_FLAG[law.name]
-        names[f"_H{i}"] = none if law is None else law.hooks[point]
+        names[f"_H{i}"] = law.hooks[point] if law is not None and point in law.hooks else none
         # the law's first slot of I (its hooks read I[lb + laws.base.law_slots(...)...])
         names[f"_C{i}"] = 0 if law is None else LAW_SLOTS[law.name].z
+        for prefix, value in (extra(law) if extra is not None else {}).items():
+            names[f"{prefix}{i}"] = value
     tag = "_".join(law.name for law in users) or "none"
     return jit(rebind(template, f"{point}_hooks_{tag}", **names))
 
 
-reference_hooks = _hook_point(_reference_hooks, "reference", _no_reference_hook)
-forcing_hooks = _hook_point(_forcing_hooks, "forcing", _no_forcing_hook)
-input_hooks = _hook_point(_input_hooks, "input", _no_input_hook)
-rhs_hooks = _hook_point(_rhs_hooks, "rhs", _no_rhs_hook)
-sample_hooks = _hook_point(_sample_hooks, "sample", _no_sample_hook)
+reference_hooks = hook_point(_reference_hooks, "reference", _no_reference_hook)
+forcing_hooks = hook_point(_forcing_hooks, "forcing", _no_forcing_hook)
+input_hooks = hook_point(_input_hooks, "input", _no_input_hook)
+rhs_hooks = hook_point(_rhs_hooks, "rhs", _no_rhs_hook)
+sample_hooks = hook_point(_sample_hooks, "sample", _no_sample_hook)
+adaptation_hooks = hook_point(_adaptation_hooks, "adaptation", _no_adaptation_hook)
 
 
 @jit
