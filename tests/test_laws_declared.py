@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from adaptive_ies.control.concurrent import ConcurrentSettings
 from adaptive_ies.control.l1 import L1Settings
 from adaptive_ies.exceptions import ScenarioError
 from adaptive_ies.laws import concurrent as cl_law
@@ -58,6 +59,31 @@ def test_l1_scenario_keys_set_l1_settings_fields():
     targets = {field for _, field in l1_law.SCENARIO_KEYS.values()}
     assert targets <= fields
     assert fields - targets <= {"basis"}
+
+
+def test_concurrent_table_keys_are_concurrent_settings_fields():
+    """The keys of [controller.concurrent] that concurrent learning declares are exactly
+    ConcurrentSettings' fields, each typed as the field's default is (int or float)."""
+    fields = {f.name: f.default for f in dataclasses.fields(ConcurrentSettings)}
+    assert set(cl_law.OPTION_KEYS) == set(fields)
+    for key, kind in cl_law.OPTION_KEYS.items():
+        assert kind == ("int" if type(fields[key]) is int else "number"), key
+
+
+def test_the_concurrent_table_is_parsed_and_refused_by_its_declaration():
+    doc = _doc("wing_rock")
+    doc["controller"]["concurrent"] = {"stack_size": 12, "window": 7, "gain": 3, "record_threshold": 0.5}
+    s = parse_scenario(doc, EXAMPLES).controller.concurrent.settings
+    assert (s.stack_size, s.window, s.gain, s.record_threshold) == (12, 7, 3.0, 0.5)
+    doc["controller"]["concurrent"] = {"stack": 12}
+    with pytest.raises(ScenarioError, match=r"controller\.concurrent\.stack: unknown key; allowed keys: stack_size, "):
+        parse_scenario(doc, EXAMPLES)
+    doc["controller"]["concurrent"] = {"window": 7.5}
+    with pytest.raises(ScenarioError, match=r"controller\.concurrent\.window: expected an integer, got 7\.5"):
+        parse_scenario(doc, EXAMPLES)
+    doc["controller"]["concurrent"] = {"gain": True}
+    with pytest.raises(ScenarioError, match=r"controller\.concurrent\.gain: expected a number, got True"):
+        parse_scenario(doc, EXAMPLES)
 
 
 def test_a_kind_refuses_the_other_kinds_keys():

@@ -9,7 +9,6 @@ from .args import input_file, real, refuse_given
 
 from ..control.design import check_assumptions
 from ..control.feasibility import FeasibilityReport, feasibility
-from ..control.l1 import check_l1_condition
 from ..control.lqr import LQRTracker
 from ..laws.registry import LAWS
 from ..models.actuators import Actuators, ghx_actuators
@@ -68,7 +67,7 @@ GHX_DEFAULTS = {"multiplier": 1.5, "Q": 10.0, "R": 1000.0, "data": None}
 
 def run(args: argparse.Namespace) -> int:
     """Run the checks and print the report(s)."""
-    reports, feas, l1_conditions, law_checks = [], [], [], []
+    reports, feas, conditions, law_checks = [], [], [], []
     if args.scenario:
         refuse_given(args, tuple(GHX_DEFAULTS), "a scenario file's plant, controller and reference are in the file")
     for key, value in GHX_DEFAULTS.items():
@@ -91,11 +90,13 @@ def run(args: argparse.Namespace) -> int:
             items.append(feasibility(sc.plant, sc.reference, act,
                                      title=f"Exact tracking of the reference ({sc.source}) on the plant{note}"))
         feas.append(items)
-        if sc.controller.l1 is not None:  # the L1 design rule (Hovakimyan & Cao, Sec. 2.1)
-            l1_conditions.append(check_l1_condition(sc.controller.l1))
-        for law in LAWS:  # the other added laws' own design checks (a failed one raises DesignError)
+        for law in LAWS:  # the added laws' own design checks (a failed one raises DesignError) and conditions
             design = law.design(sc.controller)
-            if law.check is not None and design is not None and law.name != "l1":
+            if design is None:
+                continue
+            if law.condition is not None:
+                conditions.append(law.condition(design))
+            if law.check is not None:
                 law.check(design, sc.controller, sc.actuators)
                 law_checks.append(f"{law.title}: its design checks pass")
     else:
@@ -118,14 +119,13 @@ def run(args: argparse.Namespace) -> int:
             docs.append(d)
         if law_checks:
             docs[0]["law_checks"] = law_checks
-        for c in l1_conditions:
-            docs[0]["l1_condition"] = {"norm": c.norm, "lipschitz": c.lipschitz, "value": c.value,
-                                       "passed": c.passed, "message": c.message}
+        for key, _, record in conditions:
+            docs[0][key] = record
         print(json.dumps(docs, indent=2))
     else:
         blocks = []
         for r, items in zip(reports, feas):
             blocks.append("\n\n".join([r.to_text()] + [f.summary() for f in items]))
-        blocks += [f"L1 design condition: {c.message}" for c in l1_conditions] + law_checks
+        blocks += [f"{title}: {record['message']}" for _, title, record in conditions] + law_checks
         print("\n\n".join(blocks))
     return 0

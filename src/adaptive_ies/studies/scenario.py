@@ -17,7 +17,6 @@ from typing import Any
 
 import numpy as np
 
-from ..control.concurrent import ConcurrentSettings
 from ..control.lqr import LQRTracker
 from ..control.mrac import (
     Controller,
@@ -59,11 +58,14 @@ SCHEMA: dict[str, dict[str, str]] = {
                    "basis": "basis", "initial": "initial", "compare_lqr": "bool", "leak_to": "str",
                    "e_modification": "number", "dead_zone": "number|vector", "projection": "number|table",
                    "projection_eps": "number", "crm": "number|vector", "augmented_error": "bool", "gamma_d": "number",
-                   "fixed_blocks": "list[str]", "concurrent": "table"},
+                   "fixed_blocks": "list[str]"},
     "simulation": {"method": "str", "rtol": "number", "atol": "number", "x0": "vector", "xm0": "vector"},
     "actuators": {"preset": "str", "lower": "number|vector", "upper": "number|vector", "rate": "number|vector",
                   "tau": "number|vector"},
 }
+# the registered laws that are options of the MRAC design have a table of [controller] each
+# ([controller.concurrent]), declared by the law
+SCHEMA["controller"].update({_law.option: "table" for _law in LAWS if _law.option})
 #: the keys of [controller] that kind = "mrac" reads (the registered laws' follow)
 _MRAC_KEYS = frozenset(SCHEMA["controller"]) - {"kind"}
 # each registered law's keys of [controller] (adaptive_ies.laws), declared by the law
@@ -560,7 +562,8 @@ def parse_scenario(doc: dict[str, Any], base_dir: str | PathLike[str] = ".") -> 
                 dead_zone=ctl.get("dead_zone", 0.0), projection=ctl.get("projection"),
                 projection_eps=ctl.get("projection_eps", 0.1), crm=ctl.get("crm"),
                 augmented_error=ctl.get("augmented_error", False), gamma_d=ctl.get("gamma_d", 1.0),
-                fixed_blocks=tuple(ctl.get("fixed_blocks", ())), concurrent=_concurrent(ctl.get("concurrent")),
+                fixed_blocks=tuple(ctl.get("fixed_blocks", ())),
+                **{law.option: _option(law, ctl.get(law.option)) for law in LAWS if law.option},
             )
             controller = mrac_controller(plant, settings, tracker=tracker, reference=reference_model)
         controller = _added_laws(ctl, controller, nominal, actuators)
@@ -611,24 +614,22 @@ def _added_laws(ctl: dict[str, Any], controller: Any, nominal: LinearModel, actu
     return replace(controller, laws={**controller.laws, **designs}) if designs else controller
 
 
-_CONCURRENT_KEYS = {"stack_size": "int", "record_threshold": "number", "gain": "number", "window": "int",
-                    "polyorder": "int", "rank_rtol": "number"}
-
-
-def _concurrent(table: Any) -> ConcurrentSettings | None:
-    """``[controller.concurrent]``: the history stack and the concurrent term's gain."""
+def _option(law: Any, table: Any) -> Any:
+    """A law's table of the MRAC design (``[controller.concurrent]``), its keys declared by the law
+    (:attr:`Law.option_keys <adaptive_ies.laws.base.Law.option_keys>`): its settings, or None."""
     if table is None:
         return None
+    name, keys = f"controller.{law.option}", law.option_keys
     for key, v in table.items():
-        if key not in _CONCURRENT_KEYS:
-            raise _err(f"controller.concurrent.{key}", f"unknown key; allowed keys: {', '.join(_CONCURRENT_KEYS)}")
-        want_int = _CONCURRENT_KEYS[key] == "int"
+        if key not in keys:
+            raise _err(f"{name}.{key}", f"unknown key; allowed keys: {', '.join(keys)}")
+        want_int = keys[key] == "int"
         if isinstance(v, bool) or not isinstance(v, int if want_int else (int, float)):
-            raise _err(f"controller.concurrent.{key}", f"expected {'an integer' if want_int else 'a number'}, got {v!r}")
+            raise _err(f"{name}.{key}", f"expected {'an integer' if want_int else 'a number'}, got {v!r}")
     try:
-        return ConcurrentSettings(**table)
+        return law.from_option(dict(table))
     except AdaptiveIESError as exc:
-        raise _err("controller.concurrent", str(exc)) from None
+        raise _err(name, str(exc)) from None
 
 
 def _kind_controller(law: Any, ctl: dict[str, Any], plant: Any, tracker: Any, reference: Any, basis: Any) -> Any:
