@@ -105,6 +105,8 @@ from ..simulation.equations import (
     gain_error,
     gd_du,
     hook_point,
+    hook_template,
+    no_hook,
     kd_input,
     leak_rate,
     pb_error,
@@ -263,7 +265,7 @@ def _integrate(z, zo, C, I, F, W, dt, n):
 
 # ------------------------------------------------------------------ the laws' online hook points
 # As the loop's (adaptive_ies.simulation.equations.hook_point): one source per hook point with
-# HOOK_SLOTS slots, bound per registry to each law's hook (or a no-op), its flag (_F), its first
+# HOOK_SLOTS slots (equations.hook_template), bound per registry to each law's hook (or a no-op), its flag (_F), its first
 # slot of I (_C) and the slot of C that holds where its first online block starts in S (_B);
 # the interval's slots also bind _R, the DOPRI5 integration of a law's first online block over its
 # hook "online_rhs" (or a no-op). step_core calls the points; no law is named here.
@@ -280,90 +282,6 @@ _FIRST: Any = None
 #: the slot of a law's state count, relative to its first slot of I
 _ZN = law_slots(()).zn
 _hook = njit(cache=True, forceinline=True, no_cfunc_wrapper=True)
-
-
-@_hook
-def _no_interval(S, C, I, F, W, x, dt, ws, lb, cb):
-    """An empty slot of :func:`interval_hooks` (``_H``)."""
-    return None
-
-
-@_hook
-def _no_block(S, C, I, F, W, dt, ws, lb, cb):
-    """An empty slot of :func:`interval_hooks` (``_R``): a law without the hook ``"online_rhs"``."""
-    return None
-
-
-@_hook
-def _no_adapt(S, th, C, I, F, W, dt, lb, cb):
-    """An empty slot of :func:`adapt_hooks`."""
-    return None
-
-
-@_hook
-def _no_sample(S, th, C, I, F, W, t, x, new, advanced, lb, cb):
-    """An empty slot of :func:`sample_hooks`."""
-    return None
-
-
-@_hook
-def _no_call(S, C, I, F, W, lb, cb):
-    """An empty slot of :func:`fault_hooks` and :func:`input_hooks`."""
-    return None
-
-
-def _interval_hooks(S, C, I, F, W, x, dt, ws):
-    """The laws' work over a good interval (from one accepted measurement to this one, ``x``): each
-    law's first online block integrated over its hook ``"online_rhs"``, then its hook ``"online_interval"``."""
-    if F[_F0] != 0:
-        _R0(S, C, I, F, W, dt, ws, _C0, _B0)
-        _H0(S, C, I, F, W, x, dt, ws, _C0, _B0)
-    if F[_F1] != 0:
-        _R1(S, C, I, F, W, dt, ws, _C1, _B1)
-        _H1(S, C, I, F, W, x, dt, ws, _C1, _B1)
-    if F[_F2] != 0:
-        _R2(S, C, I, F, W, dt, ws, _C2, _B2)
-        _H2(S, C, I, F, W, x, dt, ws, _C2, _B2)
-    if F[_F3] != 0:
-        _R3(S, C, I, F, W, dt, ws, _C3, _B3)
-        _H3(S, C, I, F, W, x, dt, ws, _C3, _B3)
-
-
-def _adapt_hooks(S, th, C, I, F, W, dt):
-    """The laws' terms of the gain update over the interval, ``Theta = S[th:]`` (hook ``"online_adapt"``)."""
-    if F[_F0] != 0:
-        _H0(S, th, C, I, F, W, dt, _C0, _B0)
-    if F[_F1] != 0:
-        _H1(S, th, C, I, F, W, dt, _C1, _B1)
-    if F[_F2] != 0:
-        _H2(S, th, C, I, F, W, dt, _C2, _B2)
-    if F[_F3] != 0:
-        _H3(S, th, C, I, F, W, dt, _C3, _B3)
-
-
-def _sample_hooks(S, th, C, I, F, W, t, x, new, advanced):
-    """The laws' work at an accepted measurement (hook ``"online_sample"``)."""
-    if F[_F0] != 0:
-        _H0(S, th, C, I, F, W, t, x, new, advanced, _C0, _B0)
-    if F[_F1] != 0:
-        _H1(S, th, C, I, F, W, t, x, new, advanced, _C1, _B1)
-    if F[_F2] != 0:
-        _H2(S, th, C, I, F, W, t, x, new, advanced, _C2, _B2)
-    if F[_F3] != 0:
-        _H3(S, th, C, I, F, W, t, x, new, advanced, _C3, _B3)
-
-
-def _call_hooks(S, C, I, F, W):
-    """The laws' work at a call (hook ``"online_fault"``: a rejected measurement; ``"online_input"``:
-    their inputs added to ``u`` in ``W``)."""
-    if F[_F0] != 0:
-        _H0(S, C, I, F, W, _C0, _B0)
-    if F[_F1] != 0:
-        _H1(S, C, I, F, W, _C1, _B1)
-    if F[_F2] != 0:
-        _H2(S, C, I, F, W, _C2, _B2)
-    if F[_F3] != 0:
-        _H3(S, C, I, F, W, _C3, _B3)
 
 
 def _law_stage(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W, Brd, out, row):
@@ -405,7 +323,7 @@ def _law_block(S, C, I, F, W, dt, ws, lb, cb):
 def _block_integrator(law: Any) -> Any:
     """:func:`_law_block` for ``law`` (its own DOPRI5 instance over its hook ``"online_rhs"``), or the no-op."""
     if law is None or "online_rhs" not in law.hooks:
-        return _no_block
+        return no_hook
     stage = _hook(rebind(_law_stage, f"online_stage_{law.name}", _RHS=law.hooks["online_rhs"],
                          _LB=LAW_SLOTS[law.name].z))
     step = njit(cache=True, no_cfunc_wrapper=True)
@@ -425,13 +343,27 @@ def _online_point(template: Any, point: str, none: Any, users: list[Any] | None 
     return hook_point(template, point, none, users, names)
 
 
-interval_hooks = _online_point(_interval_hooks, "online_interval", _no_interval,
-                               [law for law in LAWS if {"online_rhs", "online_interval"} & set(law.hooks)],
-                               _R=_block_integrator)
-adapt_hooks = _online_point(_adapt_hooks, "online_adapt", _no_adapt)
-sample_hooks = _online_point(_sample_hooks, "online_sample", _no_sample)
-fault_hooks = _online_point(_call_hooks, "online_fault", _no_call)
-input_hooks = _online_point(_call_hooks, "online_input", _no_call)
+interval_hooks = _online_point(hook_template(
+    "_interval_hooks", "S, C, I, F, W, x, dt, ws",
+    "_R{i}(S, C, I, F, W, dt, ws, _C{i}, _B{i}); _H{i}(S, C, I, F, W, x, dt, ws, _C{i}, _B{i})",
+    "The laws' work over a good interval (from one accepted measurement to this one, ``x``): each law's first "
+    'online block integrated over its hook ``"online_rhs"``, then its hook ``"online_interval"``.', globals()),
+    "online_interval", no_hook, [law for law in LAWS if {"online_rhs", "online_interval"} & set(law.hooks)],
+    _R=_block_integrator)
+adapt_hooks = _online_point(hook_template(
+    "_adapt_hooks", "S, th, C, I, F, W, dt", "_H{i}(S, th, C, I, F, W, dt, _C{i}, _B{i})",
+    'The laws\' terms of the gain update over the interval, ``Theta = S[th:]`` (hook ``"online_adapt"``).',
+    globals()), "online_adapt", no_hook)
+sample_hooks = _online_point(hook_template(
+    "_sample_hooks", "S, th, C, I, F, W, t, x, new, advanced",
+    "_H{i}(S, th, C, I, F, W, t, x, new, advanced, _C{i}, _B{i})",
+    'The laws\' work at an accepted measurement (hook ``"online_sample"``).', globals()), "online_sample", no_hook)
+_call_hooks = hook_template(
+    "_call_hooks", "S, C, I, F, W", "_H{i}(S, C, I, F, W, _C{i}, _B{i})",
+    'The laws\' work at a call (hook ``"online_fault"``: a rejected measurement; ``"online_input"``: their '
+    "inputs added to ``u`` in ``W``).", globals())
+fault_hooks = _online_point(_call_hooks, "online_fault", no_hook)
+input_hooks = _online_point(_call_hooks, "online_input", no_hook)
 
 
 @njit(cache=True)

@@ -59,6 +59,7 @@ __all__ = [
     "lag_rhs", "run_constants", "cl_blocks",
     "concurrent_rhs", "nominal_integral_rhs", "l1_input", "l1_rhs", "l1_size", "cl_dynamic_size",
     "reference_hooks", "forcing_hooks", "input_hooks", "rhs_hooks", "sample_hooks", "adaptation_hooks", "hook_point",
+    "hook_template", "no_hook",
 ]
 
 # feature kinds of a basis plan, and its columns
@@ -132,9 +133,6 @@ def run_constants(lower: Any, upper: Any, rate: Any, tau: Any, mods: np.ndarray)
     <adaptive_ies.control.modifications.Modifications.packed>`)."""
     return np.ascontiguousarray(np.concatenate([np.ravel(lower), np.ravel(upper), np.ravel(rate), np.ravel(tau),
                                                 np.ravel(mods)]), dtype=float)
-
-
-
 
 
 def layout(n: int, m: int, p: int, pp: int, k: int, *, aug: bool = False, cl: tuple[int, int, int] | None = None,
@@ -532,8 +530,8 @@ def augmented_rhs(Am, z, edo, W, I, F, out, row, o0):
 
 # ------------------------------------------------------------------ the laws' hook points
 # Each hook point calls, in the registry's order, the hook of every registered law that has one
-# there, where the run has the law (its flag): one source with HOOK_SLOTS slots, whose globals are
-# rebound per registry (laws.base.rebind) to the laws' hooks and flags, or to a no-op. In a
+# there, where the run has the law (its flag): one source with HOOK_SLOTS slots (hook_template), whose
+# globals are rebound per registry (laws.base.rebind) to the laws' hooks and flags, or to a no-op. In a
 # compiled driver the flags are constants, so a law a run has not costs nothing.
 HOOK_SLOTS = 4
 # the slots' globals, bound by hook_point (these defaults: empty slots, never compiled as they are)
@@ -543,50 +541,8 @@ _H0 = _H1 = _H2 = _H3 = None
 
 
 @jit
-def _no_reference_hook(z, W, I, F, out, row, lb):
-    """An empty slot of :func:`reference_hooks`."""
-    return None
-
-
-@jit
-def _no_forcing_hook(W, I, F, lb):
-    """An empty slot of :func:`forcing_hooks`."""
-    return None
-
-
-def _reference_hooks(z, W, I, F, out, row):
-    """The registered laws' terms of ``dx_r/dt`` into ``out[row, n:2n]`` (hook point ``"reference"``)."""
-    if F[_F0] != 0:
-        _H0(z, W, I, F, out, row, _C0)
-    if F[_F1] != 0:
-        _H1(z, W, I, F, out, row, _C1)
-    if F[_F2] != 0:
-        _H2(z, W, I, F, out, row, _C2)
-    if F[_F3] != 0:
-        _H3(z, W, I, F, out, row, _C3)
-
-
-def _forcing_hooks(W, I, F):
-    """The registered laws' terms of the reference model's forcing at ``W[O_F0:]`` (hook point ``"forcing"``)."""
-    if F[_F0] != 0:
-        _H0(W, I, F, _C0)
-    if F[_F1] != 0:
-        _H1(W, I, F, _C1)
-    if F[_F2] != 0:
-        _H2(W, I, F, _C2)
-    if F[_F3] != 0:
-        _H3(W, I, F, _C3)
-
-
-@jit
-def _no_input_hook(z, W, I, F, lb):
-    """An empty slot of :func:`input_hooks`."""
-    return None
-
-
-@jit
-def _no_rhs_hook(Am, z, W, I, F, dtk, out, row, lb):
-    """An empty slot of :func:`rhs_hooks`."""
+def no_hook(*args):
+    """An empty slot of a hook point (any arguments)."""
     return None
 
 
@@ -596,68 +552,20 @@ def _no_sample_hook(k, t, z, I, F, W, keep, oex, lb):
     return False
 
 
-def _input_hooks(z, W, I, F):
-    """The registered laws' inputs added to ``u`` in ``W`` (hook point ``"input"``, after the
-    nominal control, before the actuators)."""
-    if F[_F0] != 0:
-        _H0(z, W, I, F, _C0)
-    if F[_F1] != 0:
-        _H1(z, W, I, F, _C1)
-    if F[_F2] != 0:
-        _H2(z, W, I, F, _C2)
-    if F[_F3] != 0:
-        _H3(z, W, I, F, _C3)
-
-
-def _rhs_hooks(Am, z, W, I, F, dtk, out, row):
-    """The registered laws' own states' derivatives into ``out[row]`` (hook point ``"rhs"``, after the
-    loop's own terms)."""
-    if F[_F0] != 0:
-        _H0(Am, z, W, I, F, dtk, out, row, _C0)
-    if F[_F1] != 0:
-        _H1(Am, z, W, I, F, dtk, out, row, _C1)
-    if F[_F2] != 0:
-        _H2(Am, z, W, I, F, dtk, out, row, _C2)
-    if F[_F3] != 0:
-        _H3(Am, z, W, I, F, dtk, out, row, _C3)
-
-
-def _sample_hooks(k, t, z, I, F, W, keep, oex):
-    """The registered laws' work at sample ``k`` of the continuous loop and their outputs in ``oex[k]``
-    when ``keep`` (hook point ``"sample"``); True when a law changed a state."""
-    changed = False
-    if F[_F0] != 0:
-        if _H0(k, t, z, I, F, W, keep, oex, _C0):
-            changed = True
-    if F[_F1] != 0:
-        if _H1(k, t, z, I, F, W, keep, oex, _C1):
-            changed = True
-    if F[_F2] != 0:
-        if _H2(k, t, z, I, F, W, keep, oex, _C2):
-            changed = True
-    if F[_F3] != 0:
-        if _H3(k, t, z, I, F, W, keep, oex, _C3):
-            changed = True
-    return changed
-
-
-@jit
-def _no_adaptation_hook(th, tho, W, I, F, out, row, o0, lb):
-    """An empty slot of :func:`adaptation_hooks`."""
-    return None
-
-
-def _adaptation_hooks(th, tho, W, I, F, out, row, o0):
-    """The registered laws' terms of ``dTheta/dt`` added to ``out[row, o0:]`` (hook point ``"adaptation"``,
-    before projection)."""
-    if F[_F0] != 0:
-        _H0(th, tho, W, I, F, out, row, o0, _C0)
-    if F[_F1] != 0:
-        _H1(th, tho, W, I, F, out, row, o0, _C1)
-    if F[_F2] != 0:
-        _H2(th, tho, W, I, F, out, row, o0, _C2)
-    if F[_F3] != 0:
-        _H3(th, tho, W, I, F, out, row, o0, _C3)
+def hook_template(name: str, params: str, call: str, doc: str, glb: dict[str, Any], changed: bool = False) -> Any:
+    """The source of a hook point, its ``HOOK_SLOTS`` slots made here rather than written out each:
+    ``def name(params)``, then for each slot ``i`` ``if F[_F{i}] != 0:`` and ``call`` with ``{i}``
+    the slot's number (``;`` separates lines); with ``changed``, the calls' results or-ed and
+    returned. The function belongs to the module of the globals ``glb`` (and its file to numba's
+    cache of it); :func:`hook_point` binds its slots."""
+    lines = [f"def {name}({params}):", f'    """{doc}"""'] + (["    changed = False"] if changed else [])
+    for i in range(HOOK_SLOTS):
+        lines.append(f"    if F[_F{i}] != 0:")
+        for line in call.format(i=i).split(";"):
+            lines += [f"        if {line.strip()}:", "            changed = True"] if changed else [f"        {line.strip()}"]
+    lines += ["    return changed"] if changed else []
+    exec(compile("\n".join(lines) + "\n", glb["__file__"], "exec"), glb)  # noqa: S102 - our own fixed source
+    return glb.pop(name)
 
 
 def hook_point(template: Any, point: str, none: Any, users: list[Any] | None = None, extra: Any = None) -> Any:
@@ -685,12 +593,31 @@ def hook_point(template: Any, point: str, none: Any, users: list[Any] | None = N
     return jit(rebind(template, f"{point}_hooks_{tag}", **names))
 
 
-reference_hooks = hook_point(_reference_hooks, "reference", _no_reference_hook)
-forcing_hooks = hook_point(_forcing_hooks, "forcing", _no_forcing_hook)
-input_hooks = hook_point(_input_hooks, "input", _no_input_hook)
-rhs_hooks = hook_point(_rhs_hooks, "rhs", _no_rhs_hook)
-sample_hooks = hook_point(_sample_hooks, "sample", _no_sample_hook)
-adaptation_hooks = hook_point(_adaptation_hooks, "adaptation", _no_adaptation_hook)
+reference_hooks = hook_point(hook_template(
+    "_reference_hooks", "z, W, I, F, out, row", "_H{i}(z, W, I, F, out, row, _C{i})",
+    'The registered laws\' terms of ``dx_r/dt`` into ``out[row, n:2n]`` (hook point ``"reference"``).', globals()),
+    "reference", no_hook)
+forcing_hooks = hook_point(hook_template(
+    "_forcing_hooks", "W, I, F", "_H{i}(W, I, F, _C{i})",
+    'The registered laws\' terms of the reference model\'s forcing at ``W[O_F0:]`` (hook point ``"forcing"``).',
+    globals()), "forcing", no_hook)
+input_hooks = hook_point(hook_template(
+    "_input_hooks", "z, W, I, F", "_H{i}(z, W, I, F, _C{i})",
+    'The registered laws\' inputs added to ``u`` in ``W`` (hook point ``"input"``, after the nominal control, '
+    'before the actuators).', globals()), "input", no_hook)
+rhs_hooks = hook_point(hook_template(
+    "_rhs_hooks", "Am, z, W, I, F, dtk, out, row", "_H{i}(Am, z, W, I, F, dtk, out, row, _C{i})",
+    'The registered laws\' own states\' derivatives into ``out[row]`` (hook point ``"rhs"``, after the loop\'s '
+    'own terms).', globals()), "rhs", no_hook)
+sample_hooks = hook_point(hook_template(
+    "_sample_hooks", "k, t, z, I, F, W, keep, oex", "_H{i}(k, t, z, I, F, W, keep, oex, _C{i})",
+    'The registered laws\' work at sample ``k`` of the continuous loop and their outputs in ``oex[k]`` when '
+    '``keep`` (hook point ``"sample"``); True when a law changed a state.', globals(), changed=True),
+    "sample", _no_sample_hook)
+adaptation_hooks = hook_point(hook_template(
+    "_adaptation_hooks", "th, tho, W, I, F, out, row, o0", "_H{i}(th, tho, W, I, F, out, row, o0, _C{i})",
+    'The registered laws\' terms of ``dTheta/dt`` added to ``out[row, o0:]`` (hook point ``"adaptation"``, '
+    'before projection).', globals()), "adaptation", no_hook)
 
 
 @jit
