@@ -39,7 +39,8 @@ from .base import Block, Law, law_slots, total
 from .core import ADAPTIVE, K_, M_, N_, O_U, O_W, O_W0, O_X0, O_XI, P_, Q_
 
 __all__ = ["CONCURRENT", "STORAGE", "COUNTERS", "SCALARS", "SLOTS", "RING_COUNT", "COUNT", "RANK", "MIN_SV",
-           "cl_blocks_at", "concurrent_rhs_at", "concurrent_adaptation_at", "nominal_integral_rhs_at", "cl_sample_at", "cl_flow_at"]
+           "cl_blocks_at", "concurrent_rhs_at", "concurrent_adaptation_at", "nominal_integral_rhs_at", "cl_sample_at",
+           "cl_flow_at"]
 
 jit = njit(cache=True, forceinline=True, no_cfunc_wrapper=True)
 
@@ -380,6 +381,6 @@ CONCURRENT = Law(
     option="concurrent",
     option_keys=OPTION_KEYS,
     from_option=lambda keys: ConcurrentSettings(**keys),
-    hooks={"adaptation": _adaptation_hook, "rhs": _rhs_hook, "sample": _sample_hook, "online_interval": _online_interval,
-           "online_adapt": _online_adapt, "online_sample": _online_sample, "online_fault": _online_fault},
+    hooks={"adaptation": _adaptation_hook, "rhs": _rhs_hook, "sample": _sample_hook,
+           "online_interval": _online_interval, "online_adapt": _online_adapt, "online_sample": _online_sample, "online_fault": _online_fault},
 )

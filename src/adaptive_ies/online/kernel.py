@@ -265,8 +265,9 @@ def _integrate(z, zo, C, I, F, W, dt, n):
 
 # ------------------------------------------------------------------ the laws' online hook points
 # As the loop's (adaptive_ies.simulation.equations.hook_point): one source per hook point with
-# HOOK_SLOTS slots (equations.hook_template), bound per registry to each law's hook (or a no-op), its flag (_F), its first
-# slot of I (_C) and the slot of C that holds where its first online block starts in S (_B);
+# HOOK_SLOTS slots (equations.hook_template), bound per registry to each law's hook (or a no-op), its
+# flag (_F), its first slot of I (_C) and the slot of C that holds where its first online block
+# starts in S (_B);
 # the interval's slots also bind _R, the DOPRI5 integration of a law's first online block over its
 # hook "online_rhs" (or a no-op). step_core calls the points; no law is named here.
 _F0 = _F1 = _F2 = _F3 = 1

@@ -42,7 +42,7 @@ from ..laws.core import (  # noqa: F401  (the loop's slots and flags, re-exporte
     O_TG, O_TL, O_TP, O_U, O_UC, O_W, O_W0, O_WS, O_X0, O_XC, O_XI, O_XS, P_, PARAMS, PP_, PROJ, Q_, SAME_BASIS, W_SIZE,
     reference_rhs,
 )
-from ..laws.concurrent import (  # noqa: F401  (CONCURRENT.stubs names concurrent_adaptation_at, nominal_integral_rhs_at here)
+from ..laws.concurrent import (  # noqa: F401  (CONCURRENT.stubs names two of them here)
     CONCURRENT, SCALARS as CL_SCALARS, cl_blocks_at, concurrent_adaptation_at, concurrent_rhs_at,
     nominal_integral_rhs_at,
 )
@@ -562,7 +562,8 @@ def hook_template(name: str, params: str, call: str, doc: str, glb: dict[str, An
     for i in range(HOOK_SLOTS):
         lines.append(f"    if F[_F{i}] != 0:")
         for line in call.format(i=i).split(";"):
-            lines += [f"        if {line.strip()}:", "            changed = True"] if changed else [f"        {line.strip()}"]
+            body = line.strip()
+            lines += [f"        if {body}:", "            changed = True"] if changed else [f"        {body}"]
     lines += ["    return changed"] if changed else []
     exec(compile("\n".join(lines) + "\n", glb["__file__"], "exec"), glb)  # noqa: S102 - our own fixed source
     return glb.pop(name)
