@@ -217,7 +217,7 @@ typedef struct {
 } L1Rhs;
 
 /* z = [x; xhat; Thetahat; sigmahat; sigmahat_full; filter] between two calls, x linear
- * (adaptive_ies.simulation.kernel.l1_stage over adaptive_ies.simulation.equations.l1_rhs) */
+ * (the hook "online_rhs" of adaptive_ies.laws.l1, over adaptive_ies.laws.l1.l1_rhs_at) */
 static void l1_rhs(const void *ctx, const double *z, double dtk, double *out) {
     const L1Rhs *L = (const L1Rhs *)ctx;
     const double *par = L->par, *Am = par + P_AM, *LW = par + P_LW, *PB = par + P_LPB, *BM = par + P_LBM;

@@ -8,9 +8,10 @@ step), with Hairer's PI step-size control and the error norm ``sqrt(mean((err / 
 
 * ``LOOP``: the whole closed loop ``z = [x; x_r; vec(Theta)]`` (:func:`run_continuous`);
 * ``PLANT``: the plant alone with the input held (sampled-data loops, :mod:`adaptive_ies.online`);
-* ``REFERENCE``: the reference model alone (the online controller between two calls);
-* ``L1_STATES``: the L1 augmentation's states alone, the measured state linear between two calls
-  (the online controller, :func:`l1_stage`).
+* ``REFERENCE``: the reference model alone (the online controller between two calls).
+
+A law's own states between two calls of the online controller are integrated by an instance of
+:func:`dopri5_interval` over the law's hook ``"online_rhs"`` (``adaptive_ies.online.kernel``).
 
 The same source runs in two ways. Compiled (``engine="numba"``), it serves every loop whose
 basis, references and disturbance the equations evaluate themselves. Interpreted
@@ -34,13 +35,11 @@ from numba.extending import is_jitted
 
 from .deferred import deferred_jit, driver_jit, load_cached
 from .equations import (
-    CL,
     CLIP,
     CRM,
     EXTERNAL,
     HAS_NL,
     K_,
-    L1,
     LAG,
     M_,
     N_,
@@ -72,8 +71,7 @@ from .equations import (
     features,
     flags,
     forcing,
-    l1_input,
-    l1_rhs,
+    input_hooks,
     loop_rhs,
     plant_rhs,
     reference_rhs,
@@ -85,13 +83,13 @@ from ..laws.base import rebind
 from ..laws.registry import LAWS, NAMES as LAW_NAMES
 from .laws import law_sample
 
-__all__ = ["LOOP", "PLANT", "REFERENCE", "L1_STATES", "OK", "BOUND", "TINY_STEP", "TOO_MANY_STEPS",
-           "dopri5_interval", "run_continuous", "dopri5_loop", "dopri5_plant", "dopri5_reference", "dopri5_l1",
-           "first_l1", "l1_stage", "Hooks", "Interpreted", "record", "interval_coefficients", "initial_step",
+__all__ = ["LOOP", "PLANT", "REFERENCE", "OK", "BOUND", "TINY_STEP", "TOO_MANY_STEPS",
+           "dopri5_interval", "run_continuous", "dopri5_loop", "dopri5_plant", "dopri5_reference",
+           "Hooks", "Interpreted", "record", "interval_coefficients", "initial_step",
            "start_step_control", "ZOH_HEAD", "zoh_size", "expm_taylor", "zoh_coefficients",
            "zoh_step"]
 
-LOOP, PLANT, REFERENCE, L1_STATES = 0, 1, 2, 3
+LOOP, PLANT, REFERENCE = 0, 1, 2
 # divergence causes
 OK, BOUND, TINY_STEP, TOO_MANY_STEPS = 0, 1, 2, 3
 # slots of the step-controller state vector
@@ -172,18 +170,6 @@ def reference_stage(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I
         for j in range(I[N_]):
             W[o_xc + j] = W[o_x0 + j] + dtk * W[o_xs + j]
         crm_term(W, I, W, o_xc, z, 0, out, row, 0)
-
-
-@inline
-def l1_stage(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W, Brd, out, row):
-    """``out[row] = dz/dt`` of the L1 augmentation's states between two calls of the online
-    controller (``L1_STATES``), ``z = [x; L1 states]`` with ``I[Z_L1] = n``: ``x`` is linear over the
-    interval (its slope ``W[O_XS:]``, integrated exactly), the L1 states follow
-    :func:`~adaptive_ies.simulation.equations.l1_rhs`, the continuous loop's equations."""
-    o_xs = I[O_XS]
-    for j in range(I[N_]):
-        out[row, j] = W[o_xs + j]
-    l1_rhs(Am, z, W, I, dtk, out, row)
 
 
 #: The stage right-hand side :func:`dopri5_interval` and :func:`first_rhs` call; each compiled
@@ -317,8 +303,6 @@ dopri5_reference = _instance(dopri5_interval, reference_stage, "reference", jit)
 first_loop = _instance(first_rhs, loop_rhs, "loop", internal)
 first_plant = _instance(first_rhs, plant_stage, "plant", jit)
 first_reference = _instance(first_rhs, reference_stage, "reference", jit)
-dopri5_l1 = _instance(dopri5_interval, l1_stage, "l1", jit)
-first_l1 = _instance(first_rhs, l1_stage, "l1", jit)
 
 
 @jit
@@ -493,8 +477,7 @@ def record(k, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc):
     n, m = I[N_], I[M_]
     regressor(W, I, plan, z, 0)
     control_input(z, 2 * n, W, I)
-    if F[L1] != 0:
-        l1_input(z, W, I)
+    input_hooks(z, W, I, F)
     actuator_limits(W, I, F, z, z.shape[0] - m)
     accumulate(acc, k, t[k], t[k - 1] if k > 0 else t[k], z, 0, W, I)
     if keep:
@@ -550,9 +533,7 @@ def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_step
         for a in range(I[M_]):
             z[size - I[M_] + a] = min(max(W[I[O_U] + a], W[I[O_LO] + a]), W[I[O_HI] + a])
     record(k0, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc)
-    laws = F[CL] != 0 or F[L1] != 0
-    if laws:  # concurrent learning and the piecewise L1 law act at the samples
-        law_sample(k0, t[0], z, I, F, W, keep, oex)
+    law_sample(k0, t[0], z, I, F, W, keep, oex)  # the laws' work at the samples (their flags decide)
     A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan = P
     first_loop(z, ks, P, I, F, W, Brd)
     start_step_control(ctl, z, ks[0], t[1] - t[0], rtol, atol)
@@ -569,7 +550,7 @@ def run_continuous(sig, P, Kr, Bm, dm, Em, z0, I, F, bound, rtol, atol, max_step
                 status[3] = when
         _sample(k + 1, z, sig, Kr, Bm, dm, Em, I, W, target_is_ref)
         record(k + 1, z, t, plan, I, F, W, acc, keep, ox, oxr, otg, ou, oth, ouc)
-        if laws and law_sample(k + 1, t[k + 1], z, I, F, W, keep, oex) and active:
+        if law_sample(k + 1, t[k + 1], z, I, F, W, keep, oex) and active:
             first_loop(z, ks, P, I, F, W, Brd)  # the slope changed with the stack or the held estimate
     status[1] = ctl[STEPS]
     status[2] = ctl[REJECTED]
