@@ -1,19 +1,33 @@
-"""Lazy package namespaces: a package's public names imported on first use (PEP 562).
+"""Lazy package namespaces (PEP 562) and numba loaded on first compiled use.
 
 A package ``__init__`` that imports every submodule makes each command pay for all of them: a
 restarted ``adaptive-ies run`` imported scipy, osqp, the studies and the simulators it never calls
 before its first tick. With :func:`lazy_exports` the names stay where they were
 (``adaptive_ies.simulate``, ``from adaptive_ies.control import lqr``), and a name's module is
 imported the first time the name is looked up.
+
+numba is the same kind of cost: importing it (llvmlite, its typing and lowering modules) is most of
+a restarted runtime's start, whose first ticks run the compiled step's source interpreted
+(:mod:`adaptive_ies.online.interpreted`) and need none of it. The package's modules therefore
+decorate with :func:`njit` and :func:`register_jitable` from here: until numba is loaded they
+record the plain function (a :class:`LazyDispatcher`, whose ``py_func`` is the function, as a
+dispatcher's); the first compiled use (a call, a compile, a cache look-up, a compiled caller typing
+it) runs :func:`load_numba`, which imports numba, makes every recorded dispatcher with the options
+it was given (``numba.njit(...)(func)``, exactly what the decorator did at import before) and
+puts the dispatchers where the stand-ins were (the package's module namespaces, the recorded
+functions' globals and closures), so from then on the package holds numba's own objects. Once
+numba is loaded the decorators are numba's. Only numba's public API is used.
 """
 
 from __future__ import annotations
 
 import importlib
+import sys
+import threading
 from collections.abc import Callable, Mapping
 from typing import Any
 
-__all__ = ["lazy_exports"]
+__all__ = ["LazyDispatcher", "is_jitted", "lazy_exports", "lazy_jit", "load_numba", "njit", "register_jitable"]
 
 
 def lazy_exports(package: str, exports: Mapping[str, str], namespace: dict[str, Any]
@@ -57,3 +71,144 @@ def lazy_exports(package: str, exports: Mapping[str, str], namespace: dict[str, 
         return sorted(set(namespace) | set(exports))
 
     return __getattr__, __dir__
+
+
+# ---------------------------------------------------------------------------- numba on first use
+_NUMBA: list[Any] = []  # [numba] once load_numba has run
+_LOCK = threading.RLock()  # the runtime loads numba in a thread while its loop runs
+_PENDING: list["LazyDispatcher"] = []  # the stand-ins made before numba was loaded, in order
+_JITABLE: list[Callable[..., Any]] = []  # register_jitable's functions before numba was loaded
+
+
+class LazyDispatcher:
+    """A compiled function whose numba dispatcher is made when numba is loaded (:func:`load_numba`).
+
+    ``py_func`` is the plain function; calling it, or reading any other public attribute of a numba
+    dispatcher (``overloads``, ``compile``, ``stats``, numba's typing of it in a compiled caller),
+    loads numba and forwards to the dispatcher. ``targetoptions`` are the decorator's options until
+    then (numba's own after).
+    """
+
+    _OWN = ("py_func", "_make", "_options", "_dispatcher")
+
+    def __init__(self, func: Callable[..., Any], make: Callable[[Any], Callable[[Any], Any]],
+                 options: Mapping[str, Any]):
+        self.py_func = func
+        self._make = make
+        self._options = dict(options)
+        self._dispatcher: Any = None
+        self.__name__, self.__qualname__ = func.__name__, func.__qualname__
+        self.__module__, self.__doc__ = func.__module__, func.__doc__
+
+    @property
+    def dispatcher(self) -> Any:
+        """numba's dispatcher (numba loaded first if it is not yet)."""
+        if self._dispatcher is None:
+            load_numba()
+        return self._dispatcher
+
+    @property
+    def targetoptions(self) -> dict[str, Any]:
+        """The decorator's options (numba's ``targetoptions`` once the dispatcher exists)."""
+        return self._options if self._dispatcher is None else self._dispatcher.targetoptions
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        d = self._dispatcher
+        return (self.dispatcher if d is None else d)(*args, **kwargs)
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("__") or name in LazyDispatcher._OWN:
+            raise AttributeError(name)  # probing (copy, pickle, inspect) must not load numba
+        return getattr(self.dispatcher, name)
+
+    def __repr__(self) -> str:
+        state = "not loaded" if self._dispatcher is None else repr(self._dispatcher)
+        return f"<LazyDispatcher {self.__module__}.{self.__qualname__}: {state}>"
+
+
+def lazy_jit(make: Callable[[Any], Callable[[Any], Any]], options: Mapping[str, Any] | None = None
+             ) -> Callable[[Callable[..., Any]], Any]:
+    """A decorator whose real form is ``make(numba)`` (e.g. ``lambda numba: numba.njit(cache=True)``):
+    applied before numba is loaded it returns a :class:`LazyDispatcher`, after it ``make(numba)(func)``.
+    ``options`` are what ``targetoptions`` reports until then."""
+
+    def decorate(func: Callable[..., Any]) -> Any:
+        with _LOCK:
+            if _NUMBA:
+                return make(_NUMBA[0])(func)
+            stand_in = LazyDispatcher(func, make, options or {})
+            _PENDING.append(stand_in)
+            return stand_in
+
+    return decorate
+
+
+def njit(*args: Any, **options: Any) -> Any:
+    """``numba.njit`` with the same arguments (``@njit``, ``@njit(cache=True)``), made on first compiled use."""
+    if len(args) == 1 and callable(args[0]) and not options:
+        return lazy_jit(lambda numba: numba.njit)(args[0])
+    return lazy_jit(lambda numba: numba.njit(*args, **options), options)
+
+
+def register_jitable(func: Callable[..., Any]) -> Callable[..., Any]:
+    """``numba.extending.register_jitable``: ``func`` unchanged in Python, callable from compiled code
+    (registered with numba when numba is loaded)."""
+    with _LOCK:
+        if _NUMBA:
+            from numba.extending import register_jitable as register
+
+            register(func)
+        else:
+            _JITABLE.append(func)
+    return func
+
+
+def is_jitted(obj: Any) -> bool:
+    """Whether ``obj`` is a compiled function: a :class:`LazyDispatcher` or a numba dispatcher (numba
+    is not imported to answer)."""
+    if isinstance(obj, LazyDispatcher):
+        return True
+    if "numba" not in sys.modules:
+        return False
+    from numba.extending import is_jitted as numba_is_jitted
+
+    return numba_is_jitted(obj)
+
+
+def load_numba() -> Any:
+    """Import numba (once a process), make the dispatchers of every :class:`LazyDispatcher` and register
+    the :func:`register_jitable` functions recorded so far, and put the dispatchers in the stand-ins'
+    places. Returns the numba module."""
+    if _NUMBA:
+        return _NUMBA[0]
+    with _LOCK:
+        if _NUMBA:
+            return _NUMBA[0]
+        import numba
+        from numba.extending import register_jitable as register
+
+        for func in _JITABLE:
+            register(func)
+        for stand_in in _PENDING:
+            stand_in._dispatcher = stand_in._make(numba)(stand_in.py_func)
+        # numba's objects where the stand-ins were: identity, numba.extending.is_jitted and a direct
+        # call as before; only a stand-in kept elsewhere (an attribute, a container) forwards
+        spaces = {id(m.__dict__): m.__dict__ for name, m in list(sys.modules.items())
+                  if name.startswith("adaptive_ies") and m is not None}
+        spaces.update((id(s.py_func.__globals__), s.py_func.__globals__) for s in _PENDING)
+        for space in spaces.values():
+            for key, value in list(space.items()):
+                if isinstance(value, LazyDispatcher) and value._dispatcher is not None:
+                    space[key] = value._dispatcher
+        for stand_in in _PENDING:
+            for cell in stand_in.py_func.__closure__ or ():
+                try:
+                    value = cell.cell_contents
+                except ValueError:  # an empty cell
+                    continue
+                if isinstance(value, LazyDispatcher) and value._dispatcher is not None:
+                    cell.cell_contents = value._dispatcher
+        _JITABLE.clear()
+        _PENDING.clear()
+        _NUMBA.append(numba)
+    return numba

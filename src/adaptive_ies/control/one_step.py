@@ -67,7 +67,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numba import njit
+from .._lazy import njit
 
 from ..exceptions import ValidationError
 from ..models.actuators import Actuators

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from .._lazy import njit
 
 from ..control.concurrent import stack_min_singular_value, stack_moments, stack_rank, stack_update, sym_eigh
 from .base import Block, Law, law_slots, total

@@ -10,7 +10,7 @@ module reads these names; the numbers are written only here.
 
 from __future__ import annotations
 
-from numba import njit
+from .._lazy import njit
 
 __all__ = ["CORE_FLAGS", "PARAMS", "reference_rhs"]
 

@@ -30,7 +30,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-from numba import njit
+from .._lazy import njit
 
 from ..exceptions import DesignError
 from .base import Block, Law, law_slots

@@ -19,7 +19,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numba import njit
+from .._lazy import njit
 
 from ..control.projection import projection_block
 from .base import Block, Dims, Law, law_slots, offsets, total

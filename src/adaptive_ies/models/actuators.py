@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numba.extending import register_jitable
+from .._lazy import register_jitable
 
 from ..exceptions import ValidationError
 

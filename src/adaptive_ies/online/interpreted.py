@@ -20,15 +20,16 @@ from __future__ import annotations
 import types
 from typing import Any
 
+from .._lazy import is_jitted
+
 __all__ = ["interpreted", "interpreted_step"]
 
 _STEP: Any = None
 
 
 def _is_ours(obj: Any) -> bool:
-    """A compiled function (a numba dispatcher) or a plain function of this package."""
-    from numba.extending import is_jitted
-
+    """A compiled function (a numba dispatcher, or its stand-in before numba is loaded) or a plain
+    function of this package."""
     if is_jitted(obj):
         return True
     return isinstance(obj, types.FunctionType) and (obj.__module__ or "").startswith("adaptive_ies.")

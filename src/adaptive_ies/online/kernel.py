@@ -73,9 +73,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numba
 import numpy as np
-from numba import njit
+from .._lazy import load_numba, njit
 
 from ..simulation.equations import (
     AUG,
@@ -677,5 +676,5 @@ def ready_step(B: np.ndarray, J: np.ndarray, n: int, m: int) -> None:
     ``TypeError``, and the controller converts them, instead of numba compiling a variant mid-loop."""
     if not step_packed.overloads:
         x = np.zeros(n)
-        step_packed.compile(tuple(numba.typeof(a) for a in (B, J, 0.0, x, True, x, np.zeros(m), 0.0, False, False)))
+        step_packed.compile(tuple(load_numba().typeof(a) for a in (B, J, 0.0, x, True, x, np.zeros(m), 0.0, False, False)))
     step_packed.disable_compile()

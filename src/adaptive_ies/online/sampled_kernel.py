@@ -34,9 +34,8 @@ from __future__ import annotations
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
-import numba
 import numpy as np
-from numba import njit
+from .._lazy import load_numba, njit
 
 from ..exceptions import ValidationError
 from ..models.actuators import actuator_clip, actuator_step
@@ -341,7 +340,7 @@ def run_arrays(ctl: dict[str, np.ndarray], plant: dict[str, Any], t: np.ndarray,
     x = np.ascontiguousarray(x, dtype=float)
     max_error = np.ascontiguousarray(max_error, dtype=float)
     per_run = nz.shape[0] > 1
-    T = max(1, min(int(numba.get_num_threads() if threads is None else threads), b))
+    T = max(1, min(int(load_numba().get_num_threads() if threads is None else threads), b))
     if np.any(laws):
         T = 1
     edges = np.linspace(0, b, T + 1).astype(int)

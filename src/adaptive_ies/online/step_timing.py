@@ -18,7 +18,7 @@ import time
 from typing import Any
 
 import numpy as np
-from numba import njit
+from .._lazy import njit
 
 from ..exceptions import ValidationError
 from .kernel import step_packed

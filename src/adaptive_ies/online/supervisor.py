@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numba import njit
+from .._lazy import njit
 
 from ..exceptions import ValidationError
 from ..simulation.equations import L1

@@ -618,11 +618,11 @@ class Runtime:
                 self._late_ms = late * 1e3
                 self.timing.append(late * 1e3)
                 rec = await self.run_tick()
-                self._load_compiled()
                 if on_tick is not None:
                     done = on_tick(self, rec)
                     if asyncio.iscoroutine(done):
                         await done
+                self._load_compiled()  # after on_tick: what it reports of the first tick precedes the thread
                 await asyncio.sleep(0)
             if self._compiling is not None and not self._compiling.cancelled():
                 await self._compiling  # its error, if any, is raised here
@@ -680,6 +680,8 @@ async def run_runtime(config: RunConfig, duration: float | None = None, *, resum
         nonlocal control
         if not services:
             services.append(None)  # started (or tried) once
+            if announce is not None:  # the operator sees the loop back; the tests cut the import record here
+                announce("first tick", f"t = {rec['t']:g} s (tick {rec['tick']}{', resumed' if runtime.resumed else ''})")
             if config.dashboard:
                 from .dashboard import Dashboard
 

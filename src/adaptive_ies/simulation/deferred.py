@@ -26,6 +26,10 @@ loading it to compile a driver of a new size costs no machine code either.
 The classes below use numba's code-library internals (written against numba 0.68). Where they are
 missing, or with the environment variable ``ADAPTIVE_IES_DEFERRED=0``, both decorators are
 plain ``numba.njit`` ones (the same results, compiled the former way).
+
+Both decorators record the function and make its dispatcher when numba is loaded
+(:func:`adaptive_ies._lazy.lazy_jit`), and the pipeline classes are built then too
+(:data:`ENABLED` is read after that): importing this module imports no numba.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from __future__ import annotations
 import os
 from typing import Any
 
-from numba import njit
+from .._lazy import lazy_jit, load_numba
 
 __all__ = ["ENABLED", "deferred_jit", "driver_jit", "load_cached"]
 
@@ -141,14 +145,30 @@ def _build() -> tuple[Any, Any]:
             compiler(library_pass(DriverLibrary, "adaptive_ies_driver_library"), "DriverCompiler"))
 
 
-ENABLED = os.environ.get("ADAPTIVE_IES_DEFERRED", "1") != "0"
-_pipelines: tuple[Any, Any] | None = None
-if ENABLED:
-    try:
-        _pipelines = _build()
-    except (ImportError, AttributeError):  # another numba: compile the former way
-        _pipelines = None
-        ENABLED = False
+_REQUESTED = os.environ.get("ADAPTIVE_IES_DEFERRED", "1") != "0"
+_pipelines: list[tuple[Any, Any] | None] = []  # [the two classes, or None: another numba or not asked]
+
+
+def _pipeline(which: int) -> dict[str, Any]:
+    """``{"pipeline_class": ...}`` for the deferred layers (0) or the driver (1); {} on the plain path."""
+    if not _pipelines:
+        built = None
+        if _REQUESTED:
+            try:
+                built = _build()
+            except (ImportError, AttributeError):  # another numba: compile the former way
+                built = None
+        _pipelines.append(built)
+    built = _pipelines[0]
+    return {} if built is None else {"pipeline_class": built[which]}
+
+
+def __getattr__(name: str) -> Any:
+    if name == "ENABLED":  # whether the deferred pipelines are in use: known once numba is loaded
+        load_numba()
+        return _pipeline(0) != {}
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 def load_cached(dispatcher: Any, argtypes: tuple[Any, ...]) -> bool:
     """Whether ``dispatcher`` has compiled code for ``argtypes`` now, loading it from numba's disk
@@ -171,9 +191,9 @@ def load_cached(dispatcher: Any, argtypes: tuple[Any, ...]) -> bool:
 
 
 #: ``numba.njit`` for a layer only compiled code calls, inlined into its callers and finalised by them.
-deferred_jit = njit(**_OPTIONS, **({} if _pipelines is None else {"pipeline_class": _pipelines[0]}))
+deferred_jit = lazy_jit(lambda numba: numba.njit(**_OPTIONS, **_pipeline(0)), _OPTIONS)
 
 
 def driver_jit(**options: Any) -> Any:
     """``numba.njit(**options)`` for a function that inlines :data:`deferred_jit` layers."""
-    return njit(**options, **({} if _pipelines is None else {"pipeline_class": _pipelines[1]}))
+    return lazy_jit(lambda numba: numba.njit(**options, **_pipeline(1)), options)

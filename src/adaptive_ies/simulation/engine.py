@@ -22,10 +22,9 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
-import numba
-
 import numpy as np
 
+from .._lazy import load_numba
 from ..exceptions import ValidationError
 from ..models.basis import Basis
 from . import kernel as kn
@@ -276,7 +275,7 @@ class _Run:
                     self.max_steps, self.span, self.target_is_ref, self.acc[i], self.status[i], self.keep,
                     self.outs_of(i), np.zeros(lp.n), self.lim[i])
 
-        threads = min(numba.get_num_threads(), lp.batch)
+        threads = min(load_numba().get_num_threads(), lp.batch)
         if threads > 1:  # the compiled driver releases the GIL: runs go on in parallel threads
             with ThreadPoolExecutor(threads) as pool:
                 list(pool.map(one, range(lp.batch)))

@@ -32,7 +32,7 @@ import math
 from typing import Any
 
 import numpy as np
-from numba import njit
+from .._lazy import njit
 
 from ..control.projection import projection_block
 from ..laws.base import offsets, rebind, total

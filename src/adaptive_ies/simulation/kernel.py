@@ -27,10 +27,8 @@ import types
 from collections.abc import Callable, Iterator
 from typing import Any
 
-import numba
 import numpy as np
-from numba import njit
-from numba.extending import is_jitted
+from .._lazy import is_jitted, load_numba, njit
 
 from .deferred import deferred_jit, driver_jit, load_cached
 from .equations import (
@@ -717,7 +715,7 @@ def _compiled_driver(layout_key: tuple[int, ...], plans: tuple[tuple[int, ...], 
         driver = _compiled_driver(layout_key, plans, None).compiled
 
         def prime(*args: Any) -> None:
-            argtypes = tuple(numba.typeof(a) for a in (*args, scratch(args[6], Ic)))
+            argtypes = tuple(load_numba().typeof(a) for a in (*args, scratch(args[6], Ic)))
             if load_cached(driver, argtypes):  # a warm cache has the driver itself: loaded, prime nothing
                 return
             _PRIMING[1].cached = False

@@ -10,7 +10,7 @@ those functions at the laws' slots, which the online controller calls.
 
 from __future__ import annotations
 
-from numba import njit
+from .._lazy import njit
 
 from ..laws.concurrent import COUNT, MIN_SV, RANK, RING_COUNT, cl_flow_at, cl_sample_at  # noqa: F401  (re-exported)
 from ..laws.l1 import l1_sample_at
