@@ -40,7 +40,6 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-import scipy.linalg as sla
 
 from ..exceptions import DesignError, ValidationError
 from ..validation import as_choice, as_matrix, as_scalar
@@ -235,6 +234,8 @@ def l1_design(tracker_or_Am: Any, B_m: Any = None, settings: L1Settings | None =
     omega = np.broadcast_to(bw, (m,)).copy()
     P = lyap(A_m, settings.q_lyap)
     T = settings.sample_period
+    import scipy.linalg as sla  # imported when used: scipy.linalg slows a restarted runtime's start
+
     eAT = sla.expm(A_m * T)
     Phi = np.linalg.solve(A_m, eAT - np.eye(n))
     pwc_gain = -np.linalg.solve(Phi, eAT)
@@ -291,6 +292,8 @@ def l1_norm(A: Any, B: Any, C: Any, *, epsrel: float = 1e-7) -> tuple[float, np.
     else:
         # defective (e.g. a critically damped filter): Simpson's rule on each segment between the
         # break points, stepping the matrix exponential exactly, e^{A (t + h)} = e^{A t} e^{A h}
+        import scipy.linalg as sla  # as in l1_design
+
         val = np.zeros(p * m)
         edges = [0.0, *points, t_end]
         for a, b in itertools.pairwise(edges):

@@ -6,7 +6,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import scipy.linalg as sla
 
 from ..exceptions import DesignError
 from ..models.linear import LinearModel
@@ -62,6 +61,8 @@ def lqr(sys_or_A: Any, *args: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     n, m = B.shape
     Q = as_square_weight("Q", Q, n, positive_definite=False)
     R = as_square_weight("R", R, m, positive_definite=True)
+    import scipy.linalg as sla  # here, not at import: a resumed runtime takes its design from the checkpoint
+
     try:
         P = sla.solve_continuous_are(A, B, Q, R)
     except (np.linalg.LinAlgError, ValueError) as exc:
@@ -100,6 +101,8 @@ def lyap(A: Any, Q: Any) -> np.ndarray:
             f"lyap: the reference model matrix is not Hurwitz (eigenvalues {np.linalg.eigvals(A)}); "
             "choose a stable reference model"
         )
+    import scipy.linalg as sla  # as in lqr
+
     P = sla.solve_continuous_lyapunov(A.T, -Q)
     return 0.5 * (P + P.T)  # symmetric to rounding, so e^T P e is a proper quadratic form
 

@@ -18,7 +18,6 @@ tracks it exactly; a perturbed plant needs more, which is what the feasibility c
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm
 
 from ..exceptions import ValidationError
 from ..models.actuators import Actuators
@@ -96,6 +95,8 @@ def model_response(model: LinearModel, t: np.ndarray, u: np.ndarray, x0: np.ndar
     M[:n, n:n + m] = model.B
     M[:n, -1] = model.D
     M[n:n + m, n + m:n + 2 * m] = np.eye(m)
+    from scipy.linalg import expm  # imported when used: scipy.linalg slows a restarted runtime's start
+
     cache: dict[float, np.ndarray] = {}
     x = np.empty((t.size, n))
     x[0] = np.asarray(x0, float)
