@@ -4,13 +4,18 @@
 tick while the plant holds the last command. With the package's names imported on first use
 (:mod:`adaptive_ies._lazy`) a restart imports neither the MPC (osqp, its jinja2 code generation,
 scipy.sparse), nor the optimisers, the plotting or data-frame stacks, the studies or the other
-sub-commands (docs/runtime.md, "Resume after kill -9"). scipy.linalg (and numpy.f2py through scipy's
-array-API layer) is still imported, by numba itself: loading any compiled function loads numba's
-CPU target, whose ``numba.np.arraymath`` checks for BLAS with ``import scipy.linalg.cython_blas``.
+sub-commands (docs/runtime.md, "Resume after kill -9"). Nor numba before its first tick: the
+package's compiled functions are made when numba is first needed (:func:`adaptive_ies._lazy.load_numba`),
+the first ticks run the step's source interpreted, and numba is imported by the thread that loads
+the compiled step after the first tick. scipy.linalg is still imported (the controller's design
+solves its Riccati and Lyapunov equations with it).
 asyncua is not imported by the runtime's process at all: its transport process
 (:mod:`adaptive_ies.runtime.iohost`, started first) imports it and opens the session meanwhile.
 The import set is read from ``python -X importtime`` of the real command (the flag is the runtime
-process's own: the transport process is another interpreter).
+process's own: the transport process is another interpreter), and the modules loaded when the
+first tick is done from ``sys.modules`` at the runtime's ``run: first tick`` line (printed before
+the compiled step's thread starts; ``-X importtime`` does not list a module imported as
+``from package import module``).
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import json
 import re
 import subprocess
 import sys
+import textwrap
 
 import pytest
 
@@ -43,6 +49,40 @@ HEAVY = {
 }
 
 
+#: What a restart must not have imported when its first tick is done: (module prefix, why it was there).
+NOT_BEFORE_FIRST_TICK = {
+    "numba": "the compiled functions' decorators (numba is loaded for the compiled step, after the first tick)",
+    "llvmlite": "numba's",
+}
+
+#: ``adaptive-ies`` that writes ``sorted(sys.modules)`` to the file given first when the runtime prints
+#: ``run: first tick`` on stderr.
+AT_FIRST_TICK = textwrap.dedent('''
+    import json, sys
+
+    out = sys.argv.pop(1)
+
+    class Stderr:
+        def __init__(self, stream):
+            self.stream = stream
+
+        def write(self, text):
+            if text.startswith("run: first tick"):
+                with open(out, "w", encoding="utf-8") as f:
+                    json.dump(sorted(sys.modules), f)
+            return self.stream.write(text)
+
+        def __getattr__(self, name):
+            return getattr(self.stream, name)
+
+    sys.stderr = Stderr(sys.stderr)
+    sys.argv[0] = "adaptive-ies"
+    from adaptive_ies.cli import entry
+
+    entry()
+''')
+
+
 def _imported(stderr: str) -> set[str]:
     """The modules a ``-X importtime`` run imported."""
     return {m.group(1) for m in re.finditer(r"^import time:\s+\d+ \|\s+\d+ \|\s*(\S+)\s*$", stderr, re.M)}
@@ -56,15 +96,23 @@ def test_a_cold_restart_imports_none_of_the_heavy_modules(tmp_path):
     plant_file, run_file = write_files(tmp_path, port=free_port(), n_samples=60)
     runs = []
     with ServerThread(plant_file):
-        for duration in ("3", "6"):  # a first start, then the restart from its checkpoint
-            proc = subprocess.run([sys.executable, "-X", "importtime", "-m", "adaptive_ies", "run", str(run_file),
-                                   "--insecure", "--duration", duration], capture_output=True, text=True, timeout=600)
+        for i, duration in enumerate(("3", "6")):  # a first start, then the restart from its checkpoint
+            proc = subprocess.run([sys.executable, "-X", "importtime", "-c", AT_FIRST_TICK, str(tmp_path / f"m{i}.json"),
+                                   "run", str(run_file), "--insecure", "--duration", duration],
+                                  capture_output=True, text=True, timeout=600)
             assert proc.returncode == 0, proc.stderr[-2000:]
             runs.append(_imported(proc.stderr))
     first, restart = runs
-    # the reading sees a whole import tree (numba's own import of scipy.linalg included) and would see
-    # a heavy module: the package's eager namespace of before imported the MPC with every command
-    assert {"scipy.linalg", "adaptive_ies.online.kernel", "adaptive_ies.runtime.iohost"} <= first
+    at_first_tick = [set(json.loads((tmp_path / f"m{i}.json").read_text(encoding="utf-8"))) for i in range(2)]
+    # the reading sees a whole import tree (numba, imported by the compiled step's thread, included) and
+    # would see a heavy module: the package's eager namespace of before imported the MPC with every command
+    assert {"numba", "scipy.linalg", "adaptive_ies.online.kernel", "adaptive_ies.runtime.iohost"} <= first
+    # at the first tick (of both starts): the package and the interpreted step, and no numba (which every
+    # compiled function's decorator imported with its module before adaptive_ies._lazy.njit)
+    for mods in at_first_tick:
+        assert {"adaptive_ies.online.kernel", "adaptive_ies.online.interpreted", "adaptive_ies.runtime.loop"} <= mods
+        early = sorted(m for m in mods if any(m == h or m.startswith(h + ".") for h in NOT_BEFORE_FIRST_TICK))
+        assert early == [], early[:20]
     eager = subprocess.run([sys.executable, "-X", "importtime", "-c", "import adaptive_ies.control.mpc"],
                            capture_output=True, text=True, timeout=300)
     assert {"osqp", "jinja2", "scipy.sparse", "adaptive_ies.control.mpc"} <= set(_heavy(_imported(eager.stderr)))

@@ -187,7 +187,8 @@ def test_run_runtime_serves_set_mode_after_the_first_tick_anonymous_only_with_in
             await plant.stop()
 
     asyncio.run(main())
-    assert announced == ["SetMode"] and rt.mode == "nominal"
+    # the first tick is announced before the services start after it
+    assert announced == ["first tick", "SetMode"] and rt.mode == "nominal"
     records = read_log(tmp_path / "out" / "run.jsonl")
     assert [(r["old"], r["new"], r["by"]) for r in records if r.get("event") == "mode"] == [("auto", "nominal", "opcua")]
     first_nominal = min(r["tick"] for r in tick_records(records) if r["mode"] == "nominal")

@@ -6,7 +6,6 @@ imported the first time the name is used (:mod:`adaptive_ies._lazy`), so that a 
 what it runs (a restarted ``adaptive-ies run`` none of scipy, osqp or the studies).
 """
 
-from . import _jit_cache  # noqa: F401  (first: it clears a stale numba cache before anything loads from it)
 from ._lazy import lazy_exports
 
 __version__ = "0.1.0"

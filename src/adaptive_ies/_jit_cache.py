@@ -3,9 +3,11 @@
 numba keys a cached function on its own file only. The loop's compiled functions read constants
 and call functions of other modules (the work-vector layout of ``simulation/equations.py``, the
 projection, the actuators), so after an edit of one file another file's cache can hold code built
-against the old layout, and it would run silently. At first import this module hashes the
-package's source and, when the hash differs from the one stored beside the cache, deletes the
-package's cached functions (they recompile on first use). It costs about a millisecond.
+against the old layout, and it would run silently. At first import (by
+:func:`adaptive_ies._lazy.load_numba`, before it makes any of the package's compiled functions, so
+before anything loads from the cache) this module hashes the package's source and, when the hash
+differs from the one stored beside the cache, deletes the package's cached functions (they
+recompile on first use).
 
 Only the layers that compiled code can reach are hashed: the base modules and the ``models``,
 ``control``, ``laws``, ``simulation`` and ``online`` packages. The layers above them (``studies``, ``cli``,

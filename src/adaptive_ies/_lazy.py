@@ -184,6 +184,8 @@ def load_numba() -> Any:
     with _LOCK:
         if _NUMBA:
             return _NUMBA[0]
+        from . import _jit_cache  # noqa: F401  (first: it clears a stale cache before anything loads from it)
+
         import numba
         from numba.extending import register_jitable as register
 

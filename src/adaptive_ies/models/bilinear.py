@@ -134,7 +134,7 @@ def _taylor_numpy(M: np.ndarray, f: np.ndarray, x0: np.ndarray) -> np.ndarray:
 
 
 try:  # pragma: no cover - which branch runs depends on the installation
-    from numba import njit
+    from .._lazy import njit  # through load_numba: the stale-cache check first
 
     @njit(cache=True)
     def _taylor_numba(M, f, x0):  # type: ignore[no-untyped-def]

@@ -97,7 +97,7 @@ def _recursion_numpy(Ad: np.ndarray, f: np.ndarray, x0: np.ndarray) -> np.ndarra
 
 
 try:  # pragma: no cover - which branch runs depends on the installation
-    from numba import njit
+    from .._lazy import njit  # through load_numba: the stale-cache check first
 
     @njit(cache=True)
     def _recursion_numba(Ad, f, x0):  # type: ignore[no-untyped-def]
