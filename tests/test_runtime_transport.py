@@ -3,12 +3,15 @@
 Against a real asyncua plant server on 127.0.0.1 (in a thread of this process): what the child reads
 is the simulator's own state, a write through it advances the lockstep plant with that command, a
 child that dies is a lost link (and the next connect starts another), the run file the runtime read
-wins over the child's early reading of it, and the child ends when the runtime is killed.
+wins over the child's early reading of it, the child ends when the runtime is killed (after waiting
+for a restarted one that does not come), and a runtime restarted after a ``kill -9`` attaches to the
+child its predecessor left, which ends with it.
 """
 
 from __future__ import annotations
 
 import asyncio
+import json
 import os
 import signal
 import subprocess
@@ -25,7 +28,7 @@ from runtime_helpers import ServerThread, free_port, write_files  # noqa: E402
 
 from adaptive_ies.runtime.adapter import PlantIOError  # noqa: E402
 from adaptive_ies.runtime.config import load_run_config  # noqa: E402
-from adaptive_ies.runtime.iohost import ProcessIO  # noqa: E402
+from adaptive_ies.runtime.iohost import ORPHAN_GRACE_S, ProcessIO  # noqa: E402
 
 
 def _ended(pid: int) -> bool:
@@ -127,7 +130,7 @@ sys.stdin.read()
         assert not _ended(child)
         proc.send_signal(signal.SIGKILL)  # the runtime is killed: its pipe to the child closes
         proc.wait()
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + ORPHAN_GRACE_S + 20  # it waits for a restarted runtime first
         while not _ended(child) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert _ended(child)
@@ -156,3 +159,48 @@ def test_the_child_starts_without_a_run_file_it_can_read(tmp_path):
             asyncio.run(session())
         finally:
             io.terminate()
+
+
+def _transports(run_file: Path) -> list[int]:
+    """The transport processes serving ``run_file`` (from ``/proc``)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        try:
+            argv = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"adaptive_ies.runtime.iohost" in argv and str(run_file).encode() in argv and not _ended(int(entry.name)):
+            out.append(int(entry.name))
+    return out
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the waiting transport listens in Linux's abstract namespace")
+def test_a_runtime_restarted_after_kill_9_attaches_to_the_transport_its_predecessor_left(tmp_path):
+    plant_file, run_file = write_files(tmp_path, port=free_port(), n_samples=60)
+    log = tmp_path / "out" / "run.jsonl"
+    cmd = [sys.executable, "-m", "adaptive_ies", "run", str(run_file), "--insecure", "--duration"]
+    with ServerThread(plant_file):
+        first = subprocess.Popen(cmd + ["1e9"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            deadline = time.monotonic() + 300
+            while time.monotonic() < deadline and (not log.exists() or log.read_text().count('"resume"') < 3):
+                time.sleep(0.05)
+            child = _transports(run_file)
+            assert len(child) == 1, child
+        finally:
+            first.send_signal(signal.SIGKILL)
+            first.wait()
+        assert not _ended(child[0])  # waiting, session open
+        second = subprocess.run(cmd + ["40"], capture_output=True, text=True, timeout=300)
+        assert second.returncode == 0, second.stderr[-2000:]
+        deadline = time.monotonic() + 10
+        while not _ended(child[0]) and time.monotonic() < deadline:  # quit: it ends with the runtime
+            time.sleep(0.05)
+        assert _ended(child[0]) and _transports(run_file) == []
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    phases = [r["startup"] for r in records if r.get("event") == "connected"]
+    assert len(phases) == 2 and {"transport_imported", "transport_opened"} <= set(phases[0])
+    assert {k for k in phases[1] if k.startswith("transport_")} == {"transport_attached"}
+    assert 0 < phases[1]["transport_attached"] < phases[1]["connected"]
+    ticks = [r["tick"] for r in records if "event" not in r]
+    assert ticks == list(range(len(ticks))) and ticks[-1] == 40  # resumed where the log ended, none twice

@@ -11,16 +11,23 @@ read, which replace the early ones if they differ), and from then on each tick's
 request on the pipe between the two (:class:`~adaptive_ies.runtime.adapter.OpcUaIO` runs here).
 
 The messages are pickled tuples behind a 4-byte length: ``("connect", endpoint, security, nodes,
-timeout)``, ``("read",)``, ``("write", commands, tick)``, ``("close",)``; the answer ``("ok", value)``
-or ``("error", message)``. The process ends when its input closes (the runtime ended, a ``kill -9``
-included), closing the session.
+timeout)``, ``("read",)``, ``("write", commands, tick)``, ``("close",)``, ``("quit",)``; the answer
+``("ok", value)`` or ``("error", message)`` (none to ``quit``). ``quit`` (the runtime ending) ends the
+process, closing the session. A runtime that ends without it (a ``kill -9``, a crash) leaves the
+process waiting, session open and asyncua imported, for :data:`ORPHAN_GRACE_S` seconds: a runtime
+started again on the same run file attaches to it (:class:`ProcessIO` tries first; a Unix socket in
+Linux's abstract namespace named after the user and the run file's path, a peer of another user
+refused), so a restart does not wait for asyncua's import and the session's opening again. When none
+attaches in time it closes the session and exits.
 """
 
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import os
 import pickle
+import socket
 import struct
 import subprocess
 import sys
@@ -31,9 +38,20 @@ from typing import Any
 
 from .adapter import OpcUaIO, PlantIOError, Reading
 
-__all__ = ["ProcessIO"]
+__all__ = ["ORPHAN_GRACE_S", "ProcessIO"]
 
 _HEAD = struct.Struct("<I")
+
+#: Seconds a transport process whose runtime ended without ``quit`` waits for a restarted one [s].
+ORPHAN_GRACE_S = 10.0
+
+
+def _orphan_address(run_file: str | os.PathLike[str]) -> str | None:
+    """The abstract Unix socket a waiting transport process of ``run_file`` listens on (None: not Linux)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    key = hashlib.sha1(str(Path(run_file).resolve()).encode()).hexdigest()[:20]
+    return f"\0adaptive-ies-transport-{os.getuid()}-{key}"
 
 
 @dataclass
@@ -55,7 +73,7 @@ async def _receive(reader: asyncio.StreamReader) -> Any:
     try:
         head = await reader.readexactly(_HEAD.size)
         return pickle.loads(await reader.readexactly(_HEAD.unpack(head)[0]))
-    except asyncio.IncompleteReadError:
+    except (asyncio.IncompleteReadError, ConnectionError):
         return None
 
 
@@ -80,14 +98,33 @@ class ProcessIO:
         self.run_file, self.insecure, self.timeout = Path(run_file), bool(insecure), float(timeout)
         self.config: Any = None
         self._proc: subprocess.Popen[bytes] | None = None
+        self._sock: socket.socket | None = None  # attached to a waiting transport process instead
         self._reader: asyncio.StreamReader | None = None
+        self._writer: asyncio.StreamWriter | None = None
         self._connected = False
         #: When the child imported asyncua and opened its session (``CLOCK_BOOTTIME`` [s]), from its
         #: answer to the last :meth:`connect`.
         self.phases: dict[str, float] = {}
         #: CPU seconds the child had used when it answered the last :meth:`connect`.
         self.cpu: float | None = None
-        self._spawn()
+        #: True when this one attached to the transport process a killed runtime left (no child started).
+        self.attached = self._attach()
+        if not self.attached:
+            self._spawn()
+
+    def _attach(self) -> bool:
+        """Connect to the transport process a runtime of the same run file left waiting, if one is."""
+        address = _orphan_address(self.run_file)
+        if address is None:
+            return False
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            sock.connect(address)
+        except OSError:  # none waits
+            sock.close()
+            return False
+        self._sock = sock
+        return True
 
     def _spawn(self) -> None:
         argv = [sys.executable, "-m", "adaptive_ies.runtime.iohost", str(self.run_file)]
@@ -108,7 +145,12 @@ class ProcessIO:
 
     def _kill(self) -> None:
         proc, self._proc, self._reader = self._proc, None, None
+        sock, self._sock, writer, self._writer = self._sock, None, self._writer, None
         self._connected = False
+        if writer is not None:
+            writer.close()
+        if sock is not None:
+            sock.close()
         if proc is not None:
             proc.kill()
             proc.wait()
@@ -118,23 +160,28 @@ class ProcessIO:
 
     async def _call(self, message: tuple[Any, ...], wait: float) -> Any:
         """Send ``message`` and return the child's value (raises :class:`PlantIOError`)."""
-        if self._proc is None or self._proc.poll() is not None:
+        if self._sock is None and (self._proc is None or self._proc.poll() is not None):
             self._kill()
             self._spawn()
         proc = self._proc
-        if self._reader is None:
-            self._reader = asyncio.StreamReader()
-            reader = self._reader
-            await asyncio.get_running_loop().connect_read_pipe(lambda: asyncio.StreamReaderProtocol(reader),
-                                                               proc.stdout)
         try:
-            proc.stdin.write(_frame(message))
+            if self._reader is None and self._sock is not None:
+                self._reader, self._writer = await asyncio.open_unix_connection(sock=self._sock)
+            elif self._reader is None:
+                self._reader = asyncio.StreamReader()
+                reader = self._reader
+                await asyncio.get_running_loop().connect_read_pipe(lambda: asyncio.StreamReaderProtocol(reader),
+                                                                   proc.stdout)
+            if self._writer is not None:
+                self._writer.write(_frame(message))
+            else:
+                proc.stdin.write(_frame(message))
             answer = await asyncio.wait_for(_receive(self._reader), wait)
         except (OSError, asyncio.TimeoutError) as exc:
             self._kill()
             raise PlantIOError(f"the transport process did not answer {message[0]!r} ({type(exc).__name__})") from None
         if answer is None:
-            code = proc.poll()
+            code = "attached" if proc is None else proc.poll()
             self._kill()
             raise PlantIOError(f"the transport process ended (exit status {code})")
         status, value = answer
@@ -179,12 +226,21 @@ class ProcessIO:
                 pass
 
     def terminate(self) -> None:
-        """End the child (its input closed: it closes the session and exits; killed if it does not)."""
+        """End the transport process (``quit``: it closes the session and exits; a child that does not
+        is killed)."""
         proc, self._proc, self._reader = self._proc, None, None
+        sock, self._sock, self._writer = self._sock, None, None
         self._connected = False
+        if sock is not None:  # the attached process is not ours to wait for: it exits on quit
+            try:
+                sock.sendall(_frame(("quit",)))
+            except OSError:
+                pass
+            sock.close()
         if proc is None:
             return
         try:
+            proc.stdin.write(_frame(("quit",)))
             proc.stdin.close()
             proc.wait(self.timeout + 3.0)
         except (OSError, subprocess.TimeoutExpired):
@@ -194,13 +250,53 @@ class ProcessIO:
             proc.stdout.close()
 
 
+def _peer_uid(conn: socket.socket) -> int | None:
+    """The user id of the process at the other end of a Unix socket (Linux's ``SO_PEERCRED``)."""
+    try:
+        creds = conn.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i"))
+    except (AttributeError, OSError):
+        return None
+    return struct.unpack("3i", creds)[1]
+
+
+async def _wait_for_runtime(run_file: str, grace: float) -> tuple[asyncio.StreamReader, Any] | None:
+    """A runtime killed without ``quit``: wait up to ``grace`` seconds for one restarted on the same run
+    file (of this user) to attach; its streams, or None."""
+    address = _orphan_address(run_file)
+    if address is None:
+        return None
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        server.bind(address)  # taken: another waiting process of the same run file serves it
+        server.listen(1)
+        server.setblocking(False)
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + grace
+        while (left := deadline - loop.time()) > 0:
+            try:
+                conn, _ = await asyncio.wait_for(loop.sock_accept(server), left)
+            except asyncio.TimeoutError:
+                return None
+            if _peer_uid(conn) == os.getuid():
+                reader, writer = await asyncio.open_unix_connection(sock=conn)
+                return reader, writer.write
+            conn.close()
+        return None
+    except OSError:
+        return None
+    finally:
+        server.close()
+
+
 async def _serve(run_file: str, insecure: bool) -> None:
-    """The child: open the session early, then answer the runtime's messages until its pipe closes."""
+    """The child: open the session early, then answer the runtime's messages until it sends ``quit``;
+    a runtime gone without it is waited for (:func:`_wait_for_runtime`) and the next one served."""
     loop = asyncio.get_running_loop()
     reader = asyncio.StreamReader()
     await loop.connect_read_pipe(lambda: asyncio.StreamReaderProtocol(reader), sys.stdin.buffer)
     out = os.fdopen(os.dup(sys.stdout.fileno()), "wb", buffering=0)
     sys.stdout = sys.stderr  # nothing else may write on the pipe
+    send: Any = out.write
     io: OpcUaIO | None = None
     early: asyncio.Task[None] | None = None
     marks: dict[str, float] = {}
@@ -227,8 +323,14 @@ async def _serve(run_file: str, insecure: bool) -> None:
     try:
         while True:
             message = await _receive(reader)
-            if message is None:
-                break
+            if message is None or message[0] == "quit":
+                attached = None if message is not None else await _wait_for_runtime(run_file, ORPHAN_GRACE_S)
+                if attached is None:
+                    break
+                reader, send = attached
+                marks.clear()  # the phases the attached runtime sees: this attachment's
+                mark("attached")
+                continue
             try:
                 value = None
                 op = message[0]
@@ -265,7 +367,10 @@ async def _serve(run_file: str, insecure: bool) -> None:
                 answer = ("error", str(exc))
             except Exception as exc:  # noqa: BLE001 - reported to the runtime, which handles it as a lost link
                 answer = ("error", f"transport process: {type(exc).__name__}: {exc}")
-            out.write(_frame(answer))
+            try:
+                send(_frame(answer))
+            except OSError:  # the runtime is gone (killed mid-request): its end of the stream is read next
+                pass
     finally:
         if early is not None:
             early.cancel()
