@@ -193,8 +193,8 @@ def test_a_runtime_restarted_after_kill_9_attaches_to_the_transport_its_predeces
         assert not _ended(child[0])  # waiting, session open
         second = subprocess.run(cmd + ["40"], capture_output=True, text=True, timeout=300)
         assert second.returncode == 0, second.stderr[-2000:]
-        deadline = time.monotonic() + 10
-        while not _ended(child[0]) and time.monotonic() < deadline:  # quit: it ends with the runtime
+        deadline = time.monotonic() + ORPHAN_GRACE_S / 4  # quit: it ends with the runtime, not after waiting
+        while not _ended(child[0]) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert _ended(child[0]) and _transports(run_file) == []
     records = [json.loads(line) for line in log.read_text().splitlines()]
