@@ -67,8 +67,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from .._lazy import njit
 
+from .._lazy import njit
 from ..exceptions import ValidationError
 from ..models.actuators import Actuators
 from ..models.basis import Basis

@@ -30,8 +30,8 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
-from .._lazy import njit
 
+from .._lazy import njit
 from ..exceptions import DesignError
 from .base import Block, Law, law_slots
 from .core import CLIP, LAG, M_, N_, O_DU, O_F0, O_U, O_UC

@@ -19,8 +19,8 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from .._lazy import njit
 
+from .._lazy import njit
 from ..control.projection import projection_block
 from .base import Block, Dims, Law, law_slots, offsets, total
 from .core import CLIP, LAG, M_, N_, O_DU, O_U, O_UC, reference_rhs

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from .._lazy import register_jitable
 
+from .._lazy import register_jitable
 from ..exceptions import ValidationError
 
 __all__ = [

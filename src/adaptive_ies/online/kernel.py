@@ -74,8 +74,8 @@ import math
 from typing import Any
 
 import numpy as np
-from .._lazy import load_numba, njit
 
+from .._lazy import load_numba, njit
 from ..simulation.equations import (
     AUG,
     CL,

@@ -35,8 +35,8 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
-from .._lazy import load_numba, njit
 
+from .._lazy import load_numba, njit
 from ..exceptions import ValidationError
 from ..models.actuators import actuator_clip, actuator_step
 from ..simulation.equations import HAS_D, HAS_NL

@@ -18,8 +18,8 @@ import time
 from typing import Any
 
 import numpy as np
-from .._lazy import njit
 
+from .._lazy import njit
 from ..exceptions import ValidationError
 from .kernel import step_packed
 

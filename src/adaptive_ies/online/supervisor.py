@@ -21,8 +21,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from .._lazy import njit
 
+from .._lazy import njit
 from ..exceptions import ValidationError
 from ..simulation.equations import L1
 from .kernel import C_ADAPTIVE

@@ -32,8 +32,8 @@ import math
 from typing import Any
 
 import numpy as np
-from .._lazy import njit
 
+from .._lazy import njit
 from ..control.projection import projection_block
 from ..laws.base import offsets, rebind, total
 from ..laws.core import (  # noqa: F401  (the loop's slots and flags, re-exported for the package's modules)

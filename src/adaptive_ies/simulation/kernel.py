@@ -28,8 +28,8 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
-from .._lazy import is_jitted, load_numba, njit
 
+from .._lazy import is_jitted, load_numba, njit
 from .deferred import deferred_jit, driver_jit, load_cached
 from .equations import (
     CL,

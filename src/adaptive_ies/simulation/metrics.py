@@ -11,8 +11,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from .._lazy import njit
 
+from .._lazy import njit
 from .equations import ACC_SIZE, O_TG, O_U, W_SIZE, acc_layout, accumulate, layout
 
 __all__ = ["Metrics", "MetricAccumulator", "compute_metrics"]
