@@ -121,6 +121,9 @@ class LazyDispatcher:
             raise AttributeError(name)  # probing (copy, pickle, inspect) must not load numba
         return getattr(self.dispatcher, name)
 
+    def __reduce__(self) -> Any:
+        return self.dispatcher.__reduce__()  # pickled (and copied) as numba's dispatcher is
+
     def __repr__(self) -> str:
         state = "not loaded" if self._dispatcher is None else repr(self._dispatcher)
         return f"<LazyDispatcher {self.__module__}.{self.__qualname__}: {state}>"
