@@ -19,7 +19,8 @@ designs), ``built`` (the compiled step loaded from numba's cache, the checkpoint
 (the secure session open, the nodes resolved); and where the tree has the transport process
 (``runtime/iohost.py``: asyncua and the session in a child started first, on the other core),
 its own ``transport_imported`` (asyncua imported) and ``transport_opened`` (the session open),
-which run meanwhile. ``startup_cpu`` (where logged): the CPU seconds the runtime's process
+which run meanwhile, or ``transport_attached`` where the restarted runtime attached to the transport
+process its killed predecessor left waiting (``cpu_children`` is then 0: that process is not its child). ``startup_cpu`` (where logged): the CPU seconds the runtime's process
 (``runtime``) and the transport process (``transport``) had used when the session was open, which
 is about what the start takes on an idle machine whatever the load (on a loaded one, the wall
 times are those shares stretched); and for every variant, read from ``/proc`` when the ``connected``
