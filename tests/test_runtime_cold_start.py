@@ -7,8 +7,9 @@ scipy.sparse), nor the optimisers, the plotting or data-frame stacks, the studie
 sub-commands (docs/runtime.md, "Resume after kill -9"). Nor numba before its first tick: the
 package's compiled functions are made when numba is first needed (:func:`adaptive_ies._lazy.load_numba`),
 the first ticks run the step's source interpreted, and numba is imported by the thread that loads
-the compiled step after the first tick. scipy.linalg is still imported (the controller's design
-solves its Riccati and Lyapunov equations with it).
+the compiled step after the first tick. Nor, resumed, scipy.linalg: the designs' Riccati and
+Lyapunov solves come from the checkpoint (:func:`adaptive_ies._lazy.solve`); a first start solves
+them with it.
 asyncua is not imported by the runtime's process at all: its transport process
 (:mod:`adaptive_ies.runtime.iohost`, started first) imports it and opens the session meanwhile.
 The import set is read from ``python -X importtime`` of the real command (the flag is the runtime
@@ -54,6 +55,8 @@ NOT_BEFORE_FIRST_TICK = {
     "numba": "the compiled functions' decorators (numba is loaded for the compiled step, after the first tick)",
     "llvmlite": "numba's",
 }
+#: ... and what a resumed one must not have imported either.
+NOT_ON_RESUME = {"scipy.linalg": "the designs' Riccati and Lyapunov solves (taken from the checkpoint)"}
 
 #: ``adaptive-ies`` that writes ``sorted(sys.modules)`` to the file given first when the runtime prints
 #: ``run: first tick`` on stderr.
@@ -108,11 +111,13 @@ def test_a_cold_restart_imports_none_of_the_heavy_modules(tmp_path):
     # would see a heavy module: the package's eager namespace of before imported the MPC with every command
     assert {"numba", "scipy.linalg", "adaptive_ies.online.kernel", "adaptive_ies.runtime.iohost"} <= first
     # at the first tick (of both starts): the package and the interpreted step, and no numba (which every
-    # compiled function's decorator imported with its module before adaptive_ies._lazy.njit)
-    for mods in at_first_tick:
+    # compiled function's decorator imported with its module before adaptive_ies._lazy.njit); the first
+    # start solved its designs with scipy.linalg, the restart took the solves from the checkpoint
+    for mods, refused in zip(at_first_tick, (NOT_BEFORE_FIRST_TICK, {**NOT_BEFORE_FIRST_TICK, **NOT_ON_RESUME})):
         assert {"adaptive_ies.online.kernel", "adaptive_ies.online.interpreted", "adaptive_ies.runtime.loop"} <= mods
-        early = sorted(m for m in mods if any(m == h or m.startswith(h + ".") for h in NOT_BEFORE_FIRST_TICK))
+        early = sorted(m for m in mods if any(m == h or m.startswith(h + ".") for h in refused))
         assert early == [], early[:20]
+    assert "scipy.linalg" in at_first_tick[0]
     eager = subprocess.run([sys.executable, "-X", "importtime", "-c", "import adaptive_ies.control.mpc"],
                            capture_output=True, text=True, timeout=300)
     assert {"osqp", "jinja2", "scipy.sparse", "adaptive_ies.control.mpc"} <= set(_heavy(_imported(eager.stderr)))

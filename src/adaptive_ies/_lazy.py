@@ -17,6 +17,13 @@ it was given (``numba.njit(...)(func)``, exactly what the decorator did at impor
 puts the dispatchers where the stand-ins were (the package's module namespaces, the recorded
 functions' globals and closures), so from then on the package holds numba's own objects. Once
 numba is loaded the decorators are numba's. Only numba's public API is used.
+
+scipy.linalg is the other import of a restarted runtime's start, for the controller's design (the
+LQR's Riccati equation and the MRAC's Lyapunov equation). :func:`solve` makes those solves and
+keeps each result by a hash of its exact inputs (:func:`solves`); a resumed runtime hands the ones
+its checkpoint holds to :func:`remember`, and a solve of the same bytes then returns the stored
+result, once it has checked that the result solves the equation, without importing scipy. The
+design is the same bytes as the run's own before the kill; any other solve is made as usual.
 """
 
 from __future__ import annotations
@@ -27,7 +34,8 @@ import threading
 from collections.abc import Callable, Mapping
 from typing import Any
 
-__all__ = ["LazyDispatcher", "is_jitted", "lazy_exports", "lazy_jit", "load_numba", "njit", "register_jitable"]
+__all__ = ["LazyDispatcher", "is_jitted", "lazy_exports", "lazy_jit", "load_numba", "njit", "register_jitable",
+           "remember", "solve", "solves"]
 
 
 def lazy_exports(package: str, exports: Mapping[str, str], namespace: dict[str, Any]
@@ -217,3 +225,89 @@ def load_numba() -> Any:
         _PENDING.clear()
         _NUMBA.append(numba)
     return numba
+
+
+# ---------------------------------------------------------------------------- the design's solves
+#: ``kind`` -> the scipy.linalg function :func:`solve` calls.
+SOLVERS = {"care": "solve_continuous_are", "lyap": "solve_continuous_lyapunov"}
+_MADE: dict[tuple[str, str], Any] = {}  # (kind, key) -> the solution this process used
+_GIVEN: dict[tuple[str, str], Any] = {}  # (kind, key) -> a solution handed to remember()
+_KEEP = 64  # solves kept for solves() (a study's thousands of designs are not)
+
+
+def _key(kind: str, arrays: tuple[Any, ...]) -> str:
+    import hashlib
+
+    import numpy as np
+
+    h = hashlib.sha256(kind.encode())
+    for a in arrays:
+        a = np.ascontiguousarray(a, dtype=float)
+        h.update(repr(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _solves_its_equation(kind: str, arrays: tuple[Any, ...], x: Any) -> bool:
+    """Whether ``x`` solves ``kind``'s equation for ``arrays`` to rounding (a relative residual under 1e-9)."""
+    import numpy as np
+
+    if not np.all(np.isfinite(x)):
+        return False
+    if kind == "care":  # A^T X + X A - X B R^-1 B^T X + Q = 0
+        A, B, Q, R = (np.asarray(a, float) for a in arrays)
+        if x.shape != A.shape:
+            return False
+        terms = (A.T @ x, x @ A, x @ B @ np.linalg.solve(R, B.T @ x), Q)
+        residual = terms[0] + terms[1] - terms[2] + terms[3]
+    else:  # a X + X a^T = q
+        a, q = (np.asarray(v, float) for v in arrays)
+        if x.shape != a.shape:
+            return False
+        terms = (a @ x, x @ a.T, q)
+        residual = terms[0] + terms[1] - terms[2]
+    scale = sum(float(np.linalg.norm(t)) for t in terms)
+    return float(np.linalg.norm(residual)) <= 1e-9 * max(scale, 1e-300)
+
+
+def solve(kind: str, *arrays: Any) -> Any:
+    """``scipy.linalg.solve_continuous_are(A, B, Q, R)`` (``kind="care"``) or
+    ``solve_continuous_lyapunov(a, q)`` (``"lyap"``), or the result :func:`remember` was given for the
+    same inputs (byte for byte) when it solves the equation (scipy not imported then)."""
+    import numpy as np
+
+    if kind not in SOLVERS:
+        raise ValueError(f"solve: kind must be one of {', '.join(SOLVERS)}, got {kind!r}")
+    key = (kind, _key(kind, arrays))
+    x = _GIVEN.get(key)
+    if x is None or not _solves_its_equation(kind, arrays, x):
+        import scipy.linalg as sla
+
+        x = np.array(getattr(sla, SOLVERS[kind])(*arrays), dtype=float)
+    if len(_MADE) < _KEEP or key in _MADE:  # a runtime's designs are its process's first solves
+        _MADE[key] = x
+    return x.copy()
+
+
+def solves() -> list[dict[str, Any]]:
+    """The solves this process used, for :func:`remember` in another: kind, key, shape, entries in ``float.hex``."""
+    return [{"kind": kind, "key": key, "shape": list(x.shape), "x": [float.hex(float(v)) for v in x.ravel()]}
+            for (kind, key), x in _MADE.items()]
+
+
+def remember(entries: Any) -> int:
+    """Hand :func:`solves`' entries (e.g. from a checkpoint) to :func:`solve`; malformed ones are skipped.
+    Returns how many were taken."""
+    import numpy as np
+
+    taken = 0
+    for e in entries if isinstance(entries, list) else ():
+        try:
+            kind, key, shape = e["kind"], str(e["key"]), tuple(int(v) for v in e["shape"])
+            x = np.array([float.fromhex(v) for v in e["x"]], dtype=float).reshape(shape)
+        except (KeyError, TypeError, ValueError):
+            continue
+        if kind in SOLVERS:
+            _GIVEN[(kind, key)] = x
+            taken += 1
+    return taken

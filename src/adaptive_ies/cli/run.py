@@ -63,7 +63,7 @@ def _run(args: argparse.Namespace, io: Any, startup: dict[str, float | None]) ->
 
     if args.duration is not None and not args.duration > 0:
         raise ValidationError(f"--duration must be > 0 seconds, got {args.duration}")
-    cfg = load_run_config(args.run_file, insecure=args.insecure)
+    cfg = load_run_config(args.run_file, insecure=args.insecure, resume=not args.fresh)
     startup["configured"] = since_process_start()
     for sec in (cfg.security, cfg.control_security):
         if sec is not None and sec.secure:

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from .._lazy import solve
 from ..exceptions import DesignError
 from ..models.linear import LinearModel
 from ..validation import as_matrix, as_square_weight
@@ -61,10 +62,8 @@ def lqr(sys_or_A: Any, *args: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     n, m = B.shape
     Q = as_square_weight("Q", Q, n, positive_definite=False)
     R = as_square_weight("R", R, m, positive_definite=True)
-    import scipy.linalg as sla  # here, not at import: a resumed runtime takes its design from the checkpoint
-
-    try:
-        P = sla.solve_continuous_are(A, B, Q, R)
+    try:  # scipy.linalg's, imported there (a resumed runtime gives the run's own solution: _lazy.solve)
+        P = solve("care", A, B, Q, R)
     except (np.linalg.LinAlgError, ValueError) as exc:
         raise DesignError(f"lqr: the Riccati equation has no stabilising solution ({exc}); is (A, B) stabilisable?") from None
     if not np.all(np.isfinite(P)):
@@ -101,9 +100,7 @@ def lyap(A: Any, Q: Any) -> np.ndarray:
             f"lyap: the reference model matrix is not Hurwitz (eigenvalues {np.linalg.eigvals(A)}); "
             "choose a stable reference model"
         )
-    import scipy.linalg as sla  # as in lqr
-
-    P = sla.solve_continuous_lyapunov(A.T, -Q)
+    P = solve("lyap", A.T, -Q)  # as in lqr
     return 0.5 * (P + P.T)  # symmetric to rounding, so e^T P e is a proper quadratic form
 
 

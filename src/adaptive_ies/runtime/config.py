@@ -191,8 +191,29 @@ _DASH_KEYS: dict[str, Any] = {"address": str, "token_env": str, "token_file": st
 _SCENARIO_TABLES = ("nominal", "plant", "controller", "actuators", "simulation")
 
 
-def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False) -> RunConfig:
-    """Read ``RUN.toml`` (see ``docs/runtime.md``)."""
+def _remember_solves(checkpoint: Path) -> None:
+    """Hand the design solves a checkpoint holds to :func:`adaptive_ies._lazy.remember` (none when it is
+    missing or unreadable: the designs are then solved as usual, and a corrupt checkpoint is refused
+    later, where a resume reads it)."""
+    from .._lazy import remember
+    from ..exceptions import CheckpointError
+    from .journal import read_checkpoint
+
+    try:
+        doc = read_checkpoint(checkpoint)
+    except CheckpointError:
+        return
+    if doc is not None:
+        remember(doc.get("solves"))
+
+
+def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False, resume: bool = False) -> RunConfig:
+    """Read ``RUN.toml`` (see ``docs/runtime.md``).
+
+    ``resume``: the controllers' design solves are taken from the run's checkpoint where it holds the
+    same solve (:func:`adaptive_ies._lazy.solve`: checked against its equation), so that a resumed
+    runtime does not import scipy.linalg before its first tick; otherwise they are solved.
+    """
     path = Path(path)
     base = path.parent
     doc = read_toml(path, "run file")
@@ -211,6 +232,8 @@ def load_run_config(path: str | os.PathLike[str], *, insecure: bool = False) -> 
     tables.pop("simulation", None)
     period = _positive("run.period", run.get("period", 1.0))
     tables["reference"] = {"kind": "lqr", "t_end": 10 * period, "dt": period}
+    if resume and isinstance(doc.get("files", {}), dict):
+        _remember_solves(base / str(doc.get("files", {}).get("checkpoint", "run.checkpoint.json")))
     sc = parse_scenario(tables, base)
     model = sc.nominal
     n, m = model.n_states, model.n_inputs

@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from .._lazy import solves
 from ..exceptions import ScenarioError, ValidationError
 from ..online.controller import FaultSettings, OnlineController
 from .adapter import OpcUaIO, PlantIO, PlantIOError, Reading
@@ -238,6 +239,9 @@ class Runtime:
             "controller": ctl, "nominal": nominal, "supervisor": ctl_sup,
             "frozen": bool(self.ctl.frozen),
             "plant_offset": None if self.plant_offset is None else float.hex(self.plant_offset),
+            # the designs' solves (Riccati, Lyapunov): a resumed runtime's configuration takes them
+            # from here instead of importing scipy.linalg (runtime.config.load_run_config(resume=True))
+            **({"solves": solves()} if full else {}),
         }
 
     def resume_state(self) -> dict[str, Any]:
