@@ -50,3 +50,25 @@ def test_numba_is_imported_at_the_first_compiled_call_and_the_dispatchers_replac
     assert doc["plain"] == [2.0, -3.5] and doc["out"] == [2.0, -3.5]
     assert doc["rebound"] == ["CPUDispatcher", "CPUDispatcher"] and doc["is_jitted"] and doc["same"]
     assert doc["enabled"] is (deferred == "1")
+
+
+RAW = """
+import json, sys
+import numpy as np
+from adaptive_ies.models.actuators import actuator_rate
+assert "numba" not in sys.modules
+import numba  # by the user: the package's kernels are registered with it at once
+u, cmd = np.array([0.2, 0.9]), np.array([0.8, 0.1])
+lo, hi, rate, tau = np.zeros(2), np.ones(2), np.array([0.05, 0.1]), np.array([0.0, 2.0])
+plain, out = np.zeros(2), np.zeros(2)
+actuator_rate(u, cmd, lo, hi, rate, tau, plain)
+numba.njit(actuator_rate)(u, cmd, lo, hi, rate, tau, out)  # calls lag_rate, another kernel
+print(json.dumps({"plain": plain.tolist(), "out": out.tolist()}))
+"""
+
+
+def test_a_raw_numba_njit_of_a_kernel_finds_the_kernels_it_calls_registered():
+    proc = subprocess.run([sys.executable, "-c", RAW], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    doc = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert doc["out"] == doc["plain"]  # the same source run by the interpreter

@@ -29,6 +29,8 @@ design is the same bytes as the run's own before the kill; any other solve is ma
 from __future__ import annotations
 
 import importlib
+import importlib.abc
+import importlib.machinery
 import sys
 import threading
 from collections.abc import Callable, Mapping
@@ -137,6 +139,12 @@ class LazyDispatcher:
         return f"<LazyDispatcher {self.__module__}.{self.__qualname__}: {state}>"
 
 
+def _numba_elsewhere() -> bool:
+    """Whether numba is imported (by anyone) but not yet set up here: :func:`load_numba` is then cheap, and
+    needed before anything compiles (a raw ``numba.njit`` of a kernel that calls another)."""
+    return not _NUMBA and "numba" in sys.modules
+
+
 def lazy_jit(make: Callable[[Any], Callable[[Any], Any]], options: Mapping[str, Any] | None = None
              ) -> Callable[[Callable[..., Any]], Any]:
     """A decorator whose real form is ``make(numba)`` (e.g. ``lambda numba: numba.njit(cache=True)``):
@@ -145,6 +153,8 @@ def lazy_jit(make: Callable[[Any], Callable[[Any], Any]], options: Mapping[str, 
 
     def decorate(func: Callable[..., Any]) -> Any:
         with _LOCK:
+            if _numba_elsewhere():
+                load_numba()
             if _NUMBA:
                 return make(_NUMBA[0])(func)
             stand_in = LazyDispatcher(func, make, options or {})
@@ -165,6 +175,8 @@ def register_jitable(func: Callable[..., Any]) -> Callable[..., Any]:
     """``numba.extending.register_jitable``: ``func`` unchanged in Python, callable from compiled code
     (registered with numba when numba is loaded)."""
     with _LOCK:
+        if _numba_elsewhere():
+            load_numba()
         if _NUMBA:
             from numba.extending import register_jitable as register
 
@@ -189,7 +201,8 @@ def is_jitted(obj: Any) -> bool:
 def load_numba() -> Any:
     """Import numba (once a process), make the dispatchers of every :class:`LazyDispatcher` and register
     the :func:`register_jitable` functions recorded so far, and put the dispatchers in the stand-ins'
-    places. Returns the numba module."""
+    places. Returns the numba module. Also run when numba is imported by anyone else
+    (:class:`_AfterNumbaImport`), so that a raw ``numba.njit`` of a kernel finds its callees registered."""
     if _NUMBA:
         return _NUMBA[0]
     with _LOCK:
@@ -197,7 +210,19 @@ def load_numba() -> Any:
             return _NUMBA[0]
         from . import _jit_cache  # noqa: F401  (first: it clears a stale cache before anything loads from it)
 
-        import numba
+        import numba  # (the import hook below may have set everything up meanwhile)
+
+        if not _NUMBA:
+            _set_up(numba)
+    return _NUMBA[0]
+
+
+def _set_up(numba: Any) -> None:
+    """:func:`load_numba`'s work once numba is imported (under the lock)."""
+    with _LOCK:
+        if _NUMBA:
+            return
+        from . import _jit_cache  # noqa: F401
         from numba.extending import register_jitable as register
 
         for func in _JITABLE:
@@ -224,7 +249,51 @@ def load_numba() -> Any:
         _JITABLE.clear()
         _PENDING.clear()
         _NUMBA.append(numba)
-    return numba
+
+
+class _AfterNumbaImport(importlib.abc.MetaPathFinder):
+    """Sets the package's compiled functions up (:func:`load_numba`) right after numba's import by anyone:
+    the finder hands the import on to the others and wraps the loader it gets; once numba's module
+    has run, the module's ``__loader__`` and spec point at that loader again."""
+
+    def find_spec(self, fullname: str, path: Any, target: Any = None) -> Any:
+        if fullname != "numba":
+            return None
+        if self in sys.meta_path:
+            sys.meta_path.remove(self)  # once
+        if _NUMBA:
+            return None
+        spec = importlib.machinery.PathFinder.find_spec(fullname, path)
+        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
+            return spec
+        spec.loader = _SetUpAfter(spec.loader)
+        return spec
+
+
+class _SetUpAfter(importlib.abc.Loader):
+    """numba's own loader, then :func:`_set_up`."""
+
+    def __init__(self, loader: Any):
+        self.loader = loader
+
+    def create_module(self, spec: Any) -> Any:
+        return self.loader.create_module(spec)
+
+    def exec_module(self, module: Any) -> None:
+        try:
+            self.loader.exec_module(module)
+        finally:
+            module.__loader__ = self.loader
+            if getattr(module, "__spec__", None) is not None:
+                module.__spec__.loader = self.loader
+        _set_up(module)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.loader, name)
+
+
+if "numba" not in sys.modules:
+    sys.meta_path.insert(0, _AfterNumbaImport())
 
 
 # ---------------------------------------------------------------------------- the design's solves
