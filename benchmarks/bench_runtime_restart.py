@@ -9,7 +9,9 @@ filled, the run's design memo written). Then the cold restarts: a runtime runs; 
 of a period (seeded, ``--seed``) it is killed with SIGKILL and a new process is started at once,
 alternating between this tree's ``src`` (A) and, with ``--src-b``, another copy of the package (B,
 e.g. ``git archive main src``), so both are measured on the same machine at the same moment, each
-resuming from the checkpoint and log the other left. From each restart's log, in seconds from the
+resuming from the checkpoint and log the other left (``--kill-group``: the SIGKILL goes to the
+runtime's process group, its transport process included, so no restart can attach to a surviving
+transport). From each restart's log, in seconds from the
 SIGKILL: ``first_tick`` (its first tick record: the time the plant holds the last command),
 ``start`` (its ``start`` event), ``connected``; ``skipped`` (the periods it skipped to rejoin the
 plant's clock); and, where the tree logs them (``startup`` in the first ``connected`` event), the
@@ -113,9 +115,20 @@ def _first_tick(log: Path, after: float, timeout: float, pid: int | None = None)
     return marks
 
 
-def _cold(folder: Path, variants: dict[str, Path], env: dict, rounds: int, timeout: float, seed: int) -> dict:
+def _kill(proc: subprocess.Popen, group: bool) -> None:
+    """SIGKILL to the runtime, or with ``group`` to its whole process group (its transport process too)."""
+    if group:
+        os.killpg(proc.pid, signal.SIGKILL)
+    else:
+        proc.send_signal(signal.SIGKILL)
+    proc.wait()
+
+
+def _cold(folder: Path, variants: dict[str, Path], env: dict, rounds: int, timeout: float, seed: int,
+          group: bool = False) -> dict:
     """Cold restarts: the running runtime is killed with SIGKILL at a random moment of a period, and a new
-    process (the next variant, alternating) is started at once; each round's figures are from the kill."""
+    process (the next variant, alternating) is started at once; each round's figures are from the kill.
+    With ``group`` the kill takes the runtime's process group, so no transport process survives it."""
     log = folder / "out" / "run.jsonl"
     rng = random.Random(seed)
     results: dict[str, list[dict]] = {k: [] for k in variants}
@@ -129,8 +142,7 @@ def _cold(folder: Path, variants: dict[str, Path], env: dict, rounds: int, timeo
             for name in (names if i % 2 == 0 else names[::-1]):
                 time.sleep(rng.uniform(0.0, 1.0))  # a random moment of the 1 s period
                 killed = time.time()
-                active.send_signal(signal.SIGKILL)
-                active.wait()
+                _kill(active, group)
                 active = _start(folder, variants[name], env)
                 marks = _first_tick(log, killed, timeout, active.pid)
                 results[name].append(marks)
@@ -138,8 +150,7 @@ def _cold(folder: Path, variants: dict[str, Path], env: dict, rounds: int, timeo
                 if "first_tick" not in marks:
                     raise RuntimeError(f"variant {name} never ticked after a restart")
     finally:
-        active.send_signal(signal.SIGKILL)
-        active.wait()
+        _kill(active, group)
     return results
 
 
@@ -160,8 +171,10 @@ def _summary(rows: list[dict]) -> dict:
 
 
 def _start(folder: Path, src: Path, env: dict, *extra: str) -> subprocess.Popen:
+    # a session of its own: --kill-group's SIGKILL reaches the runtime and its transport child, nothing else
     return subprocess.Popen([sys.executable, "-m", "adaptive_ies", "run", "run.toml", "--duration", "1e9", *extra],
                             cwd=folder, env={**env, "PYTHONPATH": str(src)}, stdout=subprocess.DEVNULL,
+                            start_new_session=True,
                             stderr=subprocess.PIPE if extra else subprocess.DEVNULL, text=True)
 
 
@@ -208,6 +221,9 @@ def main() -> None:
                     help="seconds the first start of each variant may take (numba compiles a new tree's step)")
     ap.add_argument("--seed", type=int, default=23, help="seed of the moments the runtimes are killed at")
     ap.add_argument("--failover", type=int, default=6, help="standby take-over rounds (this tree only)")
+    ap.add_argument("--kill-group", action="store_true",
+                    help="kill the runtime's whole process group (its transport process too), so that every "
+                         "restart starts its own transport; results in runtime_restart_group.json")
     _results.add_arguments(ap)
     opts = ap.parse_args()
     variants = {"A": ROOT / "src"}
@@ -235,9 +251,8 @@ def main() -> None:
                 if "first_tick" not in _first_tick(folder / "out" / "run.jsonl", began, opts.warmup):
                     raise RuntimeError(f"the warm-up of {src} never ticked")
             finally:
-                proc.send_signal(signal.SIGKILL)
-                proc.wait()
-        results = _cold(folder, variants, env, opts.rounds, opts.timeout, opts.seed)
+                _kill(proc, opts.kill_group)
+        results = _cold(folder, variants, env, opts.rounds, opts.timeout, opts.seed, opts.kill_group)
         failover = _failover(folder, variants["A"], env, opts.failover, opts.timeout) if opts.failover else []
     finally:
         plant.send_signal(signal.SIGTERM)
@@ -259,7 +274,7 @@ def main() -> None:
         summary[f"B ({opts.label_b})"] = summary.pop("B")
     print(json.dumps(summary))
     recorded = argparse.Namespace(**{**vars(opts), "src_b": None if opts.src_b is None else "given"})  # no paths
-    _results.write("runtime_restart", summary, recorded)
+    _results.write("runtime_restart_group" if opts.kill_group else "runtime_restart", summary, recorded)
 
 
 if __name__ == "__main__":
