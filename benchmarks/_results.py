@@ -21,6 +21,13 @@ from pathlib import Path
 from typing import Any
 
 RESULTS = Path(__file__).resolve().parent / "results"
+#: The real TEDS experiment, read in place from ``../shared/data/teds`` beside the checkout.
+EXPERIMENT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "teds" / "experiment_ghx_formatted.csv"
+
+
+def floats(text: str) -> list[float]:
+    """The numbers of a comma-separated command-line value (``"1e-6,1e-3"``)."""
+    return [float(v) for v in text.split(",") if v.strip()]
 
 
 def add_arguments(parser) -> None:

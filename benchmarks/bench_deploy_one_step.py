@@ -19,17 +19,12 @@ from __future__ import annotations
 import argparse
 import sys
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
 import _results
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "teds" / "experiment_ghx_formatted.csv"
-
-
-def _floats(text: str) -> list[float]:
-    return [float(v) for v in text.split(",") if v.strip()]
+DATA = _results.EXPERIMENT
 
 
 def main() -> int:
@@ -53,7 +48,7 @@ def main() -> int:
     from adaptive_ies.simulation.actuator_metrics import actuator_metrics
     from adaptive_ies.studies.study import ghx_case, load_preset
 
-    weights, mus = _floats(args.weights), _floats(args.mus)
+    weights, mus = _results.floats(args.weights), _results.floats(args.mus)
     act = ghx_actuators()
     ref = feasible_reference(study_reference(load_teds_csv(DATA), None), ghx_case().nominal, act)
     span = np.ptp(ref.x_ref, axis=0)

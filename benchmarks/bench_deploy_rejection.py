@@ -28,17 +28,12 @@ from __future__ import annotations
 import argparse
 import sys
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
 import _results
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "teds" / "experiment_ghx_formatted.csv"
-
-
-def _floats(text: str) -> list[float]:
-    return [float(v) for v in text.split(",") if v.strip()]
+DATA = _results.EXPERIMENT
 
 
 def main() -> int:
@@ -65,8 +60,8 @@ def main() -> int:
     from adaptive_ies.studies.reproduce import study_reference
     from adaptive_ies.studies.study import ghx_case, load_preset
 
-    mus = _floats(args.mus) if args.mus else list(MATCHED_OPTIMAL_MUS)
-    grid = [(0, 0.0)] + [(int(h), lk) for h in _floats(args.windows) if int(h) > 0 for lk in _floats(args.leaks)]
+    mus = _results.floats(args.mus) if args.mus else list(MATCHED_OPTIMAL_MUS)
+    grid = [(0, 0.0)] + [(int(h), lk) for h in _results.floats(args.windows) if int(h) > 0 for lk in _results.floats(args.leaks)]
     act = ghx_actuators()
     ref = feasible_reference(study_reference(load_teds_csv(DATA), None), ghx_case().nominal, act)
     span = np.ptp(ref.x_ref, axis=0)
