@@ -2,7 +2,8 @@
 
 * The plain ``numba.njit`` path (``ADAPTIVE_IES_DEFERRED=0``, the fallback when numba's internals
   change) computes what the deferred layers compute, to 1e-12: the paper study's ``metrics.json``,
-  the L1 and concurrent-learning examples, and the online step of every law.
+  the L1 and concurrent-learning examples, the online step of every law, and the compiled
+  sampled-data loop (its driver is built over the IR-only layers in the deferred mode).
 * A warm second run of the main job compiles nothing: a second process counts numba's compile
   events (``numba:compile``, emitted on every cache miss) and finds none.
 
@@ -65,6 +66,19 @@ LAWS = textwrap.dedent('''
             us.append(ctl.step(t[k], x, xref[k], uref[k]))
             x = stepper.advance(t[k], t[k] + 1.0, x[None], us[-1][None])[0]
         out["online_" + name] = np.array(us)
+    # the compiled sampled loop (its driver over the IR-only layers in the deferred mode), with the
+    # actuators and a supervisor that trips some runs
+    from adaptive_ies.models.actuators import ghx_actuators
+    from adaptive_ies.models.data import synthetic_experiment
+    from adaptive_ies.online.sampled import simulate_sampled
+    from adaptive_ies.online.supervisor import SupervisorSettings
+    ref = synthetic_experiment().reference().truncate(600)
+    res = simulate_sampled([plant] * len(laws), list(laws.values()), ref, engine="compiled",
+                           actuators=ghx_actuators(), supervisor=SupervisorSettings(max_theta=0.05))
+    for name, r in zip(laws, res.runs):
+        out["sampled_" + name + "_x"], out["sampled_" + name + "_u"] = r.x, r.u
+        out["sampled_" + name + "_theta"] = r.theta
+    out["sampled_tripped"] = np.array([bool(r.extra["supervisor"]["events"]) for r in res.runs])
     np.savez(sys.argv[1], **out)
 ''')
 
