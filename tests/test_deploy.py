@@ -10,6 +10,8 @@ the design condition by a trapezoid rule over the exact impulse response.
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -342,6 +344,8 @@ def test_report_and_parameter_figure_are_written(short, tmp_path):
     text = (tmp_path / "out" / "report.md").read_text()
     assert "## L1 and concurrent learning against mrac_protected" in text
     assert "| no_disturbance | feasible | 1.5 |" in text and "| mrac_cl |" in text and "L1 design condition" in text
+    # no placeholder left unformatted and no Python mapping printed as such
+    assert not re.search(r"\{[A-Za-z_]\w*(:[^}]*)?\}|\{'", text), re.findall(r"\{[^}]{0,40}", text)
 
 
 # --------------------------------------------------------------------------------------------

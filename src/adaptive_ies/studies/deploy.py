@@ -163,8 +163,9 @@ MPC_STATE_WEIGHTS = (100.0, 1.0)
 #: the lower limits above mu = 1.1).
 MPC_INPUT_WEIGHT = 1e-3
 #: The mu at which the matched case's ``optimal`` (a sequential convex programme of up to four
-#: linear programmes) is computed on the ``feasible`` reference.
-MATCHED_OPTIMAL_MUS = (1.0, 1.1, 1.2, 1.5, 2.0)
+#: linear programmes, cached on disk like every bound) is computed on the ``feasible`` reference:
+#: the whole sweep, so that every point's tracking target has its limit.
+MATCHED_OPTIMAL_MUS = SWEEP_MULTIPLIERS
 #: ``optimal``'s name in the rows of ``metrics.json`` (the clairvoyant bound, :mod:`.optimal`).
 OPTIMAL = "optimal"
 #: An ``optimal`` ``wmae`` at or below this counts as zero (the task is exactly feasible): ratios are
@@ -1145,7 +1146,7 @@ def _one_step_targets(doc: dict[str, Any], mus: list[float]) -> dict[str, Any]:
 
 def optimal_points(mus: Sequence[float]) -> list[tuple[str, str, float]]:
     """``(case, reference, mu)`` where the study computes ``optimal``: the ``feasible`` reference at
-    every mu of the sweep without the disturbance and at :data:`MATCHED_OPTIMAL_MUS` with it, and both
+    every mu of the sweep without the disturbance and at :data:`MATCHED_OPTIMAL_MUS` (the sweep's) with it, and both
     references at :data:`MAIN_MULTIPLIER` (each bound costs a linear programme of seconds, the matched
     case's up to four; they are cached on disk)."""
     pts = [("no_disturbance", "feasible", mu) for mu in mus]

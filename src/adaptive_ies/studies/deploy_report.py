@@ -35,6 +35,17 @@ def _pair(v: list[Any] | None, digits: int = 3) -> str:
     return "-" if v is None else " / ".join(_f(x, digits) for x in v)
 
 
+def _settings_text(d: dict[str, Any]) -> str:
+    """A settings mapping as ``key value`` pairs (nested tables in parentheses, lists as ``a / b``)."""
+    def value(v: Any) -> str:
+        if isinstance(v, dict):
+            return f"({_settings_text(v)})"
+        if isinstance(v, (list, tuple)):
+            return _pair(list(v), 6)
+        return "none" if v is None else _f(v, 6)
+    return ", ".join(f"{k} {value(v)}" for k, v in d.items())
+
+
 def _pct(v: float) -> str:
     return f"{100 * v:.1f} %"
 
@@ -297,7 +308,7 @@ def _choice_lines(doc: dict[str, Any]) -> list[str]:
     """Per case and mu (feasible reference, 1 s): the controller to deploy and why."""
     mus = sorted({r["multiplier"] for r in doc["sweep"] if r["reference"] == "feasible" and r["rate"] == "1s"})
     out = [(f"Rule: among the controllers a designer could deploy (not `optimal` or `mpc_oracle`, which know the "
-            "true plant) that do not diverge, those whose wmae is within {CHOICE_FACTOR:g}x of the "
+            f"true plant) that do not diverge, those whose wmae is within {CHOICE_FACTOR:g}x of the "
             f"best (or {CHOICE_FLOOR:g} above it) track equally well; of those, the ones whose travel (worst input, "
             f"over `lqr_nominal`'s) is within {ADAPTIVE_TRAVEL_RATIO:g}x are preferred if there are any; then the "
             "least compute per step wins (the step inside a compiled loop where measured, else the Python-called "
@@ -910,7 +921,7 @@ def deploy_report(doc: dict[str, Any], figures: list[Path], path: Path) -> None:
         "`continuous` the magnitude limits). Cases: `no_disturbance` and `matched_disturbance` with "
         f"theta_lr = {doc['theta_lr']:g} I (the paper's I needs +-1 of each input to cancel, more than the valve's "
         f"range). Unprotected `mrac`: preset `{doc['preset']['name']}` (clipped). `mrac_protected`: "
-        f"{doc['protected']}. MPCs: horizon {doc['mpc']['horizon']} samples, 1 s, hard magnitude and rate limits; "
+        f"{_settings_text(doc['protected'])}. MPCs: horizon {doc['mpc']['horizon']} samples, 1 s, hard magnitude and rate limits; "
         f"**at the 1 s rate only** (a sampled-data design), at mu = {', '.join(f'{m:g}' for m in doc['mpc']['multipliers'])}. "
         "`mrac_cl` (1 s only) and `l1`: see their section below. "
         f"nMAE = MAE / MAE of the clipped `lqr_perturbed` (same case, reference, rate, mu); '-' where that divisor is "
