@@ -1,14 +1,14 @@
 """Cost of the L1 and concurrent-learning laws at GHX sizes, compiled by numba (ns per call).
 
-What is timed is the one definition every path runs: the loop's leaves
-(:mod:`adaptive_ies.simulation.equations`: ``l1_rhs``, ``l1_input``, ``concurrent_rhs``,
-``nominal_integral_rhs``; :mod:`adaptive_ies.simulation.laws`: ``l1_sample``, ``cl_sample``,
-``cl_flow``) and the history stack's kernels (:mod:`adaptive_ies.control.concurrent`). Each is
+What is timed is the one definition every path runs: the laws' leaves at their slots
+(:mod:`adaptive_ies.laws.l1`: ``l1_rhs_at``, ``l1_input_at``, ``l1_sample_at``;
+:mod:`adaptive_ies.laws.concurrent`: ``concurrent_rhs_at``, ``nominal_integral_rhs_at``,
+``cl_sample_at``, ``cl_flow_at``) and the history stack's kernels (:mod:`adaptive_ies.control.concurrent`). Each is
 called N times from inside a numba-compiled loop (so Python call overhead is not counted); the
 figure is the median over repeats with the min-max spread. n = 2 states, m = 2 inputs, the sine
 basis (q = 7 regressors, the 6 of ``r``, ``sin(x)``, ``x`` adapted), a first-order filter, a full
-30-point stack, an 11-sample window. ``l1_rhs`` is the whole L1 right-hand side (predictor,
-projection law, filter); ``cl_sample`` is a sample at which no point is new enough (the ring, the
+30-point stack, an 11-sample window. ``l1_rhs_at`` is the whole L1 right-hand side (predictor,
+projection law, filter); ``cl_sample_at`` is a sample at which no point is new enough (the ring, the
 Savitzky-Golay derivative, the target and the novelty test), ``stack_update`` one at which a point
 is swapped in (the replacement scan). Compare with the MRAC right-hand side in
 docs/performance.md. Timings depend on the machine and what else runs on it; report them with
@@ -28,15 +28,20 @@ from numba import njit
 
 from adaptive_ies.control import concurrent as cl
 from adaptive_ies.control import l1
+from adaptive_ies.laws import concurrent as cl_law
+from adaptive_ies.laws import l1 as l1_law
+from adaptive_ies.laws.base import total
 from adaptive_ies.models.linear import LinearModel
 from adaptive_ies.simulation import equations as eq
-from adaptive_ies.simulation import laws
 
 import _results
 
 N, M, P_BASIS = 2, 2, 2
 Q = M + P_BASIS + N + 1
 ADAPTED = np.array([0, 1, 2, 3, 4, 5])  # r, sin(x), x; the bias column stays fixed
+# each law's slots of the layout; its functions take the first (``.z``)
+SL_L1, SL_CL = eq.LAW_SLOTS["l1"], eq.LAW_SLOTS["cl"]
+LB_L1, LB_CL = SL_L1.z, SL_CL.z
 
 
 def _driver(kernel, I=None):
@@ -60,15 +65,15 @@ def _driver(kernel, I=None):
 
 
 def _cl_samples(I):
-    """``laws.cl_sample`` at ``calls`` successive samples of the same state (``I`` a constant): the
+    """``cl_sample_at`` at ``calls`` successive samples of the same state (``I`` a constant): the
     window advances and the point is never new enough, the common case once the stack is full."""
-    Ic = np.array(I, dtype=np.int64)
+    Ic, d0 = np.array(I, dtype=np.int64), int(I[SL_CL.store])
 
     @njit
     def loop(calls, t0, dt, x, s, xi, th, W):
         changed = 0
         for i in range(calls):
-            changed += laws.cl_sample(t0 + i * dt, x, s, 0, xi, 0, th, 0, Ic, W, W, Ic[eq.O_CLD])
+            changed += cl_law.cl_sample_at(t0 + i * dt, x, s, 0, xi, 0, th, 0, Ic, W, W, d0, LB_CL)
         return changed
 
     return loop
@@ -80,31 +85,32 @@ def _hurwitz(rng: np.random.Generator, n: int) -> np.ndarray:
 
 
 def _l1_run(rng: np.random.Generator, law: str) -> tuple[np.ndarray, ...]:
-    """``(A_m, I, W, z)`` of one run with the L1 augmentation (packed constants at ``O_LS``)."""
+    """``(A_m, I, W, z)`` of one run with the L1 augmentation (packed constants in its block)."""
     Am = _hurwitz(rng, N)
     d = l1.l1_design(Am, rng.normal(size=(N, M)), l1.L1Settings(bandwidth=1.0, gain=1e4, theta_max=1.0, law=law))
-    I = eq.layout(N, M, P_BASIS, P_BASIS, 0, l1=1)
+    I = eq.layout(N, M, P_BASIS, P_BASIS, 0, laws={"l1": (1,)})
     W = rng.normal(size=int(I[eq.W_SIZE]))
-    W[I[eq.O_LS]:I[eq.O_CLD]] = d.packed()
-    z = rng.normal(size=int(I[eq.Z_L1]) + eq.l1_size(N, M, 1))
+    W[I[SL_L1.const["scalars"]]:I[eq.O_STORE]] = d.packed()
+    z = rng.normal(size=int(I[SL_L1.z]) + total(l1_law.L1.states, {"n": N, "m": M, "order": 1}))
     return Am, I, W, z
 
 
 def _cl_run(rng: np.random.Generator) -> tuple[np.ndarray, ...]:
-    """``(I, W, x, xi, th)`` of one run learning concurrently, its stack filled by ``cl_sample``."""
+    """``(I, W, x, xi, th)`` of one run learning concurrently, its stack filled by ``cl_sample_at``."""
     law = cl.resolve_concurrent(cl.ConcurrentSettings(stack_size=30, window=11, record_threshold=0.0),
                                 mask=np.isin(np.arange(Q), ADAPTED), A_m=_hurwitz(rng, N), B_m=rng.normal(size=(N, M)),
                                 d_m=rng.normal(size=N), E_m=np.zeros((N, 0)),
                                 nominal=LinearModel(A=rng.normal(size=(N, N)), B=rng.normal(size=(N, M))))
-    I = eq.layout(N, M, P_BASIS, P_BASIS, 0, cl=law.sizes)
+    I = eq.layout(N, M, P_BASIS, P_BASIS, 0, laws={"cl": tuple(law.sizes)})
     W = np.zeros(int(I[eq.W_SIZE]))
-    W[I[eq.O_CG]:I[eq.O_LS]] = law.packed()
+    o_cg, d0 = I[SL_CL.const["scalars"]], I[SL_CL.store]
+    W[o_cg:I[eq.O_STORE]] = law.packed()
     th, s = rng.normal(size=M * Q), np.zeros(N)
     for i in range(200):  # random samples: every one new enough, the stack fills and then swaps
         xi = rng.normal(size=Q)
-        laws.cl_sample(0.01 * i, rng.normal(size=N), s, 0, xi, 0, th, 0, I, W, W, I[eq.O_CLD])
-    assert W[I[eq.O_CLD] + laws.COUNT] == 30
-    W[I[eq.O_CG] + eq.CL_EPS] = 1e300  # from now on no point is new enough
+        cl_law.cl_sample_at(0.01 * i, rng.normal(size=N), s, 0, xi, 0, th, 0, I, W, W, d0, LB_CL)
+    assert W[d0 + cl_law.COUNT] == 30
+    W[o_cg + cl_law.SCALARS.index("record_threshold")] = 1e300  # from now on no point is new enough
     return I, W, rng.normal(size=N), rng.normal(size=Q), th
 
 
@@ -118,14 +124,15 @@ def cases(rng: np.random.Generator) -> dict[str, tuple]:
     qa = ADAPTED.size
     Z, Y = r(30 * qa), r(30 * M)
     return {
-        "equations.l1_rhs (projection law)": (eq.l1_rhs, (Am, z, W, I, 0.5, out, 0)),
-        "equations.l1_rhs (piecewise law)": (eq.l1_rhs, (Am_p, z_p, W_p, I_p, 0.5, out, 0)),
-        "equations.l1_input": (eq.l1_input, (z, W, I)),
-        "laws.l1_sample (piecewise law)": (laws.l1_sample, (z_p, z_p, int(I_p[eq.Z_L1]), I_p, W_p)),
-        "equations.concurrent_rhs": (eq.concurrent_rhs, (th, 0, Wc, Ic, np.zeros((1, M * Q)), 0, 0)),
-        "equations.nominal_integral_rhs": (eq.nominal_integral_rhs, (Wc, Ic, np.zeros((1, int(Ic[eq.Z_CL]) + N)), 0)),
-        "laws.cl_flow": (laws.cl_flow, (th.copy(), 0, 0.01, Ic, Wc, Wc, int(Ic[eq.O_CLD]))),
-        "laws.cl_sample (nothing recorded)": (_cl_samples, (x, np.zeros(N), xi, th, Ic, Wc)),
+        "l1.l1_rhs_at (projection law)": (l1_law.l1_rhs_at, (Am, z, int(I[SL_L1.z]), W, I, 0.5, out, 0, LB_L1)),
+        "l1.l1_rhs_at (piecewise law)": (l1_law.l1_rhs_at, (Am_p, z_p, int(I_p[SL_L1.z]), W_p, I_p, 0.5, out, 0, LB_L1)),
+        "l1.l1_input_at": (l1_law.l1_input_at, (z, W, I, LB_L1)),
+        "l1.l1_sample_at (piecewise law)": (l1_law.l1_sample_at, (z_p, z_p, int(I_p[SL_L1.z]), I_p, W_p, LB_L1)),
+        "concurrent.concurrent_rhs_at": (cl_law.concurrent_rhs_at, (th, 0, Wc, Ic, np.zeros((1, M * Q)), 0, 0, LB_CL)),
+        "concurrent.nominal_integral_rhs_at": (cl_law.nominal_integral_rhs_at, (
+            Wc, Ic, np.zeros((1, int(Ic[SL_CL.z]) + N)), 0, int(Ic[SL_CL.z]), LB_CL)),
+        "concurrent.cl_flow_at": (cl_law.cl_flow_at, (th.copy(), 0, 0.01, Ic, Wc, Wc, int(Ic[SL_CL.store]), LB_CL)),
+        "concurrent.cl_sample_at (nothing recorded)": (_cl_samples, (x, np.zeros(N), xi, th, Ic, Wc)),
         "cl.stack_update (full, replacement scan)": (cl.stack_update, (
             Z.copy(), Y, np.array([30.0, 0.0]), np.zeros(qa), r(qa) * 10, r(M), 0.0, 1e-8,
             np.zeros(qa * qa), np.zeros(3 * qa * qa), np.zeros(qa))),
@@ -142,7 +149,7 @@ def main() -> None:
     _results.add_arguments(ap)
     a = ap.parse_args()
     out = {}
-    t0 = 1e3  # the cl_sample calls go on in time across repeats
+    t0 = 1e3  # the cl_sample_at calls go on in time across repeats
     for name, (kernel, args) in cases(np.random.default_rng(0)).items():
         layouts = [i for i, v in enumerate(args) if isinstance(v, np.ndarray) and v.dtype == np.int64]
         if kernel is _cl_samples:  # the samples move on in time

@@ -1,5 +1,5 @@
 """Concurrent learning: the history stack's kernels against numpy, the loop's one definition of the
-law (the leaves ``equations.concurrent_rhs`` and ``laws.cl_sample``) against hand-written sums,
+law (the leaves ``laws.concurrent.concurrent_rhs_at`` and ``cl_sample_at`` at the law's slots) against hand-written sums,
 ``np.polyfit`` and the matching conditions. The wing rock through ``simulate``, against the
 documented law written again with LSODA (tests/oracle_cl.py), is in tests/test_laws_in_loop.py."""
 
@@ -9,10 +9,13 @@ import pytest
 from adaptive_ies.control import concurrent as cl
 from adaptive_ies.exceptions import ValidationError
 from adaptive_ies.models.linear import LinearModel
+from adaptive_ies.laws.concurrent import COUNT, cl_blocks_at, cl_sample_at, concurrent_rhs_at
 from adaptive_ies.simulation import equations as eq
-from adaptive_ies.simulation.laws import COUNT, cl_sample
 
 numba = pytest.importorskip("numba")
+#: concurrent learning's slots of the layout ``I`` (its declaration, through the registry); its
+#: compiled functions take the first, ``SL.z``
+SL = eq.LAW_SLOTS["cl"]
 
 
 @pytest.fixture(params=["python", "numba"])
@@ -132,12 +135,13 @@ def test_stack_moments_match_numpy(k):
 
 def _cl_run(law, n, m, p, k):
     """Layout ``I`` and work vector ``W`` of one run learning concurrently with ``law`` (a
-    :class:`ConcurrentLaw`): its packed constants at ``O_CG``, the history stack's storage after them."""
-    I = eq.layout(n, m, p, p, k, cl=law.sizes)
+    :class:`ConcurrentLaw`): its packed constants in its block, the history stack's storage after them."""
+    I = eq.layout(n, m, p, p, k, laws={"cl": tuple(law.sizes)})
     packed = law.packed()
-    assert I[eq.O_LS] - I[eq.O_CG] == packed.size  # the packed constants fill the layout's block
+    o_cg = I[SL.const["scalars"]]
+    assert I[eq.O_STORE] - o_cg == packed.size  # the packed constants fill the layout's block
     W = np.zeros(I[eq.W_SIZE])
-    W[I[eq.O_CG]:I[eq.O_LS]] = packed
+    W[o_cg:I[eq.O_STORE]] = packed
     return I, W
 
 
@@ -149,13 +153,13 @@ def _law(settings, mask, n, m, k, rng):
 
 
 def _stack_block(I, W, i, size):
-    """Block ``i`` of :func:`~adaptive_ies.simulation.equations.cl_blocks` in the stack's storage (a view)."""
-    at = I[eq.O_CLD] + eq.cl_blocks(I)[i]
+    """Block ``i`` of :func:`~adaptive_ies.laws.concurrent.cl_blocks_at` in the stack's storage (a view)."""
+    at = I[SL.store] + cl_blocks_at(I, SL.z)[i]
     return W[at:at + size]
 
 
 def test_concurrent_rhs_is_the_term_on_the_adapted_columns():
-    """``equations.concurrent_rhs`` adds -Gamma_c sum_j (Theta_a xi_j - y_j) xi_j^T (Chowdhary & Johnson)
+    """``concurrent_rhs_at`` adds -Gamma_c sum_j (Theta_a xi_j - y_j) xi_j^T (Chowdhary & Johnson)
     to the adapted columns of dTheta/dt, from the stack's moments, and leaves the fixed ones alone."""
     rng = np.random.default_rng(8)
     n, m, p, k, P, count, gain = 2, 2, 1, 0, 8, 6, 2.5
@@ -170,7 +174,7 @@ def test_concurrent_rhs_is_the_term_on_the_adapted_columns():
     o0 = 3
     out = rng.normal(size=(1, o0 + m * q))
     before = out.copy()
-    eq.concurrent_rhs(Theta.ravel(), 0, W, I, out, 0, o0)
+    concurrent_rhs_at(Theta.ravel(), 0, W, I, out, 0, o0, SL.z)
     term = sum(np.outer(Theta[:, adapted] @ Z[j] - Y[j], Z[j]) for j in range(count))  # (m, qa)
     want = before[0, o0:].reshape(m, q).copy()
     want[:, adapted] -= gain * term
@@ -179,17 +183,17 @@ def test_concurrent_rhs_is_the_term_on_the_adapted_columns():
 
 
 def _offer(I, W, t, x_minus_s, xi, th):
-    """Offer one sample to ``laws.cl_sample`` (``s = 0``); True when the stack changed."""
+    """Offer one sample to ``cl_sample_at`` (``s = 0``); True when the stack changed."""
     x = np.ascontiguousarray(x_minus_s, dtype=float)
-    return cl_sample(t, x, np.zeros(x.size), 0, np.ascontiguousarray(xi, dtype=float), 0, th, 0, I, W, W,
-                     I[eq.O_CLD])
+    return cl_sample_at(t, x, np.zeros(x.size), 0, np.ascontiguousarray(xi, dtype=float), 0, th, 0, I, W, W,
+                        I[SL.store], SL.z)
 
 
 def test_cl_sample_target_is_theta_star_xi_when_B_is_B_r():
     """Under u = Theta* xi the plant with B = B_r behaves as the reference model (the matching
     conditions B_r Theta*_r = B_m, B_r Theta*_phi = -B_r theta_nl, A + B_r Theta*_x = A_m,
     D + B_r Theta*_1 = d_m, E + B_r Theta*_w = E_m). Where x - s grows at the model error
-    dx/dt - (A_r x + B_r u + D_r + E_r w), ``laws.cl_sample`` records at the window's centre the
+    dx/dt - (A_r x + B_r u + D_r + E_r w), ``cl_sample_at`` records at the window's centre the
     adapted columns of that sample's xi and the target Theta*_a xi_a (the fixed columns at Theta*)."""
     rng = np.random.default_rng(12)
     n, m, p, k, win = 3, 2, 1, 1, 7
@@ -218,11 +222,11 @@ def test_cl_sample_target_is_theta_star_xi_when_B_is_B_r():
     qa = adapted.size
     np.testing.assert_array_equal(_stack_block(I, W, 1, qa), xis[c, adapted])  # the centre's regressor
     np.testing.assert_allclose(_stack_block(I, W, 2, m), theta_star[:, adapted] @ xis[c, adapted], rtol=1e-9)
-    assert W[I[eq.O_CLD] + COUNT] == 1
+    assert W[I[SL.store] + COUNT] == 1
 
 
 def test_cl_sample_savgol_derivative_of_a_sine_at_the_window_centre():
-    """The Savitzky-Golay derivative in ``laws.cl_sample`` is the slope at the window's centre of the
+    """The Savitzky-Golay derivative in ``cl_sample_at`` is the slope at the window's centre of the
     least-squares quadratic over the window (numpy's polyfit): the derivative of the sample
     (window - 1) / 2 samples back, the one whose regressor is offered to the stack."""
     rng = np.random.default_rng(2)

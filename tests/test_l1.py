@@ -1,5 +1,5 @@
 """L1 adaptive control: the design condition, the loop's one definition of the law (the leaves
-``equations.l1_rhs``, ``equations.l1_input`` and ``laws.l1_sample``), and the example of Hovakimyan &
+``laws.l1.l1_rhs_at``, ``l1_input_at`` and ``l1_sample_at`` at the law's slots), and the example of Hovakimyan &
 Cao (*L1 Adaptive Control Theory*, 2010, Section 2.1.5) against the independent oracle in
 tests/oracle_laws.py, the text's properties read off the package's runs (``simulate``); its
 trajectories at Gamma = 1e4 to 1e-6 are in tests/test_laws_in_loop.py.
@@ -20,13 +20,17 @@ from scipy.integrate import solve_ivp
 from adaptive_ies.control import l1
 from adaptive_ies.control.mrac import ReferenceModel, l1_controller
 from adaptive_ies.exceptions import DesignError, ValidationError
+from adaptive_ies.laws.base import total
+from adaptive_ies.laws.l1 import L1 as L1_LAW, l1_input_at, l1_rhs_at, l1_sample_at
 from adaptive_ies.models.linear import LinearModel
 from adaptive_ies.models.plant import Plant
 from adaptive_ies.simulation import equations as eq
-from adaptive_ies.simulation.laws import l1_sample
 from adaptive_ies.simulation.simulate import simulate
 
 R = 25.0
+#: L1's slots of the layout ``I`` (its declaration, through the registry); its compiled functions
+#: take the first, ``SL.z``
+SL = eq.LAW_SLOTS["l1"]
 
 
 def _oracle_l1_norm(Am, b, omega):
@@ -107,18 +111,19 @@ def test_piecewise_constant_gain_matches_the_oracle():
 # --- the loop's one definition of the law, leaf by leaf ------------------------------------------
 
 def _l1_run(design):
-    """Layout ``I``, work vector ``W`` (the design's packed constants at ``O_LS``) and a zero state
+    """Layout ``I``, work vector ``W`` (the design's packed constants in L1's block) and a zero state
     ``z`` of one run with the L1 augmentation ``design`` (no basis, no exogenous input)."""
     n, m = design.B_m.shape
     order = design.settings.filter_order
-    I = eq.layout(n, m, 0, 0, 0, l1=order)
+    I = eq.layout(n, m, 0, 0, 0, laws={"l1": (order,)})
     packed = design.packed()
-    assert I[eq.O_CLD] - I[eq.O_LS] == packed.size  # the packed constants fill the layout's L1 block
+    o_ls = I[SL.const["scalars"]]
+    assert I[eq.O_STORE] - o_ls == packed.size  # the packed constants fill the layout's L1 block
     W = np.zeros(I[eq.W_SIZE])
-    W[I[eq.O_LS]:I[eq.O_CLD]] = packed
-    z = np.zeros(I[eq.Z_L1] + eq.l1_size(n, m, order))
+    W[o_ls:I[eq.O_STORE]] = packed
+    z = np.zeros(I[SL.z] + total(L1_LAW.states, {"n": n, "m": m, "order": order}))
     # views of the L1 states [xhat, Thetahat, sigmahat, sigmahat_full, filter]
-    views = dict(zip(("xhat", "theta", "sigma", "sigma_full", "chi"), np.split(z[I[eq.Z_L1]:], np.cumsum([n, m * n, m, n]))))
+    views = dict(zip(("xhat", "theta", "sigma", "sigma_full", "chi"), np.split(z[I[SL.z]:], np.cumsum([n, m * n, m, n]))))
     return I, W, z, views
 
 
@@ -129,7 +134,7 @@ def _hurwitz(rng, n):
 
 @pytest.mark.parametrize("law", ["projection", "piecewise"])
 def test_l1_rhs_is_the_predictor_and_gamma_times_the_book_projection(law):
-    """Predictor, adaptation law and held estimates of ``equations.l1_rhs`` at random states, against
+    """Predictor, adaptation law and held estimates of ``l1_rhs_at`` at random states, against
     the formulas of Hovakimyan & Cao with the oracle's projection operator (Appendix B), row by row."""
     rng = np.random.default_rng(7)
     n, m, gamma, tmax, smax, eps = 3, 2, 50.0, 1.5, 0.7, 0.1
@@ -138,7 +143,7 @@ def test_l1_rhs_is_the_predictor_and_gamma_times_the_book_projection(law):
                                            law=law))
     I, W, z, v = _l1_run(d)
     PB = sla.solve_continuous_lyapunov(Am.T, -np.eye(n)) @ Bm  # P of A_m^T P + P A_m = -Q, Q = I
-    o_tc = I[eq.O_LTC]
+    o_tc = I[SL.const["centres"]]
     out = np.zeros((1, z.size))
     for _ in range(100):
         x, xh = rng.normal(size=n), rng.normal(size=n)
@@ -150,8 +155,8 @@ def test_l1_rhs_is_the_predictor_and_gamma_times_the_book_projection(law):
         z[:n], v["xhat"][:], v["theta"][:], v["sigma"][:], v["sigma_full"][:], v["chi"][:] = x, xh, th.ravel(), sg, sf, chi
         W[o_tc:o_tc + m * n + m] = np.concatenate([tc.ravel(), sc])
         W[I[eq.O_F0]:I[eq.O_F0] + n], W[I[eq.O_FS]:I[eq.O_FS] + n] = f0, fs
-        eq.l1_rhs(Am, z, W, I, dtk, out, 0)
-        dz = dict(zip(v, np.split(out[0, I[eq.Z_L1]:], np.cumsum([n, m * n, m, n]))))
+        l1_rhs_at(Am, z, I[SL.z], W, I, dtk, out, 0, SL.z)
+        dz = dict(zip(v, np.split(out[0, I[SL.z]:], np.cumsum([n, m * n, m, n]))))
         f = f0 + dtk * fs  # the reference model's forcing, linear over the interval
         if law == "projection":
             np.testing.assert_allclose(dz["xhat"], Am @ xh + f + Bm @ (chi + th @ x + sg), rtol=1e-12, atol=1e-12)
@@ -168,7 +173,7 @@ def test_l1_rhs_is_the_predictor_and_gamma_times_the_book_projection(law):
 
 
 def test_l1_sample_is_the_piecewise_constant_law():
-    """``laws.l1_sample``: sigmahat_full = -Phi(T_s)^-1 e^{A_m T_s} (xhat - x), sigmahat = B_m^+ sigmahat_full
+    """``l1_sample_at``: sigmahat_full = -Phi(T_s)^-1 e^{A_m T_s} (xhat - x), sigmahat = B_m^+ sigmahat_full
     (Hovakimyan & Cao, Sec. 3.3), with Phi(T_s) = int_0^T_s e^{A_m tau} dtau from one exponential of an
     augmented matrix (not the design's A_m^-1 (e^{A_m T_s} - I)); the projection law is left alone."""
     rng = np.random.default_rng(3)
@@ -181,7 +186,7 @@ def test_l1_sample_is_the_piecewise_constant_law():
         x, xh = rng.normal(size=n), rng.normal(size=n)
         z[:n], v["xhat"][:] = x, xh
         before = z.copy()
-        assert l1_sample(z, z, I[eq.Z_L1], I, W) == (law == "piecewise")
+        assert l1_sample_at(z, z, I[SL.z], I, W, SL.z) == (law == "piecewise")
         if law == "piecewise":
             np.testing.assert_allclose(v["sigma_full"], gain @ (xh - x), rtol=1e-8)
             np.testing.assert_allclose(v["sigma"], np.linalg.pinv(Bm) @ v["sigma_full"], rtol=1e-10)
@@ -191,8 +196,8 @@ def test_l1_sample_is_the_piecewise_constant_law():
 
 @pytest.mark.parametrize("order", [1, 2])
 def test_l1_filter_step_response_and_dc_gain_match_python_control(order):
-    """The filter of ``equations.l1_rhs`` driven by v = -(Thetahat x + sigmahat) = 1, its output read
-    by ``equations.l1_input``, against python-control's step response of C(s) per input."""
+    """The filter of ``l1_rhs_at`` driven by v = -(Thetahat x + sigmahat) = 1, its output read
+    by ``l1_input_at``, against python-control's step response of C(s) per input."""
     omega, zeta = np.array([20.0, 5.0]), 0.6
     d = l1.l1_design(L1_AM, np.eye(2), l1.L1Settings(bandwidth=omega, filter_order=order, zeta=zeta))
     I, W, z, v = _l1_run(d)
@@ -204,13 +209,13 @@ def test_l1_filter_step_response_and_dc_gain_match_python_control(order):
 
     def rhs(tt, chi):
         v["chi"][:] = chi
-        eq.l1_rhs(L1_AM, z, W, I, 0.0, out, 0)
+        l1_rhs_at(L1_AM, z, I[SL.z], W, I, 0.0, out, 0, SL.z)
         return out[0, -2 * order:].copy()
 
     def output(chi):
         v["chi"][:] = chi
         W[o_u:o_u + 2] = 0.0
-        eq.l1_input(z, W, I)  # adds u_ad to the input
+        l1_input_at(z, W, I, SL.z)  # adds u_ad to the input
         return W[o_u:o_u + 2].copy()
 
     sol = solve_ivp(rhs, (0, 1), np.zeros(2 * order), t_eval=t, rtol=1e-10, atol=1e-12)

@@ -23,11 +23,11 @@ Matrices are passed flattened row-major. :class:`HistoryStack` is a thin Python 
 arrays that calls the same kernels.
 
 The rest of the law is written once, in the loop: the concurrent term ``-Gamma_c (Theta_a G - H)``
-from the stack's moments (:func:`adaptive_ies.simulation.equations.concurrent_rhs`), the nominal
+from the stack's moments (:func:`adaptive_ies.laws.concurrent.concurrent_rhs_at`), the nominal
 model's integral ``s`` whose smoothed derivative is the model error
-(:func:`adaptive_ies.simulation.equations.nominal_integral_rhs`), and, at each sample, the
+(:func:`adaptive_ies.laws.concurrent.nominal_integral_rhs_at`), and, at each sample, the
 Savitzky-Golay derivative, the target ``y ~ Theta* xi`` and the stack's update
-(:func:`adaptive_ies.simulation.laws.cl_sample`).
+(:func:`adaptive_ies.laws.concurrent.cl_sample_at`).
 """
 
 from __future__ import annotations
@@ -381,7 +381,7 @@ def stack_moments(Z: np.ndarray, Y: np.ndarray, count: int, q: int, G: np.ndarra
 
     They change only when the stack does, so the loop computes them after :func:`stack_update`
     records a point and evaluates the concurrent term ``Theta G - H`` at every right-hand side
-    (:func:`adaptive_ies.simulation.equations.concurrent_rhs`: m q^2 operations instead of count m q).
+    (:func:`adaptive_ies.laws.concurrent.concurrent_rhs_at`: m q^2 operations instead of count m q).
     """
     m = H.shape[0] // q
     gram_matrix(Z, count, q, G)
@@ -565,7 +565,8 @@ class ConcurrentLaw:
         return self.settings.stack_size, self.settings.window, int(self.adapted.size)
 
     def packed(self) -> np.ndarray:
-        """The run constants of the loop's work vector from ``O_CG`` to ``O_CER``."""
+        """The run constants of the loop's work vector in the law's block (the declared
+        :data:`adaptive_ies.laws.concurrent.CONCURRENT`'s ``constants``, in order)."""
         s = self.settings
         f = lambda a: np.asarray(a, dtype=float).reshape(-1)
         return np.concatenate([[s.gain, s.record_threshold, s.rank_rtol], self.coeffs, f(self.adapted), f(self.TX),

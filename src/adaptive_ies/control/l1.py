@@ -26,10 +26,9 @@ projection set, the closed-loop reference system is stable when ``||G||_L1 L < 1
 
 This module holds what stays outside the loop: the settings, the design (``P``, the piecewise
 gain, the packed run constants) and the design condition. The equations the loop integrates are
-written once, in :mod:`adaptive_ies.simulation.equations` (``l1_rhs``: predictor, projection law
-through :func:`~adaptive_ies.control.projection.projection_block`, filter; ``l1_input``: ``u_ad``
-added to the nominal input) and :mod:`adaptive_ies.simulation.laws` (``l1_sample``: the
-piecewise-constant law at the samples).
+written once, in the law's module :mod:`adaptive_ies.laws.l1` (``l1_rhs_at``: predictor, projection law
+through :func:`~adaptive_ies.control.projection.projection_block`, filter; ``l1_input_at``: ``u_ad``
+added to the nominal input; ``l1_sample_at``: the piecewise-constant law at the samples).
 """
 
 from __future__ import annotations
@@ -143,7 +142,7 @@ def filter_matrices(bandwidth: Any, m: int, order: int = 1, zeta: float = 0.7071
 
     The state of input i is ``chi_i`` (order 1) or ``(chi_i, dchi_i/dt)`` (order 2), in that
     order, input after input: the layout of the filter states in
-    :func:`adaptive_ies.simulation.equations.l1_rhs`.
+    :func:`adaptive_ies.laws.l1.l1_rhs_at`.
     """
     w = np.broadcast_to(np.atleast_1d(np.asarray(bandwidth, float)), (m,))
     nf = order * m
@@ -191,7 +190,7 @@ class L1Design:
     settings: L1Settings = field(repr=False)
 
     def packed(self) -> np.ndarray:
-        """The run constants of the loop's work vector from ``O_LS`` on
+        """The run constants of the loop's work vector in L1's block
         (:func:`~adaptive_ies.simulation.equations.layout`; the blocks of
         :data:`adaptive_ies.laws.l1.L1`'s ``constants``): the scalars, bandwidths, ``P B_m``,
         ``B_m``, the piecewise gain, ``B_m^+``, the projection centres (zero) and the predictor's

@@ -454,7 +454,7 @@ def l1_controller(
 
     ``u = Theta_nom xi + u_ad``: ``Theta`` stays at the nominal gains (``Theta_r = B_r^+ B_m``,
     ``Theta_x = B_r^+ (A_m - A_r)``, the feed-forward of ``w``) and ``u_ad`` is the filtered output
-    of the predictor-based estimate (:func:`adaptive_ies.simulation.equations.l1_rhs`).
+    of the predictor-based estimate (:func:`adaptive_ies.laws.l1.l1_rhs_at`).
 
     Raises
     ------

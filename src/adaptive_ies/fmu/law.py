@@ -30,7 +30,7 @@ from ..simulation.equations import (
     EMOD,
     EPS,
     IDENTITY,
-    L1,
+    LAW_FLAG,
     MONOMIAL,
     MU,
     O_BR,
@@ -172,7 +172,7 @@ def sampled_law(controller: Controller, *, rtol: float = 1e-8, x_r0: np.ndarray 
     if controller.l1 is not None and controller.l1.settings.predictor_input != "command":
         raise ValidationError("export: the FMU's L1 predictor integrates the command (predictor_input = 'command'); "
                               "this law's predictor takes the applied input: export it with the default")
-    if F[L1] and mods:
+    if F[LAW_FLAG["l1"]] and mods:
         raise ValidationError(f"export: the FMU carries the L1 augmentation without modifications of the MRAC law; "
                               f"this law has {', '.join(mods)}")
     plan = np.asarray(ctl._plan, dtype=np.int64)

@@ -274,7 +274,7 @@ static void l1_rhs(const void *ctx, const double *z, double dtk, double *out) {
     }
 }
 
-/* the piecewise-constant law at a call (adaptive_ies.simulation.laws.l1_sample) */
+/* the piecewise-constant law at a call (adaptive_ies.laws.l1.l1_sample_at) */
 static void l1_sample(const double *par, const double *x, double *zl) {
     const double *PW = par + P_LPW, *BP = par + P_LBP;
     const int sg = 2 * NN + NM * NN, sf = sg + NM;

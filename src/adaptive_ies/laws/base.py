@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["Block", "Law", "LawSlots", "Dims", "HOOK_POINTS", "ONLINE_HOOK_POINTS", "offsets", "total", "index",
-           "rebind", "law_slots"]
+           "rebind", "law_slots", "split"]
 
 #: The loop's hook points a law may join (see :class:`Law`'s ``hooks``).
 HOOK_POINTS = ("reference", "forcing", "input", "rhs", "sample", "adaptation")
@@ -127,6 +127,16 @@ def total(blocks: tuple[Block, ...], d: Dims) -> int:
     return sum(b.length(d) for b in blocks)
 
 
+def split(blocks: tuple[Block, ...], e: np.ndarray, d: Dims, prefix: str = "") -> dict[str, np.ndarray]:
+    """The blocks laid out along the last axis of ``e`` by name (``prefix + name``), as copies in
+    their declared shapes."""
+    lead, off, out = e.shape[:-1], offsets(blocks, d), {}
+    for b in blocks:
+        v = e[..., off[b.name]:off[b.name] + b.length(d)]
+        out[prefix + b.name] = (v.reshape(*lead, *b.shape(d)) if b.shape is not None else v).copy()
+    return out
+
+
 @dataclass(frozen=True)
 class Law:
     """One adaptive law's declaration (see the module docstring).
@@ -153,14 +163,31 @@ class Law:
     online_scratch : callable, optional
         ``online_scratch(d)``: the work-vector entries its online hook ``"online_interval"`` needs
         from ``ws`` (0 by default; the integration of ``"online_rhs"`` sizes its own).
+    online_z : callable, optional
+        ``online_z(d)``: where its states start (its slot ``z``, ``I[lb + z]``) in the online
+        controller's layout, which its online hooks read: within its first online block for the
+        hook ``"online_rhs"`` (L1: ``n``, after the measured state), or within the scratch row its
+        hooks write (concurrent learning's rate of ``s``: 0). None: the continuous loop's slot is kept.
+    online_outputs : callable, optional
+        ``online_outputs(blocks, d)``: its outputs (named as ``outputs``, without ``output_prefix``)
+        read from its online blocks ``blocks`` (name to a view of ``S``), what
+        :meth:`OnlineController.law_states <adaptive_ies.online.controller.OnlineController.law_states>`
+        returns and the sampled-data loop records per sample under ``output_prefix + name``.
+    rearm : callable, optional
+        ``rearm(blocks, x_good, d)``: what :meth:`OnlineController.rearm
+        <adaptive_ies.online.controller.OnlineController.rearm>` does to its online blocks (views of
+        ``S``, changed in place) when the supervisor hands control back, ``x_good`` the last good
+        measurement (n). A law that gives an input (:attr:`gives_input`) is switched off by the
+        supervisor's trip (its flag cleared: the nominal controller acts alone) and on again at the
+        rearm, before this hook.
     outputs : tuple of Block
         Its per-sample outputs of the continuous loop, in order; ``SimulationResult.extra`` holds
         each as ``output_prefix + name``.
     output_prefix : str
         See ``outputs``.
     stubs : tuple of str
-        The compiled functions of :mod:`adaptive_ies.simulation.equations` and
-        :mod:`adaptive_ies.simulation.laws` a driver without the law rebinds to stubs.
+        The compiled functions its hooks call (globals of its module) that a driver without the law
+        rebinds to stubs.
     attribute : str
         The :class:`~adaptive_ies.control.mrac.Controller` attribute that holds the law's design
         (None: the controller has not the law); the design's ``packed()`` gives its run constants.
@@ -243,6 +270,10 @@ class Law:
         Whether it acts at the samples (its sample-time work is
         :func:`adaptive_ies.simulation.laws.law_sample`): only the package's DOPRI5 driver, which
         stops at every sample, runs it.
+    period : callable, optional
+        ``period(design)``: the fixed period [s] at which the design acts at the samples (L1's
+        piecewise-constant law: its ``sample_period``), which a time grid's step and the interval
+        between two calls of a governed controller must equal; None (or no callable): any grid.
     """
 
     name: str
@@ -254,6 +285,9 @@ class Law:
     online: tuple[Block, ...] = ()
     checkpoint_sizes: tuple[Block, ...] = ()
     online_scratch: Callable[[Dims], int] | None = None
+    online_z: Callable[[Dims], int] | None = None
+    online_outputs: Callable[[Mapping[str, np.ndarray], Dims], dict[str, Any]] | None = None
+    rearm: Callable[[Mapping[str, np.ndarray], np.ndarray, Dims], None] | None = None
     outputs: tuple[Block, ...] = ()
     output_prefix: str = ""
     stubs: tuple[str, ...] = ()
@@ -273,6 +307,7 @@ class Law:
     from_kind: Callable[[dict[str, Any], Any, Any, Any, Any], Any] | None = None
     in_fmu: bool = False
     samples: bool = False
+    period: Callable[[Any], float | None] | None = None
 
     def design(self, controller: Any) -> Any:
         """The law's design in ``controller`` (None: it has not the law): its ``attribute``, or its
@@ -280,6 +315,17 @@ class Law:
         if self.attribute:
             return getattr(controller, self.attribute, None)
         return (getattr(controller, "laws", None) or {}).get(self.name)
+
+    @property
+    def gives_input(self) -> bool:
+        """Whether it adds an input to ``u`` (its hook ``"input"`` or ``"online_input"``): the
+        supervisor's nominal controller switches it off (see :attr:`rearm`)."""
+        return "input" in self.hooks or "online_input" in self.hooks
+
+    def sample_period(self, controller: Any) -> float | None:
+        """The fixed period [s] of the law's design in ``controller`` (:attr:`period`; None: none)."""
+        design = self.design(controller)
+        return None if design is None or self.period is None else self.period(design)
 
     def online_scratch_size(self, d: Dims) -> int:
         """Work-vector entries its online hooks need after the controller's own scratch: those of

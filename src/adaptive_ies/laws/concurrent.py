@@ -30,12 +30,13 @@ read as ``I[lb + ...]`` (``lb``: the law's first slot of ``I``; :func:`adaptive_
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from .._lazy import njit
 
 from ..control.concurrent import (ConcurrentSettings, stack_min_singular_value, stack_moments, stack_rank,
                                   stack_update, sym_eigh)
-from .base import Block, Law, law_slots, total
+from .base import Block, Dims, Law, law_slots, total
 from .core import ADAPTIVE, K_, M_, N_, O_U, O_W, O_W0, O_X0, O_XI, P_, Q_
 
 __all__ = ["CONCURRENT", "STORAGE", "COUNTERS", "SCALARS", "SLOTS", "RING_COUNT", "COUNT", "RANK", "MIN_SV",
@@ -106,7 +107,7 @@ RING_COUNT, COUNT, LAST_ROW, RANK, MIN_SV, CHANGED = (
 
 @jit
 def cl_blocks_at(I, lb):
-    """Offsets of the history stack's storage, relative to its start (``W[O_CLD:]`` or the online state):
+    """Offsets of the history stack's storage, relative to its start (its storage in ``W`` at ``I[lb + store]``, or its online block):
     ``(ring, Z, Y, last, G, H, Gs, work, eig, xa, ya, ds, lam, V)``. Before them six counters: points
     in the ring, points in the stack, the last recorded row, the stack's rank, its minimum singular
     value and whether it changed at the last sample."""
@@ -353,6 +354,12 @@ def _online_fault(S, C, I, F, W, lb, cb):
         S[int(C[cb + 1]) + RING_COUNT] = 0.0
 
 
+def _online_outputs(blocks: Any, d: Dims) -> dict[str, float]:
+    """Its outputs (the stack's rank, minimum singular value and size) from its online storage."""
+    D = blocks["cl"]
+    return {"rank": float(D[RANK]), "min_sv": float(D[MIN_SV]), "count": float(D[COUNT])}
+
+
 #: the keys of ``[controller.concurrent]`` (an option of the direct MRAC design,
 #: ``MRACSettings.concurrent``): :class:`~adaptive_ies.control.concurrent.ConcurrentSettings`' fields
 OPTION_KEYS = {"stack_size": "int", "record_threshold": "number", "gain": "number", "window": "int",
@@ -368,12 +375,15 @@ CONCURRENT = Law(
     states=STATES,
     online=(Block("cl_s", lambda d: d["n"]), Block("cl", lambda d: total(STORAGE, d))),
     online_scratch=lambda d: d["n"] + d["k"],
+    # its hooks write the rate of ``s`` into the scratch row at ``W[ws:]`` from its start
+    online_z=lambda d: 0,
+    online_outputs=_online_outputs,
     checkpoint_sizes=(Block("stack", lambda d: total(STORAGE, d)),),
     # one number per sample each (shape (): the result holds a vector (N,))
     outputs=(Block("rank", lambda d: 1, lambda d: ()), Block("min_sv", lambda d: 1, lambda d: ()),
              Block("count", lambda d: 1, lambda d: ())),
     output_prefix="stack_",
-    # a driver without the law rebinds these to stubs (equations re-exports them by these names)
+    # a driver without the law rebinds these to stubs (its hooks call them)
     stubs=("concurrent_adaptation_at", "nominal_integral_rhs_at"),
     attribute="concurrent",
     samples=True,

@@ -22,7 +22,7 @@ import numpy as np
 
 from .._lazy import njit
 from ..control.projection import projection_block
-from .base import Block, Dims, Law, law_slots, offsets, total
+from .base import Block, Dims, Law, law_slots, offsets, split, total
 from .core import CLIP, LAG, M_, N_, O_DU, O_U, O_UC, reference_rhs
 
 __all__ = ["L1", "STATES", "SCALARS", "SLOTS", "SCENARIO_KEYS", "l1_input_at", "l1_rhs_at", "l1_shortfall_at",
@@ -284,6 +284,18 @@ def _online_input(S, C, I, F, W, lb, cb):
     l1_input_at(S[int(C[cb]):], W, I, lb)
 
 
+def _online_outputs(blocks: Any, d: Dims) -> dict[str, np.ndarray]:
+    """Its outputs (:data:`STATES`, as copies) from its online block, after the measured state."""
+    return split(STATES, blocks["l1"][d["n"]:], d)
+
+
+def _rearm(blocks: Any, x_good: np.ndarray, d: Dims) -> None:
+    """At the supervisor's rearm the predictor restarts at the last good measurement (its input was
+    off and its states frozen while the nominal controller acted)."""
+    n = d["n"]
+    blocks["l1"][n:2 * n] = x_good
+
+
 L1 = Law(
     name="l1",
     title="L1 augmentation",
@@ -293,13 +305,18 @@ L1 = Law(
     # the online controller keeps the measured state at the last call before the L1 states
     online=(Block("l1", lambda d: d["n"] + total(STATES, d)),),
     checkpoint_sizes=(Block("l1", lambda d: total(STATES, d)),),
+    # its states follow the measured state in its online block, which "online_rhs" integrates
+    online_z=lambda d: d["n"],
+    online_outputs=_online_outputs,
+    rearm=_rearm,
     outputs=STATES,
     output_prefix="l1_",
-    # a driver without L1 rebinds these to stubs (equations re-exports them by these names)
+    # a driver without L1 rebinds these to stubs (its hooks call them)
     stubs=("l1_input_at", "l1_shortfall_at", "l1_rhs_at"),
     attribute="l1",
     in_fmu=True,
     samples=True,
+    period=lambda design: float(design.settings.sample_period) if design.settings.law == "piecewise" else None,
     sizes_of=lambda design: (int(design.settings.filter_order),),
     none_constants=_none_constants,
     # the predictor starts at the plant's state, the estimates and the filter at zero

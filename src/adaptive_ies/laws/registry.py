@@ -5,16 +5,14 @@ is the order of their blocks in every layout. From it this module derives the sl
 layout vector ``I`` (:func:`slot_table`: for each law where its states start in ``z``, where its
 outputs start, its sizes, its states' offsets within its block, its constants' offsets in the
 work vector and its storage's), the sizes of each layout, the result splitting
-(:func:`split`). Adding a law: declare it in its own module and append it here.
+(:func:`~adaptive_ies.laws.base.split`). Adding a law: declare it in its own module and append it here.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
-from .base import Block, Dims, Law, LawSlots, law_slots, offsets
+from .base import Law, LawSlots, law_slots, split  # noqa: F401  (split: re-exported)
 from .concurrent import CONCURRENT
 from .hedging import HEDGING
 from .l1 import L1
@@ -53,13 +51,3 @@ def slot_table(start: int) -> tuple[dict[str, LawSlots], int, int]:
 def law_dims(law: Law, n: int, m: int, p: int, k: int, sizes: Any) -> dict[str, int]:
     """:meth:`Law.dims` with ``q = m + p + n + 1 + k``."""
     return law.dims(n, m, p, k, m + p + n + 1 + k, sizes)
-
-
-def split(blocks: tuple[Block, ...], e: np.ndarray, d: Dims, prefix: str = "") -> dict[str, np.ndarray]:
-    """The blocks laid out along the last axis of ``e`` by name (``prefix + name``), as copies in
-    their declared shapes."""
-    lead, off, out = e.shape[:-1], offsets(blocks, d), {}
-    for b in blocks:
-        v = e[..., off[b.name]:off[b.name] + b.length(d)]
-        out[prefix + b.name] = (v.reshape(*lead, *b.shape(d)) if b.shape is not None else v).copy()
-    return out

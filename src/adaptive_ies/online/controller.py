@@ -46,20 +46,16 @@ from ..control.modifications import none_packed
 from ..simulation.equations import (
     AUG,
     EXTERNAL,
-    L1,
-    O_CLD,
+    LAW_FLAG,
+    LAW_SLOTS,
     O_LO,
+    O_STORE,
     W_SIZE,
-    Z_CL,
-    Z_L1,
     flags,
-    l1_size,
     layout,
     run_constants,
 )
 from ..laws.registry import LAWS, by_name, law_dims
-from ..simulation.laws import COUNT, MIN_SV, RANK
-from ..simulation.simulate import split_l1_states
 from ..simulation.loop import basis_plan
 from .kernel import (
     BAD_SIZE,
@@ -228,8 +224,6 @@ class OnlineController:
         self._law_blocks = {name: size for name, size in law_blocks(n, m, q, k, self._law_layout).items() if size}
         self._checkpoint_sizes = {b.name: b.length(self._law_dims[law.name]) for law in LAWS
                                   if law.name in self._designs for b in law.checkpoint_sizes}
-        l1_states = self._law_dims["l1"] if "l1" in self._designs else None
-        self._l1_size = 0 if l1_states is None else l1_size(n, m, l1_states["order"])
         self._C = pack_constants(
             n, m, q, p, k, adaptive=controller.adaptive, sigma=self._sigma, max_age=max_age,
             bounded=any(math.isfinite(v) for v in lo + hi), rate=rate, fallback_nominal=fallback == "nominal",
@@ -237,10 +231,12 @@ class OnlineController:
             A_m=ref.A_m, B_m=ref.B_m, d_m=ref.d_m, E_m=ref.E_m, laws=self._law_layout)
         self._off = state_offsets(n, m, q, k, laws=self._law_layout)
         self._I = layout(n, m, p, 1, k, laws=self._law_layout)
-        # the added laws' blocks: the nominal model's rate in a scratch row (Z_CL = 0); the L1
-        # states after the measured state in their own vector (Z_L1 = n, see online.kernel)
-        self._I[Z_CL] = 0 if "cl" in self._designs else -1
-        self._I[Z_L1] = n if "l1" in self._designs else -1
+        # where each law's online hooks find its states (Law.online_z: in its online block or in a
+        # scratch row, not after the loop's states as in the continuous loop)
+        for name, d in self._law_dims.items():
+            online_z = by_name(name).online_z
+            if online_z is not None:
+                self._I[LAW_SLOTS[name].z] = online_z(d)
         laws_scratch = max((by_name(name).online_scratch_size(d) for name, d in self._law_dims.items()), default=0)
         self._W = np.zeros(int(self._I[W_SIZE]) + scratch_size(n, m, q, laws_scratch))
         # the law's modifications: run constants of the work vector and flags, as in the continuous loop
@@ -250,10 +246,12 @@ class OnlineController:
                                                   np.zeros(m), packed)]
                                    + [d.packed() for d in self._designs.values()])  # registry order
         o_lo = int(self._I[O_LO])
-        if o_lo + constants.size != int(self._I[O_CLD]):
+        if o_lo + constants.size != int(self._I[O_STORE]):
             raise AssertionError("OnlineController: the law's constants do not fill the work vector's layout")
         self._W[o_lo:o_lo + constants.size] = constants
         on = (lambda name: False) if md is None else (lambda name: bool(getattr(md, name)))  # noqa: E731
+        #: the flags of the laws that give an input: off while the supervisor's nominal controller acts
+        self._input_flags = [LAW_FLAG[law.name] for law in LAWS if law.gives_input]
         self._F = flags(adaptive=controller.adaptive, leaky=self._sigma != 0.0, emod=on("has_e_mod"),
                         deadzone=on("has_dead_zone"), proj=on("has_projection"), crm=on("has_crm"),
                         aug=on("augmented"), **{name: True for name in self._designs})
@@ -310,24 +308,38 @@ class OnlineController:
         """Current reference-model state (n,); empty before the first call."""
         return np.array(self._block("x_r", self.n) if self._S[STARTED] else [])
 
+    def _law_views(self, name: str) -> dict[str, np.ndarray]:
+        """The online blocks of the law ``name`` the controller has, as views of the state ``S``."""
+        d = self._law_dims[name]
+        return {b.name: self._S[self._off[b.name]:self._off[b.name] + b.length(d)] for b in by_name(name).online}
+
+    def law_states(self, name: str) -> dict[str, Any] | None:
+        """The outputs of the added law ``name`` (:data:`adaptive_ies.laws.registry.NAMES`) read from
+        its online state, as the continuous loop's ``extra[output_prefix + key]`` (each law's
+        ``online_outputs``); None when the controller has not the law or the law declares none.
+
+        Raises
+        ------
+        KeyError
+            No law of that name is registered.
+        """
+        law = by_name(name)
+        if name not in self._designs or law.online_outputs is None:
+            return None
+        return law.online_outputs(self._law_views(name), self._law_dims[name])
+
     @property
     def stack(self) -> dict[str, float] | None:
-        """Concurrent learning's history stack: ``{"rank", "min_sv", "count"}`` (None without it)."""
-        if "cl" not in self._designs:
-            return None
-        at = self._off["cl"]
-        return {"rank": float(self._S[at + RANK]), "min_sv": float(self._S[at + MIN_SV]),
-                "count": float(self._S[at + COUNT])}
+        """Concurrent learning's history stack: ``{"rank", "min_sv", "count"}`` (None without it);
+        :meth:`law_states` of ``"cl"``, kept for existing code."""
+        return self.law_states("cl")
 
     @property
     def l1_states(self) -> dict[str, np.ndarray] | None:
         """The L1 augmentation's states (None without it): ``xhat`` (n), ``theta`` (m, n),
         ``sigma`` (m), ``sigma_full`` (n) and ``filter`` (order m), as the continuous loop's
-        ``extra["l1_*"]``."""
-        if not self._l1_size:
-            return None
-        at = self._off["l1"] + self.n  # after the measured state
-        return split_l1_states(self._S[at:at + self._l1_size], self.n, self.m, self._law_dims["l1"]["order"])
+        ``extra["l1_*"]``; :meth:`law_states` of ``"l1"``, kept for existing code."""
+        return self.law_states("l1")
 
     @property
     def faults(self) -> dict[str, int]:
@@ -443,10 +455,13 @@ class OnlineController:
         if self.supervisor is not None and self.supervisor.tripped:
             self.supervisor.tripped = False
             self._C[C_ADAPTIVE] = float(self.controller.adaptive)
-            if self._l1_size:  # the L1 predictor restarts at the last good measurement
-                self._F[L1] = 1
-                at, n = self._off["l1"], self.n
-                self._S[at + n:at + 2 * n] = self._S[self._off["x_good"]:self._off["x_good"] + n]
+            x_good = self._S[self._off["x_good"]:self._off["x_good"] + self.n]
+            for name in self._designs:  # each law's inputs on again, then what it declares a rearm does
+                law = by_name(name)
+                if law.gives_input:
+                    self._F[LAW_FLAG[name]] = 1
+                if law.rearm is not None:
+                    law.rearm(self._law_views(name), x_good, self._law_dims[name])
 
     def freeze(self, frozen: bool = True) -> None:
         """Hold the estimates (``frozen``), e.g. while an operator sets the inputs by hand, or let them
@@ -461,14 +476,14 @@ class OnlineController:
 
     def restore_supervisor(self, record: dict[str, Any]) -> None:
         """Restore the supervisor's record (``SupervisorRecord.to_dict()``) after loading a checkpoint:
-        a tripped supervisor keeps the nominal controller (adaptation frozen, no L1 input)."""
+        a tripped supervisor keeps the nominal controller (adaptation frozen, no added law's input)."""
         if self.supervisor is None:
             return
         self.supervisor = SupervisorRecord(tripped=bool(record.get("tripped")),
                                            events=[dict(e) for e in record.get("events", [])])
         if self.supervisor.tripped:
             self._C[C_ADAPTIVE] = 0.0
-            self._F[L1] = 0
+            self._F[self._input_flags] = 0
 
     # ------------------------------------------------------------------ checkpoints
     def _get_state(self) -> ControllerState:

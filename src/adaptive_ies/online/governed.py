@@ -19,6 +19,7 @@ import numpy as np
 from ..control.governor import ReferenceGovernor
 from ..control.mrac import Controller
 from ..exceptions import ValidationError
+from ..laws.registry import LAWS
 from .controller import FaultSettings, OnlineController
 
 __all__ = ["Governed"]
@@ -56,9 +57,9 @@ class Governed:
         self._period = None
         if isinstance(controller, Controller):
             self._online = OnlineController(controller, faults or FaultSettings(), supervisor=supervisor)
-            l1 = controller.l1
-            if l1 is not None and l1.settings.law == "piecewise":
-                self._period = float(l1.settings.sample_period)
+            # a law acting at the samples at a fixed period (L1's piecewise law) needs calls at that period
+            self._period = next(((law.title, Ts) for law in LAWS if (Ts := law.sample_period(controller)) is not None),
+                                None)
             step = self._online.step
             base = controller.name
         else:
@@ -101,9 +102,10 @@ class Governed:
         xr = xr[0] if xr.ndim == 2 else xr
         ur = ur[0] if ur.ndim == 2 else ur
         if self._period is not None and self._t is not None and t > self._t and not math.isclose(
-                t - self._t, self._period, rel_tol=1e-6):
-            raise ValidationError(f"{self.name}: the piecewise-constant L1 law updates at the samples; call it every "
-                                  f"{self._period:g} s (its sample_period), got an interval of {t - self._t:g} s")
+                t - self._t, self._period[1], rel_tol=1e-6):
+            title, Ts = self._period
+            raise ValidationError(f"{self.name}: the {title} updates at the samples; call it every {Ts:g} s (its "
+                                  f"sample_period), got an interval of {t - self._t:g} s")
         ua = u_applied if u_applied is not None else self._u
         x_v, u_v = self.governor.govern(t, x, xr, ur, u_applied=ua)
         kw: dict[str, Any] = {}

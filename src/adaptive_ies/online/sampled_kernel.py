@@ -39,6 +39,7 @@ import numpy as np
 
 from .._lazy import load_numba, njit
 from ..exceptions import ValidationError
+from ..laws.registry import LAWS
 from ..models.actuators import actuator_clip, actuator_step
 from ..simulation.equations import HAS_D, HAS_NL
 from ..simulation.deferred import driver_jit
@@ -46,7 +47,7 @@ from ..simulation.kernel import (ZOH_HEAD, _layers, _rebind, dopri5_plant, first
                                  zoh_coefficients, zoh_size, zoh_step)
 from ..simulation.metrics import MetricAccumulator, add_sample
 from .kernel import HAS_E, MODE, _unpacked_step, step_packed
-from .supervisor import INSIDE, event, supervise, supervisor_slots
+from .supervisor import AT_M, AT_OUT, AT_Q, AT_TH, AT_XR, INSIDE, event, supervise, supervisor_slots
 
 __all__ = ["run_compiled", "run_arrays", "plant_arrays"]
 
@@ -100,8 +101,8 @@ def _loop(t, xref, uref, w, noise, x0, B, J, at, io, sup_on, max_error, max_thet
     for i in range(b):
         Bi, Ji, acc_i = B[i], J[i], acc[i]
         at_i, theta_nom_i, adapted_i = at[i], theta_nom[i], adapted[i]
-        o_w, o_ua, o_out = io[i, 0], io[i, 1], at[i, 5]
-        mq = at[i, 9] * at[i, 10]
+        o_w, o_ua, o_out = io[i, 0], io[i, 1], at[i, AT_OUT]
+        mq = at[i, AT_M] * at[i, AT_Q]
         for j in range(n):
             x[j] = x0[i, j]
         P = (PA[i], PB[i], PE[i], PD[i], PBrTh[i], Am0, G0, mask0, 0.0, none, pplan)
@@ -157,11 +158,11 @@ def _loop(t, xref, uref, w, noise, x0, B, J, at, io, sup_on, max_error, max_thet
             if keep:
                 for j in range(n):
                     X[i, k, j] = x[j]
-                    XR[i, k, j] = Bi[at[i, 1] + j]
+                    XR[i, k, j] = Bi[at[i, AT_XR] + j]
                 for a in range(m):
                     UC[i, k, a] = ucmd[a]
                 for c in range(mq):
-                    TH[i, k, c] = Bi[at[i, 2] + c]
+                    TH[i, k, c] = Bi[at[i, AT_TH] + c]
                 if hist_row[i] >= 0:
                     for c in range(hist.shape[2]):
                         hist[hist_row[i], k, c] = Bi[c]
@@ -328,7 +329,7 @@ def run_arrays(ctl: dict[str, np.ndarray], plant: dict[str, Any], t: np.ndarray,
     ----------
     ctl : dict
         ``B``, ``J`` (b, ...) the controllers' float and int buffers (updated in place to their final
-        state), ``at`` (b, 11) :func:`supervisor_slots`, ``io`` (b, 2), ``theta_nom`` and
+        state), ``at`` (b, AT_INPUTS + input laws) :func:`supervisor_slots`, ``io`` (b, 2), ``theta_nom`` and
         ``adapted`` (b, m q) the supervisor's nominal gains and adapted entries, ``laws`` (b,) bool
         optional: runs with an added law's states.
     plant : dict
@@ -417,13 +418,14 @@ def run_arrays(ctl: dict[str, np.ndarray], plant: dict[str, Any], t: np.ndarray,
 
 def _record_laws(ctl: Any, into: dict[str, list[Any]]) -> None:
     """Append the added laws' states of ``ctl`` after its call, under the continuous loop's names
-    (:func:`adaptive_ies.simulation.simulate.law_outputs`): ``stack_rank``, ``stack_min_sv``,
-    ``stack_count``, ``l1_xhat``, ``l1_theta``, ``l1_sigma``, ``l1_sigma_full``, ``l1_filter``."""
-    stack = getattr(ctl, "stack", None)
-    if stack is not None:
-        for key in ("rank", "min_sv", "count"):
-            into.setdefault(f"stack_{key}", []).append(stack[key])
-    l1 = getattr(ctl, "l1_states", None)
-    if l1 is not None:
-        for key, value in l1.items():
-            into.setdefault(f"l1_{key}", []).append(value)
+    (:func:`adaptive_ies.simulation.simulate.law_outputs`): each registered law's
+    :meth:`~adaptive_ies.online.controller.OnlineController.law_states` under its ``output_prefix``
+    (the history stack's ``stack_rank``, ..., the L1 states' ``l1_xhat``, ...)."""
+    law_states = getattr(ctl, "law_states", None)
+    if law_states is None:
+        return
+    for law in LAWS:
+        states = law_states(law.name)
+        if states is not None:
+            for key, value in states.items():
+                into.setdefault(law.output_prefix + key, []).append(value)

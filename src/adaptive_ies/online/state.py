@@ -40,9 +40,7 @@ class ControllerState:
     w: list[float] | None = None  # measured exogenous inputs at the last call (models with E only)
     e_d: list[float] | None = None  # augmented error's e_D (laws with the augmented error only)
     k_d: list[float] | None = None  # and its gain K_D, row-major m x m
-    # the added laws' blocks by name, as each declares them (its ``online`` blocks, adaptive_ies.laws):
-    # concurrent learning's ``cl_s`` (the nominal model's integral) and ``cl`` (the history stack's
-    # storage), L1's ``l1`` (the measured state at the last call, then the L1 states)
+    # the added laws' blocks by name, as each declares them (its ``online`` blocks, adaptive_ies.laws)
     laws: dict[str, list[float]] = field(default_factory=dict)
     faults: dict[str, int] = field(default_factory=lambda: {k: 0 for k in FAULT_KINDS})
     steps: int = 0
@@ -84,8 +82,8 @@ def restore_state(ctl: Any, doc: Any) -> ControllerState:
     want = {"n": ctl.n, "m": ctl.m, "q": ctl.q, **ctl._law_sizes()}
     if sizes != want:
         raise CheckpointError(
-            f"checkpoint is for a plant with sizes {sizes} (n states, m inputs, q regressors; the history stack's "
-            f"and the L1 states' entries); this controller has {want}: restore it into a controller of the same "
+            f"checkpoint is for a plant with sizes {sizes} (n states, m inputs, q regressors; the added laws' "
+            f"entries, as each declares them); this controller has {want}: restore it into a controller of the same "
             "plant and law"
         )
     if doc.get("basis") != list(ctl.controller.basis.names):

@@ -24,17 +24,29 @@ import numpy as np
 
 from .._lazy import njit
 from ..exceptions import ValidationError
-from ..simulation.equations import L1
+from ..laws.registry import LAWS
+from ..simulation.equations import LAW_FLAG
 from .kernel import C_ADAPTIVE
 
 __all__ = ["SupervisorSettings", "SupervisorRecord", "supervise", "supervisor_slots", "event", "check",
-           "INSIDE", "ERROR", "THETA"]
+           "INSIDE", "ERROR", "THETA", "SLOT_NAMES"]
 
 #: :func:`supervise`'s return codes: inside the safe set, a tracking error beyond its bound,
 #: ``Theta`` too far from the nominal gains.
 INSIDE, ERROR, THETA = 0, 1, 2
 #: The action recorded with every event.
 ACTION = "nominal controller, adaptation frozen"
+
+#: The entries of :func:`supervisor_slots` by name: where the float buffer holds ``x_good``,
+#: ``x_r``, ``Theta``, ``xi``, ``u``, the output and the adaptation switch, then ``n``, ``m``,
+#: ``q``, then the int buffer's flag of each registered law that gives an input (those the
+#: nominal controller switches off, :attr:`Law.gives_input <adaptive_ies.laws.base.Law.gives_input>`).
+SLOT_NAMES = ("x_good", "x_r", "theta", "xi", "u", "out", "adaptive", "n", "m", "q")
+AT_XG, AT_XR, AT_TH, AT_XI, AT_U, AT_OUT, AT_AD, AT_N, AT_M, AT_Q = range(len(SLOT_NAMES))
+#: the first of the input laws' flags in :func:`supervisor_slots`
+AT_INPUTS = len(SLOT_NAMES)
+#: the registered laws that give an input, whose flags a trip clears
+INPUT_LAWS = tuple(law.name for law in LAWS if law.gives_input)
 
 
 @dataclass(frozen=True)
@@ -80,16 +92,17 @@ class SupervisorRecord:
 
 
 def supervisor_slots(ctl: Any) -> np.ndarray:
-    """Where :func:`supervise` finds an online controller's blocks in its packed buffers: the
-    float buffer's ``x_good``, ``x_r``, ``Theta``, ``xi``, ``u`` and output, the adaptation switch
-    (``C[C_ADAPTIVE]``), the int buffer's L1 flag, then ``n``, ``m``, ``q`` (int64, shape (11,))."""
+    """Where :func:`supervise` finds an online controller's blocks in its packed buffers, by
+    :data:`SLOT_NAMES` (int64, shape ``(AT_INPUTS + len(INPUT_LAWS),)``, the same for every
+    controller: a law the controller has not keeps its flag at 0)."""
     def at(view: np.ndarray, base: np.ndarray) -> int:
         return (view.__array_interface__["data"][0] - base.__array_interface__["data"][0]) // view.itemsize
 
     B, J, S, off = ctl._B, ctl._J, ctl._S, ctl._off
-    s0 = at(S, B)
+    s0, f0 = at(S, B), at(ctl._F, J)
     return np.array([s0 + off["x_good"], s0 + off["x_r"], s0 + off["theta"], s0 + off["xi"], s0 + off["u"],
-                     at(ctl._out, B), at(ctl._C, B) + C_ADAPTIVE, at(ctl._F, J) + L1, ctl.n, ctl.m, ctl.q], dtype=np.int64)
+                     at(ctl._out, B), at(ctl._C, B) + C_ADAPTIVE, ctl.n, ctl.m, ctl.q]
+                    + [f0 + LAW_FLAG[name] for name in INPUT_LAWS], dtype=np.int64)
 
 
 @njit(cache=True)
@@ -101,7 +114,7 @@ def supervise(B, J, at, max_error, max_theta, theta_nominal, adapted, info):
     B, J : ndarray
         The controller's float and int buffers (:func:`adaptive_ies.online.kernel.pack_buffers`),
         changed in place on a trip.
-    at : ndarray of int64, shape (11,)
+    at : ndarray of int64
         :func:`supervisor_slots`.
     max_error : ndarray, shape (n,)
         Bound on ``|e_i| = |x_good,i - x_r,i|`` [state units] (inf: unchecked).
@@ -119,11 +132,11 @@ def supervise(B, J, at, max_error, max_theta, theta_nominal, adapted, info):
     -------
     int
         ``INSIDE``, or why it tripped (``ERROR`` before ``THETA``). On a trip ``Theta`` is the
-        nominal gains, adaptation and the L1 input are off, and the output and the held input are
-        the nominal law ``Theta_nominal xi``.
+        nominal gains, adaptation and the added laws' inputs are off, and the output and the held
+        input are the nominal law ``Theta_nominal xi``.
     """
-    o_xg, o_xr, o_th, o_xi, o_u, o_out, o_ad, o_l1 = at[0], at[1], at[2], at[3], at[4], at[5], at[6], at[7]
-    n, m, q = at[8], at[9], at[10]
+    o_xg, o_xr, o_th, o_xi, o_u, o_out, o_ad = at[AT_XG], at[AT_XR], at[AT_TH], at[AT_XI], at[AT_U], at[AT_OUT], at[AT_AD]
+    n, m, q = at[AT_N], at[AT_M], at[AT_Q]
     outside = False
     for j in range(n):
         if not abs(B[o_xg + j] - B[o_xr + j]) <= max_error[j]:
@@ -153,11 +166,12 @@ def supervise(B, J, at, max_error, max_theta, theta_nominal, adapted, info):
             code = THETA
     if code == INSIDE:
         return code
-    # the nominal controller from now on: nominal gains, adaptation frozen, no L1 input
+    # the nominal controller from now on: nominal gains, adaptation frozen, no added law's input
     for c in range(m * q):
         B[o_th + c] = theta_nominal[c]
     B[o_ad] = 0.0
-    J[o_l1] = 0
+    for f in range(AT_INPUTS, at.shape[0]):
+        J[at[f]] = 0
     for a in range(m):
         v = 0.0
         for c in range(q):

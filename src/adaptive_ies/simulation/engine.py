@@ -122,7 +122,9 @@ def _check_added_laws(loop: Loop, solver: SolverOptions) -> None:
     lf = loop.law_flags
     sampling = [j for j, law in enumerate(LAWS) if law.samples]
     if lf is not None and lf[:, sampling].any() and solver.method != "dopri5":
-        raise ValidationError(f"method {solver.method!r}: concurrent learning and L1 act at the samples, which only the "
+        titles = [LAWS[j].title for j in sampling if lf[:, j].any()]
+        raise ValidationError(f"method {solver.method!r}: {' and '.join(titles)} {'act' if len(titles) > 1 else 'acts'} "
+                              "at the samples, which only the "
                               "package's DOPRI5 driver stops at; use method='dopri5'")
 
 
@@ -196,7 +198,7 @@ class _Run:
                      else (np.full(m, np.inf), np.zeros(m)))
         self.lag = bool(np.any(tau > 0))
         # the run constants of the work vector: actuators, then the law's modifications
-        laws = np.zeros((b, 0)) if loop.laws is None else loop.laws  # concurrent learning and L1 constants
+        laws = np.zeros((b, 0)) if loop.laws is None else loop.laws  # the added laws' run constants
         # every run's row at once: the actuators' part is shared, the modifications and laws are per run
         shared = run_constants(lo, hi, rate, tau, np.zeros(0))
         self.lim = np.concatenate([np.broadcast_to(shared, (b, shared.size)), np.asarray(loop.mods, dtype=float),

@@ -42,11 +42,6 @@ from ..laws.core import (  # noqa: F401  (the loop's slots and flags, re-exporte
     O_TG, O_TL, O_TP, O_U, O_UC, O_W, O_W0, O_WS, O_X0, O_XC, O_XI, O_XS, P_, PARAMS, PP_, PROJ, Q_, SAME_BASIS, W_SIZE,
     reference_rhs,
 )
-from ..laws.concurrent import (  # noqa: F401  (CONCURRENT.stubs names two of them here)
-    CONCURRENT, SCALARS as CL_SCALARS, cl_blocks_at, concurrent_adaptation_at, concurrent_rhs_at,
-    nominal_integral_rhs_at,
-)
-from ..laws.l1 import L1 as L1_DECL, l1_input_at, l1_rhs_at, l1_shortfall_at  # noqa: F401  (L1.stubs names them here)
 from ..laws.registry import LAWS, NAMES as LAW_NAMES, law_dims, slot_table
 from ..models.actuators import lag_rate
 
@@ -56,8 +51,7 @@ __all__ = [
     "control_input", "plant_rhs", "command", "forcing", "reference_rhs", "gain_error", "adaptation_rhs",
     "loop_rhs", "accumulate", "acc_layout", "actuator_limits", "crm_term", "adaptation_error", "dead_zone_scale",
     "leak_rate", "project_blocks", "block_width", "kd_input", "pb_error", "gd_du", "augmented_rhs", "aug_size",
-    "lag_rhs", "run_constants", "cl_blocks",
-    "concurrent_rhs", "nominal_integral_rhs", "l1_input", "l1_rhs", "l1_size", "cl_dynamic_size",
+    "lag_rhs", "run_constants",
     "reference_hooks", "forcing_hooks", "input_hooks", "rhs_hooks", "sample_hooks", "adaptation_hooks", "hook_point",
     "hook_template", "no_hook",
 ]
@@ -88,25 +82,15 @@ inline = njit(cache=True, forceinline=True, no_cfunc_wrapper=True)
 # (:mod:`adaptive_ies.laws.registry`): where each law's states start in ``z`` (-1: none) and its
 # outputs' first column, its sizes, its states' offsets within its block, its constants' blocks in
 # ``W`` (after the run constants, in the order of its ``packed()``), then its storage (after every
-# law's constants, so the run constants from ``O_LO`` on are one block). The names below are
-# aliases of those slots that the equations read.
+# law's constants, so the run constants from ``O_LO`` on are one block). A law's compiled functions
+# read them from its first slot (its module's ``law_slots``); the package reads LAW_SLOTS[name].
 LAW_SLOTS, EX_W, I_SIZE = slot_table(W_SIZE + 1)
-_CL, _L1 = LAW_SLOTS["cl"], LAW_SLOTS["l1"]
-# concurrent learning's slots (its equations read them through laws.concurrent.SLOTS, from its first slot LB_CL)
-LB_CL = _CL.z
-Z_CL, X_CL = _CL.z, _CL.out
-O_CG, O_CLD = _CL.const["scalars"], _CL.store
-#: the scalars at ``O_CG`` by name (laws.concurrent.SCALARS): concurrent gain, recording threshold, rank tolerance
-CL_GAIN, CL_EPS, CL_RTOL = (CL_SCALARS.index(name) for name in ("gain", "record_threshold", "rank_rtol"))
-# L1's slots (its equations read them through laws.l1.SLOTS, from its first slot LB_L1)
-LB_L1 = _L1.z
-Z_L1, X_L1, L1_N, L1_ORD = _L1.z, _L1.out, _L1.zn, _L1.size["order"]
-O_LS, O_LTC = _L1.const["scalars"], _L1.const["centres"]
+#: where the laws' storage starts in ``W``, after every law's constants (the end of the run constants from ``O_LO``)
+O_STORE = LAW_SLOTS[LAWS[0].name].store
 # the run's flags, a separate int vector F: the loop's own (adaptive_ies.laws.core), then one per registered law
 FLAG_NAMES = CORE_FLAGS + LAW_NAMES
 #: each law's flag, by name
 LAW_FLAG = {name: len(CORE_FLAGS) + i for i, name in enumerate(LAW_NAMES)}
-CL, L1 = LAW_FLAG["cl"], LAW_FLAG["l1"]
 
 
 def flags(*, has_nl: bool = False, adaptive: bool = False, same_basis: bool = False, has_d: bool = False,
@@ -116,10 +100,10 @@ def flags(*, has_nl: bool = False, adaptive: bool = False, same_basis: bool = Fa
     sigma-modification (``leaky``: the ``sigma Theta`` term is evaluated), actuator magnitude limits
     (``clip``: the applied input is ``u = clip(Theta xi, lower, upper)``), the law's
     modifications (:mod:`adaptive_ies.control.modifications`): e-modification, dead-zone,
-    projection, closed-loop reference model, augmented error, the added laws: concurrent
-    learning (``cl``) and the L1 augmentation (``l1``), and lagged actuators (``lag``: the applied
-    inputs with ``tau > 0`` are states of the loop, last in ``z``); ``laws``: a flag per registered
-    law by name (:data:`adaptive_ies.laws.registry.NAMES`), False when not given."""
+    projection, closed-loop reference model, augmented error, and lagged actuators (``lag``: the
+    applied inputs with ``tau > 0`` are states of the loop, last in ``z``); ``laws``: a flag per
+    registered law by name (:data:`adaptive_ies.laws.registry.NAMES`: ``cl=True``, ...), False when
+    not given."""
     unknown = set(laws) - set(LAW_NAMES)
     if unknown:
         raise TypeError(f"flags: no adaptive law {', '.join(sorted(unknown))} (known: {', '.join(LAW_NAMES)})")
@@ -135,19 +119,15 @@ def run_constants(lower: Any, upper: Any, rate: Any, tau: Any, mods: np.ndarray)
                                                 np.ravel(mods)]), dtype=float)
 
 
-def layout(n: int, m: int, p: int, pp: int, k: int, *, aug: bool = False, cl: tuple[int, int, int] | None = None,
-           l1: int = 0, laws: dict[str, Any] | None = None) -> np.ndarray:
+def layout(n: int, m: int, p: int, pp: int, k: int, *, aug: bool = False,
+           laws: dict[str, Any] | None = None) -> np.ndarray:
     """The int vector ``I`` of sizes and work-vector offsets (see the comments above ``layout``).
 
-    ``aug``: the state carries the augmented error's ``e_D``, ``K_D``; ``laws``: the sizes of each
-    registered law a run of the batch has, by name (:mod:`adaptive_ies.laws.registry`); ``cl = (stack
-    size, window, adapted columns)`` and ``l1`` (the filter's order) are short for ``laws["cl"]``, ``laws["l1"]``.
+    ``aug``: the state carries the augmented error's ``e_D``, ``K_D``; ``laws``: the layout sizes of
+    each registered law a run of the batch has, by name, in the order of its declared ``sizes``
+    (:mod:`adaptive_ies.laws.registry`; e.g. ``{"l1": (order,)}``).
     """
     laws = dict(laws or {})
-    if cl is not None:
-        laws["cl"] = tuple(cl)
-    if l1:
-        laws["l1"] = (l1,)
     q = m + p + n + 1 + k
     I = np.zeros(I_SIZE, dtype=np.int64)
     I[:6] = (n, m, p, pp, k, q)
@@ -191,16 +171,6 @@ def layout(n: int, m: int, p: int, pp: int, k: int, *, aug: bool = False, cl: tu
             ex += total(law.outputs, d)
     I[EX_W] = ex
     return I
-
-
-def cl_dynamic_size(n: int, m: int, q: int, P: int, win: int, qa: int) -> int:
-    """Entries of the history stack's storage (its declaration, :data:`adaptive_ies.laws.concurrent.STORAGE`)."""
-    return total(CONCURRENT.storage, {"n": n, "m": m, "q": q, "P": P, "win": win, "qa": qa})
-
-
-def l1_size(n: int, m: int, order: int) -> int:
-    """States the L1 augmentation adds (its declaration, :data:`adaptive_ies.laws.l1.STATES`)."""
-    return total(L1_DECL.states, {"n": n, "m": m, "order": order})
 
 
 def aug_size(n: int, m: int) -> int:
@@ -451,24 +421,6 @@ def adaptation_rhs(W, I, F, mask, sigma, th, tho, out, row, o0):
 
 
 @jit
-def cl_blocks(I):
-    """:func:`adaptive_ies.laws.concurrent.cl_blocks_at` at the law's slots: the history stack's blocks' offsets."""
-    return cl_blocks_at(I, LB_CL)
-
-
-@jit
-def concurrent_rhs(th, tho, W, I, out, row, o0):
-    """:func:`adaptive_ies.laws.concurrent.concurrent_rhs_at` at the law's slots (the adaptation law's concurrent term)."""
-    concurrent_rhs_at(th, tho, W, I, out, row, o0, LB_CL)
-
-
-@jit
-def nominal_integral_rhs(W, I, out, row):
-    """:func:`adaptive_ies.laws.concurrent.nominal_integral_rhs_at` into ``out[row, I[Z_CL]:]`` (the online controller)."""
-    nominal_integral_rhs_at(W, I, out, row, I[Z_CL], LB_CL)
-
-
-@jit
 def kd_input(kd, kdo, W, I, i):
     """``(B_r K_D^T du)_i``, ``K_D = kd[kdo:]`` (m m, row-major), ``du`` at ``O_DU`` of ``W``."""
     m, o_br, o_du = I[M_], I[O_BR], I[O_DU]
@@ -621,22 +573,10 @@ adaptation_hooks = hook_point(hook_template(
     'before projection).', globals()), "adaptation", no_hook)
 
 
-@jit
-def l1_input(z, W, I):
-    """:func:`adaptive_ies.laws.l1.l1_input_at` at L1's slots (the online controller and the plant integrator's record)."""
-    l1_input_at(z, W, I, LB_L1)
-
-
-@jit
-def l1_rhs(Am, z, W, I, dtk, out, row):
-    """:func:`adaptive_ies.laws.l1.l1_rhs_at` at L1's slots (the online controller's integration of the L1 states)."""
-    l1_rhs_at(Am, z, I[Z_L1], W, I, dtk, out, row, LB_L1)
-
-
 @inline
 def loop_rhs(z, dtk, A, B, E, D, BrTh, Am, G, mask, sigma, plan, pplan, I, F, W, Brd, out, row):
     """``out[row] = dz/dt`` of one closed loop, ``z = [x; x_r; vec(Theta)]`` (then ``[e_D; vec(K_D)]``
-    with the augmented error, ``s`` with concurrent learning and the L1 states, see :func:`layout`),
+    with the augmented error, then each added law's states, see :func:`layout`),
     at ``t_k + dtk``.
 
     ``r`` and ``w`` are linear over the interval (``r = r0 + dtk rs`` from ``W``), as is the

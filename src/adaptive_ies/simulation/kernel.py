@@ -781,13 +781,17 @@ def _features_off(f: dict[str, bool]) -> tuple[str, ...]:
     return tuple(off)
 
 
-def _stub_for(name: str) -> Any:
-    """The stub of the compiled function ``name`` (of the equations or the laws' sample-time work):
-    one with its number of arguments, returning what a feature left off gives."""
+def _stub_for(name: str, law: Any = None) -> Any:
+    """The stub of the compiled function ``name`` (of the equations, the laws' sample-time work, or
+    one the hooks of ``law`` call, as their module holds it): one with its number of arguments,
+    returning what a feature left off gives."""
     special = {"dead_zone_scale": _stub_one, "law_sample": _stub_false}
     if name in special:
         return special[name]
-    fn = getattr(_equations, name, None) or getattr(_laws, name)
+    # a law's stubbed function is a global of its hooks' module (where the rebinding reaches it)
+    fn = next((g[name] for g in (getattr(h, "py_func", h).__globals__ for h in getattr(law, "hooks", {}).values())
+               if name in g), None)
+    fn = fn or getattr(_equations, name, None) or getattr(_laws, name)
     arity = getattr(fn, "py_func", fn).__code__.co_argcount
     return _STUBS[arity]
 
@@ -802,9 +806,10 @@ def _driver_variant(off: tuple[str, ...]) -> tuple[Any, dict[str, Any]]:
     of its own, which the driver's inlining would throw away.
     """
     stubbed = {**{law.name: law.stubs for law in LAWS}, **_MOD_STUBS, "laws": ("law_sample",)}
+    declared = {law.name: law for law in LAWS}
     names: dict[str, Any] = {}
     for feature in off:
-        names.update({name: _stub_for(name) for name in stubbed[feature]})
+        names.update({name: _stub_for(name, declared.get(feature)) for name in stubbed[feature]})
     tag, memo = "_".join(("without",) + off), {}
     return (_layers(run_continuous, names, tag, memo)[0],
             {share: _layers(fn, names, tag, memo)[0] for share, fn in _SHARES.items()})

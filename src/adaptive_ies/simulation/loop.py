@@ -1,9 +1,8 @@
 """A batch of closed loops as stacked arrays: what the integrators of :mod:`adaptive_ies.simulation.kernel` run.
 
 State of one run: ``z = [x (n), x_r (n), vec(Theta) (m*q)]`` (``Theta`` row-major), then
-``[e_D (n), vec(K_D) (m*m)]`` when some run of the batch has the augmented error, the nominal
-model's integral ``s`` (n) when some run learns concurrently, and the L1 states ``[xhat,
-vec(Thetahat), sigmahat, sigmahat_full, filter]`` when some run has L1. The equations
+``[e_D (n), vec(K_D) (m*m)]`` when some run of the batch has the augmented error, then the states
+each added law declares (:mod:`adaptive_ies.laws`, registry order) when some run has it. The equations
 themselves are in :mod:`adaptive_ies.simulation.equations`; this module only gathers the plants'
 and controllers' matrices, the bases (as plans of compiled features, see :func:`basis_plan`) and
 the signals.
@@ -20,7 +19,7 @@ import numpy as np
 from ..control.modifications import none_packed
 from ..control.mrac import Controller
 from ..exceptions import ValidationError
-from ..laws.registry import LAWS, law_dims
+from ..laws.registry import LAWS, by_name, law_dims
 from ..models.basis import Basis
 from ..models.plant import Plant
 from .equations import CONSTANT, COS, EXTERNAL, IDENTITY, MONOMIAL, PLAN_WIDTH, SIN, aug_size
@@ -123,15 +122,22 @@ class Loop:
     law_sizes: dict[str, tuple[int, ...]] | None = None  # each added law some run has: its layout sizes
     law_flags: np.ndarray | None = None  # (b, len(LAWS)) bool: which run has which law (registry order)
 
+    def law_size(self, law: str, size: str) -> int:
+        """The layout size ``size`` of the added law ``law`` (its declared ``sizes``, e.g. L1's
+        ``"order"``, concurrent learning's ``"P"``) when some run has the law (0: none)."""
+        sizes = (self.law_sizes or {}).get(law)
+        return 0 if sizes is None else int(sizes[by_name(law).sizes.index(size)])
+
     @property
     def cl_sizes(self) -> tuple[int, ...] | None:
-        """Concurrent learning's (stack size, window, adapted columns) when some run has it."""
+        """Concurrent learning's layout sizes (stack size, window, adapted columns) when some run
+        has it; ``law_sizes["cl"]``, kept for existing code."""
         return (self.law_sizes or {}).get("cl")
 
     @property
     def l1_order(self) -> int:
-        """The L1 filter's order when some run has L1 (0: none)."""
-        return int((self.law_sizes or {}).get("l1", (0,))[0])
+        """The L1 filter's order when some run has L1 (0: none); :meth:`law_size`, kept for existing code."""
+        return self.law_size("l1", "order")
 
     @property
     def batch(self) -> int:

@@ -202,9 +202,12 @@ def prototypes(plants: PerturbedPlants, designs: Sequence[Design], tracker: LQRT
             theta0 = np.repeat(proto.theta0[None], plants.batch, axis=0)
         else:
             s = d.settings
-            if s.leak_to == "initial" or s.projection is not None or s.concurrent is not None:
+            # the MRAC design's options that are laws (concurrent learning) are designed on each plant
+            options = [law for law in LAWS if law.option and getattr(s, law.option, None) is not None]
+            if s.leak_to == "initial" or s.projection is not None or options:
+                parts = ", ".join(["leak_to='initial'", "projection"] + [law.title for law in LAWS if law.option])
                 raise ValidationError(f"perturbed batches: design {d.name!r} has a part that depends on each plant "
-                                      "(leak_to='initial', projection or concurrent learning); build its runs one by one")
+                                      f"({parts}); build its runs one by one")
             proto = mrac_controller(plant0, s, tracker=tracker, name=d.name)
             theta0 = paper_theta0(s, plants, proto)
         if any(law.design(proto) is not None for law in LAWS):

@@ -13,6 +13,7 @@ import numpy as np
 
 from ..exceptions import ValidationError
 from ..io import atomic_write
+from ..laws.registry import LAWS
 from ..validation import unique_names
 from .metrics import Metrics
 
@@ -106,8 +107,9 @@ class SimulationResult:
         if len(labels) != flat.shape[1]:
             raise ValidationError(f"the result has {flat.shape[1]} gains but {len(labels)} gain labels")
         cols += [(lab, flat[:, k]) for k, lab in enumerate(labels)]
-        for key, v in self.extra.items():  # the added laws' outputs: the history stack, the L1 states
-            if key.startswith(("stack_", "l1_")):
+        prefixes = tuple(law.output_prefix for law in LAWS if law.outputs)
+        for key, v in self.extra.items():  # the added laws' outputs, under their declared prefixes
+            if key.startswith(prefixes):
                 v = np.asarray(v).reshape(self.t.size, -1)
                 cols += [(key if v.shape[1] == 1 else f"{key}{j}", v[:, j]) for j in range(v.shape[1])]
         unique_names("the result's columns", [name for name, _ in cols])

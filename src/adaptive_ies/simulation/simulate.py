@@ -43,13 +43,15 @@ def _signals(t: Any, reference: ReferenceTrajectory | None, x_ref: Any, u_ref: A
 
 
 def check_piecewise_period(controllers: Sequence[Controller], t: np.ndarray) -> None:
-    """The piecewise-constant L1 law acts at the samples: the grid's step must be its period."""
+    """A law that acts at the samples at a fixed period (its declared ``period``, L1's
+    piecewise-constant law) needs a time grid of that step."""
     for c in controllers:
-        if c.l1 is not None and c.l1.settings.law == "piecewise":
-            Ts, dt = c.l1.settings.sample_period, np.diff(t)
-            if not np.allclose(dt, Ts, rtol=1e-6, atol=0.0):
-                raise ValidationError(f"{c.name}: the piecewise-constant L1 law updates at the samples; give a time grid of "
-                                      f"step {Ts:g} s (its sample_period), got steps {dt.min():g}..{dt.max():g} s")
+        for law in LAWS:
+            Ts = law.sample_period(c)
+            dt = np.diff(t)
+            if Ts is not None and not np.allclose(dt, Ts, rtol=1e-6, atol=0.0):
+                raise ValidationError(f"{c.name}: the {law.title} updates at the samples every {Ts:g} s; give a time "
+                                      f"grid of step {Ts:g} s (its sample_period), got steps {dt.min():g}..{dt.max():g} s")
 
 
 def law_outputs(loop: Any, controller: Controller, ex: np.ndarray | None) -> dict[str, np.ndarray]:

@@ -131,7 +131,7 @@ MPC_CONTROLLERS = ("mpc_nominal", "mpc_oracle")
 #: up to about 1e6 with ``Q_ghx`` in kW in the regressor, so the explicit DOPRI5 of the continuous
 #: loop needs steps of microseconds: a batch of four runs had not finished after 11 minutes),
 #: while the sampled law integrates it by its exact flow over each sample
-#: (:func:`adaptive_ies.simulation.laws.cl_flow`).
+#: (:func:`adaptive_ies.laws.concurrent.cl_flow_at`).
 SAMPLED_ONLY = (*MPC_CONTROLLERS, "mrac_cl")
 #: The laws that run under :data:`PROTECTED_SUPERVISOR` at ``1s``.
 SUPERVISED = ("mrac_protected", "mrac_cl")
