@@ -220,7 +220,7 @@ def one_step_settings(table: dict[str, Any] | None = None, path: str = "one_step
 
 
 # ---------------------------------------------------------------------------------------------- kernels
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _lp_cost(G, h, w, band, up, eps, u0, u1):
     f = 0.0
     for i in range(G.shape[0]):
@@ -264,7 +264,7 @@ def lp2_box(G, h, w, band, up, eps, lo, hi, out):
     return _lp2(G, h, w, band, up, eps, lo, hi, out, np.empty((L, 2)), np.empty(L))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _lp2(G, h, w, band, up, eps, lo, hi, out, a, b):
     """:func:`lp2_box` with its scratch ``a`` (2 n + 2, 2) and ``b`` (2 n + 2,) given."""
     n = G.shape[0]
@@ -314,11 +314,17 @@ def _lp2(G, h, w, band, up, eps, lo, hi, out, a, b):
                         best, b0, b1 = f, u0, u1
     # two lines' crossings inside the box (parallel lines have none; coincident ones are on the edges)
     for k in range(nl):
+        mk = max(abs(a[k, 0]), abs(a[k, 1]))
         for l in range(k + 1, nl):
             det = a[k, 0] * a[l, 1] - a[k, 1] * a[l, 0]
-            scale = math.hypot(a[k, 0], a[k, 1]) * math.hypot(a[l, 0], a[l, 1])
-            if abs(det) <= 1e-13 * scale:
-                continue
+            # parallel when |det| <= 1e-13 |a_k| |a_l|. hypot(x, y) <= sqrt(2) max(|x|, |y|) (to an ulp), so
+            # a |det| above `bound` is above that threshold too: the two hypots (the test's cost) are
+            # computed only near it, and the decision is the same (a tiny or non-finite bound: computed)
+            bound = 2.000001e-13 * mk * max(abs(a[l, 0]), abs(a[l, 1]))
+            if not (abs(det) > bound and bound > 1e-290):
+                scale = math.hypot(a[k, 0], a[k, 1]) * math.hypot(a[l, 0], a[l, 1])
+                if abs(det) <= 1e-13 * scale:
+                    continue
             u0 = (b[k] * a[l, 1] - a[k, 1] * b[l]) / det
             u1 = (a[k, 0] * b[l] - b[k] * a[l, 0]) / det
             if lo[0] - tol0 <= u0 <= hi[0] + tol0 and lo[1] - tol1 <= u1 <= hi[1] + tol1:
@@ -353,7 +359,7 @@ def lp_box_linprog(G: np.ndarray, h: np.ndarray, w: np.ndarray, band: np.ndarray
     return res.x[:m].copy(), float(res.fun)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _mv(A, x, out, sign):
     """``out += sign * A x`` by loops (BLAS's call costs more than these sizes' work)."""
     for i in range(A.shape[0]):
@@ -363,7 +369,7 @@ def _mv(A, x, out, sign):
         out[i] += sign * v
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _dot(a, b):
     v = 0.0
     for i in range(a.size):
@@ -381,9 +387,17 @@ def rls_update(theta, P, xi, y, lam, trace_max):
     _rls(theta, P, xi, y, lam, trace_max, np.zeros(xi.size))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _rls(theta, P, xi, y, lam, trace_max, Pxi):
-    """:func:`rls_update` with its scratch ``Pxi`` (q,) given."""
+    """:func:`rls_update` with its scratch ``Pxi`` (q,) given.
+
+    The covariance's update is the symmetrised ``(P - P xi xi' P / den) / lam``, computed a pair of
+    off-diagonal entries at a time: where the two entries are equal (and not zero, whose sign may differ)
+    their updates are the same number, so the mean of the two is that number and one is computed; else both
+    are and their mean taken. ``lam == 1`` divides by nothing (the quotient is exact). The result is
+    the same bits as the full update followed by the symmetrisation: the products and quotients are
+    the same ones, in the same order.
+    """
     q = xi.size
     Pxi[:] = 0.0
     _mv(P, xi, Pxi, 1.0)
@@ -394,14 +408,30 @@ def _rls(theta, P, xi, y, lam, trace_max, Pxi):
             err -= theta[r, j] * xi[j]
         for j in range(q):
             theta[r, j] += err * Pxi[j] / den
+    forget = lam != 1.0
     tr = 0.0
     for i in range(q):
-        for j in range(q):
-            P[i, j] = (P[i, j] - Pxi[i] * Pxi[j] / den) / lam
-        tr += P[i, i]
-    for i in range(q):  # symmetric against round-off
+        pi = Pxi[i]
+        d = P[i, i] - pi * pi / den
+        if forget:
+            d = d / lam
+        P[i, i] = d
+        tr += d
         for j in range(i + 1, q):
-            v = 0.5 * (P[i, j] + P[j, i])
+            g = pi * Pxi[j] / den  # Pxi[j] * Pxi[i] / den too: the product commutes exactly
+            a = P[i, j]
+            b = P[j, i]
+            if a == b and a != 0.0:
+                v = a - g
+                if forget:
+                    v = v / lam
+            else:  # asymmetric (a caller's P) or a zero of either sign: the mean of the two updates
+                va = a - g
+                vb = b - g
+                if forget:
+                    va = va / lam
+                    vb = vb / lam
+                v = 0.5 * (va + vb)
             P[i, j] = v
             P[j, i] = v
     if tr > trace_max:
@@ -414,12 +444,23 @@ def _solve_small(M, r, out):
     k = r.size
     A = M.copy()
     x = r.copy()
+    return _eliminate(A, x, out, k)
+
+
+@njit(cache=True)
+def _eliminate(A, x, out, k):
+    """:func:`_solve_small` on the leading ``k`` x ``k`` block of ``A`` and the first ``k`` of ``x``,
+    which it overwrites (the caller's scratch)."""
     for c in range(k):
         p = c
         for i in range(c + 1, k):
             if abs(A[i, c]) > abs(A[p, c]):
                 p = i
-        if abs(A[p, c]) <= 1e-14 * (1.0 + np.abs(A).max()):
+        big = 0.0  # the largest magnitude of the working matrix, the singularity test's scale
+        for i in range(k):
+            for j in range(k):
+                big = max(big, abs(A[i, j]))
+        if abs(A[p, c]) <= 1e-14 * (1.0 + big):
             return False
         if p != c:
             for j in range(k):
@@ -438,19 +479,18 @@ def _solve_small(M, r, out):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def project_dominant(theta, P, iu, delta):
     """Project each row of ``theta`` in the metric ``P^-1`` onto the row-dominance polytope, in place.
 
     Row ``j``'s input-gain coordinates ``theta[j, iu:iu+m]`` give ``Lambda_j = e_j + theta[j, iu:iu+m]``;
-    the set is ``Lambda_jj - sum_{i != j} s_i Lambda_ji >= delta`` for every sign pattern ``s``. The
-    quadratic programme ``min (t - theta_j) P^-1 (t - theta_j)^T`` over the set is solved exactly:
-    every subset of at most ``m`` constraints is tried as active and the feasible point of least cost
-    kept. Returns the number of rows moved.
+    the set is ``Lambda_jj - sum_{i != j} s_i Lambda_ji >= delta`` for every sign pattern ``s``. A row
+    already in the set (the common case) is left as it is after the one test
+    ``Lambda_jj - sum_{i != j} |Lambda_ji| >= delta``; for the others the quadratic programme
+    ``min (t - theta_j) P^-1 (t - theta_j)^T`` over the set is solved exactly
+    (:func:`_project_row`). Returns the number of rows moved.
     """
     m = theta.shape[0]
-    q = theta.shape[1]
-    nc = 1 << (m - 1)
     moved = 0
     for j in range(m):
         # the polytope is Lambda_jj - sum_{i != j} |Lambda_ji| >= delta: check it without the half-spaces
@@ -458,60 +498,112 @@ def project_dominant(theta, P, iu, delta):
         for i in range(m):
             if i != j:
                 margin -= abs(theta[j, iu + i])
-        if margin >= delta - 1e-15:
-            continue
-        # constraint c of row j: A[c] . theta[j, iu:iu+m] >= bb
-        A = np.zeros((nc, m))
-        for c in range(nc):
-            bit = 0
-            for i in range(m):
-                if i == j:
-                    A[c, i] = 1.0
-                else:
-                    A[c, i] = -1.0 if ((c >> bit) & 1) == 0 else 1.0
-                    bit += 1
-        bb = delta - 1.0
-        th = theta[j, iu:iu + m]
-        # contiguous copies: numba's @ on a strided slice is slower (and warns)
-        Pss = np.ascontiguousarray(P[iu:iu + m, iu:iu + m])
-        Pcols = np.ascontiguousarray(P[:, iu:iu + m])
-        best = math.inf
-        best_step = np.zeros(q)
-        for mask in range(1, 1 << nc):
-            k = 0
-            for c in range(nc):
-                if (mask >> c) & 1:
-                    k += 1
-            if k > m:
-                continue
-            Aa = np.empty((k, m))
-            r = np.empty(k)
-            at = 0
-            for c in range(nc):
-                if (mask >> c) & 1:
-                    Aa[at] = A[c]
-                    r[at] = bb - A[c] @ th
-                    at += 1
-            M = Aa @ Pss @ Aa.T
-            lam = np.empty(k)
-            if not _solve_small(M, r, lam):
-                continue
-            cost = r @ lam
-            step_s = Pss @ (Aa.T @ lam)
-            cand = th + step_s
-            ok = True
-            for c in range(nc):
-                if A[c] @ cand < bb - 1e-9 * (1.0 + abs(bb)):
-                    ok = False
-                    break
-            if ok and cost < best:
-                best = cost
-                best_step = Pcols @ (Aa.T @ lam)  # the full row's step: P^-1-metric projection
-        if best < math.inf:
-            for i in range(q):
-                theta[j, i] += best_step[i]
-            moved += 1
+        if margin < delta - 1e-15:
+            moved += _project_row(theta, P, iu, delta, j)
     return moved
+
+
+@njit(cache=True, inline="always")
+def _sign(c, i, j):
+    """Coefficient ``i`` of row ``j``'s half-space ``c``: ``+1`` on the diagonal, else ``-1`` or ``+1``
+    by the bit of ``c`` for the ``i``-th off-diagonal entry."""
+    if i == j:
+        return 1.0
+    bit = i if i < j else i - 1
+    return -1.0 if ((c >> bit) & 1) == 0 else 1.0
+
+
+@njit(cache=True)
+def _project_row(theta, P, iu, delta, j):
+    """Move row ``j`` of ``theta`` onto the dominance polytope in the metric ``P^-1`` (:func:`project_dominant`).
+
+    Constraint ``c`` is ``A_c . t >= bb`` with ``A_c`` of :func:`_sign` and ``bb = delta - 1`` on the
+    input-gain coordinates ``t = theta[j, iu:iu+m]``. Every subset of at most ``m`` of the ``2^(m-1)``
+    constraints is tried as active: its multipliers solve ``(A_a P_uu A_a^T) lam = bb - A_a t``, the
+    candidate is ``t + P_uu A_a^T lam`` and its cost ``r . lam``; the feasible candidate of least cost
+    is kept and the whole row moves by ``P[:, u] A_a^T lam`` (the ``P^-1``-metric projection). One
+    scratch array per call, by loops (BLAS's calls cost more than these sizes' work). Returns 1 when
+    the row moved.
+    """
+    m = theta.shape[0]
+    q = theta.shape[1]
+    nc = 1 << (m - 1)
+    bb = delta - 1.0
+    tol = 1e-9 * (1.0 + abs(bb))
+    ws = np.empty(2 * m * m + 5 * m + q + m * m)
+    M = ws[:m * m].reshape((m, m))
+    Mw = ws[m * m:2 * m * m].reshape((m, m))
+    at = 2 * m * m
+    r, rw, lam, v, cand = (ws[at:at + m], ws[at + m:at + 2 * m], ws[at + 2 * m:at + 3 * m],
+                           ws[at + 3 * m:at + 4 * m], ws[at + 4 * m:at + 5 * m])
+    step = ws[at + 5 * m:at + 5 * m + q]
+    act = ws[at + 5 * m + q:].reshape((m, m))  # the active constraints' rows A_a
+    best = math.inf
+    for mask in range(1, 1 << nc):
+        k = 0
+        for c in range(nc):
+            if (mask >> c) & 1:
+                k += 1
+        if k > m:
+            continue
+        at = 0
+        for c in range(nc):
+            if (mask >> c) & 1:
+                s = 0.0
+                for i in range(m):
+                    act[at, i] = _sign(c, i, j)
+                    s += act[at, i] * theta[j, iu + i]
+                r[at] = bb - s
+                at += 1
+        # M = A_a P_uu A_a^T
+        for a in range(k):
+            for b in range(k):
+                s = 0.0
+                for i in range(m):
+                    t = 0.0
+                    for l in range(m):
+                        t += P[iu + i, iu + l] * act[b, l]
+                    s += act[a, i] * t
+                M[a, b] = s
+        for a in range(k):
+            for b in range(k):
+                Mw[a, b] = M[a, b]
+            rw[a] = r[a]
+        if not _eliminate(Mw, rw, lam, k):
+            continue
+        cost = 0.0
+        for a in range(k):
+            cost += r[a] * lam[a]
+        for i in range(m):  # v = A_a^T lam
+            s = 0.0
+            for a in range(k):
+                s += act[a, i] * lam[a]
+            v[i] = s
+        for i in range(m):  # the candidate t + P_uu v
+            s = 0.0
+            for l in range(m):
+                s += P[iu + i, iu + l] * v[l]
+            cand[i] = theta[j, iu + i] + s
+        ok = True
+        for c in range(nc):
+            s = 0.0
+            for i in range(m):
+                s += _sign(c, i, j) * cand[i]
+            if s < bb - tol:
+                ok = False
+                break
+        if ok and cost < best:
+            best = cost
+            for i in range(q):  # the full row's step: P[:, u] v
+                s = 0.0
+                for l in range(m):
+                    s += P[i, iu + l] * v[l]
+                step[i] = s
+    if best < math.inf:
+        for i in range(q):
+            theta[j, i] += step[i]
+        return 1
+    return 0
 
 
 # index layout of the integer array of :func:`_step_kernel`
