@@ -2,23 +2,24 @@
 
 Run from the repository root::
 
-    python benchmarks/bench_one_step_step.py [--mus 1.0,1.5,2.0] [--samples 500] [--rounds 4] [--repeats 15]
-                                             [--baseline OTHER_TREE]
+    python benchmarks/bench_one_step_step.py [--mus 1.0,1.5,2.0] [--rows osa_nominal,osa_adaptive,osa_rejecting]
+        [--samples 500] [--rounds 4] [--repeats 15] [--baseline OTHER_TREE]
 
-For each case (without and with the matched disturbance) and mu it runs ``osa_nominal`` and
-``osa_adaptive`` (the deploy study's designs, :func:`~adaptive_ies.studies.deploy.one_step_design`) in
-closed loop on the ``feasible`` reference at 1 s, once, in this tree, and saves the runs. Each tree
-then replays those same runs in its own fresh process: ``repeats`` times
-:meth:`~adaptive_ies.control.one_step.OneStepController.compiled_step_seconds` (the deploy study's
-figure: the run's first ``samples`` samples through the compiled step, one replay each here), a
-fresh controller each time. With ``--baseline`` the trees run alternately, back to back, for
-``rounds`` rounds (this tree first in even rounds, the baseline first in odd ones), so a change in
-the machine's load touches both alike. Printed and written (``benchmarks/results/one_step_step.json``):
-per tree, row, case and mu the median over every replay [us per sample], the least, the spread
-(25th to 75th percentile) and the median of the rounds' medians; with a baseline, the ratio of the
-medians per round (this tree over the baseline: below 1 is faster), and whether every tree stepped
-the same law: the commands of the whole closed loop replayed through :meth:`step`, the final
-estimate and covariance, compared bit for bit (their SHA-256). The load average is recorded
+For each case (without and with the matched disturbance) and mu it runs ``osa_nominal``,
+``osa_adaptive`` and ``osa_rejecting`` (``--rows``; the deploy study's designs,
+:func:`~adaptive_ies.studies.deploy.one_step_design`) in closed loop on the ``feasible`` reference at
+1 s, once, in this tree, and saves the runs. Each tree then replays those same runs in its own fresh
+process: ``repeats`` times :meth:`~adaptive_ies.control.one_step.OneStepController.compiled_step_seconds`
+(the deploy study's figure: the run's first ``samples`` samples through the compiled step, one
+replay each here), a fresh controller each time. With ``--baseline`` the trees run alternately, back
+to back, for ``rounds`` rounds (this tree first in even rounds, the baseline first in odd ones), so a
+change in the machine's load touches both alike. Printed and written
+(``benchmarks/results/one_step_step.json``): per tree, row, case and mu the median over every replay
+[us per sample], the least, the spread (25th to 75th percentile), each round's median and the
+deploy study's own figure (the least of three replays); with a baseline, the ratio of the medians
+per round (this tree over the baseline: below 1 is faster), and whether every tree stepped the same
+law: the commands of the whole closed loop replayed through :meth:`step`, the final estimate and
+covariance, compared bit for bit (their SHA-256). The load average is recorded
 before and after each process.
 """
 
@@ -40,7 +41,8 @@ import _results
 DATA = _results.EXPERIMENT
 HERE = Path(__file__).resolve()
 TREE = HERE.parents[1]
-ROWS = ("osa_nominal", "osa_adaptive")
+#: The rows timed by default (the deploy study's one-step rows).
+ROWS = "osa_nominal,osa_adaptive,osa_rejecting"
 
 
 def _controller(row: str, case: str, mu: float, span: np.ndarray, u0: np.ndarray):
@@ -53,7 +55,7 @@ def _controller(row: str, case: str, mu: float, span: np.ndarray, u0: np.ndarray
     return c, OneStepController(c.nominal, ghx_actuators(), one_step_design(row), span=span, u0=u0)
 
 
-def _record(path: Path, mus: list[float]) -> list[str]:
+def _record(path: Path, mus: list[float], rows: list[str]) -> list[str]:
     """Run every row's closed loop in this tree and save the runs (the data every tree replays)."""
     from adaptive_ies.models.actuators import ghx_actuators
     from adaptive_ies.models.data import load_teds_csv
@@ -69,7 +71,7 @@ def _record(path: Path, mus: list[float]) -> list[str]:
     u0 = act.clip(ref.u_ref[0])
     arrays = {"t": ref.t, "x_ref": ref.x_ref, "span": span, "u0": u0, "mus": np.array(mus)}
     keys = []
-    for row in ROWS:
+    for row in rows:
         for case in CASES:
             for mu in mus:
                 c, ctl = _controller(row, case, mu, span, u0)
@@ -88,7 +90,7 @@ def _worker(path: Path, samples: int, repeats: int) -> dict:
 
     d = np.load(path)
     t, xr, span, u0 = d["t"], d["x_ref"], d["span"], d["u0"]
-    out = {"package": str(Path(adaptive_ies.__file__).resolve().parents[1]), "load_before": list(os.getloadavg()),
+    out = {"package": str(Path(adaptive_ies.__file__).resolve().parents[2]), "load_before": list(os.getloadavg()),
            "runs": {}}
     for key in d["keys"]:
         row, case, mu = str(key).split("|")
@@ -103,7 +105,7 @@ def _worker(path: Path, samples: int, repeats: int) -> dict:
         ctl = _controller(row, case, float(mu), span, u0)[1]
         h = hashlib.sha256()
         for k in range(t.size):
-            h.update(ctl.step(float(t[k]), x[k], xr[k:k + 2], u_applied=u[k - 1] if k else None).tobytes())
+            h.update(ctl.step(float(t[k]), x[k], xr[k:k + ctl.N + 1], u_applied=u[k - 1] if k else None).tobytes())
         h.update(np.ascontiguousarray(ctl.theta_).tobytes())
         h.update(np.ascontiguousarray(ctl.P).tobytes())
         out["runs"][str(key)] = {"us": [1e6 * v for v in times], "deploy_us": 1e6 * deploy, "digest": h.hexdigest(),
@@ -122,7 +124,10 @@ def _spawn(tree: Path, path: Path, samples: int, repeats: int) -> dict:
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
     if res.returncode != 0:
         raise SystemExit(f"worker in {tree} failed:\n{res.stderr}")
-    return json.loads(res.stdout.strip().splitlines()[-1])
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    if Path(out["package"]) != tree.resolve():
+        raise SystemExit(f"the worker for {tree} imported the package from {out['package']}")
+    return out
 
 
 def _stats(values: list[float]) -> dict:
@@ -134,10 +139,13 @@ def _stats(values: list[float]) -> dict:
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--mus", default="1.0,1.5,2.0", help="comma-separated multipliers")
+    p.add_argument("--rows", default=ROWS, help="comma-separated one-step rows of the deploy study")
     p.add_argument("--samples", type=int, default=500, help="samples per replay (the deploy study's: 500)")
     p.add_argument("--rounds", type=int, default=4, help="rounds of one process per tree")
     p.add_argument("--repeats", type=int, default=15, help="replays per run in each process")
     p.add_argument("--baseline", type=Path, default=None, help="another checkout (its src/ is imported) to A/B against")
+    p.add_argument("--baseline-label", default=None,
+                   help="what the results file calls the baseline (default: its folder's name; no path is written)")
     p.add_argument("--worker", type=Path, default=None, help=argparse.SUPPRESS)
     _results.add_arguments(p)
     args = p.parse_args()
@@ -151,10 +159,16 @@ def main() -> int:
         print(f"--baseline {args.baseline}: no src/adaptive_ies there", file=sys.stderr)
         return 2
     mus = _results.floats(args.mus)
+    from adaptive_ies.studies.deploy import ONE_STEP_ROWS
+
+    rows = [r.strip() for r in args.rows.split(",") if r.strip()]
+    if not rows or any(r not in ONE_STEP_ROWS for r in rows):
+        print(f"--rows {args.rows}: give some of {', '.join(ONE_STEP_ROWS)}", file=sys.stderr)
+        return 2
     trees = {"this": TREE} if args.baseline is None else {"this": TREE, "baseline": args.baseline.resolve()}
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "runs.npz"
-        keys = _record(path, mus)
+        keys = _record(path, mus, rows)
         done: dict[str, list[dict]] = {name: [] for name in trees}
         for k in range(max(args.rounds, 1)):
             order = list(trees) if k % 2 == 0 else list(reversed(trees))
@@ -163,11 +177,11 @@ def main() -> int:
                 done[name].append(res)
                 print(f"round {k} {name:8s} load {res['load_before'][0]:.2f} -> {res['load_after'][0]:.2f}",
                       file=sys.stderr)
-    figures: dict = {"samples": args.samples, "rounds": args.rounds, "repeats": args.repeats, "multipliers": mus,
-                     "data": DATA.name, "unit": "us per sample", "trees": {}, "ratio": {}, "same_law": {}}
+    figures: dict = {"rows": rows, "samples": args.samples, "rounds": args.rounds, "repeats": args.repeats,
+                     "multipliers": mus, "data": DATA.name, "unit": "us per sample", "trees": {}, "ratio": {},
+                     "same_law": {}}
     for name, results in done.items():
         figures["trees"][name] = {
-            "package": results[0]["package"],
             "load": [[r["load_before"][0], r["load_after"][0]] for r in results],
             "runs": {key: {**_stats([v for r in results for v in r["runs"][key]["us"]]),
                            "round_medians": [float(np.median(r["runs"][key]["us"])) for r in results],
@@ -191,6 +205,9 @@ def main() -> int:
                      f"{np.median(ratios):.3f} [{min(ratios):.3f}, {max(ratios):.3f}] same law "
                      f"{figures['same_law'][key]}")
         print(line)
+    if args.baseline is not None:  # the results name no machine path
+        figures["baseline"] = args.baseline_label or args.baseline.resolve().name
+        args.baseline = figures["baseline"]
     _results.write("one_step_step", figures, args)
     return 0
 
