@@ -178,8 +178,10 @@ def _reference(N=80):
 
 def _oracle_loop(ref, settings: OneStepSettings, u0):
     """The loop re-implemented: scipy's ZOH, the batch least-squares estimate, HiGHS per sample; with a
-    rejection window, the sin term's mean over the next ``H`` reference rows (the last row held) and
-    the planned deviation of the module docstring, from their definitions."""
+    rejection window, the sin term's mean over the reference rows ``k - lag .. k + H - 1 - lag`` (the
+    first row before the start, the last row held) and the planned deviation of the module docstring;
+    with a travel budget, the token bucket of the module docstring (the box's rate limit narrowed to the
+    credit), all from their definitions."""
     Ad, Bd, c = _disc(NOMINAL)
     Adt, Bdt, ct = _disc(TRUE)
     us = ACT.upper - ACT.lower
@@ -190,7 +192,15 @@ def _oracle_loop(ref, settings: OneStepSettings, u0):
     x_last = None
     delta = np.zeros(2)
     H, N = settings.rejection_window, ref.t.size
+    lag = settings.rejection_lag
+    cap = settings.budget_size * us
+    credit, uff_last = cap.copy(), None
     for k in range(ref.t.size):
+        if settings.travel_budget:
+            uff = np.linalg.solve(Bd, ref.x_ref[min(k + 1, N - 1)] - Ad @ ref.x_ref[k] - c)
+            if uff_last is not None:
+                credit = np.minimum(credit, cap) + settings.travel_budget * np.abs(uff - uff_last)
+            uff_last = uff
         sin = "sin" in settings.regressors  # the order x, u, [sin], bias
         if settings.adapt and x_last is not None:
             Xi.append(np.concatenate([x_last / SPAN, up / us] + ([np.sin(x_last)] if sin else []) + [[1.0]]))
@@ -205,12 +215,14 @@ def _oracle_loop(ref, settings: OneStepSettings, u0):
             h0 = h0 + Bd @ (us * s0)
             G = Bd @ np.diag(us) @ (np.eye(2) + th[:, 2:4]) @ np.diag(1 / us)
             if H:
-                mean = np.mean([np.sin(ref.x_ref[min(k + j, N - 1)]) for j in range(H)], axis=0)
+                mean = np.mean([np.sin(ref.x_ref[min(max(k + j - lag, 0), N - 1)]) for j in range(H)], axis=0)
                 delta = settings.deviation_leak * (Ad @ delta + Bd @ (us * (th[:, 4:6] @ (np.sin(x) - mean))))
         r = ref.x_ref[min(k + 1, ref.t.size - 1)] + delta
-        lo = np.maximum(ACT.lower, up - ACT.rate)
-        hi = np.minimum(ACT.upper, up + ACT.rate)
+        step = np.minimum(ACT.rate, credit) if settings.travel_budget else ACT.rate
+        lo = np.maximum(ACT.lower, up - step)
+        hi = np.minimum(ACT.upper, up + step)
         u, _ = _oracle_lp(G, r - h0, 1 / SPAN, band, up, eps, lo, hi)
+        credit = np.maximum(credit - np.abs(u - up), 0.0)
         U.append(u)
         x_last = x
         x = Adt @ x + Bdt @ u + ct
@@ -237,16 +249,18 @@ def test_closed_loop_matches_linprog_oracle(adapt, band, regs):
         assert np.linalg.norm(ctl.input_gain - Lam) < 0.2 * np.linalg.norm(np.eye(2) - Lam)
 
 
-@pytest.mark.parametrize("H,leak", [(7, 0.9), (25, 0.5)])
-def test_rejection_window_matches_oracle(H, leak):
+@pytest.mark.parametrize("H,leak,lag", [(7, 0.9, 0), (25, 0.5, 0), (9, 0.9, 4), (25, 0.7, 24)])
+def test_rejection_window_matches_oracle(H, leak, lag):
     """The frequency-selective rejection (window mean, planned deviation, the ring buffer's sums, the
-    preview's end) against the oracle's direct definitions; it changes the inputs (not a no-op)."""
+    preview's end, a window reaching into the past) against the oracle's direct definitions; it
+    changes the inputs (not a no-op)."""
     ref = _reference()
     base = OneStepSettings(regressors=("x", "u", "sin", "bias"), smoothing=1e-3, min_samples=6)
-    settings = OneStepSettings(**{**base.__dict__, "rejection_window": H, "deviation_leak": leak})
+    settings = OneStepSettings(**{**base.__dict__, "rejection_window": H, "deviation_leak": leak,
+                                  "rejection_lag": lag})
     u0 = np.array([0.0, 0.5])
     ctls = [OneStepController(NOMINAL, ACT, s, span=SPAN, u0=u0) for s in (settings, base)]
-    assert ctls[0].N == H and ctls[1].N == 1
+    assert ctls[0].N == H - lag and ctls[1].N == 1
     res = simulate_sampled([Plant(TRUE, NOMINAL)] * 2, ctls, ref, actuators=ACT)
     U = _oracle_loop(ref, settings, u0)
     np.testing.assert_allclose(res.runs[0].u, U, atol=2e-6)
@@ -260,7 +274,14 @@ def test_rejection_window_settings_are_checked():
                          ({"rejection_window": 2.5, "regressors": ["x", "u", "sin"]}, "rejection_window"),
                          ({"rejection_window": 10}, "sin"),
                          ({"rejection_window": 10, "adapt": False, "regressors": ["sin"]}, "adapt"),
-                         ({"deviation_leak": 1.0}, "deviation_leak"), ({"deviation_leak": -0.1}, "deviation_leak")]:
+                         ({"deviation_leak": 1.0}, "deviation_leak"), ({"deviation_leak": -0.1}, "deviation_leak"),
+                         ({"rejection_lag": 3}, "below rejection_window"),
+                         ({"rejection_window": 10, "rejection_lag": 10, "regressors": ["x", "u", "sin"]},
+                          "below rejection_window"),
+                         ({"rejection_window": 10, "rejection_lag": -1, "regressors": ["x", "u", "sin"]}, "rejection_lag"),
+                         ({"rejection_window": 10, "rejection_lag": 2.0, "regressors": ["x", "u", "sin"]}, "rejection_lag"),
+                         ({"travel_budget": -1.0}, "travel_budget"), ({"travel_budget": np.inf}, "travel_budget"),
+                         ({"budget_size": 0.0}, "budget_size"), ({"budget_size": "a"}, "budget_size")]:
         with pytest.raises(ValidationError, match=match):
             one_step_settings(table)
 
@@ -344,3 +365,64 @@ def test_compiled_replay_takes_the_closed_loop_path(window):
     np.testing.assert_allclose(F[at:at + 2], run.u[-1], atol=1e-12)
     with pytest.raises(ValidationError, match="shapes|got"):
         fresh.compiled_step_seconds(run.t, run.x[:-1], ref.x_ref, run.u)
+
+
+def _travel_bound(ref, settings):
+    """``b us + c sum_k |u_ff,k - u_ff,k-1|`` after each sample, ``u_ff`` the nominal model's inverse of
+    the reference by scipy's ZOH (the budget's guarantee, from its definition)."""
+    Ad, Bd, c = _disc(NOMINAL)
+    N = ref.t.size
+    uff = np.array([np.linalg.solve(Bd, ref.x_ref[min(k + 1, N - 1)] - Ad @ ref.x_ref[k] - c) for k in range(N)])
+    acc = np.vstack([np.zeros((1, 2)), np.cumsum(np.abs(np.diff(uff, axis=0)), axis=0)])
+    return settings.budget_size * (ACT.upper - ACT.lower) + settings.travel_budget * acc
+
+
+@pytest.mark.parametrize("budget,lag", [(1.5, 0), (0.5, 4)])
+def test_travel_budget_matches_oracle_and_holds(budget, lag):
+    """The travel budget against the oracle loop's token bucket; the travel recomputed from the applied
+    inputs (from ``u0``) stays within ``b us + c TV(u_ff)`` at every sample, and the budget binds
+    (the run without it travels more, so the test is not of a slack constraint)."""
+    ref = _reference()
+    base = OneStepSettings(regressors=("x", "u", "sin", "bias"), smoothing=1e-3, min_samples=6,
+                           rejection_window=9 if lag else 0, rejection_lag=lag)
+    settings = OneStepSettings(**{**base.__dict__, "travel_budget": budget, "budget_size": 0.02})
+    u0 = np.array([0.0, 0.5])
+    ctls = [OneStepController(NOMINAL, ACT, s, span=SPAN, u0=u0) for s in (settings, base)]
+    res = simulate_sampled([Plant(TRUE, NOMINAL)] * 2, ctls, ref, actuators=ACT)
+    U = _oracle_loop(ref, settings, u0)
+    np.testing.assert_allclose(res.runs[0].u, U, atol=2e-6)
+    spent = np.cumsum(np.abs(np.diff(np.vstack([u0, res.runs[0].u]), axis=0)), axis=0)
+    assert np.all(spent <= _travel_bound(ref, settings) + 1e-9)
+    free = np.abs(np.diff(np.vstack([u0, res.runs[1].u]), axis=0)).sum(axis=0)
+    assert np.any(free > spent[-1] * 1.05)
+    assert np.all(ctls[0].credit >= 0.0)
+
+
+def test_travel_budget_box_on_highs_path():
+    """Three inputs (HiGHS): the second sample's box is the rate limit narrowed to the credit left by the
+    first move plus the accrual, against the oracle programme on that box."""
+    A = -0.2 * np.eye(2)
+    B = np.array([[1.0, 0.2, -0.3], [0.1, 0.7, 0.4]])
+    model = LinearModel(A, B, np.zeros(2))
+    act = Actuators([-1, -1, -1], [1, 1, 1], rate=[0.5, 0.5, 0.5])
+    s = OneStepSettings(adapt=False, smoothing=1e-3, travel_budget=2.0, budget_size=0.05)
+    ctl = OneStepController(model, act, s, u0=np.zeros(3))
+    Ad, BD, *_ = cont2discrete((A, B, np.eye(2), np.zeros((2, 3))), 1.0, method="zoh")
+    R = np.array([[0.0, 0.0], [0.4, 0.3], [0.45, 0.2]])
+    x = np.array([0.1, -0.2])
+    u1 = ctl.step(0.0, x, R[:2])
+    cap = 0.05 * 2.0
+    want1, _ = _oracle_lp(BD, R[1] - Ad @ x, np.ones(2), np.zeros(2), np.zeros(3), np.full(3, 1e-3 / 2),
+                          np.full(3, -cap), np.full(3, cap))
+    np.testing.assert_allclose(u1, want1, atol=1e-7)
+    pinv = np.linalg.pinv(BD)
+    uff0, uff1 = pinv @ (R[1] - Ad @ R[0]), pinv @ (R[2] - Ad @ R[1])
+    credit = np.minimum(cap - np.abs(u1), cap) + 2.0 * np.abs(uff1 - uff0)
+    np.testing.assert_allclose(ctl.credit, cap - np.abs(u1), atol=1e-12)
+    x2 = Ad @ x + BD @ u1
+    u2 = ctl.step(1.0, x2, R[1:3])
+    st = np.minimum(0.5, credit)
+    want2, _ = _oracle_lp(BD, R[2] - Ad @ x2, np.ones(2), np.zeros(2), u1, np.full(3, 1e-3 / 2),
+                          np.maximum(-1, u1 - st), np.minimum(1, u1 + st))
+    np.testing.assert_allclose(u2, want2, atol=1e-7)
+    assert np.all(np.abs(u2 - u1) <= credit + 1e-12)

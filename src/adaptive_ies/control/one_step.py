@@ -143,6 +143,21 @@ class OneStepSettings:
     deviation_leak : float
         ``lambda_d`` in [0, 1): the planned deviation's decay per sample (0: none planned, the
         deadbeat law's full cancellation).
+    rejection_lag : int
+        ``l`` in [0, H) [samples]: how many of the rejection window's samples lie in the past. The
+        cancelled mean is of ``sin(r_{k-l}) .. sin(r_{k+H-1-l})`` (the past from the reference the
+        controller was given): 0 is a window of preview only, centred ``(H - 1) / 2`` samples ahead;
+        ``H // 2`` centres it on the present, a zero-phase moving mean (module docstring). The preview
+        read is ``H - l`` samples.
+    travel_budget : float
+        ``c >= 0`` [-]: each input's travel (``sum_k |u_k - u_{k-1}|``) is held within ``c`` times the
+        travel of the nominal model's inverse of the reference, plus the bucket (module docstring,
+        "Travel budget"): a token bucket per input whose credit grows by ``c |u_ff,k - u_ff,k-1|``
+        each sample and bounds the move. 0: no budget.
+    budget_size : float
+        ``b > 0`` [share of each input's range]: the bucket's capacity and its initial credit,
+        ``b (upper - lower)`` [input units] (or ``b`` times the input scale where the range is not
+        finite). Bounds how far the travel may run ahead of the reference's.
     """
 
     sample_time: float = 1.0
@@ -158,13 +173,17 @@ class OneStepSettings:
     dead_band: float = 0.0
     rejection_window: int = 0
     deviation_leak: float = 0.9
+    rejection_lag: int = 0
+    travel_budget: float = 0.0
+    budget_size: float = 0.05
 
 
 #: The keys of a ``[one_step]`` table and the kind each takes (:func:`one_step_settings`).
 ONE_STEP_KEYS = {"sample_time": "number", "adapt": "bool", "regressors": "list[str]", "forgetting": "number",
                  "initial_covariance": "number", "max_covariance": "number", "min_samples": "int",
                  "dominance": "number", "smoothing": "number", "error_pole": "number",
-                 "dead_band": "number", "rejection_window": "int", "deviation_leak": "number"}
+                 "dead_band": "number", "rejection_window": "int", "deviation_leak": "number",
+                 "rejection_lag": "int", "travel_budget": "number", "budget_size": "number"}
 
 
 def _check_settings(s: OneStepSettings, path: str = "OneStepSettings") -> None:
@@ -203,6 +222,14 @@ def _check_settings(s: OneStepSettings, path: str = "OneStepSettings") -> None:
     lam = as_scalar(f"{path}.deviation_leak", s.deviation_leak, minimum=0.0)
     if lam >= 1:
         raise ValidationError(f"{path}.deviation_leak: must lie in [0, 1), got {lam:g}")
+    lag = s.rejection_lag
+    if isinstance(lag, bool) or not isinstance(lag, (int, np.integer)) or lag < 0:
+        raise ValidationError(f"{path}.rejection_lag: a whole number of samples >= 0, got {lag!r}")
+    if lag and lag >= H:
+        raise ValidationError(f"{path}.rejection_lag: must be below rejection_window ({H}): the window needs a sample "
+                              f"of preview, got {lag}")
+    as_scalar(f"{path}.travel_budget", s.travel_budget, minimum=0.0)
+    as_scalar(f"{path}.budget_size", s.budget_size, minimum=0.0, strict=True)
 
 
 def one_step_settings(table: dict[str, Any] | None = None, path: str = "one_step") -> OneStepSettings:
@@ -516,15 +543,15 @@ def project_dominant(theta, P, iu, delta):
 
 # index layout of the integer array of :func:`_step_kernel`
 (_I_N, _I_M, _I_Q, _I_IX, _I_IU, _I_IB, _I_IP, _I_NP, _I_ADAPT, _I_MIN, _I_COUNT, _I_HAVE, _I_PROJ, _I_CALLS, _I_IS, _I_WIN,
- _I_WPOS, _I_WFILL) = range(18)
-_I_OFF = 18
+ _I_WPOS, _I_WFILL, _I_FF, _I_LAG) = range(20)
+_I_OFF = 20
 #: The float arrays of the step, packed into one (the compiled call's cost grows with its arguments):
 #: their offsets follow the integers above in the integer array, in this order.
 _FIELDS = ("Ad", "Bd", "Bpinv", "c", "xs", "us", "w", "band", "eps", "lower", "upper", "step", "theta", "P", "last", "pars",
-           "G", "h", "out", "phi", "ua", "t", "r", "win", "wsum", "delta", "work")
+           "G", "h", "out", "phi", "ua", "t", "r", "win", "wsum", "delta", "work", "credit", "cap", "uff", "ffw")
 _I_SIZE = _I_OFF + len(_FIELDS)
 (_AD, _BD, _BPINV, _C, _XS, _US, _W, _BAND, _EPS, _LOWER, _UPPER, _STEP, _THETA, _P, _LAST, _PARS, _G, _H, _OUT, _PHI,
- _UA, _T, _R, _WIN, _WSUM, _DELTA, _WORK) = range(len(_FIELDS))
+ _UA, _T, _R, _WIN, _WSUM, _DELTA, _WORK, _CREDIT, _CAP, _UFF, _FFW) = range(len(_FIELDS))
 
 
 @kernel
@@ -535,15 +562,16 @@ def _work_size(n: int, m: int, q: int) -> int:
 
 @njit(cache=True)
 def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, lower, upper, step, theta, P, last,
-                 pars, iv, G, h, out, wsum, delta, work):
+                 pars, iv, G, h, out, wsum, delta, work, credit):
     """One sample: learn from the interval just ended, build the prediction, solve the programme.
 
     ``last`` holds ``[x_{k-1} (n), phi_{k-1} (np), u_{k-1} (m)]``; ``ua`` the applied input since
     then (``u_{k-1}``, with ``iv[_I_HAVE]`` set when there was a previous call); ``pars`` is
-    ``[lambda, trace_max, delta, alpha, lambda_d]``. ``G``, ``h`` receive the prediction (for the caller's LP
+    ``[lambda, trace_max, delta, alpha, lambda_d, c]``. ``G``, ``h`` receive the prediction (for the caller's LP
     when the input count is not 2). ``wsum`` is the sum of ``sin`` along the rejection window (kept by
-    :func:`_step_packed`), ``delta`` the planned deviation. ``work`` is scratch (:func:`_work_size`): the step
-    allocates nothing.
+    :func:`_step_packed`), ``delta`` the planned deviation, ``credit`` the travel budget's credit (used
+    where ``c > 0``: it bounds the move, and the move is spent from it). ``work`` is scratch
+    (:func:`_work_size`): the step allocates nothing.
     Returns 1 when the closed form solved it, 0 when the caller must.
     """
     n, m, q = iv[_I_N], iv[_I_M], iv[_I_Q]
@@ -631,16 +659,19 @@ def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, l
                     for bb in range(m):
                         g += Bd[i, bb] * us[bb] * theta[bb, iu + a]
                     G[i, a] += g / us[a]
-    # the box: magnitude and rate limits around the input held since the last sample
+    # the box: magnitude and rate limits around the input held since the last sample, the rate limit
+    # narrowed to the travel budget's credit where there is a budget
     zm[:] = 0.0
     up = ua if have else zm
     ew = eps if have else zm
+    budget = pars[5] > 0.0
     for a in range(m):
         if have:
-            lo[a] = max(lower[a], up[a] - step[a])
-            hi[a] = min(upper[a], up[a] + step[a])
+            st = min(step[a], credit[a]) if budget else step[a]
+            lo[a] = max(lower[a], up[a] - st)
+            hi[a] = min(upper[a], up[a] + st)
             if lo[a] > hi[a]:  # held outside the range by more than a step: move towards it at full rate
-                v = min(max(min(max(up[a], lower[a]), upper[a]), up[a] - step[a]), up[a] + step[a])
+                v = min(max(min(max(up[a], lower[a]), upper[a]), up[a] - st), up[a] + st)
                 lo[a] = v
                 hi[a] = v
         else:
@@ -652,6 +683,9 @@ def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, l
     if m == 2:
         _lp2(G, h, w, band, up, ew, lo, hi, out, la, lb)
         last[n + npp:] = out
+        if budget and have:
+            for a in range(m):  # the move is spent (within the credit by the box; round-off clamped)
+                credit[a] = max(credit[a] - abs(out[a] - up[a]), 0.0)
         return 1
     out[:] = lo  # the caller solves the programme from G, h and its own box (OneStepController._box)
     return 0
@@ -685,7 +719,7 @@ def _step_packed(t, x, xr, u_applied, F, iv):
     ua = _v1(F, iv, _UA, m)
     last = _v1(F, iv, _LAST, n + npp + m)
     tt = _v1(F, iv, _T, 2)
-    pars = _v1(F, iv, _PARS, 4)
+    pars = _v1(F, iv, _PARS, 6)
     r0 = xr[0]
     r1 = xr[1] if xr.shape[0] > 1 else xr[0]
     r = _v1(F, iv, _R, n)
@@ -707,20 +741,43 @@ def _step_packed(t, x, xr, u_applied, F, iv):
         win = _v2(F, iv, _WIN, H, n)
         wsum = _v1(F, iv, _WSUM, n)
         L = xr.shape[0]
+        lag = iv[_I_LAG]
+        lead = H - 1 - lag
         if iv[_I_WFILL] == 0:
+            # position j holds sin(r_{k + j - lag}): the past before the first call is taken as r_k
             wsum[:] = 0.0
             for j in range(H):
                 for i in range(n):
-                    win[j, i] = math.sin(xr[min(j, L - 1), i])
+                    win[j, i] = math.sin(xr[min(max(j - lag, 0), L - 1), i])
                     wsum[i] += win[j, i]
             iv[_I_WFILL], iv[_I_WPOS] = 1, 0
         else:
             p = iv[_I_WPOS]
             for i in range(n):
-                v = math.sin(xr[min(H - 1, L - 1), i])
+                v = math.sin(xr[min(lead, L - 1), i])
                 wsum[i] += v - win[p, i]
                 win[p, i] = v
             iv[_I_WPOS] = (p + 1) % H
+    credit = _v1(F, iv, _CREDIT, m)
+    if pars[5] > 0.0:
+        # the travel budget's accrual: c times the move of the nominal model's inverse of the reference,
+        # u_ff,k = Bd^+ (r_{k+1} - Ad r_k - c), onto the saved credit (at most cap)
+        ffw = _v1(F, iv, _FFW, n)
+        uff = _v1(F, iv, _UFF, m)
+        cap = _v1(F, iv, _CAP, m)
+        ffw[:] = r1 - _v1(F, iv, _C, n)
+        _mv(_v2(F, iv, _AD, n, n), r0, ffw, -1.0)
+        Bpinv = _v2(F, iv, _BPINV, m, n)
+        for a in range(m):
+            v = 0.0
+            for i in range(n):
+                v += Bpinv[a, i] * ffw[i]
+            if iv[_I_FF] == 1:
+                # the saved credit is capped, this sample's accrual is not: a step of the reference's
+                # input may be followed at once
+                credit[a] = min(credit[a], cap[a]) + pars[5] * abs(v - uff[a])
+            uff[a] = v
+        iv[_I_FF] = 1
     learn = iv[_I_CALLS] > 0 and abs((t - tt[0]) - tt[1]) <= 1e-9 * tt[1]
     tt[0] = t
     iv[_I_CALLS] += 1
@@ -730,7 +787,7 @@ def _step_packed(t, x, xr, u_applied, F, iv):
                         _v1(F, iv, _LOWER, m), _v1(F, iv, _UPPER, m), _v1(F, iv, _STEP, m), _v2(F, iv, _THETA, m, q),
                         _v2(F, iv, _P, q, q), last, pars, iv, _v2(F, iv, _G, n, m),
                         _v1(F, iv, _H, n), _v1(F, iv, _OUT, m), _v1(F, iv, _WSUM, n), _v1(F, iv, _DELTA, n),
-                        _v1(F, iv, _WORK, _work_size(n, m, q)))
+                        _v1(F, iv, _WORK, _work_size(n, m, q)), credit)
 
 
 @njit(cache=True)
@@ -740,7 +797,7 @@ def _replay(t, x, xr, u_applied, F, iv):
     total = 0
     none = np.zeros(0)
     N = t.size
-    rows = 1 + max(iv[_I_WIN], 1)  # the preview the loop passes (StepControllerLoop, N + 1 rows)
+    rows = 1 + max(iv[_I_WIN] - iv[_I_LAG], 1)  # the preview the loop passes (StepControllerLoop, N + 1 rows)
     for k in range(N):
         total += _step_packed(t[k], x[k], xr[k:min(k + rows, N)], u_applied[k - 1] if k > 0 else none, F, iv)
     return total
@@ -828,14 +885,16 @@ class OneStepController:
         iv[_I_IX], iv[_I_IU], iv[_I_IB], iv[_I_IP], iv[_I_IS] = (blocks.get(b, -1) for b in ("x", "u", "bias", "basis", "sin"))
         iv[_I_ADAPT], iv[_I_MIN] = int(bool(settings.adapt)), int(settings.min_samples)
         iv[_I_WIN] = int(settings.rejection_window)
+        iv[_I_LAG] = int(settings.rejection_lag)
         #: Samples of reference preview the step reads (the loop passes ``N + 1`` rows from ``t``).
-        self.N = max(int(settings.rejection_window), 1)
+        self.N = max(int(settings.rejection_window) - int(settings.rejection_lag), 1)
         self._iv = iv
         shapes = {"Ad": (n, n), "Bd": (n, m), "Bpinv": (m, n), "c": (n,), "xs": (n,), "us": (m,), "w": (n,),
                   "band": (n,), "eps": (m,), "lower": (m,), "upper": (m,), "step": (m,), "theta": (m, q), "P": (q, q),
-                  "last": (n + npp + m,), "pars": (5,), "G": (n, m), "h": (n,), "out": (m,), "phi": (npp,), "ua": (m,),
+                  "last": (n + npp + m,), "pars": (6,), "G": (n, m), "h": (n,), "out": (m,), "phi": (npp,), "ua": (m,),
                   "t": (2,), "r": (n,), "win": (max(int(settings.rejection_window), 1), n), "wsum": (n,),
-                  "delta": (n,), "work": (_work_size(n, m, q),)}
+                  "delta": (n,), "work": (_work_size(n, m, q),), "credit": (m,), "cap": (m,), "uff": (m,),
+                  "ffw": (n,)}
         sizes = [int(np.prod(shapes[name])) for name in _FIELDS]
         offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         iv[_I_OFF:] = offsets[:-1]
@@ -854,11 +913,16 @@ class OneStepController:
         views["P"][...] = float(settings.initial_covariance) * np.eye(q)
         views["t"][1] = self.Ts
         views["pars"][...] = [float(settings.forgetting), float(settings.max_covariance) * q, float(settings.dominance),
-                              float(settings.error_pole), float(settings.deviation_leak)]
+                              float(settings.error_pole), float(settings.deviation_leak),
+                              float(settings.travel_budget)]
+        # the bucket starts full: the first moves (the estimate's transient) need not wait for the reference
+        views["cap"][...] = float(settings.budget_size) * us
+        views["credit"][...] = views["cap"]
         self.theta_, self.P = views["theta"], views["P"]
         self._c, self._last, self._phi, self._G, self._h = views["c"], views["last"], views["phi"], views["G"], views["h"]
         self._out, self._ua, self._w, self._eps = views["out"], views["ua"], views["w"], views["eps"]
         self._band = views["band"]
+        self._credit, self._budget = views["credit"], float(settings.travel_budget) > 0
         self._lower, self._upper, self._step = views["lower"], views["upper"], views["step"]
         self._c_nominal = self._c.copy()
         self._no_input = np.zeros(0)
@@ -897,6 +961,12 @@ class OneStepController:
     def projections(self) -> int:
         """Rows moved by the projection so far."""
         return int(self._iv[_I_PROJ])
+
+    @property
+    def credit(self) -> np.ndarray:
+        """The travel budget's credit per input [input units]: the most each input may move at the next
+        sample (within its rate limit); the bucket's size while there is no budget."""
+        return self._credit.copy()
 
     @property
     def step_times(self) -> np.ndarray:
@@ -1032,6 +1102,8 @@ class OneStepController:
             u, _ = lp_box_linprog(self._G, self._h, self._w, self._band, self._ua, self._eps if have else np.zeros(m),
                                   lo, hi)
             self._last[-m:] = u
+            if self._budget and have:
+                self._credit[:] = np.maximum(self._credit - np.abs(u - self._ua), 0.0)
         else:
             u = self._out.copy()
         self._t, self._u = t, u
@@ -1044,6 +1116,8 @@ class OneStepController:
         if not have:
             return self._lower.copy(), self._upper.copy()
         up, st = self._ua, self._step
+        if self._budget:
+            st = np.minimum(st, self._credit)
         lo, hi = np.maximum(self._lower, up - st), np.minimum(self._upper, up + st)
         bad = lo > hi
         v = np.clip(np.clip(up, self._lower, self._upper), up - st, up + st)
