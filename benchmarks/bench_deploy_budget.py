@@ -6,8 +6,8 @@ Run from the repository root::
 
 On the real TEDS data (``feasible`` reference, 1 s), for each case and multiplier, it runs the
 one-step designs of ``--designs`` (a JSON object ``name -> changes`` to the adaptive design
-:func:`~adaptive_ies.studies.deploy.deploy_one_step`; by default the deploy study's ``osa_*`` rows and
-variants of the travel budget and the centred rejection window) and writes
+:func:`~adaptive_ies.studies.deploy.deploy_one_step`; by default the deploy study's adaptive ``osa_*``
+rows, each with the travel budget, and a grid of the centred rejection window's length and leak) and writes
 ``benchmarks/results/deploy_budget.json``: each design's ``wmae``, its ratio to ``optimal``'s (or the
 absolute value under the 0.001 floor), each input's travel over ``lqr_nominal``'s, the command's
 range, and issue 22's tracking, travel and command parts. ``optimal`` is read from the bound cache
@@ -34,11 +34,15 @@ DATA = _results.EXPERIMENT
 DESIGNS = {
     "osa_adaptive": {},
     "osa_rejecting": {"rejection_window": 30, "deviation_leak": 0.95},
-    "budget_3": {"travel_budget": 3.0},
-    "rejecting_budget_3": {"rejection_window": 30, "deviation_leak": 0.95, "travel_budget": 3.0},
-    "centred_30": {"rejection_window": 30, "rejection_lag": 15, "deviation_leak": 0.95},
-    "centred_60": {"rejection_window": 60, "rejection_lag": 30, "deviation_leak": 0.97},
-    "centred_60_budget_3": {"rejection_window": 60, "rejection_lag": 30, "deviation_leak": 0.97, "travel_budget": 3.0},
+    "osa_centred": {"rejection_window": 60, "rejection_lag": 30, "deviation_leak": 0.97},
+    # the travel budget (c = 3, bucket 0.05 of each range) on the three
+    "osa_adaptive+budget": {"travel_budget": 3.0},
+    "osa_rejecting+budget": {"rejection_window": 30, "deviation_leak": 0.95, "travel_budget": 3.0},
+    "osa_centred+budget": {"rejection_window": 60, "rejection_lag": 30, "deviation_leak": 0.97, "travel_budget": 3.0},
+    # the centred window's trade between tracking and travel
+    **{f"centred_H{h}_leak{lk:g}": {"rejection_window": h, "rejection_lag": h // 2, "deviation_leak": lk}
+       for h in (30, 40, 50, 90) for lk in (0.95, 0.97)},
+    "centred_H60_leak0.95": {"rejection_window": 60, "rejection_lag": 30, "deviation_leak": 0.95},
 }
 
 

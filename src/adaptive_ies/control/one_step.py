@@ -70,6 +70,40 @@ the reference's input less ``sigma_bar`` and the state leaves the reference by `
 which part of the term is cancelled (its moving mean over ``H`` samples), ``lambda_d`` how far the
 state may drift for what is not.
 
+**The window's phase (``rejection_lag = l``).** The mean may reach ``l`` samples into the past,
+``sigma_bar = diag(us) Theta_sin mean_{j=0..H-1} sin(r_{k+j-l})`` (the reference before the first
+sample taken as the first). With ``l = 0`` the window lies wholly ahead, so the mean estimates the
+term ``(H - 1) / 2`` samples late: at a period ``T`` its phase is ``pi (H - 1) / T`` wrong, and for
+the slow components that are cancelled (``T`` of a few ``H``) that error is of order one, so part
+of what is cancelled is not there and becomes deviation to correct. With ``l = (H - 1) / 2`` (or
+``H // 2``) the window is centred on the present: a zero-phase moving mean, whose only error is its
+amplitude response (the boxcar's ``sin(pi H / T) / (H sin(pi / T))``). The preview read falls to
+``H - l`` samples.
+
+**Travel budget (``travel_budget = c > 0``).** Each input's moves are bounded by a token bucket whose
+credit ``b_j`` [input units] grows with the travel the reference itself asks of that input through
+the nominal model, ``u_ff,k = Bd^+ (r_{k+1} - Ad r_k - c)`` (causal: one sample of preview):
+
+    b_j,k = min(b_j,k-1 - |u_j,k-1 - u_j,k-2|, beta_j) + c |u_ff,j,k - u_ff,j,k-1|,    b_j,0 = beta_j,
+
+``beta_j`` = :attr:`~OneStepSettings.budget_size` times the input's range (the saved credit is
+capped; one sample's accrual is not, so a step of the reference's input can be followed at once),
+and the programme's rate limit becomes ``min(rate_j Ts, b_j,k)``, the box :func:`lp2_box` already
+solves. So by construction, after every sample ``K``,
+
+    sum_{k<=K} |u_j,k - u_j,k-1| <= beta_j + c sum_{k<=K} |u_ff,j,k - u_ff,j,k-1|
+
+(each move is at most the credit it leaves; summing, the cap only removes credit). On the study's
+``feasible`` reference ``u_ff`` travels 0.93 / 0.91 of ``lqr_nominal``'s travel (valve / pump), so
+``c = 3`` with ``beta`` 0.05 of the ranges bounds the travel by 2.84 / 2.75 of ``lqr_nominal``'s.
+The bound holds whatever the law does; what it costs does not: the one-step programme spends credit
+as it comes (it has no notion of the credit's future value), so once the bucket runs dry the
+input waits for the reference to move while the other input and the error take up the slack. On
+the GHX the valve's reference input moves in two steps, and where the plant's gain is not the
+nominal one (``mu != 1``) the valve must first travel to another operating point: the bucket binds
+early and tracking is lost (``benchmarks/bench_deploy_budget.py``). It is a hard wear limit, not a
+way to track with less travel.
+
 The step is one compiled call (:func:`_step_kernel`) over flat arrays: no solver, a few
 microseconds.
 """

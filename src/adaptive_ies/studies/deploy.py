@@ -71,6 +71,7 @@ __all__ = [
     "GOVERNED_MUS",
     "GOVERNED_ROWS",
     "ITEM3_ROWS",
+    "ONE_STEP_CENTRED",
     "ONE_STEP_REJECTING",
     "ONE_STEP_ROWS",
     "ROWS",
@@ -223,17 +224,24 @@ ADAPTIVE_COMPUTE_SHARE = 0.01
 ADAPTIVE_GOAL_RATIO = 1.5
 #: The constrained one-step-ahead controllers (:mod:`adaptive_ies.control.one_step`), each with
 #: whether it adapts; at every mu of the sweep, both cases, ``feasible`` reference, ``1s`` only.
-ONE_STEP_ROWS = {"osa_nominal": False, "osa_adaptive": True, "osa_rejecting": True}
+ONE_STEP_ROWS = {"osa_nominal": False, "osa_adaptive": True, "osa_rejecting": True, "osa_centred": True}
 #: The one-step row with frequency-selective rejection of the learned ``sin`` term (:func:`deploy_one_step`).
 ONE_STEP_REJECTING = "osa_rejecting"
 #: Its rejection window [samples] and deviation leak (``benchmarks/bench_deploy_rejection.py`` measured
 #: the trade over a grid of both).
 REJECTION_WINDOW, DEVIATION_LEAK = 30, 0.95
+#: The one-step row whose rejection window is centred on the present (a zero-phase moving mean of the
+#: ``sin`` term along the reference, half of it past): :func:`deploy_one_step`'s ``centred``.
+ONE_STEP_CENTRED = "osa_centred"
+#: Its window [samples], the window's samples in the past, and the deviation leak: a minute's mean
+#: centred on the present, the planned deviation decaying with a time constant of about 33 s
+#: (``benchmarks/bench_deploy_budget.py`` measured the trade over windows and leaks).
+CENTRED_WINDOW, CENTRED_LAG, CENTRED_LEAK = 60, 30, 0.97
 #: Every simulated row of the study, in its order (one batch each, so each row's ``cpu_s`` is its own).
 ROWS = (*CONTROLLERS, *ITEM3_ROWS, *ONE_STEP_ROWS)
 
 
-def deploy_one_step(adapt: bool, rejection: bool = False) -> OneStepSettings:
+def deploy_one_step(adapt: bool, rejection: bool = False, centred: bool = False) -> OneStepSettings:
     """The one-step-ahead controllers of the ``osa_*`` rows: the one place that says what they are.
 
     Both pick, at each 1 s sample, the input within the actuators' magnitude and rate limits that
@@ -247,10 +255,17 @@ def deploy_one_step(adapt: bool, rejection: bool = False) -> OneStepSettings:
     same, with the learned ``sin`` term cancelled only in its mean over the next
     :data:`REJECTION_WINDOW` samples of the reference, the rest left as a planned deviation decaying by
     :data:`DEVIATION_LEAK` per sample (:attr:`~adaptive_ies.control.one_step.OneStepSettings.rejection_window`):
-    less travel with the matched disturbance, for some tracking.
+    less travel with the matched disturbance, for some tracking. ``centred`` (``osa_centred``): the
+    rejection's mean taken over :data:`CENTRED_WINDOW` samples of the reference centred on the present
+    (:data:`CENTRED_LAG` of them past: :attr:`~adaptive_ies.control.one_step.OneStepSettings.rejection_lag`),
+    the deviation decaying by :data:`CENTRED_LEAK`: a zero-phase estimate of the slow part, which
+    tracks better for the same travel than the window ahead.
     """
     if not adapt:
         return OneStepSettings(adapt=False)
+    if centred:
+        return OneStepSettings(adapt=True, regressors=("x", "u", "sin", "bias"), rejection_window=CENTRED_WINDOW,
+                               rejection_lag=CENTRED_LAG, deviation_leak=CENTRED_LEAK)
     if rejection:
         return OneStepSettings(adapt=True, regressors=("x", "u", "sin", "bias"), rejection_window=REJECTION_WINDOW,
                                deviation_leak=DEVIATION_LEAK)
@@ -259,7 +274,7 @@ def deploy_one_step(adapt: bool, rejection: bool = False) -> OneStepSettings:
 
 def one_step_design(name: str) -> OneStepSettings:
     """The settings of the one-step row ``name`` of :data:`ONE_STEP_ROWS`."""
-    return deploy_one_step(ONE_STEP_ROWS[name], rejection=name == ONE_STEP_REJECTING)
+    return deploy_one_step(ONE_STEP_ROWS[name], rejection=name == ONE_STEP_REJECTING, centred=name == ONE_STEP_CENTRED)
 
 
 def deploy_governor(compensation: bool) -> GovernorSettings:
