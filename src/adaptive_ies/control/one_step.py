@@ -867,7 +867,7 @@ class OneStepController:
     """
 
     #: One sample of preview: :class:`~adaptive_ies.online.sampled.StepControllerLoop` passes
-    #: ``x_ref`` at ``t`` and ``t + Ts`` (an instance with a rejection window reads ``H``).
+    #: ``x_ref`` at ``t`` and ``t + Ts`` (an instance with a rejection window reads ``H - rejection_lag``).
     N = 1
 
     def __init__(self, model: LinearModel, actuators: Actuators, settings: OneStepSettings = OneStepSettings(), *,
