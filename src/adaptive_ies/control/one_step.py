@@ -625,7 +625,9 @@ def _work_size(n: int, m: int, q: int) -> int:
     return 2 * q + 2 * n + 5 * m + 3 * (2 * n + 2)
 
 
-@njit(cache=True)
+# inlined into _step_packed by numba: a call with its 28 array arguments costs an atomic reference-count
+# increment and decrement of each
+@njit(cache=True, inline="always")
 def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, lower, upper, step, theta, P, last,
                  pars, iv, G, h, out, wsum, delta, work):
     """One sample: learn from the interval just ended, build the prediction, solve the programme.
@@ -655,16 +657,19 @@ def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, l
     if iv[_I_ADAPT] == 1 and have and learn:
         # the nominal model's one-step error, in scaled input units
         xi[:] = 0.0
-        e[:] = x - c
+        for i in range(n):  # by loops: an array expression allocates its result
+            e[i] = x[i] - c[i]
         _mv(Ad, xl, e, -1.0)
         _mv(Bd, ua, e, -1.0)
         y[:] = 0.0
         _mv(Bpinv, e, y, 1.0)
         y /= us
         if ix >= 0:
-            xi[ix:ix + n] = xl / xs
+            for i in range(n):
+                xi[ix + i] = xl[i] / xs[i]
         if iu >= 0:
-            xi[iu:iu + m] = ua / us
+            for i in range(m):
+                xi[iu + i] = ua[i] / us[i]
         if ip >= 0:
             xi[ip:ip + npp] = phl
         if iv[_I_IS] >= 0:
@@ -749,13 +754,14 @@ def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, l
     return 0
 
 
-@njit(cache=True)
+# the views inlined by numba: a view returned from a call costs reference counts
+@njit(cache=True, inline="always")
 def _v1(F, iv, f, rows):
     at = iv[_I_OFF + f]
     return F[at:at + rows]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _v2(F, iv, f, rows, cols):
     at = iv[_I_OFF + f]
     return F[at:at + rows * cols].reshape((rows, cols))
