@@ -907,11 +907,15 @@ def _one_step_controllers(case: str, mu: float, preset: StudyPreset, actuators: 
 TIMED_COMPILED = tuple(n for n in (*ADAPTIVE_CANDIDATES, *ONE_STEP_ROWS) if n not in GOVERNED_ROWS)
 
 
-#: The samples each compiled-step timing replays (the run's first ones; three timed replays, the
-#: least kept, where one takes at most :data:`COMPILED_REPEAT_BELOW_S`): enough for a per-sample
-#: figure, a tenth of the study's cost of replaying whole runs.
+#: The samples each compiled-step timing replays (the run's first ones; :data:`COMPILED_REPEATS` timed
+#: replays, the least kept, where one takes at most :data:`COMPILED_REPEAT_BELOW_S`): enough for a
+#: per-sample figure, a tenth of the study's cost of replaying whole runs.
 COMPILED_SAMPLES = 500
 COMPILED_REPEAT_BELOW_S = 0.01
+#: Timed replays of a short compiled step: on a loaded machine the least of three was often stretched
+#: by more than the compute verdict's margin (``benchmarks/bench_one_step_step.py`` compares it with
+#: the least of sixty), and ten cost the study little.
+COMPILED_REPEATS = 10
 
 
 def _compiled_step_s(r: _Run, run: SimulationResult, reference: ReferenceTrajectory) -> float | None:
@@ -936,9 +940,10 @@ def _compiled_step_s(r: _Run, run: SimulationResult, reference: ReferenceTraject
             return compiled_step_seconds(online, run.t, run.x, reference.x_ref, reference.u_ref, run.u,
                                          repeats=repeats, samples=COMPILED_SAMPLES)
     first = replay(1)
-    # a short replay is easily stretched by other work: two more, the least kept; a long one
+    # a short replay is easily stretched by other work: more of them, the least kept; a long one
     # (mrac_cl's, tens of microseconds a step) is timed once, as it would cost the study seconds
-    return first if first * COMPILED_SAMPLES > COMPILED_REPEAT_BELOW_S else min(first, replay(2))
+    return (first if first * COMPILED_SAMPLES > COMPILED_REPEAT_BELOW_S
+            else min(first, replay(COMPILED_REPEATS - 1)))
 
 
 def _simulate(runs: list[_Run], reference: ReferenceTrajectory, actuators: Actuators, rate: str) -> BatchResult:
