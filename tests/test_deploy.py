@@ -747,7 +747,7 @@ def test_compute_reads_the_compiled_step_where_measured():
     assert not p["met"] and "compute" in p["missed"]
 
 
-def test_target_lines_name_osa_adaptive_beside_each_point():
+def test_target_lines_name_the_best_adaptive_one_step_row_beside_each_point():
     from adaptive_ies.studies.deploy import adaptive_target
     from adaptive_ies.studies.deploy_report import _adaptive_target_lines
 
@@ -758,6 +758,13 @@ def test_target_lines_name_osa_adaptive_beside_each_point():
                    "compute": True}}
     lines = _adaptive_target_lines(adaptive_target(doc, mus=(1.5,)), {"points": [osa]})
     assert "`osa_adaptive`" in lines[1] and "**misses travel**" in lines[1] and "2 us compiled" in lines[1]
+    assert "meets every part at 0 of the 1 points" in lines[2] and "missed at no_disturbance, mu = 1.5" in lines[2]
+    # a second adapting row that meets every part is the one shown; the nominal row never is
+    centred = {**osa, "controller": "osa_centred", "wmae": 0.045, "met": {**osa["met"], "travel": True}}
+    nominal = {**osa, "controller": "osa_nominal", "wmae": 0.040, "met": {k: True for k in osa["met"]}}
+    lines = _adaptive_target_lines(adaptive_target(doc, mus=(1.5,)), {"points": [osa, centred, nominal]})
+    assert "`osa_centred`" in lines[1] and "**meets every part**" in lines[1] and "osa_nominal" not in lines[1]
+    assert "at 1 of the 1 points with a limit (`osa_centred`); none misses anywhere." in lines[2]
     osa["met"]["travel"] = True
     lines = _adaptive_target_lines(adaptive_target(doc, mus=(1.5,)), {"points": [osa]})
     assert "**meets every part**" in lines[1]

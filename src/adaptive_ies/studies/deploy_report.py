@@ -729,13 +729,22 @@ def _us(v: float | None) -> str:
     return "-" if v is None else f"{_f(1e6 * v)} us"
 
 
+def _best_one_step(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """Of the adapting one-step rows' checks at a point, the one to show: the least ``wmae`` of those
+    meeting every part, else the fewest parts missed (then the least ``wmae``)."""
+    def missed(o: dict[str, Any]) -> int:
+        return sum(v is not True for v in o["met"].values())
+    return min(rows, key=lambda o: (missed(o), o["wmae"]), default=None)
+
+
 def _osa_verdict(o: dict[str, Any] | None) -> str:
-    """``osa_adaptive``'s check at a point (``targets.one_step``), in words."""
+    """The best adapting one-step row's check at a point (``targets.one_step``), in words."""
     if o is None:
         return ""
     missed = [k for k, v in o["met"].items() if v is not True]
     tv = o["travel_ratio"]
-    return (f"; beside it `osa_adaptive` (one-step-ahead, not one of the issue's candidates) "
+    return (f"; beside it the best adaptive one-step-ahead row `{o['controller']}` (Goodwin & Sin's law, which the "
+            "issue names as a candidate worth measuring, outside the families its target lists) "
             f"**{'meets every part' if not missed else 'misses ' + ', '.join(ADAPTIVE_PARTS[k] for k in missed)}**: "
             f"wmae {_f(o['wmae'])}" + (f" ({_f(o['wmae_ratio'])}x)" if o["wmae_ratio"] is not None else "")
             + f", travel {' / '.join(_f(v) for v in tv.values()) if tv else '-'}x, {_us(o.get('compiled_step_s'))} "
@@ -744,10 +753,13 @@ def _osa_verdict(o: dict[str, Any] | None) -> str:
 
 def _adaptive_target_lines(a: dict[str, Any] | None, one_step: dict[str, Any] | None = None) -> list[str]:
     """Issue 22's adaptive-law target per case and mu, and the distance from the goal, from the numbers;
-    with ``one_step`` (``targets.one_step``) ``osa_adaptive``'s check beside each point's."""
+    with ``one_step`` (``targets.one_step``) the best adapting one-step row's check beside each point's, and
+    the points where one of them meets every part."""
     if not a:
         return []
-    osa = {(o["case"], o["multiplier"]): o for o in (one_step or {}).get("points", []) if o["controller"] == "osa_adaptive"}
+    adapting = [o for o in (one_step or {}).get("points", []) if o["controller"] != "osa_nominal"]
+    osa = {key: _best_one_step([o for o in adapting if (o["case"], o["multiplier"]) == key])
+           for key in {(o["case"], o["multiplier"]) for o in adapting}}
     out = [f"- **{'met' if a['met'] else 'missed'}**: {a['rule']}. Compute: each candidate's step inside a compiled "
            "loop (its runs' first samples replayed through the same compiled step, no plant, no Python call; the "
            "median over the case's points, since one replay of a millisecond or two is easily stretched by other "
@@ -777,6 +789,13 @@ def _adaptive_target_lines(a: dict[str, Any] | None, one_step: dict[str, Any] | 
             goal += (f"; on tracking alone `{tr['controller']}` {_f(tr['wmae_ratio'])}x, {_f(tr['goal_factor'])}x "
                      "the goal")
         out.append(text + f"; goal: {goal}" + _osa_verdict(osa.get((p["case"], p["multiplier"]))) + ".")
+    if osa:
+        met = sorted((k for k, o in osa.items() if all(v is True for v in o["met"].values())))
+        rows = sorted({o["controller"] for k, o in osa.items() if k in met})
+        out.append(f"  - The adaptive one-step-ahead rows: one of them meets every part at {len(met)} of the {len(osa)} "
+                   "points with a limit" + (f" ({', '.join(f'`{r}`' for r in rows)})" if rows else "") + "; "
+                   + ("none misses anywhere." if len(met) == len(osa) else "missed at " + "; ".join(
+                       f"{c}, mu = {m:g}" for c, m in sorted(set(osa) - set(met))) + "."))
     return out
 
 
@@ -785,6 +804,7 @@ def _one_step_lines(doc: dict[str, Any]) -> list[str]:
     tg = (doc.get("targets") or {}).get("one_step")
     if not tg or not tg["points"]:
         return []
+    rows = doc.get("one_step", {}).get("rows", {})
     out = [("`osa_nominal` and `osa_adaptive` (`control/one_step.py`): at each 1 s sample the input within the "
             "magnitude and rate limits that minimises the one-step prediction's span-weighted absolute error, the "
             "small linear programme solved exactly in closed form (compiled, no solver); `osa_nominal` predicts with "
@@ -793,10 +813,12 @@ def _one_step_lines(doc: dict[str, Any]) -> list[str]:
             "its input gain projected to stay invertible and sign-correct; `osa_rejecting` is `osa_adaptive` cancelling "
             "the learned sin term only in its mean over the next "
             f"{doc.get('one_step', {}).get('rows', {}).get('osa_rejecting', {}).get('rejection_window', '-')} samples "
-            "of the reference (the rest left as a planned deviation: less travel with the matched disturbance). "
-            "Feasible reference, 1 s. Targets: "
-            f"{tg['rule']}; where `optimal` was not computed (the matched case between its points) no target is "
-            "checked."), "",
+            "of the reference (the rest left as a planned deviation: less travel with the matched disturbance); "
+            "`osa_centred` the same with the mean over "
+            f"{rows.get('osa_centred', {}).get('rejection_window', '-')} samples centred on the present "
+            f"({rows.get('osa_centred', {}).get('rejection_lag', '-')} of them past), which does not lag the slow "
+            "part it cancels. Feasible reference, 1 s. Targets: "
+            f"{tg['rule']}; where `optimal` was not computed no target is checked."), "",
            ("| case | mu | row | wmae | wmae / optimal | u_cmd min | u_cmd max | travel / lqr_nominal | "
             "step median / p99 [us] | compiled step [us] | step / mpc_nominal's (Python-called / compiled) | "
             "targets met |"),
