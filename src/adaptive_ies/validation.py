@@ -16,7 +16,7 @@ import numpy as np
 
 from .exceptions import ValidationError
 
-__all__ = ["as_matrix", "as_vector", "as_scalar", "as_choice", "as_time_grid", "as_square_weight", "unique_names",
+__all__ = ["as_matrix", "as_vector", "as_scalar", "as_count", "as_choice", "as_time_grid", "as_square_weight", "unique_names",
            "settings_table"]
 
 
@@ -109,6 +109,13 @@ def as_scalar(name: str, value: Any, *, minimum: float | None = None, strict: bo
     if minimum is not None and (v <= minimum if strict else v < minimum):
         raise ValidationError(f"{name}: must be {'>' if strict else '>='} {minimum}, got {v}")
     return v
+
+
+def as_count(name: str, value: Any, *, minimum: int = 0) -> int:
+    """Return ``value`` as a whole number of samples, at least ``minimum`` (booleans refused)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValidationError(f"{name}: a whole number of samples >= {minimum}, got {value!r}")
+    return int(value)
 
 
 def as_choice(name: str, value: Any, choices: Sequence[str]) -> str:

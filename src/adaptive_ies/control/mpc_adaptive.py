@@ -33,7 +33,7 @@ import scipy.sparse as sp
 from ..exceptions import ValidationError
 from ..models.basis import Basis
 from ..models.linear import LinearModel
-from ..validation import as_scalar, as_vector, settings_table
+from ..validation import as_count, as_scalar, as_vector, settings_table
 from .discrete import ZOHModel
 from .mpc import MPCController, MPCSettings
 
@@ -94,8 +94,7 @@ def _check_rls(s: RLSSettings, path: str = "RLSSettings") -> None:
     if lam > 1:
         raise ValidationError(f"{path}.forgetting: must lie in (0, 1], got {lam:g}")
     as_scalar(f"{path}.initial_covariance", s.initial_covariance, minimum=0.0, strict=True)
-    if isinstance(s.min_samples, bool) or not isinstance(s.min_samples, (int, np.integer)) or s.min_samples < 1:
-        raise ValidationError(f"{path}.min_samples: a whole number of samples >= 1, got {s.min_samples!r}")
+    as_count(f"{path}.min_samples", s.min_samples, minimum=1)
     g = as_scalar(f"{path}.min_input_gain", s.min_input_gain, minimum=0.0, strict=True)
     if g > 1:
         raise ValidationError(f"{path}.min_input_gain: must lie in (0, 1], got {g:g}")

@@ -122,7 +122,7 @@ from ..exceptions import ValidationError
 from ..models.actuators import Actuators
 from ..models.basis import Basis
 from ..models.linear import LinearModel
-from ..validation import as_instance, as_scalar, as_step_time, as_vector, settings_table
+from ..validation import as_count, as_instance, as_scalar, as_step_time, as_vector, settings_table
 from ._jit import kernel
 from .discrete import zoh
 
@@ -235,8 +235,7 @@ def _check_settings(s: OneStepSettings, path: str = "OneStepSettings") -> None:
     pm = as_scalar(f"{path}.max_covariance", s.max_covariance, minimum=0.0, strict=True)
     if pm < p0:
         raise ValidationError(f"{path}.max_covariance: must be >= initial_covariance ({p0:g}), got {pm:g}")
-    if isinstance(s.min_samples, bool) or not isinstance(s.min_samples, (int, np.integer)) or s.min_samples < 1:
-        raise ValidationError(f"{path}.min_samples: a whole number of samples >= 1, got {s.min_samples!r}")
+    as_count(f"{path}.min_samples", s.min_samples, minimum=1)
     d = as_scalar(f"{path}.dominance", s.dominance, minimum=0.0, strict=True)
     if d >= 1:
         raise ValidationError(f"{path}.dominance: must lie in (0, 1) (the nominal gain's margin is 1), got {d:g}")
@@ -247,18 +246,14 @@ def _check_settings(s: OneStepSettings, path: str = "OneStepSettings") -> None:
     beta = as_scalar(f"{path}.dead_band", s.dead_band, minimum=0.0)
     if beta >= 1:
         raise ValidationError(f"{path}.dead_band: must lie in [0, 1) (a share of each state's span), got {beta:g}")
-    H = s.rejection_window
-    if isinstance(H, bool) or not isinstance(H, (int, np.integer)) or H < 0:
-        raise ValidationError(f"{path}.rejection_window: a whole number of samples >= 0, got {H!r}")
+    H = as_count(f"{path}.rejection_window", s.rejection_window)
     if H and not (s.adapt and "sin" in regs):
         raise ValidationError(f"{path}.rejection_window: filters the learned 'sin' term; it needs adapt = true and the "
                               f"'sin' block in regressors, got adapt = {s.adapt}, regressors = {list(regs)}")
     lam = as_scalar(f"{path}.deviation_leak", s.deviation_leak, minimum=0.0)
     if lam >= 1:
         raise ValidationError(f"{path}.deviation_leak: must lie in [0, 1), got {lam:g}")
-    lag = s.rejection_lag
-    if isinstance(lag, bool) or not isinstance(lag, (int, np.integer)) or lag < 0:
-        raise ValidationError(f"{path}.rejection_lag: a whole number of samples >= 0, got {lag!r}")
+    lag = as_count(f"{path}.rejection_lag", s.rejection_lag)
     if lag and lag >= H:
         raise ValidationError(f"{path}.rejection_lag: must be below rejection_window ({H}): the window needs a sample "
                               f"of preview, got {lag}")
