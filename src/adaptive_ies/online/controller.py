@@ -78,7 +78,7 @@ from .kernel import (
     state_offsets,
     step_packed,
 )
-from .supervisor import SupervisorRecord, SupervisorSettings
+from .supervisor import INPUT_LAWS, SupervisorRecord, SupervisorSettings
 from .supervisor import check as check_supervisor
 from .state import (
     FAULT_KINDS,
@@ -251,7 +251,7 @@ class OnlineController:
         self._W[o_lo:o_lo + constants.size] = constants
         on = (lambda name: False) if md is None else (lambda name: bool(getattr(md, name)))  # noqa: E731
         #: the flags of the laws that give an input: off while the supervisor's nominal controller acts
-        self._input_flags = [LAW_FLAG[law.name] for law in LAWS if law.gives_input]
+        self._input_flags = [LAW_FLAG[name] for name in INPUT_LAWS]
         self._F = flags(adaptive=controller.adaptive, leaky=self._sigma != 0.0, emod=on("has_e_mod"),
                         deadzone=on("has_dead_zone"), proj=on("has_projection"), crm=on("has_crm"),
                         aug=on("augmented"), **{name: True for name in self._designs})

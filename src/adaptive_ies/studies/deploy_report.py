@@ -729,19 +729,22 @@ def _us(v: float | None) -> str:
     return "-" if v is None else f"{_f(1e6 * v)} us"
 
 
+def _missed_parts(o: dict[str, Any]) -> list[str]:
+    """The parts of issue 22's target a one-step row's check (``targets.one_step``) does not meet."""
+    return [k for k, v in o["met"].items() if v is not True]
+
+
 def _best_one_step(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
     """Of the adapting one-step rows' checks at a point, the one to show: the least ``wmae`` of those
     meeting every part, else the fewest parts missed (then the least ``wmae``)."""
-    def missed(o: dict[str, Any]) -> int:
-        return sum(v is not True for v in o["met"].values())
-    return min(rows, key=lambda o: (missed(o), o["wmae"]), default=None)
+    return min(rows, key=lambda o: (len(_missed_parts(o)), o["wmae"]), default=None)
 
 
 def _osa_verdict(o: dict[str, Any] | None) -> str:
     """The best adapting one-step row's check at a point (``targets.one_step``), in words."""
     if o is None:
         return ""
-    missed = [k for k, v in o["met"].items() if v is not True]
+    missed = _missed_parts(o)
     tv = o["travel_ratio"]
     return (f"; beside it the best adaptive one-step-ahead row `{o['controller']}` (Goodwin & Sin's law, which the "
             "issue names as a candidate worth measuring, outside the families its target lists) "
@@ -790,7 +793,7 @@ def _adaptive_target_lines(a: dict[str, Any] | None, one_step: dict[str, Any] | 
                      "the goal")
         out.append(text + f"; goal: {goal}" + _osa_verdict(osa.get((p["case"], p["multiplier"]))) + ".")
     if osa:
-        met = sorted((k for k, o in osa.items() if all(v is True for v in o["met"].values())))
+        met = sorted(k for k, o in osa.items() if not _missed_parts(o))
         rows = sorted({o["controller"] for k, o in osa.items() if k in met})
         out.append(f"  - The adaptive one-step-ahead rows: one of them meets every part at {len(met)} of the {len(osa)} "
                    "points with a limit" + (f" ({', '.join(f'`{r}`' for r in rows)})" if rows else "") + "; "
@@ -809,10 +812,10 @@ def _one_step_lines(doc: dict[str, Any]) -> list[str]:
             "magnitude and rate limits that minimises the one-step prediction's span-weighted absolute error, the "
             "small linear programme solved exactly in closed form (compiled, no solver); `osa_nominal` predicts with "
             "the nominal model, `osa_adaptive` learns the matched uncertainty by recursive least squares (regressor "
-            f"{', '.join(doc.get('one_step', {}).get('rows', {}).get('osa_adaptive', {}).get('regressors', []))}) with "
+            f"{', '.join(rows.get('osa_adaptive', {}).get('regressors', []))}) with "
             "its input gain projected to stay invertible and sign-correct; `osa_rejecting` is `osa_adaptive` cancelling "
             "the learned sin term only in its mean over the next "
-            f"{doc.get('one_step', {}).get('rows', {}).get('osa_rejecting', {}).get('rejection_window', '-')} samples "
+            f"{rows.get('osa_rejecting', {}).get('rejection_window', '-')} samples "
             "of the reference (the rest left as a planned deviation: less travel with the matched disturbance); "
             "`osa_centred` the same with the mean over "
             f"{rows.get('osa_centred', {}).get('rejection_window', '-')} samples centred on the present "
@@ -827,7 +830,7 @@ def _one_step_lines(doc: dict[str, Any]) -> list[str]:
     for p in tg["points"]:
         r = sw[(p["case"], "feasible", "1s", p["multiplier"], p["controller"])]
         st = r.get("step_s") or {}
-        missed = [k for k, v in p["met"].items() if not v]
+        missed = _missed_parts(p)
         out.append(f"| {p['case']} | {p['multiplier']:g} | {p['controller']} | {_f(p['wmae'])} | "
                    f"{_f(p['wmae_ratio']) if p['wmae_ratio'] is not None else 'optimal 0'} | {_pair(p['u_cmd_min'])} | "
                    f"{_pair(p['u_cmd_max'])} | {_pair(list(p['travel_ratio'].values()))} | "
