@@ -176,7 +176,7 @@ def _reference(N=80):
     return ReferenceTrajectory(t, xr, np.zeros((N, 2)))
 
 
-def _oracle_loop(ref, settings: OneStepSettings, u0):
+def _oracle_loop(ref, settings: OneStepSettings, u0, move_scale=None):
     """The loop re-implemented: scipy's ZOH, the batch least-squares estimate, HiGHS per sample; with a
     rejection window, the sin term's mean over the reference rows ``k - lag .. k + H - 1 - lag`` (the
     first row before the start, the last row held) and the planned deviation of the module docstring;
@@ -185,7 +185,7 @@ def _oracle_loop(ref, settings: OneStepSettings, u0):
     Ad, Bd, c = _disc(NOMINAL)
     Adt, Bdt, ct = _disc(TRUE)
     us = ACT.upper - ACT.lower
-    eps = settings.smoothing / us
+    eps = settings.smoothing / (us if move_scale is None else np.asarray(move_scale, float))
     band = settings.dead_band * SPAN
     x, up = ref.x_ref[0].copy(), np.asarray(u0, float)
     Xi, Y, U = [], [], []
@@ -247,6 +247,25 @@ def test_closed_loop_matches_linprog_oracle(adapt, band, regs):
         Lam = np.linalg.solve(_disc(NOMINAL)[1] @ np.diag(ACT.upper - ACT.lower),
                               _disc(TRUE)[1] @ np.diag(ACT.upper - ACT.lower))
         assert np.linalg.norm(ctl.input_gain - Lam) < 0.2 * np.linalg.norm(np.eye(2) - Lam)
+
+
+def test_move_scale_prices_each_input_in_the_dead_band():
+    """``move_scale``: with a dead band the tie-break decides which input takes up the flat region's moves;
+    the loop against the oracle's HiGHS with ``eps_j = smoothing / move_scale_j``, and a dear input 0
+    (scale 0.05 against 5) travels less than with the ranges' scales while input 1 travels more."""
+    ref = _reference()
+    settings = OneStepSettings(adapt=False, dead_band=0.05, smoothing=1e-3)
+    u0 = np.array([0.0, 0.5])
+    scale = np.array([0.05, 5.0])
+    ctls = [OneStepController(NOMINAL, ACT, settings, span=SPAN, u0=u0, move_scale=s) for s in (scale, None)]
+    res = simulate_sampled([Plant(TRUE, NOMINAL)] * 2, ctls, ref, actuators=ACT)
+    np.testing.assert_allclose(res.runs[0].u, _oracle_loop(ref, settings, u0, move_scale=scale), atol=2e-6)
+    np.testing.assert_allclose(res.runs[1].u, _oracle_loop(ref, settings, u0), atol=2e-6)
+    tv = [np.abs(np.diff(r.u, axis=0)).sum(axis=0) for r in res.runs]
+    assert tv[0][0] < 0.8 * tv[1][0] and tv[0][1] > tv[1][1]
+    for bad in ([0.0, 1.0], [1.0, np.inf], [1.0]):
+        with pytest.raises(ValidationError, match="move_scale"):
+            OneStepController(NOMINAL, ACT, settings, span=SPAN, u0=u0, move_scale=bad)
 
 
 @pytest.mark.parametrize("H,leak,lag", [(7, 0.9, 0), (25, 0.5, 0), (9, 0.9, 4), (25, 0.7, 24)])

@@ -160,7 +160,8 @@ class OneStepSettings:
     dominance : float
         ``delta`` in (0, 1): the row diagonal dominance margin of the learned input gain ``Lambda``.
     smoothing : float
-        ``eps >= 0``: the tie-break weight on ``|u - u_prev| / us`` (far below the error's slopes).
+        ``eps >= 0``: the tie-break weight on ``|u - u_prev| / us`` (far below the error's slopes; ``us``
+        the input's range, or the controller's ``move_scale``).
     error_pole : float
         ``alpha`` in [0, 1): the one-step target is ``r_{k+1} + alpha (x_k - r_k)``, so the predicted
         error decays as ``alpha^k`` instead of in one sample (0: deadbeat).
@@ -952,6 +953,13 @@ class OneStepController:
     u0 : array_like (m,), optional
         The input held before the first call; it sets the first rate limit (without it the first
         input is limited in magnitude only).
+    move_scale : array_like (m,), optional
+        Each input's travel scale [input units] in the tie-break: a move of ``u_j`` costs
+        ``smoothing |du_j| / move_scale_j``, so among inputs of equal error the programme moves the
+        one whose move is the smaller share of its scale. Positive and finite; the input scale ``us``
+        (the range) if omitted. With a dead band the tie-break decides which input takes up the
+        flat region's moves: the deploy study passes each input's travel along the reference, so a
+        move is priced in the units of its travel target.
 
     Examples
     --------
@@ -964,7 +972,7 @@ class OneStepController:
     N = 1
 
     def __init__(self, model: LinearModel, actuators: Actuators, settings: OneStepSettings = OneStepSettings(), *,
-                 span: Any = None, basis: Basis | None = None, u0: Any = None):
+                 span: Any = None, basis: Basis | None = None, u0: Any = None, move_scale: Any = None):
         as_instance("OneStepController", "model", model, LinearModel, "a LinearModel")
         as_instance("OneStepController", "actuators", actuators, Actuators, "an Actuators object")
         as_instance("OneStepController", "settings", settings, OneStepSettings)
@@ -1032,7 +1040,12 @@ class OneStepController:
         views["Bpinv"][...] = np.linalg.pinv(z.Bd)
         views["c"][...] = z.Gamma @ model.D
         views["xs"][...], views["us"][...], views["w"][...] = span, us, 1.0 / span
-        views["eps"][...] = float(settings.smoothing) / us
+        if move_scale is not None:
+            move_scale = as_vector("move_scale", move_scale, m)
+            if np.any(~(move_scale > 0)) or not np.all(np.isfinite(move_scale)):
+                raise ValidationError(f"OneStepController: move_scale must be {m} positive finite numbers [input "
+                                      f"units], got {move_scale.tolist()}")
+        views["eps"][...] = float(settings.smoothing) / (us if move_scale is None else move_scale)
         views["band"][...] = float(settings.dead_band) * span
         views["lower"][...] = np.where(np.isfinite(lower), lower, -1e300)
         views["upper"][...] = np.where(np.isfinite(upper), upper, 1e300)
