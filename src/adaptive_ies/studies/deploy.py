@@ -32,7 +32,7 @@ import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -55,7 +55,7 @@ from ..online.controller import OnlineController
 from ..online.governed import Governed
 from ..online.sampled import simulate_sampled
 from ..online.supervisor import SupervisorSettings
-from ..simulation.actuator_metrics import actuator_metrics
+from ..simulation.actuator_metrics import actuator_metrics, travel
 from ..simulation.results import BatchResult, SimulationResult
 from ..simulation.simulate import simulate_batch
 from ..control.optimal import weighted_mae
@@ -71,7 +71,9 @@ __all__ = [
     "GOVERNED_MUS",
     "GOVERNED_ROWS",
     "ITEM3_ROWS",
+    "ONE_STEP_BANDED",
     "ONE_STEP_CENTRED",
+    "ONE_STEP_DESIGNS",
     "ONE_STEP_REJECTING",
     "ONE_STEP_ROWS",
     "ROWS",
@@ -104,6 +106,7 @@ __all__ = [
     "TIMED_COMPILED",
     "deploy_one_step",
     "one_step_design",
+    "one_step_move_scale",
     "deploy_targets",
     "l1_aw_settings",
     "l1_condition",
@@ -223,59 +226,78 @@ COMMAND_MARGIN = 0.25
 ADAPTIVE_TRAVEL_RATIO = 3.0
 ADAPTIVE_COMPUTE_SHARE = 0.01
 ADAPTIVE_GOAL_RATIO = 1.5
-#: The constrained one-step-ahead controllers (:mod:`adaptive_ies.control.one_step`), each with
-#: whether it adapts; at every mu of the sweep, both cases, ``feasible`` reference, ``1s`` only.
-ONE_STEP_ROWS = {"osa_nominal": False, "osa_adaptive": True, "osa_rejecting": True, "osa_centred": True}
-#: The one-step row with frequency-selective rejection of the learned ``sin`` term (:func:`deploy_one_step`).
+#: The one-step row with frequency-selective rejection of the learned ``sin`` term (:data:`ONE_STEP_DESIGNS`).
 ONE_STEP_REJECTING = "osa_rejecting"
 #: Its rejection window [samples] and deviation leak (``benchmarks/bench_deploy_rejection.py`` measured
 #: the trade over a grid of both).
 REJECTION_WINDOW, DEVIATION_LEAK = 30, 0.95
 #: The one-step row whose rejection window is centred on the present (a zero-phase moving mean of the
-#: ``sin`` term along the reference, half of it past): :func:`deploy_one_step`'s ``centred``.
+#: ``sin`` term along the reference, half of it past).
 ONE_STEP_CENTRED = "osa_centred"
 #: Its window [samples], the window's samples in the past, and the deviation leak: a minute's mean
 #: centred on the present, the planned deviation decaying with a time constant of about 33 s
 #: (``benchmarks/bench_deploy_budget.py`` measured the trade over windows and leaks).
 CENTRED_WINDOW, CENTRED_LAG, CENTRED_LEAK = 60, 30, 0.97
+#: The one-step row that also leaves small errors alone: the centred rejection over a longer window
+#: and a slower leak, with a dead band on the predicted error.
+ONE_STEP_BANDED = "osa_banded"
+#: Its window [samples] (centred: half of it past), deviation leak (a time constant of about 67 s) and
+#: dead band [share of each state's span] (``benchmarks/bench_deploy_banded.py`` measured the trade).
+BANDED_WINDOW, BANDED_LEAK, BANDED_DEAD_BAND = 90, 0.985, 7e-4
+_OSA_ADAPTIVE = OneStepSettings(adapt=True, regressors=("x", "u", "sin", "bias"))
+#: The constrained one-step-ahead controllers (:mod:`adaptive_ies.control.one_step`) of the ``osa_*``
+#: rows, at every mu of the sweep, both cases, ``feasible`` reference, ``1s`` only: the one place that
+#: says what they are. Each picks, at each 1 s sample, the input within the actuators' magnitude and
+#: rate limits that minimises the one-step prediction's ``wmae`` (the reference's spans), deadbeat
+#: (``error_pole`` 0), the tie-break ``1e-6`` per input's travel along the reference (the study passes
+#: it as ``move_scale``). ``osa_nominal`` predicts with the nominal model; ``osa_adaptive`` learns the
+#: matched uncertainty by recursive least squares on ``[x / span, u / range, sin(x), 1]`` (``sin`` of
+#: every state: the matched nonlinearity ``B_r theta_lr sin(x)`` of the second case is in the
+#: regressor), no forgetting (the study's uncertainty is constant), a prior of weight 1/100 per entry,
+#: the learned model after 5 samples, its input gain kept row diagonally dominant with margin 0.1.
+#: ``osa_rejecting``: the same, with the learned ``sin`` term cancelled only in its mean over the next
+#: :data:`REJECTION_WINDOW` samples of the reference, the rest left as a planned deviation decaying by
+#: :data:`DEVIATION_LEAK` per sample (:attr:`~adaptive_ies.control.one_step.OneStepSettings.rejection_window`):
+#: less travel with the matched disturbance, for some tracking. ``osa_centred``: the rejection's mean
+#: taken over :data:`CENTRED_WINDOW` samples centred on the present (:data:`CENTRED_LAG` of them past:
+#: :attr:`~adaptive_ies.control.one_step.OneStepSettings.rejection_lag`), the deviation decaying by
+#: :data:`CENTRED_LEAK`: a zero-phase estimate of the slow part, which tracks better for the same
+#: travel than the window ahead. ``osa_banded``: the centred rejection over :data:`BANDED_WINDOW`
+#: samples with the leak :data:`BANDED_LEAK`, and a predicted error within :data:`BANDED_DEAD_BAND` of
+#: each state's span left alone (:attr:`~adaptive_ies.control.one_step.OneStepSettings.dead_band`):
+#: the input stops chasing the errors the deviation plan does not foresee, and the tie-break moves
+#: the input with the most travel to spare. It trades tracking where the limit is near zero for travel
+#: where the uncertainty is large.
+ONE_STEP_DESIGNS: dict[str, OneStepSettings] = {
+    "osa_nominal": OneStepSettings(adapt=False),
+    "osa_adaptive": _OSA_ADAPTIVE,
+    ONE_STEP_REJECTING: replace(_OSA_ADAPTIVE, rejection_window=REJECTION_WINDOW, deviation_leak=DEVIATION_LEAK),
+    ONE_STEP_CENTRED: replace(_OSA_ADAPTIVE, rejection_window=CENTRED_WINDOW, rejection_lag=CENTRED_LAG,
+                              deviation_leak=CENTRED_LEAK),
+    ONE_STEP_BANDED: replace(_OSA_ADAPTIVE, rejection_window=BANDED_WINDOW, rejection_lag=BANDED_WINDOW // 2,
+                             deviation_leak=BANDED_LEAK, dead_band=BANDED_DEAD_BAND),
+}
+#: Each ``osa_*`` row with whether it adapts.
+ONE_STEP_ROWS = {n: d.adapt for n, d in ONE_STEP_DESIGNS.items()}
 #: Every simulated row of the study, in its order (one batch each, so each row's ``cpu_s`` is its own).
 ROWS = (*CONTROLLERS, *ITEM3_ROWS, *ONE_STEP_ROWS)
 
 
-def deploy_one_step(adapt: bool, rejection: bool = False, centred: bool = False) -> OneStepSettings:
-    """The one-step-ahead controllers of the ``osa_*`` rows: the one place that says what they are.
-
-    Both pick, at each 1 s sample, the input within the actuators' magnitude and rate limits that
-    minimises the one-step prediction's ``wmae`` (the reference's spans), deadbeat (``error_pole``
-    0), no dead band, the tie-break ``1e-6`` per range. ``osa_nominal`` predicts with the nominal
-    model; ``osa_adaptive`` learns the matched uncertainty by recursive least squares on
-    ``[x / span, u / range, sin(x), 1]`` (``sin`` of every state: the matched nonlinearity
-    ``B_r theta_lr sin(x)`` of the second case is in the regressor), no forgetting (the study's
-    uncertainty is constant), a prior of weight 1/100 per entry, the learned model after 5 samples,
-    its input gain kept row diagonally dominant with margin 0.1. ``rejection`` (``osa_rejecting``): the
-    same, with the learned ``sin`` term cancelled only in its mean over the next
-    :data:`REJECTION_WINDOW` samples of the reference, the rest left as a planned deviation decaying by
-    :data:`DEVIATION_LEAK` per sample (:attr:`~adaptive_ies.control.one_step.OneStepSettings.rejection_window`):
-    less travel with the matched disturbance, for some tracking. ``centred`` (``osa_centred``): the
-    rejection's mean taken over :data:`CENTRED_WINDOW` samples of the reference centred on the present
-    (:data:`CENTRED_LAG` of them past: :attr:`~adaptive_ies.control.one_step.OneStepSettings.rejection_lag`),
-    the deviation decaying by :data:`CENTRED_LEAK`: a zero-phase estimate of the slow part, which
-    tracks better for the same travel than the window ahead.
-    """
-    if not adapt:
-        return OneStepSettings(adapt=False)
-    if centred:
-        return OneStepSettings(adapt=True, regressors=("x", "u", "sin", "bias"), rejection_window=CENTRED_WINDOW,
-                               rejection_lag=CENTRED_LAG, deviation_leak=CENTRED_LEAK)
-    if rejection:
-        return OneStepSettings(adapt=True, regressors=("x", "u", "sin", "bias"), rejection_window=REJECTION_WINDOW,
-                               deviation_leak=DEVIATION_LEAK)
-    return OneStepSettings(adapt=True, regressors=("x", "u", "sin", "bias"))
+def deploy_one_step(adapt: bool) -> OneStepSettings:
+    """The design of ``osa_adaptive`` (``adapt``) or ``osa_nominal``, the base of the benchmarks' variants
+    (:data:`ONE_STEP_DESIGNS`)."""
+    return ONE_STEP_DESIGNS["osa_adaptive" if adapt else "osa_nominal"]
 
 
 def one_step_design(name: str) -> OneStepSettings:
-    """The settings of the one-step row ``name`` of :data:`ONE_STEP_ROWS`."""
-    return deploy_one_step(ONE_STEP_ROWS[name], rejection=name == ONE_STEP_REJECTING, centred=name == ONE_STEP_CENTRED)
+    """The settings of the one-step row ``name`` of :data:`ONE_STEP_DESIGNS`."""
+    return ONE_STEP_DESIGNS[name]
+
+
+def one_step_move_scale(reference: ReferenceTrajectory, actuators: Actuators) -> np.ndarray:
+    """The ``osa_*`` rows' ``move_scale`` [input units]: each input's travel along the reference's
+    input, at least 1 % of its range (an input the reference does not move is not frozen)."""
+    return np.maximum(travel(reference.u_ref), 0.01 * (np.asarray(actuators.upper) - np.asarray(actuators.lower)))
 
 
 def deploy_governor(compensation: bool) -> GovernorSettings:
@@ -847,7 +869,8 @@ class _Plan:
                         if wanted(name):
                             todo.append(_Run(case, ref_name, rate, mu, name, plant, ctl))
                 if rate == "1s" and ref_name == "feasible" and any(wanted(n) for n in ONE_STEP_ROWS):
-                    for name, (plant, ctl) in _one_step_controllers(case, mu, preset, act, u0, span).items():
+                    for name, (plant, ctl) in _one_step_controllers(case, mu, preset, act, u0, span,
+                                                                    one_step_move_scale(self.refs[ref_name], act)).items():
                         if wanted(name):
                             todo.append(_Run(case, ref_name, rate, mu, name, plant, ctl))
         if wanted("lqr_nominal"):  # the LQR on the nominal model depends on neither the case nor mu
@@ -889,13 +912,14 @@ def _submit(plan: _Plan, keys: list[tuple[str, str, str, str]], workers: int) ->
 
 
 def _one_step_controllers(case: str, mu: float, preset: StudyPreset, actuators: Actuators, u0: np.ndarray,
-                          span: Any) -> dict[str, tuple[Plant, Any]]:
+                          span: Any, move_scale: np.ndarray) -> dict[str, tuple[Plant, Any]]:
     """``name -> (plant, factory)`` of the rows of :data:`ONE_STEP_ROWS` at ``(case, mu)`` (they keep state)."""
     c = ghx_case(case, mu, preset, theta_lr=THETA_LR * np.eye(2), controllers=("lqr_perturbed",))
     out: dict[str, tuple[Plant, Any]] = {}
     for name in ONE_STEP_ROWS:
         def make(name: str = name) -> OneStepController:
-            osa = OneStepController(c.nominal, actuators, one_step_design(name), span=span, u0=u0)
+            osa = OneStepController(c.nominal, actuators, one_step_design(name), span=span, u0=u0,
+                                    move_scale=move_scale)
             osa.name = name
             return osa
         out[name] = (c.plants["lqr_perturbed"], make)

@@ -19,7 +19,8 @@ _STYLE = {"lqr_nominal": ("k", "-"), "lqr_perturbed": ("tab:gray", "-"), "mrac":
           "l1_governed": ("tab:orange", ":"), "mrac_protected_governed": ("tab:blue", ":"),
           "mpc_adaptive": ("tab:olive", "--"), "l1_aw": ("tab:brown", "-."), "mrac_hedged": ("tab:pink", "-"),
           "osa_nominal": ("tab:gray", "--"), "osa_adaptive": ("tab:cyan", "--"),
-          "osa_rejecting": ("tab:olive", "--"), "osa_centred": ("tab:brown", "--")}
+          "osa_rejecting": ("tab:olive", "--"), "osa_centred": ("tab:brown", "--"),
+          "osa_banded": ("tab:pink", "--")}
 
 
 def pareto_front(points: list[tuple[float, float]]) -> list[int]:
