@@ -15,7 +15,7 @@ from scipy.optimize import linprog, minimize
 from scipy.signal import cont2discrete
 
 from adaptive_ies.control.one_step import (OneStepController, OneStepSettings, lp2_box, one_step_settings,
-                                           project_dominant, rls_update)
+                                           project_dominant, reference_move_scale, rls_update)
 from adaptive_ies.exceptions import ValidationError
 from adaptive_ies.models.actuators import Actuators
 from adaptive_ies.models.data import ReferenceTrajectory
@@ -266,6 +266,11 @@ def test_move_scale_prices_each_input_in_the_dead_band():
     for bad in ([0.0, 1.0], [1.0, np.inf], [1.0]):
         with pytest.raises(ValidationError, match="move_scale"):
             OneStepController(NOMINAL, ACT, settings, span=SPAN, u0=u0, move_scale=bad)
+    # from a reference input: its travel per input, at least 1 % of the range
+    u_ref = np.column_stack([np.zeros(6), [0.0, 0.2, 0.1, 0.4, 0.4, 0.0]])
+    np.testing.assert_allclose(reference_move_scale(u_ref, ACT), [0.02, 0.2 + 0.1 + 0.3 + 0.4])
+    with pytest.raises(ValidationError, match="does not move"):
+        reference_move_scale(u_ref, Actuators([-np.inf, 0.0], [np.inf, 1.0], rate=[1.0, 1.0]))
 
 
 @pytest.mark.parametrize("H,leak,lag", [(7, 0.9, 0), (25, 0.5, 0), (9, 0.9, 4), (25, 0.7, 24)])

@@ -98,7 +98,32 @@ def test_one_step_table_builds_the_controller_it_names(tmp_path):
     np.testing.assert_array_equal(a.u, b.u)
 
 
+@pytest.mark.parametrize("scale", ['"reference"', "[0.2, 1.5]"])
+def test_one_step_move_scale_key(scale, tmp_path):
+    """``[one_step] move_scale``: ``"reference"`` is each input's travel along the reference's input (summed
+    here from ``u_ref``, at least 1 % of the range), a list is taken as given; the built controller prices a move by it (its
+    tie-break weights ``smoothing / move_scale``, not the ranges'), and its loop equals a controller built
+    here with it."""
+    path = tmp_path / "s.toml"
+    path.write_text(_text("one_step", f"adapt = false\ndead_band = 0.002\nsmoothing = 0.0005\nmove_scale = {scale}"))
+    sc = load_scenario(path)
+    ref, act = sc.reference, sc.actuators
+    tv = np.maximum(np.abs(np.diff(ref.u_ref, axis=0)).sum(axis=0), 0.01 * (act.upper - act.lower))  # 1 % floor
+    want = tv if scale == '"reference"' else np.array([0.2, 1.5])
+    built = sc.sampled.make()
+    np.testing.assert_allclose(built._eps, 5e-4 / want, rtol=1e-12)
+    assert not np.allclose(built._eps, 5e-4 / (act.upper - act.lower))
+    mine = OneStepController(sc.nominal, act, OneStepSettings(adapt=False, dead_band=0.002, smoothing=5e-4),
+                             span=np.ptp(ref.x_ref, axis=0), u0=act.clip(ref.u_ref[0]), move_scale=want)
+    a = simulate_sampled([sc.plant], [built], ref, actuators=act).runs[0]
+    b = simulate_sampled([sc.plant], [mine], ref, actuators=act).runs[0]
+    np.testing.assert_array_equal(a.u, b.u)
+
+
 REFUSED = {
+    "move_scale word": (_text("one_step", 'move_scale = "travel"'), r"one_step\.move_scale: give 'range'"),
+    "move_scale type": (_text("one_step", "move_scale = true"), r"one_step\.move_scale: expected a string"),
+    "move_scale negative": (_text("one_step", "move_scale = [0.2, -1.0]"), r"move_scale must be 2 positive"),
     "no actuators": (_text(actuators=False), r"one_step: needs an \[actuators\] table"),
     "mrac with one_step": (_text(kind="mrac"), r"controller\.kind: \[one_step\] replaces"),
     "two controllers": (_text() + "[mpc_adaptive]\n", r"\[one_step\] and \[mpc_adaptive\]"),

@@ -127,7 +127,7 @@ from ._jit import kernel
 from .discrete import zoh
 
 __all__ = ["ONE_STEP_BLOCKS", "ONE_STEP_KEYS", "OneStepController", "OneStepSettings", "lp2_box", "lp_box_linprog",
-           "one_step_settings", "project_dominant", "rls_update"]
+           "one_step_settings", "project_dominant", "reference_move_scale", "rls_update"]
 
 #: The blocks the regressor may hold, in their order in ``xi``.
 ONE_STEP_BLOCKS = ("x", "u", "sin", "basis", "bias")
@@ -274,6 +274,30 @@ def one_step_settings(table: dict[str, Any] | None = None, path: str = "one_step
     s = OneStepSettings(**table)
     _check_settings(s, path)
     return s
+
+
+def reference_move_scale(u_ref: Any, actuators: Actuators) -> np.ndarray:
+    """A ``move_scale`` for :class:`OneStepController` from a reference input: each input's travel
+    along it, ``sum_k |u_ref,k+1 - u_ref,k|`` [input units], at least 1 % of the input's range (an
+    input the reference does not move is not frozen by the tie-break).
+
+    Raises
+    ------
+    ValidationError
+        ``u_ref`` is not a finite (N, m) array for the actuators' m inputs, or an input neither moves
+        along it nor has a finite range.
+    """
+    from ..validation import as_matrix
+
+    u = as_matrix("u_ref", u_ref, (None, actuators.n_inputs))
+    if not np.all(np.isfinite(u)):
+        raise ValidationError("reference_move_scale: u_ref has non-finite entries; give the reference's inputs")
+    width = np.asarray(actuators.upper, float) - np.asarray(actuators.lower, float)
+    scale = np.maximum(np.abs(np.diff(u, axis=0)).sum(axis=0), np.where(np.isfinite(width), 0.01 * width, 0.0))
+    if np.any(scale <= 0):
+        raise ValidationError(f"reference_move_scale: input {int(np.argmin(scale))} does not move along the reference "
+                              "and has no finite range; give move_scale yourself")
+    return scale
 
 
 # ---------------------------------------------------------------------------------------------- kernels

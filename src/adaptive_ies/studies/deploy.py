@@ -44,7 +44,7 @@ from ..control.l1 import L1Settings, check_l1_condition, l1_design
 from ..control.mpc import MPCController, MPCSettings
 from ..control.mpc_adaptive import AdaptiveMPC, RLSSettings
 from ..control.mrac import Controller, MRACSettings, l1_controller, mrac_controller
-from ..control.one_step import OneStepController, OneStepSettings
+from ..control.one_step import OneStepController, OneStepSettings, reference_move_scale
 from ..exceptions import ValidationError
 from ..laws.hedging import with_hedging
 from ..models.actuators import Actuators, ghx_actuators
@@ -55,7 +55,7 @@ from ..online.controller import OnlineController
 from ..online.governed import Governed
 from ..online.sampled import simulate_sampled
 from ..online.supervisor import SupervisorSettings
-from ..simulation.actuator_metrics import actuator_metrics, travel
+from ..simulation.actuator_metrics import actuator_metrics
 from ..simulation.results import BatchResult, SimulationResult
 from ..simulation.simulate import simulate_batch
 from ..control.optimal import weighted_mae
@@ -296,8 +296,8 @@ def one_step_design(name: str) -> OneStepSettings:
 
 def one_step_move_scale(reference: ReferenceTrajectory, actuators: Actuators) -> np.ndarray:
     """The ``osa_*`` rows' ``move_scale`` [input units]: each input's travel along the reference's
-    input, at least 1 % of its range (an input the reference does not move is not frozen)."""
-    return np.maximum(travel(reference.u_ref), 0.01 * (np.asarray(actuators.upper) - np.asarray(actuators.lower)))
+    input (:func:`~adaptive_ies.control.one_step.reference_move_scale`)."""
+    return reference_move_scale(reference.u_ref, actuators)
 
 
 def deploy_governor(compensation: bool) -> GovernorSettings:

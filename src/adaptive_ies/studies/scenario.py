@@ -40,7 +40,7 @@ from .references import feasible_reference
 __all__ = ["SAMPLED_TABLES", "SCHEMA", "SampledController", "Scenario", "load_scenario", "parse_scenario", "read_toml"]
 
 #: Allowed keys per table, with the type each takes ("matrix", "vector", "number", "str",
-#: "bool", "list[str]", "basis", "initial", "int", "number|vector").
+#: "bool", "list[str]", "basis", "initial", "int", "number|vector", "str|vector").
 SCHEMA: dict[str, dict[str, str]] = {
     "scenario": {"name": "str", "description": "str"},
     "nominal": {"model": "str", "file": "str", "A": "matrix", "B": "matrix", "D": "vector", "E": "matrix",
@@ -76,6 +76,9 @@ for _law in LAWS:
 # bring the MPC and numba, which a restarted runtime must not load before its first tick.
 _SAMPLED_KEYS = {"governor": ("governor", "GOVERNOR_KEYS"), "mpc_adaptive": ("mpc_adaptive", "RLS_KEYS"),
                  "one_step": ("one_step", "ONE_STEP_KEYS")}
+#: Keys of a sampled-data table that are the controller's, not its settings': ``[one_step] move_scale``
+#: (:func:`_one_step_move_scale`).
+_SAMPLED_EXTRA = {"one_step": {"move_scale": "str|vector"}}
 #: The tables that make a scenario a sampled-data loop (:class:`SampledController`).
 SAMPLED_TABLES = tuple(_SAMPLED_KEYS)
 
@@ -84,7 +87,8 @@ def _schema(table: str) -> dict[str, str] | None:
     """The keys of ``table`` and their types (None: not a table), a sampled-data table's read from its module."""
     if table not in SCHEMA and table in _SAMPLED_KEYS:
         module, name = _SAMPLED_KEYS[table]
-        SCHEMA[table] = dict(getattr(importlib.import_module(f"..control.{module}", __package__), name))
+        SCHEMA[table] = {**getattr(importlib.import_module(f"..control.{module}", __package__), name),
+                         **_SAMPLED_EXTRA.get(table, {})}
     return SCHEMA.get(table)
 #: the registered laws that are controller kinds of their own (``kind = "l1"``), by kind
 _KIND_LAWS = {law.kind: law for law in LAWS if law.kind}
@@ -223,6 +227,8 @@ def _check_types(doc: dict[str, Any]) -> None:
                 raise _err(path, "expected a list of strings")
             if kind in ("matrix", "vector", "number|vector") and not _numeric_nested(v):
                 raise _err(path, "expected numbers (a number, a list, or a list of lists)")
+            if kind == "str|vector" and not (isinstance(v, str) or isinstance(v, list) and _numeric_nested(v)):
+                raise _err(path, "expected a string or a list of numbers")
             if kind == "number|table" and not (_numeric_nested(v) and not isinstance(v, list) or isinstance(v, dict) and all(
                     _numeric_nested(x) and not isinstance(x, list) for x in v.values())):
                 raise _err(path, "expected a number, or a table of block = number (blocks r, phi, x, bias, w)")
@@ -643,6 +649,20 @@ def _kind_controller(law: Any, ctl: dict[str, Any], plant: Any, tracker: Any, re
     return law.from_kind({k: v for k, v in ctl.items() if k in law.scenario_keys}, plant, tracker, reference, basis)
 
 
+def _one_step_move_scale(value: Any, traj: ReferenceTrajectory, actuators: Actuators) -> np.ndarray | None:
+    """``[one_step] move_scale``: ``"range"`` (the default: None), ``"reference"`` (each input's travel
+    along the reference's input, as the deploy study's ``osa_*`` rows) or one positive number per input."""
+    if isinstance(value, str):
+        if value == "range":
+            return None
+        if value == "reference":
+            from ..control.one_step import reference_move_scale
+
+            return reference_move_scale(traj.u_ref, actuators)
+        raise _err("one_step.move_scale", f"give 'range', 'reference' or one positive number per input, got {value!r}")
+    return as_vector("one_step.move_scale", value, actuators.n_inputs)
+
+
 def _sample_time(table: str, traj: ReferenceTrajectory, want: float | None) -> float:
     """The reference's uniform sample spacing [s], which a sampled-data table's period must equal."""
     dt = np.diff(traj.t)
@@ -711,12 +731,15 @@ def _sampled(doc: dict[str, Any], nominal: LinearModel, traj: ReferenceTrajector
             raise _err("controller.kind", f"[{first}] replaces the [controller]; set controller.kind = 'lqr' (the "
                        f"baseline it is compared with), got {ckind!r}")
         if first == "one_step":
-            os_ = one_step_settings(doc["one_step"])
+            table = dict(doc["one_step"]) if isinstance(doc["one_step"], dict) else doc["one_step"]
+            scale = table.pop("move_scale", "range") if isinstance(table, dict) else "range"
+            os_ = one_step_settings(table)
             ts = _sample_time("one_step", traj, os_.sample_time)
-            OneStepController(nominal, actuators, os_, span=span, u0=u0)  # its design checks, here
+            move_scale = _one_step_move_scale(scale, traj, actuators)
+            OneStepController(nominal, actuators, os_, span=span, u0=u0, move_scale=move_scale)  # its checks, here
 
             def make_one_step() -> Any:
-                c = OneStepController(nominal, actuators, os_, span=span, u0=u0)
+                c = OneStepController(nominal, actuators, os_, span=span, u0=u0, move_scale=move_scale)
                 c.name = "osa_adaptive" if os_.adapt else "osa_nominal"
                 return c
             return SampledController("one_step", "osa_adaptive" if os_.adapt else "osa_nominal", make_one_step, ts)
