@@ -428,7 +428,8 @@ def test_report_sentences_follow_the_numbers(short):
     # equal tracking: the cheapest per step wins; an MPC made cheapest wins then
     for n in names:
         _set(doc, "no_disturbance", "feasible", "1s", 1.5, n, wmae=0.5)
-    _set(doc, "no_disturbance", "feasible", "1s", 1.5, "mpc_nominal", cpu_s=0.0, step_s={"median": 1e-9, "p99": 1e-9})
+    _set(doc, "no_disturbance", "feasible", "1s", 1.5, "mpc_nominal", cpu_s=0.0, step_s={"median": 1e-9, "p99": 1e-9},
+         solve_s={"median": 1e-9, "p99": 1e-9})
     c = rep.deploy_choice(doc, "no_disturbance", 1.5)
     assert c["controller"] == "mpc_nominal" and set(c["equally_good"]) == set(names) - {"mpc_oracle"}
     # travel: among equal trackers one within 3x lqr_nominal's travel is preferred to a cheaper one beyond it
@@ -730,21 +731,32 @@ def test_one_step_sentences_follow_the_numbers(short):
 
 
 def test_compute_reads_the_compiled_step_where_measured():
-    """The compute part reads ``compiled_step_s`` where a row has it (COMPUTE_FIGURE), the Python-called
-    step otherwise: l1_aw at 0.1 ms compiled but 0.3 ms Python-called meets 1/100 of 20 ms; at 0.3 ms
-    compiled it misses; both verdicts are written."""
+    """The compute part compares like with like (COMPUTE_FIGURE): a row's ``compiled_step_s`` against
+    ``mpc_nominal``'s OSQP time per solve (``solve_s``), its Python-called step against the MPC's
+    Python-called step. l1_aw at 0.1 ms compiled meets 1/100 of a 20 ms solve while its 0.6 ms
+    Python-called step misses 1/100 of the 50 ms step; at 0.3 ms compiled it misses; both verdicts are
+    written; without the MPC's solve time the Python pair decides."""
     from adaptive_ies.studies.deploy import COMPUTE_FIGURE, adaptive_target
 
     assert COMPUTE_FIGURE == "compiled"
     doc = _target_doc()
+    mpc = next(r for r in doc["sweep"] if r["controller"] == "mpc_nominal")
+    mpc.update(step_s={"median": 0.05, "p99": 0.06}, solve_s={"median": 0.02, "p99": 0.03})
     aw = next(r for r in doc["sweep"] if r["controller"] == "l1_aw")
-    aw.update(step_s={"median": 3e-4, "p99": 4e-4}, compiled_step_s=1e-4)
+    aw.update(step_s={"median": 6e-4, "p99": 7e-4}, compiled_step_s=1e-4)
     (p,) = adaptive_target(doc, mus=(1.5,))["points"]
     b = p["best"]
     assert p["met"] and b["compute_figure"] == "compiled" and b["compute_compiled"] and b["compute_python"] is False
+    assert p["mpc_nominal_solve_s"] == 0.02 and p["mpc_nominal_step_s"] == 0.05
     aw["compiled_step_s"] = 3e-4
     (p,) = adaptive_target(doc, mus=(1.5,))["points"]
     assert not p["met"] and "compute" in p["missed"]
+    # the law's compiled step is not compared with the MPC's Python-called one: without a solve time
+    # the Python pair decides (0.6 ms > 1/100 of 50 ms), though 0.1 ms compiled is under 1/100 of it
+    del mpc["solve_s"]
+    aw["compiled_step_s"] = 1e-4
+    (p,) = adaptive_target(doc, mus=(1.5,))["points"]
+    assert p["best"]["compute_figure"] == "python" and not p["met"] and "compute" in p["missed"]
 
 
 def test_target_lines_name_the_best_adaptive_one_step_row_beside_each_point():
@@ -758,7 +770,7 @@ def test_target_lines_name_the_best_adaptive_one_step_row_beside_each_point():
                    "compute": True}}
     lines = _adaptive_target_lines(adaptive_target(doc, mus=(1.5,)), {"points": [osa]})
     assert "`osa_adaptive`" in lines[1] and "**misses travel**" in lines[1] and "2 us compiled" in lines[1]
-    assert "meets every part at 0 of the 1 points" in lines[2] and "missed at no_disturbance, mu = 1.5" in lines[2]
+    assert "meets every part at 0 of the 1 points" in lines[2] and "missed everywhere" in lines[2]
     # a second adapting row that meets every part is the one shown; the nominal row never is
     centred = {**osa, "controller": "osa_centred", "wmae": 0.045, "met": {**osa["met"], "travel": True}}
     nominal = {**osa, "controller": "osa_nominal", "wmae": 0.040, "met": {k: True for k in osa["met"]}}

@@ -72,6 +72,10 @@ def test_magnitude_and_rate_limits_are_never_violated_on_the_perturbed_ghx():
     assert np.any(np.isclose(run.u, lo) | np.isclose(run.u, hi))
     assert np.any(np.isclose(du, rate))
     assert run.counts["solved"] + run.counts["inaccurate"] == t.size - 1
+    # OSQP's own time per solve, one per solve, each inside its step's wall time (the solver is part of it)
+    solve, step = mpc.solve_times, mpc.step_times
+    assert solve.size == t.size - 1  # every solve above, none missed
+    assert np.all(solve > 0) and np.median(solve) < np.median(step)
 
 
 def test_constant_model_error_leaves_no_steady_offset():

@@ -223,6 +223,7 @@ class MPCController:
         self.last_iterations = 0
         self.last_solve_s = 0.0
         self._step_s: list[float] = []
+        self._solve_s: list[float] = []
 
     # ------------------------------------------------------------------ design
     def _terminal(self, terminal: Any, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -353,6 +354,12 @@ class MPCController:
     def step_times(self) -> np.ndarray:
         """Wall time of each call of :meth:`step` that advanced time [s]: observer, QP update and solve."""
         return np.array(self._step_s)
+
+    @property
+    def solve_times(self) -> np.ndarray:
+        """OSQP's own time of each solve [s] (``info.run_time``: the update of the problem's vectors and
+        the solve, in the solver's compiled code; no Python): the MPC's compute without its call."""
+        return np.array(self._solve_s)
 
     @property
     def t(self) -> float | None:
@@ -499,6 +506,7 @@ class MPCController:
         info = res.info
         status = int(info.status_val)
         self.last_iterations, self.last_solve_s = int(info.iter), float(info.run_time)
+        self._solve_s.append(self.last_solve_s)
         sol = res.x
         ok = status in _OK and sol is not None and np.isfinite(sol).all()
         if ok:

@@ -370,6 +370,8 @@ def simulate_sampled(
                           if isinstance(ctls[i], StepControllerLoop) else {}),
                        **({"step_s": np.asarray(controllers[i].step_times, float)}
                           if isinstance(ctls[i], StepControllerLoop) and hasattr(controllers[i], "step_times") else {}),
+                       **({"solve_s": np.asarray(controllers[i].solve_times, float)}
+                          if isinstance(ctls[i], StepControllerLoop) and hasattr(controllers[i], "solve_times") else {}),
                        **({"supervisor": ctls[i].supervisor.to_dict()}
                           if getattr(ctls[i], "supervisor", None) is not None else {}),
                        **{key: np.array(v) for key, v in LAWS[i].items()}},

@@ -102,6 +102,7 @@ __all__ = [
     "adaptive_target",
     "compute_per_step_s",
     "compiled_per_step_s",
+    "mpc_solve_per_step_s",
     "COMPUTE_FIGURE",
     "TIMED_COMPILED",
     "deploy_one_step",
@@ -1004,6 +1005,7 @@ def _run_doc(res: SimulationResult, metrics: Any, diverged: bool, actuators: Act
             "u_cmd_max": np.max(res.extra["u_cmd"], axis=0).tolist()} if "u_cmd" in res.extra else {}),
         **({"solver": res.extra["counts"]} if "counts" in res.extra else {}),
         **({"step_s": _step_stats(res.extra["step_s"])} if "step_s" in res.extra else {}),
+        **({"solve_s": _step_stats(res.extra["solve_s"])} if np.size(res.extra.get("solve_s", [])) else {}),
         **({"supervised": bool(res.extra["supervisor"]["events"]),
             "supervisor_events": res.extra["supervisor"]["events"]} if "supervisor" in res.extra else {}),
     }
@@ -1173,8 +1175,8 @@ def _one_step_targets(doc: dict[str, Any], mus: list[float]) -> dict[str, Any]:
     points = [{**c, "case": p["case"], "multiplier": p["multiplier"], "optimal_wmae": p["optimal_wmae"],
                "step_share_of_mpc_nominal": (None if not p["mpc_nominal_step_s"]
                                              else c["step_s"] / p["mpc_nominal_step_s"]),
-               "compiled_share_of_mpc_nominal": (None if not p["mpc_nominal_step_s"] or c["compiled_step_s"] is None
-                                                 else c["compiled_step_s"] / p["mpc_nominal_step_s"]),
+               "compiled_share_of_mpc_nominal": (None if not p["mpc_nominal_solve_s"] or c["compiled_step_s"] is None
+                                                 else c["compiled_step_s"] / p["mpc_nominal_solve_s"]),
                "met": c["parts"]}
               for p in adaptive_target(doc, candidates=tuple(ONE_STEP_ROWS), mus=mus)["points"]
               if p["optimal_wmae"] is not None for c in p["candidates"]]
@@ -1183,8 +1185,9 @@ def _one_step_targets(doc: dict[str, Any], mus: list[float]) -> dict[str, Any]:
                      f"{MPC_TARGET_FLOOR:g}, else <= {ADAPTIVE_TARGET_FLOOR:g}; not diverged; command within the range "
                      f"widened by {COMMAND_MARGIN:g} of it on each side; travel <= {ADAPTIVE_TRAVEL_RATIO:g}x "
                      f"lqr_nominal's per input; step <= {ADAPTIVE_COMPUTE_SHARE:g} of mpc_nominal's median (at the "
-                     "point, else the median of the case's mpc_nominal rows), the step inside a compiled loop "
-                     "(compute_figure)"),
+                     "point, else the median of the case's mpc_nominal rows), like for like: the step inside a "
+                     "compiled loop against OSQP's own time per solve (compute_figure), the Python-called step "
+                     "against the MPC's Python-called step beside it"),
             "points": points, "met": bool(adaptive) and all(all(p["met"].values()) for p in adaptive)}
 
 
@@ -1276,7 +1279,7 @@ def _document(experiment: Experiment, refs: dict[str, ReferenceTrajectory], act:
                                       "wmae_ratio": r["wmae_ratio"], "cpu_s": r["cpu_s"],
                                       "travel": {k: v["travel"] for k, v in r["inputs"].items()},
                                       "feasible_fraction": r["feasible_fraction"], "diverged": r["diverged"],
-                                      **({k: r[k] for k in ("parameters", "supervised", "step_s", "compiled_step_s", "bound", "u_cmd_min",
+                                      **({k: r[k] for k in ("parameters", "supervised", "step_s", "solve_s", "compiled_step_s", "bound", "u_cmd_min",
                                                             "u_cmd_max", "governor") if k in r})})
     return _finite({
         "data": {"source": experiment.label(), "synthetic": bool(experiment.synthetic),
@@ -1460,6 +1463,13 @@ def deploy_targets(doc: dict[str, Any], *, elapsed_s: float | None = None, limit
     return _finite(out)
 
 
+def mpc_solve_per_step_s(row: dict[str, Any]) -> float | None:
+    """An MPC row's solver time per step [s]: the median of OSQP's own time per solve (``solve_s``),
+    None where it was not recorded."""
+    v = (row.get("solve_s") or {}).get("median")
+    return None if v is None or not np.isfinite(v) else float(v)
+
+
 def compute_per_step_s(row: dict[str, Any], n_samples: int) -> float:
     """A row's compute per step as called from Python [s]: its measured step time (median) where it
     has one (the step controllers: MPCs, governed laws, the one-step rows), else its run's CPU time
@@ -1478,20 +1488,26 @@ def compiled_per_step_s(row: dict[str, Any]) -> float | None:
     return None if v is None or not np.isfinite(v) else float(v)
 
 
-#: Which of a candidate's two compute figures issue 22's compute part reads: ``"compiled"`` (the
-#: law's step inside a compiled loop, :func:`compiled_per_step_s`), falling back to the
-#: Python-called one (:func:`compute_per_step_s`) where a row has none. Why the compiled one: the
-#: target compares a law with ``mpc_nominal``'s OSQP solve, whose work is compiled code too, and the
-#: laws are deployed compiled (the FMU's generated C, the compiled sampled loop), where the
-#: Python call's argument checks and dispatch (most of a Python-called step) are not paid.
+#: Which of a candidate's two compute figures issue 22's compute part reads, each against
+#: ``mpc_nominal``'s figure of the same kind: ``"compiled"``, the law's step inside a compiled loop
+#: (:func:`compiled_per_step_s`) against OSQP's own time per solve (:func:`mpc_solve_per_step_s`: the
+#: update of the problem's vectors and the solve, in the solver's C, no Python); ``"python"``, the
+#: Python-called step (:func:`compute_per_step_s`) against the MPC's Python-called step (its observer,
+#: the vectors built in numpy and OSQP's call). The compiled pair is the verdict's where both are
+#: measured (the laws are deployed compiled: the FMU's generated C, the compiled sampled loop, and an
+#: MPC is deployed as its solver), else the Python pair; both are recorded. A law's compiled step
+#: against the MPC's Python-called one would credit the law with the Python call it does not pay and
+#: charge the MPC with it: the two figures are compared only within a kind.
 COMPUTE_FIGURE = "compiled"
 
 
 def _adaptive_checks(r: dict[str, Any], opt: float | None, nom: dict[str, Any] | None, mpc_s: float | None,
                      lower: np.ndarray, upper: np.ndarray, n_samples: int,
-                     compiled_median: float | None = None) -> dict[str, Any]:
+                     compiled_median: float | None = None, mpc_solve_s: float | None = None) -> dict[str, Any]:
     """One candidate row against each part of issue 22's adaptive-law target (None: not measurable).
 
+    ``mpc_s`` is ``mpc_nominal``'s Python-called step, ``mpc_solve_s`` OSQP's own time per solve
+    [s] (:data:`COMPUTE_FIGURE`: each compared with the candidate's figure of the same kind).
     ``compiled_median``: the row's compiled step over the case's points (median), what the compute
     part reads (one replay of a millisecond or two is easily stretched by other work on the
     machine; the law's step does not depend on mu); the point's own figure where not given."""
@@ -1516,9 +1532,11 @@ def _adaptive_checks(r: dict[str, Any], opt: float | None, nom: dict[str, Any] |
     step = compute_per_step_s(r, n_samples)
     compiled = compiled_per_step_s(r) if compiled_median is None else float(compiled_median)
     ok_mpc = mpc_s is not None and np.isfinite(mpc_s)
+    ok_solve = mpc_solve_s is not None and np.isfinite(mpc_solve_s)
     python_ok = bool(step <= ADAPTIVE_COMPUTE_SHARE * mpc_s) if ok_mpc else None
-    compiled_ok = bool(compiled <= ADAPTIVE_COMPUTE_SHARE * mpc_s) if (ok_mpc and compiled is not None) else None
-    figure = "compiled" if (COMPUTE_FIGURE == "compiled" and compiled is not None) else "python"
+    compiled_ok = (bool(compiled <= ADAPTIVE_COMPUTE_SHARE * mpc_solve_s) if (ok_solve and compiled is not None)
+                   else None)
+    figure = "compiled" if (COMPUTE_FIGURE == "compiled" and compiled_ok is not None) else "python"
     compute = compiled_ok if figure == "compiled" else python_ok
     parts = {"tracking": tracking, "not_diverged": not r["diverged"], "command_within_bound": command,
              "travel": travel, "compute": compute}
@@ -1561,6 +1579,8 @@ def adaptive_target(doc: dict[str, Any], candidates: Sequence[str] = ADAPTIVE_CA
         nom = by.get((case, 1.0, "lqr_nominal")) or next((r for r in sweep if r["controller"] == "lqr_nominal"), None)
         mpc_rows = [r for r in sweep if r["case"] == case and r["controller"] == "mpc_nominal"]
         mpc_median = (float(np.median([compute_per_step_s(r, n_samples) for r in mpc_rows])) if mpc_rows else None)
+        solves = [v for r in mpc_rows if (v := mpc_solve_per_step_s(r)) is not None]
+        solve_median = float(np.median(solves)) if solves else None
         compiled = {}
         for name in candidates:
             vals = [v for r in sweep if r["case"] == case and r["controller"] == name
@@ -1574,7 +1594,8 @@ def adaptive_target(doc: dict[str, Any], candidates: Sequence[str] = ADAPTIVE_CA
             opt = None if o is None else float(o["wmae"])
             mpc = by.get((case, mu, "mpc_nominal"))
             mpc_s = compute_per_step_s(mpc, n_samples) if mpc is not None else mpc_median
-            checks = [_adaptive_checks(r, opt, nom, mpc_s, lower, upper, n_samples, compiled[r["controller"]])
+            solve_s = (mpc_solve_per_step_s(mpc) if mpc is not None else None) or solve_median
+            checks = [_adaptive_checks(r, opt, nom, mpc_s, lower, upper, n_samples, compiled[r["controller"]], solve_s)
                       for r in rows]
             meeting = [c for c in checks if c["met"]]
             best = min(meeting or checks, key=lambda c: c["wmae"])
@@ -1585,6 +1606,7 @@ def adaptive_target(doc: dict[str, Any], candidates: Sequence[str] = ADAPTIVE_CA
             tracked = [c for c in checks if c["parts"]["not_diverged"] and c["wmae_ratio"] is not None]
             best_tracking = min(tracked, key=lambda c: c["wmae_ratio"], default=None)
             points.append({"case": case, "multiplier": mu, "optimal_wmae": opt, "mpc_nominal_step_s": mpc_s,
+                           "mpc_nominal_solve_s": solve_s,
                            "mpc_step_at_point": mpc is not None, "best": best, "met": bool(best["met"]),
                            "missed": [k for k, v in best["parts"].items() if v is not True],
                            "goal_ratio": goal_ratio,
@@ -1597,9 +1619,10 @@ def adaptive_target(doc: dict[str, Any], candidates: Sequence[str] = ADAPTIVE_CA
                      f"exceeds {MPC_TARGET_FLOOR:g}, else <= {ADAPTIVE_TARGET_FLOOR:g}; not diverged; u_cmd within the "
                      f"range widened by {COMMAND_MARGIN:g} of its span per side at every sample; travel <= "
                      f"{ADAPTIVE_TRAVEL_RATIO:g}x lqr_nominal's per input; compute per step <= "
-                     f"{ADAPTIVE_COMPUTE_SHARE:g} of mpc_nominal's median step, the candidate's step inside a "
-                     "compiled loop where measured (its median over the case's points), else its Python-called "
-                     "step (issue 22; feasible reference, 1 s)"),
+                     f"{ADAPTIVE_COMPUTE_SHARE:g} of mpc_nominal's, like for like: the candidate's step inside a "
+                     "compiled loop (its median over the case's points) against OSQP's own time per solve (median), "
+                     "else its Python-called step against the MPC's Python-called step (issue 22; feasible "
+                     "reference, 1 s)"),
             "compute_figure": COMPUTE_FIGURE,
             "goal_ratio": ADAPTIVE_GOAL_RATIO, "points": points,
             "met": bool(points) and all(p["met"] for p in points)}

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from .deploy import ADAPTIVE_TRAVEL_RATIO
+from .deploy import ADAPTIVE_COMPUTE_SHARE, ADAPTIVE_TRAVEL_RATIO
 
 __all__ = ["deploy_choice", "deploy_report", "write_deploy"]
 
@@ -250,12 +250,17 @@ def _travel_words(doc: dict[str, Any], sweep: dict, mus: list[float]) -> str:
     return text
 
 
-def _per_step_ms(row: dict[str, Any], n_samples: int) -> float:
-    """Compute per step [ms]: the step inside a compiled loop where measured (``compiled_step_s``, the
-    adaptive laws and the one-step rows), else the measured Python-called step time (median: the MPCs,
-    the governed rows), else the run's CPU over its samples."""
+def _per_step_ms(row: dict[str, Any], n_samples: int, solver: bool = True) -> float:
+    """Compute per step [ms], compiled where measured: the step inside a compiled loop (``compiled_step_s``,
+    the adaptive laws and the one-step rows) or, with ``solver``, the solver's own time per solve
+    (``solve_s``, the MPCs' OSQP); else the measured Python-called step time (median: the governed rows,
+    and the MPCs without ``solver``, their whole step with an estimator's work), else the run's CPU over
+    its samples."""
     if row.get("compiled_step_s") is not None and np.isfinite(row["compiled_step_s"]):
         return 1e3 * float(row["compiled_step_s"])
+    sv = row.get("solve_s")
+    if solver and sv and np.isfinite(sv.get("median", np.nan)):
+        return 1e3 * float(sv["median"])
     st = row.get("step_s")
     if st and np.isfinite(st.get("median", np.nan)):
         return 1e3 * float(st["median"])
@@ -311,8 +316,9 @@ def _choice_lines(doc: dict[str, Any]) -> list[str]:
             f"true plant) that do not diverge, those whose wmae is within {CHOICE_FACTOR:g}x of the "
             f"best (or {CHOICE_FLOOR:g} above it) track equally well; of those, the ones whose travel (worst input, "
             f"over `lqr_nominal`'s) is within {ADAPTIVE_TRAVEL_RATIO:g}x are preferred if there are any; then the "
-            "least compute per step wins (the step inside a compiled loop where measured, else the Python-called "
-            "step's median), then the least travel. Feasible reference, 1 s."), ""]
+            "least compute per step wins (compiled where measured: the step inside a compiled loop, or an MPC's "
+            "OSQP time per solve; else the Python-called step's median), then the least travel. Feasible "
+            "reference, 1 s."), ""]
     for case in ("no_disturbance", "matched_disturbance"):
         for mu in mus:
             c = deploy_choice(doc, case, mu)
@@ -367,7 +373,14 @@ def _limit_lines(doc: dict[str, Any]) -> list[str]:
         p99 = [r["step_s"]["p99"] for r in mp]
         out += ["", (f"MPC compute per step (OSQP, horizon {doc['mpc']['horizon']}, {len(mp)} runs): median "
                      f"{_f(1e3 * min(med))}-{_f(1e3 * max(med))} ms, 99th percentile {_f(1e3 * min(p99))}-"
-                     f"{_f(1e3 * max(p99))} ms per run.")]
+                     f"{_f(1e3 * max(p99))} ms per run (the Python-called step: observer, vectors and the solver's "
+                     "call)")]
+        sv = [r["solve_s"] for r in mp if r.get("solve_s")]
+        if sv:
+            out[-1] += (f"; OSQP's own time per solve (update and solve, in its C) median "
+                        f"{_f(1e3 * min(v['median'] for v in sv))}-{_f(1e3 * max(v['median'] for v in sv))} ms, 99th "
+                        f"percentile {_f(1e3 * min(v['p99'] for v in sv))}-{_f(1e3 * max(v['p99'] for v in sv))} ms")
+        out[-1] += "."
     scp = [p for p in doc.get("optimal", {}).get("points", []) if p.get("method") == "scp"]
     if scp:
         res = [p["residual"] for p in scp]
@@ -715,7 +728,8 @@ def _item3_lines(doc: dict[str, Any]) -> list[str]:
                          + f"; an admissible reference existed at {g['admissible']} of {g['admissible'] + g['inadmissible']} "
                          "samples")
             else:
-                a_ms, b_ms = _per_step_ms(r, n_samples), _per_step_ms(b, n_samples)
+                # like for like: the MPCs' whole Python-called steps (the adaptive one's estimator is in Python)
+                a_ms, b_ms = _per_step_ms(r, n_samples, solver=False), _per_step_ms(b, n_samples, solver=False)
                 text += f", at {a_ms / b_ms:.2g}x its compute per step (median)" if b_ms > 0 else ""
             words.append(text + ".")
     return out + [""] + words
@@ -766,8 +780,10 @@ def _adaptive_target_lines(a: dict[str, Any] | None, one_step: dict[str, Any] | 
     out = [f"- **{'met' if a['met'] else 'missed'}**: {a['rule']}. Compute: each candidate's step inside a compiled "
            "loop (its runs' first samples replayed through the same compiled step, no plant, no Python call; the "
            "median over the case's points, since one replay of a millisecond or two is easily stretched by other "
-           "work on the machine) where measured, the Python-called step's median beside it; the governed rows (whose governor steps in Python) "
-           "have the Python-called figure only."]
+           "work on the machine) where measured, against OSQP's own time per solve in `mpc_nominal` (the update of "
+           "its vectors and the solve, in the solver's C: the compiled figure of the MPC); the Python-called step's "
+           "median beside it, against the MPC's Python-called step; each figure is compared only with its own kind. "
+           "The governed rows (whose governor steps in Python) have the Python-called figure only."]
     for p in a["points"]:
         b = p["best"]
         ratio = (f"{_f(b['wmae_ratio'])}x optimal's {_f(p['optimal_wmae'])}" if b["wmae_ratio"] is not None
@@ -779,8 +795,9 @@ def _adaptive_target_lines(a: dict[str, Any] | None, one_step: dict[str, Any] | 
                 f"lqr_nominal's, {_us(b.get('compiled_step_s'))} per step compiled ({_us(b['step_s'])} "
                 + ("Python-called" if b.get("step_figure", "python") == "python" else
                    "the compiled loop's CPU per sample, plant included") + "; "
-                f"the verdict reads the {b.get('compute_figure', 'python')} one) against 1/100 of mpc_nominal's "
-                f"{_us(p['mpc_nominal_step_s'])}")
+                f"the verdict reads the {b.get('compute_figure', 'python')} one) against 1/100 of mpc_nominal's of "
+                f"the same kind (OSQP's solve {_us(p.get('mpc_nominal_solve_s'))} compiled, its step "
+                f"{_us(p['mpc_nominal_step_s'])} Python-called)")
         if p["missed"]:
             text += "; misses: " + ", ".join(ADAPTIVE_PARTS[k] + (" (not measured)" if b["parts"][k] is None else "")
                                              for k in p["missed"])
@@ -797,8 +814,17 @@ def _adaptive_target_lines(a: dict[str, Any] | None, one_step: dict[str, Any] | 
         rows = sorted({o["controller"] for k, o in osa.items() if k in met})
         out.append(f"  - The adaptive one-step-ahead rows: one of them meets every part at {len(met)} of the {len(osa)} "
                    "points with a limit" + (f" ({', '.join(f'`{r}`' for r in rows)})" if rows else "") + "; "
-                   + ("none misses anywhere." if len(met) == len(osa) else "missed at " + "; ".join(
-                       f"{c}, mu = {m:g}" for c, m in sorted(set(osa) - set(met))) + "."))
+                   + ("none misses anywhere." if len(met) == len(osa) else "missed everywhere." if not met
+                      else "missed at " + "; ".join(f"{c}, mu = {m:g}" for c, m in sorted(set(osa) - set(met))) + "."))
+        but = sorted(k for k, o in osa.items() if _missed_parts(o) == ["compute"])
+        if but:
+            shares = [o["compiled_share_of_mpc_nominal"] for k, o in osa.items() if k in but
+                      and o.get("compiled_share_of_mpc_nominal") is not None]
+            rest = sorted(set(osa) - set(met) - set(but))
+            out.append(f"  - One of them meets every part but compute at {len(but)} of the {len(osa)} points"
+                       + (f" (not at {'; '.join(f'{c}, mu = {m:g}' for c, m in rest)})" if rest else "")
+                       + (f": the compiled step is {_f(min(shares))}-{_f(max(shares))} of OSQP's own solve in "
+                          f"`mpc_nominal` against the {ADAPTIVE_COMPUTE_SHARE:g} asked" if shares else "") + ".")
     return out
 
 
@@ -830,7 +856,7 @@ def _one_step_lines(doc: dict[str, Any]) -> list[str]:
             "up the moves). Feasible reference, 1 s. Targets: "
             f"{tg['rule']}; where `optimal` was not computed no target is checked."), "",
            ("| case | mu | row | wmae | wmae / optimal | u_cmd min | u_cmd max | travel / lqr_nominal | "
-            "step median / p99 [us] | compiled step [us] | step / mpc_nominal's (Python-called / compiled) | "
+            "step median / p99 [us] | compiled step [us] | step / mpc_nominal's (Python-called / compiled against OSQP's solve) | "
             "targets met |"),
            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     sw = _sweep_index(doc)
