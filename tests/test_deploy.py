@@ -541,12 +541,12 @@ def test_noisy_case_has_every_controller_against_the_no_disturbance_bound(short)
     nz = add_noisy_case(short, preset=load_preset("tuned"), optimal_cache=False)
     assert short.metrics["noisy"] is nz
     rows = {r["controller"]: r for r in nz["rows"] if r["multiplier"] == 1.5 or r["controller"] == "lqr_nominal"}
-    assert set(rows) == set(CONTROLLERS) | {"optimal"}
+    assert set(rows) == set(CONTROLLERS) | set(ONE_STEP_ROWS) | {"optimal"}
     span = np.ptp(short.references["feasible"].x_ref, axis=0)
     opt = next(p for p in short.metrics["optimal"]["points"]
                if (p["case"], p["reference"], p["multiplier"]) == ("no_disturbance", "feasible", 1.5))
     assert rows["optimal"]["wmae"] == pytest.approx(opt["wmae"])
-    for name in CONTROLLERS:
+    for name in (*CONTROLLERS, *ONE_STEP_ROWS):
         r = rows[name]
         assert r["wmae"] == pytest.approx(np.sum(np.array(r["mae"]) / span))
         if name != "lqr_nominal" and opt["wmae"] > 1e-6:
@@ -555,6 +555,11 @@ def test_noisy_case_has_every_controller_against_the_no_disturbance_bound(short)
     assert nz["long"] is None and nz["noise"]["synthetic_data"]
     text = "\n".join(_noisy_lines(short.metrics))
     assert "deploy --long" in text and f"{rows['l1']['wmae']:.3g}" in text
+    # the travel column, against the noisy lqr_nominal's, recomputed here for a one-step row
+    nom, osa = rows["lqr_nominal"], rows["osa_adaptive"]
+    ratio = " / ".join(f"{osa['travel'][k] / nom['travel'][k]:.3g}" for k in osa["travel"])
+    assert any(line.startswith("| 1.5 | osa_adaptive |") and line.rstrip().endswith(f"| {ratio} |")
+               for line in text.splitlines())
 
 
 def _without_timing(v):

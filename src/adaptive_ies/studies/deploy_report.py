@@ -919,13 +919,15 @@ def _noisy_lines(doc: dict[str, Any]) -> list[str]:
             f"residuals correlate ({_f(cc, 2)}); the model draws them independently. One seeded draw (seed "
             f"{m['seed']}) is shared by every controller at a mu. `optimal` is the `no_disturbance` bound: the "
             "clairvoyant optimum knows the plant, not a measurement, so noise cannot change it."), "",
-           "| mu | controller | wmae | wmae without noise | wmae / optimal | diverged | u_cmd min | u_cmd max |",
-           "|---|---|---|---|---|---|---|---|"]
+           ("| mu | controller | wmae | wmae without noise | wmae / optimal | diverged | u_cmd min | u_cmd max | "
+            "travel / noisy lqr_nominal's |"),
+           "|---|---|---|---|---|---|---|---|---|"]
     rows = sorted(nz["rows"], key=lambda r: (r["multiplier"], r["wmae"] if r["wmae"] is not None else np.inf))
+    nom = next((r for r in rows if r["controller"] == "lqr_nominal"), None)
     for r in rows:
         out.append(f"| {r['multiplier']:g} | {r['controller']} | {_f(r['wmae'])} | {_f(r.get('wmae_clean'))} | "
                    f"{_f(r['wmae_ratio'])} | {_f(r.get('diverged'))} | {_pair(r.get('u_cmd_min'))} | "
-                   f"{_pair(r.get('u_cmd_max'))} |")
+                   f"{_pair(r.get('u_cmd_max'))} | {_travel_ratio(r, nom) if nom and 'travel' in r else '-'} |")
     out.append("")
     for mu in sorted({r["multiplier"] for r in rows}):
         ctl = [r for r in rows if r["multiplier"] == mu and r["controller"] not in ("optimal", "lqr_nominal")]
@@ -938,6 +940,12 @@ def _noisy_lines(doc: dict[str, Any]) -> list[str]:
         if worst is not None:
             text += (f"; noise costs `{worst['controller']}` the most ({_f(worst['wmae'] / worst['wmae_clean'])}x its "
                      "wmae without noise)")
+        osa = [r for r in ctl if r["controller"].startswith("osa_") and "travel" in r]
+        if osa and nom is not None and all(v > 0 for v in nom["travel"].values()):
+            worst_in = [max(r["travel"][k] / nom["travel"][k] for k in r["travel"]) for r in osa]
+            text += (f". The one-step-ahead rows, deadbeat on the measurement, travel {_f(min(worst_in))}-"
+                     f"{_f(max(worst_in))}x the noisy `lqr_nominal`'s on their worst input: what they cancel in one "
+                     "sample includes the noise")
         out.append(text + ".")
     out.append("")
     lr = nz.get("long")

@@ -228,7 +228,8 @@ def noisy_case(experiment: Experiment, reference: ReferenceTrajectory, *, preset
     """
     import time
 
-    from .deploy import CONTROLLERS, OPTIMAL_ZERO, _case_controllers, _run_doc
+    from .deploy import (CONTROLLERS, ONE_STEP_ROWS, OPTIMAL_ZERO, _case_controllers, _one_step_controllers, _run_doc,
+                         one_step_move_scale)
 
     wall, cpu = time.perf_counter(), time.process_time()
     model, details = estimate_noise_details(experiment, state_names=("m_dot_bypass", "Q_ghx"))
@@ -240,6 +241,10 @@ def noisy_case(experiment: Experiment, reference: ReferenceTrajectory, *, preset
         names = [n for n in CONTROLLERS if n != "lqr_nominal"]
         for name, (plant, ctl) in _case_controllers("no_disturbance", mu, preset, names, actuators, u0, span).items():
             todo.append((name, mu, plant, ctl))
+        # the one-step-ahead rows too: a deadbeat law maps the measurement's noise to its input
+        for name, (plant, make) in _one_step_controllers("no_disturbance", mu, preset, actuators, u0, span,
+                                                         one_step_move_scale(reference, actuators)).items():
+            todo.append((name, mu, plant, make))
     nom = _case_controllers("no_disturbance", 1.0, preset, ["lqr_nominal"], actuators, u0)["lqr_nominal"]
     todo.append(("lqr_nominal", 1.0, *nom))
     rows = []
