@@ -243,6 +243,9 @@ def test_closed_loop_matches_linprog_oracle(adapt, band, regs):
     U = _oracle_loop(ref, settings, u0)
     assert ctl.projections == 0  # the oracle has no projection: it must not have acted
     np.testing.assert_allclose(res.runs[0].u, U, atol=2e-6)
+    # the sampled loop records the estimate at every sample (record_theta): its last is the controller's
+    np.testing.assert_array_equal(res.runs[0].theta[-1], ctl.theta)
+    assert res.runs[0].theta.shape == (ref.t.size, *ctl.theta.shape)
     if adapt:  # the learned input gain moved most of the way from the nominal one to the plant's
         Lam = np.linalg.solve(_disc(NOMINAL)[1] @ np.diag(ACT.upper - ACT.lower),
                               _disc(TRUE)[1] @ np.diag(ACT.upper - ACT.lower))

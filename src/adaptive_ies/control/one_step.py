@@ -994,6 +994,8 @@ class OneStepController:
     #: One sample of preview: :class:`~adaptive_ies.online.sampled.StepControllerLoop` passes
     #: ``x_ref`` at ``t`` and ``t + Ts`` (an instance with a rejection window reads ``H - rejection_lag``).
     N = 1
+    #: The sampled loop records :attr:`theta` at every sample (the results' ``theta``).
+    record_theta = True
 
     def __init__(self, model: LinearModel, actuators: Actuators, settings: OneStepSettings = OneStepSettings(), *,
                  span: Any = None, basis: Basis | None = None, u0: Any = None, move_scale: Any = None):

@@ -189,7 +189,7 @@ class StepControllerLoop:
         Measured exogenous inputs at the samples (passed only to a controller with a model of them).
     """
 
-    q = 0  # no adaptive parameters to record
+    q = 0  # no adaptive parameters to record (unless the controller declares record_theta)
 
     def __init__(self, controller: Any, t: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray, w: np.ndarray | None = None):
         step = getattr(controller, "step", None)
@@ -207,7 +207,10 @@ class StepControllerLoop:
         self._Ts = Ts
         self._sliced = self._N == 0 or is_uniform(t, Ts)
         self.x_r = np.full(x_ref.shape[1], np.nan)
-        self.theta = np.zeros((u_ref.shape[1], 0))
+        # a controller that declares record_theta has its estimate (m, q) recorded at every sample
+        self._record = bool(getattr(controller, "record_theta", False))
+        self.theta = np.asarray(controller.theta, float) if self._record else np.zeros((u_ref.shape[1], 0))
+        self.q = self.theta.shape[1]
         self.faults: dict[str, int] = {}
 
     def _rows(self, arr: np.ndarray, k: int, rows: int) -> np.ndarray:
@@ -224,8 +227,11 @@ class StepControllerLoop:
         if self._applied and u_applied is not None:
             kw["u_applied"] = u_applied
         self.x_r = self._xr[k]
-        return np.asarray(self.controller.step(float(self._t[k]), x, self._rows(self._xr, k, N + 1),
-                                               self._rows(self._ur, k, N), **kw), dtype=float)
+        u = np.asarray(self.controller.step(float(self._t[k]), x, self._rows(self._xr, k, N + 1),
+                                            self._rows(self._ur, k, N), **kw), dtype=float)
+        if self._record:
+            self.theta = self.controller.theta
+        return u
 
 
 def simulate_sampled(
@@ -254,7 +260,8 @@ def simulate_sampled(
         :class:`~adaptive_ies.control.mrac.Controller` (run by an
         :class:`~adaptive_ies.online.controller.OnlineController`) or any object with
         ``step(t, x, x_ref, u_ref, *, w=None, u_applied=None) -> u`` (run by
-        :class:`StepControllerLoop`; its ``x_r`` in the results is ``x_ref``, its ``theta`` empty).
+        :class:`StepControllerLoop`; its ``x_r`` in the results is ``x_ref``, its ``theta`` empty unless it
+        declares ``record_theta``: then its ``theta`` (m, q) at every sample).
     reference : ReferenceTrajectory
         The sample times [s] (the controller is called at each) and the references there.
     faults : FaultSettings

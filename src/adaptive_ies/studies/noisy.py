@@ -299,7 +299,8 @@ def long_run(reference: ReferenceTrajectory, noise_model: NoiseModel, *, preset:
     """The adaptive laws over ``reference`` repeated ``repeats`` times, with measurement noise.
 
     The ``no_disturbance`` plant at each mu, 1 s with the actuators, the laws of
-    :data:`~.deploy.ADAPTIVE_LAWS`, one noise draw of the whole length shared by the laws (seeded
+    :data:`~.deploy.ADAPTIVE_LAWS` and the adapting one-step rows of :data:`~.deploy.ONE_STEP_ROWS`
+    (their least-squares ``Theta``), one noise draw of the whole length shared by the laws (seeded
     with ``seed + 1``: not the short case's draw repeated). The supervised laws run twice: under
     their supervisor as the study deploys them (``supervised`` true: once it trips it freezes the
     estimates, so their boundedness is the supervisor's) and without it (the adaptive law's own
@@ -309,9 +310,12 @@ def long_run(reference: ReferenceTrajectory, noise_model: NoiseModel, *, preset:
     repetition does. On a reference shorter than four times ``transient_s`` (quick looks) the
     transient left out is a quarter of the period.
     """
-    from .deploy import ADAPTIVE_LAWS, SUPERVISED, _case_controllers
+    from .deploy import (ADAPTIVE_LAWS, ONE_STEP_ROWS, SUPERVISED, _case_controllers, _one_step_controllers,
+                         one_step_move_scale)
 
-    laws = tuple(laws or ADAPTIVE_LAWS)
+    laws = tuple(laws or (*ADAPTIVE_LAWS, *(n for n, adapts in ONE_STEP_ROWS.items() if adapts)))
+    one_step = [n for n in laws if n in ONE_STEP_ROWS]
+    others = [n for n in laws if n not in ONE_STEP_ROWS]
     transient_s = min(float(transient_s), 0.25 * reference.n_samples * float(reference.t[1] - reference.t[0]))
     long_ref = repeated_reference(reference, repeats)
     span = np.ptp(reference.x_ref, axis=0)
@@ -332,9 +336,16 @@ def long_run(reference: ReferenceTrajectory, noise_model: NoiseModel, *, preset:
         return out
 
     def todo() -> list[tuple[str, float, Any, Any]]:  # fresh controllers: they keep state
-        return [(name, mu, plant, ctl) for mu in multipliers
-                for name, (plant, ctl) in _case_controllers("no_disturbance", mu, preset, laws, actuators, u0,
-                                                            span).items()]
+        out = []
+        for mu in multipliers:
+            if others:
+                out += [(name, mu, plant, ctl) for name, (plant, ctl)
+                        in _case_controllers("no_disturbance", mu, preset, others, actuators, u0, span).items()]
+            if one_step:
+                made = _one_step_controllers("no_disturbance", mu, preset, actuators, u0, span,
+                                             one_step_move_scale(reference, actuators))
+                out += [(name, mu, *made[name]) for name in one_step]
+        return out
 
     batches = [(lambda g: g[0] in SUPERVISED, True), (lambda g: g[0] in SUPERVISED, False),
                (lambda g: g[0] not in SUPERVISED, False)]
@@ -352,4 +363,4 @@ def long_run(reference: ReferenceTrajectory, noise_model: NoiseModel, *, preset:
     return {"repeats": int(repeats), "period_s": float(period * (reference.t[1] - reference.t[0])),
             "samples": int(long_ref.n_samples), "transient_s": float(transient_s), "seed": int(seed + 1),
             "case": "no_disturbance plant, measurement noise", "rate": "1s", "rows": rows,
-            "parameters": "MRAC: Theta; l1: sigmahat and the filter state"}
+            "parameters": "MRAC: Theta; l1: sigmahat and the filter state; osa_*: the least-squares Theta"}
