@@ -541,12 +541,13 @@ def test_noisy_case_has_every_controller_against_the_no_disturbance_bound(short)
     nz = add_noisy_case(short, preset=load_preset("tuned"), optimal_cache=False)
     assert short.metrics["noisy"] is nz
     rows = {r["controller"]: r for r in nz["rows"] if r["multiplier"] == 1.5 or r["controller"] == "lqr_nominal"}
-    assert set(rows) == set(CONTROLLERS) | set(ONE_STEP_ROWS) | {"optimal"}
+    kalman = {n + "+kalman" for n in ONE_STEP_ROWS}  # the one-step rows on the Kalman estimate too
+    assert set(rows) == set(CONTROLLERS) | set(ONE_STEP_ROWS) | kalman | {"optimal"}
     span = np.ptp(short.references["feasible"].x_ref, axis=0)
     opt = next(p for p in short.metrics["optimal"]["points"]
                if (p["case"], p["reference"], p["multiplier"]) == ("no_disturbance", "feasible", 1.5))
     assert rows["optimal"]["wmae"] == pytest.approx(opt["wmae"])
-    for name in (*CONTROLLERS, *ONE_STEP_ROWS):
+    for name in (*CONTROLLERS, *ONE_STEP_ROWS, *kalman):
         r = rows[name]
         assert r["wmae"] == pytest.approx(np.sum(np.array(r["mae"]) / span))
         if name != "lqr_nominal" and opt["wmae"] > 1e-6:

@@ -9,6 +9,8 @@ re-implemented sample by sample with scipy's ``cont2discrete`` for the model and
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.optimize import linprog, minimize
@@ -176,7 +178,7 @@ def _reference(N=80):
     return ReferenceTrajectory(t, xr, np.zeros((N, 2)))
 
 
-def _oracle_loop(ref, settings: OneStepSettings, u0, move_scale=None):
+def _oracle_loop(ref, settings: OneStepSettings, u0, move_scale=None, pole_on_planned=False):
     """The loop re-implemented: scipy's ZOH, the batch least-squares estimate, HiGHS per sample; with a
     rejection window, the sin term's mean over the reference rows ``k - lag .. k + H - 1 - lag`` (the
     first row before the start, the last row held) and the planned deviation of the module docstring;
@@ -195,7 +197,9 @@ def _oracle_loop(ref, settings: OneStepSettings, u0, move_scale=None):
     lag = settings.rejection_lag
     cap = settings.budget_size * us
     credit, uff_last = cap.copy(), None
+    alpha = settings.error_pole
     for k in range(ref.t.size):
+        planned = delta.copy()  # delta_k: the deviation planned for x_k
         if settings.travel_budget:
             uff = np.linalg.solve(Bd, ref.x_ref[min(k + 1, N - 1)] - Ad @ ref.x_ref[k] - c)
             if uff_last is not None:
@@ -217,7 +221,9 @@ def _oracle_loop(ref, settings: OneStepSettings, u0, move_scale=None):
             if H:
                 mean = np.mean([np.sin(ref.x_ref[min(max(k + j - lag, 0), N - 1)]) for j in range(H)], axis=0)
                 delta = settings.deviation_leak * (Ad @ delta + Bd @ (us * (th[:, 4:6] @ (np.sin(x) - mean))))
-        r = ref.x_ref[min(k + 1, ref.t.size - 1)] + delta
+        # the error pole acts on the unplanned error x_k - r_k - delta_k (pole_on_planned: on x_k - r_k)
+        unplanned = x - ref.x_ref[k] - (0.0 if pole_on_planned else planned)
+        r = ref.x_ref[min(k + 1, ref.t.size - 1)] + delta + alpha * unplanned
         step = np.minimum(ACT.rate, credit) if settings.travel_budget else ACT.rate
         lo = np.maximum(ACT.lower, up - step)
         hi = np.minimum(ACT.upper, up + step)
@@ -292,6 +298,23 @@ def test_rejection_window_matches_oracle(H, leak, lag):
     U = _oracle_loop(ref, settings, u0)
     np.testing.assert_allclose(res.runs[0].u, U, atol=2e-6)
     assert np.max(np.abs(res.runs[0].u - res.runs[1].u)) > 1e-3
+
+
+def test_error_pole_acts_on_the_unplanned_error():
+    """``error_pole`` with a rejection window: the target is ``r_{k+1} + delta_{k+1} + alpha (x_k - r_k -
+    delta_k)``, so the deviation the law plans is not fed back as an error to correct (against the
+    oracle; the old rule, ``alpha (x_k - r_k)``, gives other inputs, so the test tells them apart); and
+    without a window it is ``r_{k+1} + alpha (x_k - r_k)``."""
+    ref = _reference()
+    u0 = np.array([0.0, 0.5])
+    base = OneStepSettings(regressors=("x", "u", "sin", "bias"), smoothing=1e-3, min_samples=6, error_pole=0.7)
+    for s in (replace(base, rejection_window=9, rejection_lag=4, deviation_leak=0.9), base):
+        ctl = OneStepController(NOMINAL, ACT, s, span=SPAN, u0=u0)
+        res = simulate_sampled([Plant(TRUE, NOMINAL)], [ctl], ref, actuators=ACT)
+        np.testing.assert_allclose(res.runs[0].u, _oracle_loop(ref, s, u0), atol=2e-6)
+        if s.rejection_window:
+            old = _oracle_loop(ref, s, u0, pole_on_planned=True)
+            assert np.max(np.abs(res.runs[0].u - old)) > 1e-3
 
 
 def test_rejection_window_settings_are_checked():

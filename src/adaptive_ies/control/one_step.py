@@ -164,7 +164,10 @@ class OneStepSettings:
         the input's range, or the controller's ``move_scale``).
     error_pole : float
         ``alpha`` in [0, 1): the one-step target is ``r_{k+1} + alpha (x_k - r_k)``, so the predicted
-        error decays as ``alpha^k`` instead of in one sample (0: deadbeat).
+        error decays as ``alpha^k`` instead of in one sample (0: deadbeat). With a rejection window the
+        error is the unplanned one, ``x_k - r_k - delta_k`` (the planned deviation is not an error to
+        correct), and the target ``r_{k+1} + delta_{k+1} + alpha (x_k - r_k - delta_k)``. A pole near 1
+        passes less of the measurement's noise to the input.
     dead_band : float
         ``beta`` in [0, 1): a predicted error within ``+-beta span_i`` costs nothing, so the input
         does not chase errors smaller than that (the cost is ``max(|e_i| - beta span_i, 0) / span_i``;
@@ -875,10 +878,11 @@ def _step_packed(t, x, xr, u_applied, F, iv):
     r0 = xr[0]
     r1 = xr[1] if xr.shape[0] > 1 else xr[0]
     r = _v1(F, iv, _R, n)
+    dl = _v1(F, iv, _DELTA, n)
     for i in range(n):
         if not (math.isfinite(x[i]) and math.isfinite(r0[i]) and math.isfinite(r1[i])):
             return -1
-        r[i] = r1[i] + pars[3] * (x[i] - r0[i])  # the error's pole alpha: e_{k+1} = alpha e_k
+        r[i] = r1[i] + pars[3] * (x[i] - r0[i] - dl[i])  # the error's pole alpha: e_{k+1} = alpha e_k
     if u_applied.size == m:
         for a in range(m):
             if not math.isfinite(u_applied[a]):

@@ -239,6 +239,9 @@ ONE_STEP_CENTRED = "osa_centred"
 #: centred on the present, the planned deviation decaying with a time constant of about 33 s
 #: (``benchmarks/bench_deploy_budget.py`` measured the trade over windows and leaks).
 CENTRED_WINDOW, CENTRED_LAG, CENTRED_LEAK = 60, 30, 0.97
+#: Its error pole: the unplanned error decays by 0.8 per sample instead of in one (with the matched
+#: disturbance it keeps the pump's travel within 3x at mu = 1.8-2.0; ``benchmarks/bench_deploy_banded.py``).
+CENTRED_POLE = 0.8
 #: The one-step row that also leaves small errors alone: the centred rejection over a longer window
 #: and a slower leak, with a dead band on the predicted error.
 ONE_STEP_BANDED = "osa_banded"
@@ -250,7 +253,7 @@ _OSA_ADAPTIVE = OneStepSettings(adapt=True, regressors=("x", "u", "sin", "bias")
 #: rows, at every mu of the sweep, both cases, ``feasible`` reference, ``1s`` only: the one place that
 #: says what they are. Each picks, at each 1 s sample, the input within the actuators' magnitude and
 #: rate limits that minimises the one-step prediction's ``wmae`` (the reference's spans), deadbeat
-#: (``error_pole`` 0), the tie-break ``1e-6`` per input's travel along the reference (the study passes
+#: (``error_pole`` 0) but ``osa_centred``, the tie-break ``1e-6`` per input's travel along the reference (the study passes
 #: it as ``move_scale``). ``osa_nominal`` predicts with the nominal model; ``osa_adaptive`` learns the
 #: matched uncertainty by recursive least squares on ``[x / span, u / range, sin(x), 1]`` (``sin`` of
 #: every state: the matched nonlinearity ``B_r theta_lr sin(x)`` of the second case is in the
@@ -263,7 +266,9 @@ _OSA_ADAPTIVE = OneStepSettings(adapt=True, regressors=("x", "u", "sin", "bias")
 #: taken over :data:`CENTRED_WINDOW` samples centred on the present (:data:`CENTRED_LAG` of them past:
 #: :attr:`~adaptive_ies.control.one_step.OneStepSettings.rejection_lag`), the deviation decaying by
 #: :data:`CENTRED_LEAK`: a zero-phase estimate of the slow part, which tracks better for the same
-#: travel than the window ahead. ``osa_banded``: the centred rejection over :data:`BANDED_WINDOW`
+#: travel than the window ahead; its unplanned error decays by :data:`CENTRED_POLE` per sample
+#: (:attr:`~adaptive_ies.control.one_step.OneStepSettings.error_pole`), not deadbeat. ``osa_banded``:
+#: the centred rejection over :data:`BANDED_WINDOW`
 #: samples with the leak :data:`BANDED_LEAK`, and a predicted error within :data:`BANDED_DEAD_BAND` of
 #: each state's span left alone (:attr:`~adaptive_ies.control.one_step.OneStepSettings.dead_band`):
 #: the input stops chasing the errors the deviation plan does not foresee, and the tie-break moves
@@ -274,7 +279,7 @@ ONE_STEP_DESIGNS: dict[str, OneStepSettings] = {
     "osa_adaptive": _OSA_ADAPTIVE,
     ONE_STEP_REJECTING: replace(_OSA_ADAPTIVE, rejection_window=REJECTION_WINDOW, deviation_leak=DEVIATION_LEAK),
     ONE_STEP_CENTRED: replace(_OSA_ADAPTIVE, rejection_window=CENTRED_WINDOW, rejection_lag=CENTRED_LAG,
-                              deviation_leak=CENTRED_LEAK),
+                              deviation_leak=CENTRED_LEAK, error_pole=CENTRED_POLE),
     ONE_STEP_BANDED: replace(_OSA_ADAPTIVE, rejection_window=BANDED_WINDOW, rejection_lag=BANDED_WINDOW // 2,
                              deviation_leak=BANDED_LEAK, dead_band=BANDED_DEAD_BAND),
 }

@@ -846,7 +846,9 @@ def _one_step_lines(doc: dict[str, Any]) -> list[str]:
             "`osa_centred` the same with the mean over "
             f"{rows.get('osa_centred', {}).get('rejection_window', '-')} samples centred on the present "
             f"({rows.get('osa_centred', {}).get('rejection_lag', '-')} of them past), which does not lag the slow "
-            "part it cancels; `osa_banded` the centred rejection over "
+            "part it cancels, with its unplanned error decaying by "
+            f"{rows.get('osa_centred', {}).get('error_pole', '-')} per sample (not deadbeat); `osa_banded` the "
+            "centred rejection over "
             f"{rows.get('osa_banded', {}).get('rejection_window', '-')} samples with a slower leak "
             f"({rows.get('osa_banded', {}).get('deviation_leak', '-')} per sample) and a dead band of "
             f"{rows.get('osa_banded', {}).get('dead_band', '-')} of each state's span on the predicted error, "
@@ -940,12 +942,19 @@ def _noisy_lines(doc: dict[str, Any]) -> list[str]:
         if worst is not None:
             text += (f"; noise costs `{worst['controller']}` the most ({_f(worst['wmae'] / worst['wmae_clean'])}x its "
                      "wmae without noise)")
-        osa = [r for r in ctl if r["controller"].startswith("osa_") and "travel" in r]
-        if osa and nom is not None and all(v > 0 for v in nom["travel"].values()):
-            worst_in = [max(r["travel"][k] / nom["travel"][k] for k in r["travel"]) for r in osa]
-            text += (f". The one-step-ahead rows, deadbeat on the measurement, travel {_f(min(worst_in))}-"
-                     f"{_f(max(worst_in))}x the noisy `lqr_nominal`'s on their worst input: what they cancel in one "
-                     "sample includes the noise")
+        if nom is not None and all(v > 0 for v in nom["travel"].values()):
+            def worst(kalman: bool) -> list[float]:
+                return [max(r["travel"][k] / nom["travel"][k] for k in r["travel"]) for r in ctl
+                        if r["controller"].startswith("osa_") and r["controller"].endswith("+kalman") == kalman
+                        and "travel" in r]
+            plain, filtered = worst(False), worst(True)
+            if plain:
+                text += (f". The one-step-ahead rows on the measurement travel {_f(min(plain))}-{_f(max(plain))}x "
+                         "the noisy `lqr_nominal`'s on their worst input (what a law cancels in one sample "
+                         "includes the noise)")
+            if filtered:
+                text += (f"; on the Kalman estimate of the nominal model (`+kalman`) {_f(min(filtered))}-"
+                         f"{_f(max(filtered))}x")
         out.append(text + ".")
     out.append("")
     lr = nz.get("long")

@@ -36,6 +36,8 @@ from .study import StudyPreset
 __all__ = [
     "LONG_MULTIPLIERS",
     "LONG_REPEATS",
+    "KALMAN_PROCESS_SHARE",
+    "KALMAN_SUFFIX",
     "LONG_TRANSIENT_S",
     "NOISE_SEED",
     "NOISY",
@@ -56,6 +58,11 @@ NOISY = "noisy"
 NOISE_SEED = 22
 #: The mu of the noisy case in the default ``deploy`` run (the main point; the runtime target).
 NOISY_MULTIPLIERS = (1.5,)
+#: The name suffix of a row fed the Kalman estimate instead of the measurement (the one-step rows).
+KALMAN_SUFFIX = "+kalman"
+#: The Kalman filter's process noise per sample as a share of the measurement noise's std: the
+#: nominal model is trusted over one sample about three times as much as a measurement.
+KALMAN_PROCESS_SHARE = 0.3
 #: The mu of the noisy case with ``deploy --long``.
 NOISY_SWEEP = (1.0, 1.2, 1.5, 2.0)
 #: The long run's length in periods of the reference (ten times the experiment).
@@ -241,10 +248,12 @@ def noisy_case(experiment: Experiment, reference: ReferenceTrajectory, *, preset
         names = [n for n in CONTROLLERS if n != "lqr_nominal"]
         for name, (plant, ctl) in _case_controllers("no_disturbance", mu, preset, names, actuators, u0, span).items():
             todo.append((name, mu, plant, ctl))
-        # the one-step-ahead rows too: a deadbeat law maps the measurement's noise to its input
+        # the one-step-ahead rows too, on the measurement (a deadbeat law maps its noise to the input)
+        # and on a Kalman estimate of the nominal model (KALMAN_SUFFIX)
         for name, (plant, make) in _one_step_controllers("no_disturbance", mu, preset, actuators, u0, span,
                                                          one_step_move_scale(reference, actuators)).items():
             todo.append((name, mu, plant, make))
+            todo.append((name + KALMAN_SUFFIX, mu, plant, _estimated(make, model, name + KALMAN_SUFFIX)))
     nom = _case_controllers("no_disturbance", 1.0, preset, ["lqr_nominal"], actuators, u0)["lqr_nominal"]
     todo.append(("lqr_nominal", 1.0, *nom))
     rows = []
@@ -278,6 +287,20 @@ def noisy_case(experiment: Experiment, reference: ReferenceTrajectory, *, preset
         out["long"] = long_run(reference, model, preset=preset, actuators=actuators)
         out["long"].update(wall_s=time.perf_counter() - wall, cpu_s=time.process_time() - cpu)
     return out
+
+
+def _estimated(make: Any, model: NoiseModel, name: str) -> Any:
+    """A factory of ``make()`` fed the steady-state Kalman estimate of the nominal model
+    (:class:`~adaptive_ies.online.estimated.Estimated`): measurement std the noise model's stationary
+    std per state, process std :data:`KALMAN_PROCESS_SHARE` of it per sample."""
+    from ..control.kalman import SteadyStateKalman
+    from ..online.estimated import Estimated
+
+    def build() -> Any:
+        ctl = make()
+        kf = SteadyStateKalman(ctl.model, float(ctl.Ts), KALMAN_PROCESS_SHARE * model.std, model.std)
+        return Estimated(ctl, kf, name=name)
+    return build
 
 
 def _run_noisy(group: list[tuple[str, float, Any, Any]], reference: ReferenceTrajectory, actuators: Actuators,
