@@ -34,10 +34,10 @@ from ..simulation.results import SimulationResult
 from .study import StudyPreset
 
 __all__ = [
-    "LONG_MULTIPLIERS",
-    "LONG_REPEATS",
     "KALMAN_PROCESS_SHARE",
     "KALMAN_SUFFIX",
+    "LONG_MULTIPLIERS",
+    "LONG_REPEATS",
     "LONG_TRANSIENT_S",
     "NOISE_SEED",
     "NOISY",
