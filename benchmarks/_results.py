@@ -25,6 +25,15 @@ RESULTS = Path(__file__).resolve().parent / "results"
 EXPERIMENT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "teds" / "experiment_ghx_formatted.csv"
 
 
+def experiment_missing(path: Path = EXPERIMENT) -> bool:
+    """True, with one line on stderr saying where the data comes from, when the TEDS experiment at
+    ``path`` is not there (the scripts then exit with status 2)."""
+    if path.exists():
+        return False
+    print(f"TEDS data not found at {path} (see ../shared/data/teds/README.md)", file=sys.stderr)
+    return True
+
+
 def floats(text: str) -> list[float]:
     """The numbers of a comma-separated command-line value (``"1e-6,1e-3"``)."""
     return [float(v) for v in text.split(",") if v.strip()]

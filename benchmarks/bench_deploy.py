@@ -33,8 +33,7 @@ def main() -> int:
                                                  "(default 2,1: the worker process against one process, A/B)")
     _results.add_arguments(p)
     args = p.parse_args()
-    if not DATA.exists():
-        print(f"TEDS data not found at {DATA} (see ../shared/data/teds/README.md)", file=sys.stderr)
+    if _results.experiment_missing(DATA):
         return 2
     cpu0 = 0.0
     runs = []

@@ -37,8 +37,7 @@ def main() -> int:
     p.add_argument("--mus", default=None, help="comma-separated multipliers (default: the study's optimal points)")
     _results.add_arguments(p)
     args = p.parse_args()
-    if not DATA.exists():
-        print(f"TEDS data not found at {DATA} (see ../shared/data/teds/README.md)", file=sys.stderr)
+    if _results.experiment_missing(DATA):
         return 2
     from adaptive_ies.control.one_step import OneStepController
     from adaptive_ies.control.optimal import weighted_mae

@@ -53,8 +53,7 @@ def main() -> int:
     p.add_argument("--cases", default="no_disturbance,matched_disturbance", help="comma-separated cases")
     _results.add_arguments(p)
     args = p.parse_args()
-    if not DATA.exists():
-        print(f"TEDS data not found at {DATA} (see ../shared/data/teds/README.md)", file=sys.stderr)
+    if _results.experiment_missing(DATA):
         return 2
     from adaptive_ies.control.discrete import zoh
     from adaptive_ies.control.one_step import OneStepController

@@ -33,8 +33,7 @@ def main() -> int:
     p.add_argument("--mus", default="1.0,1.1,1.2,1.5,2.0", help="comma-separated multipliers")
     _results.add_arguments(p)
     args = p.parse_args()
-    if not DATA.exists():
-        print(f"TEDS data not found at {DATA} (see ../shared/data/teds/README.md)", file=sys.stderr)
+    if _results.experiment_missing(DATA):
         return 2
     from adaptive_ies.control.one_step import OneStepController
     from adaptive_ies.models.actuators import ghx_actuators

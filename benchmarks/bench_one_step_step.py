@@ -152,8 +152,7 @@ def main() -> int:
     if args.worker is not None:
         print(json.dumps(_worker(args.worker, args.samples, args.repeats)))
         return 0
-    if not DATA.exists():
-        print(f"TEDS data not found at {DATA} (see ../shared/data/teds/README.md)", file=sys.stderr)
+    if _results.experiment_missing(DATA):
         return 2
     if args.baseline is not None and not (args.baseline / "src" / "adaptive_ies").is_dir():
         print(f"--baseline {args.baseline}: no src/adaptive_ies there", file=sys.stderr)

@@ -30,8 +30,7 @@ def main() -> int:
     p.add_argument("--sweep-batches", default="1")
     _results.add_arguments(p)
     args = p.parse_args()
-    if not DATA.exists():
-        print(f"TEDS data not found at {DATA} (see ../shared/data/teds/README.md)", file=sys.stderr)
+    if _results.experiment_missing(DATA):
         return 2
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-m", "adaptive_ies", "reproduce", "--data", str(DATA), "--preset", args.preset,
