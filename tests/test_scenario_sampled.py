@@ -100,10 +100,10 @@ def test_one_step_table_builds_the_controller_it_names(tmp_path):
 
 @pytest.mark.parametrize("scale", ['"reference"', "[0.2, 1.5]"])
 def test_one_step_move_scale_key(scale, tmp_path):
-    """``[one_step] move_scale``: ``"reference"`` is each input's travel along the reference's input (summed
-    here from ``u_ref``, at least 1 % of the range), a list is taken as given; the built controller prices a move by it (its
-    tie-break weights ``smoothing / move_scale``, not the ranges'), and its loop equals a controller built
-    here with it."""
+    """``[one_step] move_scale``: ``"reference"`` is each input's travel along the reference's input
+    (summed here from ``u_ref``, at least 1 % of the range), a list is taken as given; the built
+    controller prices a move by it (its tie-break weights ``smoothing / move_scale``, not the ranges'),
+    and its loop equals a controller built here with it."""
     path = tmp_path / "s.toml"
     path.write_text(_text("one_step", f"adapt = false\ndead_band = 0.002\nsmoothing = 0.0005\nmove_scale = {scale}"))
     sc = load_scenario(path)

@@ -253,8 +253,8 @@ _OSA_ADAPTIVE = OneStepSettings(adapt=True, regressors=("x", "u", "sin", "bias")
 #: rows, at every mu of the sweep, both cases, ``feasible`` reference, ``1s`` only: the one place that
 #: says what they are. Each picks, at each 1 s sample, the input within the actuators' magnitude and
 #: rate limits that minimises the one-step prediction's ``wmae`` (the reference's spans), deadbeat
-#: (``error_pole`` 0) but ``osa_centred``, the tie-break ``1e-6`` per input's travel along the reference (the study passes
-#: it as ``move_scale``). ``osa_nominal`` predicts with the nominal model; ``osa_adaptive`` learns the
+#: (``error_pole`` 0) but ``osa_centred``, the tie-break ``1e-6`` per input's travel along the
+#: reference (the study passes it as ``move_scale``). ``osa_nominal`` predicts with the nominal model; ``osa_adaptive`` learns the
 #: matched uncertainty by recursive least squares on ``[x / span, u / range, sin(x), 1]`` (``sin`` of
 #: every state: the matched nonlinearity ``B_r theta_lr sin(x)`` of the second case is in the
 #: regressor), no forgetting (the study's uncertainty is constant), a prior of weight 1/100 per entry,
@@ -268,8 +268,8 @@ _OSA_ADAPTIVE = OneStepSettings(adapt=True, regressors=("x", "u", "sin", "bias")
 #: :data:`CENTRED_LEAK`: a zero-phase estimate of the slow part, which tracks better for the same
 #: travel than the window ahead; its unplanned error decays by :data:`CENTRED_POLE` per sample
 #: (:attr:`~adaptive_ies.control.one_step.OneStepSettings.error_pole`), not deadbeat. ``osa_banded``:
-#: the centred rejection over :data:`BANDED_WINDOW`
-#: samples with the leak :data:`BANDED_LEAK`, and a predicted error within :data:`BANDED_DEAD_BAND` of
+#: the centred rejection over :data:`BANDED_WINDOW` samples with the leak :data:`BANDED_LEAK`, and a
+#: predicted error within :data:`BANDED_DEAD_BAND` of
 #: each state's span left alone (:attr:`~adaptive_ies.control.one_step.OneStepSettings.dead_band`):
 #: the input stops chasing the errors the deviation plan does not foresee, and the tie-break moves
 #: the input with the most travel to spare. It trades tracking where the limit is near zero for travel
@@ -859,6 +859,7 @@ class _Plan:
 
         act, preset, span = self.act, self.preset, self.spans[ref_name]
         u0 = act.clip(self.refs[ref_name].u_ref[0])
+        move_scale = one_step_move_scale(self.refs[ref_name], act)
         todo: list[_Run] = []
         for case in cases:
             for mu in self.mus:
@@ -876,7 +877,7 @@ class _Plan:
                             todo.append(_Run(case, ref_name, rate, mu, name, plant, ctl))
                 if rate == "1s" and ref_name == "feasible" and any(wanted(n) for n in ONE_STEP_ROWS):
                     for name, (plant, ctl) in _one_step_controllers(case, mu, preset, act, u0, span,
-                                                                    one_step_move_scale(self.refs[ref_name], act)).items():
+                                                                    move_scale).items():
                         if wanted(name):
                             todo.append(_Run(case, ref_name, rate, mu, name, plant, ctl))
         if wanted("lqr_nominal"):  # the LQR on the nominal model depends on neither the case nor mu
@@ -1010,7 +1011,7 @@ def _run_doc(res: SimulationResult, metrics: Any, diverged: bool, actuators: Act
             "u_cmd_max": np.max(res.extra["u_cmd"], axis=0).tolist()} if "u_cmd" in res.extra else {}),
         **({"solver": res.extra["counts"]} if "counts" in res.extra else {}),
         **({"step_s": _step_stats(res.extra["step_s"])} if "step_s" in res.extra else {}),
-        **({"solve_s": _step_stats(res.extra["solve_s"])} if np.size(res.extra.get("solve_s", [])) else {}),
+        **({"solve_s": _step_stats(res.extra["solve_s"])} if "solve_s" in res.extra else {}),
         **({"supervised": bool(res.extra["supervisor"]["events"]),
             "supervisor_events": res.extra["supervisor"]["events"]} if "supervisor" in res.extra else {}),
     }

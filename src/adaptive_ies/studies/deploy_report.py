@@ -11,7 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from .deploy import ADAPTIVE_COMPUTE_SHARE, ADAPTIVE_TRAVEL_RATIO
+from .deploy import (ADAPTIVE_COMPUTE_SHARE, ADAPTIVE_TRAVEL_RATIO, compiled_per_step_s, compute_per_step_s,
+                     mpc_solve_per_step_s)
 
 __all__ = ["deploy_choice", "deploy_report", "write_deploy"]
 
@@ -256,15 +257,10 @@ def _per_step_ms(row: dict[str, Any], n_samples: int, solver: bool = True) -> fl
     (``solve_s``, the MPCs' OSQP); else the measured Python-called step time (median: the governed rows,
     and the MPCs without ``solver``, their whole step with an estimator's work), else the run's CPU over
     its samples."""
-    if row.get("compiled_step_s") is not None and np.isfinite(row["compiled_step_s"]):
-        return 1e3 * float(row["compiled_step_s"])
-    sv = row.get("solve_s")
-    if solver and sv and np.isfinite(sv.get("median", np.nan)):
-        return 1e3 * float(sv["median"])
-    st = row.get("step_s")
-    if st and np.isfinite(st.get("median", np.nan)):
-        return 1e3 * float(st["median"])
-    return 1e3 * float(row["cpu_s"]) / max(n_samples, 1)
+    compiled = compiled_per_step_s(row)
+    if compiled is None and solver:
+        compiled = mpc_solve_per_step_s(row)
+    return 1e3 * (compiled if compiled is not None else compute_per_step_s(row, n_samples))
 
 
 def deploy_choice(doc: dict[str, Any], case: str, mu: float, reference: str = "feasible",
@@ -858,7 +854,8 @@ def _one_step_lines(doc: dict[str, Any]) -> list[str]:
             "up the moves). Feasible reference, 1 s. Targets: "
             f"{tg['rule']}; where `optimal` was not computed no target is checked."), "",
            ("| case | mu | row | wmae | wmae / optimal | u_cmd min | u_cmd max | travel / lqr_nominal | "
-            "step median / p99 [us] | compiled step [us] | step / mpc_nominal's (Python-called / compiled against OSQP's solve) | "
+            "step median / p99 [us] | compiled step [us] | "
+            "step / mpc_nominal's (Python-called / compiled against OSQP's solve) | "
             "targets met |"),
            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     sw = _sweep_index(doc)

@@ -731,8 +731,8 @@ def _sampled(doc: dict[str, Any], nominal: LinearModel, traj: ReferenceTrajector
             raise _err("controller.kind", f"[{first}] replaces the [controller]; set controller.kind = 'lqr' (the "
                        f"baseline it is compared with), got {ckind!r}")
         if first == "one_step":
-            table = dict(doc["one_step"]) if isinstance(doc["one_step"], dict) else doc["one_step"]
-            scale = table.pop("move_scale", "range") if isinstance(table, dict) else "range"
+            table = dict(doc["one_step"])  # a table: _check_types refused anything else
+            scale = table.pop("move_scale", "range")
             os_ = one_step_settings(table)
             ts = _sample_time("one_step", traj, os_.sample_time)
             move_scale = _one_step_move_scale(scale, traj, actuators)
