@@ -290,12 +290,12 @@ def reference_move_scale(u_ref: Any, actuators: Actuators) -> np.ndarray:
         ``u_ref`` is not a finite (N, m) array for the actuators' m inputs, or an input neither moves
         along it nor has a finite range.
     """
-    from ..simulation.actuator_metrics import travel
     from ..validation import as_matrix
 
-    u = as_matrix("u_ref", u_ref, (None, actuators.n_inputs))
+    u = as_matrix("u_ref", u_ref, (None, actuators.n_inputs))  # refuses non-finite entries
     width = np.asarray(actuators.upper, float) - np.asarray(actuators.lower, float)
-    scale = np.maximum(travel(u), np.where(np.isfinite(width), 0.01 * width, 0.0))  # travel refuses non-finite
+    travel = np.abs(np.diff(u, axis=0)).sum(axis=0)  # actuator_metrics.travel; control may not import simulation
+    scale = np.maximum(travel, np.where(np.isfinite(width), 0.01 * width, 0.0))
     if np.any(scale <= 0):
         raise ValidationError(f"reference_move_scale: input {int(np.argmin(scale))} does not move along the reference "
                               "and has no finite range; give move_scale yourself")
