@@ -412,7 +412,7 @@ def test_compiled_replay_takes_the_closed_loop_path(window):
     F, iv = fresh._F.copy(), fresh._iv.copy()
     assert _replay(run.t, run.x, ref.x_ref, run.u, F, iv) == ref.t.size
     at = int(iv[_I_OFF + _OUT])
-    np.testing.assert_allclose(F[at:at + 2], run.u[-1], atol=1e-12)
+    np.testing.assert_allclose(F[at, :2], run.u[-1], atol=1e-12)  # the command: its field's row
     with pytest.raises(ValidationError, match="shapes|got"):
         fresh.compiled_step_seconds(run.t, run.x[:-1], ref.x_ref, run.u)
 

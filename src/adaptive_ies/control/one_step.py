@@ -104,7 +104,7 @@ nominal one (``mu != 1``) the valve must first travel to another operating point
 early and tracking is lost (``benchmarks/bench_deploy_budget.py``). It is a hard wear limit, not a
 way to track with less travel.
 
-The step is one compiled call (:func:`_step_kernel`) over flat arrays: no solver, a few
+The step is one compiled call (:func:`_step_kernel`) over packed arrays: no solver, a few
 microseconds.
 """
 
@@ -123,7 +123,6 @@ from ..models.actuators import Actuators
 from ..models.basis import Basis
 from ..models.linear import LinearModel
 from ..validation import as_count, as_instance, as_scalar, as_step_time, as_vector, settings_table
-from ._jit import kernel
 from .discrete import zoh
 
 __all__ = ["ONE_STEP_BLOCKS", "ONE_STEP_KEYS", "OneStepController", "OneStepSettings", "lp2_box", "lp_box_linprog",
@@ -693,26 +692,40 @@ def _project_row(theta, P, iu, delta, j):
 (_I_N, _I_M, _I_Q, _I_IX, _I_IU, _I_IB, _I_IP, _I_NP, _I_ADAPT, _I_MIN, _I_COUNT, _I_HAVE, _I_PROJ, _I_CALLS, _I_IS, _I_WIN,
  _I_WPOS, _I_WFILL, _I_FF, _I_LAG) = range(20)
 _I_OFF = 20
-#: The float arrays of the step, packed into one (the compiled call's cost grows with its arguments):
-#: their offsets follow the integers above in the integer array, in this order.
+#: The float arrays of the step (the state, the design and the scratch: the step allocates nothing),
+#: packed into the rows of one 2-D array (the compiled call's cost grows with its arguments): a vector
+#: is the start of one row, a matrix a block of rows. Their first rows follow the integers above in
+#: the integer array, in this order. Rows rather than a flat vector because a matrix is then a slice
+#: of the packed array, where a flat one needs ``reshape``, which calls a helper in compiled code.
 _FIELDS = ("Ad", "Bd", "Bpinv", "c", "xs", "us", "w", "band", "eps", "lower", "upper", "step", "theta", "P", "last", "pars",
-           "G", "h", "out", "phi", "ua", "t", "r", "win", "wsum", "delta", "work", "credit", "cap", "uff", "ffw")
+           "G", "h", "out", "phi", "ua", "t", "r", "win", "wsum", "delta", "credit", "cap", "uff", "ffw",
+           "xi", "e", "y", "Pxi", "s0", "lo", "hi", "zm", "la", "lb", "sx")
 _I_SIZE = _I_OFF + len(_FIELDS)
 (_AD, _BD, _BPINV, _C, _XS, _US, _W, _BAND, _EPS, _LOWER, _UPPER, _STEP, _THETA, _P, _LAST, _PARS, _G, _H, _OUT, _PHI,
- _UA, _T, _R, _WIN, _WSUM, _DELTA, _WORK, _CREDIT, _CAP, _UFF, _FFW) = range(len(_FIELDS))
+ _UA, _T, _R, _WIN, _WSUM, _DELTA, _CREDIT, _CAP, _UFF, _FFW, _XI, _E, _Y, _PXI, _S0, _LO, _HI, _ZM, _LA, _LB,
+ _SX) = range(len(_FIELDS))
 
 
-@kernel
-def _work_size(n: int, m: int, q: int) -> int:
-    """Scratch of :func:`_step_kernel`: ``xi, e, y, P xi, s0, lo, hi, 0``, the kink lines, ``sin(x)``."""
-    return 2 * q + 2 * n + 5 * m + 3 * (2 * n + 2)
+def _field_shapes(n: int, m: int, q: int, npp: int, window: int) -> dict[str, tuple[int, ...]]:
+    """Each field's shape for ``n`` states, ``m`` inputs, ``q`` regressors, ``npp`` basis functions and a
+    rejection window of ``window`` samples. The last seven are :func:`_step_kernel`'s scratch:
+    ``xi, e, y, P xi, s0`` of the update and the prediction, the box ``lo, hi`` and a zero vector, the
+    programme's kink lines ``la . u = lb`` (two per state with a dead band, one per input) and
+    ``sin(x)``."""
+    L = 2 * n + 2
+    return {"Ad": (n, n), "Bd": (n, m), "Bpinv": (m, n), "c": (n,), "xs": (n,), "us": (m,), "w": (n,), "band": (n,),
+            "eps": (m,), "lower": (m,), "upper": (m,), "step": (m,), "theta": (m, q), "P": (q, q),
+            "last": (n + npp + m,), "pars": (6,), "G": (n, m), "h": (n,), "out": (m,), "phi": (npp,), "ua": (m,),
+            "t": (2,), "r": (n,), "win": (max(window, 1), n), "wsum": (n,), "delta": (n,), "credit": (m,),
+            "cap": (m,), "uff": (m,), "ffw": (n,), "xi": (q,), "e": (n,), "y": (m,), "Pxi": (q,), "s0": (m,),
+            "lo": (m,), "hi": (m,), "zm": (m,), "la": (L, 2), "lb": (L,), "sx": (n,)}
 
 
 # inlined into _step_packed by numba: a call with its 28 array arguments costs an atomic reference-count
 # increment and decrement of each
 @njit(cache=True, inline="always")
 def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, lower, upper, step, theta, P, last,
-                 pars, iv, G, h, out, wsum, delta, work, credit):
+                 pars, iv, G, h, out, wsum, delta, F, credit):
     """One sample: learn from the interval just ended, build the prediction, solve the programme.
 
     ``last`` holds ``[x_{k-1} (n), phi_{k-1} (np), u_{k-1} (m)]``; ``ua`` the applied input since
@@ -720,21 +733,16 @@ def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, l
     ``[lambda, trace_max, delta, alpha, lambda_d, c]``. ``G``, ``h`` receive the prediction (for the caller's LP
     when the input count is not 2). ``wsum`` is the sum of ``sin`` along the rejection window (kept by
     :func:`_step_packed`), ``delta`` the planned deviation, ``credit`` the travel budget's credit (used
-    where ``c > 0``: it bounds the move, and the move is spent from it). ``work`` is scratch
-    (:func:`_work_size`): the step allocates nothing.
+    where ``c > 0``: it bounds the move, and the move is spent from it). ``F`` is the packed array, whose
+    scratch fields the step uses (:func:`_field_shapes`): it allocates nothing.
     Returns 1 when the closed form solved it, 0 when the caller must.
     """
     n, m, q = iv[_I_N], iv[_I_M], iv[_I_Q]
     ix, iu, ib, ip, npp = iv[_I_IX], iv[_I_IU], iv[_I_IB], iv[_I_IP], iv[_I_NP]
     L = 2 * n + 2
-    xi, e, y, Pxi, s0 = work[:q], work[q:q + n], work[q + n:q + n + m], work[q + n + m:2 * q + n + m], \
-        work[2 * q + n + m:2 * q + n + 2 * m]
-    at = 2 * q + n + 2 * m
-    lo, hi, zm = work[at:at + m], work[at + m:at + 2 * m], work[at + 2 * m:at + 3 * m]
-    at += 3 * m
-    la = work[at:at + 2 * L].reshape((L, 2))
-    lb = work[at + 2 * L:at + 3 * L]
-    sx = work[at + 3 * L:at + 3 * L + n]
+    xi, e, y, Pxi, s0 = _v1(F, iv, _XI, q), _v1(F, iv, _E, n), _v1(F, iv, _Y, m), _v1(F, iv, _PXI, q), _v1(F, iv, _S0, m)
+    lo, hi, zm = _v1(F, iv, _LO, m), _v1(F, iv, _HI, m), _v1(F, iv, _ZM, m)
+    la, lb, sx = _v2(F, iv, _LA, L, 2), _v1(F, iv, _LB, L), _v1(F, iv, _SX, n)
     xl = last[:n]
     phl = last[n:n + npp]
     have = iv[_I_HAVE] == 1
@@ -846,21 +854,20 @@ def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, l
 
 # the views inlined by numba: a view returned from a call costs reference counts
 @njit(cache=True, inline="always")
-def _v1(F, iv, f, rows):
-    at = iv[_I_OFF + f]
-    return F[at:at + rows]
+def _v1(F, iv, f, size):
+    return F[iv[_I_OFF + f], :size]
 
 
 @njit(cache=True, inline="always")
 def _v2(F, iv, f, rows, cols):
     at = iv[_I_OFF + f]
-    return F[at:at + rows * cols].reshape((rows, cols))
+    return F[at:at + rows, :cols]
 
 
 @njit(cache=True)
 def _step_packed(t, x, xr, u_applied, F, iv):
     """One call of the controller at time ``t`` [s]: :func:`_step_kernel` on the packed arrays
-    (``F`` at the offsets of ``iv``, :data:`_FIELDS`).
+    (``F``'s rows at the offsets of ``iv``, :data:`_FIELDS`).
 
     ``xr`` (L, n) is the reference at ``t`` and (when ``L > 1``) ``t + Ts``, ...; ``u_applied`` the input
     applied since the last call, or an empty array for the last command. The estimate learns only
@@ -942,7 +949,7 @@ def _step_packed(t, x, xr, u_applied, F, iv):
                         _v1(F, iv, _LOWER, m), _v1(F, iv, _UPPER, m), _v1(F, iv, _STEP, m), _v2(F, iv, _THETA, m, q),
                         _v2(F, iv, _P, q, q), last, pars, iv, _v2(F, iv, _G, n, m),
                         _v1(F, iv, _H, n), _v1(F, iv, _OUT, m), _v1(F, iv, _WSUM, n), _v1(F, iv, _DELTA, n),
-                        _v1(F, iv, _WORK, _work_size(n, m, q)), credit)
+                        F, credit)
 
 
 @njit(cache=True)
@@ -1053,17 +1060,14 @@ class OneStepController:
         #: Samples of reference preview the step reads (the loop passes ``N + 1`` rows from ``t``).
         self.N = max(int(settings.rejection_window) - int(settings.rejection_lag), 1)
         self._iv = iv
-        shapes = {"Ad": (n, n), "Bd": (n, m), "Bpinv": (m, n), "c": (n,), "xs": (n,), "us": (m,), "w": (n,),
-                  "band": (n,), "eps": (m,), "lower": (m,), "upper": (m,), "step": (m,), "theta": (m, q), "P": (q, q),
-                  "last": (n + npp + m,), "pars": (6,), "G": (n, m), "h": (n,), "out": (m,), "phi": (npp,), "ua": (m,),
-                  "t": (2,), "r": (n,), "win": (max(int(settings.rejection_window), 1), n), "wsum": (n,),
-                  "delta": (n,), "work": (_work_size(n, m, q),), "credit": (m,), "cap": (m,), "uff": (m,),
-                  "ffw": (n,)}
-        sizes = [int(np.prod(shapes[name])) for name in _FIELDS]
-        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-        iv[_I_OFF:] = offsets[:-1]
-        self._F = F = np.zeros(int(offsets[-1]))
-        views = {name: F[offsets[i]:offsets[i + 1]].reshape(shapes[name]) for i, name in enumerate(_FIELDS)}
+        shapes = _field_shapes(n, m, q, npp, int(settings.rejection_window))
+        rows = [shapes[name][0] if len(shapes[name]) == 2 else 1 for name in _FIELDS]
+        first = np.concatenate([[0], np.cumsum(rows)]).astype(np.int64)
+        iv[_I_OFF:] = first[:-1]
+        width = max(max(shape[-1] for shape in shapes.values()), 1)
+        self._F = F = np.zeros((int(first[-1]), width))
+        views = {name: (F[first[i]:first[i + 1], :shape[1]] if len(shape) == 2 else F[first[i], :shape[0]])
+                 for i, (name, shape) in enumerate((name, shapes[name]) for name in _FIELDS)}
         self._v = views  # numpy views of F: what the compiled step reads and writes
         views["Ad"][...], views["Bd"][...] = z.Ad, z.Bd
         views["Bpinv"][...] = np.linalg.pinv(z.Bd)
