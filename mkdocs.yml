@@ -77,6 +77,7 @@ nav:
       - L1 and concurrent learning: laws.md
       - Online controller: online.md
       - Deploying on TEDS: deploy.md
+      - "The deploy study: what was measured": deploy-results.md
       - MPC and PID baselines: mpc.md
       - Identification: identification.md
       - Reproducing the paper: reproduce.md

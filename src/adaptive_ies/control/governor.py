@@ -37,7 +37,7 @@ continuous-time law whose safety margin comes from Lyapunov level sets, which bo
 constraints but not the change of a held input per sample. A command governor (the admissible
 ``v`` nearest to ``r_k``, Bemporad, Casavola & Mosca, IEEE TAC 42(3), 1997) was tried on the real
 data and is not offered: where the tracking is infeasible it found no admissible ``v`` in most
-samples either, and its fallback (the first command kept in range) lost the task (docs/deploy.md).
+samples either, and its fallback (the first command kept in range) lost the task (docs/deploy-results.md).
 
 :class:`~adaptive_ies.online.governed.Governed` is how any controller wears one (a step controller
 or an MRAC or L1 :class:`~adaptive_ies.control.mrac.Controller`).
