@@ -214,3 +214,38 @@ def test_closed_form_lp_parallel_rule_is_the_hypot_rule():
         want, f_want = _reference_lp2(G, h, w, band, up, eps, lo, hi)
         assert np.array_equal(out, want) and f == f_want, (trial, out, want, f, f_want)
     assert 50 <= parallel <= 150  # both sides of the rule
+
+
+def test_closed_form_lp_where_the_error_dominates_the_tie_break():
+    """Two states, no dead band and a tie-break far below the error's slopes (the study's programme):
+    the compiled step takes the states' crossing when it lies inside the box and skips the inside
+    crossings when it does not. Both answers are HiGHS's minimum (its own formulation) and the plain
+    enumeration's point; a tie-break large enough to move the optimum off the crossing still gets
+    the enumeration's answer."""
+    from adaptive_ies.control.one_step import lp_box_linprog
+
+    rng = np.random.default_rng(4127)
+    inside = large = 0
+    for trial in range(300):
+        G = rng.normal(size=(2, 2)) * 10.0 ** rng.uniform(-2, 1, size=(2, 1))
+        lo = rng.uniform(-2, 1, size=2)
+        hi = lo + rng.uniform(0.05, 3.0, size=2)
+        up = rng.uniform(lo, hi)
+        u_star = rng.uniform(lo - 0.5 * (hi - lo), hi + 0.5 * (hi - lo))  # inside the box or not
+        h = G @ u_star
+        w = rng.uniform(0.1, 10.0, size=2)
+        band = np.zeros(2)
+        big = trial % 5 == 0  # a tie-break that outweighs an error slope: the crossing is not the minimum
+        eps = rng.uniform(1.0, 50.0, size=2) if big else rng.uniform(0, 1e-6, size=2)
+        out = np.empty(2)
+        f = lp2_box(G, h, w, band, up, eps, lo, hi, out)
+        want, f_want = _reference_lp2(G, h, w, band, up, eps, lo, hi)
+        _, f_highs = lp_box_linprog(G, h, w, band, up, eps, lo, hi)
+        assert abs(f - f_highs) <= 1e-9 * (1.0 + abs(f_highs)), (trial, f, f_highs)
+        assert np.allclose(out, want, rtol=0, atol=1e-12) and abs(f - f_want) <= 1e-12 * (1.0 + f_want), \
+            (trial, out, want, f, f_want)
+        if not big and np.all((lo < u_star) & (u_star < hi)):
+            inside += 1
+            np.testing.assert_allclose(out, u_star, rtol=1e-9, atol=1e-12)
+        large += big
+    assert 60 <= inside <= 200 and large == 60  # both branches and the fallback were taken

@@ -347,9 +347,56 @@ def lp2_box(G, h, w, band, up, eps, lo, hi, out):
 
 
 @njit(cache=True, inline="always")
+def _error_dominates(G, w, band, eps):
+    """Whether the cost has one unconstrained minimiser, the crossing of the two states' kink lines
+    (two states, neither with a dead band): true when, along every direction ``d``, the error's
+    slope ``sum_i w_i |G_i d|`` exceeds the tie-break's ``sum_j eps_j |d_j|``, by a relative 1e-6.
+
+    Both slopes are linear in ``d`` between the rays where one of them kinks (the axes, and each
+    row's null direction ``(-G_i1, G_i0)``), so checking those four rays checks every direction. A
+    pair of rows too near parallel for the crossing to be computed (:func:`_lp2`'s test, with
+    margin) does not qualify.
+    """
+    if G.shape[0] != 2 or band[0] != 0.0 or band[1] != 0.0 or not (w[0] > 0.0 and w[1] > 0.0):
+        return False
+    g00, g01, g10, g11 = G[0, 0], G[0, 1], G[1, 0], G[1, 1]
+    det = g00 * g11 - g01 * g10
+    if not abs(det) > 1e-12 * (abs(g00) + abs(g01)) * (abs(g10) + abs(g11)):
+        return False
+    for r in range(4):
+        if r == 0:
+            d0, d1 = 1.0, 0.0
+        elif r == 1:
+            d0, d1 = 0.0, 1.0
+        elif r == 2:
+            d0, d1 = -g01, g00
+        else:
+            d0, d1 = -g11, g10
+        slope = w[0] * abs(g00 * d0 + g01 * d1) + w[1] * abs(g10 * d0 + g11 * d1)
+        if not slope > (1.0 + 1e-6) * (eps[0] * abs(d0) + eps[1] * abs(d1)):
+            return False
+    return True
+
+
+@njit(cache=True, inline="always")
 def _lp2(G, h, w, band, up, eps, lo, hi, out, a, b):
-    """:func:`lp2_box` with its scratch ``a`` (2 n + 2, 2) and ``b`` (2 n + 2,) given."""
+    """:func:`lp2_box` with its scratch ``a`` (2 n + 2, 2) and ``b`` (2 n + 2,) given.
+
+    Where the error dominates the tie-break (:func:`_error_dominates`) the cost's one unconstrained
+    minimiser is the states' crossing: strictly inside the box it is the answer, and outside it
+    the minimum over the box lies on the box's boundary (a convex function has no other local
+    minimum), so the crossings inside the box need not be tried.
+    """
     n = G.shape[0]
+    unique = _error_dominates(G, w, band, eps)
+    if unique:
+        # the crossing as the vertex search computes it (lines 0 and 1 are the two states')
+        det = G[0, 0] * G[1, 1] - G[0, 1] * G[1, 0]
+        u0 = (h[0] * G[1, 1] - G[0, 1] * h[1]) / det
+        u1 = (G[0, 0] * h[1] - h[0] * G[1, 0]) / det
+        if lo[0] < u0 < hi[0] and lo[1] < u1 < hi[1]:
+            out[0], out[1] = u0, u1
+            return _lp_cost(G, h, w, band, up, eps, u0, u1)
     # the kink lines a . u = b: the states' (weight and row nonzero; two with a dead band), then
     # the tie-break's axes
     nl = 0
@@ -395,7 +442,7 @@ def _lp2(G, h, w, band, up, eps, lo, hi, out, a, b):
                     if f < best:
                         best, b0, b1 = f, u0, u1
     # two lines' crossings inside the box (parallel lines have none; coincident ones are on the edges)
-    for k in range(nl):
+    for k in range(0 if unique else nl):
         mk = max(abs(a[k, 0]), abs(a[k, 1]))
         for l in range(k + 1, nl):
             det = a[k, 0] * a[l, 1] - a[k, 1] * a[l, 0]
