@@ -21,7 +21,7 @@ from adaptive_ies.models.noise import estimate_noise
 from adaptive_ies.models.plant import Plant
 from adaptive_ies.online.sampled import simulate_sampled
 from adaptive_ies.studies.deploy import ADAPTIVE_LAWS, ONE_STEP_ROWS, SUPERVISED, _case_controllers, protected_settings
-from adaptive_ies.studies.noisy import boundedness, law_parameters, long_run, repeated_reference
+from adaptive_ies.studies.noisy import KALMAN_SUFFIX, boundedness, law_parameters, long_run, repeated_reference
 from adaptive_ies.studies.reproduce import study_reference
 from adaptive_ies.studies.references import feasible_reference
 from adaptive_ies.studies.study import ghx_case, load_preset
@@ -159,7 +159,7 @@ def test_long_run_rows_for_every_law_with_and_without_supervisor_and_a_noise_fre
     assert out["samples"] == 400 and out["transient_s"] == 50.0  # a quarter of the short period
     got = {(r["controller"], r["supervised"]) for r in out["rows"]}
     want = {(n, s) for n in ADAPTIVE_LAWS for s in ((True, False) if n in SUPERVISED else (False,))}
-    want |= {(n, False) for n, adapts in ONE_STEP_ROWS.items() if adapts}
+    want |= {(n + suffix, False) for n, adapts in ONE_STEP_ROWS.items() if adapts for suffix in ("", KALMAN_SUFFIX)}
     assert got == want
     for r in out["rows"]:
         assert {"drift", "drift_noise_free", "wmae_first", "wmae_last", "wmae_last_noise_free", "mae_first"} <= set(r)

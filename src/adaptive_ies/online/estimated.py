@@ -43,6 +43,16 @@ class Estimated:
         self.N, self.Ts = getattr(controller, "N", 0), getattr(controller, "Ts", 0.0)
         self.k = getattr(controller, "k", 0)
         self.name = name or f"{getattr(controller, 'name', type(controller).__name__)}+kalman"
+        #: The sampled loop records :attr:`theta` at every sample where the wrapped controller declares it
+        #: (the one-step law's least-squares estimate), so a long run's drift is measured through the filter too.
+        self.record_theta = bool(getattr(self.inner, "record_theta", False))
+
+    @property
+    def theta(self) -> np.ndarray:
+        """The wrapped controller's estimate (its own copy), where it has one."""
+        if not hasattr(self.inner, "theta"):
+            raise AttributeError(f"{type(self.inner).__name__} has no theta")
+        return np.asarray(self.inner.theta, float)
 
     def step(self, t: float, x: Any, x_ref: Any, u_ref: Any, *, w: Any = None, u_applied: Any = None) -> np.ndarray:
         """The controller's input at the estimate of ``x`` (the measurement)."""

@@ -323,7 +323,8 @@ def long_run(reference: ReferenceTrajectory, noise_model: NoiseModel, *, preset:
 
     The ``no_disturbance`` plant at each mu, 1 s with the actuators, the laws of
     :data:`~.deploy.ADAPTIVE_LAWS` and the adapting one-step rows of :data:`~.deploy.ONE_STEP_ROWS`
-    (their least-squares ``Theta``), one noise draw of the whole length shared by the laws (seeded
+    (their least-squares ``Theta``), each also on the Kalman estimate (:data:`KALMAN_SUFFIX`, as the
+    short case runs them), one noise draw of the whole length shared by the laws (seeded
     with ``seed + 1``: not the short case's draw repeated). The supervised laws run twice: under
     their supervisor as the study deploys them (``supervised`` true: once it trips it freezes the
     estimates, so their boundedness is the supervisor's) and without it (the adaptive law's own
@@ -336,9 +337,10 @@ def long_run(reference: ReferenceTrajectory, noise_model: NoiseModel, *, preset:
     from .deploy import (ADAPTIVE_LAWS, ONE_STEP_ROWS, SUPERVISED, _case_controllers, _one_step_controllers,
                          one_step_move_scale)
 
-    laws = tuple(laws or (*ADAPTIVE_LAWS, *(n for n, adapts in ONE_STEP_ROWS.items() if adapts)))
-    one_step = [n for n in laws if n in ONE_STEP_ROWS]
-    others = [n for n in laws if n not in ONE_STEP_ROWS]
+    adapting = [n for n, adapts in ONE_STEP_ROWS.items() if adapts]
+    laws = tuple(laws or (*ADAPTIVE_LAWS, *adapting, *(n + KALMAN_SUFFIX for n in adapting)))
+    one_step = [n for n in laws if n.removesuffix(KALMAN_SUFFIX) in ONE_STEP_ROWS]
+    others = [n for n in laws if n not in one_step]
     transient_s = min(float(transient_s), 0.25 * reference.n_samples * float(reference.t[1] - reference.t[0]))
     long_ref = repeated_reference(reference, repeats)
     span = np.ptp(reference.x_ref, axis=0)
@@ -367,7 +369,10 @@ def long_run(reference: ReferenceTrajectory, noise_model: NoiseModel, *, preset:
             if one_step:
                 made = _one_step_controllers("no_disturbance", mu, preset, actuators, u0, span,
                                              one_step_move_scale(reference, actuators))
-                out += [(name, mu, *made[name]) for name in one_step]
+                for name in one_step:
+                    base = name.removesuffix(KALMAN_SUFFIX)
+                    plant, make = made[base]
+                    out.append((name, mu, plant, make if name == base else _estimated(make, noise_model, name)))
         return out
 
     batches = [(lambda g: g[0] in SUPERVISED, True), (lambda g: g[0] in SUPERVISED, False),
