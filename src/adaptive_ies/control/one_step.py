@@ -26,8 +26,11 @@ a box corner, a kink line's crossing of a box edge, or two kink lines' crossing 
 :func:`lp2_box` evaluates every such point (at most ``4 + 4 L + L (L - 1) / 2`` for ``L`` lines) and
 keeps the best, so the solution is exact, not iterated; zero rows, parallel or coincident lines and a
 box collapsed to a segment or a point need no special case (a line without a crossing contributes no
-point; the corners stay). Other input counts solve the same programme with HiGHS
-(:func:`scipy.optimize.linprog`).
+point; the corners stay). Where the error's slopes exceed the tie-break's in every direction (two
+states, no dead band: the study's programme) the cost has one unconstrained minimiser, the two
+states' crossing; inside the box it is the answer, and outside it the minimum lies on the box's
+boundary, so only the corners and the edges' crossings are tried. Other input counts solve the same
+programme with HiGHS (:func:`scipy.optimize.linprog`).
 
 **Adaptation (``adapt = True``).** ``Theta`` (m, q) is estimated by recursive least squares from
 the nominal model's one-step error in scaled input units,
