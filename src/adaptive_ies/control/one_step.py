@@ -758,10 +758,10 @@ _I_SIZE = _I_OFF + len(_FIELDS)
 
 def _field_shapes(n: int, m: int, q: int, npp: int, window: int) -> dict[str, tuple[int, ...]]:
     """Each field's shape for ``n`` states, ``m`` inputs, ``q`` regressors, ``npp`` basis functions and a
-    rejection window of ``window`` samples. The last seven are :func:`_step_kernel`'s scratch:
+    rejection window of ``window`` samples. The last eleven are :func:`_step_kernel`'s: scratch
     ``xi, e, y, P xi, s0`` of the update and the prediction, the box ``lo, hi`` and a zero vector, the
-    programme's kink lines ``la . u = lb`` (two per state with a dead band, one per input) and
-    ``sin(x)``."""
+    programme's kink lines ``la . u = lb`` (two per state with a dead band, one per input), and
+    ``sin(x)`` of the last measurement (the next step's regressor reads it)."""
     L = 2 * n + 2
     return {"Ad": (n, n), "Bd": (n, m), "Bpinv": (m, n), "c": (n,), "xs": (n,), "us": (m,), "w": (n,), "band": (n,),
             "eps": (m,), "lower": (m,), "upper": (m,), "step": (m,), "theta": (m, q), "P": (q, q),
@@ -816,22 +816,22 @@ def _step_kernel(x, r, phi, ua, learn, Ad, Bd, Bpinv, c, xs, us, w, band, eps, l
             xi[ip:ip + npp] = phl
         if iv[_I_IS] >= 0:
             for i in range(n):
-                xi[iv[_I_IS] + i] = math.sin(xl[i])
+                xi[iv[_I_IS] + i] = sx[i]  # sin(x_{k-1}): the last step's (below), not computed twice
         if ib >= 0:
             xi[ib] = 1.0
         _rls(theta, P, xi, y, pars[0], pars[1], Pxi)
         if iu >= 0:
             iv[_I_PROJ] += project_dominant(theta, P, iu, pars[2])
         iv[_I_COUNT] += 1
+    if iv[_I_IS] >= 0:
+        for i in range(n):  # sin(x_k): this step's prediction, and the next step's regressor
+            sx[i] = math.sin(x[i])
     # the prediction x+ = Ad x + c + Bd diag(us) (Theta_x x / xs + Theta_phi phi + theta_0) + G u
     for i in range(n):
         h[i] = r[i] - c[i]
     _mv(Ad, x, h, -1.0)
     G[:, :] = Bd
     if iv[_I_ADAPT] == 1 and iv[_I_COUNT] >= iv[_I_MIN]:
-        if iv[_I_IS] >= 0:
-            for i in range(n):
-                sx[i] = math.sin(x[i])
         for a in range(m):
             v = 0.0
             if ix >= 0:
