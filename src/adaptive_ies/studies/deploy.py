@@ -350,7 +350,7 @@ def protected_settings(basis: Any = None, **changes: Any) -> MRACSettings:
     Measured on the real data (feasible reference, 1 s): against the same gains without the
     protections, nMAE and travel equal to 3 digits where the task is feasible (the small gain
     rarely winds up there), while with ``Gamma`` 3x larger the unprotected law's travel passes 2x
-    the nominal LQR's (see the closing note of issue 11 and docs/deploy.md).
+    the nominal LQR's (see the closing note of issue 11 and docs/deploy-results.md).
 
     Parameters
     ----------
