@@ -1116,8 +1116,10 @@ class OneStepController:
         iv[_I_OFF:] = first[:-1]
         width = max(max(shape[-1] for shape in shapes.values()), 1)
         self._F = F = np.zeros((int(first[-1]), width))
-        views = {name: (F[first[i]:first[i + 1], :shape[1]] if len(shape) == 2 else F[first[i], :shape[0]])
-                 for i, (name, shape) in enumerate((name, shapes[name]) for name in _FIELDS)}
+        views = {}
+        for i, name in enumerate(_FIELDS):  # a matrix is a block of rows, a vector the start of one
+            shape = shapes[name]
+            views[name] = F[first[i]:first[i + 1], :shape[1]] if len(shape) == 2 else F[first[i], :shape[0]]
         self._v = views  # numpy views of F: what the compiled step reads and writes
         views["Ad"][...], views["Bd"][...] = z.Ad, z.Bd
         views["Bpinv"][...] = np.linalg.pinv(z.Bd)
