@@ -249,3 +249,38 @@ def test_closed_form_lp_where_the_error_dominates_the_tie_break():
             np.testing.assert_allclose(out, u_star, rtol=1e-9, atol=1e-12)
         large += big
     assert 60 <= inside <= 200 and large == 60  # both branches and the fallback were taken
+
+
+def test_closed_form_lp_holds_the_input_inside_the_dead_band():
+    """Where the held input keeps every predicted error within its dead band (and the tie-break
+    weighs both moves) the programme does not move: it returns the held input itself, at cost 0,
+    HiGHS's minimum (its own formulation) and the plain enumeration's point. Held inputs past a band,
+    or a tie-break weight of 0, get the enumeration's answer. (A shortcut that tested for this first
+    was measured and dropped: about 10 % slower on the rows without a band, no faster with one.)"""
+    from adaptive_ies.control.one_step import lp_box_linprog
+
+    rng = np.random.default_rng(8123)
+    held = 0
+    for trial in range(300):
+        n = int(rng.integers(1, 4))
+        G = rng.normal(size=(n, 2)) * 10.0 ** rng.uniform(-2, 1, size=(n, 1))
+        lo = rng.uniform(-2, 1, size=2)
+        hi = lo + rng.uniform(0.05, 3.0, size=2)
+        up = rng.uniform(lo, hi)
+        w = rng.uniform(0.1, 10.0, size=n)
+        band = rng.uniform(0.01, 0.3, size=n)
+        # the held input's errors: within the bands (a share up to 1), or past one of them
+        share = rng.uniform(-1, 1, size=n) * (1.0 if trial % 3 else rng.uniform(1.05, 3.0))
+        h = G @ up - share * band
+        eps = rng.uniform(1e-7, 1e-3, size=2) * (rng.integers(0, 2, size=2) if trial % 7 == 0 else 1)
+        out = np.empty(2)
+        f = lp2_box(G, h, w, band, up, eps, lo, hi, out)
+        want, f_want = _reference_lp2(G, h, w, band, up, eps, lo, hi)
+        _, f_highs = lp_box_linprog(G, h, w, band, up, eps, lo, hi)
+        assert abs(f - f_highs) <= 1e-9 * (1.0 + abs(f_highs)), (trial, f, f_highs)
+        assert np.allclose(out, want, rtol=0, atol=1e-12) and abs(f - f_want) <= 1e-12 * (1.0 + f_want), \
+            (trial, out, want, f, f_want)
+        if np.all(np.abs(share) <= 1.0) and np.all(eps > 0):
+            held += 1
+            assert np.array_equal(out, up) and f == 0.0, (trial, out, up, f)
+    assert 100 <= held <= 250
