@@ -216,14 +216,27 @@ def test_closed_form_lp_parallel_rule_is_the_hypot_rule():
     assert 50 <= parallel <= 150  # both sides of the rule
 
 
+def _lp2_against_highs_and_enumeration(trial, G, h, w, band, up, eps, lo, hi):
+    """The compiled programme's point and cost, checked: the cost is HiGHS's minimum (its own
+    formulation) and the point the plain enumeration's."""
+    from adaptive_ies.control.one_step import lp_box_linprog
+
+    out = np.empty(2)
+    f = lp2_box(G, h, w, band, up, eps, lo, hi, out)
+    want, f_want = _reference_lp2(G, h, w, band, up, eps, lo, hi)
+    _, f_highs = lp_box_linprog(G, h, w, band, up, eps, lo, hi)
+    assert abs(f - f_highs) <= 1e-9 * (1.0 + abs(f_highs)), (trial, f, f_highs)
+    assert np.allclose(out, want, rtol=0, atol=1e-12) and abs(f - f_want) <= 1e-12 * (1.0 + f_want), \
+        (trial, out, want, f, f_want)
+    return out, f
+
+
 def test_closed_form_lp_where_the_error_dominates_the_tie_break():
     """Two states, no dead band and a tie-break far below the error's slopes (the study's programme):
     the compiled step takes the states' crossing when it lies inside the box and skips the inside
     crossings when it does not. Both answers are HiGHS's minimum (its own formulation) and the plain
     enumeration's point; a tie-break large enough to move the optimum off the crossing still gets
     the enumeration's answer."""
-    from adaptive_ies.control.one_step import lp_box_linprog
-
     rng = np.random.default_rng(4127)
     inside = large = 0
     for trial in range(300):
@@ -237,13 +250,7 @@ def test_closed_form_lp_where_the_error_dominates_the_tie_break():
         band = np.zeros(2)
         big = trial % 5 == 0  # a tie-break that outweighs an error slope: the crossing is not the minimum
         eps = rng.uniform(1.0, 50.0, size=2) if big else rng.uniform(0, 1e-6, size=2)
-        out = np.empty(2)
-        f = lp2_box(G, h, w, band, up, eps, lo, hi, out)
-        want, f_want = _reference_lp2(G, h, w, band, up, eps, lo, hi)
-        _, f_highs = lp_box_linprog(G, h, w, band, up, eps, lo, hi)
-        assert abs(f - f_highs) <= 1e-9 * (1.0 + abs(f_highs)), (trial, f, f_highs)
-        assert np.allclose(out, want, rtol=0, atol=1e-12) and abs(f - f_want) <= 1e-12 * (1.0 + f_want), \
-            (trial, out, want, f, f_want)
+        out, f = _lp2_against_highs_and_enumeration(trial, G, h, w, band, up, eps, lo, hi)
         if not big and np.all((lo < u_star) & (u_star < hi)):
             inside += 1
             np.testing.assert_allclose(out, u_star, rtol=1e-9, atol=1e-12)
@@ -257,8 +264,6 @@ def test_closed_form_lp_holds_the_input_inside_the_dead_band():
     HiGHS's minimum (its own formulation) and the plain enumeration's point. Held inputs past a band,
     or a tie-break weight of 0, get the enumeration's answer. (A shortcut that tested for this first
     was measured and dropped: about 10 % slower on the rows without a band, no faster with one.)"""
-    from adaptive_ies.control.one_step import lp_box_linprog
-
     rng = np.random.default_rng(8123)
     held = 0
     for trial in range(300):
@@ -273,13 +278,7 @@ def test_closed_form_lp_holds_the_input_inside_the_dead_band():
         share = rng.uniform(-1, 1, size=n) * (1.0 if trial % 3 else rng.uniform(1.05, 3.0))
         h = G @ up - share * band
         eps = rng.uniform(1e-7, 1e-3, size=2) * (rng.integers(0, 2, size=2) if trial % 7 == 0 else 1)
-        out = np.empty(2)
-        f = lp2_box(G, h, w, band, up, eps, lo, hi, out)
-        want, f_want = _reference_lp2(G, h, w, band, up, eps, lo, hi)
-        _, f_highs = lp_box_linprog(G, h, w, band, up, eps, lo, hi)
-        assert abs(f - f_highs) <= 1e-9 * (1.0 + abs(f_highs)), (trial, f, f_highs)
-        assert np.allclose(out, want, rtol=0, atol=1e-12) and abs(f - f_want) <= 1e-12 * (1.0 + f_want), \
-            (trial, out, want, f, f_want)
+        out, f = _lp2_against_highs_and_enumeration(trial, G, h, w, band, up, eps, lo, hi)
         if np.all(np.abs(share) <= 1.0) and np.all(eps > 0):
             held += 1
             assert np.array_equal(out, up) and f == 0.0, (trial, out, up, f)
