@@ -1075,7 +1075,7 @@ class OneStepController:
         self.Ts = float(settings.sample_time)
         self.basis = basis if (settings.adapt and "basis" in regs) else None
         span = np.ones(n) if span is None else as_vector("span", span, n)
-        if np.any(~(span > 0)) or not np.all(np.isfinite(span)):
+        if np.any(~(span > 0)):  # as_vector refused non-finite entries
             raise ValidationError(f"OneStepController: span must be {n} positive finite numbers, got {span.tolist()}")
         lower, upper = np.asarray(actuators.lower, float), np.asarray(actuators.upper, float)
         rate = np.asarray(actuators.rate, float)
@@ -1127,7 +1127,7 @@ class OneStepController:
         views["xs"][...], views["us"][...], views["w"][...] = span, us, 1.0 / span
         if move_scale is not None:
             move_scale = as_vector("move_scale", move_scale, m)
-            if np.any(~(move_scale > 0)) or not np.all(np.isfinite(move_scale)):
+            if np.any(~(move_scale > 0)):  # as_vector refused non-finite entries
                 raise ValidationError(f"OneStepController: move_scale must be {m} positive finite numbers [input "
                                       f"units], got {move_scale.tolist()}")
         views["eps"][...] = float(settings.smoothing) / (us if move_scale is None else move_scale)
